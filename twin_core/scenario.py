@@ -27,6 +27,10 @@ class _Spec(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=False)
 
 
+Pair = Annotated[tuple[float, float], Field(strict=False)]
+"""Two numbers; a JSON list of two is accepted."""
+
+
 class Constant(_Spec):
     kind: Literal["constant"]
     value: float
@@ -93,8 +97,8 @@ class Pid(_Spec):
     kd: float = 0.0
     tf_s: float = Field(default=1.0, gt=0, description="derivative filter time constant [s]")
     measured: str | None = Field(default=None, description="the state or output it regulates")
-    limits: tuple[float, float] = (0.0, 1.0)
-    rate_limits: tuple[float, float] | None = Field(
+    limits: Pair = (0.0, 1.0)
+    rate_limits: Pair | None = Field(
         default=None, description="maximum closing and opening rates [1/s], both positive"
     )
     integral: float = Field(default=0.0, description="initial value of the integral term")

@@ -41,6 +41,16 @@ class Model:
     def inputs(self) -> tuple[str, ...]:
         return self.definition.inputs
 
+    def group(self, name: str) -> str:
+        """"state", "input" or "output": which kind of variable ``name`` is."""
+        if name in self.states:
+            return "state"
+        if name in self.inputs:
+            return "input"
+        if name in self.outputs:
+            return "output"
+        raise ValueError(f"{self.name}: no variable {name!r}")
+
     def param_set(self, name: str = "nominal") -> ParamSet:
         return load_param_set(self.name, name, self.param_specs)
 

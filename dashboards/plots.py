@@ -1,0 +1,68 @@
+"""The study's plots of an offline run, as PNG files (matplotlib, headless)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+
+from twin_core.simulate import Trajectory
+
+
+@dataclass(frozen=True)
+class PlotSpec:
+    """One figure: a file stem, a title, the columns it draws and the y-axis label."""
+
+    stem: str
+    title: str
+    columns: tuple[str, ...]
+    ylabel: str
+
+
+PLOTS: dict[str, tuple[PlotSpec, ...]] = {
+    "seed": (
+        PlotSpec("pressure", "Relative steam pressure", ("phi_k",), "φK [-]"),
+        PlotSpec("fuel_valve", "Fuel valve position", ("mu_g",), "μG [-]"),
+        PlotSpec("level", "Relative water level", ("phi_y",), "φY [-]"),
+        PlotSpec("feed_steam_valves", "Feed and steam valve positions", ("mu_v", "mu_p"), "μ [-]"),
+    ),
+    "bell_astrom": (
+        PlotSpec("pressure", "Drum pressure", ("x1",), "x1 [kg/cm²]"),
+        PlotSpec("fuel_valve", "Fuel valve position", ("u1",), "u1 [-]"),
+        PlotSpec("level", "Drum level deviation", ("y3",), "y3 [m]"),
+        PlotSpec("feed_steam_valves", "Feed and steam valve positions", ("u3", "u2"), "u [-]"),
+        PlotSpec("power", "Electric output", ("x2",), "x2 [MW]"),
+    ),
+}
+
+LABELS = {
+    "mu_v": "feed valve μV",
+    "mu_p": "steam valve μP",
+    "u3": "feed valve u3",
+    "u2": "steam valve u2",
+}
+
+
+def write_plots(traj: Trajectory, out_dir: Path, boiler: int = 0) -> list[Path]:
+    """One PNG per plot of the trajectory's model; returns the paths written."""
+    paths = []
+    for spec in PLOTS[traj.model]:
+        fig, ax = plt.subplots(figsize=(8, 3.6), dpi=110)
+        for col in spec.columns:
+            ax.plot(traj.time_s, traj[col][:, boiler], label=LABELS.get(col, col), lw=1.6)
+        ax.set_title(f"{spec.title} — scenario {traj.scenario}")
+        ax.set_xlabel("time [s]")
+        ax.set_ylabel(spec.ylabel)
+        ax.grid(True, alpha=0.3)
+        if len(spec.columns) > 1:
+            ax.legend(loc="best")
+        fig.tight_layout()
+        path = out_dir / f"{spec.stem}.png"
+        fig.savefig(path)
+        plt.close(fig)
+        paths.append(path)
+    return paths

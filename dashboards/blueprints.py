@@ -8,7 +8,9 @@ from dashboards.plots import PLOTS
 from twin_core.models import get_model
 
 
-def plot_view(model_name: str, root: str, title: str, columns: tuple[str, ...]) -> rrb.TimeSeriesView:
+def plot_view(
+    model_name: str, root: str, title: str, columns: tuple[str, ...]
+) -> rrb.TimeSeriesView:
     """A time-series view of some variables of one run."""
     m = get_model(model_name)
     contents = [f"{root}/sim/{m.group(c)}/{c}" for c in columns]

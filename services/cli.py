@@ -80,7 +80,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     st = sub.add_parser("structure", help="causal links and feedback loops of a model")
     st.add_argument("--model", default="seed", choices=sorted(MODELS))
-    st.add_argument("--governors", action="store_true", help="close the loops through the governors")
+    st.add_argument(
+        "--governors", action="store_true", help="close the loops through the governors"
+    )
     st.add_argument("--json", action="store_true", help="print JSON")
     st.add_argument("--out", help="write the diagram (.svg or .png)")
     st.set_defaults(func=_structure)

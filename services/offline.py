@@ -38,9 +38,13 @@ def run_scenario(scenario: Scenario, out_dir: Path, show_progress: bool = True) 
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     with tqdm(
-        total=100, desc=f"simulating {scenario.name}", unit="%", delay=0.3,
-        disable=not show_progress, leave=False,
-    ) as bar:  # fmt: skip
+        total=100,
+        desc=f"simulating {scenario.name}",
+        unit="%",
+        delay=0.3,
+        disable=not show_progress,
+        leave=False,
+    ) as bar:
 
         def progress(fraction: float) -> None:
             bar.n = round(100 * fraction)

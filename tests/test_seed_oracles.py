@@ -82,10 +82,16 @@ def test_open_loop_jumps_at_a_steam_valve_step_equal_the_formulas_for_any_dt(
 ) -> None:
     step = {"kind": "step", "at_s": 10.0, "before": 0.3, "after": 0.3 + amplitude}
     runs = [
-        open_loop(20, dt, {"phi_k": 1.0, "phi_y": 1.0}, mu_g={"kind": "constant", "value": 0.5},
-                  mu_v={"kind": "constant", "value": 0.4}, mu_p=step)
+        open_loop(
+            20,
+            dt,
+            {"phi_k": 1.0, "phi_y": 1.0},
+            mu_g={"kind": "constant", "value": 0.5},
+            mu_v={"kind": "constant", "value": 0.4},
+            mu_p=step,
+        )
         for dt in (0.5, 0.1, 0.01)
-    ]  # fmt: skip
+    ]
     for tr in runs:
         k = int(np.argmin(np.abs(tr.time_s - 10.0)))
         dt = tr.time_s[1]
@@ -130,13 +136,14 @@ def _reference(times: np.ndarray) -> np.ndarray:
         dphi_k = (mu_g + P["a1"] * mu_v - P["a2"] * mu_p - P["a3"] * dmu_p - P["k"] * x[0]) / P[
             "ta1"
         ]
-        dphi_y = (
-            mu_v - P["b1"] * x[0] - P["b2"] * dphi_k - P["b3"] * mu_p - P["b4"] * dmu_p
-        ) / P["ta2"]
+        dphi_y = (mu_v - P["b1"] * x[0] - P["b2"] * dphi_k - P["b3"] * mu_p - P["b4"] * dmu_p) / P[
+            "ta2"
+        ]
         return [dphi_k, dphi_y]
 
-    sol = solve_ivp(f, (0, times[-1]), [1.0, 1.0], t_eval=times, rtol=1e-11, atol=1e-12,
-                    max_step=0.05)  # fmt: skip
+    sol = solve_ivp(
+        f, (0, times[-1]), [1.0, 1.0], t_eval=times, rtol=1e-11, atol=1e-12, max_step=0.05
+    )
     return np.asarray(sol.y.T)
 
 
@@ -146,8 +153,14 @@ def test_exact_discretization_agrees_with_a_fine_reference_integration() -> None
     ref = _reference(np.array([5.0, 12.0, 20.0, 40.0]))
     errors = []
     for dt in (0.02, 0.01):
-        tr = open_loop(40, dt, {"phi_k": 1.0, "phi_y": 1.0}, mu_g={"kind": "constant", "value": 0.5},
-                       mu_v={"kind": "constant", "value": 0.4}, mu_p=table)  # fmt: skip
+        tr = open_loop(
+            40,
+            dt,
+            {"phi_k": 1.0, "phi_y": 1.0},
+            mu_g={"kind": "constant", "value": 0.5},
+            mu_v={"kind": "constant", "value": 0.4},
+            mu_p=table,
+        )
         got = np.array([[tr.at(t, "phi_k"), tr.at(t, "phi_y")] for t in (5.0, 12.0, 20.0, 40.0)])
         errors.append(np.abs(got - ref).max())
     # exact for held inputs; the only error is holding a smooth input over each step: O(dt)

@@ -77,9 +77,16 @@ def pid_params(
         return np.full(shape, float(v))
 
     return PIDParams(
-        full(setpoint), full(kp), full(ki), full(kd), full(tf_s),
-        full(limits[0]), full(limits[1]), full(rate_limits[0]), full(rate_limits[1]),
-    )  # fmt: skip
+        full(setpoint),
+        full(kp),
+        full(ki),
+        full(kd),
+        full(tf_s),
+        full(limits[0]),
+        full(limits[1]),
+        full(rate_limits[0]),
+        full(rate_limits[1]),
+    )
 
 
 def pid_step(

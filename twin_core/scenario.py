@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -204,11 +205,18 @@ class ScenarioError(ValueError):
     """A scenario document is invalid; the message names the field."""
 
 
+def _loc_part(x: object) -> str:
+    text = str(x)
+    return text if re.fullmatch(r"[A-Za-z0-9_\-]+", text) else repr(text)
+
+
 def _format(err: ValidationError) -> str:
     parts = []
     for e in err.errors()[:3]:
-        loc = ".".join(str(x) for x in e["loc"] if not str(x).startswith("function-"))
+        loc = ".".join(_loc_part(x) for x in e["loc"] if not str(x).startswith("function-"))
         msg = e["msg"].removeprefix("Value error, ")
+        if e["type"] == "extra_forbidden":
+            msg = "unknown field"
         parts.append(f"{loc}: {msg}" if loc else msg)
     more = len(err.errors()) - 3
     return "; ".join(parts) + (f" (and {more} more)" if more > 0 else "")

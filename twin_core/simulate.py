@@ -107,10 +107,15 @@ def plan(
             governed[j] = True
             measured.append(measured_of(scenario, name))
             one = pid_params(
-                (batch,), setpoint=spec.setpoint, kp=spec.kp, ki=spec.ki, kd=spec.kd,
-                tf_s=spec.tf_s, limits=spec.limits,
+                (batch,),
+                setpoint=spec.setpoint,
+                kp=spec.kp,
+                ki=spec.ki,
+                kd=spec.kd,
+                tf_s=spec.tf_s,
+                limits=spec.limits,
                 rate_limits=spec.rate_limits or (np.inf, np.inf),
-            )  # fmt: skip
+            )
             for f in fields:
                 fields[f][:, j] = getattr(one, f)
             integral0[:, j] = spec.integral
@@ -185,9 +190,22 @@ def _run_linear_compiled(p: Plan, progress: Progress | None) -> FloatArray:
     for first in range(0, n_steps + 1, CHUNK_STEPS):
         last = min(first + CHUNK_STEPS, n_steps + 1)
         kernels.linear_closed_loop(
-            dz.Ad, dz.Bd, dz.J, z, sched, p.governed, meas, pid, pstate,
-            p.scenario.dt_s, first, last, n_steps, stride, out,
-        )  # fmt: skip
+            dz.Ad,
+            dz.Bd,
+            dz.J,
+            z,
+            sched,
+            p.governed,
+            meas,
+            pid,
+            pstate,
+            p.scenario.dt_s,
+            first,
+            last,
+            n_steps,
+            stride,
+            out,
+        )
         if progress is not None:
             progress(last / (n_steps + 1))
     return out

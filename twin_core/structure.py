@@ -150,8 +150,7 @@ class Structure:
                 for ln in self.links
             ],
             "loops": [
-                {"nodes": list(lp.nodes), "polarity": _sign_char(lp.polarity)}
-                for lp in self.loops
+                {"nodes": list(lp.nodes), "polarity": _sign_char(lp.polarity)} for lp in self.loops
             ],
         }
 
@@ -364,9 +363,7 @@ def _nodes(model: Model, links: list[Link]) -> dict[str, NodeKind]:
         *model.outputs,
         *(k for k in d.params if k in linked),
     ]
-    return {
-        n: "output" if n in model.outputs else _KIND_OF_FACTOR[d.kind(n)] for n in names
-    }
+    return {n: "output" if n in model.outputs else _KIND_OF_FACTOR[d.kind(n)] for n in names}
 
 
 def governors_of(scenario: Scenario) -> dict[str, str]:
@@ -381,7 +378,5 @@ def governors_of(scenario: Scenario) -> dict[str, str]:
 def derive_for_scenario(scenario: Scenario) -> Structure:
     """The structure a scenario runs: its PID inputs closed, its coefficients."""
     model = get_model(scenario.model)
-    values = model.param_set(scenario.param_set).with_overrides(
-        scenario.params, model.param_specs
-    )
+    values = model.param_set(scenario.param_set).with_overrides(scenario.params, model.param_specs)
     return derive(model, governors_of(scenario), params=values.values)

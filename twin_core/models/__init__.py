@@ -42,7 +42,7 @@ class Model:
         return self.definition.inputs
 
     def group(self, name: str) -> str:
-        """"state", "input" or "output": which kind of variable ``name`` is."""
+        """ "state", "input" or "output": which kind of variable ``name`` is."""
         if name in self.states:
             return "state"
         if name in self.inputs:

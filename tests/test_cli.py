@@ -1,0 +1,116 @@
+"""The boiler-twin command line, run as a user would: a separate process."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+import pytest
+import rerun as rr
+
+from twin_core.scenario import builtin_names
+
+
+def run_cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "services.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=cwd,
+    )
+
+
+def rrd_rows(path: Path) -> dict[str, int]:
+    """Rows on the sensor_time timeline per entity path, read back from the file."""
+    rows: dict[str, int] = defaultdict(int)
+    for chunk in rr.chunk.RrdReader(str(path)).stream().collect().stream():
+        if "sensor_time" in chunk.timeline_names:
+            rows[str(chunk.entity_path)] += chunk.num_rows
+    return dict(rows)
+
+
+def test_scenario_list_prints_one_per_line_name_first() -> None:
+    res = run_cli("scenario", "list")
+    assert res.returncode == 0, res.stderr
+    names = [line.split("\t")[0] for line in res.stdout.splitlines()]
+    assert names == builtin_names()
+
+
+def test_scenario_run_paper_writes_csv_plots_and_a_recording(tmp_path: Path) -> None:
+    res = run_cli("scenario", "run", "paper", "--out", str(tmp_path), "--quiet")
+    assert res.returncode == 0, res.stderr
+    with (tmp_path / "trajectory.csv").open() as f:
+        rows = list(csv.reader(f))
+    assert rows[0] == ["time_s", "phi_k", "phi_y", "mu_g", "mu_v", "mu_p"]
+    assert len(rows) == 1 + 40_001
+    assert float(rows[-1][0]) == pytest.approx(400.0)
+    for stem in ("pressure", "fuel_valve", "level", "feed_steam_valves"):
+        png = tmp_path / f"{stem}.png"
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    rows_by_entity = rrd_rows(tmp_path / "recording.rrd")
+    for group, name in (
+        ("state", "phi_k"),
+        ("state", "phi_y"),
+        ("input", "mu_g"),
+        ("input", "mu_v"),
+        ("input", "mu_p"),
+    ):
+        assert rows_by_entity[f"/fleet/offline/paper/sim/{group}/{name}"] == 40_001
+    assert "recording.rrd" in res.stdout
+
+
+def test_scenario_run_from_a_file(tmp_path: Path) -> None:
+    doc = {
+        "name": "mine",
+        "model": "bell_astrom",
+        "duration_s": 30,
+        "dt_s": 0.1,
+        "inputs": {
+            "u1": {"kind": "constant", "value": 0.34},
+            "u2": {"kind": "ramp", "start_s": 5, "end_s": 15, "from": 0.69, "to": 0.72},
+            "u3": {"kind": "constant", "value": 0.436},
+        },
+    }
+    path = tmp_path / "mine.json"
+    path.write_text(json.dumps(doc))
+    res = run_cli("scenario", "run", str(path), "--out", str(tmp_path / "out"), "--quiet")
+    assert res.returncode == 0, res.stderr
+    header = (tmp_path / "out" / "trajectory.csv").read_text().splitlines()[0]
+    assert header == "time_s,x1,x2,x3,u1,u2,u3,y3"
+    assert (tmp_path / "out" / "power.png").exists()
+
+
+@pytest.mark.parametrize(
+    ("content", "needle"),
+    [
+        ("{not json", "not valid JSON"),
+        ('{"name": "x", "model": "seed"}', "duration_s"),
+        (
+            '{"name": "x", "model": "seed", "duration_s": 10, "dt_s": 0.1, '
+            '"inputs": {}, "oops": 1}',
+            "oops",
+        ),
+    ],
+)
+def test_a_bad_scenario_file_is_one_line_on_stderr_and_status_2(
+    tmp_path: Path, content: str, needle: str
+) -> None:
+    path = tmp_path / "bad.json"
+    path.write_text(content)
+    res = run_cli("scenario", "run", str(path), "--out", str(tmp_path / "out"))
+    assert res.returncode == 2
+    assert len(res.stderr.strip().splitlines()) == 1
+    assert needle in res.stderr and "bad.json" in res.stderr
+    assert "Traceback" not in res.stderr
+
+
+def test_an_unknown_scenario_name_and_a_missing_file_are_clear_errors(tmp_path: Path) -> None:
+    res = run_cli("scenario", "run", "no_such", "--out", str(tmp_path))
+    assert res.returncode == 2 and "unknown scenario 'no_such'" in res.stderr
+    res = run_cli("scenario", "run", str(tmp_path / "missing.json"), "--out", str(tmp_path))
+    assert res.returncode == 2 and "missing.json" in res.stderr and "Traceback" not in res.stderr

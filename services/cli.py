@@ -97,6 +97,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (CliError, ValueError) as err:  # ScenarioError is a ValueError
         print(f"boiler-twin: error: {err}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # output piped into a reader that stopped early (head)
+        sys.stderr.close()
+        return 0
     except KeyboardInterrupt:
         print("boiler-twin: interrupted", file=sys.stderr)
         return 130

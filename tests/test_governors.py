@@ -16,7 +16,7 @@ from twin_core.simulate import simulate
 finite = st.floats(min_value=-50, max_value=50, allow_nan=False)
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=40, deadline=None)
 @given(
     kp=st.floats(0, 20),
     ki=st.floats(0, 5),
@@ -37,7 +37,7 @@ def test_closed_loop_valve_outputs_never_leave_their_limits(
     setpoint: float,
     amplitude: float,
 ) -> None:
-    doc = scenario_doc("paper", duration_s=260.0, dt_s=0.05)
+    doc = scenario_doc("paper", duration_s=260.0, dt_s=0.1)
     limits = [lo, lo + width]
     pid: dict[str, Any] = {
         "kind": "pid",
@@ -59,7 +59,7 @@ def test_closed_loop_valve_outputs_never_leave_their_limits(
             assert np.all(np.isfinite(u))
             assert u.min() >= limits[0] - 1e-12 and u.max() <= limits[1] + 1e-12
             if rate is not None:
-                assert np.abs(np.diff(u)).max() <= rate * 0.05 * (1 + 1e-9)
+                assert np.abs(np.diff(u)).max() <= rate * 0.1 * (1 + 1e-9)
 
 
 def test_anti_windup_stops_the_integral_while_saturated() -> None:

@@ -1,21 +1,23 @@
 """Compiled inner loops (numba): the closed loop of a linear model, stepped exactly.
 
 Time runs in the outer loop and boilers in the inner one, so one call advances a whole
-fleet. The governor law is the scalar form of twin_core.governors.pid_step; a test
-keeps the two equal.
+fleet over many steps. The governor law is the scalar form of
+twin_core.governors.pid_step; tests keep the two equal.
 """
 
 from __future__ import annotations
-
-import math
 
 import numba
 import numpy as np
 
 from twin_core.terms import FloatArray
 
+# columns of the governor parameter and state arrays
+SP, KP, KI, KD, TF, LO, HI, RDN, RUP = range(9)
+INTEG, DERIV, YPREV, UPREV = range(4)
 
-@numba.njit(cache=True, nogil=True)
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def linear_closed_loop(
     Ad: FloatArray,  # (b, n, n)
     Bd: FloatArray,  # (b, n, m)
@@ -26,6 +28,7 @@ def linear_closed_loop(
     meas: np.ndarray,  # (m,) int: state index a governor measures
     pid: FloatArray,  # (b, m, 9): setpoint kp ki kd tf lo hi rate_down rate_up
     pstate: FloatArray,  # (b, m, 4): integral deriv prev_measured prev_output, in place
+    started: bool,  # False before the governors' first sample (no kick, no rate limit)
     dt: float,
     n_first: int,
     n_last: int,  # exclusive
@@ -39,6 +42,7 @@ def linear_closed_loop(
     u = np.empty(m)
     znew = np.empty(n)
     for step in range(n_first, n_last):
+        first = (not started) and step == n_first
         for i in range(b):
             # x = z + J·u over the scheduled inputs
             for r in range(n):
@@ -51,24 +55,27 @@ def linear_closed_loop(
                 if not gov[j]:
                     u[j] = sched[step, j]
                     continue
+                p = pid[i, j]
+                st = pstate[i, j]
                 y = x[meas[j]]
-                sp, kp, ki, kd, tf, lo, hi, rdn, rup = pid[i, j]
-                integ, deriv, yprev, uprev = pstate[i, j]
-                first = math.isnan(yprev)
-                e = sp - y
-                dy = 0.0 if first else y - yprev
-                deriv = (tf * deriv - kd * dy) / (tf + dt)
-                v = kp * e + integ + deriv
-                uu = min(max(v, lo), hi)
+                e = p[SP] - y
+                dy = 0.0 if first else y - st[YPREV]
+                # D[n] = (tf·D[n−1] − kd·Δy) / (tf + dt)
+                deriv = (p[TF] * st[DERIV] - p[KD] * dy) / (p[TF] + dt)
+                integ = st[INTEG]
+                v = p[KP] * e + integ + deriv
+                uu = min(max(v, p[LO]), p[HI])
                 if not first:
-                    uu = min(max(uu, uprev - rdn * dt), uprev + rup * dt)
-                winding = uu != v and np.sign(ki * e) == np.sign(v - uu)
-                if not winding:
-                    integ += ki * e * dt
-                pstate[i, j, 0] = integ
-                pstate[i, j, 1] = deriv
-                pstate[i, j, 2] = y
-                pstate[i, j, 3] = uu
+                    uu = min(max(uu, st[UPREV] - p[RDN] * dt), st[UPREV] + p[RUP] * dt)
+                # anti-windup: hold the integral while limited and e pushes further
+                push = p[KI] * e
+                held = v - uu
+                if not ((push > 0.0 and held > 0.0) or (push < 0.0 and held < 0.0)):
+                    integ += push * dt
+                st[INTEG] = integ
+                st[DERIV] = deriv
+                st[YPREV] = y
+                st[UPREV] = uu
                 u[j] = uu
             if stride > 0 and step % stride == 0:
                 k = step // stride

@@ -178,8 +178,7 @@ def _run_linear_compiled(p: Plan, progress: Progress | None) -> FloatArray:
         axis=-1,
     )
     pstate = np.zeros((p.batch, m, 4))
-    pstate[:, :, 0] = p.integral0
-    pstate[:, :, 2:] = np.nan
+    pstate[:, :, kernels.INTEG] = p.integral0
     meas = np.array(
         [p.model.states.index(name) if name else 0 for name in p.measured], dtype=np.int64
     )
@@ -199,6 +198,7 @@ def _run_linear_compiled(p: Plan, progress: Progress | None) -> FloatArray:
             meas,
             pid,
             pstate,
+            first > 0,
             p.scenario.dt_s,
             first,
             last,

@@ -121,10 +121,10 @@ class Structure:
     """The causal links of one model, with or without its governors, and their loops."""
 
     model: str
-    nodes: Mapping[str, NodeKind]
+    nodes: Mapping[str, NodeKind] = field(hash=False)
     links: tuple[Link, ...]
     loops: tuple[Loop, ...]
-    governors: Mapping[str, str] = field(default_factory=lambda: MappingProxyType({}))
+    governors: Mapping[str, str] = field(default_factory=lambda: MappingProxyType({}), hash=False)
 
     def link(self, source: str, target: str) -> Link | None:
         """The link ``source → target``, or None."""
@@ -188,6 +188,12 @@ def _operating_point(model: Model, p: Mapping[str, float]) -> dict[str, float]:
     return point
 
 
+def _power(value: float, power: float) -> float:
+    """``value**power``, nan where it is undefined (0 to a negative power, say)."""
+    with np.errstate(all="ignore"):
+        return float(np.power(np.float64(value), power))
+
+
 def _rate_partial(eq: Equation, var: str, point: Mapping[str, float]) -> tuple[float, float]:
     """∂(rate)/∂var of ``tau·rate = Σ terms`` at a point, and the magnitude it came from."""
     dsum = 0.0
@@ -196,16 +202,16 @@ def _rate_partial(eq: Equation, var: str, point: Mapping[str, float]) -> tuple[f
     for t in eq.terms:
         value = float(t.sign)
         for name, power in t.factors:
-            value *= point[name] ** power
+            value *= _power(point[name], power)
         total += value
         power_of_var = sum(pw for name, pw in t.factors if name == var)
         if power_of_var == 0.0:
             continue
         # ∂/∂v (c · v^P) = P · c · v^(P−1)
-        d = t.sign * power_of_var * point[var] ** (power_of_var - 1.0)
+        d = t.sign * power_of_var * _power(point[var], power_of_var - 1.0)
         for name, power in t.factors:
             if name != var:
-                d *= point[name] ** power
+                d *= _power(point[name], power)
         dsum += d
         scale += abs(d)
     if eq.tau is None:
@@ -338,7 +344,8 @@ def derive(
         # Terms of both signs: the sign of ∂(rate)/∂(source) at the operating point;
         # the first term's sign if they cancel there exactly.
         dr, scale = _rate_partial(equation_of[target], source, point)
-        sign = contributions[0][0] if abs(dr) <= CANCEL_TOLERANCE * scale else (1 if dr > 0 else -1)
+        decided = math.isfinite(dr) and abs(dr) > CANCEL_TOLERANCE * scale
+        sign = (1 if dr > 0 else -1) if decided else contributions[0][0]
         links.append(Link(source, target, sign, "operating_point"))
 
     nodes = _nodes(model, links)

@@ -66,3 +66,24 @@ def write_plots(traj: Trajectory, out_dir: Path, boiler: int = 0) -> list[Path]:
         plt.close(fig)
         paths.append(path)
     return paths
+
+
+def write_overview(traj: Trajectory, path: Path, boiler: int = 0) -> Path:
+    """The study's four plots in one 2×2 figure (the README's picture)."""
+    specs = PLOTS[traj.model][:4]
+    fig, axes = plt.subplots(2, 2, figsize=(11, 6.5), dpi=100, sharex=True)
+    for ax, spec in zip(axes.flat, specs, strict=True):
+        for col in spec.columns:
+            ax.plot(traj.time_s, traj[col][:, boiler], label=LABELS.get(col, col), lw=1.5)
+        ax.set_title(spec.title)
+        ax.set_ylabel(spec.ylabel)
+        ax.grid(True, alpha=0.3)
+        if len(spec.columns) > 1:
+            ax.legend(loc="best")
+    for ax in axes[-1]:
+        ax.set_xlabel("time [s]")
+    fig.suptitle(f"Scenario {traj.scenario} ({traj.model} model)")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from dashboards.plots import write_plots
+from dashboards.plots import write_overview, write_plots
 from dashboards.recording import record_trajectory
 from twin_core.scenario import Scenario
 from twin_core.simulate import Trajectory, simulate
@@ -53,6 +53,6 @@ def run_scenario(scenario: Scenario, out_dir: Path, show_progress: bool = True) 
         traj = simulate(scenario, progress=progress)
     t1 = time.perf_counter()
     csv = write_csv(traj, out_dir / "trajectory.csv")
-    plots = write_plots(traj, out_dir)
+    plots = [*write_plots(traj, out_dir), write_overview(traj, out_dir / "overview.png")]
     rrd = record_trajectory(traj, out_dir / "recording.rrd")
     return RunResult(traj, csv, plots, rrd, t1 - t0, time.perf_counter() - t0)

@@ -59,7 +59,9 @@ def discretize(c: ContinuousZ, dt_s: float) -> DiscreteZ:
     M = np.zeros((b, n + m, n + m))
     M[:, :n, :n] = c.A * dt_s
     M[:, :n, n:] = c.B * dt_s
-    Phi = scipy.linalg.expm(M)
+    # boilers that share coefficients share one exponential
+    flat, inverse = np.unique(M.reshape(b, -1), axis=0, return_inverse=True)
+    Phi = scipy.linalg.expm(flat.reshape(-1, n + m, n + m))[inverse.reshape(-1)]
     return DiscreteZ(Phi[:, :n, :n].copy(), Phi[:, :n, n:].copy(), c.J, dt_s)
 
 

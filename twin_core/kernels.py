@@ -1,8 +1,10 @@
 """Compiled inner loops (numba): the closed loop of a linear model, stepped exactly.
 
-Time runs in the outer loop and boilers in the inner one, so one call advances a whole
-fleet over many steps. The governor law is the scalar form of
-twin_core.governors.pid_step; tests keep the two equal.
+Arrays are laid out boiler-last (structure of arrays), and every innermost loop runs
+over the boilers of a fleet on a contiguous 1-D slice taken outside it, so LLVM
+vectorizes it; time runs in the outer loop, so one call advances a whole fleet over
+many steps. The governor law is the scalar form of twin_core.governors.pid_step; tests
+keep the two equal. No fastmath: infinite rate limits must stay infinite.
 """
 
 from __future__ import annotations
@@ -12,85 +14,104 @@ import numpy as np
 
 from twin_core.terms import FloatArray
 
-# columns of the governor parameter and state arrays
+# rows of the governor parameter and state arrays
 SP, KP, KI, KD, TF, LO, HI, RDN, RUP = range(9)
 INTEG, DERIV, YPREV, UPREV = range(4)
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def linear_closed_loop(
-    Ad: FloatArray,  # (b, n, n)
-    Bd: FloatArray,  # (b, n, m)
-    J: FloatArray,  # (b, n, m), zero in governed columns
-    z: FloatArray,  # (b, n), advanced in place
+    Ad: FloatArray,  # (n, n, b)
+    Bd: FloatArray,  # (n, m, b)
+    J: FloatArray,  # (n, m, b), zero in governed columns
+    z: FloatArray,  # (n, b), advanced in place
     sched: FloatArray,  # (T, m) scheduled input values at each step
     gov: np.ndarray,  # (m,) bool: governed input
     meas: np.ndarray,  # (m,) int: state index a governor measures
-    pid: FloatArray,  # (b, m, 9): setpoint kp ki kd tf lo hi rate_down rate_up
-    pstate: FloatArray,  # (b, m, 4): integral deriv prev_measured prev_output, in place
+    pid: FloatArray,  # (9, m, b): setpoint kp ki kd tf lo hi rate_down rate_up
+    pstate: FloatArray,  # (4, m, b): integral deriv prev_measured prev_output, in place
     started: bool,  # False before the governors' first sample (no kick, no rate limit)
     dt: float,
     n_first: int,
     n_last: int,  # exclusive
     n_steps: int,  # z advances only while step < n_steps
     stride: int,
-    out: FloatArray,  # (T_out, b, n + m) recorded x and u every `stride` steps
+    out: FloatArray,  # (T_out, n + m, b): x and u recorded every `stride` steps
 ) -> None:
-    b, n = z.shape
+    n, b = z.shape
     m = sched.shape[1]
-    x = np.empty(n)
-    u = np.empty(m)
-    znew = np.empty(n)
+    x = np.empty((n, b))
+    u = np.empty((m, b))
+    znew = np.empty((n, b))
     for step in range(n_first, n_last):
         first = (not started) and step == n_first
-        for i in range(b):
-            # x = z + J·u over the scheduled inputs
-            for r in range(n):
-                acc = z[i, r]
-                for j in range(m):
-                    if not gov[j]:
-                        acc += J[i, r, j] * sched[step, j]
-                x[r] = acc
+        # x = z + J·u over the scheduled inputs
+        for r in range(n):
+            xr, zr = x[r], z[r]
+            for i in range(b):
+                xr[i] = zr[i]
             for j in range(m):
                 if not gov[j]:
-                    u[j] = sched[step, j]
-                    continue
-                p = pid[i, j]
-                st = pstate[i, j]
-                y = x[meas[j]]
-                e = p[SP] - y
-                dy = 0.0 if first else y - st[YPREV]
+                    s, Jrj = sched[step, j], J[r, j]
+                    for i in range(b):
+                        xr[i] += Jrj[i] * s
+        for j in range(m):
+            uj = u[j]
+            if not gov[j]:
+                s = sched[step, j]
+                for i in range(b):
+                    uj[i] = s
+                continue
+            y_a = x[meas[j]]
+            sp, kp, ki, kd, tf = pid[SP, j], pid[KP, j], pid[KI, j], pid[KD, j], pid[TF, j]
+            lo, hi, rdn, rup = pid[LO, j], pid[HI, j], pid[RDN, j], pid[RUP, j]
+            integ_a, deriv_a = pstate[INTEG, j], pstate[DERIV, j]
+            yprev_a, uprev_a = pstate[YPREV, j], pstate[UPREV, j]
+            for i in range(b):
+                y = y_a[i]
+                e = sp[i] - y
+                dy = 0.0 if first else y - yprev_a[i]
                 # D[n] = (tf·D[n−1] − kd·Δy) / (tf + dt)
-                deriv = (p[TF] * st[DERIV] - p[KD] * dy) / (p[TF] + dt)
-                integ = st[INTEG]
-                v = p[KP] * e + integ + deriv
-                uu = min(max(v, p[LO]), p[HI])
+                deriv = (tf[i] * deriv_a[i] - kd[i] * dy) / (tf[i] + dt)
+                integ = integ_a[i]
+                v = kp[i] * e + integ + deriv
+                uu = min(max(v, lo[i]), hi[i])
                 if not first:
-                    uu = min(max(uu, st[UPREV] - p[RDN] * dt), st[UPREV] + p[RUP] * dt)
+                    uu = min(max(uu, uprev_a[i] - rdn[i] * dt), uprev_a[i] + rup[i] * dt)
                 # anti-windup: hold the integral while limited and e pushes further
-                push = p[KI] * e
+                push = ki[i] * e
                 held = v - uu
-                if not ((push > 0.0 and held > 0.0) or (push < 0.0 and held < 0.0)):
-                    integ += push * dt
-                st[INTEG] = integ
-                st[DERIV] = deriv
-                st[YPREV] = y
-                st[UPREV] = uu
-                u[j] = uu
-            if stride > 0 and step % stride == 0:
-                k = step // stride
-                for r in range(n):
-                    out[k, i, r] = x[r]
+                winding = ((push > 0.0) & (held > 0.0)) | ((push < 0.0) & (held < 0.0))
+                integ_a[i] = integ if winding else integ + push * dt
+                deriv_a[i] = deriv
+                yprev_a[i] = y
+                uprev_a[i] = uu
+                uj[i] = uu
+        if stride > 0 and step % stride == 0:
+            k = step // stride
+            for r in range(n):
+                o, xr = out[k, r], x[r]
+                for i in range(b):
+                    o[i] = xr[i]
+            for j in range(m):
+                o, uj = out[k, n + j], u[j]
+                for i in range(b):
+                    o[i] = uj[i]
+        if step < n_steps:
+            # z[n+1] = Ad·z[n] + Bd·u[n]
+            for r in range(n):
+                zn = znew[r]
+                for i in range(b):
+                    zn[i] = 0.0
+                for c in range(n):
+                    a, zc = Ad[r, c], z[c]
+                    for i in range(b):
+                        zn[i] += a[i] * zc[i]
                 for j in range(m):
-                    out[k, i, n + j] = u[j]
-            if step < n_steps:
-                # z[n+1] = Ad·z[n] + Bd·u[n]
-                for r in range(n):
-                    acc = 0.0
-                    for c in range(n):
-                        acc += Ad[i, r, c] * z[i, c]
-                    for j in range(m):
-                        acc += Bd[i, r, j] * u[j]
-                    znew[r] = acc
-                for r in range(n):
-                    z[i, r] = znew[r]
+                    bj, uj = Bd[r, j], u[j]
+                    for i in range(b):
+                        zn[i] += bj[i] * uj[i]
+            for r in range(n):
+                zr, zn = z[r], znew[r]
+                for i in range(b):
+                    zr[i] = zn[i]

@@ -165,33 +165,31 @@ def linear_z_model(p: Plan) -> discretize.DiscreteZ:
 CHUNK_STEPS = 4000
 
 
+def _boiler_last(a: FloatArray) -> FloatArray:
+    """(b, ...) → (..., b), contiguous: the kernels' layout."""
+    return np.ascontiguousarray(np.moveaxis(a, 0, -1))
+
+
 def _run_linear_compiled(p: Plan, progress: Progress | None) -> FloatArray:
     dz = linear_z_model(p)
     n, m = len(p.model.states), len(p.model.inputs)
-    u0 = np.nan_to_num(p.sched[0])
-    z = discretize.x_to_z(dz, p.x0, np.broadcast_to(u0, (p.batch, m)))
-    pid = np.stack(
-        [
-            getattr(p.pid, f)
-            for f in ("setpoint", "kp", "ki", "kd", "tf_s", "lo", "hi", "rate_down", "rate_up")
-        ],
-        axis=-1,
-    )
-    pstate = np.zeros((p.batch, m, 4))
-    pstate[:, :, kernels.INTEG] = p.integral0
-    meas = np.array(
-        [p.model.states.index(name) if name else 0 for name in p.measured], dtype=np.int64
-    )
-    n_steps = p.scenario.n_steps
-    stride = p.scenario.output_stride
-    out = np.empty((n_steps // stride + 1, p.batch, n + m))
+    u0 = np.broadcast_to(np.nan_to_num(p.sched[0]), (p.batch, m))
+    z = _boiler_last(discretize.x_to_z(dz, p.x0, u0))
+    fields = ("setpoint", "kp", "ki", "kd", "tf_s", "lo", "hi", "rate_down", "rate_up")
+    pid = np.ascontiguousarray(np.stack([getattr(p.pid, f).T for f in fields]))  # (9, m, b)
+    pstate = np.zeros((4, m, p.batch))
+    pstate[kernels.INTEG] = p.integral0.T
+    meas = np.array([p.model.states.index(v) if v else 0 for v in p.measured], dtype=np.int64)
+    n_steps, stride = p.scenario.n_steps, p.scenario.output_stride
+    out = np.empty((n_steps // stride + 1, n + m, p.batch))
     sched = np.ascontiguousarray(np.nan_to_num(p.sched))
+    Ad, Bd, J = _boiler_last(dz.Ad), _boiler_last(dz.Bd), _boiler_last(dz.J)
     for first in range(0, n_steps + 1, CHUNK_STEPS):
         last = min(first + CHUNK_STEPS, n_steps + 1)
         kernels.linear_closed_loop(
-            dz.Ad,
-            dz.Bd,
-            dz.J,
+            Ad,
+            Bd,
+            J,
             z,
             sched,
             p.governed,
@@ -208,7 +206,7 @@ def _run_linear_compiled(p: Plan, progress: Progress | None) -> FloatArray:
         )
         if progress is not None:
             progress(last / (n_steps + 1))
-    return out
+    return np.ascontiguousarray(out.transpose(0, 2, 1))
 
 
 def _rk4(

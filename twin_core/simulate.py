@@ -209,9 +209,10 @@ def _run_linear_compiled(p: Plan, progress: Progress | None) -> FloatArray:
     return np.ascontiguousarray(out.transpose(0, 2, 1))
 
 
-def _rk4(
+def rk4_step(
     model: Model, x: FloatArray, u: FloatArray, prm: Mapping[str, FloatArray], dt: float
 ) -> FloatArray:
+    """One classic RK4 step of a model without rate terms, inputs held over the step."""
     f = model.definition
     k1 = evaluate_rates(f, x, u, prm)
     k2 = evaluate_rates(f, x + 0.5 * dt * k1, u, prm)
@@ -257,7 +258,7 @@ def _run_stepwise(p: Plan, progress: Progress | None) -> FloatArray:
             if dz is not None:
                 z = discretize.step(dz, z, u)
             else:
-                x = _rk4(model, x, u, p.params, dt)
+                x = rk4_step(model, x, u, p.params, dt)
         if progress is not None and (step % report_every == 0 or step == n_steps):
             progress((step + 1) / (n_steps + 1))
     return out

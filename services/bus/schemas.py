@@ -1,0 +1,456 @@
+"""Versioned payload schemas of every zenoh message (pydantic v2).
+
+Every message is a JSON object whose ``schema`` field names its schema and version,
+``"boiler-twin/{name}/{version}"``, e.g. ``"boiler-twin/sensor-sample/1"``. The models
+are strict (no coercion: ``"1.5"`` is not a float, ``1.0`` is not an int), forbid
+unknown fields, reject NaN and ±Infinity, and are frozen.
+
+Times are seconds of *sensor time* (``_s``), the clock the sensors stamp their
+measurements with; all boilers of one run share it. Units are named by the ``Unit``
+literal; ``"1"`` is dimensionless (e.g. the seed model's normalised states).
+
+Extending a schema: a change that old readers would reject (a new field, a new
+meaning) makes a new version: a new class with ``.../2``, registered here, and the
+codec taught to read both. Never change the meaning of an existing version.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from typing import Annotated, ClassVar, Final, Literal, Self, get_args
+
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
+
+from services.bus.keys import validate_chunk
+
+__all__ = [
+    "ALARM_PRIORITIES",
+    "ALARM_STATES",
+    "FAULT_KINDS",
+    "PROCESS_FAULT_KINDS",
+    "QUALITY_FLAGS",
+    "SCHEMAS",
+    "SCHEMA_NAMESPACE",
+    "SENSOR_FAULT_KINDS",
+    "UNITS",
+    "AlarmEvent",
+    "AlarmPriority",
+    "AlarmState",
+    "Band",
+    "BusModel",
+    "Covariance",
+    "Estimate",
+    "FaultCommand",
+    "FaultKind",
+    "FaultTruth",
+    "Forecast",
+    "LimitCrossing",
+    "QualityFlag",
+    "Reading",
+    "SensorBatch",
+    "SensorSample",
+    "TwinState",
+    "TwinStatus",
+    "Unit",
+    "split_schema",
+]
+
+SCHEMA_NAMESPACE: Final = "boiler-twin"
+
+Unit = Literal[
+    "1",  # dimensionless (normalised states, ratios)
+    "%",
+    "bar(g)",
+    "kg/cm2",
+    "MPa",
+    "mm",
+    "m",
+    "t/h",
+    "kg/s",
+    "MW",
+    "kg/m3",
+    "degC",
+    "s",
+]
+UNITS: Final[frozenset[str]] = frozenset(get_args(Unit))
+
+QualityFlag = Literal[
+    "suspect",  # plausible but doubtful (e.g. failed a rate-of-change check)
+    "bad",  # known wrong (sensor fault reported by the device)
+    "stale",  # not refreshed within its expected period
+    "frozen",  # the value has not changed for longer than expected
+    "out_of_range",  # outside the instrument's range; value clipped
+    "substituted",  # not measured: a substitute (last good, manual entry)
+    "simulated",  # produced by the simulator, not a real instrument
+]
+QUALITY_FLAGS: Final[frozenset[str]] = frozenset(get_args(QualityFlag))
+
+AlarmState = Literal[
+    "normal",  # condition clear, nothing to acknowledge
+    "unack",  # active, not acknowledged
+    "acked",  # active, acknowledged
+    "rtn_unack",  # returned to normal before it was acknowledged
+    "shelved",  # temporarily suppressed by an operator
+    "suppressed",  # suppressed by design (state-based suppression)
+    "out_of_service",  # removed from service (maintenance)
+]
+ALARM_STATES: Final[tuple[str, ...]] = get_args(AlarmState)
+
+AlarmPriority = Literal["low", "medium", "high", "critical"]
+ALARM_PRIORITIES: Final[tuple[str, ...]] = get_args(AlarmPriority)
+
+TwinStatus = Literal["initializing", "ok", "degraded", "stale"]
+
+FaultKind = Literal[
+    # sensor faults: the target is a signal
+    "bias",  # measured = true + magnitude (signal units)
+    "drift",  # measured = true + magnitude * (t - start_s) (signal units per second)
+    "gain",  # measured = true * magnitude
+    "noise",  # measured = true + N(0, magnitude²) (signal units)
+    "stuck",  # measured held at its value at start_s (magnitude unused)
+    "spike",  # one sample at start_s offset by magnitude (signal units)
+    "dropout",  # no samples published (magnitude unused)
+    # process faults: the target is a model input or parameter
+    "actuator_stuck",  # the input held at its value at start_s (magnitude unused)
+    "actuator_bias",  # input = commanded + magnitude (input units)
+    "parameter_scale",  # parameter = nominal * magnitude (e.g. fouling)
+    "leak",  # an extra outflow of magnitude (model units) from the target state
+]
+FAULT_KINDS: Final[frozenset[str]] = frozenset(get_args(FaultKind))
+SENSOR_FAULT_KINDS: Final[frozenset[str]] = frozenset(
+    {"bias", "drift", "gain", "noise", "stuck", "spike", "dropout"}
+)
+PROCESS_FAULT_KINDS: Final[frozenset[str]] = FAULT_KINDS - SENSOR_FAULT_KINDS
+
+# Largest integer every JSON reader holds exactly (IEEE-754 doubles).
+_MAX_SAFE_INT: Final = 2**53 - 1
+
+
+def _chunk(value: str) -> str:
+    return validate_chunk(value, "name")
+
+
+Name = Annotated[str, AfterValidator(_chunk)]
+"""A name usable as one zenoh key chunk (signal, alarm tag, state, parameter)."""
+
+NonNegative = Annotated[float, Field(ge=0.0)]
+Text = Annotated[str, Field(max_length=2000)]
+
+
+class _Part(BaseModel):
+    """Shared configuration of every payload model and its nested parts."""
+
+    model_config = ConfigDict(
+        extra="forbid",
+        strict=True,
+        frozen=True,
+        allow_inf_nan=False,
+        serialize_by_alias=True,
+        validate_by_alias=True,
+        validate_by_name=False,
+    )
+
+
+class BusModel(_Part):
+    """A top-level message; ``SCHEMA`` is the value of its ``schema`` field."""
+
+    SCHEMA: ClassVar[str]
+    schema_id: str = Field(alias="schema", description="schema name and version")
+
+    @classmethod
+    def schema_name(cls) -> str:
+        """``"boiler-twin/sensor-sample"`` for ``"boiler-twin/sensor-sample/1"``."""
+        return split_schema(cls.SCHEMA)[0]
+
+    @classmethod
+    def schema_version(cls) -> int:
+        return split_schema(cls.SCHEMA)[1]
+
+
+def split_schema(schema: str) -> tuple[str, int]:
+    """``"boiler-twin/sensor-sample/1"`` → ``("boiler-twin/sensor-sample", 1)``.
+
+    Raises ValueError for anything not of the form ``namespace/name/version``.
+    """
+    parts = schema.split("/")
+    if len(parts) != 3 or not all(parts[:2]) or not parts[2].isdigit() or not parts[2].isascii():
+        raise ValueError(f"schema {schema!r} is not of the form namespace/name/version")
+    return f"{parts[0]}/{parts[1]}", int(parts[2])
+
+
+# -- sensors -------------------------------------------------------------------------
+
+
+class Reading(_Part):
+    """One measurement, the body of a SensorSample (and an item of a SensorBatch)."""
+
+    signal: Name = Field(description="signal name, as in the key's last part")
+    value: float = Field(description="measured value, in `unit`")
+    unit: Unit
+    t_s: float = Field(description="measurement time, seconds of sensor time")
+    seq: int = Field(ge=0, le=_MAX_SAFE_INT, description="per-signal sequence number")
+    quality: list[QualityFlag] = Field(
+        default_factory=list, max_length=len(QUALITY_FLAGS), description="empty when good"
+    )
+
+
+class SensorSample(Reading, BusModel):
+    """One raw measurement; key ``{prefix}/{vessel}/{boiler}/sensor/{signal}``.
+
+    ``seq`` counts up by one per published sample of that signal, so a gap is a loss.
+    """
+
+    SCHEMA: ClassVar[str] = "boiler-twin/sensor-sample/1"
+    schema_id: Literal["boiler-twin/sensor-sample/1"] = Field(
+        default="boiler-twin/sensor-sample/1", alias="schema"
+    )
+
+    def reading(self) -> Reading:
+        return Reading.model_validate(self.model_dump(exclude={"schema_id"}))
+
+
+class SensorBatch(BusModel):
+    """Several measurements of one boiler in one message (fewer, larger puts);
+    key ``{prefix}/{vessel}/{boiler}/batch/sensor``."""
+
+    SCHEMA: ClassVar[str] = "boiler-twin/sensor-batch/1"
+    schema_id: Literal["boiler-twin/sensor-batch/1"] = Field(
+        default="boiler-twin/sensor-batch/1", alias="schema"
+    )
+    samples: list[Reading] = Field(min_length=1, max_length=10_000)
+
+    @classmethod
+    def of(cls, samples: Iterable[SensorSample | Reading]) -> SensorBatch:
+        readings = [s.reading() if isinstance(s, SensorSample) else s for s in samples]
+        return cls(samples=readings)
+
+    def sensor_samples(self) -> list[SensorSample]:
+        """The batch as individual SensorSample messages, in order."""
+        return [SensorSample.model_validate(r.model_dump()) for r in self.samples]
+
+
+# -- twin ----------------------------------------------------------------------------
+
+
+class Estimate(_Part):
+    """One state's estimate: mean and standard deviation, in `unit`."""
+
+    mean: float
+    std: NonNegative
+    unit: Unit = "1"
+
+
+class Covariance(_Part):
+    """The joint covariance of the states in ``names`` (row-major, symmetric)."""
+
+    names: list[Name] = Field(min_length=1, max_length=64)
+    matrix: list[list[float]]
+
+    @model_validator(mode="after")
+    def _square_symmetric(self) -> Self:
+        n = len(self.names)
+        if len(set(self.names)) != n:
+            raise ValueError("covariance.names must not repeat")
+        if len(self.matrix) != n or any(len(row) != n for row in self.matrix):
+            raise ValueError(f"covariance.matrix must be {n}x{n}, matching covariance.names")
+        for i in range(n):
+            if self.matrix[i][i] < 0.0:
+                raise ValueError(f"covariance.matrix[{i}][{i}] (a variance) must be >= 0")
+            for j in range(i):
+                a, b = self.matrix[i][j], self.matrix[j][i]
+                if not math.isclose(a, b, rel_tol=1e-6, abs_tol=1e-12):
+                    raise ValueError(f"covariance.matrix is not symmetric at [{i}][{j}]")
+        return self
+
+
+class TwinState(BusModel):
+    """The estimated state with its uncertainty; key ``.../twin/state``.
+
+    ``input_age_s`` gives, per input signal, the sensor-time seconds since the last
+    sample the estimator accepted: the staleness of what the estimate rests on.
+    """
+
+    SCHEMA: ClassVar[str] = "boiler-twin/twin-state/1"
+    schema_id: Literal["boiler-twin/twin-state/1"] = Field(
+        default="boiler-twin/twin-state/1", alias="schema"
+    )
+    t_s: float = Field(description="time of the estimate, seconds of sensor time")
+    model: Name = Field(description="the model estimated, e.g. 'seed' or 'bell_astrom'")
+    states: dict[Name, Estimate] = Field(min_length=1, max_length=64)
+    covariance: Covariance | None = None
+    status: TwinStatus = "ok"
+    input_age_s: dict[Name, NonNegative] = Field(default_factory=dict)
+
+    @model_validator(mode="after")
+    def _covariance_of_states(self) -> Self:
+        if self.covariance is not None:
+            unknown = [n for n in self.covariance.names if n not in self.states]
+            if unknown:
+                raise ValueError(f"covariance.names {unknown} are not among states")
+        return self
+
+
+class Band(_Part):
+    """One signal's forecast: mean and lower/upper band, one value per forecast time."""
+
+    unit: Unit
+    mean: list[float]
+    lower: list[float]
+    upper: list[float]
+
+    @model_validator(mode="after")
+    def _ordered(self) -> Self:
+        if not len(self.mean) == len(self.lower) == len(self.upper):
+            raise ValueError("band mean, lower and upper must have the same length")
+        for i, (lo, hi) in enumerate(zip(self.lower, self.upper, strict=True)):
+            if lo > hi:
+                raise ValueError(f"band lower[{i}] = {lo} exceeds upper[{i}] = {hi}")
+        return self
+
+
+class LimitCrossing(_Part):
+    """A predicted crossing of a limit (e.g. an alarm set point) by a signal."""
+
+    signal: Name
+    limit: Name = Field(description="the limit's tag, e.g. the alarm it would raise")
+    threshold: float = Field(description="the limit value, in the signal's unit")
+    direction: Literal["rising", "falling"]
+    t_s: float = Field(description="expected crossing time (of the mean), sensor time")
+    probability: float | None = Field(
+        default=None, ge=0.0, le=1.0, description="chance it is crossed within the horizon"
+    )
+
+
+class Forecast(BusModel):
+    """The latest forecast; key ``.../twin/forecast``.
+
+    ``t_s`` are absolute sensor times in ``[issued_t_s, issued_t_s + horizon_s]``,
+    strictly increasing; every band has one value per time. ``coverage`` is the
+    probability the band is meant to hold the true value (e.g. 0.9).
+    """
+
+    SCHEMA: ClassVar[str] = "boiler-twin/forecast/1"
+    schema_id: Literal["boiler-twin/forecast/1"] = Field(
+        default="boiler-twin/forecast/1", alias="schema"
+    )
+    issued_t_s: float
+    horizon_s: float = Field(gt=0.0)
+    t_s: list[float] = Field(min_length=1, max_length=100_000)
+    coverage: float = Field(default=0.9, gt=0.0, lt=1.0)
+    signals: dict[Name, Band] = Field(min_length=1, max_length=64)
+    crossings: list[LimitCrossing] = Field(default_factory=list, max_length=1000)
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Self:
+        end = self.issued_t_s + self.horizon_s
+        tol = 1e-9 * max(1.0, abs(end))
+        if self.t_s[0] < self.issued_t_s - tol or self.t_s[-1] > end + tol:
+            raise ValueError("t_s must lie within [issued_t_s, issued_t_s + horizon_s]")
+        for i in range(1, len(self.t_s)):
+            if self.t_s[i] <= self.t_s[i - 1]:
+                raise ValueError(f"t_s must be strictly increasing (at t_s[{i}])")
+        n = len(self.t_s)
+        for name, band in self.signals.items():
+            if len(band.mean) != n:
+                raise ValueError(f"signals.{name} has {len(band.mean)} values for {n} times")
+        for i, c in enumerate(self.crossings):
+            if c.signal not in self.signals:
+                raise ValueError(f"crossings[{i}].signal {c.signal!r} is not forecast")
+            if not self.issued_t_s - tol <= c.t_s <= end + tol:
+                raise ValueError(f"crossings[{i}].t_s lies outside the forecast horizon")
+        return self
+
+
+# -- alarms --------------------------------------------------------------------------
+
+
+class AlarmEvent(BusModel):
+    """An alarm's state change in the ISA-18.2 lifecycle; key ``.../alarm/{alarm}``.
+
+    ``value`` is the process value at the change and ``limit`` the set point, both in
+    the signal's unit, where they apply; ``user`` and ``comment`` record an operator
+    action (acknowledge, shelve).
+    """
+
+    SCHEMA: ClassVar[str] = "boiler-twin/alarm-event/1"
+    schema_id: Literal["boiler-twin/alarm-event/1"] = Field(
+        default="boiler-twin/alarm-event/1", alias="schema"
+    )
+    alarm: Name = Field(description="alarm tag, as in the key's last part")
+    state: AlarmState
+    previous: AlarmState | None = None
+    priority: AlarmPriority
+    message: Text
+    t_s: float = Field(description="time of the change, seconds of sensor time")
+    value: float | None = None
+    limit: float | None = None
+    user: Annotated[str, Field(min_length=1, max_length=200)] | None = None
+    comment: Text | None = None
+
+
+# -- simulator faults ----------------------------------------------------------------
+
+
+class _FaultSpec(BusModel):
+    fault_id: Name = Field(description="identifies the fault; reusing it replaces it")
+    kind: FaultKind
+    target: Name = Field(description="a signal (sensor faults) or input/parameter")
+    start_s: float = Field(description="sensor time the fault begins")
+    end_s: float | None = Field(default=None, description="sensor time it ends; None: never")
+    magnitude: float = Field(default=0.0, description="meaning per kind, see FaultKind")
+
+    @model_validator(mode="after")
+    def _ends_after_start(self) -> Self:
+        if self.end_s is not None and self.end_s <= self.start_s:
+            raise ValueError(f"end_s ({self.end_s}) must be after start_s ({self.start_s})")
+        return self
+
+    @property
+    def target_kind(self) -> Literal["signal", "process"]:
+        return "signal" if self.kind in SENSOR_FAULT_KINDS else "process"
+
+
+class FaultCommand(_FaultSpec):
+    """Injects a fault into the running simulator; key ``.../sim/fault``.
+
+    A command whose ``fault_id`` is already known replaces that fault (send one with
+    ``end_s`` set to end a fault early).
+    """
+
+    SCHEMA: ClassVar[str] = "boiler-twin/fault-command/1"
+    schema_id: Literal["boiler-twin/fault-command/1"] = Field(
+        default="boiler-twin/fault-command/1", alias="schema"
+    )
+
+
+class FaultTruth(_FaultSpec):
+    """Ground truth of an injected fault, as the simulator applies it; key
+    ``.../sim/truth``. Published when a fault starts, changes and ends."""
+
+    SCHEMA: ClassVar[str] = "boiler-twin/fault-truth/1"
+    schema_id: Literal["boiler-twin/fault-truth/1"] = Field(
+        default="boiler-twin/fault-truth/1", alias="schema"
+    )
+    t_s: float = Field(description="sensor time of this report")
+    active: bool = Field(description="whether the fault acts at t_s")
+
+
+# -- registry ------------------------------------------------------------------------
+
+
+def _registry(*models: type[BusModel]) -> dict[str, type[BusModel]]:
+    out: dict[str, type[BusModel]] = {}
+    for model in models:
+        default = model.model_fields["schema_id"].default
+        if default != model.SCHEMA or model.SCHEMA in out:
+            raise RuntimeError(f"{model.__name__}: schema field and SCHEMA disagree")
+        split_schema(model.SCHEMA)
+        out[model.SCHEMA] = model
+    return out
+
+
+SCHEMAS: Final[dict[str, type[BusModel]]] = _registry(
+    SensorSample, SensorBatch, TwinState, Forecast, AlarmEvent, FaultCommand, FaultTruth
+)
+"""Every schema id this code reads and writes, and its model."""

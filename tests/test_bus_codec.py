@@ -1,0 +1,580 @@
+"""Payload schemas and their codec: round trips, every reject reason, and Hypothesis
+properties that no input makes ``decode`` raise anything but DecodeError."""
+
+from __future__ import annotations
+
+import json
+import re
+import threading
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, ClassVar, Literal
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from pydantic import Field, ValidationError, field_validator
+
+from services.bus.codec import (
+    MAX_DEPTH,
+    DecodeError,
+    Reason,
+    RejectCounter,
+    decode,
+    decode_any,
+    encode,
+)
+from services.bus.schemas import (
+    ALARM_STATES,
+    QUALITY_FLAGS,
+    SCHEMAS,
+    SENSOR_FAULT_KINDS,
+    UNITS,
+    AlarmEvent,
+    Band,
+    BusModel,
+    Covariance,
+    Estimate,
+    FaultCommand,
+    FaultTruth,
+    Forecast,
+    LimitCrossing,
+    Reading,
+    SensorBatch,
+    SensorSample,
+    TwinState,
+    split_schema,
+)
+
+# -- strategies for valid messages ----------------------------------------------------
+
+names = st.from_regex(r"[a-z][a-z0-9_]{0,11}", fullmatch=True)
+finite = st.floats(allow_nan=False, allow_infinity=False)
+small = st.floats(min_value=-1e6, max_value=1e6, allow_nan=False)
+positive = st.floats(min_value=0.0, max_value=1e6, allow_nan=False)
+units: st.SearchStrategy[Any] = st.sampled_from(sorted(UNITS))
+
+
+@st.composite
+def readings(draw: st.DrawFn) -> dict[str, Any]:
+    return {
+        "signal": draw(names),
+        "value": draw(finite),
+        "unit": draw(units),
+        "t_s": draw(finite),
+        "seq": draw(st.integers(0, 2**53 - 1)),
+        "quality": draw(st.lists(st.sampled_from(sorted(QUALITY_FLAGS)), max_size=3)),
+    }
+
+
+sensor_samples = readings().map(lambda r: SensorSample(**r))
+sensor_batches = st.lists(readings(), min_size=1, max_size=5).map(
+    lambda rs: SensorBatch(samples=[Reading(**r) for r in rs])
+)
+
+
+@st.composite
+def twin_states(draw: st.DrawFn) -> TwinState:
+    state_names = draw(st.lists(names, min_size=1, max_size=4, unique=True))
+    states = {
+        n: Estimate(mean=draw(finite), std=draw(positive), unit=draw(units)) for n in state_names
+    }
+    covariance = None
+    if draw(st.booleans()):
+        diag = [draw(positive) for _ in state_names]
+        matrix = [
+            [diag[i] if i == j else 0.0 for j in range(len(state_names))]
+            for i in range(len(state_names))
+        ]
+        covariance = Covariance(names=state_names, matrix=matrix)
+    return TwinState(
+        t_s=draw(finite),
+        model=draw(st.sampled_from(["seed", "bell_astrom"])),
+        states=states,
+        covariance=covariance,
+        status=draw(st.sampled_from(["initializing", "ok", "degraded", "stale"])),
+        input_age_s=draw(st.dictionaries(names, positive, max_size=3)),
+    )
+
+
+@st.composite
+def forecasts(draw: st.DrawFn) -> Forecast:
+    issued = draw(st.floats(min_value=0.0, max_value=1e6))
+    horizon = draw(st.floats(min_value=1.0, max_value=1e4))
+    n = draw(st.integers(1, 8))
+    times = [issued + horizon * (i + 1) / n for i in range(n)]
+    signals = {}
+    for name in draw(st.lists(names, min_size=1, max_size=3, unique=True)):
+        mean = [draw(small) for _ in range(n)]
+        lower = [m - draw(positive) for m in mean]
+        upper = [m + draw(positive) for m in mean]
+        signals[name] = Band(unit=draw(units), mean=mean, lower=lower, upper=upper)
+    crossings = []
+    if draw(st.booleans()):
+        crossings.append(
+            LimitCrossing(
+                signal=next(iter(signals)),
+                limit="LAHH",
+                threshold=draw(small),
+                direction=draw(st.sampled_from(["rising", "falling"])),
+                t_s=times[-1],
+                probability=draw(st.none() | st.floats(0.0, 1.0)),
+            )
+        )
+    return Forecast(
+        issued_t_s=issued,
+        horizon_s=horizon,
+        t_s=times,
+        coverage=draw(st.floats(0.5, 0.99)),
+        signals=signals,
+        crossings=crossings,
+    )
+
+
+alarm_events = st.builds(
+    AlarmEvent,
+    alarm=names,
+    state=st.sampled_from(ALARM_STATES),
+    previous=st.none() | st.sampled_from(ALARM_STATES),
+    priority=st.sampled_from(["low", "medium", "high", "critical"]),
+    message=st.text(max_size=40),
+    t_s=finite,
+    value=st.none() | finite,
+    limit=st.none() | finite,
+    user=st.none() | st.text(min_size=1, max_size=10),
+    comment=st.none() | st.text(max_size=20),
+)
+
+
+@st.composite
+def fault_fields(draw: st.DrawFn) -> dict[str, Any]:
+    start = draw(st.floats(0.0, 1e6))
+    return {
+        "fault_id": draw(names),
+        "kind": draw(st.sampled_from(sorted(SENSOR_FAULT_KINDS | {"leak", "actuator_bias"}))),
+        "target": draw(names),
+        "start_s": start,
+        "end_s": draw(st.none() | st.floats(1.0, 1e3).map(lambda d: start + d)),
+        "magnitude": draw(finite),
+    }
+
+
+fault_commands = fault_fields().map(lambda f: FaultCommand(**f))
+fault_truths = st.tuples(fault_fields(), finite, st.booleans()).map(
+    lambda x: FaultTruth(**x[0], t_s=x[1], active=x[2])
+)
+
+MESSAGES: dict[type[BusModel], st.SearchStrategy[Any]] = {
+    SensorSample: sensor_samples,
+    SensorBatch: sensor_batches,
+    TwinState: twin_states(),
+    Forecast: forecasts(),
+    AlarmEvent: alarm_events,
+    FaultCommand: fault_commands,
+    FaultTruth: fault_truths,
+}
+any_message: st.SearchStrategy[BusModel] = st.one_of(*MESSAGES.values())
+
+json_scalars = (
+    st.none() | st.booleans() | st.integers(-(2**70), 2**70) | finite | st.text(max_size=10)
+)
+json_values = st.recursive(
+    json_scalars,
+    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=6), inner),
+    max_leaves=12,
+)
+REASONS_FROM_PAYLOAD = set(Reason) - {Reason.INTERNAL, Reason.WRONG_ENCODING}
+
+
+def test_every_model_is_registered() -> None:
+    assert set(SCHEMAS.values()) == set(MESSAGES)
+    for schema, model in SCHEMAS.items():
+        name, version = split_schema(schema)
+        assert name.startswith("boiler-twin/")
+        assert version == 1
+        assert schema == model.SCHEMA
+
+
+# -- round trips ----------------------------------------------------------------------
+
+
+@settings(deadline=None)
+@given(any_message)
+def test_round_trip(message: BusModel) -> None:
+    payload = encode(message)
+    assert decode(payload, type(message)) == message
+    assert decode_any(payload) == message
+    doc = json.loads(payload)
+    assert doc["schema"] == message.SCHEMA
+
+
+def test_sensor_sample_json_shape() -> None:
+    sample = SensorSample(signal="drum_level", value=-12.5, unit="mm", t_s=3.25, seq=7)
+    assert b" " not in encode(sample)  # compact
+    assert json.loads(encode(sample)) == {
+        "schema": "boiler-twin/sensor-sample/1",
+        "signal": "drum_level",
+        "value": -12.5,
+        "unit": "mm",
+        "t_s": 3.25,
+        "seq": 7,
+        "quality": [],
+    }
+
+
+def test_batch_of_samples_and_back() -> None:
+    samples = [
+        SensorSample(signal=s, value=float(i), unit="bar(g)", t_s=0.1 * i, seq=i)
+        for i, s in enumerate(["drum_pressure", "steam_flow", "drum_level"])
+    ]
+    batch = SensorBatch.of(samples)
+    assert batch.sensor_samples() == samples
+    assert decode(encode(batch), SensorBatch).sensor_samples() == samples
+
+
+# -- every reject reason, explicitly ---------------------------------------------------
+
+GOOD: dict[str, Any] = json.loads(
+    encode(SensorSample(signal="drum_level", value=1.5, unit="mm", t_s=2.0, seq=3))
+)
+
+
+def doc(**changes: Any) -> bytes:
+    """The good sample with ``changes``; a value of ... removes the field."""
+    out = {k: v for k, v in GOOD.items() if changes.get(k, 0) is not ...}
+    out.update({k: v for k, v in changes.items() if v is not ...})
+    return json.dumps(out).encode()
+
+
+def forecast_doc(**changes: Any) -> bytes:
+    base = Forecast(
+        issued_t_s=10.0,
+        horizon_s=5.0,
+        t_s=[11.0, 12.0],
+        signals={"drum_level": Band(unit="mm", mean=[1, 2], lower=[0, 1], upper=[2, 3])},
+    )
+    out = json.loads(encode(base))
+    out.update(changes)
+    return json.dumps(out).encode()
+
+
+class Buggy(BusModel):
+    """A model whose validator has a bug, to show the codec still raises DecodeError."""
+
+    SCHEMA: ClassVar[str] = "test/buggy/1"
+    schema_id: Literal["test/buggy/1"] = Field(default="test/buggy/1", alias="schema")
+    x: float
+
+    @field_validator("x")
+    @classmethod
+    def _bug(cls, x: float) -> float:
+        return x / 0.0
+
+
+CASES: list[tuple[Reason, bytes, type[BusModel], str | None]] = [
+    (Reason.TOO_LARGE, b"{" + b" " * (5 * 1024 * 1024) + b"}", SensorSample, None),
+    (Reason.INVALID_UTF8, b'{"schema": "\xff"}', SensorSample, None),
+    (Reason.INVALID_UTF8, b"\xed\xa0\x80", SensorSample, None),  # an encoded surrogate
+    (Reason.INVALID_JSON, b'{"schema": ', SensorSample, None),
+    (Reason.INVALID_JSON, b"", SensorSample, None),
+    (Reason.INVALID_JSON, b"{'schema': 1}", SensorSample, None),
+    (Reason.INVALID_JSON, b"1" * 5000, SensorSample, None),  # too many digits for int()
+    (Reason.DUPLICATE_FIELD, doc()[:-1] + b', "seq": 4}', SensorSample, "seq"),
+    (Reason.TOO_DEEP, b"[" * (MAX_DEPTH + 1) + b"]" * (MAX_DEPTH + 1), SensorSample, None),
+    (Reason.TOO_DEEP, b"[" * 100_000 + b"]" * 100_000, SensorSample, None),
+    (Reason.NOT_AN_OBJECT, b"[1, 2]", SensorSample, None),
+    (Reason.NOT_AN_OBJECT, b'"boiler-twin/sensor-sample/1"', SensorSample, None),
+    (Reason.UNKNOWN_SCHEMA, doc(schema="sensor-sample"), SensorSample, "schema"),
+    (Reason.UNKNOWN_SCHEMA, doc(schema="acme/sensor-sample/1"), SensorSample, "schema"),
+    (Reason.SCHEMA_MISMATCH, doc(schema="boiler-twin/forecast/1"), SensorSample, "schema"),
+    (
+        Reason.UNKNOWN_SCHEMA_VERSION,
+        doc(schema="boiler-twin/sensor-sample/2"),
+        SensorSample,
+        "schema",
+    ),
+    (
+        Reason.UNKNOWN_SCHEMA_VERSION,
+        doc(schema="boiler-twin/sensor-sample/01"),
+        SensorSample,
+        "schema",
+    ),
+    (Reason.MISSING_FIELD, doc(schema=...), SensorSample, "schema"),
+    (Reason.MISSING_FIELD, doc(value=...), SensorSample, "value"),
+    (Reason.UNKNOWN_FIELD, doc(vessel="aurora"), SensorSample, "vessel"),
+    (Reason.WRONG_TYPE, doc(schema=1), SensorSample, "schema"),
+    (Reason.WRONG_TYPE, doc(value="1.5"), SensorSample, "value"),
+    (Reason.WRONG_TYPE, doc(value=True), SensorSample, "value"),
+    (Reason.WRONG_TYPE, doc(seq=3.0), SensorSample, "seq"),
+    (Reason.WRONG_TYPE, doc(unit=5), SensorSample, "unit"),
+    (Reason.WRONG_TYPE, doc(quality="bad"), SensorSample, "quality"),
+    (Reason.NON_FINITE, doc().replace(b"1.5", b"NaN"), SensorSample, "value"),
+    (Reason.NON_FINITE, b"-Infinity", SensorSample, None),
+    (Reason.NON_FINITE, doc(value=float("inf")), SensorSample, "value"),
+    (Reason.NON_FINITE, doc(t_s=float("-inf")), SensorSample, "t_s"),
+    (Reason.NON_FINITE, doc().replace(b"1.5", b"1e999"), SensorSample, "value"),
+    (Reason.NON_FINITE, forecast_doc(t_s=[11.0, float("nan")]), Forecast, "t_s[1]"),
+    (Reason.UNKNOWN_UNIT, doc(unit="furlong"), SensorSample, "unit"),
+    (Reason.UNKNOWN_UNIT, doc(unit="MM"), SensorSample, "unit"),
+    (Reason.OUT_OF_RANGE, doc(seq=-1), SensorSample, "seq"),
+    (Reason.OUT_OF_RANGE, doc(seq=2**53), SensorSample, "seq"),
+    (Reason.OUT_OF_RANGE, forecast_doc(horizon_s=0.0), Forecast, "horizon_s"),
+    (Reason.INVALID_VALUE, doc(signal="drum level"), SensorSample, "signal"),
+    (Reason.INVALID_VALUE, doc(quality=["great"]), SensorSample, "quality[0]"),
+    (Reason.INVALID_VALUE, forecast_doc(t_s=[12.0, 11.0]), Forecast, None),
+    (Reason.INVALID_VALUE, forecast_doc(t_s=[11.0, 12.0, 13.0]), Forecast, None),
+    (Reason.INTERNAL, b'{"schema": "test/buggy/1", "x": 1.0}', Buggy, None),
+]
+
+
+@pytest.mark.parametrize(
+    ("reason", "payload", "model", "field"),
+    CASES,
+    ids=[f"{c[0].value}-{i}" for i, c in enumerate(CASES)],
+)
+def test_reject(reason: Reason, payload: bytes, model: type[BusModel], field: str | None) -> None:
+    with pytest.raises(DecodeError) as info:
+        decode(payload, model)
+    assert info.value.reason == reason, str(info.value)
+    assert info.value.field == field
+    if field is not None:
+        assert field.split("[")[0] in str(info.value)  # the message names the field
+
+
+def test_every_reason_is_exercised() -> None:
+    # wrong_encoding is a property of a zenoh sample, exercised in test_bus_zenoh.py
+    assert {case[0] for case in CASES} == set(Reason) - {Reason.WRONG_ENCODING}
+
+
+def test_decode_any_rejects_unknown_schemas() -> None:
+    with pytest.raises(DecodeError) as info:
+        decode_any(doc(schema="boiler-twin/sensor-sample/9"))
+    assert info.value.reason is Reason.UNKNOWN_SCHEMA_VERSION
+    with pytest.raises(DecodeError) as info:
+        decode_any(doc(schema="boiler-twin/weather/1"))
+    assert info.value.reason is Reason.UNKNOWN_SCHEMA
+
+
+def test_models_refuse_bad_values_at_construction() -> None:
+    with pytest.raises(ValidationError):
+        SensorSample(signal="x", value=float("nan"), unit="mm", t_s=0.0, seq=0)
+    with pytest.raises(ValidationError):
+        FaultCommand(fault_id="f1", kind="bias", target="x", start_s=5.0, end_s=5.0)
+    with pytest.raises(ValidationError, match="not symmetric"):
+        Covariance(names=["a", "b"], matrix=[[1.0, 0.5], [0.0, 1.0]])
+    with pytest.raises(ValidationError, match="not among states"):
+        TwinState(
+            t_s=0.0,
+            model="seed",
+            states={"phi_k": Estimate(mean=0.0, std=1.0)},
+            covariance=Covariance(names=["phi_y"], matrix=[[1.0]]),
+        )
+    with pytest.raises(ValidationError, match="exceeds upper"):
+        Band(unit="mm", mean=[0.0], lower=[1.0], upper=[0.5])
+    assert FaultCommand(fault_id="f", kind="bias", target="x", start_s=0).target_kind == "signal"
+    assert FaultCommand(fault_id="f", kind="leak", target="x", start_s=0).target_kind == "process"
+
+
+def test_encode_takes_only_messages() -> None:
+    with pytest.raises(TypeError):
+        encode({"schema": "boiler-twin/sensor-sample/1"})  # type: ignore[arg-type]
+
+
+# -- properties: nothing but DecodeError, and the right reason ------------------------
+
+ALL_TYPES = list(MESSAGES)
+
+
+def check_never_raises_other(payload: bytes) -> None:
+    for model in ALL_TYPES:
+        try:
+            decode(payload, model)
+        except DecodeError as exc:
+            assert exc.reason in REASONS_FROM_PAYLOAD, str(exc)
+    try:
+        decode_any(payload)
+    except DecodeError as exc:
+        assert exc.reason in REASONS_FROM_PAYLOAD, str(exc)
+
+
+@settings(deadline=None)
+@given(st.binary(max_size=200))
+def test_arbitrary_bytes_never_raise_anything_else(payload: bytes) -> None:
+    check_never_raises_other(payload)
+
+
+@settings(deadline=None)
+@given(json_values)
+def test_arbitrary_json_never_raises_anything_else(value: Any) -> None:
+    check_never_raises_other(json.dumps(value).encode())
+
+
+@settings(deadline=None)
+@given(any_message, st.data())
+def test_arbitrary_field_values_decode_or_reject(message: BusModel, data: st.DataObject) -> None:
+    document = json.loads(encode(message))
+    key = data.draw(st.sampled_from(sorted(document)))
+    document[key] = data.draw(json_values)
+    payload = json.dumps(document).encode()
+    try:
+        decoded = decode(payload, type(message))
+    except DecodeError as exc:
+        assert exc.reason in REASONS_FROM_PAYLOAD, str(exc)
+    else:  # whatever decodes is a valid message that survives a round trip
+        assert decode(encode(decoded), type(message)) == decoded
+
+
+def required_fields(model: type[BusModel]) -> list[str]:
+    return [f.alias or n for n, f in model.model_fields.items() if f.is_required()] + ["schema"]
+
+
+def float_paths(node: Any, path: tuple[Any, ...] = ()) -> list[tuple[Any, ...]]:
+    """Where the document holds a float, at any depth."""
+    if isinstance(node, float):
+        return [path]
+    if isinstance(node, dict):
+        return [p for k, v in node.items() for p in float_paths(v, (*path, k))]
+    if isinstance(node, list):
+        return [p for i, v in enumerate(node) for p in float_paths(v, (*path, i))]
+    return []
+
+
+def set_at(document: Any, path: tuple[Any, ...], value: Any) -> None:
+    for part in path[:-1]:
+        document = document[part]
+    document[path[-1]] = value
+
+
+Mutation = Callable[[dict[str, Any], type[BusModel], st.DataObject], tuple[bytes, Reason]]
+
+
+def drop_field(d: dict[str, Any], m: type[BusModel], data: st.DataObject) -> tuple[bytes, Reason]:
+    del d[data.draw(st.sampled_from(required_fields(m)))]
+    return json.dumps(d).encode(), Reason.MISSING_FIELD
+
+
+def add_field(d: dict[str, Any], m: type[BusModel], data: st.DataObject) -> tuple[bytes, Reason]:
+    name = data.draw(st.text(min_size=1, max_size=8).filter(lambda k: k not in d))
+    d[name] = data.draw(json_scalars)
+    return json.dumps(d).encode(), Reason.UNKNOWN_FIELD
+
+
+def retype_float(d: dict[str, Any], m: type[BusModel], data: st.DataObject) -> tuple[bytes, Reason]:
+    # never valid where a float is (None would be, for an optional float)
+    other: st.SearchStrategy[Any] = (
+        st.booleans() | st.text(max_size=5) | st.lists(finite, max_size=2) | st.just({})
+    )
+    set_at(d, data.draw(st.sampled_from(float_paths(d))), data.draw(other))
+    return json.dumps(d).encode(), Reason.WRONG_TYPE
+
+
+def non_finite(d: dict[str, Any], m: type[BusModel], data: st.DataObject) -> tuple[bytes, Reason]:
+    bad = data.draw(st.sampled_from([float("nan"), float("inf"), float("-inf")]))
+    set_at(d, data.draw(st.sampled_from(float_paths(d))), bad)
+    return json.dumps(d).encode(), Reason.NON_FINITE  # json writes NaN, Infinity
+
+
+def bump_version(d: dict[str, Any], m: type[BusModel], data: st.DataObject) -> tuple[bytes, Reason]:
+    d["schema"] = f"{m.schema_name()}/{data.draw(st.integers(2, 10**6))}"
+    return json.dumps(d).encode(), Reason.UNKNOWN_SCHEMA_VERSION
+
+
+def truncate(d: dict[str, Any], m: type[BusModel], data: st.DataObject) -> tuple[bytes, Reason]:
+    text = json.dumps(d, separators=(",", ":")).encode()
+    return text[: data.draw(st.integers(0, len(text) - 1))], Reason.INVALID_JSON
+
+
+def bad_byte(d: dict[str, Any], m: type[BusModel], data: st.DataObject) -> tuple[bytes, Reason]:
+    text = json.dumps(d).encode()
+    at = data.draw(st.integers(0, len(text)))
+    byte = data.draw(st.sampled_from([b"\xff", b"\xc0", b"\x80", b"\xfe"]))
+    return text[:at] + byte + text[at:], Reason.INVALID_UTF8
+
+
+MUTATIONS: list[Mutation] = [
+    drop_field,
+    add_field,
+    retype_float,
+    non_finite,
+    bump_version,
+    truncate,
+    bad_byte,
+]
+
+
+@settings(deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(any_message, st.sampled_from(MUTATIONS), st.data())
+def test_mutations_are_rejected_with_the_right_reason(
+    message: BusModel, mutate: Mutation, data: st.DataObject
+) -> None:
+    model = type(message)
+    payload, reason = mutate(json.loads(encode(message)), model, data)
+    with pytest.raises(DecodeError) as info:
+        decode(payload, model)
+    assert info.value.reason == reason, str(info.value)
+
+
+@settings(deadline=None)
+@given(sensor_samples, st.text(min_size=1, max_size=10).filter(lambda u: u not in UNITS))
+def test_any_other_unit_is_unknown(sample: SensorSample, unit: str) -> None:
+    document = json.loads(encode(sample))
+    document["unit"] = unit
+    with pytest.raises(DecodeError) as info:
+        decode(json.dumps(document).encode(), SensorSample)
+    assert info.value.reason is Reason.UNKNOWN_UNIT
+    assert info.value.field == "unit"
+
+
+# -- counting rejects -----------------------------------------------------------------
+
+
+def test_reject_counter_counts_per_reason() -> None:
+    counter = RejectCounter()
+    for payload in [b"", b"[]", b"{", doc(unit="furlong")]:
+        try:
+            decode(payload, SensorSample)
+        except DecodeError as exc:
+            counter.record(exc)
+    counter.record(Reason.NON_FINITE)
+    assert counter.snapshot() == {
+        "invalid_json": 2,
+        "not_an_object": 1,
+        "unknown_unit": 1,
+        "non_finite": 1,
+    }
+    assert counter.total == 5
+    assert counter[Reason.INVALID_JSON] == 2
+    assert counter["too_large"] == 0
+    assert counter.reset()["invalid_json"] == 2
+    assert counter.snapshot() == {}
+    counter.merge({"invalid_json": 3})
+    assert counter.total == 3
+
+
+def test_reject_counter_is_thread_safe() -> None:
+    counter = RejectCounter()
+    reasons = [Reason.INVALID_JSON, Reason.WRONG_TYPE, Reason.NON_FINITE]
+
+    def work() -> None:
+        for i in range(3000):
+            counter.record(reasons[i % 3])
+
+    threads = [threading.Thread(target=work) for _ in range(8)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert counter.snapshot() == {r.value: 8000 for r in reasons}
+
+
+def test_the_examples_in_the_docs_decode() -> None:
+    text = (Path(__file__).resolve().parents[1] / "docs" / "zenoh.md").read_text()
+    blocks = re.findall(r"```json\n(.*?)```", text, re.S)
+    decoded: list[BusModel] = []
+    for block in blocks:
+        try:
+            documents = [json.loads(block)]
+        except ValueError:  # one document a line
+            documents = [json.loads(line) for line in block.strip().splitlines()]
+        decoded += [decode_any(json.dumps(d).encode()) for d in documents]
+    assert {type(m) for m in decoded} == set(SCHEMAS.values())

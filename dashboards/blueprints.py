@@ -21,3 +21,54 @@ def scenario_blueprint(model_name: str, root: str) -> rrb.Blueprint:
     """The study's plots as a grid of time-series views."""
     views = [plot_view(model_name, root, p.title, p.columns) for p in PLOTS[model_name]]
     return rrb.Blueprint(rrb.Grid(*views), collapse_panels=True)
+
+
+def boiler_views(prefix: str, boiler: str) -> rrb.Vertical:
+    """Pressure and level with measurement, estimate and band; valves; forecasts; events."""
+    root = f"{prefix}/{boiler}"
+    pressure = rrb.TimeSeriesView(
+        name=f"{boiler}: drum pressure [bar(g)]",
+        origin=root,
+        contents=[
+            f"{root}/sensor/drum_pressure",
+            f"{root}/twin/state/drum_pressure/**",
+            f"{root}/twin/forecast/drum_pressure/ahead_60s",
+        ],
+    )
+    level = rrb.TimeSeriesView(
+        name=f"{boiler}: drum level [mm]",
+        origin=root,
+        contents=[
+            f"{root}/sensor/level_a",
+            f"{root}/sensor/level_b",
+            f"{root}/twin/state/level_a/**",
+            f"{root}/twin/forecast/level_a/ahead_60s",
+        ],
+    )
+    valves = rrb.TimeSeriesView(
+        name=f"{boiler}: valves [%] and steam flow [t/h]",
+        origin=root,
+        contents=[
+            f"{root}/sensor/fuel_valve",
+            f"{root}/sensor/feed_valve",
+            f"{root}/sensor/steam_valve",
+            f"{root}/sensor/steam_flow",
+        ],
+    )
+    forecast = rrb.Horizontal(
+        rrb.Spatial2DView(
+            name=f"{boiler}: pressure forecast", origin=f"{root}/twin/forecast/drum_pressure"
+        ),
+        rrb.Spatial2DView(name=f"{boiler}: level forecast", origin=f"{root}/twin/forecast/level_a"),
+    )
+    events = rrb.TextLogView(name=f"{boiler}: events", origin=f"{root}/events")
+    return rrb.Vertical(pressure, level, valves, forecast, events, row_shares=[3, 3, 2, 2, 2])
+
+
+def twin_blueprint(prefix: str, boilers: list[str]) -> rrb.Blueprint:
+    """One tab per boiler (the first few of the fleet)."""
+    if not boilers:
+        return rrb.Blueprint(rrb.TextLogView(origin=prefix), collapse_panels=True)
+    return rrb.Blueprint(
+        rrb.Tabs(*[boiler_views(prefix, b) for b in boilers]), collapse_panels=True
+    )

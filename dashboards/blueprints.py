@@ -26,35 +26,27 @@ def scenario_blueprint(model_name: str, root: str) -> rrb.Blueprint:
 def boiler_views(prefix: str, boiler: str) -> rrb.Vertical:
     """Pressure and level with measurement, estimate and band; valves; forecasts; events."""
     root = f"{prefix}/{boiler}"
-    pressure = rrb.TimeSeriesView(
-        name=f"{boiler}: drum pressure [bar(g)]",
-        origin=root,
-        contents=[
-            f"{root}/sensor/drum_pressure",
-            f"{root}/twin/state/drum_pressure/**",
-            f"{root}/twin/forecast/drum_pressure/ahead_60s",
-        ],
+
+    def series(title: str, *paths: str) -> rrb.TimeSeriesView:
+        return rrb.TimeSeriesView(
+            name=f"{boiler}: {title}", origin=root, contents=[f"{root}/{p}" for p in paths]
+        )
+
+    pressure = series(
+        "drum pressure [bar(g)]",
+        "sensor/drum_pressure",
+        "twin/state/drum_pressure/**",
+        "twin/forecast/drum_pressure/ahead_60s",
     )
-    level = rrb.TimeSeriesView(
-        name=f"{boiler}: drum level [mm]",
-        origin=root,
-        contents=[
-            f"{root}/sensor/level_a",
-            f"{root}/sensor/level_b",
-            f"{root}/twin/state/level_a/**",
-            f"{root}/twin/forecast/level_a/ahead_60s",
-        ],
+    level = series(
+        "drum level [mm]",
+        "sensor/level_a",
+        "sensor/level_b",
+        "twin/state/level_a/**",
+        "twin/forecast/level_a/ahead_60s",
     )
-    valves = rrb.TimeSeriesView(
-        name=f"{boiler}: valves [%] and steam flow [t/h]",
-        origin=root,
-        contents=[
-            f"{root}/sensor/fuel_valve",
-            f"{root}/sensor/feed_valve",
-            f"{root}/sensor/steam_valve",
-            f"{root}/sensor/steam_flow",
-        ],
-    )
+    sensors = ("fuel_valve", "feed_valve", "steam_valve", "steam_flow")
+    valves = series("valves [%] and steam flow [t/h]", *(f"sensor/{n}" for n in sensors))
     forecast = rrb.Horizontal(
         rrb.Spatial2DView(
             name=f"{boiler}: pressure forecast", origin=f"{root}/twin/forecast/drum_pressure"

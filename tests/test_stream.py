@@ -85,3 +85,14 @@ def test_every_sample_is_accounted_for_and_release_is_in_time_order(
     rejected = sum(a.counts[k] for k in ("duplicate", "too_late", "future"))
     assert len(released) + rejected == len(arrivals)
     assert np.all(a.missed >= 0)
+
+
+def test_with_a_fleet_clock_a_lagging_boiler_is_too_late_beyond_the_window() -> None:
+    a = StreamAligner(2, 1, StreamPolicy(lateness_s=0.5))
+    a.offer(sample(10.0, 0, boiler=0))
+    a.offer(sample(9.8, 0, boiler=1))
+    got = a.release(fleet_clock_s=10.0)  # horizon 9.5: nothing yet
+    assert got == []
+    got = a.release(fleet_clock_s=10.4)  # horizon 9.9
+    assert [(s.boiler, s.t_s) for s in got] == [(1, 9.8)]
+    assert a.offer(sample(9.7, 1, boiler=0)) is Verdict.TOO_LATE

@@ -115,9 +115,20 @@ class StreamAligner:
         heapq.heappush(self._heap, s)
         return self._count(verdict)
 
-    def release(self) -> list[Sample]:
-        """Samples whose boiler's clock has passed them by the lateness window, in time order."""
-        return self._release(self.clock_s - self.policy.lateness_s)
+    def release(self, fleet_clock_s: float | None = None) -> list[Sample]:
+        """Samples whose clock has passed them by the lateness window, in time order.
+
+        The clock is each boiler's own, or with ``fleet_clock_s`` one for the whole fleet
+        (a twin that advances every boiler together): then everything up to
+        ``fleet_clock_s − lateness_s`` is released and anything older arriving later is
+        too late.
+        """
+        if fleet_clock_s is None:
+            return self._release(self.clock_s - self.policy.lateness_s)
+        horizon = np.full(self.n_boilers, fleet_clock_s - self.policy.lateness_s)
+        out = self._release(horizon)
+        self.applied_s = np.maximum(self.applied_s, horizon)
+        return out
 
     def flush(self) -> list[Sample]:
         """Everything still held, in time order (at shutdown)."""

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import matplotlib
+import numpy as np
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
@@ -47,13 +48,32 @@ LABELS = {
 }
 
 
+MAX_PLOT_POINTS = 4000
+
+
+def _decimated(traj: Trajectory, col: str, boiler: int) -> tuple[np.ndarray, np.ndarray]:
+    """At most about MAX_PLOT_POINTS points, keeping every step's extremes visible."""
+    t, y = traj.time_s, traj[col][:, boiler]
+    stride = max(1, len(t) // MAX_PLOT_POINTS)
+    if stride == 1:
+        return t, y
+    n = len(t) // stride * stride
+    blocks = y[:n].reshape(-1, stride)
+    # min and max of each block, in time order, so jumps and peaks survive
+    lo, hi = blocks.argmin(axis=1), blocks.argmax(axis=1)
+    first = np.minimum(lo, hi) + np.arange(0, n, stride)
+    second = np.maximum(lo, hi) + np.arange(0, n, stride)
+    idx = np.append(np.column_stack([first, second]).ravel(), len(t) - 1)
+    return t[idx], y[idx]
+
+
 def write_plots(traj: Trajectory, out_dir: Path, boiler: int = 0) -> list[Path]:
     """One PNG per plot of the trajectory's model; returns the paths written."""
     paths = []
     for spec in PLOTS[traj.model]:
         fig, ax = plt.subplots(figsize=(8, 3.6), dpi=110)
         for col in spec.columns:
-            ax.plot(traj.time_s, traj[col][:, boiler], label=LABELS.get(col, col), lw=1.6)
+            ax.plot(*_decimated(traj, col, boiler), label=LABELS.get(col, col), lw=1.6)
         ax.set_title(f"{spec.title} — scenario {traj.scenario}")
         ax.set_xlabel("time [s]")
         ax.set_ylabel(spec.ylabel)
@@ -74,7 +94,7 @@ def write_overview(traj: Trajectory, path: Path, boiler: int = 0) -> Path:
     fig, axes = plt.subplots(2, 2, figsize=(11, 6.5), dpi=100, sharex=True)
     for ax, spec in zip(axes.flat, specs, strict=True):
         for col in spec.columns:
-            ax.plot(traj.time_s, traj[col][:, boiler], label=LABELS.get(col, col), lw=1.5)
+            ax.plot(*_decimated(traj, col, boiler), label=LABELS.get(col, col), lw=1.5)
         ax.set_title(spec.title)
         ax.set_ylabel(spec.ylabel)
         ax.grid(True, alpha=0.3)

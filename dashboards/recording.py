@@ -6,6 +6,7 @@ with vessel ``offline`` and the scenario's name as the boiler for offline runs.
 
 from __future__ import annotations
 
+import uuid
 from pathlib import Path
 
 import numpy as np
@@ -28,7 +29,7 @@ def entity_path(root: str, model_name: str, name: str) -> str:
 def record_trajectory(traj: Trajectory, path: Path, prefix: str = "fleet") -> Path:
     """Write a trajectory to ``path`` as an .rrd with its blueprint; returns the path."""
     root = f"{prefix}/{OFFLINE_VESSEL}/{traj.scenario}"
-    rec = rr.RecordingStream(APP_ID, recording_id=f"scenario-{traj.scenario}")
+    rec = rr.RecordingStream(APP_ID, recording_id=f"scenario-{traj.scenario}-{uuid.uuid4()}")
     rec.save(str(path))
     rec.send_blueprint(scenario_blueprint(traj.model, root))
     model = get_model(traj.model)

@@ -47,8 +47,7 @@ def run_scenario(scenario: Scenario, out_dir: Path, show_progress: bool = True) 
     ) as bar:
 
         def progress(fraction: float) -> None:
-            bar.n = round(100 * fraction)
-            bar.refresh()
+            bar.update(round(100 * fraction) - bar.n)
 
         traj = simulate(scenario, progress=progress)
     t1 = time.perf_counter()

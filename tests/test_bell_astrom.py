@@ -78,3 +78,9 @@ def test_closed_loop_holds_pressure_and_level_after_a_steam_valve_step() -> None
     assert abs(tr["y3"][:, 0]).max() < 0.05
     du1 = np.abs(np.diff(tr["u1"][:, 0])) / 0.1
     assert du1.max() <= 0.007 + 1e-9  # the published fuel-rate limit
+
+
+def test_the_closed_loop_starts_bumpless_from_the_governors_integrals() -> None:
+    tr = simulate(parse_scenario(scenario_doc("steam_valve_step")))
+    np.testing.assert_allclose(tr["u3"][:10, 0], 0.436, atol=1e-3)
+    np.testing.assert_allclose(tr["u1"][:10, 0], 0.34, atol=1e-3)

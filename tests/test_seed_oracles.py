@@ -192,3 +192,56 @@ def test_steam_demand_pulse_gives_a_pressure_dip_and_a_short_swell_then_a_fall()
     assert tr["phi_k"][after, 0].min() < 0.97  # pressure dips
     assert phi_y[:200].max() > 1.0  # swell at once
     assert phi_y.min() < 0.97  # then the level falls
+
+
+def test_exact_discretization_matches_a_tight_integration_of_the_coupled_z_form() -> None:
+    """Piecewise-constant inputs, so the exact step must agree to integration tolerance.
+
+    z-form derived by hand (not by twin_core.discretize):
+        Ta1·ż1 = μG + a1·μV − a2·μP − k·φK,      φK = z1 − a3·μP/Ta1
+        Ta2·ż2 = μV − b1·φK − b3·μP,             φY = z2 − (b2·φK + b4·μP)/Ta2
+    The level couples to the pressure through b1 and b2, which the pure lag test misses.
+    """
+    mu_g, mu_v = 0.45, 0.35
+    edges = [(0.0, 7.0, 0.2), (7.0, 19.0, 0.7), (19.0, 30.0, 0.1)]  # μP held on each
+
+    def phi(z: np.ndarray, mu_p: float) -> tuple[float, float]:
+        phi_k = z[0] - P["a3"] * mu_p / P["ta1"]
+        return phi_k, z[1] - (P["b2"] * phi_k + P["b4"] * mu_p) / P["ta2"]
+
+    z = np.array([0.8 + P["a3"] * 0.2 / P["ta1"], 0.0])
+    z[1] = 1.1 + (P["b2"] * 0.8 + P["b4"] * 0.2) / P["ta2"]  # φK = 0.8, φY = 1.1 at t = 0
+    ref: dict[float, tuple[float, float]] = {}
+    for t0, t1, mu_p in edges:
+
+        def f(t: float, zz: np.ndarray, mu_p: float = mu_p) -> list[float]:
+            phi_k, _ = phi(zz, mu_p)
+            return [
+                (mu_g + P["a1"] * mu_v - P["a2"] * mu_p - P["k"] * phi_k) / P["ta1"],
+                (mu_v - P["b1"] * phi_k - P["b3"] * mu_p) / P["ta2"],
+            ]
+
+        ts = np.arange(t0, t1 + 1e-9, 0.5)
+        sol = solve_ivp(f, (t0, t1), z, t_eval=ts, rtol=1e-12, atol=1e-13, method="DOP853")
+        for t, zz in zip(sol.t[:-1], sol.y.T[:-1], strict=True):
+            ref[round(float(t), 6)] = phi(zz, mu_p)
+        z = sol.y[:, -1]
+    ref[30.0] = phi(z, edges[-1][2])
+    table = {
+        "kind": "table",
+        "times_s": [0.0, 7.0, 19.0],
+        "values": [0.2, 0.7, 0.1],
+        "interpolation": "previous",
+    }
+    for dt in (0.5, 0.1):
+        tr = open_loop(
+            30,
+            dt,
+            {"phi_k": 0.8, "phi_y": 1.1},
+            mu_g={"kind": "constant", "value": mu_g},
+            mu_v={"kind": "constant", "value": mu_v},
+            mu_p=table,
+        )
+        for t, (phi_k, phi_y) in ref.items():
+            assert tr.at(t, "phi_k") == pytest.approx(phi_k, abs=1e-9)
+            assert tr.at(t, "phi_y") == pytest.approx(phi_y, abs=1e-9)

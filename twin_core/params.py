@@ -59,7 +59,7 @@ def build_param_set(
     model: str, name: str, label: str, values: Mapping[str, float], specs: tuple[ParamSpec, ...]
 ) -> ParamSet:
     """Validate a full set of coefficients against the model's specs."""
-    where = f"params[{model}]"
+    where = "params"
     known = {s.name for s in specs}
     unknown = sorted(set(values) - known)
     if unknown:
@@ -93,5 +93,6 @@ def load_param_set(model: str, name: str, specs: tuple[ParamSpec, ...]) -> Param
         )
     entry = sets[name]
     values = entry["values"]
-    assert isinstance(values, dict)
+    if not isinstance(values, dict):
+        raise ValueError(f"parameter set {name!r} of {model!r}: values must be a mapping")
     return build_param_set(model, name, str(entry["label"]), values, specs)

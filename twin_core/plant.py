@@ -90,7 +90,9 @@ def plant_step(
     """
     u_eff = effective_inputs(u, faults)
     if plant.z_map is not None:
-        z = discretize.step(plant.z_map, discretize.x_to_z(plant.z_map, state.x, u_eff), u_eff)
+        # z is continuous across input steps (x jumps by J·Δu): step it, never re-derive
+        # it from x, which would lose the jump of the new inputs
+        z = discretize.step(plant.z_map, state.z, u_eff)
         # x after the step, with the inputs still held (the next inputs add their own jump)
         x = discretize.z_to_x(plant.z_map, z, u_eff)
         return PlantState(state.t_s + plant.dt_s, x, z, u_eff)

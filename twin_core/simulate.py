@@ -69,6 +69,14 @@ class Plan:
     integral0: FloatArray  # (b, m)
 
     @property
+    def u0(self) -> FloatArray:
+        """Inputs at t = 0: the schedules, and each governor at its integral (zero error)."""
+        u = np.broadcast_to(np.nan_to_num(self.sched[0]), self.integral0.shape).copy()
+        g = self.governed
+        u[:, g] = np.clip(self.integral0[:, g], self.pid.lo[:, g], self.pid.hi[:, g])
+        return u
+
+    @property
     def batch(self) -> int:
         return int(self.x0.shape[0])
 
@@ -80,10 +88,16 @@ def plan(
     model = get_model(scenario.model)
     base = model.param_set(scenario.param_set).with_overrides(scenario.params, model.param_specs)
     p = base.arrays(batch)
+    specs = {spec.name: spec for spec in model.param_specs}
     for k, v in (params or {}).items():
         if k not in p:
             raise ValueError(f"params.{k}: not a parameter of {model.name}")
-        p[k] = np.broadcast_to(np.asarray(v, dtype=float), (batch,)).copy()
+        arr = np.asarray(v, dtype=float)
+        if arr.ndim > 1 or (arr.ndim == 1 and arr.shape != (batch,)):
+            raise ValueError(f"params.{k}: expected one number or {batch}, got shape {arr.shape}")
+        p[k] = np.broadcast_to(arr, (batch,)).copy()
+        for i, value in enumerate(p[k]):
+            specs[k].check(float(value), "params" if batch == 1 else f"params[boiler {i}]")
     initial = {**model.default_initial, **scenario.initial}
     x0 = np.tile([initial[s] for s in model.states], (batch, 1)).astype(float)
     n_steps = scenario.n_steps
@@ -141,19 +155,29 @@ def simulate(
 ) -> Trajectory:
     """Run a scenario over ``batch`` boilers and return its trajectory."""
     p = plan(scenario, batch, params)
-    if p.model.linear:
-        if engine == "numba":
+    if engine not in ("numba", "numpy"):
+        raise ValueError(f"unknown engine {engine!r}; known: numba, numpy")
+    with np.errstate(all="ignore"):  # a diverging run is reported below, by name
+        if p.model.linear and engine == "numba":
             values = _run_linear_compiled(p, progress)
-        elif engine == "numpy":
-            values = _run_stepwise(p, progress)
         else:
-            raise ValueError(f"unknown engine {engine!r}; known: numba, numpy")
-    else:
-        values = _run_stepwise(p, progress)
+            values = _run_stepwise(p, progress)
     stride = scenario.output_stride
     n_out = values.shape[0]
     time_s: FloatArray = np.arange(n_out, dtype=np.float64) * (stride * scenario.dt_s)
-    return Trajectory(p.model.name, scenario.name, time_s, _column_names(p.model), values)
+    names = _column_names(p.model)
+    bad = ~np.isfinite(values)
+    if bad.any():
+        k, b, c = (int(i) for i in np.argwhere(bad)[0])
+        raise SimulationError(
+            f"the run diverged: {names[c]} is not finite at t = {time_s[k]:g} s"
+            f"{f' (boiler {b})' if p.batch > 1 else ''}; check params, initial and inputs"
+        )
+    return Trajectory(p.model.name, scenario.name, time_s, names, values)
+
+
+class SimulationError(ValueError):
+    """A run that cannot give a trajectory (it diverged); the message says where."""
 
 
 def linear_z_model(p: Plan) -> discretize.DiscreteZ:
@@ -173,8 +197,9 @@ def _boiler_last(a: FloatArray) -> FloatArray:
 def _run_linear_compiled(p: Plan, progress: Progress | None) -> FloatArray:
     dz = linear_z_model(p)
     n, m = len(p.model.states), len(p.model.inputs)
-    u0 = np.broadcast_to(np.nan_to_num(p.sched[0]), (p.batch, m))
-    z = _boiler_last(discretize.x_to_z(dz, p.x0, u0))
+    if np.any(dz.J[:, :, p.governed] != 0.0):
+        raise ValueError("a governed input enters through its rate; it must be scheduled")
+    z = _boiler_last(discretize.x_to_z(dz, p.x0, p.u0))
     fields = ("setpoint", "kp", "ki", "kd", "tf_s", "lo", "hi", "rate_down", "rate_up")
     pid = np.ascontiguousarray(np.stack([getattr(p.pid, f).T for f in fields]))  # (9, m, b)
     pstate = np.zeros((4, m, p.batch))
@@ -225,7 +250,6 @@ def rk4_step(
 def _run_stepwise(p: Plan, progress: Progress | None) -> FloatArray:
     """Step by step in numpy: exact z-steps for a linear model, RK4 for a nonlinear one."""
     model, dt = p.model, p.scenario.dt_s
-    m = len(model.inputs)
     n_steps, stride = p.scenario.n_steps, p.scenario.output_stride
     names = _column_names(model)
     out = np.empty((n_steps // stride + 1, p.batch, len(names)))
@@ -233,7 +257,7 @@ def _run_stepwise(p: Plan, progress: Progress | None) -> FloatArray:
     gov = np.flatnonzero(p.governed)
     sub = PIDParams(**{f: getattr(p.pid, f)[:, gov] for f in PIDParams.__dataclass_fields__})
     state = PIDState.initial((p.batch, len(gov)), p.integral0[:, gov])
-    u = np.broadcast_to(np.nan_to_num(p.sched[0]), (p.batch, m)).copy()
+    u = p.u0
     x = p.x0.copy()
     z = discretize.x_to_z(dz, x, u) if dz is not None else x
     report_every = max(1, (n_steps + 1) // 50)

@@ -29,6 +29,8 @@ class Model:
     linear: bool
     default_initial: Mapping[str, float]
     default_measured: Mapping[str, str]  # governed input → the variable it regulates
+    ranges: Mapping[str, tuple[float, float]] = field(default_factory=dict)
+    """Declared limits of every state and input (valves: their travel, [0, 1])."""
     outputs: tuple[str, ...] = ()
     output_fn: Callable[[FloatArray, FloatArray], FloatArray] = field(default=_no_outputs)
     operating_u: Mapping[str, float] = field(default_factory=dict)
@@ -74,6 +76,13 @@ SEED = Model(
     linear=True,
     default_initial={"phi_k": 1.0, "phi_y": 1.0},
     default_measured={"mu_g": "phi_k", "mu_v": "phi_y"},
+    ranges={
+        "phi_k": (-5.0, 5.0),
+        "phi_y": (-5.0, 5.0),
+        "mu_g": (0.0, 1.0),
+        "mu_v": (0.0, 1.0),
+        "mu_p": (0.0, 1.0),
+    },
 )
 
 BELL_ASTROM = Model(
@@ -94,6 +103,14 @@ BELL_ASTROM = Model(
     linear=False,
     default_initial=dict(zip(bell_astrom.DEFINITION.states, bell_astrom.OPERATING_X, strict=True)),
     default_measured={"u1": "x1", "u2": "x2", "u3": "y3"},
+    ranges={
+        "x1": (1.0, 250.0),
+        "x2": (0.0, 250.0),
+        "x3": (50.0, 1000.0),
+        "u1": (0.0, 1.0),
+        "u2": (0.0, 1.0),
+        "u3": (0.0, 1.0),
+    },
     outputs=("y3",),
     output_fn=bell_astrom.outputs,
     operating_u=dict(zip(bell_astrom.DEFINITION.inputs, bell_astrom.OPERATING_U, strict=True)),

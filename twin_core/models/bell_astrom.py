@@ -47,11 +47,11 @@ PARAM_SPECS = (
     ParamSpec("c_w", "kg/cm²/s", "feed-water effect on pressure"),
     ParamSpec("c_e", "MW", "turbine power coefficient"),
     ParamSpec("e_0", "MW", "turbine power offset"),
-    ParamSpec("tau_e", "s", "turbine time constant"),
+    ParamSpec("tau_e", "s", "turbine time constant", lower=0.01),
     ParamSpec("c_r", "kg/m³", "feed-water effect on fluid density"),
     ParamSpec("c_v", "kg/m³/(kg/cm²)", "steam-valve effect on fluid density"),
     ParamSpec("r_0", "kg/m³/(kg/cm²)", "offset of the steam-valve effect on density"),
-    ParamSpec("tau_r", "s", "fluid density time constant"),
+    ParamSpec("tau_r", "s", "fluid density time constant", lower=0.01),
 )
 
 OPERATING_X = (108.0, 66.65, 427.9)

@@ -46,8 +46,8 @@ DEFINITION = ModelDef(
 )
 
 PARAM_SPECS = (
-    ParamSpec("ta1", "s", "time constant of the pressure balance"),
-    ParamSpec("ta2", "s", "time constant of the level balance"),
+    ParamSpec("ta1", "s", "time constant of the pressure balance", lower=0.01),
+    ParamSpec("ta2", "s", "time constant of the level balance", lower=0.01),
     ParamSpec("k", "1", "self-regulation coefficient of the pressure"),
     ParamSpec("a1", "1", "effect of feed water on the pressure balance", lower=-1e6),
     ParamSpec("a2", "1", "effect of steam consumption on the pressure balance", lower=-1e6),

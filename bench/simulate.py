@@ -1,6 +1,6 @@
 """Simulation benchmark: the project's engine against the peers a user would pick.
 
-    .venv/bin/python bench/simulate.py            # full run, about 2 minutes on 2 cores
+    .venv/bin/python bench/simulate.py            # full run, about 3 minutes on 2 cores
     .venv/bin/python bench/simulate.py --quick    # smaller fleets, for a smoke run
 
 Prints boiler-steps per second on the paper scenario's closed loop (two PI governors,
@@ -93,7 +93,7 @@ def main() -> None:
         duration = 400.0 if fleet == 1 else (40.0 if fleet <= 100 else 4.0)
         sec = best_of(lambda f=fleet, d=duration: peers.rk4_fleet(f, 0.01, d, record_every=100), 1)
         add("numpy RK4 dt=0.01", fleet, duration, sec, rk4_err, f"{duration:g} s")
-    for fleet in (1, 100):
+    for fleet in (1, 100) if args.quick else (1, 100, big):
         n = fleet
         sec = best_of(
             lambda n=n: peers.solve_ivp_fleet(n, rtol=rtol, atol=rtol * 1e-3, t_eval_dt=1.0), 1

@@ -11,6 +11,7 @@ import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import NoReturn, cast
 
 from twin_core import scenario as scenarios
 from twin_core.models import MODELS, get_model
@@ -62,11 +63,121 @@ def _structure(args: argparse.Namespace) -> int:
     return 0
 
 
+def _sensors(args: argparse.Namespace) -> int:
+    from pydantic import ValidationError
+
+    from services.bus.zenoh_config import service_config
+    from services.sensors.service import main as run_sensors
+    from services.sensors.service import print_summary
+    from services.sensors.settings import SensorSettings, parse_fault_spec
+
+    given = {
+        "boilers": args.boilers,
+        "vessel": args.vessel,
+        "prefix": args.prefix,
+        "speed": args.speed,
+        "seed": args.seed,
+        "scenario": args.scenario,
+        "demand": args.demand,
+        "voyage_scale": args.voyage_scale,
+        "duration_s": args.duration,
+        "dt_s": args.dt,
+        "spread": args.spread,
+        "publish": "batches" if args.batch and args.publish is None else args.publish,
+        "history": args.history,
+        "status_every_s": args.status_every,
+    }
+    if args.fault:
+        given["faults"] = tuple(parse_fault_spec(spec) for spec in args.fault)
+    try:
+        settings = SensorSettings(**{k: v for k, v in given.items() if v is not None})
+    except ValidationError as err:
+        first = err.errors()[0]
+        name = str(first["loc"][0]) if first["loc"] else "settings"
+        flag = {"duration_s": "duration", "dt_s": "dt", "status_every_s": "status-every"}.get(
+            name, name
+        )
+        msg = first["msg"].removeprefix("Value error, ")
+        raise CliError(f"--{flag.replace('_', '-')}: {msg}") from None
+    config = service_config(
+        connect=args.connect or (), listen=args.listen or (), config_file=args.zenoh_config
+    )
+    summary = run_sensors(config, settings)
+    print_summary(summary, as_json=args.json_summary)
+    return 0
+
+
+def _add_zenoh_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--connect", action="append", metavar="ENDPOINT", help="zenoh endpoint to connect to"
+    )
+    p.add_argument(
+        "--listen", action="append", metavar="ENDPOINT", help="zenoh endpoint to listen on"
+    )
+    p.add_argument("--zenoh-config", metavar="FILE", help="a zenoh config file (JSON5)")
+
+
+def _add_sensors_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    from twin_core.faults import FAULT_KINDS
+
+    se = sub.add_parser(
+        "sensors",
+        help="simulated boilers publishing their sensors on zenoh",
+        description="A fleet of simulated boilers, governed on measured values, publishing "
+        "their sensors on zenoh in sensor time (speed x wall time). Stops on SIGINT/SIGTERM "
+        "or after --duration and prints a summary.",
+    )
+    se.add_argument("--boilers", type=int, metavar="N", help="boilers in the fleet (default 1)")
+    se.add_argument("--vessel", help="the vessel's name (default aurora)")
+    se.add_argument("--prefix", help="root of every key (default fleet)")
+    se.add_argument("--speed", type=float, metavar="X", help="sensor time / wall time (1)")
+    se.add_argument("--seed", type=int, metavar="S", help="random seed (default 0)")
+    se.add_argument(
+        "--scenario", metavar="NAME-or-FILE", help="model, governors, demand, faults (in_port)"
+    )
+    se.add_argument(
+        "--demand",
+        choices=["scenario", "voyage"],
+        help="steam demand: the scenario's schedule or a voyage profile drawn from the seed "
+        "(default: voyage without --scenario, else scenario)",
+    )
+    se.add_argument("--voyage-scale", type=float, metavar="F", help="shorten voyage legs by F")
+    se.add_argument("--duration", type=float, metavar="S", help="run S s of sensor time")
+    se.add_argument("--dt", type=float, metavar="S", help="plant step in s (default 0.1)")
+    se.add_argument("--spread", type=float, help="spread of the true coefficients (0.05)")
+    se.add_argument(
+        "--fault",
+        action="append",
+        metavar="SPEC",
+        help="KIND[:TARGET][,start=S][,end=S][,magnitude=M][,boiler=bN][,id=ID]; kinds: "
+        + ", ".join(FAULT_KINDS),
+    )
+    se.add_argument(
+        "--publish", choices=["samples", "batches", "both"], help="what to put (samples)"
+    )
+    se.add_argument("--batch", action="store_true", help="same as --publish batches")
+    se.add_argument("--history", type=int, metavar="N", help="samples cached per key (0)")
+    se.add_argument("--status-every", type=float, metavar="S", help="status line every S s")
+    se.add_argument("--json-summary", action="store_true", help="print the summary as JSON")
+    _add_zenoh_arguments(se)
+    se.set_defaults(func=_sensors)
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """argparse, but a usage error is one line on stderr (contract.md), status 2."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="boiler-twin", description="Boiler Twin: a digital twin of a ship's steam boiler."
     )
-    sub = parser.add_subparsers(dest="command", required=True)
+    sub = cast(
+        "argparse._SubParsersAction[argparse.ArgumentParser]",
+        parser.add_subparsers(dest="command", required=True, parser_class=OneLineParser),
+    )
 
     sc = sub.add_parser("scenario", help="offline scenarios (what-if simulations)")
     sc_sub = sc.add_subparsers(dest="action", required=True)
@@ -86,6 +197,8 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--json", action="store_true", help="print JSON")
     st.add_argument("--out", help="write the diagram (.svg or .png)")
     st.set_defaults(func=_structure)
+
+    _add_sensors_parser(sub)
     return parser
 
 
@@ -96,6 +209,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         code: int = args.func(args)
     except (CliError, ValueError) as err:  # ScenarioError is a ValueError
         print(f"boiler-twin: error: {err}", file=sys.stderr)
+        return 2
+    except OSError as err:  # an output that cannot be written, a port in use, ...
+        where = f"{err.filename}: " if err.filename else ""
+        print(f"boiler-twin: error: {where}{err.strerror or err}", file=sys.stderr)
         return 2
     except BrokenPipeError:  # output piped into a reader that stopped early (head)
         sys.stderr.close()

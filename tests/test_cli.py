@@ -114,3 +114,22 @@ def test_an_unknown_scenario_name_and_a_missing_file_are_clear_errors(tmp_path: 
     assert res.returncode == 2 and "unknown scenario 'no_such'" in res.stderr
     res = run_cli("scenario", "run", str(tmp_path / "missing.json"), "--out", str(tmp_path))
     assert res.returncode == 2 and "missing.json" in res.stderr and "Traceback" not in res.stderr
+
+
+def test_unwritable_outputs_and_nested_documents_are_one_line_errors(tmp_path: Path) -> None:
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    res = run_cli("scenario", "run", "paper", "--out", str(blocker), "--quiet")
+    assert res.returncode == 2 and "a_file" in res.stderr
+    nested = tmp_path / "nested.json"
+    nested.write_text("[" * 100_000 + "]" * 100_000)
+    res = run_cli("scenario", "run", str(nested), "--out", str(tmp_path / "o"))
+    assert res.returncode == 2 and "nested too deeply" in res.stderr
+    for r in (res,):
+        assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
+
+
+def test_usage_errors_are_one_line() -> None:
+    res = run_cli("scenario", "run")
+    assert res.returncode == 2
+    assert len(res.stderr.strip().splitlines()) == 1 and "--out" in res.stderr

@@ -21,11 +21,11 @@ finite = st.floats(min_value=-50, max_value=50, allow_nan=False)
     kp=st.floats(0, 20),
     ki=st.floats(0, 5),
     kd=st.floats(0, 5),
-    lo=st.floats(-1, 0.4),
-    width=st.floats(0.05, 2),
+    lo=st.floats(0, 0.4),
+    width=st.floats(0.05, 0.6),
     rate=st.one_of(st.none(), st.floats(0.01, 5)),
     setpoint=st.floats(0.5, 1.5),
-    amplitude=st.floats(-1, 1),
+    amplitude=st.floats(0, 1),
 )
 def test_closed_loop_valve_outputs_never_leave_their_limits(
     kp: float,

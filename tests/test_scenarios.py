@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -19,8 +20,9 @@ from twin_core.scenario import (
     builtin_names,
     evaluate_schedule,
     parse_scenario,
+    resolve,
 )
-from twin_core.simulate import simulate
+from twin_core.simulate import SimulationError, simulate
 
 REQUIRED = {"paper", "load_step_up", "load_step_down", "feed_pump_trip", "fuel_trip"}
 
@@ -59,6 +61,15 @@ def test_every_built_in_scenario_runs_and_stays_finite(name: str) -> None:
         (lambda d: d["inputs"]["mu_g"].update(kind="bang_bang"), "kind"),
         (lambda d: d["inputs"]["mu_v"].update(kp=math.nan), "kp"),
         (lambda d: d["inputs"]["mu_v"].update(ki=math.inf), "ki"),
+        (lambda d: d.update(dt_s=0.03), "whole number of dt_s"),
+        (lambda d: d.update(output_dt_s=0.025), "output_dt_s"),
+        (lambda d: d.update(output_dt_s=1000.0), "output_dt_s"),
+        (lambda d: d.update(name=".."), "name"),
+        (lambda d: d["inputs"]["mu_p"].update(amplitude=1e308), "inputs.mu_p"),
+        (lambda d: d["inputs"]["mu_p"].update(base=-0.5), "inputs.mu_p"),
+        (lambda d: d["inputs"]["mu_g"].update(limits=[0, 2]), "inputs.mu_g.limits"),
+        (lambda d: d["initial"].update(phi_k=1e9), "initial.phi_k"),
+        (lambda d: d["params"].update(ta1=1e-300), "params.ta1"),
         (lambda d: d["inputs"].update(mu_p={"kind": "pid", "setpoint": 1, "kp": 1}), "mu_p"),
         (
             lambda d: d["inputs"].update(
@@ -132,15 +143,16 @@ def test_random_mutations_give_a_scenario_error_or_a_valid_scenario_never_a_trac
 
 @settings(max_examples=40, deadline=None)
 @given(
-    duration=st.floats(1, 200),
-    dt=st.sampled_from([0.01, 0.05, 0.2]),
+    steps=st.integers(5, 4000),
+    dt=st.sampled_from([0.01, 0.05, 0.2, 0.03]),
     level=st.floats(0, 1),
     kp=st.floats(0, 10),
     ki=st.floats(0, 1),
 )
 def test_random_valid_scenarios_run(
-    duration: float, dt: float, level: float, kp: float, ki: float
+    steps: int, dt: float, level: float, kp: float, ki: float
 ) -> None:
+    duration = steps * dt
     doc = {
         "name": "random",
         "model": "seed",
@@ -155,3 +167,30 @@ def test_random_valid_scenarios_run(
     s = parse_scenario(json.loads(json.dumps(doc)))
     tr = simulate(s)
     assert np.isfinite(tr.values).all()
+
+
+def test_a_diverging_run_is_a_named_error_not_nan_rows() -> None:
+    doc = scenario_doc("steam_valve_open_loop", duration_s=2000.0)
+    doc["inputs"] = {
+        "u1": {"kind": "constant", "value": 0.0},
+        "u2": {"kind": "constant", "value": 1.0},
+        "u3": {"kind": "constant", "value": 1.0},
+    }
+    with pytest.raises(SimulationError, match=r"diverged: x1 is not finite at t = \d"):
+        simulate(parse_scenario(doc))
+
+
+def test_per_boiler_parameters_are_validated_each() -> None:
+    s = builtin("paper")
+    with pytest.raises(ValueError, match=r"params\[boiler 1\]\.ta1"):
+        simulate(s, batch=2, params={"ta1": np.array([30.0, -1.0])})
+    with pytest.raises(ValueError, match=r"params\[boiler 1\]\.ta1"):
+        simulate(s, batch=2, params={"ta1": np.array([30.0, np.nan])})
+    with pytest.raises(ValueError, match=r"params\.ta1: expected one number or 2"):
+        simulate(s, batch=2, params={"ta1": np.array([30.0, 20.0, 10.0])})
+
+
+def test_a_built_in_name_wins_over_a_folder_of_that_name(tmp_path: Path, monkeypatch: Any) -> None:
+    (tmp_path / "paper").mkdir()
+    monkeypatch.chdir(tmp_path)
+    assert resolve("paper").name == "paper"

@@ -8,7 +8,6 @@ step, pulse, ramp, table) or a PID governor. Validation names the field at fault
 from __future__ import annotations
 
 import json
-import math
 import re
 from importlib import resources
 from pathlib import Path
@@ -17,11 +16,25 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from twin_core.fault_kinds import FaultError, FaultKind, canonical_target, check_magnitude
 from twin_core.models import MODELS, get_model
+from twin_core.rating import SIGNALS
 from twin_core.terms import FloatArray
 
 MAX_STEPS = 20_000_000
 """Upper bound on duration_s / dt_s for one scenario."""
+
+MAX_OUTPUT_SAMPLES = 1_000_000
+"""Upper bound on the output samples of one run (raise output_dt_s for long runs)."""
+
+NAME_PATTERN = r"^[A-Za-z0-9_][A-Za-z0-9_.\-]*$"
+
+
+def whole_steps(span_s: float, dt_s: float) -> int | None:
+    """``span_s / dt_s`` if it is a whole number (to a relative 1e-9), else None."""
+    ratio = span_s / dt_s
+    n = round(ratio)
+    return n if n >= 1 and abs(ratio - n) <= 1e-9 * max(1.0, ratio) else None
 
 
 class _Spec(BaseModel):
@@ -117,10 +130,40 @@ Schedule = Constant | Step | Pulse | Ramp | Table
 InputSpec = Annotated[Constant | Step | Pulse | Ramp | Table | Pid, Field(discriminator="kind")]
 
 
+class FaultSpec(_Spec):
+    """A fault that the live simulator (``boiler-twin sensors``) injects; the offline run
+    ignores it. Kinds, targets and magnitudes as in twin_core.faults."""
+
+    fault_id: str | None = Field(
+        default=None, min_length=1, max_length=100, pattern=r"^[A-Za-z0-9_.\-]+$"
+    )
+    kind: FaultKind
+    target: str | None = Field(default=None, description="a signal, or fuel / feed / steam")
+    boilers: list[Annotated[int, Field(ge=1)]] | None = Field(
+        default=None, min_length=1, description="boiler numbers, 1 = the first; None: all"
+    )
+    start_s: float = Field(ge=0)
+    end_s: float | None = None
+    magnitude: float = 0.0
+
+    @model_validator(mode="after")
+    def _consistent(self) -> FaultSpec:
+        if self.end_s is not None and self.end_s <= self.start_s:
+            raise ValueError(f"end_s ({self.end_s}) must be after start_s ({self.start_s})")
+        if self.boilers is not None and len(set(self.boilers)) != len(self.boilers):
+            raise ValueError("boilers must not repeat")
+        try:
+            canonical_target(self.kind, self.target, SIGNALS)
+            check_magnitude(self.kind, self.magnitude)
+        except FaultError as err:
+            raise ValueError(str(err)) from None
+        return self
+
+
 class Scenario(_Spec):
     """One offline run: model, time grid, coefficients, initial state and inputs."""
 
-    name: str = Field(min_length=1, max_length=100, pattern=r"^[A-Za-z0-9_.\-]+$")
+    name: str = Field(min_length=1, max_length=100, pattern=NAME_PATTERN)
     description: str = ""
     model: Literal["seed", "bell_astrom"]
     duration_s: float = Field(gt=0)
@@ -132,19 +175,35 @@ class Scenario(_Spec):
     params: dict[str, float] = Field(default_factory=dict)
     initial: dict[str, float] = Field(default_factory=dict)
     inputs: dict[str, InputSpec]
+    faults: list[FaultSpec] = Field(default_factory=list, max_length=1000)
 
     @model_validator(mode="after")
     def _against_model(self) -> Scenario:
         m = get_model(self.model)
+        ids = [f.fault_id for f in self.faults if f.fault_id is not None]
+        if len(set(ids)) != len(ids):
+            raise ValueError("faults: fault_id must not repeat")
         if self.dt_s > self.duration_s:
             raise ValueError(f"dt_s ({self.dt_s}) must not exceed duration_s ({self.duration_s})")
         if self.duration_s / self.dt_s > MAX_STEPS:
             raise ValueError(
                 f"duration_s / dt_s = {self.duration_s / self.dt_s:.0f} steps exceeds {MAX_STEPS}"
             )
-        if self.output_dt_s is not None and self.output_dt_s < self.dt_s:
+        if whole_steps(self.duration_s, self.dt_s) is None:
             raise ValueError(
-                f"output_dt_s ({self.output_dt_s}) must be at least dt_s ({self.dt_s})"
+                f"duration_s ({self.duration_s}) must be a whole number of dt_s ({self.dt_s}) steps"
+            )
+        if self.output_dt_s is not None:
+            stride = whole_steps(self.output_dt_s, self.dt_s)
+            if stride is None or self.output_dt_s > self.duration_s:
+                raise ValueError(
+                    f"output_dt_s ({self.output_dt_s}) must be a whole number of dt_s "
+                    f"({self.dt_s}) steps, at most duration_s"
+                )
+        if self.n_steps // self.output_stride + 1 > MAX_OUTPUT_SAMPLES:
+            raise ValueError(
+                f"output_dt_s: {self.n_steps // self.output_stride + 1} output samples exceed "
+                f"{MAX_OUTPUT_SAMPLES}; sample less often"
             )
         if self.param_set not in m.param_set_names():
             raise ValueError(
@@ -180,18 +239,47 @@ class Scenario(_Spec):
                 start = getattr(spec, "start_s", getattr(spec, "at_s", None))
                 if start is not None and start > self.duration_s:
                     raise ValueError(f"inputs.{name}: starts at {start} s, after duration_s")
+                lo, hi = m.ranges[name]
+                values = schedule_values(spec)
+                if min(values) < lo or max(values) > hi:
+                    raise ValueError(
+                        f"inputs.{name}: values must lie in [{lo:g}, {hi:g}], "
+                        f"got {min(values):g} … {max(values):g}"
+                    )
+            if isinstance(spec, Pid):
+                lo, hi = m.ranges[name]
+                if spec.limits[0] < lo or spec.limits[1] > hi:
+                    raise ValueError(f"inputs.{name}.limits must lie within [{lo:g}, {hi:g}]")
+        for name, value in self.initial.items():
+            lo, hi = m.ranges[name]
+            if not lo <= value <= hi:
+                raise ValueError(f"initial.{name} = {value:g}: must lie in [{lo:g}, {hi:g}]")
         return self
 
     @property
     def n_steps(self) -> int:
-        """Number of steps of dt_s (the last sample lands on duration_s)."""
-        return math.floor(self.duration_s / self.dt_s + 1e-9)
+        """Number of steps of dt_s; the last sample lands on duration_s."""
+        return round(self.duration_s / self.dt_s)
 
     @property
     def output_stride(self) -> int:
+        """Steps between output samples."""
         if self.output_dt_s is None:
             return 1
         return max(1, round(self.output_dt_s / self.dt_s))
+
+
+def schedule_values(spec: Constant | Step | Pulse | Ramp | Table) -> list[float]:
+    """Every value a schedule can take (its extremes lie among them)."""
+    if isinstance(spec, Constant):
+        return [spec.value]
+    if isinstance(spec, Step):
+        return [spec.before, spec.after]
+    if isinstance(spec, Pulse):
+        return [spec.base, spec.base + spec.amplitude]
+    if isinstance(spec, Ramp):
+        return [spec.from_, spec.to]
+    return list(spec.values)
 
 
 def measured_of(s: Scenario, input_name: str) -> str:
@@ -228,6 +316,8 @@ def parse_scenario(doc: Any) -> Scenario:
         return Scenario.model_validate(doc)
     except ValidationError as err:
         raise ScenarioError(_format(err)) from None
+    except RecursionError:
+        raise ScenarioError("document nested too deeply") from None
 
 
 def load_scenario_file(path: Path) -> Scenario:
@@ -238,6 +328,8 @@ def load_scenario_file(path: Path) -> Scenario:
         raise ScenarioError(f"{path}: cannot read: {err.strerror}") from None
     except (UnicodeDecodeError, json.JSONDecodeError) as err:
         raise ScenarioError(f"{path}: not valid JSON: {err}") from None
+    except RecursionError:
+        raise ScenarioError(f"{path}: not valid JSON: nested too deeply") from None
     try:
         return parse_scenario(doc)
     except ScenarioError as err:
@@ -260,10 +352,11 @@ def builtin(name: str) -> Scenario:
 
 
 def resolve(name_or_file: str) -> Scenario:
-    """A built-in name, or a path to a scenario file."""
-    path = Path(name_or_file)
-    if name_or_file.endswith(".json") or path.exists():
-        return load_scenario_file(path)
+    """A built-in name, or a path to a scenario file (``.json`` or containing a ``/``)."""
+    if name_or_file in builtin_names():
+        return builtin(name_or_file)
+    if name_or_file.endswith(".json") or "/" in name_or_file or Path(name_or_file).is_file():
+        return load_scenario_file(Path(name_or_file))
     return builtin(name_or_file)
 
 

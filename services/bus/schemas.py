@@ -23,6 +23,9 @@ from typing import Annotated, ClassVar, Final, Literal, Self, get_args
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
 
 from services.bus.keys import validate_chunk
+from twin_core.fault_kinds import PROCESS_FAULT_KINDS as _PROCESS_FAULT_KINDS
+from twin_core.fault_kinds import SENSOR_FAULT_KINDS as _SENSOR_FAULT_KINDS
+from twin_core.fault_kinds import FaultKind
 
 __all__ = [
     "ALARM_PRIORITIES",
@@ -102,26 +105,13 @@ ALARM_PRIORITIES: Final[tuple[str, ...]] = get_args(AlarmPriority)
 
 TwinStatus = Literal["initializing", "ok", "degraded", "stale"]
 
-FaultKind = Literal[
-    # sensor faults: the target is a signal
-    "bias",  # measured = true + magnitude (signal units)
-    "drift",  # measured = true + magnitude * (t - start_s) (signal units per second)
-    "gain",  # measured = true * magnitude
-    "noise",  # measured = true + N(0, magnitude²) (signal units)
-    "stuck",  # measured held at its value at start_s (magnitude unused)
-    "spike",  # one sample at start_s offset by magnitude (signal units)
-    "dropout",  # no samples published (magnitude unused)
-    # process faults: the target is a model input or parameter
-    "actuator_stuck",  # the input held at its value at start_s (magnitude unused)
-    "actuator_bias",  # input = commanded + magnitude (input units)
-    "parameter_scale",  # parameter = nominal * magnitude (e.g. fouling)
-    "leak",  # an extra outflow of magnitude (model units) from the target state
-]
+# The fault kinds are the core's (twin_core/fault_kinds.py), the one list of the project:
+# sensor faults (bias, drift, gain, noise, stuck, spike, dropout, nan) target a signal,
+# process faults (actuator_stuck, actuator_bias, steam_leak, leak, feed_pump,
+# flame_failure, fuel_loss, fouling) an actuator: fuel, feed or steam.
 FAULT_KINDS: Final[frozenset[str]] = frozenset(get_args(FaultKind))
-SENSOR_FAULT_KINDS: Final[frozenset[str]] = frozenset(
-    {"bias", "drift", "gain", "noise", "stuck", "spike", "dropout"}
-)
-PROCESS_FAULT_KINDS: Final[frozenset[str]] = FAULT_KINDS - SENSOR_FAULT_KINDS
+SENSOR_FAULT_KINDS: Final[frozenset[str]] = _SENSOR_FAULT_KINDS
+PROCESS_FAULT_KINDS: Final[frozenset[str]] = _PROCESS_FAULT_KINDS
 
 # Largest integer every JSON reader holds exactly (IEEE-754 doubles).
 _MAX_SAFE_INT: Final = 2**53 - 1
@@ -395,7 +385,7 @@ class AlarmEvent(BusModel):
 class _FaultSpec(BusModel):
     fault_id: Name = Field(description="identifies the fault; reusing it replaces it")
     kind: FaultKind
-    target: Name = Field(description="a signal (sensor faults) or input/parameter")
+    target: Name = Field(description="a signal (sensor faults) or fuel / feed / steam")
     start_s: float = Field(description="sensor time the fault begins")
     end_s: float | None = Field(default=None, description="sensor time it ends; None: never")
     magnitude: float = Field(default=0.0, description="meaning per kind, see FaultKind")

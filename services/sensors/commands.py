@@ -1,0 +1,82 @@
+"""Fault commands from the bus: checked, counted, handed to the simulator's loop.
+
+A command arrives on ``{prefix}/{vessel}/{boiler}/sim/fault`` (a put, or the payload of
+a get, which is answered). It must decode as a ``FaultCommand`` (services.bus.codec,
+strict), name a boiler of this fleet and describe a fault the core can apply
+(twin_core.faults.make_fault: a known signal or actuator, a magnitude that suits the
+kind). Anything else is rejected with a ``Reason`` that is counted, never raised into
+zenoh's thread. Accepted faults wait in a queue for the loop, which owns the fault set.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Sequence
+
+from services.bus import BoilerId, DecodeError, KeySpace, Reason, RejectCounter
+from services.bus.keys import KeyExprError, KeyKind
+from services.bus.schemas import FaultCommand
+from twin_core.faults import Fault, FaultError, make_fault
+
+
+class FaultIntake:
+    """Turns fault commands into core faults for one fleet; safe from any thread."""
+
+    def __init__(self, keys: KeySpace, boilers: Sequence[BoilerId], signals: Sequence[str]):
+        self.keys = keys
+        self.boilers = tuple(boilers)
+        self.signals = tuple(signals)
+        self._index = {b: i for i, b in enumerate(self.boilers)}
+        self.rejects = RejectCounter()
+        self._lock = threading.Lock()
+        self._pending: list[Fault] = []
+        self.accepted = 0
+
+    def boiler_of(self, key: str) -> int:
+        """The fleet index of the boiler a ``sim/fault`` key names; DecodeError if it
+        names none of ours."""
+        try:
+            parsed = self.keys.parse(key)
+        except KeyExprError as err:
+            raise DecodeError(Reason.INVALID_VALUE, f"key {key!r}: {err}", "key") from None
+        boiler = BoilerId(parsed.vessel, parsed.boiler)
+        if parsed.kind is not KeyKind.SIM or parsed.name != "fault":
+            raise DecodeError(Reason.INVALID_VALUE, f"key {key!r} is not a sim/fault key", "key")
+        if boiler not in self._index:
+            raise DecodeError(
+                Reason.INVALID_VALUE, f"key {key!r}: no boiler {boiler} in this simulator", "key"
+            )
+        return self._index[boiler]
+
+    def to_fault(self, key: str, command: FaultCommand) -> Fault:
+        """The core fault a decoded command on ``key`` stands for; DecodeError if the core
+        cannot apply it (reason ``invalid_value``, field as the core names it)."""
+        boiler = self.boiler_of(key)
+        try:
+            return make_fault(
+                command.fault_id,
+                command.kind,
+                command.target,
+                boiler,
+                command.start_s,
+                command.end_s,
+                command.magnitude,
+                signals=self.signals,
+                batch=len(self.boilers),
+            )
+        except FaultError as err:
+            raise DecodeError(Reason.INVALID_VALUE, str(err), err.field) from None
+
+    def accept(self, fault: Fault) -> None:
+        with self._lock:
+            self._pending.append(fault)
+            self.accepted += 1
+
+    def reject(self, error: DecodeError | Reason) -> None:
+        self.rejects.record(error)
+
+    def drain(self) -> list[Fault]:
+        """The faults accepted since the last call, in order of arrival."""
+        with self._lock:
+            out, self._pending = self._pending, []
+        return out

@@ -1,0 +1,208 @@
+"""Sensor samples out: their JSON on the wire, and the sinks that put them.
+
+The payloads are exactly the bus schemas' (``boiler-twin/sensor-sample/1`` and
+``boiler-twin/sensor-batch/1``, services/bus/schemas.py) but written with string
+templates rather than through pydantic, which would cost several times the put itself
+for a fleet at full rate; a test decodes them with the strict codec and compares them
+with the models'. A NaN (the ``nan`` fault) cannot travel in JSON and the schema forbids
+it: such a sample goes out with quality ``["bad"]`` and the placeholder value 0.0, as a
+gateway flags a failed input. A clipped value carries ``["out_of_range"]``.
+
+Sinks (``SampleSink``): ``ZenohSampleSink`` puts one message per sample on
+``{prefix}/{vessel}/{boiler}/sensor/{signal}``, ``ZenohBatchSink`` one ``SensorBatch``
+per boiler and step on ``.../batch/sensor``, ``MemorySink`` keeps the payloads (tests).
+Both zenoh sinks publish with congestion control BLOCK: a slow subscriber slows the
+simulator rather than losing samples. With ``history > 0`` they are zenoh.ext advanced
+publishers that cache that many samples per key and send heartbeats, so an advanced
+subscriber can fetch what it missed (late join, a lost route); plain subscribers
+receive the same samples either way.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from typing import Any, Protocol
+
+import numpy as np
+import zenoh
+import zenoh.ext
+
+from services.bus import BoilerId, KeySpace
+from services.bus.zenoh_config import JSON
+from twin_core.sensor_models import Samples
+
+SAMPLE_HEAD = '{"schema":"boiler-twin/sensor-sample/1",'
+NAN_PLACEHOLDER = 0.0
+HEARTBEAT_S = 1.0
+
+
+def _quality(out_of_range: bool, nan: bool) -> str:
+    if nan:
+        return '["bad"]'
+    return '["out_of_range"]' if out_of_range else "[]"
+
+
+class Wire:
+    """String templates of every signal's reading, built once."""
+
+    def __init__(self, signals: Sequence[str], units: Sequence[str]) -> None:
+        self.signals = tuple(signals)
+        self.units = tuple(units)
+        # json.dumps escapes the names and units exactly as a JSON writer would
+        self._head = [
+            f'{{"signal":{json.dumps(s)},"value":' for s in self.signals
+        ]  # a reading starts here
+        self._unit = [f',"unit":{json.dumps(u)},"t_s":' for u in units]
+
+    def reading(self, j: int, value: float, t_s: str, seq: int, quality: str) -> str:
+        return f'{self._head[j]}{value!r}{self._unit[j]}{t_s},"seq":{seq},"quality":{quality}}}'
+
+    @staticmethod
+    def sample(reading: str) -> str:
+        """A reading as a SensorSample message."""
+        return SAMPLE_HEAD + reading[1:]
+
+    @staticmethod
+    def batch(readings: Sequence[str]) -> str:
+        """Readings of one boiler as a SensorBatch message."""
+        return '{"schema":"boiler-twin/sensor-batch/1","samples":[' + ",".join(readings) + "]}"
+
+    def messages(self, samples: Samples) -> list[tuple[int, int, str]]:
+        """(boiler, signal column, reading JSON) of every sample emitted, boiler-major."""
+        rows, cols = np.nonzero(samples.emitted)
+        values = samples.value[rows, cols]
+        nan = np.isnan(values)
+        values = np.where(nan, NAN_PLACEHOLDER, values).tolist()
+        seqs = samples.seq[rows, cols].tolist()
+        oor = samples.out_of_range[rows, cols].tolist()
+        nans = nan.tolist()
+        t = repr(float(samples.t_s))
+        out = []
+        for i, j, v, q, o, n in zip(
+            rows.tolist(), cols.tolist(), values, seqs, oor, nans, strict=True
+        ):
+            out.append((i, j, self.reading(j, v, t, q, _quality(o, n))))
+        return out
+
+
+class SampleSink(Protocol):
+    """Where the samples of each step go."""
+
+    def publish(self, samples: Samples) -> int:
+        """Send the samples emitted; return the number of messages sent."""
+        ...
+
+    def close(self) -> None: ...
+
+
+def _declare(
+    session: zenoh.Session, key: str, history: int
+) -> zenoh.Publisher | zenoh.ext.AdvancedPublisher:
+    if history <= 0:
+        return session.declare_publisher(
+            key, encoding=JSON, congestion_control=zenoh.CongestionControl.BLOCK
+        )
+    return zenoh.ext.declare_advanced_publisher(
+        session,
+        key,
+        encoding=JSON,
+        congestion_control=zenoh.CongestionControl.BLOCK,
+        cache=zenoh.ext.CacheConfig(history),
+        sample_miss_detection=zenoh.ext.MissDetectionConfig(
+            heartbeat=None, sporadic_heartbeat=HEARTBEAT_S
+        ),
+        publisher_detection=True,
+    )
+
+
+class ZenohSampleSink:
+    """One publisher per boiler and signal; one message per sample."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        keys: KeySpace,
+        boilers: Sequence[BoilerId],
+        wire: Wire,
+        *,
+        history: int = 0,
+    ) -> None:
+        self.wire = wire
+        self._pubs: list[list[Any]] = [
+            [_declare(session, keys.sensor(b, s), history) for s in wire.signals] for b in boilers
+        ]
+
+    def publish(self, samples: Samples) -> int:
+        messages = self.wire.messages(samples)
+        pubs = self._pubs
+        for i, j, reading in messages:
+            pubs[i][j].put(SAMPLE_HEAD + reading[1:])
+        return len(messages)
+
+    def close(self) -> None:
+        for row in self._pubs:
+            for pub in row:
+                pub.undeclare()
+        self._pubs = []
+
+
+class ZenohBatchSink:
+    """One publisher per boiler; one SensorBatch per boiler and step with samples."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        keys: KeySpace,
+        boilers: Sequence[BoilerId],
+        wire: Wire,
+        *,
+        history: int = 0,
+    ) -> None:
+        self.wire = wire
+        self._pubs: list[Any] = [_declare(session, keys.sensor_batch(b), history) for b in boilers]
+
+    def publish(self, samples: Samples) -> int:
+        sent = 0
+        current, readings = -1, list[str]()
+        for i, _, reading in self.wire.messages(samples):
+            if i != current and readings:
+                self._pubs[current].put(Wire.batch(readings))
+                sent += 1
+                readings = []
+            current = i
+            readings.append(reading)
+        if readings:
+            self._pubs[current].put(Wire.batch(readings))
+            sent += 1
+        return sent
+
+    def close(self) -> None:
+        for pub in self._pubs:
+            pub.undeclare()
+        self._pubs = []
+
+
+class MemorySink:
+    """Keeps every payload as (boiler index, JSON text); for tests."""
+
+    def __init__(self, wire: Wire, *, batches: bool = False) -> None:
+        self.wire = wire
+        self.batches = batches
+        self.payloads: list[tuple[int, str]] = []
+
+    def publish(self, samples: Samples) -> int:
+        messages = self.wire.messages(samples)
+        if not self.batches:
+            for i, _, reading in messages:
+                self.payloads.append((i, Wire.sample(reading)))
+            return len(messages)
+        by_boiler: dict[int, list[str]] = {}
+        for i, _, reading in messages:
+            by_boiler.setdefault(i, []).append(reading)
+        for i, readings in by_boiler.items():
+            self.payloads.append((i, Wire.batch(readings)))
+        return len(by_boiler)
+
+    def close(self) -> None:
+        pass

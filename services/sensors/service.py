@@ -1,0 +1,445 @@
+"""``boiler-twin sensors``: a fleet of simulated boilers publishing their sensors on zenoh.
+
+The shell around twin_core.onboard: it builds the fleet from the settings, steps it in
+sensor time (``speed`` × wall time), publishes the samples due at each step, takes fault
+commands from the bus, publishes the ground truth of every fault, and stops cleanly on
+SIGINT / SIGTERM or after ``duration_s`` of sensor time. ``main(config, settings)`` is
+the typed entry; services/cli.py parses the command line into its arguments.
+
+Keys (services.bus.keys): ``{prefix}/{vessel}/{boiler}/sensor/{signal}`` (SensorSample)
+or ``.../batch/sensor`` (SensorBatch), ``.../sim/fault`` (FaultCommand in: a subscriber
+for puts, a queryable that answers a get with the accepted command or the reason it was
+rejected), ``.../sim/truth`` (FaultTruth out, whenever a fault's definition or activity
+changes; also a queryable answering with every known fault's truth).
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import ExitStack, contextmanager
+from dataclasses import asdict, dataclass, field
+from types import FrameType
+from typing import Any, TextIO
+
+import numpy as np
+import zenoh
+
+from services.bus import BoilerId, DecodeError, KeySpace, Reason, decode, encode
+from services.bus.schemas import FaultCommand, FaultTruth
+from services.bus.zenoh_config import (
+    JSON,
+    decode_sample,
+    put_json,
+    wait_for_connection,
+)
+from services.sensors.commands import FaultIntake
+from services.sensors.publishing import SampleSink, Wire, ZenohBatchSink, ZenohSampleSink
+from services.sensors.settings import SensorSettings
+from twin_core import scenario as scenarios
+from twin_core.faults import Fault
+from twin_core.onboard import (
+    Fleet,
+    FleetState,
+    build_fleet,
+    fleet_step,
+    initial_fleet_state,
+    scenario_faults,
+    time_at,
+)
+from twin_core.scenario import Scenario
+from twin_core.voyage import generate_voyage, steam_schedule
+
+SETTLE_S = 0.5
+"""Wait after the first connection before the first put (stack-notes: sooner, the
+first samples miss a subscriber that is not yet known)."""
+CONNECT_TIMEOUT_S = 10.0
+UNBOUNDED_VOYAGE_S = 7 * 24 * 3600.0
+"""Voyage generated for a run without a duration (times voyage_scale); then it holds."""
+
+
+def _log(message: str) -> None:
+    print(f"sensors: {message}", file=sys.stderr, flush=True)
+
+
+# -- building the fleet from the settings --------------------------------------------
+
+
+@dataclass(frozen=True)
+class Setup:
+    """What a run needs before it starts: the fleet, its first state, the random
+    generator of the sensor noise and the faults known at the start."""
+
+    scenario: Scenario
+    fleet: Fleet
+    state: FleetState
+    noise_rng: np.random.Generator
+    faults: tuple[Fault, ...]
+    boilers: tuple[BoilerId, ...]
+
+
+def build(settings: SensorSettings) -> Setup:
+    """The fleet of the settings; ValueError (naming the field or file) if it cannot be."""
+    scenario = scenarios.resolve(settings.scenario_name)
+    params_seq, noise_seq, voyage_seq = np.random.SeedSequence(settings.seed).spawn(3)
+    steam = None
+    if settings.demand_source == "voyage":
+        horizon = settings.duration_s or UNBOUNDED_VOYAGE_S * settings.voyage_scale
+        profile = generate_voyage(
+            np.random.default_rng(voyage_seq), horizon, scale=settings.voyage_scale
+        )
+        steam = steam_schedule(profile, scenario.model)
+    fleet = build_fleet(
+        scenario,
+        settings.boilers,
+        np.random.default_rng(params_seq),
+        spread=settings.spread,
+        dt_s=settings.dt_s,
+        steam=steam,
+    )
+    # faults from the command line after the scenario's: a known (boiler, id) is replaced
+    named = [
+        spec if spec.fault_id else spec.model_copy(update={"fault_id": f"cli{i}-{spec.kind}"})
+        for i, spec in enumerate(settings.faults, start=1)
+    ]
+    extra = scenario_faults(
+        scenario.model_copy(update={"faults": named}), settings.boilers, fleet.signals
+    )
+    faults = tuple({(f.boiler, f.fault_id): f for f in fleet.faults + extra}.values())
+    boilers = tuple(BoilerId(settings.vessel, name) for name in settings.boiler_names())
+    return Setup(
+        scenario,
+        fleet,
+        initial_fleet_state(fleet),
+        np.random.default_rng(noise_seq),
+        faults,
+        boilers,
+    )
+
+
+# -- the summary ----------------------------------------------------------------------
+
+
+@dataclass
+class Summary:
+    """What a run did; printed when it stops."""
+
+    stopped_by: str = "duration"
+    boilers: int = 0
+    sensor_time_s: float = 0.0
+    wall_s: float = 0.0
+    speed: float = 1.0
+    max_lag_s: float = 0.0
+    messages: int = 0
+    samples: dict[str, int] = field(default_factory=dict)
+    faults: list[dict[str, Any]] = field(default_factory=list)
+    truths_published: int = 0
+    commands_accepted: int = 0
+    commands_rejected: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def achieved_speed(self) -> float:
+        return self.sensor_time_s / self.wall_s if self.wall_s > 0 else 0.0
+
+    def to_json(self) -> dict[str, Any]:
+        return {**asdict(self), "achieved_speed": round(self.achieved_speed, 3)}
+
+    def to_text(self) -> str:
+        lines = [
+            f"sensors: stopped by {self.stopped_by} at sensor time {self.sensor_time_s:.1f} s "
+            f"after {self.wall_s:.1f} s (speed {self.speed:g}, achieved "
+            f"{self.achieved_speed:.2f}, max lag {self.max_lag_s:.3f} s)",
+            f"  {self.boilers} boilers, {sum(self.samples.values())} samples "
+            f"in {self.messages} messages",
+        ]
+        lines += [f"  {name:<14} {n}" for name, n in self.samples.items()]
+        rejected = sum(self.commands_rejected.values())
+        lines.append(
+            f"  faults: {len(self.faults)} known, "
+            f"{sum(1 for f in self.faults if f['active'])} active at the end; "
+            f"{self.truths_published} truths published; commands accepted "
+            f"{self.commands_accepted}, rejected {rejected}"
+            + (f" {self.commands_rejected}" if rejected else "")
+        )
+        for f in self.faults:
+            end = "" if f["end_s"] is None else f"–{f['end_s']:g}"
+            lines.append(
+                f"    {f['boiler']} {f['fault_id']}: {f['kind']} {f['target']} "
+                f"{f['start_s']:g}{end} s, magnitude {f['magnitude']:g}"
+                + (" (active)" if f["active"] else "")
+            )
+        return "\n".join(lines)
+
+
+# -- faults and their truth -----------------------------------------------------------
+
+
+class FaultBook:
+    """The faults known to the run, keyed by (boiler, fault_id); a later fault with a
+    known key replaces it. Reports each fault's truth when its definition or its
+    activity changes."""
+
+    def __init__(self, boilers: Sequence[BoilerId]) -> None:
+        self.boilers = tuple(boilers)
+        self._faults: dict[tuple[int, str], Fault] = {}
+        self._active: dict[tuple[int, str], bool] = {}
+        self._lock = threading.Lock()  # the truth queryable reads from zenoh's threads
+        self.faults: tuple[Fault, ...] = ()
+
+    def truth(self, f: Fault, t_s: float, active: bool) -> FaultTruth:
+        return FaultTruth(
+            fault_id=f.fault_id,
+            kind=f.kind,
+            target=f.target,
+            start_s=f.start_s,
+            end_s=f.end_s,
+            magnitude=f.magnitude,
+            t_s=t_s,
+            active=active,
+        )
+
+    def add(self, faults: Sequence[Fault], t_s: float) -> list[tuple[int, FaultTruth]]:
+        """Register or replace faults; the truths to publish."""
+        out = []
+        with self._lock:
+            for f in faults:
+                key = (f.boiler, f.fault_id)
+                active = f.active(t_s)
+                self._faults[key] = f
+                self._active[key] = active
+                out.append((f.boiler, self.truth(f, t_s, active)))
+            self.faults = tuple(self._faults.values())
+        return out
+
+    def changes(self, t_s: float) -> list[tuple[int, FaultTruth]]:
+        """The truths of the faults that started or ended since the last call."""
+        out = []
+        with self._lock:
+            for key, f in self._faults.items():
+                active = f.active(t_s)
+                if active != self._active[key]:
+                    self._active[key] = active
+                    out.append((f.boiler, self.truth(f, t_s, active)))
+        return out
+
+    def current(self, t_s: float) -> list[tuple[int, FaultTruth]]:
+        with self._lock:
+            return [
+                (f.boiler, self.truth(f, t_s, self._active[k])) for k, f in self._faults.items()
+            ]
+
+    def summary(self) -> list[dict[str, Any]]:
+        with self._lock:
+            return [
+                {
+                    "boiler": self.boilers[f.boiler].boiler,
+                    "fault_id": f.fault_id,
+                    "kind": f.kind,
+                    "target": f.target,
+                    "start_s": f.start_s,
+                    "end_s": f.end_s,
+                    "magnitude": f.magnitude,
+                    "active": self._active[k],
+                }
+                for k, f in self._faults.items()
+            ]
+
+
+# -- signals --------------------------------------------------------------------------
+
+
+@contextmanager
+def _stop_on_signals(stop: threading.Event, caught: list[str]) -> Iterator[None]:
+    """SIGINT and SIGTERM set ``stop`` (main thread only; elsewhere nothing changes)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum: int, frame: FrameType | None) -> None:
+        caught.append(signal.Signals(signum).name)
+        stop.set()
+
+    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+
+# -- the run --------------------------------------------------------------------------
+
+
+def _connect_endpoints(config: zenoh.Config) -> list[str]:
+    try:
+        value = json.loads(config.get_json("connect/endpoints"))
+    except (zenoh.ZError, ValueError):
+        return []
+    return list(value) if isinstance(value, list) else []
+
+
+def main(
+    config: zenoh.Config,
+    settings: SensorSettings,
+    *,
+    stop: threading.Event | None = None,
+    ready: Callable[[str], None] | None = None,
+) -> Summary:
+    """Run the simulator until ``stop`` is set, a signal comes or ``duration_s`` of
+    sensor time has passed; return what it did. ``ready`` is told (one line) when the
+    first step is about to be published."""
+    setup = build(settings)
+    stop = stop or threading.Event()
+    caught: list[str] = []
+    keys = KeySpace(settings.prefix)
+    fleet = setup.fleet
+    wire = Wire(fleet.bank.signals, fleet.bank.units)
+    book = FaultBook(setup.boilers)
+    intake = FaultIntake(keys, setup.boilers, fleet.signals)
+    summary = Summary(boilers=settings.boilers, speed=settings.speed)
+    per_signal = np.zeros(len(fleet.signals), dtype=np.int64)
+    now_s = [fleet.t0_s]  # sensor time of the loop, for the queryables
+
+    def on_command(sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        try:
+            command = decode_sample(sample, FaultCommand)
+            intake.accept(intake.to_fault(key, command))
+        except DecodeError as err:
+            intake.reject(err)
+            _log(f"rejected fault command on {key}: {err}")
+        except Exception as err:  # a bug here must not kill zenoh's thread
+            intake.reject(Reason.INTERNAL)
+            _log(f"fault command on {key}: internal error {err!r}")
+
+    def on_command_query(query: zenoh.Query) -> None:
+        key = str(query.key_expr)
+        try:
+            payload = query.payload
+            if payload is None:
+                raise DecodeError(Reason.MISSING_FIELD, "the get carries no command", None)
+            if query.encoding is not None and str(query.encoding).split(";")[0] != str(JSON):
+                raise DecodeError(
+                    Reason.WRONG_ENCODING, f"encoding {query.encoding} is not {JSON}", "encoding"
+                )
+            command = decode(payload.to_bytes(), FaultCommand)
+            intake.accept(intake.to_fault(key, command))
+            query.reply(key, encode(command), encoding=JSON)
+        except DecodeError as err:
+            intake.reject(err)
+            _log(f"rejected fault command (get) on {key}: {err}")
+            body = {"reason": err.reason.value, "field": err.field, "message": err.message}
+            query.reply_err(json.dumps(body), encoding=JSON)
+        except Exception as err:
+            intake.reject(Reason.INTERNAL)
+            _log(f"fault command (get) on {key}: internal error {err!r}")
+
+    def on_truth_query(query: zenoh.Query) -> None:
+        try:
+            selector = zenoh.KeyExpr(str(query.key_expr))
+            for boiler, truth in book.current(now_s[0]):
+                key = keys.truth(setup.boilers[boiler])
+                if selector.intersects(zenoh.KeyExpr(key)):
+                    query.reply(key, encode(truth), encoding=JSON)
+        except Exception as err:
+            _log(f"truth query: internal error {err!r}")
+
+    wall0 = time.monotonic()
+    with _stop_on_signals(stop, caught), zenoh.open(config) as session:
+        sinks: list[SampleSink] = []
+        if settings.publish in ("samples", "both"):
+            sinks.append(
+                ZenohSampleSink(session, keys, setup.boilers, wire, history=settings.history)
+            )
+        if settings.publish in ("batches", "both"):
+            sinks.append(
+                ZenohBatchSink(session, keys, setup.boilers, wire, history=settings.history)
+            )
+        fault_sel = keys.faults(vessel=settings.vessel)
+        truth_sel = keys.truths(vessel=settings.vessel)
+        entities = ExitStack()  # leaving it undeclares them
+        entities.enter_context(session.declare_subscriber(fault_sel, on_command))
+        entities.enter_context(session.declare_queryable(fault_sel, on_command_query))
+        entities.enter_context(session.declare_queryable(truth_sel, on_truth_query))
+
+        def publish_truths(truths: list[tuple[int, FaultTruth]]) -> None:
+            for boiler, truth in truths:
+                put_json(session, keys.truth(setup.boilers[boiler]), truth)
+                summary.truths_published += 1
+                state = "active" if truth.active else "inactive"
+                _log(
+                    f"truth {setup.boilers[boiler]} {truth.fault_id} {truth.kind} "
+                    f"{truth.target} {state} at {truth.t_s:g} s"
+                )
+
+        try:
+            if _connect_endpoints(config):
+                if not wait_for_connection(session, timeout_s=CONNECT_TIMEOUT_S):
+                    _log(f"no peer or router after {CONNECT_TIMEOUT_S:g} s; publishing anyway")
+                time.sleep(SETTLE_S)
+            state = setup.state
+            publish_truths(book.add(setup.faults, time_at(fleet, 0)))
+            message = (
+                f"ready: {settings.boilers} boilers of {settings.vessel} "
+                f"({setup.scenario.model}, demand from {settings.demand_source}), "
+                f"publishing {settings.publish} on {keys.sensors(vessel=settings.vessel)} "
+                f"at speed {settings.speed:g}"
+            )
+            print(f"sensors: {message}", flush=True)
+            if ready is not None:
+                ready(message)
+            wall0 = time.monotonic()
+            next_status = wall0 + settings.status_every_s
+            steps = (
+                None
+                if settings.duration_s is None
+                else int(np.ceil(settings.duration_s / fleet.dt_s - 1e-9))
+            )
+            while not stop.is_set() and (steps is None or state.step < steps):
+                t_s = time_at(fleet, state.step)
+                now_s[0] = t_s
+                new = intake.drain()
+                if new:
+                    publish_truths(book.add(new, t_s))
+                state, samples = fleet_step(fleet, state, setup.noise_rng, book.faults)
+                publish_truths(book.changes(t_s))
+                for sink in sinks:
+                    summary.messages += sink.publish(samples)
+                per_signal += samples.per_signal()
+                # pace: sensor time runs `speed` times faster than wall time
+                due = wall0 + (time_at(fleet, state.step) - fleet.t0_s) / settings.speed
+                now = time.monotonic()
+                if due > now:
+                    if stop.wait(due - now):
+                        break
+                else:
+                    summary.max_lag_s = max(summary.max_lag_s, now - due)
+                if settings.status_every_s > 0 and now >= next_status:
+                    next_status = now + settings.status_every_s
+                    _log(
+                        f"sensor time {time_at(fleet, state.step):.1f} s, "
+                        f"{int(per_signal.sum())} samples, lag {max(0.0, now - due):.3f} s"
+                    )
+            summary.sensor_time_s = time_at(fleet, state.step) - fleet.t0_s
+        finally:
+            for sink in sinks:
+                sink.close()
+            entities.close()
+    summary.wall_s = time.monotonic() - wall0
+    summary.stopped_by = caught[0] if caught else ("stop" if stop.is_set() else "duration")
+    summary.samples = {s: int(n) for s, n in zip(fleet.signals, per_signal, strict=True)}
+    summary.faults = book.summary()
+    summary.commands_accepted = intake.accepted
+    summary.commands_rejected = intake.rejects.snapshot()
+    return summary
+
+
+def print_summary(summary: Summary, *, as_json: bool = False, out: TextIO = sys.stdout) -> None:
+    if as_json:
+        print(json.dumps(summary.to_json()), file=out, flush=True)
+    else:
+        print(summary.to_text(), file=out, flush=True)

@@ -1,0 +1,416 @@
+"""State estimation: a Kalman filter over a fleet of boilers, extended for nonlinear models.
+
+The filter estimates the augmented state of twin_core/augmented.py, ``s = [ξ; d_leak;
+d_p; g_fuel; g_feed]``, from the measured valve positions (its inputs) and the measured drum
+pressure, two drum-level transmitters and the steam flow (its measurements). For the
+linear seed model it is a Kalman filter with the exact discretization; for bell_astrom it
+is an extended Kalman filter with the term table's analytic Jacobian. See
+docs/estimation.md for the derivation and the figures.
+
+State in, state out: ``state, innovations = step(state, measurements, params, t_s)``
+predicts every boiler to its measurement time t_s (a scalar, or one time per boiler),
+takes in whichever valve samples are present as the new held inputs, then updates with
+whichever measurements are present, one scalar update per signal:
+
+    ν = y − h(s)                     innovation
+    S = H·P·Hᵀ + R + D·Σu·Dᵀ         its variance (D = ∂h/∂u: the inputs are measured too)
+    gate: rejected if ν²/S > gate_nis (1 dof; 12.25 is 3.5σ)
+    K = P·Hᵀ / S
+    s ← s + K·ν
+    P ← (I − K·H)·P·(I − K·H)ᵀ + K·R_eff·Kᵀ      (Joseph form: symmetric PSD for any K)
+
+A signal rejected for reacquire_s without a break is taken as a real change, not a spike:
+P is inflated along P·Hᵀ (the directions this signal informs) so that its innovation is
+one standard deviation, and it is accepted.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, replace
+from types import MappingProxyType
+
+import numpy as np
+
+from twin_core import augmented as aug
+from twin_core.augmented import DISTURBANCES, INPUT_SIGNALS, LEAK, MEASURED, NEUTRAL, AugmentedModel
+from twin_core.models import Model
+from twin_core.rating import KG_S_TO_T_H, SIGNALS, VARIABLE, Rating, to_model
+from twin_core.terms import FloatArray
+
+DEFAULT_SENSOR_STD: Mapping[str, float] = MappingProxyType(
+    {
+        "drum_pressure": 0.02,  # bar
+        "level_a": 2.0,  # mm, each transmitter
+        "level_b": 2.0,
+        "fuel_valve": 0.2,  # %
+        "feed_valve": 0.2,
+        "steam_valve": 0.2,
+        "steam_flow": 0.1,  # t/h
+    }
+)
+"""Measurement standard deviations in engineering units (twin_core.rating.UNITS)."""
+
+DEFAULT_RATING = Rating()
+"""The rating a fleet is assumed to have when none is given."""
+
+
+@dataclass(frozen=True)
+class Tuning:
+    """Process noise, prior and gating of the filter, in the model's units.
+
+    prior_std: initial standard deviation of each augmented state (ξ, then d_leak, d_p,
+        g_fuel, g_feed).
+    state_rw: model error as white noise on each state's rate, σ per √s.
+    disturbance_rw: random-walk σ per √s of d_leak [1/√s], d_p [pressure unit/s/√s],
+        g_fuel and g_feed [1/√s].
+    input_hold_s: a valve sample is held this long until the next (2 Hz: 0.5 s); its
+        error acts as white input noise of PSD σ²·hold.
+    gate_nis: reject a measurement whose ν²/S exceeds this (chi-square, 1 dof).
+    reacquire_s: a signal rejected this long without a break means the plant changed: the
+        disturbances' covariance grows by diag(event_std²) (a jump: a leak opens, a pump
+        trips), P is inflated further along P·Hᵀ if the sample is still out of the gate,
+        and the sample is accepted.
+    leak_nonnegative: project the mean onto d_leak ≥ 0 after each update.
+    """
+
+    prior_std: tuple[float, ...]
+    state_rw: tuple[float, ...]
+    disturbance_rw: tuple[float, float, float, float]
+    event_std: tuple[tuple[float, float, float, float], ...] = ()
+    input_hold_s: float = 0.5
+    gate_nis: float = 12.25
+    reacquire_s: float = 2.0
+    leak_nonnegative: bool = True
+
+
+TUNING: Mapping[str, Tuning] = MappingProxyType(
+    {
+        # relative units: φK, φY [1]; d_p [1/s]; ta1 = 30 s turns a fuel offset o into o/30
+        "seed": Tuning(
+            prior_std=(0.05, 0.05, 0.05, 0.002, 0.05, 0.05),
+            state_rw=(2e-5, 2e-5),
+            disturbance_rw=(2e-3, 5e-5, 2e-4, 2e-4),
+            event_std=(
+                (0.3, 0.002, 0.3, 0.0),  # drum_pressure: a steam- or fuel-side change
+                (0.3, 0.0, 0.0, 0.3),  # level_a: a steam- or water-side change
+                (0.3, 0.0, 0.0, 0.3),  # level_b
+                (0.0, 0.0, 0.0, 0.0),  # steam_flow
+            ),
+        ),
+        # x1 [kg/cm²], x2 [MW], x3 [kg/m³]; d_p [kg/cm²/s]
+        "bell_astrom": Tuning(
+            prior_std=(1.0, 2.0, 2.0, 0.02, 0.05, 0.05, 0.05),
+            state_rw=(1e-3, 1e-2, 1e-2),
+            disturbance_rw=(5e-4, 1e-3, 2e-4, 2e-4),
+            event_std=(
+                (0.1, 0.05, 0.3, 0.0),
+                (0.1, 0.0, 0.0, 0.3),
+                (0.1, 0.0, 0.0, 0.3),
+                (0.0, 0.0, 0.0, 0.0),
+            ),
+        ),
+    }
+)
+
+
+@dataclass(frozen=True)
+class FilterParams:
+    """Everything the filter needs besides its state, built once by ``filter_params``."""
+
+    am: AugmentedModel
+    tuning: Tuning
+    gain: FloatArray  # (b, len(SIGNALS)): model value = gain·engineering + offset
+    offset: FloatArray
+    R: FloatArray  # (b, len(MEASURED)) measurement variances, model units
+    input_var: FloatArray  # (b, m) variances of the measured inputs, model units
+    q_s: FloatArray  # (ns,) white-noise PSD on the augmented state's rates
+    q_u: FloatArray  # (b, m) input-noise PSD, input_var·input_hold_s
+
+    @property
+    def model(self) -> Model:
+        return self.am.model
+
+    @property
+    def batch(self) -> int:
+        return self.am.batch
+
+
+def _signal_map(model: Model, rating: Rating) -> tuple[FloatArray, FloatArray]:
+    """Affine map engineering → model units of every signal, through twin_core.rating."""
+    gain, offset = np.empty(len(SIGNALS)), np.empty(len(SIGNALS))
+    for k, sig in enumerate(SIGNALS):
+        if sig == "steam_flow" and model.name != "seed":
+            # kg/s in the filter (rating.to_model has no single variable for it)
+            gain[k], offset[k] = 1.0 / KG_S_TO_T_H, 0.0
+            continue
+        zero, one = (float(to_model(model, rating, sig, np.array(v))) for v in (0.0, 1.0))
+        gain[k], offset[k] = one - zero, zero
+    return gain, offset
+
+
+def filter_params(
+    model: Model,
+    *,
+    batch: int = 1,
+    coeffs: Mapping[str, FloatArray] | None = None,
+    ratings: Rating | Sequence[Rating] = DEFAULT_RATING,
+    sensor_std: Mapping[str, float] = DEFAULT_SENSOR_STD,
+    tuning: Tuning | None = None,
+    dt_s: float = 0.1,
+) -> FilterParams:
+    """Filter parameters for ``batch`` boilers; the exact step for ``dt_s`` is cached.
+
+    coeffs: per-boiler model coefficients (b,) (default: the nominal set). ratings: one
+    for the fleet or one per boiler. sensor_std: σ per signal in engineering units.
+    """
+    base = model.param_set().arrays(batch)
+    for k, v in (coeffs or {}).items():
+        if k not in base:
+            raise ValueError(f"coeffs.{k}: not a parameter of {model.name}")
+        base[k] = np.broadcast_to(np.asarray(v, dtype=np.float64), (batch,)).copy()
+    missing = sorted(set(SIGNALS) - set(sensor_std))
+    if missing:
+        raise ValueError(f"sensor_std: missing {missing[0]!r}")
+    tun = tuning or TUNING[model.name]
+    am = aug.make_augmented(model, base, dt_s)
+    if len(tun.prior_std) != am.ns or len(tun.state_rw) != am.n:
+        raise ValueError(f"tuning: prior_std needs {am.ns} values and state_rw {am.n}")
+    per_boiler = [ratings] * batch if isinstance(ratings, Rating) else list(ratings)
+    if len(per_boiler) != batch:
+        raise ValueError(f"ratings: {len(per_boiler)} given for {batch} boilers")
+    maps = {r: _signal_map(model, r) for r in set(per_boiler)}
+    gain = np.stack([maps[r][0] for r in per_boiler])
+    offset = np.stack([maps[r][1] for r in per_boiler])
+    std = np.array([sensor_std[s] for s in SIGNALS]) * np.abs(gain)  # (b, 7), model units
+    R = std[:, [SIGNALS.index(s) for s in MEASURED]] ** 2
+    var = VARIABLE[model.name]
+    input_var = np.empty((batch, am.m))
+    for sig in INPUT_SIGNALS:
+        input_var[:, model.inputs.index(var[sig])] = std[:, SIGNALS.index(sig)] ** 2
+    q_s = np.array([*tun.state_rw, *tun.disturbance_rw]) ** 2
+    return FilterParams(am, tun, gain, offset, R, input_var, q_s, input_var * tun.input_hold_s)
+
+
+@dataclass(frozen=True)
+class FilterState:
+    """The estimate of every boiler at its own time.
+
+    t_s (b,); s (b, ns) the mean and P (b, ns, ns) its covariance, in the coordinates of
+    twin_core/augmented.py; u (b, m) the held measured inputs; rejecting_since_s (b, k)
+    when the current unbroken run of gated samples of each MEASURED signal began (NaN: none).
+    """
+
+    t_s: FloatArray
+    s: FloatArray
+    P: FloatArray
+    u: FloatArray
+    rejecting_since_s: FloatArray
+
+
+@dataclass(frozen=True)
+class Measurements:
+    """One batch of samples in model units, by twin_core.rating.SIGNALS: (b, 7) each."""
+
+    values: FloatArray
+    present: np.ndarray
+
+    @staticmethod
+    def from_engineering(fp: FilterParams, values: FloatArray, present: np.ndarray) -> Measurements:
+        """Convert gateway values (engineering units, SIGNALS order) to model units."""
+        return Measurements(fp.gain * values + fp.offset, np.asarray(present, dtype=bool))
+
+
+@dataclass(frozen=True)
+class Innovations:
+    """What each scalar update saw, for diagnostics: (b, len(MEASURED)) each.
+
+    nu is NaN and accepted False where a signal was absent; nis = ν²/S before any
+    re-acquisition; reacquired marks a rejected run ended by accepting the sample.
+    """
+
+    signals: tuple[str, ...]
+    nu: FloatArray
+    S: FloatArray
+    nis: FloatArray
+    present: np.ndarray
+    accepted: np.ndarray
+    reacquired: np.ndarray
+
+
+def initial_state(
+    fp: FilterParams,
+    t_s: float | FloatArray,
+    x0: FloatArray,
+    u0: FloatArray,
+    *,
+    disturbances: FloatArray | None = None,
+    P0: FloatArray | None = None,
+) -> FilterState:
+    """A first estimate at x0 (b, n) with held inputs u0 (b, m); P0 from the tuning's prior."""
+    am, b = fp.am, fp.batch
+    d = np.tile(NEUTRAL, (b, 1)) if disturbances is None else np.asarray(disturbances)
+    s = np.concatenate([np.asarray(x0, dtype=np.float64), d], axis=1)
+    if am.cz is not None:
+        # z = x − J·u_eff
+        s[:, : am.n] -= np.einsum(
+            "bij,bj->bi", am.cz.J[:, :, : am.m], aug.effective_inputs(am, s, u0)
+        )
+    P = np.tile(np.diag(np.square(fp.tuning.prior_std)), (b, 1, 1)) if P0 is None else P0.copy()
+    t = np.broadcast_to(np.asarray(t_s, dtype=np.float64), (b,)).copy()
+    since = np.full((b, len(MEASURED)), np.nan)
+    return FilterState(t, s, P, np.asarray(u0, dtype=np.float64).copy(), since)
+
+
+def predict(state: FilterState, fp: FilterParams, t_s: float | FloatArray) -> FilterState:
+    """Advance every boiler to t_s (scalar or (b,)) with its held inputs."""
+    t = np.broadcast_to(np.asarray(t_s, dtype=np.float64), state.t_s.shape)
+    dt = t - state.t_s
+    if np.any(dt < 0):
+        raise ValueError(f"predict: time runs backwards by {-float(dt.min()):.3g} s")
+    s, F, G = aug.step(fp.am, state.s, state.u, dt)
+    # P = F·P·Fᵀ + Q
+    Q = aug.process_noise(F, G, dt, fp.q_s, fp.q_u)
+    P = F @ state.P @ F.transpose(0, 2, 1) + Q
+    return replace(state, t_s=t.copy(), s=s, P=0.5 * (P + P.transpose(0, 2, 1)))
+
+
+def apply_inputs(state: FilterState, fp: FilterParams, meas: Measurements) -> FilterState:
+    """Hold the valve samples present in ``meas`` as the inputs from now on."""
+    var = VARIABLE[fp.model.name]
+    u = state.u.copy()
+    for sig in INPUT_SIGNALS:
+        k, j = SIGNALS.index(sig), fp.model.inputs.index(var[sig])
+        u[:, j] = np.where(meas.present[:, k], meas.values[:, k], u[:, j])
+    return replace(state, u=u)
+
+
+def update(
+    state: FilterState, fp: FilterParams, meas: Measurements
+) -> tuple[FilterState, Innovations]:
+    """Sequential scalar updates with the MEASURED signals present in ``meas``, gated."""
+    am, tun = fp.am, fp.tuning
+    b, ns, k_all = fp.batch, am.ns, len(MEASURED)
+    cols = [SIGNALS.index(sig) for sig in MEASURED]
+    y, present = meas.values[:, cols], meas.present[:, cols]
+    s, P = state.s.copy(), state.P.copy()
+    since = state.rejecting_since_s.copy()
+    nu = np.full((b, k_all), np.nan)
+    S_out = np.full((b, k_all), np.nan)
+    nis_out = np.full((b, k_all), np.nan)
+    accepted = np.zeros((b, k_all), dtype=bool)
+    reacquired = np.zeros((b, k_all), dtype=bool)
+    eye = np.eye(ns)
+    Pev = np.zeros((k_all, ns, ns))
+    for k, ev in enumerate(tun.event_std):
+        Pev[k, am.n :, am.n :] = np.diag(np.square(ev))
+    h0, H0, D0 = aug.measure(am, s, state.u)
+    s0 = s.copy()
+    for k in range(k_all):
+        pres = present[:, k]
+        if not pres.any():
+            continue
+        if am.cz is None:  # EKF: relinearize at the current mean
+            h0, H0, D0 = aug.measure(am, s, state.u)
+            s0 = s.copy()
+        H = H0[:, k]
+        # h is affine in s for a linear model: h(s) = h(s0) + H·(s − s0)
+        h = h0[:, k] + np.einsum("bi,bi->b", H, s - s0)
+        r = fp.R[:, k] + np.einsum("bj,bj->b", D0[:, k] ** 2, fp.input_var)
+        PH = np.einsum("bij,bj->bi", P, H)
+        HPH = np.einsum("bi,bi->b", H, PH)
+        S = HPH + r
+        v = np.where(pres, y[:, k] - h, 0.0)
+        nis = v**2 / S
+        reject = pres & (nis > tun.gate_nis)
+        stale = reject & (state.t_s - since[:, k] >= tun.reacquire_s)
+        if stale.any():
+            # the plant changed: the disturbances may have jumped, P_dd += diag(σ_event²)
+            P = P + np.where(stale[:, None, None], Pev[k], 0.0)
+            PH = np.einsum("bij,bj->bi", P, H)
+            HPH = np.einsum("bi,bi->b", H, PH)
+        # and if that is not enough, inflate P along P·Hᵀ so that λ·HPHᵀ + R = ν²:
+        # P ← P + (λ − 1)·(P·Hᵀ)(P·Hᵀ)ᵀ / HPHᵀ
+        lam = np.where(stale, np.maximum(1.0, (v**2 - r) / np.maximum(HPH, 1e-300)), 1.0)
+        w = (lam - 1.0) / np.maximum(HPH, 1e-300)
+        P = P + w[:, None, None] * (PH[:, :, None] * PH[:, None, :])
+        PH, S_used = PH * lam[:, None], HPH * lam + r
+        acc = pres & (~reject | stale)
+        # K = P·Hᵀ / S, zero where not accepted
+        K = np.where(acc[:, None], PH / S_used[:, None], 0.0)
+        s = s + K * v[:, None]
+        # P = (I − K·H)·P·(I − K·H)ᵀ + K·R·Kᵀ
+        A = eye - K[:, :, None] * H[:, None, :]
+        P = A @ P @ A.transpose(0, 2, 1) + r[:, None, None] * (K[:, :, None] * K[:, None, :])
+        P = 0.5 * (P + P.transpose(0, 2, 1))
+        since[:, k] = np.where(
+            acc, np.nan, np.where(reject & np.isnan(since[:, k]), state.t_s, since[:, k])
+        )
+        nu[:, k] = np.where(pres, v, np.nan)
+        S_out[:, k] = np.where(pres, S, np.nan)
+        nis_out[:, k] = np.where(pres, nis, np.nan)
+        accepted[:, k], reacquired[:, k] = acc, stale
+    if tun.leak_nonnegative:
+        s = _project_leak(am, s, P)
+    inn = Innovations(MEASURED, nu, S_out, nis_out, present.copy(), accepted, reacquired)
+    return replace(state, s=s, P=P, rejecting_since_s=since), inn
+
+
+def _project_leak(am: AugmentedModel, s: FloatArray, P: FloatArray) -> FloatArray:
+    """Project the mean onto d_leak ≥ 0 in the P⁻¹ metric: condition on d_leak = 0."""
+    i = am.n + LEAK
+    neg = s[:, i] < 0.0
+    if not neg.any():
+        return s
+    # s ← s − P[:, i] / P[i, i] · s_i   (the conditional mean given d_leak = 0)
+    shift = P[:, :, i] / P[:, i, i][:, None] * s[:, i, None]
+    out: FloatArray = np.where(neg[:, None], s - shift, s)
+    out[neg, i] = 0.0
+    return out
+
+
+def step(
+    state: FilterState, meas: Measurements, fp: FilterParams, t_s: float | FloatArray
+) -> tuple[FilterState, Innovations]:
+    """Predict to t_s, take in the valve samples present, update with the measurements."""
+    state = apply_inputs(predict(state, fp, t_s), fp, meas)
+    return update(state, fp, meas)
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """The estimate in model variables: states, outputs, then the disturbances."""
+
+    names: tuple[str, ...]
+    mean: FloatArray  # (b, k)
+    cov: FloatArray  # (b, k, k)
+
+    @property
+    def std(self) -> FloatArray:
+        out: FloatArray = np.sqrt(np.maximum(np.diagonal(self.cov, axis1=1, axis2=2), 0.0))
+        return out
+
+    def __getitem__(self, name: str) -> tuple[FloatArray, FloatArray]:
+        """(mean, std) of one variable over the boilers."""
+        try:
+            i = self.names.index(name)
+        except ValueError:
+            raise KeyError(f"no variable {name!r}; variables: {list(self.names)}") from None
+        return self.mean[:, i], self.std[:, i]
+
+
+def estimate(state: FilterState, fp: FilterParams) -> Estimate:
+    """States x (not z), outputs and disturbances with their covariance."""
+    am = fp.am
+    names = am.model.states + am.model.outputs
+    v, d_s, d_u = aug.observe(am, state.s, state.u, names)
+    b, k = v.shape
+    T = np.zeros((b, k + len(DISTURBANCES), am.ns))
+    T[:, :k] = d_s
+    T[:, k:, am.n :] = np.eye(len(DISTURBANCES))
+    Du = np.zeros((b, k + len(DISTURBANCES), am.m))
+    Du[:, :k] = d_u
+    # cov = T·P·Tᵀ + Du·Σu·Duᵀ
+    cov = T @ state.P @ T.transpose(0, 2, 1) + np.einsum("bij,bj,bkj->bik", Du, fp.input_var, Du)
+    mean = np.concatenate([v, state.s[:, am.n :]], axis=1)
+    return Estimate(names + DISTURBANCES, mean, cov)

@@ -1,0 +1,395 @@
+"""Forecasts of pressure, level and valves with uncertainty bands, from the estimate.
+
+From the filter's estimate (mean s, covariance P) the forecast runs the closed loop ahead
+on a coarse step (1 s by default: the plant step is exact for any dt), under one stated
+assumption about the future:
+
+(a) governors: the steam valve stays where it is, the leak and the other disturbances
+    keep their estimated values, and the PI governors (given gains, given integral
+    states) act on the predicted state;
+(b) a plan: given valve positions over time for some inputs (a steam-demand profile, say)
+    or for all of them (what-if); governors act on the inputs the plan leaves out.
+
+The mean goes through the saturating closed loop (twin_core.governors.pid_step, the
+governor law itself). The covariance goes through the closed loop's linearization along
+the mean, over c = [s; governor integrals; governors' previous outputs]:
+
+    u = clip(kp·(sp − y) + I)          ∂u/∂c = −kp·∂y/∂c + ∂I/∂c   linear
+                                              0                      at a limit
+                                              ∂u_prev/∂c             at a rate limit
+    I' = I + ki·(sp − y)·h             ∂I'/∂c = ∂I/∂c − ki·h·∂y/∂c (0 while winding)
+    s' = f(s, u)                       ∂s'/∂c = F·∂s/∂c + G·∂u/∂c
+    P_c' = Φ·P_c·Φᵀ + Q                with Q the model error and the disturbances'
+                                       random walks (no sensor noise: it is the future)
+
+A derivative term (kd) acts in the mean but is left out of the linearization. Bands are
+mean ± z·std of the true value (z = 1.645 for 90 %). A limit's crossing time is where the
+mean crosses; its band is where the band edges cross: P(X(t) beyond L) = 5 % when the near
+edge touches L and 95 % when the far edge does, so the two times bound the crossing time
+with 90 % (a first-passage time read from the marginals, exact for a monotone approach).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, replace
+from statistics import NormalDist
+from typing import Literal
+
+import numpy as np
+
+from twin_core import augmented as aug
+from twin_core.estimation import FilterParams, FilterState
+from twin_core.governors import PIDParams, PIDState, pid_step
+from twin_core.models import Model
+from twin_core.rating import Rating, to_engineering
+from twin_core.scenario import Pid, builtin, measured_of
+from twin_core.terms import FloatArray
+
+DEFAULT_GOVERNOR_SCENARIO: Mapping[str, str] = {"seed": "paper", "bell_astrom": "steam_valve_step"}
+"""The scenario whose governor gains a forecast assumes by default, per model."""
+
+
+@dataclass(frozen=True)
+class Governors:
+    """The governors the forecast closes the loop with, all fields over (b, g).
+
+    cov: joint covariance (b, nc, nc) of [s; integral; prev_output] with the estimate, or
+    None for governor states known exactly (uncorrelated with s).
+    """
+
+    inputs: tuple[str, ...]
+    measured: tuple[str, ...]
+    params: PIDParams
+    state: PIDState
+    cov: FloatArray | None = None
+
+
+def scenario_gains(
+    model: Model, batch: int, scenario: str | None = None
+) -> tuple[tuple[str, ...], tuple[str, ...], PIDParams]:
+    """Governed inputs, what each regulates, and their gains and limits from a scenario."""
+    sc = builtin(scenario or DEFAULT_GOVERNOR_SCENARIO[model.name])
+    if sc.model != model.name:
+        raise ValueError(f"scenario {sc.name!r} is for {sc.model}, not {model.name}")
+    names = tuple(n for n in model.inputs if isinstance(sc.inputs[n], Pid))
+    fields: dict[str, list[float]] = {f: [] for f in PIDParams.__dataclass_fields__}
+    for n in names:
+        spec = sc.inputs[n]
+        assert isinstance(spec, Pid)
+        rates = spec.rate_limits or (np.inf, np.inf)
+        for f, v in (
+            ("setpoint", spec.setpoint),
+            ("kp", spec.kp),
+            ("ki", spec.ki),
+            ("kd", spec.kd),
+            ("tf_s", spec.tf_s),
+            ("lo", spec.limits[0]),
+            ("hi", spec.limits[1]),
+            ("rate_down", rates[0]),
+            ("rate_up", rates[1]),
+        ):
+            fields[f].append(v)
+    params = PIDParams(
+        **{f: np.tile(np.asarray(v, dtype=np.float64), (batch, 1)) for f, v in fields.items()}
+    )
+    return names, tuple(measured_of(sc, n) for n in names), params
+
+
+def bumpless(
+    est: FilterState,
+    fp: FilterParams,
+    inputs: tuple[str, ...],
+    measured: tuple[str, ...],
+    params: PIDParams,
+) -> Governors:
+    """Governor states that reproduce the current valves from the estimate.
+
+    The twin does not see the onboard integrals; it takes I = u − kp·(sp − ŷ), so the first
+    output is the measured valve u, and carries the uncertainty of ŷ and u into P_c.
+    """
+    am, b = fp.am, fp.batch
+    g, ns = len(inputs), am.ns
+    gidx = [am.model.inputs.index(n) for n in inputs]
+    y, dy_ds, dy_du = aug.observe(am, est.s, est.u, measured)
+    u = est.u[:, gidx]
+    integral = u - params.kp * (params.setpoint - y)
+    state = PIDState(integral, np.zeros((b, g)), y.copy(), u.copy())
+    # c = [s; I; u_prev] as a function of (s, u): ∂I/∂s = kp·∂y/∂s, ∂I/∂u = 1 + kp·∂y/∂u
+    C = np.zeros((b, ns + 2 * g, ns + g))
+    C[:, :ns, :ns] = np.eye(ns)
+    C[:, ns : ns + g, :ns] = params.kp[:, :, None] * dy_ds
+    C[:, ns : ns + g, ns:] = np.eye(g) + params.kp[:, :, None] * dy_du[:, :, gidx]
+    C[:, ns + g :, ns:] = np.eye(g)
+    Pin = np.zeros((b, ns + g, ns + g))
+    Pin[:, :ns, :ns] = est.P
+    Pin[:, ns:, ns:] = np.einsum("bj,jk->bjk", fp.input_var[:, gidx], np.eye(g))
+    cov = C @ Pin @ C.transpose(0, 2, 1)
+    return Governors(inputs, measured, params, state, cov)
+
+
+def default_governors(est: FilterState, fp: FilterParams) -> Governors:
+    """The default scenario's governors, started bumpless from the estimate."""
+    return bumpless(est, fp, *scenario_gains(fp.model, fp.batch))
+
+
+@dataclass(frozen=True)
+class InputPlan:
+    """Valve positions from given lead times on (held until the next): (T,) or (T, b)."""
+
+    lead_s: FloatArray
+    values: Mapping[str, FloatArray]
+
+    def at(self, lead: float, batch: int) -> dict[str, FloatArray]:
+        k = int(np.searchsorted(self.lead_s, lead + 1e-9, side="right")) - 1
+        k = max(k, 0)
+        return {
+            n: np.broadcast_to(np.asarray(v, dtype=np.float64)[k], (batch,))
+            for n, v in self.values.items()
+        }
+
+
+@dataclass(frozen=True)
+class Limit:
+    """An alarm limit on a model variable: crossed when the variable goes below/above value."""
+
+    name: str
+    variable: str
+    value: float | FloatArray
+    direction: Literal["below", "above"]
+
+
+@dataclass(frozen=True)
+class Crossing:
+    """When a limit is first crossed, as lead times [s] per boiler (NaN: not in the horizon).
+
+    mean_s where the mean crosses; early_s and late_s where the near and far band edges do.
+    """
+
+    limit: Limit
+    mean_s: FloatArray
+    early_s: FloatArray
+    late_s: FloatArray
+    horizon_s: float
+    band: float
+
+    def describe(self, boiler: int = 0) -> str:
+        """ "low_low_level in 42 s, 90 % band 35–50 s"."""
+        m, lo, hi = (float(a[boiler]) for a in (self.mean_s, self.early_s, self.late_s))
+        pct = f"{100 * self.band:.0f} %"
+        if np.isnan(lo):
+            return f"{self.limit.name}: no crossing within {self.horizon_s:.0f} s"
+        head = (
+            f"{self.limit.name} in {m:.0f} s" if not np.isnan(m) else f"{self.limit.name} possible"
+        )
+        tail = f"{hi:.0f} s" if not np.isnan(hi) else f"beyond {self.horizon_s:.0f} s"
+        return f"{head}, {pct} band {lo:.0f}–{tail}"
+
+
+@dataclass(frozen=True)
+class Forecast:
+    """Mean and std (T+1, b, k) of the model's variables at lead times lead_s (T+1,)."""
+
+    model: str
+    assumption: str
+    t0_s: FloatArray  # (b,)
+    lead_s: FloatArray
+    names: tuple[str, ...]
+    mean: FloatArray
+    std: FloatArray
+    band: float
+    crossings: tuple[Crossing, ...]
+
+    def __getitem__(self, name: str) -> tuple[FloatArray, FloatArray]:
+        """(mean, std) of one variable, each (T+1, b)."""
+        try:
+            i = self.names.index(name)
+        except ValueError:
+            raise KeyError(f"no variable {name!r}; variables: {list(self.names)}") from None
+        return self.mean[:, :, i], self.std[:, :, i]
+
+    @property
+    def z(self) -> float:
+        return NormalDist().inv_cdf(0.5 + self.band / 2.0)
+
+
+def _first_crossing(lead: FloatArray, v: FloatArray, limit: FloatArray, below: bool) -> FloatArray:
+    """First lead time (b,) at which v (T+1, b) reaches the limit, interpolated; NaN if never."""
+    hit = v <= limit if below else v >= limit
+    k = np.argmax(hit, axis=0)
+    cols = np.arange(v.shape[1])
+    km = np.maximum(k - 1, 0)
+    v0, v1 = v[km, cols], v[k, cols]
+    frac = np.where(v1 != v0, (limit - v0) / np.where(v1 != v0, v1 - v0, 1.0), 0.0)
+    t = np.where(k == 0, lead[0], lead[km] + np.clip(frac, 0.0, 1.0) * (lead[k] - lead[km]))
+    out: FloatArray = np.where(hit.any(axis=0), t, np.nan)
+    return out
+
+
+def crossing(fc: Forecast, limit: Limit) -> Crossing:
+    """The crossing times of one limit in a forecast."""
+    mean, std = fc[limit.variable]
+    L = np.broadcast_to(np.asarray(limit.value, dtype=np.float64), mean.shape[1:])
+    below = limit.direction == "below"
+    near = mean - fc.z * std if below else mean + fc.z * std
+    far = mean + fc.z * std if below else mean - fc.z * std
+    return Crossing(
+        limit,
+        _first_crossing(fc.lead_s, mean, L, below),
+        _first_crossing(fc.lead_s, near, L, below),
+        _first_crossing(fc.lead_s, far, L, below),
+        float(fc.lead_s[-1]),
+        fc.band,
+    )
+
+
+def forecast(
+    est: FilterState,
+    fp: FilterParams,
+    governors: Governors | None = None,
+    *,
+    horizon_s: float = 600.0,
+    step_s: float = 1.0,
+    plan: InputPlan | None = None,
+    limits: Sequence[Limit] = (),
+    band: float = 0.90,
+) -> Forecast:
+    """Forecast every boiler from its estimate; see the module docstring for the maths."""
+    if not (step_s > 0 and horizon_s >= step_s):
+        raise ValueError(f"need 0 < step_s <= horizon_s, got {step_s}, {horizon_s}")
+    if not 0 < band < 1:
+        raise ValueError(f"band must be in (0, 1), got {band}")
+    am, model = aug.with_step(fp.am, step_s), fp.model
+    b, ns = fp.batch, am.ns
+    planned = set(plan.values) if plan is not None else set()
+    unknown = sorted(planned - set(model.inputs))
+    if unknown:
+        raise ValueError(f"plan: {unknown[0]!r} is not an input of {model.name}")
+    gov = _keep_unplanned(governors, planned, ns) if governors is not None else None
+    g = len(gov.inputs) if gov is not None else 0
+    nc = ns + 2 * g
+    gidx = [model.inputs.index(n) for n in gov.inputs] if gov is not None else []
+    n_steps = round(horizon_s / step_s)
+    h = np.full(b, float(step_s))
+    names = model.states + model.outputs + model.inputs
+    lead: FloatArray = np.arange(n_steps + 1, dtype=np.float64) * np.float64(step_s)
+    mean = np.empty((n_steps + 1, b, len(names)))
+    var = np.empty_like(mean)
+    Pc = np.zeros((b, nc, nc))
+    if gov is not None and gov.cov is not None:
+        Pc[:] = gov.cov
+    else:
+        Pc[:, :ns, :ns] = est.P
+    eye_I = np.zeros((g, nc))
+    eye_I[:, ns : ns + g] = np.eye(g)
+    eye_u = np.zeros((g, nc))
+    eye_u[:, ns + g :] = np.eye(g)
+    q_s = fp.q_s
+    s, gs = est.s.copy(), gov.state if gov is not None else None
+    for k in range(n_steps + 1):
+        u = est.u.copy()
+        if plan is not None:
+            for n, v in plan.at(float(lead[k]), b).items():
+                u[:, model.inputs.index(n)] = v
+        du_dc = np.zeros((b, g, nc))
+        if gov is not None and gs is not None:
+            prev = np.where(np.isnan(gs.prev_output), est.u[:, gidx], gs.prev_output)
+            u[:, gidx] = prev
+            y, dy_ds, dy_du = aug.observe(am, s, u, gov.measured)
+            M = np.zeros((b, g, nc))
+            M[:, :, :ns] = dy_ds
+            M[:, :, ns + g :] = dy_du[:, :, gidx]
+            p = gov.params
+            gs_new, u_gov = pid_step(gs, y, p, step_s)
+            e = p.setpoint - y
+            v = p.kp * e + gs.integral + gs_new.deriv
+            lim = np.clip(v, p.lo, p.hi)
+            rate = ~np.isnan(gs.prev_measured) & (u_gov != lim)
+            linear = ~rate & (lim == v)
+            winding = (u_gov != v) & (np.sign(p.ki * e) == np.sign(v - u_gov))
+            du_dc = np.where(linear[:, :, None], eye_I - p.kp[:, :, None] * M, 0.0)
+            du_dc = np.where(rate[:, :, None], eye_u, du_dc)
+            dI_dc = eye_I - np.where(winding, 0.0, p.ki * step_s)[:, :, None] * M
+            u[:, gidx] = u_gov
+        v_rec, d_s, d_u = aug.observe(am, s, u, names)
+        L = np.zeros((b, len(names), nc))
+        L[:, :, :ns] = d_s
+        if g:
+            L += d_u[:, :, gidx] @ du_dc
+        mean[k] = v_rec
+        var[k] = np.einsum("bki,bki->bk", L @ Pc, L)
+        if k == n_steps:
+            break
+        s, F, G = aug.step(am, s, u, h)
+        Phi = np.zeros((b, nc, nc))
+        Phi[:, :ns, :ns] = F
+        Q = np.zeros((b, nc, nc))
+        Q[:, :ns, :ns] = aug.process_noise(F, G, h, q_s, None)
+        if g:
+            Phi[:, :ns, :] += G[:, :, gidx] @ du_dc
+            Phi[:, ns : ns + g, :] = dI_dc
+            Phi[:, ns + g :, :] = du_dc
+            gs = gs_new
+        # P_c = Φ·P_c·Φᵀ + Q
+        Pc = Phi @ Pc @ Phi.transpose(0, 2, 1) + Q
+    assumption = "plan" if plan is not None else "governors"
+    if plan is not None and gov is not None:
+        assumption = "plan+governors"
+    fc = Forecast(
+        model.name,
+        assumption,
+        est.t_s.copy(),
+        lead,
+        names,
+        mean,
+        np.sqrt(np.maximum(var, 0.0)),
+        band,
+        (),
+    )
+    return replace(fc, crossings=tuple(crossing(fc, lim) for lim in limits))
+
+
+def _keep_unplanned(gov: Governors, planned: set[str], ns: int) -> Governors | None:
+    """Governors without the inputs a plan fixes (and the matching rows of their cov)."""
+    keep = [j for j, n in enumerate(gov.inputs) if n not in planned]
+    if len(keep) == len(gov.inputs):
+        return gov
+    if not keep:
+        return None
+    g = len(gov.inputs)
+
+    def sub(a: FloatArray) -> FloatArray:
+        return a[:, keep]
+
+    params = PIDParams(**{f: sub(getattr(gov.params, f)) for f in PIDParams.__dataclass_fields__})
+    state = PIDState(*(sub(getattr(gov.state, f)) for f in PIDState.__dataclass_fields__))
+    cov = None
+    if gov.cov is not None:
+        rows = list(range(ns)) + [ns + j for j in keep] + [ns + g + j for j in keep]
+        cov = gov.cov[:, rows][:, :, rows]
+    return Governors(
+        tuple(gov.inputs[j] for j in keep), tuple(gov.measured[j] for j in keep), params, state, cov
+    )
+
+
+def engineering_bands(
+    fc: Forecast, model: Model, rating: Rating
+) -> dict[str, tuple[FloatArray, FloatArray, FloatArray]]:
+    """Every signal as (mean, lower, upper) in engineering units, through twin_core.rating.
+
+    The conversion is affine per signal except bell_astrom's steam flow, whose band edges
+    combine the edges of x1 and u2 (a bound, not a quantile).
+    """
+    cols = {n: i for i, n in enumerate(fc.names)}
+
+    def at(sign: float) -> dict[str, FloatArray]:
+        return to_engineering(
+            model,
+            rating,
+            {n: fc.mean[:, :, i] + sign * fc.z * fc.std[:, :, i] for n, i in cols.items()},
+        )
+
+    mid, lo, hi = at(0.0), at(-1.0), at(1.0)
+    return {
+        sig: (mid[sig], np.minimum(lo[sig], hi[sig]), np.maximum(lo[sig], hi[sig])) for sig in mid
+    }

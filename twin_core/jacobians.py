@@ -1,0 +1,103 @@
+"""Derivatives for the estimator and the forecaster, and a batched matrix exponential.
+
+The right-hand side of a model is a term table (twin_core/terms.py): sums of signed
+monomials ``c · Π v_i^p_i``, so its Jacobians are analytic,
+
+    ∂/∂v_j (c · Π v_i^p_i) = c · p_j · v_j^(p_j − 1) · Π_{i≠j} v_i^p_i,
+
+one product rule per factor occurrence. A model's outputs beyond its states (the
+Bell–Åström drum level) are plain numpy code, not a term table; their Jacobian is taken
+by complex step, ``∂y/∂v ≈ Im y(v + i·h) / h`` with h = 1e-30, which has no subtraction
+and so is exact to rounding.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import cast
+
+import numpy as np
+
+from twin_core.models import Model
+from twin_core.terms import FactorKind, FloatArray, ModelDef
+
+COMPLEX_STEP = 1e-30
+
+
+def rate_jacobians(
+    model: ModelDef, x: FloatArray, u: FloatArray, p: Mapping[str, FloatArray]
+) -> tuple[FloatArray, FloatArray]:
+    """∂(dx/dt)/∂x (b, n, n) and ∂(dx/dt)/∂u (b, n, m) of a term table without rate factors."""
+    b, n = x.shape
+    m = u.shape[1]
+    values: dict[str, FloatArray] = {s: x[:, i] for i, s in enumerate(model.states)}
+    values.update({s: u[:, j] for j, s in enumerate(model.inputs)})
+    dfdx = np.zeros((b, n, n))
+    dfdu = np.zeros((b, n, m))
+    for i, eq in enumerate(model.equations):
+        tau = 1.0 if eq.tau is None else np.asarray(p[eq.tau], dtype=np.float64)
+        for t in eq.terms:
+            coef = np.full(b, float(t.sign))
+            variables: list[tuple[str, float]] = []
+            for name, power in t.factors:
+                kind = model.kind(name)
+                if kind is FactorKind.PARAM:
+                    coef = coef * np.asarray(p[name], dtype=np.float64) ** power
+                elif kind in (FactorKind.STATE, FactorKind.INPUT):
+                    variables.append((name, power))
+                else:
+                    raise ValueError(f"{model.name}: rate factor {name!r}; use the descriptor form")
+            for j, (name, power) in enumerate(variables):
+                # c · p_j · v_j^(p_j − 1) · Π_{i≠j} v_i^p_i
+                d = coef * power * np.power(values[name], power - 1.0)
+                for k, (other, q) in enumerate(variables):
+                    if k != j:
+                        d = d * np.power(values[other], q)
+                if model.kind(name) is FactorKind.STATE:
+                    dfdx[:, i, model.states.index(name)] += d / tau
+                else:
+                    dfdu[:, i, model.inputs.index(name)] += d / tau
+    return dfdx, dfdu
+
+
+def output_jacobians(
+    model: Model, x: FloatArray, u: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Outputs y (b, o) and ∂y/∂x (b, o, n), ∂y/∂u (b, o, m), by complex step."""
+    y = model.output_fn(x, u)
+    b, n = x.shape
+    m, o = u.shape[1], y.shape[1]
+    dydx = np.zeros((b, o, n))
+    dydu = np.zeros((b, o, m))
+    if o == 0:
+        return y, dydx, dydu
+    for j in range(n):
+        xc = x.astype(np.complex128)
+        xc[:, j] += 1j * COMPLEX_STEP
+        dydx[:, :, j] = np.imag(model.output_fn(cast(FloatArray, xc), u)) / COMPLEX_STEP
+    for j in range(m):
+        uc = u.astype(np.complex128)
+        uc[:, j] += 1j * COMPLEX_STEP
+        dydu[:, :, j] = np.imag(model.output_fn(x, cast(FloatArray, uc))) / COMPLEX_STEP
+    return y, dydx, dydu
+
+
+def expm(M: FloatArray) -> FloatArray:
+    """exp(M) for a batch of small matrices (b, k, k): scaling and squaring, Taylor order 12.
+
+    M is scaled by 2^−s so that every ‖M/2^s‖₁ ≤ 1/2; the Taylor remainder of order 12 is
+    then below 0.5^13/13! ≈ 2e-14 relative, and s squarings restore exp(M). One s for the
+    whole batch, so the work is a fixed number of batched matrix products.
+    """
+    b, k, _ = M.shape
+    norm = float(np.max(np.abs(M).sum(axis=1))) if b else 0.0
+    s = max(0, int(np.ceil(np.log2(norm / 0.5)))) if norm > 0.5 else 0
+    A = M / (2.0**s)
+    eye = np.broadcast_to(np.eye(k), M.shape)
+    # Horner: exp(A) ≈ I + A(I + A/2(I + A/3(… (I + A/12))))
+    E = eye + A / 12.0
+    for j in range(11, 0, -1):
+        E = eye + (A @ E) / float(j)
+    for _ in range(s):
+        E = E @ E
+    return np.asarray(E, dtype=np.float64)

@@ -49,6 +49,8 @@ __all__ = [
     "FaultTruth",
     "Forecast",
     "LimitCrossing",
+    "PlanSeries",
+    "PlannedSignal",
     "QualityFlag",
     "Reading",
     "SensorBatch",
@@ -56,6 +58,7 @@ __all__ = [
     "TwinState",
     "TwinStatus",
     "Unit",
+    "WhatIfRequest",
     "split_schema",
 ]
 
@@ -379,6 +382,49 @@ class AlarmEvent(BusModel):
     comment: Text | None = None
 
 
+# -- what-if ---------------------------------------------------------------------------
+
+PlannedSignal = Literal["fuel_valve", "feed_valve", "steam_valve"]
+
+
+class PlanSeries(_Part):
+    """A valve's planned position, piecewise constant: ``values[i]`` from lead ``times_s[i]``."""
+
+    times_s: list[Annotated[float, Field(ge=0.0)]] = Field(
+        min_length=1, max_length=10_000, description="lead times from now [s], from 0, increasing"
+    )
+    values: list[Annotated[float, Field(ge=0.0, le=100.0)]] = Field(
+        min_length=1, max_length=10_000, description="valve position [%] from each lead time on"
+    )
+
+    @model_validator(mode="after")
+    def _aligned(self) -> Self:
+        if len(self.times_s) != len(self.values):
+            raise ValueError("times_s and values must have the same length")
+        if self.times_s[0] != 0.0:
+            raise ValueError("times_s must start at 0 (the plan starts now)")
+        for i in range(1, len(self.times_s)):
+            if self.times_s[i] <= self.times_s[i - 1]:
+                raise ValueError(f"times_s must be strictly increasing (at times_s[{i}])")
+        return self
+
+
+class WhatIfRequest(BusModel):
+    """A what-if forecast: the payload of a get on ``.../twin/forecast``.
+
+    The forecast starts from the twin's current estimate; the valves in ``inputs`` follow
+    their plan, the others stay under their governors.
+    """
+
+    SCHEMA: ClassVar[str] = "boiler-twin/what-if/1"
+    schema_id: Literal["boiler-twin/what-if/1"] = Field(
+        default="boiler-twin/what-if/1", alias="schema"
+    )
+    horizon_s: float = Field(default=600.0, gt=0.0, le=3600.0)
+    step_s: float | None = Field(default=None, gt=0.0, le=60.0)
+    inputs: dict[PlannedSignal, PlanSeries] = Field(default_factory=dict)
+
+
 # -- simulator faults ----------------------------------------------------------------
 
 
@@ -441,6 +487,13 @@ def _registry(*models: type[BusModel]) -> dict[str, type[BusModel]]:
 
 
 SCHEMAS: Final[dict[str, type[BusModel]]] = _registry(
-    SensorSample, SensorBatch, TwinState, Forecast, AlarmEvent, FaultCommand, FaultTruth
+    SensorSample,
+    SensorBatch,
+    TwinState,
+    Forecast,
+    AlarmEvent,
+    FaultCommand,
+    FaultTruth,
+    WhatIfRequest,
 )
 """Every schema id this code reads and writes, and its model."""

@@ -39,10 +39,12 @@ from services.bus.schemas import (
     FaultTruth,
     Forecast,
     LimitCrossing,
+    PlanSeries,
     Reading,
     SensorBatch,
     SensorSample,
     TwinState,
+    WhatIfRequest,
     split_schema,
 )
 
@@ -164,6 +166,18 @@ fault_truths = st.tuples(fault_fields(), finite, st.booleans()).map(
     lambda x: FaultTruth(**x[0], t_s=x[1], active=x[2])
 )
 
+plan_series = st.lists(st.floats(0.0, 100.0), min_size=1, max_size=5).map(
+    lambda values: PlanSeries(times_s=[10.0 * i for i in range(len(values))], values=values)
+)
+what_ifs = st.builds(
+    WhatIfRequest,
+    horizon_s=st.floats(1.0, 3600.0),
+    step_s=st.none() | st.floats(0.1, 60.0),
+    inputs=st.dictionaries(
+        st.sampled_from(["fuel_valve", "feed_valve", "steam_valve"]), plan_series
+    ),
+)
+
 MESSAGES: dict[type[BusModel], st.SearchStrategy[Any]] = {
     SensorSample: sensor_samples,
     SensorBatch: sensor_batches,
@@ -172,6 +186,7 @@ MESSAGES: dict[type[BusModel], st.SearchStrategy[Any]] = {
     AlarmEvent: alarm_events,
     FaultCommand: fault_commands,
     FaultTruth: fault_truths,
+    WhatIfRequest: what_ifs,
 }
 any_message: st.SearchStrategy[BusModel] = st.one_of(*MESSAGES.values())
 

@@ -6,7 +6,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from twin_core.stream import Sample, StreamAligner, StreamPolicy, Verdict
+from twin_core.stream import CODES, Sample, StreamAligner, StreamPolicy, Verdict
 
 
 def sample(t: float, seq: int, boiler: int = 0, signal: int = 0, value: float = 1.0) -> Sample:
@@ -96,3 +96,39 @@ def test_with_a_fleet_clock_a_lagging_boiler_is_too_late_beyond_the_window() -> 
     got = a.release(fleet_clock_s=10.4)  # horizon 9.9
     assert [(s.boiler, s.t_s) for s in got] == [(1, 9.8)]
     assert a.offer(sample(9.7, 1, boiler=0)) is Verdict.TOO_LATE
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    st.lists(
+        st.tuples(
+            st.floats(0, 100, allow_nan=False),
+            st.integers(0, 200),
+            st.integers(0, 2),
+            st.integers(0, 1),
+        ),
+        max_size=60,
+    ),
+    st.integers(1, 7),
+)
+def test_a_batch_is_judged_as_the_same_samples_offered_one_by_one(
+    arrivals: list[tuple[float, int, int, int]], chunk: int
+) -> None:
+    # a future check far off: within a batch the clock moves once, not per sample
+    policy = StreamPolicy(lateness_s=1.0, max_future_s=1000.0)
+    one, many = (StreamAligner(2, 3, policy) for _ in range(2))
+    singly = [one.offer(sample(t, q, boiler=b, signal=j)) for t, q, j, b in arrivals]
+    batched: list[Verdict] = []
+    for k in range(0, len(arrivals), chunk):
+        part = arrivals[k : k + chunk]
+        codes = many.offer_many(
+            np.array([b for *_, b in part], dtype=np.int64),
+            np.array([j for _, _, j, _ in part], dtype=np.int64),
+            np.array([t for t, *_ in part]),
+            np.array([q for _, q, _, _ in part], dtype=np.int64),
+            np.ones(len(part)),
+        )
+        batched += [CODES[c] for c in codes]
+    assert singly == batched
+    assert np.array_equal(one.missed, many.missed)
+    assert [(s.t_s, s.seq) for s in one.flush()] == [(s.t_s, s.seq) for s in many.flush()]

@@ -22,9 +22,8 @@ I/O (time is an argument, as everywhere in the core).
 
 from __future__ import annotations
 
-import heapq
 import math
-from collections import Counter, deque
+from collections import Counter
 from dataclasses import dataclass
 from enum import Enum
 
@@ -51,7 +50,6 @@ class StreamPolicy:
     lateness_s: float = 0.5
     stale_after_s: float = 2.0
     max_future_s: float = 60.0
-    seq_memory: int = 256  # sequence numbers remembered per signal for duplicate detection
 
     def __post_init__(self) -> None:
         for name in ("lateness_s", "stale_after_s", "max_future_s"):
@@ -71,8 +69,48 @@ class Sample:
     value: float
 
 
+CODES: tuple[Verdict, ...] = tuple(Verdict)
+"""Verdict of each code ``offer_many`` returns (its index in this tuple)."""
+_ACC, _OOO, _DUP, _LATE, _FUT = (CODES.index(v) for v in Verdict)
+SEQ_WINDOW = 64
+"""Sequence numbers remembered per signal behind the newest, for duplicate detection."""
+
+
+@dataclass(frozen=True)
+class Released:
+    """Samples released together, as arrays in time order (ties: boiler, signal, seq)."""
+
+    t_s: FloatArray
+    boiler: np.ndarray
+    signal: np.ndarray
+    seq: np.ndarray
+    value: FloatArray
+
+    def __len__(self) -> int:
+        return len(self.t_s)
+
+    def samples(self) -> list[Sample]:
+        return [
+            Sample(t, b, j, q, v)
+            for t, b, j, q, v in zip(
+                self.t_s.tolist(),
+                self.boiler.tolist(),
+                self.signal.tolist(),
+                self.seq.tolist(),
+                self.value.tolist(),
+                strict=True,
+            )
+        ]
+
+
 class StreamAligner:
-    """Time ordering and data quality for a fleet's sensor samples."""
+    """Time ordering and data quality for a fleet's sensor samples.
+
+    The bookkeeping is in arrays over (boiler, signal), so a whole batch of samples is
+    judged in a few numpy operations (``offer_many``); ``offer`` takes one. Duplicates are
+    recognised within the last SEQ_WINDOW sequence numbers of a signal; a sequence number
+    further behind than that is taken for a replay and counted as a duplicate too.
+    """
 
     def __init__(self, n_boilers: int, n_signals: int, policy: StreamPolicy | None = None):
         self.policy = policy or StreamPolicy()
@@ -82,38 +120,102 @@ class StreamAligner:
         self.last_t = np.full((n_boilers, n_signals), -np.inf)
         self.last_value = np.full((n_boilers, n_signals), np.nan)
         self.last_seq = np.full((n_boilers, n_signals), -1, dtype=np.int64)
-        self._seen: list[list[deque[int]]] = [
-            [deque(maxlen=self.policy.seq_memory) for _ in range(n_signals)]
-            for _ in range(n_boilers)
-        ]
-        self._heap: list[Sample] = []
+        # bit k set: sequence number last_seq − k has been seen
+        self._window = np.zeros((n_boilers, n_signals), dtype=np.uint64)
+        self._pending: list[tuple[FloatArray, np.ndarray, np.ndarray, np.ndarray, FloatArray]] = []
+        self._n_pending = 0
         self.counts: Counter[str] = Counter()
         self.missed = np.zeros((n_boilers, n_signals), dtype=np.int64)
 
     def offer(self, s: Sample) -> Verdict:
         """Take one arriving sample; returns what was done with it (and counts it)."""
-        seen = self._seen[s.boiler][s.signal]
-        if s.seq in seen:
-            return self._count(Verdict.DUPLICATE)
-        if s.t_s < self.applied_s[s.boiler]:
-            return self._count(Verdict.TOO_LATE)
-        clock = self.clock_s[s.boiler]
-        if math.isfinite(clock) and s.t_s > clock + self.policy.max_future_s:
-            return self._count(Verdict.FUTURE)
-        seen.append(s.seq)
-        newest_seq = self.last_seq[s.boiler, s.signal]
-        if newest_seq >= 0 and s.seq > newest_seq + 1:
-            self.missed[s.boiler, s.signal] += s.seq - newest_seq - 1
-        verdict = Verdict.ACCEPTED
-        if s.seq < newest_seq:
-            verdict = Verdict.OUT_OF_ORDER
-            # it fills a gap counted as missed when the newer one came
-            self.missed[s.boiler, s.signal] = max(0, self.missed[s.boiler, s.signal] - 1)
-        else:
-            self.last_seq[s.boiler, s.signal] = s.seq
-        self.clock_s[s.boiler] = max(clock, s.t_s)
-        heapq.heappush(self._heap, s)
-        return self._count(verdict)
+        code = self.offer_many(
+            np.array([s.boiler]),
+            np.array([s.signal]),
+            np.array([s.t_s]),
+            np.array([s.seq]),
+            np.array([s.value]),
+        )
+        return CODES[int(code[0])]
+
+    def offer_many(
+        self,
+        boiler: np.ndarray,
+        signal: np.ndarray,
+        t_s: FloatArray,
+        seq: np.ndarray,
+        value: FloatArray,
+    ) -> np.ndarray:
+        """Take arriving samples, in arrival order; the verdict code of each (see CODES).
+
+        Samples of the same (boiler, signal) are judged one after the other, as if offered
+        singly; different signals are judged together.
+        """
+        boiler = np.asarray(boiler, dtype=np.int64)
+        signal = np.asarray(signal, dtype=np.int64)
+        t_s = np.asarray(t_s, dtype=np.float64)
+        seq = np.asarray(seq, dtype=np.int64)
+        value = np.asarray(value, dtype=np.float64)
+        codes = np.empty(len(t_s), dtype=np.int8)
+        todo = np.arange(len(t_s))
+        while len(todo):
+            # the first remaining sample of each (boiler, signal) goes in this pass
+            flat = boiler[todo] * self.n_signals + signal[todo]
+            _, first = np.unique(flat, return_index=True)
+            now = todo[np.sort(first)]
+            codes[now] = self._judge(boiler[now], signal[now], t_s[now], seq[now])
+            ok = (codes[now] == _ACC) | (codes[now] == _OOO)
+            take = now[ok]
+            if len(take):
+                self._pending.append(
+                    (t_s[take], boiler[take], signal[take], seq[take], value[take])
+                )
+                self._n_pending += len(take)
+            mask = np.ones(len(todo), dtype=bool)
+            mask[np.sort(first)] = False
+            todo = todo[mask]
+        tally = np.bincount(codes, minlength=len(CODES))
+        for k, n in enumerate(tally.tolist()):
+            if n:
+                self.counts[CODES[k].value] += n
+        return codes
+
+    def _judge(self, b: np.ndarray, j: np.ndarray, t: FloatArray, q: np.ndarray) -> np.ndarray:
+        """Verdicts of samples with distinct (boiler, signal), and the bookkeeping."""
+        newest = self.last_seq[b, j]
+        window = self._window[b, j]
+        behind = newest - q  # ≥ 0: at or before the newest
+        known = newest >= 0
+        in_window = known & (behind >= 0) & (behind < SEQ_WINDOW)
+        shift = np.clip(behind, 0, SEQ_WINDOW - 1).astype(np.uint64)
+        seen = in_window & ((window >> shift) & np.uint64(1)).astype(bool)
+        dup = seen | (known & (behind >= SEQ_WINDOW))
+        late = ~dup & (t < self.applied_s[b])
+        clock = self.clock_s[b]
+        future = ~dup & ~late & np.isfinite(clock) & (t > clock + self.policy.max_future_s)
+        ok = ~(dup | late | future)
+        older = ok & known & (behind > 0)
+        codes = np.where(dup, _DUP, np.where(late, _LATE, np.where(future, _FUT, _ACC)))
+        codes = np.where(older, _OOO, codes).astype(np.int8)
+        # newer: shift the window up; older inside the window: set its bit
+        newer = ok & ~older
+        gap = np.where(known, q - newest - 1, 0)
+        bo, jo = b[newer], j[newer]
+        up = np.clip(q[newer] - newest[newer], 0, SEQ_WINDOW).astype(np.uint64)
+        moved = np.where(
+            up >= SEQ_WINDOW,
+            np.uint64(0),
+            self._window[bo, jo] << np.minimum(up, np.uint64(SEQ_WINDOW - 1)),
+        )
+        self._window[bo, jo] = moved | np.uint64(1)
+        self.last_seq[bo, jo] = q[newer]
+        self.missed[bo, jo] += np.maximum(gap[newer], 0)
+        bi, ji = b[older], j[older]
+        self._window[bi, ji] |= np.uint64(1) << shift[older]
+        # it fills a gap counted as missed when the newer one came
+        self.missed[bi, ji] = np.maximum(0, self.missed[bi, ji] - 1)
+        np.maximum.at(self.clock_s, b[ok], t[ok])
+        return codes
 
     def release(self, fleet_clock_s: float | None = None) -> list[Sample]:
         """Samples whose clock has passed them by the lateness window, in time order.
@@ -123,6 +225,10 @@ class StreamAligner:
         ``fleet_clock_s − lateness_s`` is released and anything older arriving later is
         too late.
         """
+        return self.release_arrays(fleet_clock_s).samples()
+
+    def release_arrays(self, fleet_clock_s: float | None = None) -> Released:
+        """``release`` as arrays."""
         if fleet_clock_s is None:
             return self._release(self.clock_s - self.policy.lateness_s)
         horizon = np.full(self.n_boilers, fleet_clock_s - self.policy.lateness_s)
@@ -132,24 +238,30 @@ class StreamAligner:
 
     def flush(self) -> list[Sample]:
         """Everything still held, in time order (at shutdown)."""
-        return self._release(np.full(self.n_boilers, np.inf))
+        return self._release(np.full(self.n_boilers, np.inf)).samples()
 
-    def _release(self, horizon: FloatArray) -> list[Sample]:
-        out: list[Sample] = []
-        keep: list[Sample] = []
-        while self._heap:
-            s = heapq.heappop(self._heap)
-            if s.t_s <= horizon[s.boiler]:
-                out.append(s)
-                self.applied_s[s.boiler] = max(self.applied_s[s.boiler], s.t_s)
-                self.last_t[s.boiler, s.signal] = s.t_s
-                self.last_value[s.boiler, s.signal] = s.value
-            else:
-                keep.append(s)
-        for s in keep:
-            heapq.heappush(self._heap, s)
-        self.counts["released"] += len(out)
-        return out
+    def _release(self, horizon: FloatArray) -> Released:
+        if not self._pending:
+            empty = np.zeros(0, dtype=np.int64)
+            return Released(np.zeros(0), empty, empty, empty, np.zeros(0))
+        t, b, j, q, v = (np.concatenate(parts) for parts in zip(*self._pending, strict=True))
+        due = t <= horizon[b]
+        keep = ~due
+        self._pending = [(t[keep], b[keep], j[keep], q[keep], v[keep])] if keep.any() else []
+        self._n_pending = int(np.count_nonzero(keep))
+        t, b, j, q, v = t[due], b[due], j[due], q[due], v[due]
+        order = np.lexsort((q, j, b, t))
+        t, b, j, q, v = t[order], b[order], j[order], q[order], v[order]
+        if len(t):
+            np.maximum.at(self.applied_s, b, t)
+            # the last in time order of each (boiler, signal) is its newest value
+            flat = b * self.n_signals + j
+            _, last_rev = np.unique(flat[::-1], return_index=True)
+            last = len(flat) - 1 - last_rev
+            self.last_t[b[last], j[last]] = t[last]
+            self.last_value[b[last], j[last]] = v[last]
+        self.counts["released"] += len(t)
+        return Released(t, b, j, q, v)
 
     def quality(self, now_s: float | FloatArray) -> tuple[FloatArray, np.ndarray]:
         """Age of each signal's last applied value at ``now_s`` (per boiler), and stale flags."""
@@ -160,8 +272,4 @@ class StreamAligner:
 
     @property
     def pending(self) -> int:
-        return len(self._heap)
-
-    def _count(self, v: Verdict) -> Verdict:
-        self.counts[v.value] += 1
-        return v
+        return self._n_pending

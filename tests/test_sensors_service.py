@@ -49,6 +49,22 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
+def client_file(folder: Path, endpoint: str) -> Path:
+    """A zenoh config file of a client of the router at ``endpoint``, as the fleet
+    deployment gives each service (deploy/zenoh-client.json5)."""
+    path = folder / "client.json5"
+    path.write_text(
+        json.dumps(
+            {
+                "mode": "client",
+                "connect": {"endpoints": [endpoint]},
+                "scouting": {"multicast": {"enabled": False}},
+            }
+        )
+    )
+    return path
+
+
 class Service:
     """``python -m services.cli sensors ARGS`` with its output read on threads."""
 
@@ -262,16 +278,7 @@ def test_faults_injected_over_zenoh_show_in_the_stream_and_bad_commands_are_coun
 def test_batches_through_a_router_with_the_services_as_its_clients(tmp_path: Path) -> None:
     with Child("router", "tcp/127.0.0.1:0") as router:
         endpoint = router.expect("READY", 10.0)
-        config = tmp_path / "client.json5"
-        config.write_text(
-            json.dumps(
-                {
-                    "mode": "client",
-                    "connect": {"endpoints": [endpoint]},
-                    "scouting": {"multicast": {"enabled": False}},
-                }
-            )
-        )
+        config = client_file(tmp_path, endpoint)
         collector = Collector()
         with zenoh.open(fleet_config([endpoint])) as session:
             sub = session.declare_subscriber(KEYS.sensor_batches(), collector.on_batch)

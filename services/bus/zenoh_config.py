@@ -34,6 +34,7 @@ from services.bus.schemas import BusModel
 __all__ = [
     "JSON",
     "bound_endpoints",
+    "check_encoding",
     "declare_json_publisher",
     "declare_sensor_publisher",
     "decode_sample",
@@ -287,12 +288,17 @@ def reply_json(query: zenoh.Query, key: str, message: BusModel) -> None:
     query.reply(key, encode(message), encoding=JSON)
 
 
+def check_encoding(encoding: zenoh.Encoding | str | None) -> None:
+    """DecodeError (``wrong_encoding``) unless the encoding is application/json (a schema
+    suffix such as ``application/json;x`` is allowed). None, as a get without an
+    encoding carries, counts as zenoh's default ``zenoh/bytes``: wrong."""
+    text = "zenoh/bytes" if encoding is None else str(encoding)
+    if text.split(";", 1)[0] != str(JSON):
+        raise DecodeError(Reason.WRONG_ENCODING, f"encoding {text!r} is not {JSON!s}", "encoding")
+
+
 def decode_sample(sample: zenoh.Sample, expected_type: type[T]) -> T:
-    """Decode a received sample: its encoding must be application/json (a schema suffix
-    such as ``application/json;x`` is allowed), then ``codec.decode`` applies."""
-    encoding = str(sample.encoding)
-    if encoding.split(";", 1)[0] != str(JSON):
-        raise DecodeError(
-            Reason.WRONG_ENCODING, f"encoding {encoding!r} is not {JSON!s}", "encoding"
-        )
+    """Decode a received sample: its encoding must be application/json
+    (``check_encoding``), then ``codec.decode`` applies."""
+    check_encoding(sample.encoding)
     return decode(sample.payload.to_bytes(), expected_type)

@@ -6,6 +6,8 @@ strict), name a boiler of this fleet and describe a fault the core can apply
 (twin_core.faults.make_fault: a known signal or actuator, a magnitude that suits the
 kind). Anything else is rejected with a ``Reason`` that is counted, never raised into
 zenoh's thread. Accepted faults wait in a queue for the loop, which owns the fault set.
+``FaultIntake.submit`` is the whole path from a key, an encoding and bytes to an
+accepted fault or a counted reject; the service's put and get handlers only call it.
 """
 
 from __future__ import annotations
@@ -13,9 +15,12 @@ from __future__ import annotations
 import threading
 from collections.abc import Sequence
 
-from services.bus import BoilerId, DecodeError, KeySpace, Reason, RejectCounter
+import zenoh
+
+from services.bus import BoilerId, DecodeError, KeySpace, Reason, RejectCounter, decode
 from services.bus.keys import KeyExprError, KeyKind
 from services.bus.schemas import FaultCommand
+from services.bus.zenoh_config import check_encoding
 from twin_core.faults import Fault, FaultError, make_fault
 
 
@@ -66,6 +71,27 @@ class FaultIntake:
             )
         except FaultError as err:
             raise DecodeError(Reason.INVALID_VALUE, str(err), err.field) from None
+
+    def submit(
+        self, key: str, encoding: zenoh.Encoding | str | None, payload: bytes | None
+    ) -> FaultCommand | DecodeError:
+        """Check a command received on ``key`` and queue its fault; the accepted command,
+        or the DecodeError that rejected it (counted). Never raises: a bug is counted as
+        ``internal_error``."""
+        try:
+            if payload is None:
+                raise DecodeError(Reason.MISSING_FIELD, "no command: the payload is empty")
+            check_encoding(encoding)
+            command = decode(payload, FaultCommand)
+            self.accept(self.to_fault(key, command))
+            return command
+        except DecodeError as err:
+            self.reject(err)
+            return err
+        except Exception as exc:  # a bug here must not kill zenoh's thread
+            internal = DecodeError(Reason.INTERNAL, f"{type(exc).__name__}: {exc}")
+            self.reject(internal)
+            return internal
 
     def accept(self, fault: Fault) -> None:
         with self._lock:

@@ -29,11 +29,10 @@ from typing import Any, TextIO
 import numpy as np
 import zenoh
 
-from services.bus import BoilerId, DecodeError, KeySpace, Reason, decode, encode
-from services.bus.schemas import FaultCommand, FaultTruth
+from services.bus import BoilerId, DecodeError, KeySpace, encode
+from services.bus.schemas import FaultTruth
 from services.bus.zenoh_config import (
     JSON,
-    decode_sample,
     put_json,
     wait_for_connection,
 )
@@ -306,47 +305,40 @@ def main(
 
     def on_command(sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
-        try:
-            command = decode_sample(sample, FaultCommand)
-            intake.accept(intake.to_fault(key, command))
-        except DecodeError as err:
-            intake.reject(err)
-            _log(f"rejected fault command on {key}: {err}")
-        except Exception as err:  # a bug here must not kill zenoh's thread
-            intake.reject(Reason.INTERNAL)
-            _log(f"fault command on {key}: internal error {err!r}")
+        result = intake.submit(key, sample.encoding, sample.payload.to_bytes())
+        if isinstance(result, DecodeError):
+            _log(f"rejected fault command on {key}: {result}")
 
+    # each query is finalized on leaving its ``with``: left to the garbage collector, the
+    # querier was seen waiting out its timeout for the end of the replies
     def on_command_query(query: zenoh.Query) -> None:
-        key = str(query.key_expr)
-        try:
+        with query:
+            key = str(query.key_expr)
             payload = query.payload
-            if payload is None:
-                raise DecodeError(Reason.MISSING_FIELD, "the get carries no command", None)
-            if query.encoding is not None and str(query.encoding).split(";")[0] != str(JSON):
-                raise DecodeError(
-                    Reason.WRONG_ENCODING, f"encoding {query.encoding} is not {JSON}", "encoding"
-                )
-            command = decode(payload.to_bytes(), FaultCommand)
-            intake.accept(intake.to_fault(key, command))
-            query.reply(key, encode(command), encoding=JSON)
-        except DecodeError as err:
-            intake.reject(err)
-            _log(f"rejected fault command (get) on {key}: {err}")
-            body = {"reason": err.reason.value, "field": err.field, "message": err.message}
-            query.reply_err(json.dumps(body), encoding=JSON)
-        except Exception as err:
-            intake.reject(Reason.INTERNAL)
-            _log(f"fault command (get) on {key}: internal error {err!r}")
+            encoding = query.encoding if payload is not None else None
+            data = None if payload is None else payload.to_bytes()
+            result = intake.submit(key, encoding, data)
+            try:
+                if isinstance(result, DecodeError):
+                    _log(f"rejected fault command (get) on {key}: {result}")
+                    body = {"reason": result.reason.value, "field": result.field}
+                    body["message"] = result.message
+                    query.reply_err(json.dumps(body), encoding=JSON)
+                else:
+                    query.reply(key, encode(result), encoding=JSON)
+            except Exception as err:  # zenoh's thread must survive a failed reply
+                _log(f"fault command (get) on {key}: reply failed: {err!r}")
 
     def on_truth_query(query: zenoh.Query) -> None:
-        try:
-            selector = zenoh.KeyExpr(str(query.key_expr))
-            for boiler, truth in book.current(now_s[0]):
-                key = keys.truth(setup.boilers[boiler])
-                if selector.intersects(zenoh.KeyExpr(key)):
-                    query.reply(key, encode(truth), encoding=JSON)
-        except Exception as err:
-            _log(f"truth query: internal error {err!r}")
+        with query:
+            try:
+                selector = zenoh.KeyExpr(str(query.key_expr))
+                for boiler, truth in book.current(now_s[0]):
+                    key = keys.truth(setup.boilers[boiler])
+                    if selector.intersects(zenoh.KeyExpr(key)):
+                        query.reply(key, encode(truth), encoding=JSON)
+            except Exception as err:
+                _log(f"truth query: internal error {err!r}")
 
     wall0 = time.monotonic()
     with _stop_on_signals(stop, caught), zenoh.open(config) as session:

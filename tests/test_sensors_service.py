@@ -335,3 +335,47 @@ def test_a_late_advanced_subscriber_recovers_the_history() -> None:
     assert seqs[0] > 0
     # the cached 30 came at once: live, 0.1 s of wall brings 10 (10 Hz at speed 10)
     assert sum(t - received[0][0] < 0.1 for t, _ in received) >= 25
+
+
+@pytest.mark.timeout(60)
+def test_sigterm_ends_the_run_even_when_a_subscriber_has_stopped_reading(tmp_path: Path) -> None:
+    """Under congestion control BLOCK a subscriber that stops reading (here: SIGSTOP)
+    stalls the puts to it until zenoh gives up on its link (``wait_before_close``, set to
+    0.5 s in the config file; 5 s by default); SIGTERM still ends the run with exit 0
+    and a summary, whatever the close of the session reports."""
+    with Child("subscribe", "tcp/127.0.0.1:0", str(10**9), "120") as subscriber:
+        endpoint = subscriber.expect("READY", 10.0)
+        config = tmp_path / "peer.json5"
+        block = {"block": {"wait_before_close": 500_000}}  # µs
+        config.write_text(
+            json.dumps(
+                {
+                    "mode": "peer",
+                    "connect": {"endpoints": [endpoint]},
+                    "listen": {"endpoints": []},
+                    "scouting": {"multicast": {"enabled": False}},
+                    "transport": {"link": {"tx": {"queue": {"congestion_control": block}}}},
+                }
+            )
+        )
+        service = Service("--boilers", "20", "--speed", "10", "--json-summary",
+                          "--zenoh-config", str(config))  # fmt: skip
+        try:
+            service.ready()
+            time.sleep(1.0)
+            subscriber.proc.send_signal(signal.SIGSTOP)
+            try:
+                time.sleep(1.5)  # the puts to it fill the queues and block
+                started = time.monotonic()
+                rc = service.stop(signal.SIGTERM, timeout_s=40.0)
+                took = time.monotonic() - started
+            finally:
+                subscriber.proc.send_signal(signal.SIGCONT)
+                subscriber.proc.terminate()  # it would wait for samples it will not get
+        finally:
+            service.kill()
+    assert rc == 0, service.stderr
+    summary = service.summary()
+    assert summary["stopped_by"] == "SIGTERM" and summary["sensor_time_s"] > 10.0
+    assert all(p.startswith("closing the zenoh session") for p in summary["problems"])
+    assert took < 40.0, took

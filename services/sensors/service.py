@@ -139,6 +139,7 @@ class Summary:
     truths_published: int = 0
     commands_accepted: int = 0
     commands_rejected: dict[str, int] = field(default_factory=dict)
+    problems: list[str] = field(default_factory=list)
 
     @property
     def achieved_speed(self) -> float:
@@ -164,6 +165,7 @@ class Summary:
             f"{self.commands_accepted}, rejected {rejected}"
             + (f" {self.commands_rejected}" if rejected else "")
         )
+        lines += [f"  problem: {p}" for p in self.problems]
         for f in self.faults:
             end = "" if f["end_s"] is None else f"–{f['end_s']:g}"
             lines.append(
@@ -273,6 +275,23 @@ def _stop_on_signals(stop: threading.Event, caught: list[str]) -> Iterator[None]
 # -- the run --------------------------------------------------------------------------
 
 
+@contextmanager
+def _open(config: zenoh.Config, problems: list[str]) -> Iterator[zenoh.Session]:
+    """A zenoh session, closed on leaving; a close that fails (zenoh gives up after a
+    while when a peer stopped reading, e.g. a stalled subscriber under congestion
+    control BLOCK) is reported in ``problems`` rather than raised, so the run still
+    ends with its summary."""
+    session = zenoh.open(config)
+    try:
+        yield session
+    finally:
+        try:
+            session.close()
+        except zenoh.ZError as err:
+            problems.append(f"closing the zenoh session: {err}")
+            _log(f"closing the zenoh session: {err}")
+
+
 def _connect_endpoints(config: zenoh.Config) -> list[str]:
     try:
         value = json.loads(config.get_json("connect/endpoints"))
@@ -341,7 +360,7 @@ def main(
                 _log(f"truth query: internal error {err!r}")
 
     wall0 = time.monotonic()
-    with _stop_on_signals(stop, caught), zenoh.open(config) as session:
+    with _stop_on_signals(stop, caught), _open(config, summary.problems) as session:
         sinks: list[SampleSink] = []
         if settings.publish in ("samples", "both"):
             sinks.append(

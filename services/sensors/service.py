@@ -286,7 +286,7 @@ def _open(config: zenoh.Config, problems: list[str]) -> Iterator[zenoh.Session]:
         yield session
     finally:
         try:
-            session.close()
+            session.close()  # type: ignore[no-untyped-call]  # untyped in zenoh 1.10
         except zenoh.ZError as err:
             problems.append(f"closing the zenoh session: {err}")
             _log(f"closing the zenoh session: {err}")

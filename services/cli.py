@@ -11,10 +11,12 @@ import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import NoReturn, cast
+from typing import Any, NoReturn, TypeVar, cast
 
 from twin_core import scenario as scenarios
 from twin_core.models import MODELS, get_model
+
+T = TypeVar("T")
 
 
 class CliError(Exception):
@@ -163,6 +165,84 @@ def _add_sensors_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]
     se.set_defaults(func=_sensors)
 
 
+def build_settings(cls: type[T], given: dict[str, Any], flags: dict[str, str]) -> T:
+    """Settings from the given options (None: not given); CliError naming the flag."""
+    from pydantic import ValidationError
+
+    try:
+        return cls(**{k: v for k, v in given.items() if v is not None})
+    except ValidationError as err:
+        first = err.errors()[0]
+        name = str(first["loc"][0]) if first["loc"] else "settings"
+        flag = flags.get(name, name).replace("_", "-")
+        msg = first["msg"].removeprefix("Value error, ")
+        raise CliError(f"--{flag}: {msg}") from None
+
+
+def _twin(args: argparse.Namespace) -> int:
+    from services.bus.zenoh_config import service_config
+    from services.twin.service import main as run_twin
+    from services.twin.service import print_summary
+    from services.twin.settings import TwinSettings
+
+    given = {
+        "boilers": args.boilers,
+        "vessel": args.vessel,
+        "prefix": args.prefix,
+        "model": args.model,
+        "lateness_s": args.lateness,
+        "horizon_s": args.horizon,
+        "forecast_every_s": args.forecast_every,
+        "state_every_s": args.state_every,
+        "duration_s": args.duration,
+        "idle_timeout_s": args.idle_timeout,
+        "rrd": args.rrd,
+        "status_every_s": args.status_every,
+    }
+    flags = {
+        "lateness_s": "lateness",
+        "horizon_s": "horizon",
+        "forecast_every_s": "forecast-every",
+        "state_every_s": "state-every",
+        "duration_s": "duration",
+        "idle_timeout_s": "idle-timeout",
+        "status_every_s": "status-every",
+    }
+    settings = build_settings(TwinSettings, given, flags)
+    config = service_config(
+        connect=args.connect or (), listen=args.listen or (), config_file=args.zenoh_config
+    )
+    summary = run_twin(config, settings)
+    print_summary(summary, as_json=args.json_summary)
+    return 0
+
+
+def _add_twin_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    tw = sub.add_parser(
+        "twin",
+        help="the twin: estimates and forecasts in step with the sensor streams",
+        description="Subscribes to the boilers' sensors on zenoh, estimates their state with "
+        "its uncertainty in sensor time, publishes states and forecasts, answers queries for "
+        "the latest and for what-if forecasts. Stops on SIGINT/SIGTERM, after --duration of "
+        "sensor time or --idle-timeout without samples, and prints a summary.",
+    )
+    tw.add_argument("--boilers", type=int, metavar="N", help="boilers served, b1..bN (1)")
+    tw.add_argument("--vessel", help="the vessel's name (default aurora)")
+    tw.add_argument("--prefix", help="root of every key (default fleet)")
+    tw.add_argument("--model", choices=sorted(MODELS), help="the model (default seed)")
+    tw.add_argument("--lateness", type=float, metavar="S", help="wait for late samples (0.2)")
+    tw.add_argument("--horizon", type=float, metavar="S", help="forecast horizon (600)")
+    tw.add_argument("--forecast-every", type=float, metavar="S", help="forecast cadence (1)")
+    tw.add_argument("--state-every", type=float, metavar="S", help="state cadence (0: each)")
+    tw.add_argument("--duration", type=float, metavar="S", help="stop after S s sensor time")
+    tw.add_argument("--idle-timeout", type=float, metavar="S", help="stop after S s idle")
+    tw.add_argument("--rrd", metavar="PATH", help="write the rerun recording to PATH")
+    tw.add_argument("--status-every", type=float, metavar="S", help="status line every S s")
+    tw.add_argument("--json-summary", action="store_true", help="print the summary as JSON")
+    _add_zenoh_arguments(tw)
+    tw.set_defaults(func=_twin)
+
+
 class OneLineParser(argparse.ArgumentParser):
     """argparse, but a usage error is one line on stderr (contract.md), status 2."""
 
@@ -199,6 +279,7 @@ def build_parser() -> argparse.ArgumentParser:
     st.set_defaults(func=_structure)
 
     _add_sensors_parser(sub)
+    _add_twin_parser(sub)
     return parser
 
 

@@ -313,6 +313,15 @@ class LimitCrossing(_Part):
     probability: float | None = Field(
         default=None, ge=0.0, le=1.0, description="chance it is crossed within the horizon"
     )
+    earliest_t_s: float | None = Field(
+        default=None, description="when the band's near edge crosses (start of the time band)"
+    )
+    latest_t_s: float | None = Field(
+        default=None, description="when the band's far edge crosses; null: beyond the horizon"
+    )
+    text: Text | None = Field(
+        default=None, description='e.g. "level_low_low in 42 s, 90 % band 35–50 s"'
+    )
 
 
 class Forecast(BusModel):
@@ -331,6 +340,10 @@ class Forecast(BusModel):
     horizon_s: float = Field(gt=0.0)
     t_s: list[float] = Field(min_length=1, max_length=100_000)
     coverage: float = Field(default=0.9, gt=0.0, lt=1.0)
+    assumption: Literal["governors", "plan", "plan+governors"] = Field(
+        default="governors",
+        description="the future assumed: governors acting on the current demand, or a plan",
+    )
     signals: dict[Name, Band] = Field(min_length=1, max_length=64)
     crossings: list[LimitCrossing] = Field(default_factory=list, max_length=1000)
 

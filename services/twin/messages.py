@@ -1,0 +1,146 @@
+"""The twin's outgoing messages, built as JSON straight from the core's arrays.
+
+A fleet of a thousand boilers publishes ten thousand states a second; building each
+through pydantic would cost more than the filter. These functions write the documents of
+services/bus/schemas.py (TwinState, Forecast) with orjson from arrays, and the tests
+decode every kind with the strict codec, so the two cannot drift apart.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import orjson
+
+from services.bus.schemas import UNITS, Forecast, TwinState
+from twin_core.estimation import Estimate
+from twin_core.forecast import Forecast as CoreForecast
+from twin_core.forecast import engineering_bands
+from twin_core.models import Model
+from twin_core.rating import SIGNALS, Rating
+from twin_core.rating import UNITS as SIGNAL_UNITS
+from twin_core.terms import FloatArray
+from twin_core.twin import LimitSpec
+
+FORECAST_SIGNALS: dict[str, str] = {
+    "drum_pressure": "drum_pressure",
+    "level_a": "drum_level",
+    "steam_flow": "steam_flow",
+    "fuel_valve": "fuel_valve",
+    "feed_valve": "feed_valve",
+    "steam_valve": "steam_valve",
+}
+"""Signals a forecast carries (the level once, as ``drum_level``) and their names."""
+
+DISTURBANCE_UNITS = {"d_leak": "1", "d_p": "1", "g_fuel": "1", "g_feed": "1"}
+
+
+def unit_of(model: Model, name: str) -> str:
+    """The bus unit of a model variable ("1" where the model's unit is not a bus unit)."""
+    unit = model.units.get(name, "1")
+    return unit if unit in UNITS else "1"
+
+
+def state_documents(
+    t_s: FloatArray,
+    model: Model,
+    idx: np.ndarray,
+    e: Estimate,
+    engineering: dict[str, tuple[FloatArray, FloatArray]],
+    status: Sequence[str],
+    ages: FloatArray,
+) -> list[bytes]:
+    """One TwinState JSON document per boiler in ``idx`` (indices into the batch)."""
+    mean, std, cov = e.mean[idx], e.std[idx], e.cov[idx]
+    eng = {k: (m[idx].tolist(), s[idx].tolist()) for k, (m, s) in engineering.items()}
+    units = [unit_of(model, n) for n in e.names]
+    eng_units = {k: SIGNAL_UNITS["level_a" if k == "drum_level" else k] for k in engineering}
+    mean_l, std_l = mean.tolist(), std.tolist()
+    cov_l = (0.5 * (cov + cov.transpose(0, 2, 1))).tolist()
+    age_l = ages[idx].tolist()
+    times = t_s[idx].tolist()
+    out = []
+    for r, i in enumerate(idx.tolist()):
+        states: dict[str, Any] = {
+            n: {"mean": mean_l[r][k], "std": std_l[r][k], "unit": units[k]}
+            for k, n in enumerate(e.names)
+        }
+        for k, (m, s) in eng.items():
+            states[k] = {"mean": m[r], "std": s[r], "unit": eng_units[k]}
+        doc = {
+            "schema": TwinState.SCHEMA,
+            "t_s": times[r],
+            "model": model.name,
+            "states": states,
+            "covariance": {"names": list(e.names), "matrix": cov_l[r]},
+            "status": status[i],
+            "input_age_s": {
+                SIGNALS[j]: a for j, a in enumerate(age_l[r]) if math.isfinite(a) and a >= 0
+            },
+        }
+        out.append(orjson.dumps(doc))
+    return out
+
+
+def forecast_documents(
+    fc: CoreForecast, model: Model, rating: Rating, limits: Sequence[LimitSpec]
+) -> list[bytes]:
+    """One Forecast JSON document per boiler of ``fc`` (in its batch order); ``limits``
+    are the engineering-unit limits its crossings were computed for."""
+    spec = {lim.tag: lim for lim in limits}
+    bands = engineering_bands(fc, model, rating)
+    lead = fc.lead_s
+    horizon = float(lead[-1])
+    b = fc.mean.shape[1]
+    per_signal = {
+        name: tuple(a.T.tolist() for a in bands[sig])
+        for sig, name in FORECAST_SIGNALS.items()
+        if sig in bands
+    }
+    units = {name: SIGNAL_UNITS[sig] for sig, name in FORECAST_SIGNALS.items()}
+    t0 = fc.t0_s.tolist()
+    lead_l = lead.tolist()
+    out = []
+    for i in range(b):
+        signals = {
+            name: {"unit": units[name], "mean": m[i], "lower": lo[i], "upper": hi[i]}
+            for name, (m, lo, hi) in per_signal.items()
+        }
+        crossings = []
+        for c in fc.crossings:
+            m_s = float(c.mean_s[i])
+            if math.isnan(m_s):
+                continue
+            early, late = float(c.early_s[i]), float(c.late_s[i])
+            lim = spec[c.limit.name]
+            crossings.append(
+                {
+                    "signal": FORECAST_SIGNALS[lim.signal],
+                    "limit": c.limit.name,
+                    "threshold": lim.value,
+                    "direction": "falling" if c.limit.direction == "below" else "rising",
+                    "t_s": t0[i] + m_s,
+                    "probability": None,
+                    "earliest_t_s": None if math.isnan(early) else t0[i] + early,
+                    "latest_t_s": None if math.isnan(late) else t0[i] + late,
+                    "text": c.describe(i),
+                }
+            )
+        out.append(
+            orjson.dumps(
+                {
+                    "schema": Forecast.SCHEMA,
+                    "issued_t_s": t0[i],
+                    "horizon_s": horizon,
+                    "t_s": [t0[i] + x for x in lead_l],
+                    "coverage": fc.band,
+                    "assumption": fc.assumption,
+                    "signals": signals,
+                    "crossings": crossings,
+                }
+            )
+        )
+    return out

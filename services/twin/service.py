@@ -1,0 +1,508 @@
+"""``boiler-twin twin``: the twin of a fleet, in step with its sensor streams over zenoh.
+
+The shell around twin_core.twin.FleetTwin. Zenoh's callback threads only queue what
+arrives; one loop drains the queue, decodes, hands the samples to the core as arrays,
+advances the estimates and publishes:
+
+- ``{p}/{v}/{b}/twin/state``: a TwinState after every update of that boiler (or every
+  ``state_every_s`` of sensor time); a queryable answers with the latest;
+- ``{p}/{v}/{b}/twin/forecast``: a Forecast every ``forecast_every_s`` of sensor time;
+  the queryable answers with the latest, with a fresh one for parameters ``horizon_s`` /
+  ``step_s``, and with a what-if for a WhatIfRequest payload;
+- ``{p}/{v}/{b}/twin/alive``: a liveliness token per boiler served.
+
+Every sample that cannot be used is counted by its reason (the codec's reasons, and
+``unknown_boiler``, ``unknown_signal``, ``unit_mismatch``, ``key_mismatch``; the
+aligner's ``duplicate``, ``too_late``, ``future``) and reported in the status lines and
+the summary. Sensor time, not wall time, drives everything; the run stops on SIGINT /
+SIGTERM, after ``duration_s`` of sensor time or ``idle_timeout_s`` without samples.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Mapping, Sequence
+from contextlib import ExitStack
+from dataclasses import asdict, dataclass, field
+from typing import Any, TextIO
+
+import numpy as np
+import zenoh
+from pydantic import ValidationError
+
+from dashboards.live import TwinRecorder
+from services.bus import BoilerId, DecodeError, KeySpace, decode
+from services.bus.codec import RejectCounter
+from services.bus.schemas import SensorBatch, SensorSample, WhatIfRequest
+from services.bus.zenoh_config import JSON, check_encoding, declare_json_publisher
+from services.sensors.service import _stop_on_signals as stop_on_signals
+from services.twin import messages
+from services.twin.settings import TwinSettings
+from twin_core.rating import SIGNALS, UNITS
+from twin_core.stream import CODES
+from twin_core.twin import FleetTwin, TwinConfig
+
+BAD_QUALITY = frozenset({"bad", "out_of_range"})
+"""Quality flags that make a sample unusable (its value is not the process value)."""
+
+
+def _log(message: str, out: TextIO = sys.stderr) -> None:
+    print(f"twin: {message}", file=out, flush=True)
+
+
+@dataclass
+class Summary:
+    """What a run did, printed at the end (and as JSON with --json-summary)."""
+
+    boilers: int
+    sensor_time_s: float = 0.0
+    wall_s: float = 0.0
+    messages: int = 0
+    samples: int = 0
+    verdicts: dict[str, int] = field(default_factory=dict)
+    rejected: dict[str, int] = field(default_factory=dict)
+    missed: int = 0
+    unusable: int = 0
+    gated: int = 0
+    states_published: int = 0
+    forecasts_published: int = 0
+    queries: int = 0
+    stopped_by: str = ""
+    recording: str | None = None
+
+    def to_text(self) -> str:
+        lines = [
+            f"  {self.boilers} boilers, {self.messages} messages, {self.samples} samples "
+            f"over {self.sensor_time_s:.1f} s of sensor time in {self.wall_s:.1f} s",
+            f"  verdicts: {json.dumps(self.verdicts, sort_keys=True)}",
+            f"  rejected payloads: {json.dumps(self.rejected, sort_keys=True)}",
+            f"  missed (sequence gaps) {self.missed}, unusable values {self.unusable}, "
+            f"gated by the filter {self.gated}",
+            f"  published {self.states_published} states, {self.forecasts_published} "
+            f"forecasts; answered {self.queries} queries",
+        ]
+        if self.recording:
+            lines.append(f"  recording: {self.recording}")
+        return "\n".join(lines)
+
+
+class Intake:
+    """Turns received payloads into arrays for the core, counting what it cannot use."""
+
+    def __init__(self, settings: TwinSettings, boilers: list[BoilerId]) -> None:
+        self.head = settings.prefix + "/"
+        self.index = {(b.vessel, b.boiler): i for i, b in enumerate(boilers)}
+        self.signal_index = {s: j for j, s in enumerate(SIGNALS)}
+        self.rejects = RejectCounter()
+        self.other: dict[str, int] = {}
+        self.messages = 0
+
+    def _count(self, reason: str) -> None:
+        self.other[reason] = self.other.get(reason, 0) + 1
+
+    def take(
+        self, items: list[tuple[str, bytes, str]]
+    ) -> tuple[list[int], list[int], list[float], list[int], list[float]]:
+        """(boiler, signal, t_s, seq, value) lists of every usable reading in ``items``."""
+        b: list[int] = []
+        j: list[int] = []
+        t: list[float] = []
+        q: list[int] = []
+        v: list[float] = []
+        for key, payload, encoding in items:
+            self.messages += 1
+            parts = key[len(self.head) :].split("/") if key.startswith(self.head) else []
+            if len(parts) != 4:
+                self._count("bad_key")
+                continue
+            boiler = self.index.get((parts[0], parts[1]))
+            if boiler is None:
+                self._count("unknown_boiler")
+                continue
+            try:
+                check_encoding(encoding)
+            except DecodeError as err:
+                self.rejects.record(err)
+                continue
+            if parts[2] == "batch":
+                batch = self._decode(payload, SensorBatch)
+                if batch is None:
+                    continue
+                readings: list[Any] = list(batch.samples)
+            else:
+                one = self._decode(payload, SensorSample)
+                if one is None:
+                    continue
+                if one.signal != parts[3]:
+                    self._count("key_mismatch")
+                    continue
+                readings = [one]
+            for r in readings:
+                sig = self.signal_index.get(r.signal)
+                if sig is None:
+                    self._count("unknown_signal")
+                    continue
+                if r.unit != UNITS[r.signal]:
+                    self._count("unit_mismatch")
+                    continue
+                b.append(boiler)
+                j.append(sig)
+                t.append(r.t_s)
+                q.append(r.seq)
+                v.append(float("nan") if BAD_QUALITY.intersection(r.quality) else r.value)
+        return b, j, t, q, v
+
+    def _decode(self, payload: bytes, kind: type[Any]) -> Any:
+        # the fast path: pydantic's own JSON parser, strict; on any failure the codec
+        # says why (and it alone rejects duplicate keys, which the fast path lets pass)
+        try:
+            return kind.model_validate_json(payload)
+        except (ValidationError, ValueError):
+            pass
+        try:
+            return decode(payload, kind)
+        except DecodeError as err:
+            self.rejects.record(err)
+            return None
+
+    def rejected(self) -> dict[str, int]:
+        return {**self.rejects.snapshot(), **self.other}
+
+
+def _param(query: zenoh.Query, name: str) -> float | None:
+    """A numeric selector parameter, or None; ValueError naming it if it is not one."""
+    text = query.parameters.get(name)
+    if text is None or text == "":
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        raise ValueError(f"parameter {name}={text!r} is not a number") from None
+    if not (value > 0 and np.isfinite(value)):
+        raise ValueError(f"parameter {name}={text!r} must be a positive number")
+    return value
+
+
+class Publisher:
+    """Per-boiler state and forecast publishers, and the latest documents for queries."""
+
+    def __init__(self, session: zenoh.Session, keys: KeySpace, boilers: list[BoilerId]) -> None:
+        self.state_keys = [keys.state(b) for b in boilers]
+        self.forecast_keys = [keys.forecast(b) for b in boilers]
+        self.state_pubs = [declare_json_publisher(session, k) for k in self.state_keys]
+        self.forecast_pubs = [declare_json_publisher(session, k) for k in self.forecast_keys]
+        self.latest_state: list[bytes | None] = [None] * len(boilers)
+        self.latest_forecast: list[bytes | None] = [None] * len(boilers)
+        self.states = self.forecasts = 0
+
+    def states_out(self, idx: np.ndarray, docs: list[bytes]) -> None:
+        for i, doc in zip(idx.tolist(), docs, strict=True):
+            self.latest_state[i] = doc
+            self.state_pubs[i].put(doc, encoding=JSON)
+        self.states += len(docs)
+
+    def forecasts_out(self, idx: np.ndarray, docs: list[bytes]) -> None:
+        for i, doc in zip(idx.tolist(), docs, strict=True):
+            self.latest_forecast[i] = doc
+            self.forecast_pubs[i].put(doc, encoding=JSON)
+        self.forecasts += len(docs)
+
+    def close(self) -> None:
+        for p in self.state_pubs + self.forecast_pubs:
+            p.undeclare()  # type: ignore[no-untyped-call]
+
+
+def main(
+    config: zenoh.Config,
+    settings: TwinSettings,
+    *,
+    stop: threading.Event | None = None,
+    ready: Callable[[str], None] | None = None,
+    out: TextIO = sys.stderr,
+) -> Summary:
+    """Serve the fleet until stopped; return what was done."""
+    stop = stop or threading.Event()
+    caught: list[str] = []
+    keys = KeySpace(settings.prefix)
+    boilers = [BoilerId(settings.vessel, n) for n in settings.boiler_names()]
+    twin = FleetTwin(
+        len(boilers),
+        TwinConfig(
+            model=settings.model,
+            lateness_s=settings.lateness_s,
+            stale_after_s=settings.stale_after_s,
+            max_future_s=settings.max_future_s,
+            horizon_s=settings.horizon_s,
+            forecast_step_s=settings.forecast_step_s,
+        ),
+    )
+    model, rating = twin.model, twin.rating
+    intake = Intake(settings, boilers)
+    summary = Summary(len(boilers))
+    recorded = boilers[: settings.record_boilers]
+    recorder = (
+        TwinRecorder(settings.rrd, [str(b) for b in recorded], prefix=settings.prefix)
+        if settings.rrd is not None
+        else None
+    )
+    inbox: deque[tuple[str, bytes, str]] = deque()
+    wake = threading.Event()
+    queries = [0]
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        inbox.append((str(sample.key_expr), sample.payload.to_bytes(), str(sample.encoding)))
+        wake.set()
+
+    index = {keys.state(b): i for i, b in enumerate(boilers)}
+    findex = {keys.forecast(b): i for i, b in enumerate(boilers)}
+
+    def matching(selector: str, table: dict[str, int]) -> list[int]:
+        if selector in table:
+            return [table[selector]]
+        ke = zenoh.KeyExpr(selector)
+        return [i for k, i in table.items() if ke.intersects(zenoh.KeyExpr(k))]
+
+    def on_state_query(query: zenoh.Query) -> None:
+        queries[0] += 1
+        with query:
+            for i in matching(str(query.key_expr), index):
+                doc = pub.latest_state[i]
+                if doc is not None:
+                    query.reply(pub.state_keys[i], doc, encoding=JSON)
+
+    def on_forecast_query(query: zenoh.Query) -> None:
+        queries[0] += 1
+        with query:
+            try:
+                answer_forecast(query)
+            except Exception as err:  # a zenoh thread must not die; the asker hears why
+                _log(f"forecast query: internal error {err!r}", out)
+                query.reply_err(json.dumps({"error": "internal error"}).encode(), encoding=JSON)
+
+    def answer_forecast(query: zenoh.Query) -> None:
+        try:
+            horizon, step = _param(query, "horizon_s"), _param(query, "step_s")
+            plan: Mapping[str, tuple[Sequence[float], Sequence[float]]] | None = None
+            if query.payload is not None and len(query.payload.to_bytes()):
+                check_encoding(query.encoding)
+                req = decode(query.payload.to_bytes(), WhatIfRequest)
+                horizon = horizon or req.horizon_s
+                step = step or req.step_s
+                plan = {str(s): (p.times_s, p.values) for s, p in req.inputs.items()}
+            if horizon is not None and horizon > 3600:
+                raise ValueError(f"parameter horizon_s={horizon:g} exceeds 3600 s")
+        except (ValueError, DecodeError) as err:
+            query.reply_err(json.dumps({"error": str(err)}).encode(), encoding=JSON)
+            return
+        hits = matching(str(query.key_expr), findex)
+        if horizon is None and step is None and plan is None:
+            for i in hits:
+                doc = pub.latest_forecast[i]
+                if doc is not None:
+                    query.reply(pub.forecast_keys[i], doc, encoding=JSON)
+            return
+        ready_hits = [i for i in hits if twin.initialized[i]]
+        if not ready_hits:
+            if hits:
+                query.reply_err(b'{"error": "no estimate yet for this boiler"}', encoding=JSON)
+            return
+        try:
+            fc = twin.forecast(ready_hits, horizon_s=horizon, step_s=step, plan=plan)
+        except ValueError as err:
+            query.reply_err(json.dumps({"error": str(err)}).encode(), encoding=JSON)
+            return
+        docs = messages.forecast_documents(fc, model, rating, twin.limits)
+        for i, doc in zip(ready_hits, docs, strict=True):
+            query.reply(pub.forecast_keys[i], doc, encoding=JSON)
+
+    started = time.monotonic()
+    last_status = started
+    last_sample = started
+    next_forecast = -np.inf
+    last_state = np.full(len(boilers), -np.inf)
+    with zenoh.open(config) as session, stop_on_signals(stop, caught):
+        pub = Publisher(session, keys, boilers)
+        entities = ExitStack()  # leaving it undeclares them
+        vessel = settings.vessel
+        entities.enter_context(session.declare_subscriber(keys.sensors(vessel=vessel), on_sample))
+        entities.enter_context(
+            session.declare_subscriber(keys.sensor_batches(vessel=vessel), on_sample)
+        )
+        entities.enter_context(
+            session.declare_queryable(keys.states(vessel=vessel), on_state_query)
+        )
+        entities.enter_context(
+            session.declare_queryable(keys.forecasts(vessel=vessel), on_forecast_query)
+        )
+        for boiler in boilers:
+            entities.enter_context(session.liveliness().declare_token(keys.alive(boiler)))
+        msg = (
+            f"ready: serving {len(boilers)} boilers of {settings.vessel} ({model.name}), "
+            f"listening on {keys.sensors(vessel=settings.vessel)}"
+        )
+        _log(msg, out)
+        if ready is not None:
+            ready(msg)
+        try:
+            while not stop.is_set():
+                wake.wait(0.05)
+                wake.clear()
+                items = []
+                while inbox:
+                    items.append(inbox.popleft())
+                now = time.monotonic()
+                if items:
+                    last_sample = now
+                    b, j, t, q, v = intake.take(items)
+                    if b:
+                        summary.samples += len(b)
+                        bi = np.asarray(b, dtype=np.int64)
+                        ji = np.asarray(j, dtype=np.int64)
+                        ti, vi = np.asarray(t), np.asarray(v)
+                        codes = twin.offer_many(bi, ji, ti, np.asarray(q, dtype=np.int64), vi)
+                        if recorder is not None:
+                            _record_samples(recorder, recorded, bi, ji, ti, vi, codes)
+                upd = twin.advance()
+                if len(upd.boilers):
+                    _publish_states(
+                        twin, pub, upd.boilers, settings, last_state, recorder, recorded
+                    )
+                clock = _fleet_clock(twin)
+                if np.isfinite(clock) and clock >= next_forecast and twin.initialized.any():
+                    _publish_forecasts(twin, pub, recorder, recorded)
+                    next_forecast = clock + settings.forecast_every_s
+                if settings.duration_s is not None and clock >= settings.duration_s:
+                    summary.stopped_by = "duration"
+                    break
+                if (
+                    settings.idle_timeout_s is not None
+                    and now - last_sample > settings.idle_timeout_s
+                ):
+                    summary.stopped_by = "idle"
+                    break
+                if settings.status_every_s and now - last_status >= settings.status_every_s:
+                    last_status = now
+                    _log(_status_line(twin, intake, clock), out)
+            if not summary.stopped_by:
+                summary.stopped_by = caught[0] if caught else "stop"
+        finally:
+            entities.close()
+            pub.close()
+            if recorder is not None:
+                recorder.close()
+    summary.wall_s = time.monotonic() - started
+    summary.sensor_time_s = max(0.0, _fleet_clock(twin))
+    summary.messages = intake.messages
+    summary.verdicts = {k: v for k, v in twin.aligner.counts.items() if k != "released"}
+    summary.rejected = intake.rejected()
+    summary.missed = int(twin.aligner.missed.sum())
+    summary.unusable = twin.counters.unusable
+    summary.gated = twin.counters.gated
+    summary.states_published = pub.states
+    summary.forecasts_published = pub.forecasts
+    summary.queries = queries[0]
+    summary.recording = str(settings.rrd) if settings.rrd is not None else None
+    _log(f"stopped by {summary.stopped_by}", out)
+    return summary
+
+
+def _fleet_clock(twin: FleetTwin) -> float:
+    if not twin.initialized.any():
+        return -np.inf
+    return float(twin.state.t_s[twin.initialized].max())
+
+
+def _status_line(twin: FleetTwin, intake: Intake, clock: float) -> str:
+    status = twin.status()
+    counts = {s: status.count(s) for s in sorted(set(status))}
+    return (
+        f"sensor time {clock:.1f} s; boilers {counts}; verdicts "
+        f"{dict(twin.aligner.counts)}; rejected {intake.rejected()}"
+    )
+
+
+def _publish_states(
+    twin: FleetTwin,
+    pub: Publisher,
+    touched: np.ndarray,
+    settings: TwinSettings,
+    last_state: np.ndarray,
+    recorder: TwinRecorder | None,
+    recorded: list[BoilerId],
+) -> None:
+    t = twin.state.t_s
+    due = touched[t[touched] - last_state[touched] >= settings.state_every_s]
+    due = due[twin.initialized[due]]
+    if not len(due):
+        return
+    last_state[due] = t[due]
+    e = twin.estimate()
+    eng = twin.engineering(e)
+    docs = messages.state_documents(t, twin.model, due, e, eng, twin.status(), twin.ages())
+    pub.states_out(due, docs)
+    if recorder is not None:
+        for i in due[due < len(recorded)].tolist():
+            name = str(recorded[i])
+            for sig, (m, s) in eng.items():
+                recorder.estimate(name, sig, float(t[i]), float(m[i]), float(s[i]))
+
+
+def _publish_forecasts(
+    twin: FleetTwin, pub: Publisher, recorder: TwinRecorder | None, recorded: list[BoilerId]
+) -> None:
+    idx = np.flatnonzero(twin.initialized)
+    fc = twin.forecast(idx)
+    docs = messages.forecast_documents(fc, twin.model, twin.rating, twin.limits)
+    pub.forecasts_out(idx, docs)
+    if recorder is None:
+        return
+    from twin_core.forecast import engineering_bands
+
+    bands = engineering_bands(fc, twin.model, twin.rating)
+    for r, i in enumerate(idx.tolist()):
+        if i >= len(recorded):
+            break
+        for sig in ("drum_pressure", "level_a"):
+            m, lo, hi = (a[:, r] for a in bands[sig])
+            name = "drum_level" if sig == "level_a" else sig
+            recorder.forecast(str(recorded[i]), name, float(fc.t0_s[r]), fc.lead_s, m, lo, hi)
+        for c in fc.crossings:
+            if not np.isnan(c.mean_s[r]):
+                recorder.event(str(recorded[i]), float(fc.t0_s[r]), "WARN", c.describe(r))
+
+
+def _record_samples(
+    recorder: TwinRecorder,
+    recorded: list[BoilerId],
+    b: np.ndarray,
+    j: np.ndarray,
+    t: np.ndarray,
+    v: np.ndarray,
+    codes: np.ndarray,
+) -> None:
+    keep = b < len(recorded)
+    for bi, ji, ti, vi, ci in zip(
+        b[keep].tolist(),
+        j[keep].tolist(),
+        t[keep].tolist(),
+        v[keep].tolist(),
+        codes[keep].tolist(),
+        strict=True,
+    ):
+        name = str(recorded[bi])
+        verdict = CODES[ci]
+        if verdict.value in ("accepted", "out_of_order"):
+            recorder.measurement(name, SIGNALS[ji], ti, vi)
+        else:
+            recorder.event(name, ti, "WARN", f"{SIGNALS[ji]} sample at {ti:.2f} s: {verdict.value}")
+
+
+def print_summary(summary: Summary, *, as_json: bool = False, out: TextIO = sys.stdout) -> None:
+    if as_json:
+        print(json.dumps(asdict(summary), sort_keys=True), file=out)
+    else:
+        print(summary.to_text(), file=out)

@@ -1,0 +1,68 @@
+"""Settings of ``boiler-twin twin``: whom it serves, how it treats time, what it publishes."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pydantic import Field, field_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+from services.bus.keys import validate_chunk
+from twin_core.models import MODELS
+
+
+class TwinSettings(BaseSettings):
+    """Every field has a default; ``BOILER_TWIN_TWIN_<FIELD>`` in the environment too."""
+
+    model_config = SettingsConfigDict(
+        env_prefix="BOILER_TWIN_TWIN_", extra="forbid", frozen=True, validate_default=True
+    )
+
+    boilers: int = Field(default=1, ge=1, le=100_000, description="boilers served: b1 … bN")
+    vessel: str = Field(default="aurora", description="the vessel's name, a key chunk")
+    prefix: str = Field(default="fleet", description="root of every key")
+    model: str = Field(default="seed", description="the model the twin runs")
+    lateness_s: float = Field(
+        default=0.2, ge=0, le=60, description="sensor-time wait for late samples"
+    )
+    stale_after_s: float = Field(default=2.0, gt=0, description="a signal older is stale")
+    max_future_s: float = Field(default=60.0, gt=0, description="a sample further ahead is bad")
+    horizon_s: float = Field(default=600.0, gt=0, le=3600, description="forecast horizon")
+    forecast_step_s: float = Field(default=5.0, gt=0, le=60, description="forecast step")
+    forecast_every_s: float = Field(
+        default=1.0, gt=0, description="sensor-time seconds between published forecasts"
+    )
+    state_every_s: float = Field(
+        default=0.0, ge=0, description="sensor-time seconds between states (0: every update)"
+    )
+    duration_s: float | None = Field(
+        default=None, gt=0, description="stop after this much sensor time"
+    )
+    idle_timeout_s: float | None = Field(
+        default=None, gt=0, description="stop when no sample came for this long (wall s)"
+    )
+    rrd: Path | None = Field(default=None, description="write the rerun recording here")
+    record_boilers: int = Field(default=16, ge=0, description="boilers logged to the recording")
+    status_every_s: float = Field(default=30.0, ge=0, description="wall s between status lines")
+
+    @field_validator("vessel")
+    @classmethod
+    def _vessel(cls, v: str) -> str:
+        return validate_chunk(v, "vessel")
+
+    @field_validator("prefix")
+    @classmethod
+    def _prefix(cls, v: str) -> str:
+        for chunk in v.split("/"):
+            validate_chunk(chunk, "prefix")
+        return v
+
+    @field_validator("model")
+    @classmethod
+    def _model(cls, v: str) -> str:
+        if v not in MODELS:
+            raise ValueError(f"unknown model {v!r}; models: {', '.join(sorted(MODELS))}")
+        return v
+
+    def boiler_names(self) -> list[str]:
+        return [f"b{n}" for n in range(1, self.boilers + 1)]

@@ -1,0 +1,117 @@
+"""Services run as real processes for the end-to-end tests: start, wait ready, stop."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from types import TracebackType
+from typing import Any, Self
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class BoilerTwin:
+    """``python -m services.cli COMMAND ARGS`` with stdout and stderr read on threads."""
+
+    def __init__(self, command: str, *args: str) -> None:
+        env = dict(os.environ)
+        env["PYTHONPATH"] = os.pathsep.join(p for p in (str(REPO), env.get("PYTHONPATH", "")) if p)
+        env["PYTHONUNBUFFERED"] = "1"
+        self.command = command
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "services.cli", command, *args],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            cwd=REPO,
+            env=env,
+        )
+        self.lines: list[str] = []
+        self.stdout: list[str] = []
+        self._cv = threading.Condition()
+        assert self.proc.stdout is not None and self.proc.stderr is not None
+        self._threads = [
+            threading.Thread(target=self._read, args=(self.proc.stdout, True), daemon=True),
+            threading.Thread(target=self._read, args=(self.proc.stderr, False), daemon=True),
+        ]
+        for t in self._threads:
+            t.start()
+
+    def _read(self, stream: Any, is_stdout: bool) -> None:
+        for line in stream:
+            with self._cv:
+                self.lines.append(line.rstrip("\n"))
+                if is_stdout:
+                    self.stdout.append(line.rstrip("\n"))
+                self._cv.notify_all()
+
+    def wait_for(self, text: str, timeout_s: float = 30.0) -> str:
+        """The first output line containing ``text``; AssertionError with the output if none."""
+        deadline = time.monotonic() + timeout_s
+        with self._cv:
+            while True:
+                for line in self.lines:
+                    if text in line:
+                        return line
+                left = deadline - time.monotonic()
+                if left <= 0 or (self.proc.poll() is not None and not self._alive_readers()):
+                    break
+                self._cv.wait(min(left, 0.1))
+        raise AssertionError(f"{self.command}: no line with {text!r}; output:\n" + self.output())
+
+    def _alive_readers(self) -> bool:
+        return any(t.is_alive() for t in self._threads)
+
+    def output(self) -> str:
+        with self._cv:
+            return "\n".join(self.lines)
+
+    def stop(self, sig: signal.Signals = signal.SIGINT, timeout_s: float = 20.0) -> int:
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+        try:
+            rc = self.proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+            raise
+        for t in self._threads:
+            t.join(timeout=5.0)
+        return rc
+
+    def wait(self, timeout_s: float = 60.0) -> int:
+        rc = self.proc.wait(timeout=timeout_s)
+        for t in self._threads:
+            t.join(timeout=5.0)
+        return rc
+
+    def summary(self) -> dict[str, Any]:
+        """The JSON summary a service prints last with --json-summary."""
+        data: dict[str, Any] = json.loads(self.stdout[-1])
+        return data
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()

@@ -1,0 +1,390 @@
+"""The twin of a fleet, pure: sensor samples in, estimates and forecasts out, in sensor time.
+
+``FleetTwin`` puts together what the service runs for every boiler it serves:
+
+    offer(sample)            twin_core.stream: time order, duplicates, lateness, gaps
+    advance()                released samples → rounds of the Kalman filter
+                             (twin_core.estimation), all boilers in one batched step
+    forecast(...)            twin_core.forecast from the current estimates
+
+Samples are grouped into *rounds*: the k-th distinct measurement time of each boiler in a
+release goes into round k, so one filter step (predict to each boiler's own time, take in
+its valves, update with its measurements) serves the whole fleet, and a boiler with no
+sample in a round stays where it is. A sample whose value is unusable (NaN: the gateway
+flagged it bad or out of range) still counts for the sequence bookkeeping but does not
+update the estimate.
+
+A boiler is initialized at its first released samples: each state that a signal measures
+directly starts from that measurement, the others from the model's default, with the
+tuning's prior covariance; its status is ``initializing`` until ``settle_s`` of sensor
+time has passed, ``degraded`` while a measured signal is stale, ``stale`` when every
+measured signal is.
+
+No clock and no I/O: time is the samples' own, as everywhere in the core.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from twin_core import discretize
+from twin_core import estimation as est
+from twin_core.augmented import INPUT_SIGNALS, MEASURED, with_step
+from twin_core.estimation import FilterState, Innovations, Measurements
+from twin_core.forecast import Forecast, InputPlan, Limit, default_governors, forecast
+from twin_core.models import Model, get_model
+from twin_core.rating import SIGNALS, VARIABLE, Rating, to_model
+from twin_core.sensor_models import default_rating, default_specs
+from twin_core.stream import Sample, StreamAligner, StreamPolicy, Verdict
+from twin_core.terms import FloatArray
+
+STATUS = ("initializing", "ok", "degraded", "stale")
+
+
+@dataclass(frozen=True)
+class LimitSpec:
+    """An alarm limit on a signal in engineering units, for forecast crossings."""
+
+    tag: str
+    signal: str
+    value: float
+    direction: str  # "below" | "above"
+
+
+def default_limits(rating: Rating) -> tuple[LimitSpec, ...]:
+    """Level and pressure limits a forecast watches (engineering units, from the rating).
+
+    Level: low −150 mm and low-low −250 mm, first- and second-stage high +150 / +250 mm,
+    as fractions of the ±span the rating gives; pressure: high at 108 % and low at 85 % of
+    the nominal working pressure.
+    """
+    span, p = rating.level_span_mm, rating.nominal_pressure_bar_g
+    return (
+        LimitSpec("level_low_low", "level_a", -0.5 * span, "below"),
+        LimitSpec("level_low", "level_a", -0.3 * span, "below"),
+        LimitSpec("level_high", "level_a", 0.3 * span, "above"),
+        LimitSpec("level_high_high", "level_a", 0.5 * span, "above"),
+        LimitSpec("pressure_high", "drum_pressure", 1.08 * p, "above"),
+        LimitSpec("pressure_low", "drum_pressure", 0.85 * p, "below"),
+    )
+
+
+@dataclass(frozen=True)
+class TwinConfig:
+    """What the twin of a fleet is configured with; every field has a sensible default."""
+
+    model: str = "seed"
+    dt_s: float = 0.1  # the discretization cached for the filter's usual step
+    lateness_s: float = 0.2
+    stale_after_s: float = 2.0
+    max_future_s: float = 60.0
+    settle_s: float = 5.0
+    horizon_s: float = 600.0
+    forecast_step_s: float = 5.0
+    band: float = 0.9
+    limits: tuple[LimitSpec, ...] | None = None  # None: default_limits(rating)
+
+    def __post_init__(self) -> None:
+        for name in ("dt_s", "horizon_s", "forecast_step_s", "settle_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0) or (v == 0 and name != "settle_s"):
+                raise ValueError(f"twin config {name} must be a positive number, got {v}")
+        if not 0.0 < self.band < 1.0:
+            raise ValueError(f"twin config band must be in (0, 1), got {self.band}")
+        get_model(self.model)
+
+
+@dataclass(frozen=True)
+class Update:
+    """What one ``advance`` changed: the boilers whose estimate moved, and what it saw."""
+
+    boilers: np.ndarray  # indices of boilers updated by at least one sample
+    rounds: int
+    innovations: tuple[Innovations, ...]
+    samples: int
+
+
+@dataclass
+class Counters:
+    """Counts of what the filter did with the released samples (the aligner counts the
+    verdicts), for the service's report."""
+
+    unusable: int = 0  # accepted but without a value (flagged bad / out of range / NaN)
+    applied: int = 0
+    gated: int = 0
+    rounds: int = 0
+
+
+class FleetTwin:
+    """The estimate of every boiler of a fleet, advanced by its samples."""
+
+    def __init__(self, n_boilers: int, config: TwinConfig | None = None) -> None:
+        if n_boilers < 1:
+            raise ValueError(f"a twin serves at least one boiler, got {n_boilers}")
+        self.config = cfg = config or TwinConfig()
+        self.model: Model = get_model(cfg.model)
+        self.rating = default_rating(self.model.name)
+        specs = {s.signal: s for s in default_specs(self.rating)}
+        # the sensor's noise and its quantization (uniform: q²/12) make up its σ
+        sensor_std = {
+            s: math.sqrt(specs[s].noise_std ** 2 + specs[s].quantum ** 2 / 12.0) for s in SIGNALS
+        }
+        self.sensor_std = sensor_std
+        self.n = n_boilers
+        self.fp = est.filter_params(
+            self.model,
+            batch=n_boilers,
+            ratings=self.rating,
+            sensor_std=sensor_std,
+            dt_s=cfg.dt_s,
+        )
+        self.aligner = StreamAligner(
+            n_boilers,
+            len(SIGNALS),
+            StreamPolicy(cfg.lateness_s, cfg.stale_after_s, cfg.max_future_s),
+        )
+        self.initialized = np.zeros(n_boilers, dtype=bool)
+        self.since_s = np.full(n_boilers, np.nan)  # sensor time of each boiler's first sample
+        x0 = np.tile([self.model.default_initial[s] for s in self.model.states], (n_boilers, 1))
+        u0 = np.tile(
+            [self.model.operating_u.get(u, 0.5) for u in self.model.inputs], (n_boilers, 1)
+        )
+        self.state: FilterState = est.initial_state(self.fp, 0.0, x0, u0)
+        self.counters = Counters()
+        self._fp_forecast = replace(self.fp, am=with_step(self.fp.am, cfg.forecast_step_s))
+        self.limits = cfg.limits if cfg.limits is not None else default_limits(self.rating)
+        self._limits = tuple(self._model_limit(lim) for lim in self.limits)
+        self._measured_cols = [SIGNALS.index(s) for s in MEASURED]
+        var = VARIABLE[self.model.name]
+        # states that one signal measures directly start from it
+        self._direct = {
+            self.model.states.index(var[s]): SIGNALS.index(s)
+            for s in ("drum_pressure", "level_a")
+            if var[s] in self.model.states
+        }
+        self._inputs = {self.model.inputs.index(var[s]): SIGNALS.index(s) for s in INPUT_SIGNALS}
+
+    # -- samples in ------------------------------------------------------------------------
+
+    def offer(self, boiler: int, signal: int, t_s: float, seq: int, value: float) -> Verdict:
+        """Take one arriving sample (value NaN: received but unusable)."""
+        return self.aligner.offer(Sample(t_s, boiler, signal, seq, value))
+
+    def offer_many(
+        self,
+        boiler: np.ndarray,
+        signal: np.ndarray,
+        t_s: FloatArray,
+        seq: np.ndarray,
+        value: FloatArray,
+    ) -> np.ndarray:
+        """Take arriving samples as arrays, in arrival order; verdict codes (stream.CODES)."""
+        return self.aligner.offer_many(boiler, signal, t_s, seq, value)
+
+    def advance(self) -> Update:
+        """Apply every sample the lateness window releases, in rounds of the filter."""
+        rel = self.aligner.release_arrays()
+        if not len(rel):
+            return Update(np.zeros(0, dtype=np.int64), 0, (), 0)
+        # round of each sample: the rank of its time among its boiler's distinct times
+        order = np.lexsort((rel.t_s, rel.boiler))
+        t, b, j, v = rel.t_s[order], rel.boiler[order], rel.signal[order], rel.value[order]
+        new_group = np.ones(len(t), dtype=bool)
+        new_group[1:] = (b[1:] != b[:-1]) | (t[1:] != t[:-1])
+        group = np.cumsum(new_group) - 1
+        first_of_boiler = np.ones(len(t), dtype=bool)
+        first_of_boiler[1:] = b[1:] != b[:-1]
+        boiler_start = np.maximum.accumulate(np.where(first_of_boiler, group, 0))
+        rnd = group - boiler_start
+        inns = []
+        for r in range(int(rnd.max()) + 1):
+            sel = rnd == r
+            inns.append(self._round(b[sel], j[sel], t[sel], v[sel]))
+        self.counters.rounds += len(inns)
+        return Update(np.unique(b), len(inns), tuple(inns), len(rel))
+
+    def _round(self, b: np.ndarray, j: np.ndarray, t: FloatArray, v: FloatArray) -> Innovations:
+        n = self.n
+        values = np.full((n, len(SIGNALS)), np.nan)
+        values[b, j] = v
+        present = np.isfinite(values)
+        self.counters.unusable += int(np.count_nonzero(~np.isfinite(v)))
+        times = self.state.t_s.copy()
+        times[b] = t
+        fresh = np.zeros(n, dtype=bool)
+        fresh[b] = True
+        fresh &= ~self.initialized
+        if fresh.any():
+            self._initialize(fresh, times, values, present)
+        meas = Measurements.from_engineering(self.fp, values, present)
+        self.state, inn = est.step(self.state, meas, self.fp, times)
+        self.counters.applied += int(np.count_nonzero(inn.present))
+        self.counters.gated += int(np.count_nonzero(inn.present & ~inn.accepted))
+        return inn
+
+    def _initialize(
+        self, fresh: np.ndarray, times: FloatArray, values: FloatArray, present: np.ndarray
+    ) -> None:
+        model_values = self.fp.gain * values + self.fp.offset
+        x = est.estimate(self.state, self.fp).mean[:, : self.fp.am.n].copy()
+        x[:] = [self.model.default_initial[s] for s in self.model.states]
+        for i, col in self._direct.items():
+            x[:, i] = np.where(present[:, col], model_values[:, col], x[:, i])
+        u = self.state.u.copy()
+        for i, col in self._inputs.items():
+            u[:, i] = np.where(present[:, col], model_values[:, col], u[:, i])
+        init = est.initial_state(self.fp, times, x, u)
+        self.state = _select(fresh, init, self.state)
+        self.initialized |= fresh
+        self.since_s = np.where(fresh, times, self.since_s)
+
+    # -- what the twin knows -------------------------------------------------------------
+
+    def status(self) -> list[str]:
+        """Each boiler's status, from its samples' ages and how long it has been watched."""
+        _, stale = self.aligner.quality(self.state.t_s)
+        m = stale[:, self._measured_cols]
+        settled = self.state.t_s - self.since_s >= self.config.settle_s
+        out = []
+        for i in range(self.n):
+            if not self.initialized[i] or not settled[i]:
+                out.append("initializing")
+            elif m[i].all():
+                out.append("stale")
+            elif m[i].any() or stale[i].any():
+                out.append("degraded")
+            else:
+                out.append("ok")
+        return out
+
+    def ages(self) -> FloatArray:
+        """Sensor-time age (b, signals) of each signal's last applied sample."""
+        age, _ = self.aligner.quality(self.state.t_s)
+        return age
+
+    def estimate(self) -> est.Estimate:
+        return est.estimate(self.state, self.fp)
+
+    def engineering(self, e: est.Estimate) -> dict[str, tuple[FloatArray, FloatArray]]:
+        """Drum pressure, level and steam flow (mean, std) in engineering units (b,)."""
+        out = {}
+        var = VARIABLE[self.model.name]
+        for sig in ("drum_pressure", "level_a", "steam_flow"):
+            name = var[sig]
+            if name not in e.names:
+                continue
+            k = SIGNALS.index(sig)
+            gain, offset = self.fp.gain[:, k], self.fp.offset[:, k]
+            m, s = e[name]
+            out["drum_level" if sig == "level_a" else sig] = ((m - offset) / gain, s / np.abs(gain))
+        return out
+
+    def forecast(
+        self,
+        boilers: Sequence[int] | np.ndarray | None = None,
+        *,
+        horizon_s: float | None = None,
+        step_s: float | None = None,
+        plan: Mapping[str, tuple[Sequence[float], Sequence[float]]] | None = None,
+    ) -> Forecast:
+        """Forecast the given boilers (default all) from their current estimates.
+
+        plan: valve signal → (lead times [s], positions [%]), piecewise constant; the other
+        governed valves stay under their governors.
+        """
+        cfg = self.config
+        horizon = cfg.horizon_s if horizon_s is None else horizon_s
+        step = min(cfg.forecast_step_s if step_s is None else step_s, horizon)
+        idx = np.arange(self.n) if boilers is None else np.asarray(boilers, dtype=np.int64)
+        base = self._fp_forecast if step == self._fp_forecast.am.dt_s else self.fp
+        fp = _subset_params(base, idx)
+        st = _subset_state(self.state, idx)
+        input_plan = None
+        if plan:
+            var = VARIABLE[self.model.name]
+            leads = sorted({float(x) for lead, _ in plan.values() for x in lead})
+            values: dict[str, FloatArray] = {}
+            for sig, (lead, pos) in plan.items():
+                col = SIGNALS.index(sig)
+                at = np.searchsorted(np.asarray(lead), leads, side="right") - 1
+                series = np.asarray(pos, dtype=np.float64)[np.maximum(at, 0)]
+                values[var[sig]] = fp.gain[:, col][None, :] * series[:, None] + fp.offset[:, col]
+            input_plan = InputPlan(np.asarray(leads), values)
+        limits = [_subset_limit(lim, idx) for lim in self._limits]
+        return forecast(
+            st,
+            fp,
+            default_governors(st, fp),
+            horizon_s=horizon,
+            step_s=step,
+            plan=input_plan,
+            limits=limits,
+            band=cfg.band,
+        )
+
+    def _model_limit(self, spec: LimitSpec) -> Limit:
+        var = VARIABLE[self.model.name][spec.signal]
+        value = to_model(self.model, self.rating, spec.signal, np.full(self.n, spec.value))
+        if spec.direction not in ("below", "above"):
+            raise ValueError(f"limit {spec.tag}: direction must be below or above")
+        return Limit(spec.tag, var, value, "below" if spec.direction == "below" else "above")
+
+
+def _select(mask: np.ndarray, a: FilterState, b: FilterState) -> FilterState:
+    """Rows of ``a`` where mask, of ``b`` elsewhere."""
+
+    def pick(x: FloatArray, y: FloatArray) -> FloatArray:
+        m = mask.reshape((-1,) + (1,) * (x.ndim - 1))
+        out: FloatArray = np.where(m, x, y)
+        return out
+
+    return FilterState(
+        pick(a.t_s, b.t_s),
+        pick(a.s, b.s),
+        pick(a.P, b.P),
+        pick(a.u, b.u),
+        pick(a.rejecting_since_s, b.rejecting_since_s),
+    )
+
+
+def _subset_state(s: FilterState, idx: np.ndarray) -> FilterState:
+    return FilterState(s.t_s[idx], s.s[idx], s.P[idx], s.u[idx], s.rejecting_since_s[idx])
+
+
+def _subset_params(fp: est.FilterParams, idx: np.ndarray) -> est.FilterParams:
+    """The filter parameters of some boilers only (every per-boiler array indexed)."""
+    if len(idx) == fp.batch and np.array_equal(idx, np.arange(fp.batch)):
+        return fp
+    am = fp.am
+
+    def take(x: FloatArray) -> FloatArray:
+        return x[idx]
+
+    cz = (
+        None
+        if am.cz is None
+        else discretize.ContinuousZ(*(take(a) for a in (am.cz.A, am.cz.B, am.cz.J)))
+    )
+    cached = None
+    if am.cached is not None:
+        c = am.cached
+        cached = discretize.DiscreteZ(take(c.Ad), take(c.Bd), take(c.J), c.dt_s)
+    sub_am = replace(am, coeffs={k: take(v) for k, v in am.coeffs.items()}, cz=cz, cached=cached)
+    return replace(
+        fp,
+        am=sub_am,
+        gain=take(fp.gain),
+        offset=take(fp.offset),
+        R=take(fp.R),
+        input_var=take(fp.input_var),
+        q_u=take(fp.q_u),
+    )
+
+
+def _subset_limit(lim: Limit, idx: np.ndarray) -> Limit:
+    value = np.asarray(lim.value, dtype=np.float64)
+    return lim if value.ndim == 0 else replace(lim, value=value[idx])

@@ -165,6 +165,34 @@ def _add_sensors_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]
     se.set_defaults(func=_sensors)
 
 
+def _api(args: argparse.Namespace) -> int:
+    from api.main import run
+    from api.settings import ApiSettings
+
+    given = {
+        "port": args.port,
+        "zenoh_connect": tuple(args.connect) if args.connect else None,
+        "zenoh_listen": tuple(args.listen) if args.listen else None,
+        "zenoh_config": args.zenoh_config,
+    }
+    flags = {"zenoh_connect": "connect", "zenoh_listen": "listen"}
+    run(build_settings(ApiSettings, given, flags))
+    return 0
+
+
+def _add_api_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    ap = sub.add_parser(
+        "api",
+        help="the REST API (FastAPI under uvicorn) over the twin and scenario runs",
+        description="The REST API on http://127.0.0.1:PORT (OpenAPI at /openapi.json, docs "
+        "at /docs). Settings also from BOILER_TWIN_API_* in the environment; the key for "
+        "writes from BOILER_TWIN_API_KEY.",
+    )
+    ap.add_argument("--port", type=int, metavar="P", help="TCP port (default 8000)")
+    _add_zenoh_arguments(ap)
+    ap.set_defaults(func=_api)
+
+
 def build_settings(cls: type[T], given: dict[str, Any], flags: dict[str, str]) -> T:
     """Settings from the given options (None: not given); CliError naming the flag."""
     from pydantic import ValidationError
@@ -280,6 +308,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     _add_sensors_parser(sub)
     _add_twin_parser(sub)
+    _add_api_parser(sub)
     return parser
 
 

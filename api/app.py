@@ -1,0 +1,103 @@
+"""The FastAPI application: ``create_app(settings)``.
+
+The lifespan opens the shared resources and closes them in reverse: the zenoh session
+(config from ``services.bus.zenoh_config``: endpoints or a config file from the
+settings), the live bus on it (liveliness and queries), the run manager (its worker
+processes and their directory). Middleware, outermost first: CORS (only when origins
+are configured), metrics, the body-size limit.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+
+import zenoh
+from fastapi import FastAPI
+from fastapi.middleware.cors import CORSMiddleware
+
+from api.body_limit import BodyLimitMiddleware
+from api.bus import LiveBus
+from api.errors import install_error_handlers
+from api.metrics import ApiMetrics, MetricsMiddleware
+from api.routers import boilers, health, models, scenarios
+from api.routers.health import VERSION
+from api.runs import RunManager
+from api.settings import API_KEY_ENV, API_KEY_HEADER, ApiSettings
+from services.bus.keys import KeySpace
+from services.bus.zenoh_config import service_config
+
+DESCRIPTION = f"""
+The Boiler Twin's REST API for ship-management software: the model catalogue, offline
+scenario runs, the live boilers (state, forecast, what-if) as the twin knows them over
+zenoh, alarms, health and metrics.
+
+**Auth.** Writes (starting and deleting runs, alarm commands) need the API key in the
+`{API_KEY_HEADER}` header (the server reads it from `{API_KEY_ENV}`). Reads need nothing
+unless the server closes them (`BOILER_TWIN_API_READS_OPEN=false`); then they need the
+key too. `/health`, `/metrics` and this document are always open.
+
+**Errors.** Every 4xx and 5xx has the same body (`ErrorBody`): a stable `error` code,
+a `message`, the `field` at fault (`body.duration_s`, `query.horizon_s`, `path.vessel`)
+and, for a request that asks too much, the `limit` it broke with its `allowed` value.
+"""
+
+TAGS = [
+    {"name": "models", "description": "The model catalogue, parameters, causal structure"},
+    {"name": "scenarios", "description": "Built-in scenarios and offline runs"},
+    {"name": "boilers", "description": "Live boilers: state, forecast, what-if (from the twin)"},
+    {"name": "alarms", "description": "Active and historical alarms, operator actions"},
+    {"name": "health", "description": "Health and Prometheus metrics"},
+]
+
+
+def create_app(settings: ApiSettings | None = None) -> FastAPI:
+    """The API app; ``settings`` default to the environment's."""
+    cfg = settings if settings is not None else ApiSettings()
+    metrics = ApiMetrics()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        loop = asyncio.get_running_loop()
+        config = service_config(
+            connect=cfg.zenoh_connect, listen=cfg.zenoh_listen, config_file=cfg.zenoh_config
+        )
+        session = zenoh.open(config)
+        try:
+            app.state.bus = LiveBus(
+                session, KeySpace(cfg.zenoh_prefix), loop, on_query=metrics.on_query
+            )
+            app.state.runs = RunManager(cfg, loop)
+            try:
+                yield
+            finally:
+                app.state.runs.close()
+                app.state.bus.close()
+        finally:
+            session.close()  # type: ignore[no-untyped-call]  # untyped in zenoh 1.10
+
+    app = FastAPI(
+        title="Boiler Twin API",
+        version=VERSION,
+        description=DESCRIPTION,
+        openapi_tags=TAGS,
+        lifespan=lifespan,
+    )
+    app.state.settings = cfg
+    app.state.metrics = metrics
+    app.state.started = time.monotonic()
+    install_error_handlers(app)
+    for router in (models.router, scenarios.router, boilers.router, health.router):
+        app.include_router(router)
+    app.add_middleware(BodyLimitMiddleware, max_bytes=cfg.max_body_bytes)
+    app.add_middleware(MetricsMiddleware, metrics=lambda: metrics)
+    if cfg.cors_origins:
+        app.add_middleware(
+            CORSMiddleware,
+            allow_origins=list(cfg.cors_origins),
+            allow_methods=["GET", "POST", "DELETE"],
+            allow_headers=[API_KEY_HEADER, "Content-Type"],
+        )
+    return app

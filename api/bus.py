@@ -1,0 +1,234 @@
+"""The API's side of the zenoh bus: which twins are alive, and queries that await.
+
+``LiveBus`` wraps one zenoh session opened in the app's lifespan. It follows the twins'
+liveliness tokens (``{prefix}/{vessel}/{boiler}/twin/alive``) with a liveliness
+subscriber, and asks the twins' queryables with ``session.get`` whose replies arrive on
+zenoh threads and are handed to the event loop with ``call_soon_threadsafe``: a query
+never blocks the server. It decodes nothing itself beyond checking that a reply is a
+valid message of the schema asked for (``services.bus.codec``): the twin's logic stays
+in the twin.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Literal, TypeVar
+
+import zenoh
+
+from api.errors import ApiError
+from services.bus.codec import DecodeError, decode
+from services.bus.keys import BoilerId, KeyExprError, KeySpace
+from services.bus.schemas import BusModel
+from services.bus.zenoh_config import JSON
+
+T = TypeVar("T", bound=BusModel)
+
+Liveness = Literal["alive", "gone", "unknown"]
+
+
+@dataclass(frozen=True)
+class Reply:
+    """One answer to a query: the key it came from and its payload (or error text)."""
+
+    key: str
+    payload: bytes
+    encoding: str
+    ok: bool
+
+
+@dataclass
+class _Seen:
+    alive: bool
+    since_unix_s: float
+
+
+class LiveBus:
+    """Liveliness of the twins and awaitable queries over one zenoh session."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        keys: KeySpace,
+        loop: asyncio.AbstractEventLoop,
+        *,
+        on_query: Callable[[str, str, float], None] | None = None,
+    ) -> None:
+        self.session = session
+        self.keys = keys
+        self.loop = loop
+        self._on_query = on_query
+        self._lock = threading.Lock()
+        self._boilers: dict[BoilerId, _Seen] = {}
+        self._subscriber = session.liveliness().declare_subscriber(
+            keys.alives(), self._on_liveliness, history=True
+        )
+
+    # -- liveliness -------------------------------------------------------------------
+
+    def _on_liveliness(self, sample: zenoh.Sample) -> None:
+        try:
+            parsed = self.keys.parse(str(sample.key_expr))
+        except KeyExprError:
+            return
+        alive = sample.kind == zenoh.SampleKind.PUT
+        with self._lock:
+            self._boilers[parsed.boiler_id] = _Seen(alive, time.time())
+
+    def alive(self) -> list[tuple[BoilerId, float]]:
+        """The boilers a twin serves now, with the time (Unix s) its token appeared."""
+        with self._lock:
+            items = [(b, s.since_unix_s) for b, s in self._boilers.items() if s.alive]
+        return sorted(items, key=lambda item: (item[0].vessel, item[0].boiler))
+
+    def liveness(self, boiler: BoilerId) -> tuple[Liveness, float | None]:
+        """Whether a twin serves ``boiler`` now, did once (since this API started), or
+        never did; and since when (Unix s)."""
+        with self._lock:
+            seen = self._boilers.get(boiler)
+        if seen is None:
+            return "unknown", None
+        return ("alive" if seen.alive else "gone"), seen.since_unix_s
+
+    def require_alive(self, boiler: BoilerId) -> None:
+        """ApiError 404 for a boiler never seen, 503 for one whose twin is gone."""
+        state, _ = self.liveness(boiler)
+        if state == "unknown":
+            raise ApiError(
+                404,
+                "unknown_boiler",
+                f"no boiler {boiler} is known: no twin has served it since the API started",
+                field="path.boiler",
+            )
+        if state == "gone":
+            raise ApiError(
+                503,
+                "twin_unavailable",
+                f"no twin serves {boiler} now (its liveliness token is gone)",
+                headers={"Retry-After": "5"},
+            )
+
+    def counts(self) -> tuple[int, int]:
+        """(alive, ever seen) boilers."""
+        with self._lock:
+            return sum(s.alive for s in self._boilers.values()), len(self._boilers)
+
+    # -- queries ----------------------------------------------------------------------
+
+    async def query(
+        self,
+        selector: str,
+        *,
+        timeout_s: float,
+        payload: bytes | None = None,
+        first_only: bool = True,
+        what: str = "query",
+    ) -> list[Reply]:
+        """Ask the queryables matching ``selector``; the replies, or ApiError 503 (nobody
+        answers the key) / 504 (no answer within ``timeout_s``).
+
+        With ``first_only`` the first reply ends the wait (one twin per boiler)."""
+        fut: asyncio.Future[list[Reply]] = self.loop.create_future()
+        replies: list[Reply] = []
+        lock = threading.Lock()
+        loop = self.loop
+
+        def settle(result: list[Reply]) -> None:
+            if not fut.done():
+                fut.set_result(result)
+
+        def on_reply(reply: zenoh.Reply) -> None:
+            sample = reply.ok
+            if sample is not None:
+                item = Reply(
+                    str(sample.key_expr), sample.payload.to_bytes(), str(sample.encoding), True
+                )
+            else:
+                err = reply.err
+                text = err.payload.to_bytes() if err is not None else b""
+                if text == b"Timeout" and time.perf_counter() - start >= 0.9 * timeout_s:
+                    return  # zenoh's own word that the time is up: no reply, see below
+                item = Reply(selector, text, str(err.encoding) if err else "", False)
+            with lock:
+                replies.append(item)
+                if first_only and len(replies) == 1:
+                    loop.call_soon_threadsafe(settle, [item])
+
+        def on_done() -> None:
+            with lock:
+                done = list(replies)
+            loop.call_soon_threadsafe(settle, done)
+
+        start = time.perf_counter()
+        try:
+            self.session.get(
+                selector,
+                zenoh.handlers.Callback(on_reply, on_done, indirect=False),
+                timeout=timeout_s,
+                payload=payload,
+                encoding=JSON if payload is not None else None,
+            )
+            result = await asyncio.wait_for(fut, timeout_s + 1.0)
+        except (zenoh.ZError, TimeoutError) as exc:
+            self._count(what, "error", start)
+            raise ApiError(
+                503, "bus_unavailable", f"the zenoh query for {selector} failed: {exc}"
+            ) from None
+        if not result:
+            elapsed = time.perf_counter() - start
+            if elapsed >= 0.9 * timeout_s:
+                self._count(what, "timeout", start)
+                raise ApiError(
+                    504,
+                    "twin_timeout",
+                    f"no answer to the {what} within {timeout_s:g} s ({selector})",
+                    headers={"Retry-After": "1"},
+                )
+            self._count(what, "no_queryable", start)
+            raise ApiError(
+                503,
+                "twin_unavailable",
+                f"nothing on the bus answers the {what} ({selector})",
+                headers={"Retry-After": "5"},
+            )
+        self._count(what, "ok", start)
+        return result
+
+    async def ask(
+        self,
+        selector: str,
+        model: type[T],
+        *,
+        timeout_s: float,
+        payload: bytes | None = None,
+        what: str = "query",
+    ) -> tuple[T, bytes]:
+        """The first reply as a valid ``model`` message, with its raw JSON bytes (to pass
+        on unchanged); ApiError 502 when the twin answers with an error or garbage."""
+        reply = (await self.query(selector, timeout_s=timeout_s, payload=payload, what=what))[0]
+        if not reply.ok:
+            text = reply.payload.decode("utf-8", "replace")[:500]
+            raise ApiError(502, "twin_error", f"the twin refused the {what}: {text}")
+        if reply.encoding.split(";", 1)[0] != str(JSON):
+            raise ApiError(
+                502, "twin_bad_reply", f"the twin's {what} reply is {reply.encoding}, not JSON"
+            )
+        try:
+            return decode(reply.payload, model), reply.payload
+        except DecodeError as exc:
+            raise ApiError(
+                502,
+                "twin_bad_reply",
+                f"the twin's {what} reply is not a valid {model.SCHEMA}: {exc}",
+            ) from None
+
+    def _count(self, what: str, outcome: str, start: float) -> None:
+        if self._on_query is not None:
+            self._on_query(what, outcome, time.perf_counter() - start)
+
+    def close(self) -> None:
+        self._subscriber.undeclare()  # type: ignore[no-untyped-call]

@@ -1,0 +1,119 @@
+"""The dependencies of the routers, as ``Annotated`` aliases, in one place.
+
+Shared resources live on ``app.state`` (opened and closed by the lifespan in
+api/app.py): the settings, the live bus, the run manager and the metrics. Access rules:
+``WriteAccess`` on every route that changes something, ``ReadAccess`` on the rest
+(it lets everything through unless ``reads_open`` is off).
+"""
+
+from __future__ import annotations
+
+import secrets
+from typing import Annotated
+
+from fastapi import Depends, Path, Request, Security
+from fastapi.security import APIKeyHeader
+
+from api.bus import LiveBus
+from api.errors import ApiError
+from api.metrics import ApiMetrics
+from api.runs import RunManager
+from api.settings import API_KEY_ENV, API_KEY_HEADER, ApiSettings
+from services.bus.keys import BoilerId, KeyExprError
+
+api_key_header = APIKeyHeader(
+    name=API_KEY_HEADER,
+    auto_error=False,
+    description=f"The API key (environment {API_KEY_ENV}); needed for writes, and for "
+    "reads where the server closes them (reads_open = false).",
+)
+
+
+def _settings(request: Request) -> ApiSettings:
+    settings: ApiSettings = request.app.state.settings
+    return settings
+
+
+def _bus(request: Request) -> LiveBus:
+    bus: LiveBus | None = getattr(request.app.state, "bus", None)
+    if bus is None:
+        raise ApiError(503, "bus_unavailable", "the zenoh session is not open")
+    return bus
+
+
+def _runs(request: Request) -> RunManager:
+    runs: RunManager = request.app.state.runs
+    return runs
+
+
+def _metrics(request: Request) -> ApiMetrics:
+    metrics: ApiMetrics = request.app.state.metrics
+    return metrics
+
+
+SettingsDep = Annotated[ApiSettings, Depends(_settings)]
+BusDep = Annotated[LiveBus, Depends(_bus)]
+RunsDep = Annotated[RunManager, Depends(_runs)]
+MetricsDep = Annotated[ApiMetrics, Depends(_metrics)]
+KeyHeader = Annotated[str | None, Security(api_key_header)]
+
+
+def _check_key(settings: ApiSettings, given: str | None, what: str) -> None:
+    expected = settings.api_key
+    if expected is None:
+        if settings.allow_open_writes:
+            return
+        raise ApiError(
+            403,
+            "writes_disabled" if what == "writes" else "reads_closed",
+            f"{what} are disabled: the server has no API key configured ({API_KEY_ENV})",
+        )
+    if given is None or given == "":
+        raise ApiError(
+            401,
+            "unauthorized",
+            f"{what} need the {API_KEY_HEADER} header",
+            field=f"header.{API_KEY_HEADER}",
+            headers={"WWW-Authenticate": API_KEY_HEADER},
+        )
+    if not secrets.compare_digest(given.encode(), expected.get_secret_value().encode()):
+        raise ApiError(
+            401,
+            "unauthorized",
+            f"the {API_KEY_HEADER} header does not hold the right key",
+            field=f"header.{API_KEY_HEADER}",
+            headers={"WWW-Authenticate": API_KEY_HEADER},
+        )
+
+
+async def require_write(settings: SettingsDep, key: KeyHeader) -> None:
+    """Writes need the API key."""
+    _check_key(settings, key, "writes")
+
+
+async def require_read(settings: SettingsDep, key: KeyHeader) -> None:
+    """Reads need the key only where ``reads_open`` is off."""
+    if not settings.reads_open:
+        _check_key(settings, key, "reads")
+
+
+WriteAccess = Depends(require_write)
+ReadAccess = Depends(require_read)
+
+_CHUNK = r"^[^/*$#?@\s][^/*$#?\s]*$"
+VesselPath = Annotated[
+    str, Path(description="the vessel's name", pattern=_CHUNK, max_length=200, examples=["aurora"])
+]
+BoilerPath = Annotated[
+    str, Path(description="the boiler's name", pattern=_CHUNK, max_length=200, examples=["aux1"])
+]
+
+
+async def _boiler_id(vessel: VesselPath, boiler: BoilerPath) -> BoilerId:
+    try:
+        return BoilerId(vessel, boiler)
+    except KeyExprError as exc:
+        raise ApiError(422, "validation_error", str(exc), field=f"path.{exc.part}") from None
+
+
+BoilerDep = Annotated[BoilerId, Depends(_boiler_id)]

@@ -1,0 +1,100 @@
+"""Prometheus metrics of the API (``GET /metrics``), one registry per app.
+
+Requests are counted by method, route template and status, and timed by route; zenoh
+queries by what was asked and how it ended; gauges tell the boilers alive and the
+runs active when scraped.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+_LATENCY_BUCKETS = (0.0005, 0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5)
+
+
+class ApiMetrics:
+    """The API's collectors in their own registry."""
+
+    def __init__(self) -> None:
+        self.registry = CollectorRegistry(auto_describe=True)
+        self.requests = Counter(
+            "boiler_twin_api_requests_total",
+            "HTTP requests answered",
+            ["method", "route", "status"],
+            registry=self.registry,
+        )
+        self.latency = Histogram(
+            "boiler_twin_api_request_seconds",
+            "HTTP request latency",
+            ["route"],
+            buckets=_LATENCY_BUCKETS,
+            registry=self.registry,
+        )
+        self.queries = Counter(
+            "boiler_twin_api_zenoh_queries_total",
+            "zenoh queries to the twins",
+            ["what", "outcome"],
+            registry=self.registry,
+        )
+        self.query_latency = Histogram(
+            "boiler_twin_api_zenoh_query_seconds",
+            "zenoh query round trip",
+            ["what"],
+            buckets=_LATENCY_BUCKETS,
+            registry=self.registry,
+        )
+        self.boilers_alive = Gauge(
+            "boiler_twin_api_boilers_alive",
+            "boilers a twin serves (liveliness)",
+            registry=self.registry,
+        )
+        self.runs_active = Gauge(
+            "boiler_twin_api_runs_active", "scenario runs queued or running", registry=self.registry
+        )
+        self.runs_started = Counter(
+            "boiler_twin_api_runs_started_total", "scenario runs started", registry=self.registry
+        )
+
+    def on_query(self, what: str, outcome: str, seconds: float) -> None:
+        self.queries.labels(what, outcome).inc()
+        self.query_latency.labels(what).observe(seconds)
+
+    def render(self, boilers_alive: int, runs_active: int) -> bytes:
+        self.boilers_alive.set(boilers_alive)
+        self.runs_active.set(runs_active)
+        return generate_latest(self.registry)
+
+
+class MetricsMiddleware:
+    """Counts and times every HTTP request by its route template (never the raw path,
+    which would make one series per boiler or run id)."""
+
+    def __init__(self, app: ASGIApp, metrics: Callable[[], ApiMetrics]) -> None:
+        self.app = app
+        self.metrics = metrics
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        start = time.perf_counter()
+        status = 500
+
+        async def send_status(message: Message) -> None:
+            nonlocal status
+            if message["type"] == "http.response.start":
+                status = int(message["status"])
+            await send(message)
+
+        try:
+            await self.app(scope, receive, send_status)
+        finally:
+            route = scope.get("route")
+            template = getattr(route, "path", None) or "unmatched"
+            m = self.metrics()
+            m.requests.labels(scope["method"], template, str(status)).inc()
+            m.latency.labels(template).observe(time.perf_counter() - start)

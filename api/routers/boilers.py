@@ -1,0 +1,133 @@
+"""``/boilers``: the boilers a twin serves now (from its liveliness token), and per
+boiler the latest state, the latest forecast and a what-if forecast, each asked of the
+twin over zenoh and passed on as the twin wrote it (after checking its schema)."""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime
+from typing import Annotated
+
+from fastapi import APIRouter, Body, Query
+from fastapi.responses import Response
+
+from api.deps import BoilerDep, BusDep, ReadAccess, SettingsDep
+from api.errors import limit_exceeded, responses
+from api.schemas import BoilerInfo, BoilerList, WhatIfPlan
+from services.bus.codec import encode
+from services.bus.keys import BoilerId
+from services.bus.schemas import Forecast, TwinState
+
+router = APIRouter(prefix="/boilers", tags=["boilers"], dependencies=[ReadAccess])
+
+BUS_HORIZON_LIMIT_S = 3600.0
+"""The longest horizon the bus schema (WhatIfRequest) carries."""
+
+_LIVE = responses(404, 502, 503, 504)
+
+
+def _json(raw: bytes) -> Response:
+    return Response(raw, media_type="application/json")
+
+
+def _info(boiler: BoilerId, alive: bool, since_unix_s: float | None) -> BoilerInfo:
+    return BoilerInfo(
+        id=str(boiler),
+        vessel=boiler.vessel,
+        boiler=boiler.boiler,
+        alive=alive,
+        since=None if since_unix_s is None else datetime.fromtimestamp(since_unix_s, UTC),
+    )
+
+
+def _horizon_limit(settings: SettingsDep) -> float:
+    return min(settings.max_horizon_s, BUS_HORIZON_LIMIT_S)
+
+
+@router.get("", summary="The boilers a twin serves now", responses=responses())
+async def list_boilers(bus: BusDep) -> BoilerList:
+    boilers = [_info(b, True, since) for b, since in bus.alive()]
+    return BoilerList(boilers=boilers, count=len(boilers))
+
+
+@router.get("/{vessel}/{boiler}", summary="One boiler's liveliness", responses=responses(404))
+async def get_boiler(bus: BusDep, boiler: BoilerDep) -> BoilerInfo:
+    state, since = bus.liveness(boiler)
+    if state == "unknown":
+        bus.require_alive(boiler)
+    return _info(boiler, state == "alive", since)
+
+
+@router.get(
+    "/{vessel}/{boiler}/state",
+    summary="The latest estimated state, with its uncertainty and quality",
+    description="Asked of the twin (a zenoh get on `.../twin/state`): each state's mean "
+    "and standard deviation, the joint covariance, the twin's status and the age of the "
+    "inputs the estimate rests on.",
+    response_model=TwinState,
+    responses=_LIVE,
+)
+async def get_state(bus: BusDep, settings: SettingsDep, boiler: BoilerDep) -> Response:
+    bus.require_alive(boiler)
+    _, raw = await bus.ask(
+        bus.keys.state(boiler), TwinState, timeout_s=settings.query_timeout_s, what="state"
+    )
+    return _json(raw)
+
+
+@router.get(
+    "/{vessel}/{boiler}/forecast",
+    summary="The latest forecast, with its bands and predicted limit crossings",
+    response_model=Forecast,
+    responses=_LIVE,
+)
+async def get_forecast(
+    bus: BusDep,
+    settings: SettingsDep,
+    boiler: BoilerDep,
+    horizon_s: Annotated[
+        float | None,
+        Query(gt=0, description="how far ahead [s]; default: the twin's", examples=[600]),
+    ] = None,
+) -> Response:
+    selector = bus.keys.forecast(boiler)
+    if horizon_s is not None:
+        limit = _horizon_limit(settings)
+        if horizon_s > limit:
+            raise limit_exceeded(
+                "max_horizon_s", limit, f"horizon_s = {horizon_s:g} s", field="query.horizon_s"
+            )
+        selector += f"?horizon_s={horizon_s!r}"
+    bus.require_alive(boiler)
+    _, raw = await bus.ask(selector, Forecast, timeout_s=settings.query_timeout_s, what="forecast")
+    return _json(raw)
+
+
+@router.post(
+    "/{vessel}/{boiler}/forecast/what-if",
+    summary="A what-if forecast from the current estimate under an input plan",
+    description="Each valve given follows its plan (piecewise constant, % from each lead "
+    "time); the others stay under their governors. Changes nothing: it needs the key "
+    "only where reads are closed.",
+    response_model=Forecast,
+    responses=_LIVE,
+)
+async def what_if(
+    bus: BusDep,
+    settings: SettingsDep,
+    boiler: BoilerDep,
+    plan: Annotated[WhatIfPlan, Body()],
+) -> Response:
+    limit = _horizon_limit(settings)
+    if plan.horizon_s > limit:
+        raise limit_exceeded(
+            "max_horizon_s", limit, f"horizon_s = {plan.horizon_s:g} s", field="body.horizon_s"
+        )
+    bus.require_alive(boiler)
+    _, raw = await bus.ask(
+        bus.keys.forecast(boiler),
+        Forecast,
+        timeout_s=settings.what_if_timeout_s,
+        payload=encode(plan.request()),
+        what="what-if",
+    )
+    return _json(raw)

@@ -1,0 +1,210 @@
+"""``/scenarios``: the built-in catalogue, and runs: ``POST`` a scenario document (the
+format of the scenario files) to start one in a worker process, then its status with
+progress, its result as JSON columns or CSV, and its rerun recording."""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Body, Path, Response
+from fastapi.responses import FileResponse
+
+from api.deps import ReadAccess, RunsDep, WriteAccess
+from api.errors import ApiError, responses
+from api.runs import Run
+from api.schemas import RunLinks, RunList, RunResult, RunStatus, ScenarioSummary
+from twin_core import scenario as catalogue
+from twin_core.scenario import Scenario, ScenarioError
+
+router = APIRouter(prefix="/scenarios", tags=["scenarios"], dependencies=[ReadAccess])
+
+RunId = Annotated[str, Path(description="the id POST gave", max_length=64)]
+ScenarioName = Annotated[str, Path(description="a built-in scenario", examples=["paper"])]
+
+_PAPER: dict[str, Any] = catalogue.builtin("paper").model_dump(
+    mode="json", by_alias=True, exclude_none=True
+)
+_SHORT = {**_PAPER, "name": "short", "duration_s": 60.0, "output_dt_s": 0.1}
+_SHORT["inputs"] = {
+    **_PAPER["inputs"],
+    "mu_p": {"kind": "step", "at_s": 10, "before": 0.5, "after": 0.7},
+}
+EXAMPLES = {
+    "paper": {"summary": "the paper's scenario (400 s)", "value": _PAPER},
+    "short": {"summary": "a 60 s steam demand step, sampled at 0.1 s", "value": _SHORT},
+}
+
+
+def _time(unix_s: float | None) -> datetime | None:
+    return None if unix_s is None else datetime.fromtimestamp(unix_s, UTC)
+
+
+def status_of(run: Run) -> RunStatus:
+    s = run.scenario
+    base = f"/scenarios/runs/{run.run_id}"
+    return RunStatus(
+        run_id=run.run_id,
+        scenario=s.name,
+        model=s.model,
+        state=run.state,
+        progress=run.progress,
+        created_at=datetime.fromtimestamp(run.created_unix_s, UTC),
+        started_at=_time(run.started_unix_s),
+        finished_at=_time(run.finished_unix_s),
+        error=run.error,
+        steps=s.n_steps,
+        output_samples=s.n_steps // s.output_stride + 1,
+        simulate_s=run.figures.get("simulate_s"),
+        links=RunLinks(
+            status=base,
+            result=f"{base}/result",
+            csv=f"{base}/result.csv",
+            recording=f"{base}/recording",
+        ),
+    )
+
+
+@router.get("", summary="The built-in scenarios", responses=responses())
+async def list_scenarios() -> list[ScenarioSummary]:
+    out = []
+    for name in catalogue.builtin_names():
+        s = catalogue.builtin(name)
+        out.append(
+            ScenarioSummary(
+                name=name,
+                model=s.model,
+                duration_s=s.duration_s,
+                dt_s=s.dt_s,
+                description=s.description,
+            )
+        )
+    return out
+
+
+_RUN_ERRORS = responses(401, 403, 429)
+
+
+def _start(runs: RunsDep, scenario: Scenario, response: Response) -> RunStatus:
+    run = runs.submit(scenario)
+    response.headers["Location"] = f"/scenarios/runs/{run.run_id}"
+    return status_of(run)
+
+
+@router.post(
+    "/runs",
+    status_code=202,
+    summary="Start a run of a scenario document",
+    description="The body is a scenario document, the format of the scenario files "
+    "(docs/scenarios.md). The run goes to a worker process; poll its status (the "
+    "Location header) until `state` is `succeeded`, then fetch the result.",
+    responses=_RUN_ERRORS,
+    dependencies=[WriteAccess],
+)
+async def start_run(
+    runs: RunsDep,
+    scenario: Annotated[Scenario, Body(openapi_examples=EXAMPLES)],
+    response: Response,
+) -> RunStatus:
+    return _start(runs, scenario, response)
+
+
+@router.get("/runs", summary="Every run the server keeps", responses=responses())
+async def list_runs(runs: RunsDep) -> RunList:
+    return RunList(runs=[status_of(r) for r in runs.runs()])
+
+
+@router.get("/runs/{run_id}", summary="A run's status and progress", responses=responses(404))
+async def get_run(runs: RunsDep, run_id: RunId) -> RunStatus:
+    return status_of(runs.get(run_id))
+
+
+@router.delete(
+    "/runs/{run_id}",
+    summary="Cancel a run, or delete a finished one",
+    description="An active run is asked to stop (it does at its next progress report) and "
+    "ends `cancelled`; a finished run and its files are deleted.",
+    responses=responses(401, 403, 404),
+    dependencies=[WriteAccess],
+)
+async def delete_run(runs: RunsDep, run_id: RunId) -> RunStatus:
+    return status_of(runs.cancel_or_delete(run_id))
+
+
+@router.get(
+    "/runs/{run_id}/result",
+    summary="A finished run's trajectory as columns of arrays",
+    response_model=RunResult,
+    responses=responses(404, 409),
+)
+async def get_result(runs: RunsDep, run_id: RunId) -> FileResponse:
+    return FileResponse(runs.file(run_id, "result"), media_type="application/json")
+
+
+def _download(media: str, schema: dict[str, str], what: str) -> dict[int | str, Any]:
+    return {
+        200: {"content": {media: {"schema": schema}}, "description": what},
+        **responses(404, 409),
+    }
+
+
+@router.get(
+    "/runs/{run_id}/result.csv",
+    summary="A finished run's trajectory as CSV",
+    description="`trajectory.csv` of contract.md: a header row, then `time_s`, every "
+    "state, input and output, one row per output sample.",
+    response_class=FileResponse,
+    responses=_download("text/csv", {"type": "string"}, "the CSV"),
+)
+async def get_csv(runs: RunsDep, run_id: RunId) -> FileResponse:
+    path = runs.file(run_id, "csv")
+    return FileResponse(path, media_type="text/csv", filename=f"{run_id}.csv")
+
+
+@router.get(
+    "/runs/{run_id}/recording",
+    summary="A finished run's rerun recording (.rrd)",
+    description="Open it with `rerun FILE.rrd`.",
+    response_class=FileResponse,
+    responses=_download(
+        "application/octet-stream", {"type": "string", "format": "binary"}, "the .rrd file"
+    ),
+)
+async def get_recording(runs: RunsDep, run_id: RunId) -> FileResponse:
+    path = runs.file(run_id, "recording")
+    return FileResponse(path, media_type="application/octet-stream", filename=f"{run_id}.rrd")
+
+
+@router.get(
+    "/{name}",
+    summary="A built-in scenario's document",
+    response_model_exclude_none=True,
+    responses=responses(404),
+)
+async def get_scenario(name: ScenarioName) -> Scenario:
+    return _builtin(name)
+
+
+@router.post(
+    "/{name}/runs",
+    status_code=202,
+    summary="Start a run of a built-in scenario",
+    responses={**_RUN_ERRORS, **responses(404)},
+    dependencies=[WriteAccess],
+)
+async def start_builtin_run(runs: RunsDep, name: ScenarioName, response: Response) -> RunStatus:
+    return _start(runs, _builtin(name), response)
+
+
+def _builtin(name: str) -> Scenario:
+    if name not in catalogue.builtin_names():
+        raise ApiError(
+            404,
+            "unknown_scenario",
+            f"no built-in scenario {name!r}; built-in: {catalogue.builtin_names()}",
+            field="path.name",
+        )
+    try:
+        return catalogue.builtin(name)
+    except ScenarioError as exc:  # a broken packaged file: not the client's fault
+        raise ApiError(500, "internal_error", str(exc)) from None

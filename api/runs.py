@@ -1,0 +1,243 @@
+"""Scenario runs started over REST: limits, a process pool, status and their files.
+
+``RunManager`` checks a scenario against the configured limits (duration, steps,
+output samples, runs at once), hands it to a worker process (``api.worker``), follows
+its progress through a shared array, and keeps the finished runs' directories until
+they are older than ``run_retention_s`` or more than ``max_kept_runs`` are kept.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import multiprocessing
+import shutil
+import tempfile
+import time
+import uuid
+from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from api import worker
+from api.errors import ApiError, limit_exceeded
+from api.settings import ApiSettings
+from twin_core.scenario import Scenario
+
+RunState = Literal["queued", "running", "succeeded", "failed", "cancelled"]
+ACTIVE: tuple[RunState, ...] = ("queued", "running")
+FILES = {"result": "result.json", "csv": "trajectory.csv", "recording": "recording.rrd"}
+
+
+@dataclass
+class Run:
+    """One run as the server knows it."""
+
+    run_id: str
+    scenario: Scenario
+    created_unix_s: float
+    state: RunState = "queued"
+    progress: float = 0.0
+    slot: int | None = None
+    future: Future[dict[str, Any]] | None = None
+    started_unix_s: float | None = None
+    finished_unix_s: float | None = None
+    error: str | None = None
+    figures: dict[str, Any] = field(default_factory=dict)
+    cancel_requested: bool = False
+
+
+class RunManager:
+    """Starts runs in worker processes and answers for their status and files."""
+
+    def __init__(self, settings: ApiSettings, loop: asyncio.AbstractEventLoop) -> None:
+        self.settings = settings
+        self.loop = loop
+        self._own_dir = settings.work_dir is None
+        self.root = (
+            Path(tempfile.mkdtemp(prefix="boiler-twin-api-"))
+            if settings.work_dir is None
+            else settings.work_dir
+        )
+        self.root.mkdir(parents=True, exist_ok=True)
+        n = settings.max_concurrent_runs
+        self._ctx = multiprocessing.get_context("spawn")
+        self._shared: Any = self._ctx.RawArray("d", 2 * n)
+        self._free = list(range(n))
+        self._executor: ProcessPoolExecutor | None = None
+        self._runs: dict[str, Run] = {}
+
+    def _pool(self) -> ProcessPoolExecutor:
+        if self._executor is None:
+            self._executor = ProcessPoolExecutor(
+                max_workers=self.settings.max_concurrent_runs,
+                mp_context=self._ctx,
+                initializer=worker.init_worker,
+                initargs=(self._shared,),
+            )
+        return self._executor
+
+    # -- limits -----------------------------------------------------------------------
+
+    def check_limits(self, s: Scenario) -> None:
+        cfg = self.settings
+        if s.duration_s > cfg.max_duration_s:
+            raise limit_exceeded(
+                "max_duration_s",
+                cfg.max_duration_s,
+                f"duration_s = {s.duration_s:g} s",
+                field="body.duration_s",
+            )
+        if s.n_steps > cfg.max_steps:
+            raise limit_exceeded(
+                "max_steps",
+                cfg.max_steps,
+                f"duration_s / dt_s = {s.n_steps} steps",
+                field="body.dt_s",
+            )
+        samples = s.n_steps // s.output_stride + 1
+        if samples > cfg.max_output_samples:
+            raise limit_exceeded(
+                "max_output_samples",
+                cfg.max_output_samples,
+                f"{samples} output samples (raise output_dt_s)",
+                field="body.output_dt_s",
+            )
+
+    # -- lifecycle --------------------------------------------------------------------
+
+    def submit(self, scenario: Scenario) -> Run:
+        """Start a run, or ApiError naming the limit it breaks."""
+        self.check_limits(scenario)
+        self._prune()
+        active = sum(r.state in ACTIVE for r in self._runs.values())
+        if active >= self.settings.max_concurrent_runs or not self._free:
+            raise limit_exceeded(
+                "max_concurrent_runs",
+                self.settings.max_concurrent_runs,
+                f"{active} runs are active; one more",
+                field=None,
+                status=429,
+            ).with_headers({"Retry-After": "5"})
+        run = Run(uuid.uuid4().hex, scenario, time.time())
+        slot = self._free.pop()
+        self._shared[2 * slot] = worker.PROGRESS_QUEUED
+        self._shared[2 * slot + 1] = 0.0
+        run.slot = slot
+        doc = scenario.model_dump(mode="json", by_alias=True, exclude_none=True)
+        out_dir = str(self.root / run.run_id)
+        try:
+            fut = self._pool().submit(
+                worker.execute, run.run_id, doc, out_dir, slot, self.settings.max_run_wall_s
+            )
+        except (BrokenProcessPool, RuntimeError):
+            self._executor = None
+            fut = self._pool().submit(
+                worker.execute, run.run_id, doc, out_dir, slot, self.settings.max_run_wall_s
+            )
+        run.future = fut
+        self._runs[run.run_id] = run
+        fut.add_done_callback(lambda f: self.loop.call_soon_threadsafe(self._finish, run, f))
+        return run
+
+    def _finish(self, run: Run, fut: Future[dict[str, Any]]) -> None:
+        run.finished_unix_s = time.time()
+        if fut.cancelled():
+            run.state, run.error = "cancelled", "cancelled before it started"
+        else:
+            exc = fut.exception()
+            if exc is None:
+                run.state, run.progress, run.figures = "succeeded", 1.0, fut.result()
+            elif isinstance(exc, worker.RunStoppedError):
+                run.state, run.error = "cancelled", str(exc)
+            elif isinstance(exc, ValueError):
+                run.state, run.error = "failed", str(exc)
+            elif isinstance(exc, BrokenProcessPool):
+                run.state, run.error = "failed", "the worker process died"
+                self._executor = None
+            else:
+                run.state, run.error = "failed", f"{type(exc).__name__}: {exc}"
+        if run.state != "succeeded":
+            shutil.rmtree(self.root / run.run_id, ignore_errors=True)
+        if run.slot is not None:
+            self._free.append(run.slot)
+            run.slot = None
+
+    def refresh(self, run: Run) -> Run:
+        """Update a running run's progress from its worker."""
+        if run.state in ACTIVE and run.slot is not None:
+            p = float(self._shared[2 * run.slot])
+            if p >= 0.0:
+                if run.state == "queued":
+                    run.state, run.started_unix_s = "running", time.time()
+                run.progress = max(run.progress, min(p, 1.0))
+        return run
+
+    def get(self, run_id: str) -> Run:
+        run = self._runs.get(run_id)
+        if run is None:
+            raise ApiError(404, "unknown_run", f"no run {run_id!r}", field="path.run_id")
+        return self.refresh(run)
+
+    def runs(self) -> list[Run]:
+        self._prune()
+        return [self.refresh(r) for r in sorted(self._runs.values(), key=_created)]
+
+    def active(self) -> int:
+        return sum(r.state in ACTIVE for r in self._runs.values())
+
+    def cancel_or_delete(self, run_id: str) -> Run:
+        """Cancel an active run (it stops at its next progress report), or forget a
+        finished one and delete its files."""
+        run = self.get(run_id)
+        if run.state in ACTIVE:
+            run.cancel_requested = True
+            if run.future is not None and run.future.cancel():
+                return run
+            if run.slot is not None:
+                self._shared[2 * run.slot + 1] = worker.STOP
+            return run
+        self._runs.pop(run_id, None)
+        shutil.rmtree(self.root / run_id, ignore_errors=True)
+        return run
+
+    def file(self, run_id: str, kind: str) -> Path:
+        """A finished run's output file, or ApiError 409 if it has none (yet)."""
+        run = self.get(run_id)
+        if run.state in ACTIVE:
+            raise ApiError(
+                409,
+                "run_not_finished",
+                f"run {run_id} is {run.state} ({100 * run.progress:.0f} %); ask again later",
+                headers={"Retry-After": "1"},
+            )
+        if run.state != "succeeded":
+            raise ApiError(409, f"run_{run.state}", f"run {run_id} {run.state}: {run.error}")
+        path = self.root / run_id / FILES[kind]
+        if not path.is_file():
+            raise ApiError(404, "no_such_file", f"run {run_id} has no {FILES[kind]}")
+        return path
+
+    def _prune(self) -> None:
+        now = time.time()
+        done = sorted(
+            (r for r in self._runs.values() if r.state not in ACTIVE), key=_created, reverse=True
+        )
+        for i, run in enumerate(done):
+            finished = run.finished_unix_s or now
+            if i >= self.settings.max_kept_runs or now - finished > self.settings.run_retention_s:
+                self._runs.pop(run.run_id, None)
+                shutil.rmtree(self.root / run.run_id, ignore_errors=True)
+
+    def close(self) -> None:
+        for i in range(self.settings.max_concurrent_runs):
+            self._shared[2 * i + 1] = worker.STOP
+        if self._executor is not None:
+            self._executor.shutdown(wait=True, cancel_futures=True)
+        if self._own_dir:
+            shutil.rmtree(self.root, ignore_errors=True)
+
+
+def _created(run: Run) -> float:
+    return run.created_unix_s

@@ -1,0 +1,314 @@
+"""The REST API's own request and response schemas (pydantic), apart from the bus's.
+
+Live data (twin state, forecasts, alarm events) goes out in the bus's own schemas
+(``services.bus.schemas``) unchanged; scenario documents are ``twin_core.scenario``'s.
+What is here is what only the API has: catalogues, run status and results, the
+liveliness view of the fleet, a what-if plan as a client writes it, health.
+"""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from services.bus.schemas import PlannedSignal, PlanSeries, WhatIfRequest
+
+# -- models -----------------------------------------------------------------------------
+
+
+class _Out(BaseModel):
+    model_config = ConfigDict(frozen=True)
+
+
+class VariableInfo(_Out):
+    """A state, input or output of a model, with its unit and declared range."""
+
+    name: str
+    kind: Literal["state", "input", "output"]
+    unit: str
+    description: str
+    lower: float | None = Field(description="declared lower limit, if any")
+    upper: float | None = Field(description="declared upper limit, if any")
+
+
+class ParameterInfo(_Out):
+    """A model coefficient: its unit, meaning, the open interval it must lie in, and
+    its value in the set asked for."""
+
+    name: str
+    unit: str
+    description: str
+    lower: float | None = Field(description="exclusive lower bound (None: unbounded)")
+    upper: float | None = Field(description="exclusive upper bound (None: unbounded)")
+    value: float
+
+
+class ModelSummary(_Out):
+    model_config = ConfigDict(
+        frozen=True,
+        json_schema_extra={
+            "example": {
+                "name": "seed",
+                "title": "System-dynamics drum boiler (relative variables)",
+                "linear": True,
+                "states": ["phi_k", "phi_y"],
+                "inputs": ["mu_g", "mu_v", "mu_p"],
+                "outputs": [],
+                "param_sets": ["nominal"],
+            }
+        },
+    )
+
+    name: str
+    title: str
+    linear: bool
+    states: list[str]
+    inputs: list[str]
+    outputs: list[str]
+    param_sets: list[str]
+
+
+class ModelDetail(ModelSummary):
+    """A model with every variable and the nominal coefficients."""
+
+    variables: list[VariableInfo]
+    parameters: list[ParameterInfo]
+    default_initial: dict[str, float]
+    default_governors: dict[str, str] = Field(
+        description="governed input → the variable its PID regulates by default"
+    )
+
+
+class ParameterList(_Out):
+    model: str
+    param_set: str
+    label: str
+    parameters: list[ParameterInfo]
+
+
+class StructureNode(_Out):
+    name: str
+    kind: Literal["state", "rate", "input", "input_rate", "parameter", "output"]
+
+
+class StructureLink(_Out):
+    model_config = ConfigDict(frozen=True, populate_by_name=True, serialize_by_alias=True)
+
+    from_: str = Field(alias="from")
+    to: str
+    sign: Literal["+", "-"]
+
+
+class StructureLoop(_Out):
+    nodes: list[str]
+    polarity: Literal["+", "-"] = Field(description="+ reinforcing, - balancing")
+
+
+class StructureDoc(_Out):
+    """The causal structure, as ``boiler-twin structure --json`` prints it."""
+
+    model: str
+    governors: dict[str, str]
+    nodes: list[StructureNode]
+    links: list[StructureLink]
+    loops: list[StructureLoop]
+
+
+# -- scenarios and runs -------------------------------------------------------------------
+
+
+class ScenarioSummary(_Out):
+    name: str
+    model: str
+    duration_s: float
+    dt_s: float
+    description: str
+
+
+class RunLinks(_Out):
+    status: str
+    result: str
+    csv: str
+    recording: str
+
+
+class RunStatus(_Out):
+    """Where a run stands. ``progress`` runs from 0 to 1; the result, CSV and recording
+    are there once ``state`` is ``succeeded``."""
+
+    model_config = ConfigDict(
+        frozen=True,
+        json_schema_extra={
+            "example": {
+                "run_id": "0f8a4c1e9b7d4e2a8c6b5a4d3e2f1a0b",
+                "scenario": "paper",
+                "model": "seed",
+                "state": "running",
+                "progress": 0.42,
+                "created_at": "2026-12-15T17:00:00Z",
+                "started_at": "2026-12-15T17:00:00.2Z",
+                "finished_at": None,
+                "error": None,
+                "steps": 40000,
+                "output_samples": 40001,
+                "simulate_s": None,
+                "links": {
+                    "status": "/scenarios/runs/0f8a4c1e9b7d4e2a8c6b5a4d3e2f1a0b",
+                    "result": "/scenarios/runs/0f8a4c1e9b7d4e2a8c6b5a4d3e2f1a0b/result",
+                    "csv": "/scenarios/runs/0f8a4c1e9b7d4e2a8c6b5a4d3e2f1a0b/result.csv",
+                    "recording": "/scenarios/runs/0f8a4c1e9b7d4e2a8c6b5a4d3e2f1a0b/recording",
+                },
+            }
+        },
+    )
+
+    run_id: str
+    scenario: str
+    model: str
+    state: Literal["queued", "running", "succeeded", "failed", "cancelled"]
+    progress: float = Field(ge=0, le=1)
+    created_at: datetime
+    started_at: datetime | None
+    finished_at: datetime | None
+    error: str | None = Field(description="why it failed or stopped")
+    steps: int
+    output_samples: int
+    simulate_s: float | None = Field(description="wall time of the simulation itself [s]")
+    links: RunLinks
+
+
+class RunList(_Out):
+    runs: list[RunStatus]
+
+
+class RunResult(_Out):
+    """A run's trajectory as columns of arrays: ``data[column][i]`` is the value at
+    ``data["time_s"][i]``; ``units`` gives each column's unit."""
+
+    model_config = ConfigDict(
+        frozen=True,
+        json_schema_extra={
+            "example": {
+                "run_id": "0f8a4c1e9b7d4e2a8c6b5a4d3e2f1a0b",
+                "scenario": "paper",
+                "model": "seed",
+                "samples": 3,
+                "columns": ["time_s", "phi_k", "phi_y", "mu_g", "mu_v", "mu_p"],
+                "units": {"time_s": "s", "phi_k": "1", "phi_y": "1"},
+                "data": {"time_s": [0.0, 0.01, 0.02], "phi_k": [0.0, 0.0, 1e-5]},
+            }
+        },
+    )
+
+    run_id: str
+    scenario: str
+    model: str
+    samples: int
+    columns: list[str]
+    units: dict[str, str]
+    data: dict[str, list[float]]
+
+
+# -- boilers ---------------------------------------------------------------------------
+
+
+class BoilerInfo(_Out):
+    model_config = ConfigDict(
+        frozen=True,
+        json_schema_extra={
+            "example": {
+                "id": "aurora/aux1",
+                "vessel": "aurora",
+                "boiler": "aux1",
+                "alive": True,
+                "since": "2026-12-15T17:00:00Z",
+            }
+        },
+    )
+
+    id: str = Field(description="vessel/boiler")
+    vessel: str
+    boiler: str
+    alive: bool = Field(description="a twin serves it now (its liveliness token is there)")
+    since: datetime | None = Field(description="when its token last appeared or went")
+
+
+class BoilerList(_Out):
+    boilers: list[BoilerInfo]
+    count: int
+
+
+class WhatIfPlan(BaseModel):
+    """A what-if: the forecast from the twin's current estimate if these valves follow
+    these plans (piecewise constant: ``values[i]`` % from ``times_s[i]`` s ahead, the
+    first at 0); a valve left out stays under its governor."""
+
+    model_config = ConfigDict(
+        extra="forbid",
+        allow_inf_nan=False,
+        json_schema_extra={
+            "example": {
+                "horizon_s": 600,
+                "inputs": {
+                    "steam_valve": {"times_s": [0, 120], "values": [60, 85]},
+                    "fuel_valve": {"times_s": [0], "values": [55]},
+                },
+            }
+        },
+    )
+
+    horizon_s: float = Field(default=600.0, gt=0.0, description="how far ahead [s]")
+    step_s: float | None = Field(
+        default=None, gt=0.0, le=60.0, description="forecast step [s]; null: the twin's"
+    )
+    inputs: dict[PlannedSignal, PlanSeries] = Field(default_factory=dict)
+
+    @model_validator(mode="after")
+    def _within_horizon(self) -> WhatIfPlan:
+        for name, plan in self.inputs.items():
+            if plan.times_s[-1] >= self.horizon_s:
+                raise ValueError(
+                    f"inputs.{name}.times_s: {plan.times_s[-1]:g} s lies beyond "
+                    f"horizon_s = {self.horizon_s:g} s"
+                )
+        return self
+
+    def request(self) -> WhatIfRequest:
+        """The bus message that asks the twin."""
+        return WhatIfRequest(horizon_s=self.horizon_s, step_s=self.step_s, inputs=self.inputs)
+
+
+# -- health ------------------------------------------------------------------------------
+
+
+class ZenohHealth(_Out):
+    zid: str
+    peers: int
+    routers: int
+
+
+class Health(_Out):
+    model_config = ConfigDict(
+        frozen=True,
+        json_schema_extra={
+            "example": {
+                "status": "ok",
+                "version": "0.1.0",
+                "uptime_s": 12.5,
+                "zenoh": {"zid": "6f2e0c8d4a1b3c5d", "peers": 1, "routers": 0},
+                "boilers_alive": 2,
+                "runs_active": 0,
+            }
+        },
+    )
+
+    status: Literal["ok", "degraded"] = Field(
+        description="degraded: the zenoh session has no peer or router"
+    )
+    version: str
+    uptime_s: float
+    zenoh: ZenohHealth
+    boilers_alive: int
+    runs_active: int

@@ -1,0 +1,122 @@
+"""Settings of the REST API (``boiler-twin api``): where it listens, who may write, limits.
+
+A pydantic-settings object: every field may come from the environment with the prefix
+``BOILER_TWIN_API_`` (``BOILER_TWIN_API_PORT=8080``, ``BOILER_TWIN_API_READS_OPEN=false``,
+``BOILER_TWIN_API_CORS_ORIGINS='["https://fleet.example"]'``), except the key, which is
+``BOILER_TWIN_API_KEY`` as contract.md says. Keyword arguments win over the environment.
+
+Limits are declared data: each is named in the 4xx answer of a request that breaks it
+(``"limit": "max_duration_s"``), so a client knows which setting it ran into.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pydantic import AliasChoices, Field, SecretStr, field_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+from services.bus.keys import KeySpace
+from services.bus.zenoh_config import validate_endpoint
+
+API_KEY_ENV = "BOILER_TWIN_API_KEY"
+API_KEY_HEADER = "X-API-Key"
+
+LIMIT_NAMES = (
+    "max_body_bytes",
+    "max_duration_s",
+    "max_steps",
+    "max_output_samples",
+    "max_concurrent_runs",
+    "max_horizon_s",
+)
+"""The request limits, by their setting names (as they appear in error bodies)."""
+
+
+class ApiSettings(BaseSettings):
+    """How the API listens, who may read and write, and what a request may ask for."""
+
+    model_config = SettingsConfigDict(
+        env_prefix="BOILER_TWIN_API_",
+        extra="forbid",
+        frozen=True,
+        validate_default=True,
+        validate_by_name=True,
+        validate_by_alias=True,
+    )
+
+    host: str = Field(default="127.0.0.1", description="interface to listen on")
+    port: int = Field(default=8000, ge=0, le=65535, description="TCP port; 0: any free one")
+    api_key: SecretStr | None = Field(
+        default=None,
+        validation_alias=AliasChoices(API_KEY_ENV),
+        description=f"the key writes need in {API_KEY_HEADER}; unset: writes are refused",
+    )
+    allow_open_writes: bool = Field(
+        default=False,
+        description="development only: accept writes without a key when none is configured",
+    )
+    reads_open: bool = Field(default=True, description="reads need no key (False: they do)")
+    cors_origins: tuple[str, ...] = Field(
+        default=(), description="origins allowed by CORS; empty: no CORS headers"
+    )
+
+    max_body_bytes: int = Field(default=1 << 20, ge=1024, description="request body [bytes]")
+    max_duration_s: float = Field(default=86_400.0, gt=0, description="a run's duration_s [s]")
+    max_steps: int = Field(default=2_000_000, ge=1, description="a run's duration_s / dt_s")
+    max_output_samples: int = Field(default=200_000, ge=2, description="a run's output rows")
+    max_concurrent_runs: int = Field(default=2, ge=1, le=64, description="runs at once")
+    max_horizon_s: float = Field(default=3_600.0, gt=0, description="a forecast's horizon [s]")
+    max_run_wall_s: float = Field(default=600.0, gt=0, description="wall time of one run [s]")
+    run_retention_s: float = Field(
+        default=3_600.0, gt=0, description="how long a finished run's results are kept [s]"
+    )
+    max_kept_runs: int = Field(
+        default=100, ge=1, description="finished runs kept; the oldest go first beyond it"
+    )
+    work_dir: Path | None = Field(
+        default=None,
+        description="where run outputs are written; unset: a temporary directory, removed "
+        "at shutdown",
+    )
+    log_level: str = Field(default="info", description="uvicorn's log level")
+
+    zenoh_connect: tuple[str, ...] = Field(
+        default=(), description="zenoh endpoints to connect to (``--connect``)"
+    )
+    zenoh_listen: tuple[str, ...] = Field(
+        default=(), description="zenoh endpoints to listen on (``--listen``)"
+    )
+    zenoh_config: Path | None = Field(
+        default=None, description="a zenoh config file (JSON5, ``--zenoh-config``)"
+    )
+    zenoh_prefix: str = Field(default="fleet", description="root of every zenoh key")
+    query_timeout_s: float = Field(
+        default=2.0, gt=0, le=60, description="how long the twin has to answer a query [s]"
+    )
+    what_if_timeout_s: float = Field(
+        default=10.0, gt=0, le=120, description="how long the twin has for a what-if [s]"
+    )
+
+    @field_validator("zenoh_connect", "zenoh_listen")
+    @classmethod
+    def _endpoints(cls, v: tuple[str, ...]) -> tuple[str, ...]:
+        for endpoint in v:
+            validate_endpoint(endpoint)
+        return v
+
+    @field_validator("zenoh_prefix")
+    @classmethod
+    def _prefix(cls, v: str) -> str:
+        KeySpace(v)
+        return v
+
+    @field_validator("api_key")
+    @classmethod
+    def _blank_is_none(cls, v: SecretStr | None) -> SecretStr | None:
+        return v if v is not None and v.get_secret_value().strip() else None
+
+    @property
+    def writes_enabled(self) -> bool:
+        """Whether any write can succeed: a key is configured, or open writes are allowed."""
+        return self.api_key is not None or self.allow_open_writes

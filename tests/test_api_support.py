@@ -1,0 +1,283 @@
+"""What the API tests share (no tests here): the API as a real process, and a stand-in
+twin on a real zenoh peer session.
+
+``ApiServer`` runs ``python -m services.cli api --port P --connect E`` with its settings
+in the environment and waits for ``/health``; leaving it sends SIGINT (uvicorn's clean
+stop, which runs the lifespan's shutdown). ``FakeTwin`` is a zenoh peer listening on a
+free loopback port: it declares the liveliness tokens of its boilers and answers
+``twin/state``, ``twin/forecast`` (latest, ``horizon_s``, what-if payloads) and
+``twin/alarms`` with valid messages, or misbehaves on purpose for some boilers:
+
+* ``aurora/b1``, ``aurora/b2``: well behaved;
+* ``aurora/slow``: alive, its queryables never answer (the API times out: 504);
+* ``aurora/mute``: alive, but its queries are dropped unanswered, as where no queryable
+  serves the key (503);
+* ``aurora/garbage``: alive, answers with invalid payloads (502);
+* ``aurora/leaving``: well behaved until a test drops its token (then 503).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from types import TracebackType
+from typing import Any, Self
+
+import httpx
+import zenoh
+
+from services.bus import BoilerId, KeySpace
+from services.bus.codec import DecodeError, decode
+from services.bus.schemas import Forecast, TwinState, WhatIfRequest
+from services.bus.zenoh_config import JSON, bound_endpoints, embedded_config, reply_json
+
+REPO = Path(__file__).resolve().parents[1]
+KEY = "test-key-0123456789"
+KEYS = KeySpace()
+GOOD = ("b1", "b2")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def child_env(**settings: object) -> dict[str, str]:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (str(REPO), env.get("PYTHONPATH", "")) if p)
+    env["PYTHONUNBUFFERED"] = "1"
+    for name in list(env):
+        if name.startswith("BOILER_TWIN_API_"):
+            del env[name]
+    for name, value in settings.items():
+        text = json.dumps(value) if isinstance(value, list | tuple | bool) else str(value)
+        env[f"BOILER_TWIN_API_{name.upper()}"] = text
+    return env
+
+
+class ApiServer:
+    """``boiler-twin api`` as a child process on 127.0.0.1; ``client`` talks to it."""
+
+    def __init__(self, *args: str, **settings: object) -> None:
+        self.port = free_port()
+        self.url = f"http://127.0.0.1:{self.port}"
+        self.log = tempfile.NamedTemporaryFile(  # noqa: SIM115 - closed in stop()
+            prefix="api-", suffix=".log", delete=False
+        )
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "services.cli", "api", "--port", str(self.port), *args],
+            stdout=self.log,
+            stderr=subprocess.STDOUT,
+            cwd=REPO,
+            env=child_env(**settings),
+        )
+        self.client = httpx.Client(base_url=self.url, timeout=10.0)
+        self._wait_healthy(30.0)
+
+    def output(self) -> str:
+        return Path(self.log.name).read_text(errors="replace")
+
+    def _wait_healthy(self, timeout_s: float) -> None:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                break
+            with contextlib.suppress(httpx.HTTPError):
+                if self.client.get("/health").status_code == 200:
+                    return
+            time.sleep(0.1)
+        self.stop()
+        raise AssertionError(f"the API did not come up; its output:\n{self.output()}")
+
+    def stop(self) -> int:
+        self.client.close()
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self.log.close()
+        os.unlink(self.log.name)
+        return int(self.proc.returncode)
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.stop()
+
+
+def twin_state(t_s: float = 120.0) -> TwinState:
+    return TwinState.model_validate(
+        {
+            "schema": "boiler-twin/twin-state/1",
+            "t_s": t_s,
+            "model": "seed",
+            "states": {
+                "phi_k": {"mean": 0.012, "std": 0.003, "unit": "1"},
+                "phi_y": {"mean": 0.9991, "std": 0.0004, "unit": "1"},
+            },
+            "covariance": {"names": ["phi_k", "phi_y"], "matrix": [[9e-6, 1e-7], [1e-7, 1.6e-7]]},
+            "status": "ok",
+            "input_age_s": {"drum_level": 0.05, "drum_pressure": 0.05},
+        }
+    )
+
+
+def forecast(horizon_s: float = 600.0, step_s: float = 5.0, plan: bool = False) -> Forecast:
+    issued = 120.0
+    n = int(horizon_s // step_s)
+    times = [issued + step_s * (i + 1) for i in range(n)] or [issued + horizon_s]
+    mean = [1.0 + 0.001 * i for i in range(len(times))]
+    return Forecast.model_validate(
+        {
+            "schema": "boiler-twin/forecast/1",
+            "issued_t_s": issued,
+            "horizon_s": horizon_s,
+            "t_s": times,
+            "coverage": 0.9,
+            "assumption": "plan+governors" if plan else "governors",
+            "signals": {
+                "drum_pressure": {
+                    "unit": "bar(g)",
+                    "mean": mean,
+                    "lower": [m - 0.1 for m in mean],
+                    "upper": [m + 0.1 for m in mean],
+                }
+            },
+        }
+    )
+
+
+class FakeTwin:
+    """A stand-in twin on a real zenoh peer session (see the module docstring)."""
+
+    def __init__(self) -> None:
+        self.session = zenoh.open(embedded_config(listen=["tcp/127.0.0.1:0"], admin_space=True))
+        self.endpoint = bound_endpoints(self.session)[0]
+        self.what_ifs: list[WhatIfRequest] = []
+        self.lock = threading.Lock()
+        self.tokens: dict[str, Any] = {}
+        self.held: list[zenoh.Query] = []  # queries "slow" never answers
+        names = (*GOOD, "slow", "mute", "garbage", "leaving")
+        for name in names:
+            self.tokens[name] = self.session.liveliness().declare_token(
+                KEYS.alive(BoilerId("aurora", name))
+            )
+        self.queryables = [
+            self.session.declare_queryable(KEYS.states(vessel="aurora"), self._on_state),
+            self.session.declare_queryable(KEYS.forecasts(vessel="aurora"), self._on_forecast),
+        ]
+
+    @staticmethod
+    def _boiler(query: zenoh.Query) -> str:
+        return str(query.key_expr).split("/")[2]
+
+    def _hold(self, query: zenoh.Query) -> None:
+        with self.lock:  # kept, never answered: the query stays open until it times out
+            self.held = [*self.held[-50:], query]
+
+    def _on_state(self, query: zenoh.Query) -> None:
+        name = self._boiler(query)
+        if name in ("slow", "mute"):
+            if name == "slow":
+                self._hold(query)
+            return
+        key = KEYS.state(BoilerId("aurora", name))
+        if name == "garbage":
+            query.reply(
+                key, b'{"schema": "boiler-twin/twin-state/1", "t_s": "soon"}', encoding=JSON
+            )
+            return
+        reply_json(query, key, twin_state())
+
+    def _on_forecast(self, query: zenoh.Query) -> None:
+        name = self._boiler(query)
+        if name in ("slow", "mute"):
+            if name == "slow":
+                self._hold(query)
+            return
+        key = KEYS.forecast(BoilerId("aurora", name))
+        if name == "garbage":
+            query.reply(key, b"not json", encoding=JSON)
+            return
+        payload = query.payload
+        if payload is not None:
+            try:
+                request = decode(payload.to_bytes(), WhatIfRequest)
+            except DecodeError as exc:
+                query.reply_err(str(exc).encode())
+                return
+            with self.lock:
+                self.what_ifs.append(request)
+            reply_json(query, key, forecast(request.horizon_s, request.step_s or 5.0, plan=True))
+            return
+        horizon = query.parameters.get("horizon_s")
+        reply_json(query, key, forecast(float(horizon) if horizon else 600.0))
+
+    def drop(self, name: str) -> None:
+        """Undeclare one boiler's liveliness token (its twin goes away)."""
+        self.tokens.pop(name).undeclare()
+
+    def close(self) -> None:
+        self.held.clear()
+        for q in self.queryables:
+            q.undeclare()
+        for token in self.tokens.values():
+            token.undeclare()
+        self.session.close()
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def wait_for(predicate: Any, timeout_s: float = 10.0, step_s: float = 0.05) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(step_s)
+    return True
+
+
+@contextlib.contextmanager
+def api_with_fake_twin(**settings: object) -> Iterator[tuple[ApiServer, FakeTwin]]:
+    """A fake twin, and the API connected to it with the test settings."""
+    with FakeTwin() as twin:
+        base: dict[str, object] = {
+            "key": KEY,
+            "max_duration_s": 1000,
+            "max_steps": 200_000,
+            "max_output_samples": 50_000,
+            "max_concurrent_runs": 2,
+            "max_body_bytes": 65_536,
+            "max_horizon_s": 1200,
+            "query_timeout_s": 0.5,
+            "what_if_timeout_s": 1.0,
+        }
+        base.update(settings)
+        with ApiServer("--connect", twin.endpoint, **base) as server:
+            ok = wait_for(lambda: server.client.get("/boilers").json()["count"] >= 6)
+            assert ok, f"the API never saw the fake twin's boilers:\n{server.output()}"
+            yield server, twin

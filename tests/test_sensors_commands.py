@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import json
 import signal
+import subprocess
+import sys
 import threading
 from collections import Counter
 from pathlib import Path
@@ -28,7 +30,8 @@ from services.bus import (
 )
 from services.bus.zenoh_config import JSON, decode_sample, fleet_config
 from services.sensors.commands import FaultIntake
-from tests.test_sensors_service import Collector, Service, client_file
+from services.sensors.inject import cli as inject_cli
+from tests.test_sensors_service import REPO, Collector, Service, client_file
 from tests.zenoh_helpers import Child, wait_until
 from twin_core.rating import SIGNALS
 
@@ -143,6 +146,25 @@ def test_through_a_router_commands_are_answered_acted_on_or_rejected_with_their_
                 assert late["lt1"].active is False and late["lt1"].end_s == onset + 1.0
                 assert late["cli"].active is True and late["cli"].magnitude == 50.0
 
+                # from the command line, at runtime: accepted, then rejected
+                inject = [sys.executable, "-m", "services.sensors.inject", "--zenoh-config",
+                          str(client_file(tmp_path, endpoint))]  # fmt: skip
+                done = subprocess.run(
+                    [*inject, "drift:level_b,magnitude=1,boiler=b2,id=cli-drift"],
+                    capture_output=True, text=True, timeout=30, cwd=REPO,
+                )  # fmt: skip
+                assert done.returncode == 0, done.stderr
+                assert done.stdout.strip() == (
+                    "fleet/aurora/b2/sim/fault: drift level_b cli-drift: accepted"
+                )
+                assert wait_until(lambda: any(t.fault_id == "cli-drift" for t in truths), 5.0)
+                done = subprocess.run(
+                    [*inject, "feed_pump,magnitude=0.5,boiler=b9"],
+                    capture_output=True, text=True, timeout=30, cwd=REPO,
+                )  # fmt: skip
+                assert done.returncode == 1
+                assert "rejected: invalid_value (key)" in done.stdout and "no boiler" in done.stdout
+
                 # bad ones: each answered with its reason and field
                 for what, boiler, payload, encoding, reason, field in BAD:
                     reply = ask(session, boiler, payload, encoding)
@@ -165,11 +187,29 @@ def test_through_a_router_commands_are_answered_acted_on_or_rejected_with_their_
     assert collector.rejects.total == 0 and collector.mismatched == 0
     summary = service.summary()
     assert summary["stopped_by"] == "SIGTERM"
-    assert summary["commands_accepted"] == 2
+    assert summary["commands_accepted"] == 3
     expected = Counter(reason.value for *_, reason, _ in BAD)
     expected[Reason.INVALID_JSON.value] += 1
+    expected[Reason.INVALID_VALUE.value] += 1  # the injection from the command line
     assert summary["commands_rejected"] == dict(expected)
-    assert sum("rejected fault command" in line for line in service.stderr) == len(BAD) + 1
+    assert sum("rejected fault command" in line for line in service.stderr) == len(BAD) + 2
+
+
+@pytest.mark.parametrize(
+    ("spec", "message"),
+    [
+        ("stuck:level_a", "name the boiler"),
+        ("stuck,boiler=b1", "needs a signal as target"),
+        ("teleport:level_a,boiler=b1", "unknown kind"),
+        ("bias:level_a,boiler=b1", "needs magnitude"),
+    ],
+)
+def test_the_injection_command_names_bad_input_in_one_line(
+    spec: str, message: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert inject_cli([spec, "--connect", "tcp/127.0.0.1:1"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and message in err
 
 
 # -- the intake alone, under Hypothesis -----------------------------------------------

@@ -20,6 +20,7 @@ from fastapi.middleware.cors import CORSMiddleware
 
 from api.body_limit import BodyLimitMiddleware
 from api.bus import LiveBus
+from api.deps import ReadAccess
 from api.errors import install_error_handlers
 from api.metrics import ApiMetrics, MetricsMiddleware
 from api.routers import boilers, health, models, scenarios
@@ -89,8 +90,12 @@ def create_app(settings: ApiSettings | None = None) -> FastAPI:
     app.state.metrics = metrics
     app.state.started = time.monotonic()
     install_error_handlers(app)
-    for router in (models.router, scenarios.router, boilers.router, health.router):
-        app.include_router(router)
+    # Reads carry the key check only where they are closed, so that the document says
+    # exactly which operations need the key.
+    reads = [] if cfg.reads_open else [ReadAccess]
+    for router in (models.router, scenarios.router, boilers.router):
+        app.include_router(router, dependencies=reads)
+    app.include_router(health.router)
     app.add_middleware(BodyLimitMiddleware, max_bytes=cfg.max_body_bytes)
     app.add_middleware(MetricsMiddleware, metrics=lambda: metrics)
     if cfg.cors_origins:

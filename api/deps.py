@@ -2,8 +2,8 @@
 
 Shared resources live on ``app.state`` (opened and closed by the lifespan in
 api/app.py): the settings, the live bus, the run manager and the metrics. Access rules:
-``WriteAccess`` on every route that changes something, ``ReadAccess`` on the rest
-(it lets everything through unless ``reads_open`` is off).
+``WriteAccess`` on every route that changes something; ``ReadAccess`` is added to
+the read routers by the app only where ``reads_open`` is off.
 """
 
 from __future__ import annotations

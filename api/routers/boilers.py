@@ -10,14 +10,14 @@ from typing import Annotated
 from fastapi import APIRouter, Body, Query
 from fastapi.responses import Response
 
-from api.deps import BoilerDep, BusDep, ReadAccess, SettingsDep
+from api.deps import BoilerDep, BusDep, SettingsDep
 from api.errors import limit_exceeded, responses
 from api.schemas import BoilerInfo, BoilerList, WhatIfPlan
 from services.bus.codec import encode
 from services.bus.keys import BoilerId
 from services.bus.schemas import Forecast, TwinState
 
-router = APIRouter(prefix="/boilers", tags=["boilers"], dependencies=[ReadAccess])
+router = APIRouter(prefix="/boilers", tags=["boilers"])
 
 BUS_HORIZON_LIMIT_S = 3600.0
 """The longest horizon the bus schema (WhatIfRequest) carries."""

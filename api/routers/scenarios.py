@@ -10,14 +10,14 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Body, Path, Response
 from fastapi.responses import FileResponse
 
-from api.deps import ReadAccess, RunsDep, WriteAccess
+from api.deps import RunsDep, WriteAccess
 from api.errors import ApiError, responses
 from api.runs import Run
 from api.schemas import RunLinks, RunList, RunResult, RunStatus, ScenarioSummary
 from twin_core import scenario as catalogue
 from twin_core.scenario import Scenario, ScenarioError
 
-router = APIRouter(prefix="/scenarios", tags=["scenarios"], dependencies=[ReadAccess])
+router = APIRouter(prefix="/scenarios", tags=["scenarios"])
 
 RunId = Annotated[str, Path(description="the id POST gave", max_length=64)]
 ScenarioName = Annotated[str, Path(description="a built-in scenario", examples=["paper"])]

@@ -12,6 +12,7 @@ in the twin.
 from __future__ import annotations
 
 import asyncio
+import json
 import threading
 import time
 from collections.abc import Callable
@@ -211,7 +212,14 @@ class LiveBus:
         on unchanged); ApiError 502 when the twin answers with an error or garbage."""
         reply = (await self.query(selector, timeout_s=timeout_s, payload=payload, what=what))[0]
         if not reply.ok:
-            text = reply.payload.decode("utf-8", "replace")[:500]
+            text = _error_text(reply.payload)
+            if "no estimate yet" in text:
+                raise ApiError(
+                    503,
+                    "twin_not_ready",
+                    f"the twin has no estimate yet ({text}); ask again in a few seconds",
+                    headers={"Retry-After": "2"},
+                )
             raise ApiError(502, "twin_error", f"the twin refused the {what}: {text}")
         if reply.encoding.split(";", 1)[0] != str(JSON):
             raise ApiError(
@@ -232,3 +240,13 @@ class LiveBus:
 
     def close(self) -> None:
         self._subscriber.undeclare()  # type: ignore[no-untyped-call]
+
+
+def _error_text(payload: bytes) -> str:
+    """The message of a twin's error reply (``{"error": "..."}``, or plain text)."""
+    text = payload.decode("utf-8", "replace")[:500]
+    try:
+        doc = json.loads(text)
+    except ValueError:
+        return text
+    return str(doc.get("error", text)) if isinstance(doc, dict) else text

@@ -267,6 +267,10 @@ class WhatIfPlan(BaseModel):
 
     @model_validator(mode="after")
     def _within_horizon(self) -> WhatIfPlan:
+        if self.step_s is not None and self.step_s > self.horizon_s:
+            raise ValueError(
+                f"step_s = {self.step_s:g} s must not exceed horizon_s = {self.horizon_s:g} s"
+            )
         for name, plan in self.inputs.items():
             if plan.times_s[-1] >= self.horizon_s:
                 raise ValueError(

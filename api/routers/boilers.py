@@ -11,7 +11,7 @@ from fastapi import APIRouter, Body, Query
 from fastapi.responses import Response
 
 from api.deps import BoilerDep, BusDep, SettingsDep
-from api.errors import limit_exceeded, responses
+from api.errors import ApiError, limit_exceeded, responses
 from api.schemas import BoilerInfo, BoilerList, WhatIfPlan
 from services.bus.codec import encode
 from services.bus.keys import BoilerId
@@ -88,15 +88,29 @@ async def get_forecast(
         float | None,
         Query(gt=0, description="how far ahead [s]; default: the twin's", examples=[600]),
     ] = None,
+    step_s: Annotated[
+        float | None,
+        Query(gt=0, le=60, description="forecast step [s]; default: the twin's", examples=[5]),
+    ] = None,
 ) -> Response:
-    selector = bus.keys.forecast(boiler)
+    params = []
     if horizon_s is not None:
         limit = _horizon_limit(settings)
         if horizon_s > limit:
             raise limit_exceeded(
                 "max_horizon_s", limit, f"horizon_s = {horizon_s:g} s", field="query.horizon_s"
             )
-        selector += f"?horizon_s={horizon_s!r}"
+        params.append(f"horizon_s={horizon_s!r}")
+    if step_s is not None:
+        if horizon_s is not None and step_s > horizon_s:
+            raise ApiError(
+                422,
+                "validation_error",
+                f"query.step_s: {step_s:g} s must not exceed horizon_s = {horizon_s:g} s",
+                field="query.step_s",
+            )
+        params.append(f"step_s={step_s!r}")
+    selector = bus.keys.forecast(boiler) + (f"?{'&'.join(params)}" if params else "")
     bus.require_alive(boiler)
     _, raw = await bus.ask(selector, Forecast, timeout_s=settings.query_timeout_s, what="forecast")
     return _json(raw)

@@ -31,13 +31,13 @@ from dataclasses import asdict, dataclass, field
 from typing import Any, TextIO
 
 import numpy as np
+import orjson
 import zenoh
-from pydantic import ValidationError
 
 from dashboards.live import TwinRecorder
 from services.bus import BoilerId, DecodeError, KeySpace, decode
-from services.bus.codec import RejectCounter
-from services.bus.schemas import SensorBatch, SensorSample, WhatIfRequest
+from services.bus.codec import MAX_PAYLOAD_BYTES, RejectCounter
+from services.bus.schemas import QUALITY_FLAGS, SensorBatch, SensorSample, WhatIfRequest
 from services.bus.zenoh_config import JSON, check_encoding, declare_json_publisher
 from services.sensors.service import _stop_on_signals as stop_on_signals
 from services.twin import messages
@@ -47,6 +47,7 @@ from twin_core.stream import CODES
 from twin_core.twin import FleetTwin, TwinConfig
 
 BAD_QUALITY = frozenset({"bad", "out_of_range"})
+JSON_TEXT = str(JSON)
 """Quality flags that make a sample unusable (its value is not the process value)."""
 
 
@@ -90,6 +91,60 @@ class Summary:
         return "\n".join(lines)
 
 
+_READING_KEYS = frozenset({"signal", "value", "unit", "t_s", "seq", "quality"})
+_QUALITY = frozenset(QUALITY_FLAGS)
+_MAX_SEQ = 2**53 - 1
+
+
+def _number(x: object) -> bool:
+    return type(x) is float or type(x) is int  # not bool; orjson has no NaN / infinity
+
+
+def fast_readings(payload: bytes, batch: bool) -> list[dict[str, Any]] | None:
+    """The readings of a payload that is certainly valid, else None (the codec decides).
+
+    A subset of what the schema allows, checked with plain Python on orjson's strict
+    parse: exactly the fields of a reading, a known signal with its own unit, finite
+    numbers (orjson rejects NaN and infinity), a sequence number in range, known quality
+    flags. Anything else, including what is valid but unusual, goes the slow way
+    through services.bus.codec, which names the reason if it is rejected. orjson keeps
+    the last of duplicated keys; the slow path would reject such a payload: the one
+    leniency of this path.
+    """
+    if len(payload) > MAX_PAYLOAD_BYTES:
+        return None
+    try:
+        doc = orjson.loads(payload)
+    except orjson.JSONDecodeError:
+        return None
+    if type(doc) is not dict:
+        return None
+    if batch:
+        if doc.keys() != {"schema", "samples"} or doc["schema"] != SensorBatch.SCHEMA:
+            return None
+        readings = doc["samples"]
+        if type(readings) is not list or not 1 <= len(readings) <= 10_000:
+            return None
+    else:
+        if doc.get("schema") != SensorSample.SCHEMA:
+            return None
+        del doc["schema"]
+        readings = [doc]
+    for r in readings:
+        if type(r) is not dict or r.keys() != _READING_KEYS:
+            return None
+        signal, q, flags = r["signal"], r["seq"], r["quality"]
+        if type(signal) is not str or UNITS.get(signal) != r["unit"]:  # else: slow path
+            return None
+        if not (_number(r["value"]) and _number(r["t_s"])):
+            return None
+        if type(q) is not int or not 0 <= q <= _MAX_SEQ:
+            return None
+        if type(flags) is not list or not _QUALITY.issuperset(flags) or len(flags) > 7:
+            return None
+    return readings
+
+
 class Intake:
     """Turns received payloads into arrays for the core, counting what it cannot use."""
 
@@ -123,48 +178,40 @@ class Intake:
             if boiler is None:
                 self._count("unknown_boiler")
                 continue
-            try:
-                check_encoding(encoding)
-            except DecodeError as err:
-                self.rejects.record(err)
+            if encoding != JSON_TEXT:
+                try:
+                    check_encoding(encoding)
+                except DecodeError as err:
+                    self.rejects.record(err)
+                    continue
+            batch = parts[2] == "batch"
+            readings = fast_readings(payload, batch) or self._slow(payload, batch)
+            if readings is None:
                 continue
-            if parts[2] == "batch":
-                batch = self._decode(payload, SensorBatch)
-                if batch is None:
-                    continue
-                readings: list[Any] = list(batch.samples)
-            else:
-                one = self._decode(payload, SensorSample)
-                if one is None:
-                    continue
-                if one.signal != parts[3]:
-                    self._count("key_mismatch")
-                    continue
-                readings = [one]
+            if not batch and readings[0]["signal"] != parts[3]:
+                self._count("key_mismatch")
+                continue
             for r in readings:
-                sig = self.signal_index.get(r.signal)
+                sig = self.signal_index.get(r["signal"])
                 if sig is None:
                     self._count("unknown_signal")
                     continue
-                if r.unit != UNITS[r.signal]:
+                if r["unit"] != UNITS[r["signal"]]:
                     self._count("unit_mismatch")
                     continue
                 b.append(boiler)
                 j.append(sig)
-                t.append(r.t_s)
-                q.append(r.seq)
-                v.append(float("nan") if BAD_QUALITY.intersection(r.quality) else r.value)
+                t.append(r["t_s"])
+                q.append(r["seq"])
+                bad = r["quality"] and BAD_QUALITY.intersection(r["quality"])
+                v.append(float("nan") if bad else float(r["value"]))
         return b, j, t, q, v
 
-    def _decode(self, payload: bytes, kind: type[Any]) -> Any:
-        # the fast path: pydantic's own JSON parser, strict; on any failure the codec
-        # says why (and it alone rejects duplicate keys, which the fast path lets pass)
+    def _slow(self, payload: bytes, batch: bool) -> list[dict[str, Any]] | None:
         try:
-            return kind.model_validate_json(payload)
-        except (ValidationError, ValueError):
-            pass
-        try:
-            return decode(payload, kind)
+            if batch:
+                return [r.model_dump() for r in decode(payload, SensorBatch).samples]
+            return [decode(payload, SensorSample).model_dump(exclude={"schema_id"})]
         except DecodeError as err:
             self.rejects.record(err)
             return None

@@ -1,10 +1,12 @@
-# The two commands: `make run` (the demo) and `make test` (ruff, mypy, pytest).
+# The two commands: `make run` (the demo: sensors, twin, REST API and a recording, 600 s of
+# sensor time at 20x; `make run DEMO=` runs until Ctrl-C) and `make test` (ruff, mypy, pytest).
 # Both create or reuse .venv from the system's python3.11 (or python3).
 PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 ARGS ?=
+DEMO ?= --duration 600 --speed 20
 
 .PHONY: run test lint typecheck pytest bench clean
 
@@ -15,7 +17,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 run: $(STAMP)
-	$(BIN)/boiler-twin scenario run paper --out out/paper $(ARGS)
+	$(BIN)/boiler-twin demo $(DEMO) $(ARGS)
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

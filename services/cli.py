@@ -271,6 +271,55 @@ def _add_twin_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
     tw.set_defaults(func=_twin)
 
 
+def _demo(args: argparse.Namespace) -> int:
+    from services.demo import DemoSettings
+    from services.demo import main as run_demo
+    from services.twin.service import print_summary
+
+    if args.boilers < 1:
+        raise CliError("--boilers: must be at least 1")
+    if args.speed <= 0:
+        raise CliError("--speed: must be a positive number")
+    if args.duration is not None and args.duration <= 0:
+        raise CliError("--duration: must be a positive number of seconds")
+    if not 0 <= args.port <= 65535:
+        raise CliError("--port: must be a TCP port number, 0 to 65535")
+    settings = DemoSettings(
+        boilers=args.boilers,
+        duration_s=args.duration,
+        speed=args.speed,
+        rrd=Path(args.rrd),
+        port=args.port,
+        seed=args.seed,
+        fault=not args.no_fault,
+        api=not args.no_api,
+    )
+    print_summary(run_demo(settings))
+    return 0
+
+
+def _add_demo_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    de = sub.add_parser(
+        "demo",
+        help="the whole system on this machine: sensors, twin, REST API, recording",
+        description="Simulated sensors -> zenoh -> twin -> REST API on http://127.0.0.1:PORT, "
+        "and a rerun recording, on embedded defaults (nothing else to start). A steam leak "
+        "is injected on the last boiler halfway through. Stops after --duration of sensor "
+        "time or on Ctrl-C.",
+    )
+    de.add_argument("--boilers", type=int, default=2, metavar="N", help="boilers (2)")
+    de.add_argument(
+        "--duration", type=float, default=None, metavar="S", help="sensor seconds (forever)"
+    )
+    de.add_argument("--speed", type=float, default=10.0, metavar="X", help="time factor (10)")
+    de.add_argument("--rrd", default="out/demo/twin.rrd", metavar="PATH", help="recording")
+    de.add_argument("--port", type=int, default=8000, metavar="P", help="REST port (8000)")
+    de.add_argument("--seed", type=int, default=0, metavar="S", help="random seed (0)")
+    de.add_argument("--no-fault", action="store_true", help="no steam leak")
+    de.add_argument("--no-api", action="store_true", help="no REST API")
+    de.set_defaults(func=_demo)
+
+
 class OneLineParser(argparse.ArgumentParser):
     """argparse, but a usage error is one line on stderr (contract.md), status 2."""
 
@@ -308,6 +357,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     _add_sensors_parser(sub)
     _add_twin_parser(sub)
+    _add_demo_parser(sub)
     _add_api_parser(sub)
     return parser
 

@@ -1,0 +1,145 @@
+"""``boiler-twin demo``: the whole system on one machine, embedded defaults, nothing to start.
+
+Simulated sensors → zenoh → twin (estimates, forecasts, recording) → REST API on
+http://127.0.0.1:PORT, each with its own zenoh peer session on loopback: the twin listens
+on a free port, the sensors and the API connect to it (multicast scouting off, no
+router). They run on threads of this process and stop together: after ``duration`` of
+sensor time, or on SIGINT / SIGTERM. A steam leak is injected on the last boiler halfway
+through, so there is something to diagnose; ``--no-fault`` leaves it out.
+"""
+
+from __future__ import annotations
+
+import socket
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from services.bus.zenoh_config import embedded_config
+from services.sensors.service import _stop_on_signals as stop_on_signals
+from services.sensors.service import main as run_sensors
+from services.sensors.settings import SensorSettings, parse_fault_spec
+from services.twin.service import Summary as TwinSummary
+from services.twin.service import main as run_twin
+from services.twin.settings import TwinSettings
+
+
+@dataclass(frozen=True)
+class DemoSettings:
+    boilers: int = 2
+    duration_s: float | None = 600.0
+    speed: float = 10.0
+    rrd: Path = Path("out/demo/twin.rrd")
+    port: int = 8000
+    seed: int = 0
+    fault: bool = True
+    api: bool = True
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _say(text: str) -> None:
+    print(f"demo: {text}", file=sys.stderr, flush=True)
+
+
+def _start_api(port: int, endpoint: str) -> tuple[Any, threading.Thread]:
+    import uvicorn
+
+    from api.app import create_app
+    from api.settings import ApiSettings
+
+    settings = ApiSettings(port=port, zenoh_connect=(endpoint,))
+    server = uvicorn.Server(
+        uvicorn.Config(
+            create_app(settings),
+            host="127.0.0.1",
+            port=port,
+            log_level="warning",
+            access_log=False,
+        )
+    )
+    thread = threading.Thread(target=server.run, name="api", daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 15.0
+    while not server.started and thread.is_alive() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    return server, thread
+
+
+def main(settings: DemoSettings) -> TwinSummary:
+    """Run the demo; the twin's summary when it ends."""
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    stop = threading.Event()
+    caught: list[str] = []
+    faults: tuple[Any, ...] = ()
+    if settings.fault and settings.duration_s:
+        start = 0.5 * settings.duration_s
+        faults = (
+            parse_fault_spec(
+                f"steam_leak,start={start:g},magnitude=0.08,boiler=b{settings.boilers}"
+            ),
+        )
+    sensors = SensorSettings(
+        boilers=settings.boilers,
+        speed=settings.speed,
+        seed=settings.seed,
+        duration_s=settings.duration_s,
+        faults=faults,
+        status_every_s=0,
+    )
+    twin = TwinSettings(boilers=settings.boilers, rrd=settings.rrd, status_every_s=10.0)
+    result: list[TwinSummary] = []
+    twin_ready = threading.Event()
+
+    def twin_thread() -> None:
+        result.append(
+            run_twin(
+                embedded_config(listen=[endpoint]),
+                twin,
+                stop=stop,
+                ready=lambda _: twin_ready.set(),
+            )
+        )
+
+    def sensors_thread() -> None:
+        twin_ready.wait(30.0)
+        run_sensors(embedded_config(connect=[endpoint]), sensors, stop=stop)
+
+    with stop_on_signals(stop, caught):
+        threads = [
+            threading.Thread(target=twin_thread, name="twin"),
+            threading.Thread(target=sensors_thread, name="sensors"),
+        ]
+        threads[0].start()
+        twin_ready.wait(30.0)
+        server = None
+        if settings.api:
+            server, _ = _start_api(settings.port, endpoint)
+            if server.started:
+                _say(f"REST API on http://127.0.0.1:{settings.port} (docs at /docs)")
+            else:
+                _say(f"REST API did not start on port {settings.port} (in use?); going on without")
+        threads[1].start()
+        wall = (settings.duration_s or 0) / settings.speed
+        _say(
+            f"{settings.boilers} boilers at {settings.speed:g}x"
+            + (f" for {settings.duration_s:g} s of sensor time (~{wall:.0f} s)" if wall else "")
+            + "; Ctrl-C stops"
+        )
+        while threads[1].is_alive() and not stop.is_set():
+            threads[1].join(0.2)
+        time.sleep(0.5)  # the last samples reach the twin
+        stop.set()
+        threads[0].join(30.0)
+        if server is not None:
+            server.should_exit = True
+    summary = result[0] if result else TwinSummary(settings.boilers, stopped_by="error")
+    _say(f"recording: {settings.rrd}  (open it with: .venv/bin/rerun {settings.rrd})")
+    return summary

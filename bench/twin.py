@@ -1,0 +1,283 @@
+"""Twin benchmark: boilers served in real time, and the latency a sample sees to its state.
+
+    .venv/bin/python bench/twin.py            # about 3 minutes on 2 cores
+    .venv/bin/python bench/twin.py --quick    # smaller fleets, shorter runs
+
+1. Throughput. ``boiler-twin twin`` and ``boiler-twin sensors --publish batches`` run as
+   two processes over zenoh on loopback, at full sensor rates (10 Hz pressure and
+   levels, 2 Hz valves and steam flow) and speed 1, for fleets of growing size. The
+   twin's CPU time (user + system, from /proc) per second of sensor time is the share of
+   one core it needs: below 1 it keeps up in real time on one core, and N / share is the
+   number of boilers one core serves. Its lag (the sensors' clock minus the twin's at the
+   end) and the samples it lost are printed too.
+2. Latency. This process plays a data-acquisition gateway for 100 boilers: every 0.1 s of
+   wall time it publishes one batch per boiler and records when; the twin (lateness 0,
+   a state after every update) publishes each boiler's state; the latency of a sample is
+   the time from its publication to the arrival here of the first state whose time
+   includes it. Against it, in the same run, a bare zenoh ping-pong through a process
+   that echoes every message back (the same round trip through a second process,
+   without the twin's work): the added latency is the difference.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import zenoh  # noqa: E402
+
+from services.bus import BoilerId, KeySpace  # noqa: E402
+from services.bus.zenoh_config import JSON, embedded_config  # noqa: E402
+from services.sensors.publishing import Wire  # noqa: E402
+from twin_core.rating import SIGNALS, UNITS  # noqa: E402
+
+KEYS = KeySpace()
+FORECAST_EVERY = os.environ.get("FORECAST_EVERY", "5")
+TICKS = os.sysconf("SC_CLK_TCK")
+
+
+def free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process so far."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / TICKS
+
+
+def service(*args: str) -> subprocess.Popen[str]:
+    env = dict(os.environ, PYTHONPATH=str(ROOT), PYTHONUNBUFFERED="1")
+    return subprocess.Popen(
+        [sys.executable, "-m", "services.cli", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+        env=env,
+    )
+
+
+def wait_line(
+    proc: subprocess.Popen[str], text: str, timeout_s: float = 60.0, stream: str = "stderr"
+) -> None:
+    pipe = proc.stderr if stream == "stderr" else proc.stdout
+    assert pipe is not None
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        line = pipe.readline()
+        if text in line:
+            return
+        if not line and proc.poll() is not None:
+            break
+    raise RuntimeError(f"no {text!r} from {proc.args}")
+
+
+def throughput(n: int, duration_s: float, forecast_every: str) -> dict[str, float]:
+    """The twin's CPU share of one core serving n boilers at speed 1, and its losses."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    twin = service(
+        "twin", "--boilers", str(n), "--listen", ep, "--status-every", "0", "--json-summary",
+        "--lateness", "0.2", "--forecast-every", forecast_every,
+    )  # fmt: skip
+    wait_line(twin, "twin: ready")
+    sensors = service(
+        "sensors", "--boilers", str(n), "--connect", ep, "--publish", "batches",
+        "--duration", str(duration_s + 5.0), "--status-every", "0", "--json-summary",
+    )  # fmt: skip
+    wait_line(sensors, "sensors: ready", stream="stdout")
+    time.sleep(5.0)  # warm up: imports, first forecasts, caches
+    c0, w0 = cpu_s(twin.pid), time.monotonic()
+    sensors.wait(timeout=duration_s + 120)
+    c1, w1 = cpu_s(twin.pid), time.monotonic()
+    time.sleep(1.0)
+    twin.send_signal(2)
+    out, _ = twin.communicate(timeout=60)
+    s_out, _ = sensors.communicate(timeout=10)
+    summary = json.loads(out.strip().splitlines()[-1])
+    sent = json.loads(s_out.strip().splitlines()[-1])
+    wall = w1 - w0
+    return {
+        "boilers": n,
+        "cpu_share": (c1 - c0) / wall,
+        "samples_sent": float(sum(sent["samples"].values())),
+        "sensor_lag_s": float(sent["max_lag_s"]),
+        "samples_in": float(summary["samples"]),
+        "missed": float(summary["missed"]),
+        "rejected": float(sum(summary["rejected"].values())),
+    }
+
+
+def echo(listen: str) -> None:
+    """The ping-pong peer: every message on bench/ping/** comes back on bench/pong/**."""
+    with zenoh.open(embedded_config(listen=[listen])) as session:
+        pubs: dict[str, zenoh.Publisher] = {}
+
+        def on_ping(sample: zenoh.Sample) -> None:
+            key = "bench/pong/" + str(sample.key_expr).split("/", 2)[2]
+            pub = pubs.get(key)
+            if pub is None:
+                pub = pubs[key] = session.declare_publisher(
+                    key, congestion_control=zenoh.CongestionControl.BLOCK
+                )
+            pub.put(sample.payload.to_bytes())
+
+        session.declare_subscriber("bench/ping/**", on_ping)
+        print("echo: ready", file=sys.stderr, flush=True)
+        threading.Event().wait()
+
+
+def latency(n: int, seconds: float) -> dict[str, np.ndarray]:
+    """Per-sample latency to the state [s], and the bare ping-pong round trips [s]."""
+    ep_twin = f"tcp/127.0.0.1:{free_port()}"
+    ep_echo = f"tcp/127.0.0.1:{free_port()}"
+    twin = service(
+        "twin", "--boilers", str(n), "--listen", ep_twin, "--status-every", "0",
+        "--lateness", "0", "--state-every", "0", "--forecast-every", FORECAST_EVERY,
+    )  # fmt: skip
+    wait_line(twin, "twin: ready")
+    echoer = subprocess.Popen(
+        [sys.executable, __file__, "--echo", ep_echo],
+        stderr=subprocess.PIPE,
+        text=True,
+        env=dict(os.environ, PYTHONPATH=str(ROOT)),
+    )
+    wait_line(echoer, "echo: ready")
+    wire = Wire(SIGNALS, [UNITS[s] for s in SIGNALS])
+    boilers = [BoilerId("aurora", f"b{i + 1}") for i in range(n)]
+    sent: dict[tuple[int, int], float] = {}
+    state_lat: list[float] = []
+    ping_rtt: list[float] = []
+    seen = np.full(n, -1)
+    lock = threading.Lock()
+    index = {KEYS.state(b): i for i, b in enumerate(boilers)}
+
+    def on_state(sample: zenoh.Sample) -> None:
+        now = time.perf_counter()
+        i = index[str(sample.key_expr)]
+        doc = json.loads(sample.payload.to_bytes())
+        k = round(doc["t_s"] * 10)
+        with lock:
+            for kk in range(seen[i] + 1, k + 1):
+                t_sent = sent.pop((i, kk), None)
+                if t_sent is not None:
+                    state_lat.append(now - t_sent)
+            seen[i] = max(seen[i], k)
+
+    def on_pong(sample: zenoh.Sample) -> None:
+        now = time.perf_counter()
+        t_sent = float(sample.payload.to_string().split(",", 1)[0])
+        with lock:
+            ping_rtt.append(now - t_sent)
+
+    config = embedded_config(connect=[ep_twin, ep_echo])
+    with zenoh.open(config) as session:
+        session.declare_subscriber(KEYS.states(vessel="aurora"), on_state)
+        session.declare_subscriber("bench/pong/**", on_pong)
+        pubs = [
+            session.declare_publisher(
+                KEYS.sensor_batch(b),
+                encoding=JSON,
+                congestion_control=zenoh.CongestionControl.BLOCK,
+            )
+            for b in boilers
+        ]
+        pings = [
+            session.declare_publisher(
+                f"bench/ping/{i}", congestion_control=zenoh.CongestionControl.BLOCK
+            )
+            for i in range(n)
+        ]
+        time.sleep(1.0)
+        rng = np.random.default_rng(0)
+        ticks = int(seconds * 10)
+        start = time.perf_counter()
+        for k in range(ticks):
+            t_s = f"{0.1 * k:.1f}"
+            fast = k % 5 == 0
+            cols = range(len(SIGNALS)) if fast else (0, 1, 2)
+            for i, pub in enumerate(pubs):
+                readings = [
+                    wire.reading(j, 16.0 if j == 0 else float(rng.normal(0, 2)), t_s, k, "[]")
+                    for j in cols
+                ]
+                payload = wire.batch(readings).encode()
+                now = time.perf_counter()
+                with lock:
+                    sent[(i, k)] = now
+                pub.put(payload)
+            # the same number of messages of the same size through the echo process
+            for i in range(n // 10):
+                pings[i].put(f"{time.perf_counter()!r},".encode().ljust(len(payload), b" "))
+            delay = start + 0.1 * (k + 1) - time.perf_counter()
+            if delay > 0:
+                time.sleep(delay)
+        time.sleep(1.0)
+    twin.send_signal(2)
+    twin.wait(timeout=60)
+    echoer.kill()
+    echoer.wait()
+    warm = int(len(state_lat) * 0.1)  # the first second: the twin initializes every boiler
+    return {"state": np.array(state_lat[warm:]), "ping": np.array(ping_rtt[warm // 10 :])}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--echo", metavar="ENDPOINT", help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.echo:
+        echo(args.echo)
+        return 0
+    fleets = (100,) if args.quick else (100, 1000)
+    duration = 15.0 if args.quick else 30.0
+    print(f"## Throughput: twin process, sensors at full rates, speed 1, {duration:g} s\n")
+    print("Forecasts (600 s ahead, 5 s step, every boiler) every 1 s, and every 10 s.\n")
+    print(
+        "| boilers | forecast every s | twin CPU share of one core | boilers per core "
+        "| samples in / sent "
+        "| missed | rejected | sensors' max lag s |"
+    )
+    print("|---:|---:|---:|---:|---:|---:|---:|---:|")
+    for n, every in ((n, every) for n in fleets for every in ("1", "10")):
+        r = throughput(n, duration, every)
+        per_core = n / r["cpu_share"]
+        print(
+            f"| {n:,} | {every} | {r['cpu_share']:.2f} | {per_core:,.0f} | "
+            f"{r['samples_in']:,.0f} / {r['samples_sent']:,.0f} | {r['missed']:.0f} | "
+            f"{r['rejected']:.0f} | {r['sensor_lag_s']:.2f} |",
+            flush=True,
+        )
+    n, seconds = 100, (10.0 if args.quick else 20.0)
+    lat = latency(n, seconds)
+    print(f"\n## Latency: {n} boilers, 10 Hz batches for {seconds:g} s, lateness 0\n")
+    print("| path | samples | p50 ms | p99 ms |")
+    print("|---|---:|---:|---:|")
+    for name, key in (
+        ("sample → twin → state (round trip)", "state"),
+        ("bare zenoh ping-pong", "ping"),
+    ):
+        v = lat[key] * 1e3
+        print(f"| {name} | {len(v):,} | {np.percentile(v, 50):.2f} | {np.percentile(v, 99):.2f} |")
+    added = np.percentile(lat["state"], 99) - np.percentile(lat["ping"], 99)
+    print(f"\nadded p99 latency of the twin: {added * 1e3:.2f} ms (aim: within 2 ms)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

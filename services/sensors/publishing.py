@@ -33,18 +33,28 @@ from services.bus.zenoh_config import JSON
 from twin_core.sensor_models import Samples
 
 SAMPLE_HEAD = '{"schema":"boiler-twin/sensor-sample/1",'
+BATCH_HEAD = '{"schema":"boiler-twin/sensor-batch/1","samples":['
 NAN_PLACEHOLDER = 0.0
 HEARTBEAT_S = 1.0
 
 
+QUALITY = ("[]", '["out_of_range"]', '["bad"]')
+"""The quality field by code: good, clipped, NaN (see ``Wire.fields``)."""
+
+
 def _quality(out_of_range: bool, nan: bool) -> str:
     if nan:
-        return '["bad"]'
-    return '["out_of_range"]' if out_of_range else "[]"
+        return QUALITY[2]
+    return QUALITY[1] if out_of_range else QUALITY[0]
 
 
 class Wire:
-    """String templates of every signal's reading, built once."""
+    """String templates of every signal's reading, built once.
+
+    One f-string per sample writes the whole JSON text from the templates; at 38,000
+    samples/s (1,000 boilers at full rate) that is most of the publishing loop's own
+    work, so it avoids function calls and string slicing per sample.
+    """
 
     def __init__(self, signals: Sequence[str], units: Sequence[str]) -> None:
         self.signals = tuple(signals)
@@ -53,6 +63,7 @@ class Wire:
         self._head = [
             f'{{"signal":{json.dumps(s)},"value":' for s in self.signals
         ]  # a reading starts here
+        self._sample_head = [SAMPLE_HEAD + h[1:] for h in self._head]  # a SensorSample
         self._unit = [f',"unit":{json.dumps(u)},"t_s":' for u in units]
 
     def reading(self, j: int, value: float, t_s: str, seq: int, quality: str) -> str:
@@ -66,24 +77,55 @@ class Wire:
     @staticmethod
     def batch(readings: Sequence[str]) -> str:
         """Readings of one boiler as a SensorBatch message."""
-        return '{"schema":"boiler-twin/sensor-batch/1","samples":[' + ",".join(readings) + "]}"
+        return BATCH_HEAD + ",".join(readings) + "]}"
 
-    def messages(self, samples: Samples) -> list[tuple[int, int, str]]:
-        """(boiler, signal column, reading JSON) of every sample emitted, boiler-major."""
+    @staticmethod
+    def fields(samples: Samples) -> tuple[list[int], list[int], list[float], list[int], list[int]]:
+        """Boiler, signal column, value (NaN replaced), seq and quality code of every
+        sample emitted, boiler-major, as Python lists."""
         rows, cols = np.nonzero(samples.emitted)
         values = samples.value[rows, cols]
         nan = np.isnan(values)
-        values = np.where(nan, NAN_PLACEHOLDER, values).tolist()
-        seqs = samples.seq[rows, cols].tolist()
-        oor = samples.out_of_range[rows, cols].tolist()
-        nans = nan.tolist()
+        codes = np.where(nan, 2, samples.out_of_range[rows, cols].astype(np.int64))
+        return (
+            rows.tolist(),
+            cols.tolist(),
+            np.where(nan, NAN_PLACEHOLDER, values).tolist(),
+            samples.seq[rows, cols].tolist(),
+            codes.tolist(),
+        )
+
+    def _texts(
+        self, samples: Samples, heads: Sequence[str]
+    ) -> tuple[list[int], list[int], list[str]]:
+        rows, cols, values, seqs, codes = self.fields(samples)
+        unit = self._unit
         t = repr(float(samples.t_s))
-        out = []
-        for i, j, v, q, o, n in zip(
-            rows.tolist(), cols.tolist(), values, seqs, oor, nans, strict=True
-        ):
-            out.append((i, j, self.reading(j, v, t, q, _quality(o, n))))
-        return out
+        texts = [
+            f'{heads[j]}{v!r}{unit[j]}{t},"seq":{q},"quality":{QUALITY[c]}}}'
+            for j, v, q, c in zip(cols, values, seqs, codes, strict=True)
+        ]
+        return rows, cols, texts
+
+    def messages(self, samples: Samples) -> list[tuple[int, int, str]]:
+        """(boiler, signal column, reading JSON) of every sample emitted, boiler-major."""
+        return list(zip(*self._texts(samples, self._head), strict=True))
+
+    def sample_messages(self, samples: Samples) -> list[tuple[int, int, str]]:
+        """(boiler, signal column, SensorSample JSON) of every sample emitted."""
+        return list(zip(*self._texts(samples, self._sample_head), strict=True))
+
+    def batch_messages(self, samples: Samples) -> list[tuple[int, str]]:
+        """(boiler, SensorBatch JSON) of every boiler with samples, in boiler order."""
+        rows, _, texts = self._texts(samples, self._head)
+        if not rows:
+            return []
+        cuts = (np.flatnonzero(np.diff(rows)) + 1).tolist()
+        starts, ends = [0, *cuts], [*cuts, len(rows)]
+        return [
+            (rows[a], BATCH_HEAD + ",".join(texts[a:b]) + "]}")
+            for a, b in zip(starts, ends, strict=True)
+        ]
 
 
 class SampleSink(Protocol):
@@ -134,10 +176,10 @@ class ZenohSampleSink:
         ]
 
     def publish(self, samples: Samples) -> int:
-        messages = self.wire.messages(samples)
+        messages = self.wire.sample_messages(samples)
         pubs = self._pubs
-        for i, j, reading in messages:
-            pubs[i][j].put(SAMPLE_HEAD + reading[1:])
+        for i, j, text in messages:
+            pubs[i][j].put(text)
         return len(messages)
 
     def close(self) -> None:
@@ -163,19 +205,11 @@ class ZenohBatchSink:
         self._pubs: list[Any] = [_declare(session, keys.sensor_batch(b), history) for b in boilers]
 
     def publish(self, samples: Samples) -> int:
-        sent = 0
-        current, readings = -1, list[str]()
-        for i, _, reading in self.wire.messages(samples):
-            if i != current and readings:
-                self._pubs[current].put(Wire.batch(readings))
-                sent += 1
-                readings = []
-            current = i
-            readings.append(reading)
-        if readings:
-            self._pubs[current].put(Wire.batch(readings))
-            sent += 1
-        return sent
+        messages = self.wire.batch_messages(samples)
+        pubs = self._pubs
+        for i, text in messages:
+            pubs[i].put(text)
+        return len(messages)
 
     def close(self) -> None:
         for pub in self._pubs:
@@ -192,17 +226,13 @@ class MemorySink:
         self.payloads: list[tuple[int, str]] = []
 
     def publish(self, samples: Samples) -> int:
-        messages = self.wire.messages(samples)
         if not self.batches:
-            for i, _, reading in messages:
-                self.payloads.append((i, Wire.sample(reading)))
+            messages = self.wire.sample_messages(samples)
+            self.payloads.extend((i, text) for i, _, text in messages)
             return len(messages)
-        by_boiler: dict[int, list[str]] = {}
-        for i, _, reading in messages:
-            by_boiler.setdefault(i, []).append(reading)
-        for i, readings in by_boiler.items():
-            self.payloads.append((i, Wire.batch(readings)))
-        return len(by_boiler)
+        batches = self.wire.batch_messages(samples)
+        self.payloads.extend(batches)
+        return len(batches)
 
     def close(self) -> None:
         pass

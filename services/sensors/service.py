@@ -131,6 +131,7 @@ class Summary:
     boilers: int = 0
     sensor_time_s: float = 0.0
     wall_s: float = 0.0
+    cpu_s: float = 0.0  # CPU time of the process over the loop, zenoh's threads included
     speed: float = 1.0
     max_lag_s: float = 0.0
     messages: int = 0
@@ -152,7 +153,8 @@ class Summary:
         lines = [
             f"sensors: stopped by {self.stopped_by} at sensor time {self.sensor_time_s:.1f} s "
             f"after {self.wall_s:.1f} s (speed {self.speed:g}, achieved "
-            f"{self.achieved_speed:.2f}, max lag {self.max_lag_s:.3f} s)",
+            f"{self.achieved_speed:.2f}, max lag {self.max_lag_s:.3f} s, CPU "
+            f"{self.cpu_s / self.wall_s if self.wall_s > 0 else 0.0:.0%} of a core)",
             f"  {self.boilers} boilers, {sum(self.samples.values())} samples "
             f"in {self.messages} messages",
         ]
@@ -403,7 +405,7 @@ def main(
             print(f"sensors: {message}", flush=True)
             if ready is not None:
                 ready(message)
-            wall0 = time.monotonic()
+            wall0, cpu0 = time.monotonic(), time.process_time()
             next_status = wall0 + settings.status_every_s
             steps = (
                 None
@@ -436,11 +438,15 @@ def main(
                         f"{int(per_signal.sum())} samples, lag {max(0.0, now - due):.3f} s"
                     )
             summary.sensor_time_s = time_at(fleet, state.step) - fleet.t0_s
+            # the loop's wall time: undeclaring thousands of publishers and closing the
+            # session after it took longer than a second here, and is not publishing
+            summary.wall_s = time.monotonic() - wall0
+            summary.cpu_s = time.process_time() - cpu0
         finally:
             for sink in sinks:
                 sink.close()
             entities.close()
-    summary.wall_s = time.monotonic() - wall0
+    summary.wall_s = summary.wall_s or time.monotonic() - wall0
     summary.stopped_by = caught[0] if caught else ("stop" if stop.is_set() else "duration")
     summary.samples = {s: int(n) for s, n in zip(fleet.signals, per_signal, strict=True)}
     summary.faults = book.summary()

@@ -1,0 +1,124 @@
+"""twin_core.twin: samples in rounds, per-boiler clocks, status, forecasts of a subset."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from services.sensors.service import build
+from services.sensors.settings import SensorSettings
+from twin_core.onboard import fleet_step, true_values
+from twin_core.rating import SIGNALS
+from twin_core.twin import FleetTwin, TwinConfig
+
+ALL = np.arange(len(SIGNALS))
+
+
+def feed(
+    twin: FleetTwin, n: int, seconds: float, signals: np.ndarray = ALL, t0: float = 0.0
+) -> None:
+    values = np.array([16.0, 0.0, 0.0, 50.0, 50.0, 50.0, 10.0])
+    for k in range(round(seconds * 10)):
+        t = t0 + 0.1 * k
+        b = np.repeat(np.arange(n), len(signals))
+        j = np.tile(signals, n)
+        seq = np.full(len(b), round(t * 10))
+        twin.offer_many(b, j, np.full(len(b), t), seq, values[j])
+        twin.advance()
+
+
+def test_the_estimate_tracks_a_simulated_fleet_well_inside_the_sensor_noise() -> None:
+    n, seconds = 4, 120.0
+    setup = build(SensorSettings(boilers=n, duration_s=seconds, seed=3))
+    fleet, state, rng = setup.fleet, setup.state, setup.noise_rng
+    twin = FleetTwin(n, TwinConfig(lateness_s=0.0))
+    errors = []
+    for k in range(round(seconds / fleet.dt_s)):
+        truth = true_values(fleet, state.plant, state.valve)
+        state, s = fleet_step(fleet, state, rng, setup.faults)
+        rows, cols = np.nonzero(s.emitted)
+        twin.offer_many(
+            rows, cols, np.full(len(rows), s.t_s), s.seq[rows, cols], s.value[rows, cols]
+        )
+        twin.advance()
+        if k > 300:  # after 30 s
+            e = twin.engineering(twin.estimate())
+            errors.append([e["drum_pressure"][0] - truth[:, 0], e["drum_level"][0] - truth[:, 1]])
+    rms = np.sqrt(np.mean(np.square(errors), axis=(0, 2)))
+    # measured here: 0.006 bar against 0.024, 0.8 mm against 4.0 (noise and quantization)
+    assert rms[0] < 0.5 * twin.sensor_std["drum_pressure"]
+    assert rms[1] < 0.5 * twin.sensor_std["level_a"]
+    assert twin.status() == ["ok"] * n
+
+
+def test_each_boiler_keeps_its_own_clock_and_starts_at_its_first_sample() -> None:
+    twin = FleetTwin(2, TwinConfig(lateness_s=0.0))
+    feed(twin, 1, 2.0)  # only b1
+    assert twin.initialized.tolist() == [True, False]
+    t_b1 = twin.state.t_s[0]
+    # b2 starts later at its own time; b1 does not move
+    twin.offer_many(
+        np.array([1, 1]),
+        np.array([0, 1]),
+        np.array([50.0, 50.0]),
+        np.array([0, 0]),
+        np.array([16.0, 0.0]),
+    )
+    upd = twin.advance()
+    assert upd.boilers.tolist() == [1] and twin.state.t_s.tolist() == [t_b1, 50.0]
+    assert twin.status() == ["initializing", "initializing"]
+
+
+def test_two_times_of_one_boiler_in_one_release_are_two_rounds() -> None:
+    twin = FleetTwin(1, TwinConfig(lateness_s=0.0))
+    b, j = np.zeros(2, dtype=np.int64), np.zeros(2, dtype=np.int64)
+    twin.offer_many(b, j, np.array([0.2, 0.1]), np.array([2, 1]), np.array([16.0, 16.0]))
+    upd = twin.advance()
+    assert upd.rounds == 2 and upd.samples == 2 and twin.state.t_s[0] == 0.2
+
+
+def test_status_follows_what_the_estimate_is_built_from() -> None:
+    twin = FleetTwin(1, TwinConfig(lateness_s=0.0, stale_after_s=2.0, settle_s=5.0))
+    feed(twin, 1, 10.0)
+    assert twin.status() == ["ok"]
+    feed(twin, 1, 3.0, signals=np.array([0, 3, 4, 5]), t0=10.0)  # levels and flow stop
+    assert twin.status() == ["degraded"]
+    assert twin.ages()[0, 1] > 2.0
+    feed(twin, 1, 3.0, signals=np.array([3, 4, 5]), t0=13.0)  # only the valves
+    assert twin.status() == ["stale"]
+
+
+def test_a_bad_value_counts_but_does_not_move_the_estimate() -> None:
+    twin = FleetTwin(1, TwinConfig(lateness_s=0.0))
+    feed(twin, 1, 5.0)
+    before = twin.estimate().mean.copy()
+    last = twin.state.t_s.copy()  # at the time of the last sample: no prediction either
+    twin.offer_many(np.array([0]), np.array([0]), last, np.array([99]), np.array([np.nan]))
+    twin.advance()
+    assert twin.counters.unusable == 1
+    assert np.allclose(twin.estimate().mean, before)
+
+
+def test_the_forecast_of_some_boilers_equals_their_rows_of_the_fleet_forecast() -> None:
+    n = 5
+    setup = build(SensorSettings(boilers=n, duration_s=30.0, seed=1))
+    fleet, state, rng = setup.fleet, setup.state, setup.noise_rng
+    twin = FleetTwin(n, TwinConfig(lateness_s=0.0, horizon_s=120.0))
+    for _ in range(300):
+        state, s = fleet_step(fleet, state, rng, setup.faults)
+        rows, cols = np.nonzero(s.emitted)
+        twin.offer_many(
+            rows, cols, np.full(len(rows), s.t_s), s.seq[rows, cols], s.value[rows, cols]
+        )
+        twin.advance()
+    whole = twin.forecast()
+    some = twin.forecast([3, 1])
+    assert np.allclose(some.mean, whole.mean[:, [3, 1]]) and np.allclose(
+        some.std, whole.std[:, [3, 1]]
+    )
+    for a, b in zip(some.crossings, whole.crossings, strict=True):
+        assert np.array_equal(a.mean_s, b.mean_s[[3, 1]], equal_nan=True)
+    # a plan holds the steam valve where it says; the other valves stay governed
+    plan = twin.forecast([2], plan={"steam_valve": ([0.0, 60.0], [30.0, 90.0])}, step_s=5.0)
+    assert plan.assumption == "plan+governors"
+    steam = plan["mu_p"][0][:, 0]
+    assert np.allclose(steam[plan.lead_s < 60], 0.3) and np.allclose(steam[plan.lead_s >= 60], 0.9)

@@ -329,7 +329,7 @@ def sample(
     raw = np.where(spiking, raw + fx.spike, raw)
     quantized = quantize(bank, raw)
     out_of_range = (quantized < bank.lo) | (quantized > bank.hi)
-    value = np.clip(quantized, bank.lo, bank.hi)
+    value = np.clip(quantized, bank.lo, bank.hi) + 0.0  # + 0.0: no "-0.0" on the wire
     # a stuck sensor keeps the last value it published before the fault (or its first)
     onset = fx.stuck & np.isnan(state.held)
     held = np.where(onset, np.where(np.isnan(state.last), value, state.last), state.held)

@@ -58,7 +58,7 @@ def test_what_the_fast_path_accepts_the_codec_accepts_identically(
         raise AssertionError(f"fast path accepted what the codec rejects: {err}") from None
     got = strict.samples if isinstance(strict, SensorBatch) else [strict]
     assert [(r.signal, r.value, r.unit, r.t_s, r.seq, r.quality) for r in got] == [
-        (r["signal"], r["value"], r["unit"], r["t_s"], r["seq"], r["quality"]) for r in fast
+        (r.signal, r.value, r.unit, r.t_s, r.seq, r.quality) for r in fast
     ]
 
 

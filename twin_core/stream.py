@@ -161,8 +161,12 @@ class StreamAligner:
         while len(todo):
             # the first remaining sample of each (boiler, signal) goes in this pass
             flat = boiler[todo] * self.n_signals + signal[todo]
-            _, first = np.unique(flat, return_index=True)
-            now = todo[np.sort(first)]
+            if np.bincount(flat, minlength=1).max() <= 1:  # the usual case: all distinct
+                first = np.arange(len(todo))
+            else:
+                _, first = np.unique(flat, return_index=True)
+                first = np.sort(first)
+            now = todo[first]
             codes[now] = self._judge(boiler[now], signal[now], t_s[now], seq[now])
             ok = (codes[now] == _ACC) | (codes[now] == _OOO)
             take = now[ok]
@@ -172,7 +176,7 @@ class StreamAligner:
                 )
                 self._n_pending += len(take)
             mask = np.ones(len(todo), dtype=bool)
-            mask[np.sort(first)] = False
+            mask[first] = False
             todo = todo[mask]
         tally = np.bincount(codes, minlength=len(CODES))
         for k, n in enumerate(tally.tolist()):
@@ -256,8 +260,11 @@ class StreamAligner:
             np.maximum.at(self.applied_s, b, t)
             # the last in time order of each (boiler, signal) is its newest value
             flat = b * self.n_signals + j
-            _, last_rev = np.unique(flat[::-1], return_index=True)
-            last = len(flat) - 1 - last_rev
+            if np.bincount(flat).max() <= 1:
+                last = np.arange(len(flat))
+            else:
+                _, last_rev = np.unique(flat[::-1], return_index=True)
+                last = len(flat) - 1 - last_rev
             self.last_t[b[last], j[last]] = t[last]
             self.last_value[b[last], j[last]] = v[last]
         self.counts["released"] += len(t)

@@ -249,17 +249,9 @@ class FleetTwin:
         _, stale = self.aligner.quality(self.state.t_s)
         m = stale[:, self._measured_cols]
         settled = self.state.t_s - self.since_s >= self.config.settle_s
-        out = []
-        for i in range(self.n):
-            if not self.initialized[i] or not settled[i]:
-                out.append("initializing")
-            elif m[i].all():
-                out.append("stale")
-            elif m[i].any() or stale[i].any():
-                out.append("degraded")
-            else:
-                out.append("ok")
-        return out
+        code = np.where(m.all(axis=1), 3, np.where(stale.any(axis=1), 2, 1))
+        code = np.where(self.initialized & settled, code, 0)
+        return [STATUS[c] for c in code.tolist()]
 
     def ages(self) -> FloatArray:
         """Sensor-time age (b, signals) of each signal's last applied sample."""

@@ -28,16 +28,23 @@ from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from contextlib import ExitStack
 from dataclasses import asdict, dataclass, field
-from typing import Any, TextIO
+from typing import Annotated, Literal, TextIO
 
+import msgspec
 import numpy as np
-import orjson
 import zenoh
 
 from dashboards.live import TwinRecorder
 from services.bus import BoilerId, DecodeError, KeySpace, decode
 from services.bus.codec import MAX_PAYLOAD_BYTES, RejectCounter
-from services.bus.schemas import QUALITY_FLAGS, SensorBatch, SensorSample, WhatIfRequest
+from services.bus.schemas import (
+    QUALITY_FLAGS,
+    QualityFlag,
+    Reading,
+    SensorBatch,
+    SensorSample,
+    WhatIfRequest,
+)
 from services.bus.zenoh_config import JSON, check_encoding, declare_json_publisher
 from services.sensors.service import _stop_on_signals as stop_on_signals
 from services.twin import messages
@@ -91,56 +98,48 @@ class Summary:
         return "\n".join(lines)
 
 
-_READING_KEYS = frozenset({"signal", "value", "unit", "t_s", "seq", "quality"})
-_QUALITY = frozenset(QUALITY_FLAGS)
-_MAX_SEQ = 2**53 - 1
+class _Reading(msgspec.Struct, forbid_unknown_fields=True):
+    signal: str
+    value: float
+    unit: str
+    t_s: float
+    seq: Annotated[int, msgspec.Meta(ge=0, le=2**53 - 1)]
+    quality: Annotated[list[QualityFlag], msgspec.Meta(max_length=len(QUALITY_FLAGS))] = []
 
 
-def _number(x: object) -> bool:
-    return type(x) is float or type(x) is int  # not bool; orjson has no NaN / infinity
+class _Sample(_Reading, forbid_unknown_fields=True):
+    schema: Literal["boiler-twin/sensor-sample/1"] = "boiler-twin/sensor-sample/1"
 
 
-def fast_readings(payload: bytes, batch: bool) -> list[dict[str, Any]] | None:
+class _Batch(msgspec.Struct, forbid_unknown_fields=True):
+    schema: Literal["boiler-twin/sensor-batch/1"]
+    samples: Annotated[list[_Reading], msgspec.Meta(min_length=1, max_length=10_000)]
+
+
+_DECODE_SAMPLE = msgspec.json.Decoder(_Sample)
+_DECODE_BATCH = msgspec.json.Decoder(_Batch)
+
+
+def fast_readings(payload: bytes, batch: bool) -> Sequence[_Reading] | None:
     """The readings of a payload that is certainly valid, else None (the codec decides).
 
-    A subset of what the schema allows, checked with plain Python on orjson's strict
-    parse: exactly the fields of a reading, a known signal with its own unit, finite
-    numbers (orjson rejects NaN and infinity), a sequence number in range, known quality
-    flags. Anything else, including what is valid but unusual, goes the slow way
-    through services.bus.codec, which names the reason if it is rejected. orjson keeps
-    the last of duplicated keys; the slow path would reject such a payload: the one
-    leniency of this path.
+    msgspec decodes into typed structs mirroring services/bus/schemas.py (strict types,
+    no unknown fields, no NaN or infinity, which JSON lacks), and a reading passes only
+    with a known signal in its own unit. Anything else, including what is valid but
+    unusual, goes the slow way through services.bus.codec, which names the reason if it
+    is rejected. Like most JSON parsers msgspec keeps the last of duplicated keys, which
+    the codec would reject: the one leniency of this path.
     """
     if len(payload) > MAX_PAYLOAD_BYTES:
         return None
     try:
-        doc = orjson.loads(payload)
-    except orjson.JSONDecodeError:
+        readings: Sequence[_Reading] = (
+            _DECODE_BATCH.decode(payload).samples if batch else [_DECODE_SAMPLE.decode(payload)]
+        )
+    except (msgspec.DecodeError, msgspec.ValidationError):
         return None
-    if type(doc) is not dict:
-        return None
-    if batch:
-        if doc.keys() != {"schema", "samples"} or doc["schema"] != SensorBatch.SCHEMA:
-            return None
-        readings = doc["samples"]
-        if type(readings) is not list or not 1 <= len(readings) <= 10_000:
-            return None
-    else:
-        if doc.get("schema") != SensorSample.SCHEMA:
-            return None
-        del doc["schema"]
-        readings = [doc]
     for r in readings:
-        if type(r) is not dict or r.keys() != _READING_KEYS:
-            return None
-        signal, q, flags = r["signal"], r["seq"], r["quality"]
-        if type(signal) is not str or UNITS.get(signal) != r["unit"]:  # else: slow path
-            return None
-        if not (_number(r["value"]) and _number(r["t_s"])):
-            return None
-        if type(q) is not int or not 0 <= q <= _MAX_SEQ:
-            return None
-        if type(flags) is not list or not _QUALITY.issuperset(flags) or len(flags) > 7:
+        if UNITS.get(r.signal) != r.unit:
             return None
     return readings
 
@@ -188,30 +187,30 @@ class Intake:
             readings = fast_readings(payload, batch) or self._slow(payload, batch)
             if readings is None:
                 continue
-            if not batch and readings[0]["signal"] != parts[3]:
+            if not batch and readings[0].signal != parts[3]:
                 self._count("key_mismatch")
                 continue
             for r in readings:
-                sig = self.signal_index.get(r["signal"])
+                sig = self.signal_index.get(r.signal)
                 if sig is None:
                     self._count("unknown_signal")
                     continue
-                if r["unit"] != UNITS[r["signal"]]:
+                if r.unit != UNITS[r.signal]:
                     self._count("unit_mismatch")
                     continue
                 b.append(boiler)
                 j.append(sig)
-                t.append(r["t_s"])
-                q.append(r["seq"])
-                bad = r["quality"] and BAD_QUALITY.intersection(r["quality"])
-                v.append(float("nan") if bad else float(r["value"]))
+                t.append(r.t_s)
+                q.append(r.seq)
+                bad = r.quality and BAD_QUALITY.intersection(r.quality)
+                v.append(float("nan") if bad else r.value)
         return b, j, t, q, v
 
-    def _slow(self, payload: bytes, batch: bool) -> list[dict[str, Any]] | None:
+    def _slow(self, payload: bytes, batch: bool) -> Sequence[Reading] | None:
         try:
             if batch:
-                return [r.model_dump() for r in decode(payload, SensorBatch).samples]
-            return [decode(payload, SensorSample).model_dump(exclude={"schema_id"})]
+                return decode(payload, SensorBatch).samples
+            return [decode(payload, SensorSample)]
         except DecodeError as err:
             self.rejects.record(err)
             return None

@@ -1,29 +1,56 @@
 """Known truth for the estimator and forecaster tests: a governed fleet stepped by the plant.
 
 Each sample time t_k the sensors read the plant as it is (x after the last step, valves as
-applied over it), with Gaussian noise of the filter's stated σ, at 10 Hz for pressure,
-levels and steam flow and 2 Hz for the valves (a random phase per boiler), with random
-drops. Then the governors (on the true state, as the onboard controller's own instruments)
-choose the next inputs and the plant advances with its input faults.
+applied over it), with Gaussian noise of the filter's stated σ, at the rates of the sensor
+specifications (twin_core.sensor_models.RULES: 10 Hz pressure and levels, 2 Hz valves and
+steam flow, a random phase per boiler), with random drops. Then the governors (on the
+true state, as the onboard controller's own instruments) choose the next inputs and the
+plant advances with its input faults.
+
+With ``walk`` (a filter tuning) the truth is the filter's own model of the world: the
+disturbances are random walks of the tuning's σ from ``d0``, realized on the plant as the
+faults they stand for (leak: steam-input offset; g_fuel, g_feed: input gains; d_p: a fuel
+offset ta1·d_p in the seed model, a pressure rate on x1 in bell_astrom), and the states
+get white noise of the tuning's PSD. That is the truth a NEES test needs.
 """
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from twin_core import augmented as aug
-from twin_core.estimation import FilterParams, FilterState, Innovations, Measurements, step
+from twin_core.estimation import (
+    FilterParams,
+    FilterState,
+    Innovations,
+    Measurements,
+    Tuning,
+    estimate,
+    filter_params,
+    step,
+)
+from twin_core.estimation import initial_state as filter_initial
 from twin_core.governors import PIDParams, PIDState, pid_params, pid_step
-from twin_core.models import Model
-from twin_core.plant import InputFaults, initial_state, make_plant, outputs, plant_step
+from twin_core.models import MODELS, Model
+from twin_core.plant import (
+    InputFaults,
+    PlantState,
+    initial_state,
+    make_plant,
+    outputs,
+    plant_step,
+)
 from twin_core.rating import SIGNALS, VARIABLE
+from twin_core.sensor_models import RULES
 from twin_core.terms import FloatArray
 
 DT_S = 0.1
-FAST = ("drum_pressure", "level_a", "level_b", "steam_flow")
+PERIOD_STEPS: dict[str, int] = {s: round(1.0 / (RULES[s].rate_hz * DT_S)) for s in SIGNALS}
+"""Sample period of each signal in truth steps."""
 
 
 @dataclass(frozen=True)
@@ -104,27 +131,35 @@ def simulate_fleet(
     seed: int = 0,
     drop: float = 0.05,
     governed: Governed | None = None,
+    walk: Tuning | None = None,
+    d0: FloatArray | None = None,
 ) -> Run:
     """Run the truth; ``demand(t)`` gives the steam valve (b,), ``faults(k)`` the faults of
-    step k and ``disturbance(k)`` the true [d_leak, d_p, g_fuel] (b, 3) they amount to."""
+    step k and ``disturbance(k)`` the true [d_leak, d_p, g_fuel, g_feed] (b, 4) they amount
+    to; or ``walk`` and ``d0`` (b, 4) for random-walk disturbances (module docstring)."""
     am, model = fp.am, fp.model
     b = fp.batch
     rng = np.random.default_rng(seed)
+    noise: Callable[[int], FloatArray] | None = None
+    if walk is not None:
+        if faults is not None or disturbance is not None:
+            raise ValueError("walk: the disturbances are the random walk's")
+        faults, disturbance, noise = _random_walk(fp, walk, d0, n_steps_of(duration_s), rng)
     gov = governed or (seed_governors(b) if model.name == "seed" else ba_governors(b))
     gidx = [model.inputs.index(g) for g in gov.inputs]
     steam = am.roles.steam
     plant = make_plant(model, am.coeffs, DT_S)
     state = initial_state(plant, x0, u0)
     pstate = PIDState.initial((b, len(gidx)), integral0)
-    n_steps = round(duration_s / DT_S)
-    std = np.sqrt(fp.R[:, [list(aug.MEASURED).index(s) for s in FAST]])
+    n_steps = n_steps_of(duration_s)
     std_all = np.zeros((b, len(SIGNALS)))
-    std_all[:, [SIGNALS.index(s) for s in FAST]] = std
+    for sig in aug.MEASURED:
+        std_all[:, SIGNALS.index(sig)] = np.sqrt(fp.R[:, aug.MEASURED.index(sig)])
     for sig in aug.INPUT_SIGNALS:
         j = model.inputs.index(VARIABLE[model.name][sig])
         std_all[:, SIGNALS.index(sig)] = np.sqrt(fp.input_var[:, j])
-    phase = rng.integers(0, 5, size=b)
-    slow = np.array([s in aug.INPUT_SIGNALS for s in SIGNALS])
+    period = np.array([PERIOD_STEPS[s] for s in SIGNALS])
+    phase = rng.integers(0, int(period.max()), size=b)
     rec: dict[str, list[FloatArray]] = {k: [] for k in ("x", "y", "s", "u", "tr", "mz", "pr", "i")}
     u = u0.copy()
     for k in range(n_steps + 1):
@@ -132,7 +167,7 @@ def simulate_fleet(
         y = outputs(plant, state)
         tr = _signals(model, state.x, y, u)
         present = rng.random((b, len(SIGNALS))) >= drop
-        present[:, slow] &= ((k + phase) % 5 == 0)[:, None]
+        present &= (k + phase)[:, None] % period == 0
         rec["x"].append(state.x.copy())
         rec["y"].append(y)
         d = disturbance(k) if disturbance is not None else np.tile(aug.NEUTRAL, (b, 1))
@@ -158,9 +193,53 @@ def simulate_fleet(
         u[:, gidx] = ug
         u[:, steam] = demand(t)
         state = plant_step(plant, state, u, faults(k) if faults is not None else None)
+        if noise is not None:
+            state = _perturb(state, noise(k))
     st = {k: np.stack(v) for k, v in rec.items()}
     t_s = np.arange(n_steps + 1) * DT_S
     return Run(t_s, st["x"], st["y"], st["s"], st["u"], st["tr"], st["mz"], st["pr"], st["i"])
+
+
+def n_steps_of(duration_s: float) -> int:
+    return round(duration_s / DT_S)
+
+
+def _random_walk(
+    fp: FilterParams, tun: Tuning, d0: FloatArray | None, n_steps: int, rng: np.random.Generator
+) -> tuple[Callable[[int], InputFaults], Callable[[int], FloatArray], Callable[[int], FloatArray]]:
+    """Faults, disturbances and state increments of a random walk with the tuning's σ."""
+    am, b = fp.am, fp.batch
+    n, r = am.n, am.roles
+    start = np.tile(aug.NEUTRAL, (b, 1)) if d0 is None else np.asarray(d0, dtype=np.float64)
+    steps = rng.standard_normal((n_steps + 1, b, len(aug.DISTURBANCES)))
+    steps *= np.asarray(tun.disturbance_rw) * np.sqrt(DT_S)
+    steps[0] = 0.0
+    d = start + np.cumsum(steps, axis=0)  # d[k]: the disturbances over step k
+    w = rng.standard_normal((n_steps + 1, b, n)) * np.asarray(tun.state_rw) * np.sqrt(DT_S)
+    ta1 = am.coeffs["ta1"] if fp.model.name == "seed" else None
+
+    def faults(k: int) -> InputFaults:
+        f = InputFaults.none(b, am.m)
+        f.gain[:, r.fuel] = d[k, :, aug.GAIN]
+        f.gain[:, r.feed] = d[k, :, aug.FEED_GAIN]
+        f.offset[:, r.steam] = d[k, :, aug.LEAK]
+        if ta1 is not None:
+            # Ta1·dφK/dt = μG + …: a fuel offset of ta1·d_p is d_p on dφK/dt
+            f.offset[:, r.fuel] = ta1 * d[k, :, aug.OFFSET]
+        return f
+
+    def increment(k: int) -> FloatArray:
+        out = w[k].copy()
+        if ta1 is None:
+            out[:, r.pressure] += d[k, :, aug.OFFSET] * DT_S
+        return out
+
+    return faults, (lambda k: d[k]), increment
+
+
+def _perturb(state: PlantState, dz: FloatArray) -> PlantState:
+    """The plant state moved by dz (b, n) (z and x together: x = z + J·u_eff)."""
+    return replace(state, x=state.x + dz, z=state.z + dz)
 
 
 @dataclass(frozen=True)
@@ -190,3 +269,107 @@ def nees(f: Filtered, run: Run) -> FloatArray:
     """Normalized estimation error squared (T, b): eᵀ·P⁻¹·e with e = ŝ − s."""
     e = f.s - run.s
     return np.einsum("tbi,tbi->tb", e, np.linalg.solve(f.P, e[..., None])[..., 0])
+
+
+def estimates(f: Filtered, fp: FilterParams) -> tuple[tuple[str, ...], FloatArray, FloatArray]:
+    """The published estimate over a run: names, mean (T, b, k) and std (T, b, k)."""
+    key = id(f)
+    if key in _ESTIMATES and _ESTIMATES[key][0] is f:
+        return _ESTIMATES[key][1]
+    if not f.states:
+        raise ValueError("run_filter(..., keep_states=True) keeps what estimates needs")
+    es = [estimate(s, fp) for s in f.states]
+    out = es[0].names, np.stack([e.mean for e in es]), np.stack([e.std for e in es])
+    _ESTIMATES[key] = (f, out)
+    return out
+
+
+_ESTIMATES: dict[int, tuple[Filtered, tuple[tuple[str, ...], FloatArray, FloatArray]]] = {}
+"""estimates of the suites' runs, which several tests read (keyed by the Filtered)."""
+
+
+# The scenario suite: one fleet per model, in three groups of boilers from the same
+# operating point: a steam-demand step up at EVENT_S, a step down, a steam leak opening.
+EVENT_S = 100.0
+SUITE_S = 220.0
+GROUPS = ("demand_up", "demand_down", "leak")
+
+
+@dataclass(frozen=True)
+class Suite:
+    model: str
+    fp: FilterParams
+    run: Run
+    filtered: Filtered
+    group: tuple[str, ...]  # per boiler
+    leak: FloatArray  # (b,) the true leak after EVENT_S (0 where none)
+
+    def members(self, group: str) -> np.ndarray:
+        return np.array([g == group for g in self.group])
+
+
+def operating_point(model: Model, batch: int, rng: np.random.Generator) -> dict[str, FloatArray]:
+    """Steady x0, u0 and governor integrals: the seed model at random steam demands
+    0.3–0.5, bell_astrom at its nominal point."""
+    if model.name == "seed":
+        mu_p = rng.uniform(0.3, 0.5, batch)
+        mu_g, mu_v = seed_steady(mu_p)
+        u0 = np.stack([mu_g, mu_v, mu_p], axis=1)
+        return {"x0": np.ones((batch, 2)), "u0": u0, "integral0": u0[:, :2].copy()}
+    u0 = np.tile([0.340, 0.690, 0.436], (batch, 1))
+    x0 = np.tile([108.0, 66.65, 427.9], (batch, 1))
+    return {"x0": x0, "u0": u0, "integral0": u0[:, [0, 2]].copy()}
+
+
+SUITE_SIZES: dict[str, tuple[float, tuple[float, float]]] = {
+    # demand step (steam-valve units) and the range of leak sizes
+    "seed": (0.12, (0.03, 0.08)),
+    "bell_astrom": (0.04, (0.01, 0.03)),
+}
+
+
+SUITE_BATCH: dict[str, int] = {"seed": 30, "bell_astrom": 18}
+
+
+@functools.cache
+def suite(model_name: str, seed: int = 7) -> Suite:
+    """The scenario suite's run and its filtered estimate (cached: several tests read it)."""
+    model = MODELS[model_name]
+    batch = SUITE_BATCH[model_name]
+    fp = filter_params(model, batch=batch)
+    rng = np.random.default_rng(seed)
+    op = operating_point(model, batch, rng)
+    group = tuple(GROUPS[i % len(GROUPS)] for i in range(batch))
+    g = np.array(group)
+    step_size, (leak_lo, leak_hi) = SUITE_SIZES[model_name]
+    amp = np.where(g == "demand_up", step_size, np.where(g == "demand_down", -step_size, 0.0))
+    leak = np.where(g == "leak", rng.uniform(leak_lo, leak_hi, batch), 0.0)
+    steam = fp.am.roles.steam
+    base = op["u0"][:, steam].copy()
+
+    def demand(t: float) -> FloatArray:
+        return base + (amp if t >= EVENT_S else 0.0)
+
+    def faults(k: int) -> InputFaults:
+        f = InputFaults.none(batch, fp.am.m)
+        if k * DT_S >= EVENT_S:
+            f.offset[:, steam] = leak
+        return f
+
+    def disturbance(k: int) -> FloatArray:
+        d = np.tile(aug.NEUTRAL, (batch, 1))
+        if k * DT_S >= EVENT_S:
+            d[:, aug.LEAK] = leak
+        return d
+
+    run = simulate_fleet(
+        fp,
+        duration_s=SUITE_S,
+        demand=demand,
+        faults=faults,
+        disturbance=disturbance,
+        seed=seed,
+        **op,
+    )
+    first = filter_initial(fp, 0.0, op["x0"], op["u0"])
+    return Suite(model_name, fp, run, run_filter(run, fp, first, keep_states=True), group, leak)

@@ -20,12 +20,15 @@ whichever measurements are present, one scalar update per signal:
     P ← (I − K·H)·P·(I − K·H)ᵀ + K·R_eff·Kᵀ      (Joseph form: symmetric PSD for any K)
 
 A signal rejected for reacquire_s without a break is taken as a real change, not a spike:
-P is inflated along P·Hᵀ (the directions this signal informs) so that its innovation is
-one standard deviation, and it is accepted.
+the disturbances' covariance gets the tuning's event σ² as of when the rejections began,
+carried to now through the model (so the states' drift since is covered too); if the
+sample is still out of the gate, P is inflated along P·Hᵀ (the directions this signal
+informs) so that its innovation is one standard deviation; and it is accepted.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 from types import MappingProxyType
@@ -36,23 +39,33 @@ from twin_core import augmented as aug
 from twin_core.augmented import DISTURBANCES, INPUT_SIGNALS, LEAK, MEASURED, NEUTRAL, AugmentedModel
 from twin_core.models import Model
 from twin_core.rating import KG_S_TO_T_H, SIGNALS, VARIABLE, Rating, to_model
+from twin_core.sensor_models import default_rating, default_specs
 from twin_core.terms import FloatArray
 
-DEFAULT_SENSOR_STD: Mapping[str, float] = MappingProxyType(
-    {
-        "drum_pressure": 0.02,  # bar
-        "level_a": 2.0,  # mm, each transmitter
-        "level_b": 2.0,
-        "fuel_valve": 0.2,  # %
-        "feed_valve": 0.2,
-        "steam_valve": 0.2,
-        "steam_flow": 0.1,  # t/h
+
+def sensor_std(rating: Rating) -> dict[str, float]:
+    """Measurement σ of every signal in engineering units, from the sensor specifications.
+
+    twin_core.sensor_models gives each instrument a white noise σ and a quantization step q
+    for a boiler of this rating; rounding adds an error uniform on ±q/2, so the filter
+    takes σ_eff = √(σ² + q²/12).
+    """
+    return {
+        spec.signal: math.sqrt(spec.noise_std**2 + spec.quantum**2 / 12.0)
+        for spec in default_specs(rating)
     }
-)
-"""Measurement standard deviations in engineering units (twin_core.rating.UNITS)."""
+
 
 DEFAULT_RATING = Rating()
-"""The rating a fleet is assumed to have when none is given."""
+"""The seed model's default rating (twin_core.sensor_models.default_rating)."""
+
+DEFAULT_SENSOR_STD: Mapping[str, float] = MappingProxyType(sensor_std(DEFAULT_RATING))
+"""Measurement σ in engineering units (twin_core.rating.UNITS) for the default rating:
+drum pressure 0.024 bar, each level transmitter 4.0 mm, valves 0.20 %, steam flow
+0.125 t/h."""
+
+
+sensor_std_of = sensor_std  # the name filter_params' argument shadows
 
 
 @dataclass(frozen=True)
@@ -71,7 +84,10 @@ class Tuning:
         disturbances' covariance grows by diag(event_std²) (a jump: a leak opens, a pump
         trips), P is inflated further along P·Hᵀ if the sample is still out of the gate,
         and the sample is accepted.
-    leak_nonnegative: project the mean onto d_leak ≥ 0 after each update.
+    leak_nonnegative: project the mean onto d_leak ≥ 0 after each update. Off by default:
+        repeated projection of the mean (not of P) ratchets the correlated disturbances
+        (g_feed, d_p) away from the truth on a healthy boiler; a reader wanting a
+        physical leak clips the reported value.
     """
 
     prior_std: tuple[float, ...]
@@ -81,16 +97,16 @@ class Tuning:
     input_hold_s: float = 0.5
     gate_nis: float = 12.25
     reacquire_s: float = 2.0
-    leak_nonnegative: bool = True
+    leak_nonnegative: bool = False
 
 
 TUNING: Mapping[str, Tuning] = MappingProxyType(
     {
         # relative units: φK, φY [1]; d_p [1/s]; ta1 = 30 s turns a fuel offset o into o/30
         "seed": Tuning(
-            prior_std=(0.05, 0.05, 0.05, 0.002, 0.05, 0.05),
+            prior_std=(0.05, 0.05, 0.05, 0.0005, 0.02, 0.01),
             state_rw=(2e-5, 2e-5),
-            disturbance_rw=(2e-3, 5e-5, 2e-4, 2e-4),
+            disturbance_rw=(2e-3, 1e-5, 1e-4, 5e-5),
             event_std=(
                 (0.3, 0.002, 0.3, 0.0),  # drum_pressure: a steam- or fuel-side change
                 (0.3, 0.0, 0.0, 0.3),  # level_a: a steam- or water-side change
@@ -100,9 +116,9 @@ TUNING: Mapping[str, Tuning] = MappingProxyType(
         ),
         # x1 [kg/cm²], x2 [MW], x3 [kg/m³]; d_p [kg/cm²/s]
         "bell_astrom": Tuning(
-            prior_std=(1.0, 2.0, 2.0, 0.02, 0.05, 0.05, 0.05),
+            prior_std=(1.0, 2.0, 2.0, 0.02, 0.005, 0.05, 0.05),
             state_rw=(1e-3, 1e-2, 1e-2),
-            disturbance_rw=(5e-4, 1e-3, 2e-4, 2e-4),
+            disturbance_rw=(2e-3, 1e-5, 2e-4, 2e-4),
             event_std=(
                 (0.1, 0.05, 0.3, 0.0),
                 (0.1, 0.0, 0.0, 0.3),
@@ -154,35 +170,45 @@ def filter_params(
     *,
     batch: int = 1,
     coeffs: Mapping[str, FloatArray] | None = None,
-    ratings: Rating | Sequence[Rating] = DEFAULT_RATING,
-    sensor_std: Mapping[str, float] = DEFAULT_SENSOR_STD,
+    ratings: Rating | Sequence[Rating] | None = None,
+    sensor_std: Mapping[str, float] | None = None,
     tuning: Tuning | None = None,
     dt_s: float = 0.1,
 ) -> FilterParams:
     """Filter parameters for ``batch`` boilers; the exact step for ``dt_s`` is cached.
 
     coeffs: per-boiler model coefficients (b,) (default: the nominal set). ratings: one
-    for the fleet or one per boiler. sensor_std: σ per signal in engineering units.
+    for the fleet or one per boiler (default: twin_core.sensor_models.default_rating of
+    the model). sensor_std: σ per signal in engineering units for the whole fleet
+    (default: each boiler's from its rating's sensor specifications, ``sensor_std``).
     """
     base = model.param_set().arrays(batch)
     for k, v in (coeffs or {}).items():
         if k not in base:
             raise ValueError(f"coeffs.{k}: not a parameter of {model.name}")
         base[k] = np.broadcast_to(np.asarray(v, dtype=np.float64), (batch,)).copy()
-    missing = sorted(set(SIGNALS) - set(sensor_std))
-    if missing:
-        raise ValueError(f"sensor_std: missing {missing[0]!r}")
+    if sensor_std is not None:
+        missing = sorted(set(SIGNALS) - set(sensor_std))
+        if missing:
+            raise ValueError(f"sensor_std: missing {missing[0]!r}")
     tun = tuning or TUNING[model.name]
     am = aug.make_augmented(model, base, dt_s)
     if len(tun.prior_std) != am.ns or len(tun.state_rw) != am.n:
         raise ValueError(f"tuning: prior_std needs {am.ns} values and state_rw {am.n}")
+    if ratings is None:
+        ratings = default_rating(model.name)
     per_boiler = [ratings] * batch if isinstance(ratings, Rating) else list(ratings)
     if len(per_boiler) != batch:
         raise ValueError(f"ratings: {len(per_boiler)} given for {batch} boilers")
     maps = {r: _signal_map(model, r) for r in set(per_boiler)}
     gain = np.stack([maps[r][0] for r in per_boiler])
     offset = np.stack([maps[r][1] for r in per_boiler])
-    std = np.array([sensor_std[s] for s in SIGNALS]) * np.abs(gain)  # (b, 7), model units
+    if sensor_std is None:
+        stds = {r: sensor_std_of(r) for r in set(per_boiler)}
+        std_eng = np.array([[stds[r][s] for s in SIGNALS] for r in per_boiler])
+    else:
+        std_eng = np.array([sensor_std[s] for s in SIGNALS])
+    std = std_eng * np.abs(gain)  # (b, 7), model units
     R = std[:, [SIGNALS.index(s) for s in MEASURED]] ** 2
     var = VARIABLE[model.name]
     input_var = np.empty((batch, am.m))
@@ -301,20 +327,16 @@ def update(
     accepted = np.zeros((b, k_all), dtype=bool)
     reacquired = np.zeros((b, k_all), dtype=bool)
     eye = np.eye(ns)
-    Pev = np.zeros((k_all, ns, ns))
-    for k, ev in enumerate(tun.event_std):
-        Pev[k, am.n :, am.n :] = np.diag(np.square(ev))
     h0, H0, D0 = aug.measure(am, s, state.u)
     s0 = s.copy()
     for k in range(k_all):
         pres = present[:, k]
         if not pres.any():
             continue
-        if am.cz is None:  # EKF: relinearize at the current mean
-            h0, H0, D0 = aug.measure(am, s, state.u)
-            s0 = s.copy()
         H = H0[:, k]
-        # h is affine in s for a linear model: h(s) = h(s0) + H·(s − s0)
+        # h(s) = h(s0) + H·(s − s0): exact for a linear model; for a nonlinear one the
+        # EKF's linearization at the predicted mean s0, once per sample time (relinearizing
+        # after each scalar update cost 3x and changed the NEES by under 1 %)
         h = h0[:, k] + np.einsum("bi,bi->b", H, s - s0)
         r = fp.R[:, k] + np.einsum("bj,bj->b", D0[:, k] ** 2, fp.input_var)
         PH = np.einsum("bij,bj->bi", P, H)
@@ -325,8 +347,16 @@ def update(
         reject = pres & (nis > tun.gate_nis)
         stale = reject & (state.t_s - since[:, k] >= tun.reacquire_s)
         if stale.any():
-            # the plant changed: the disturbances may have jumped, P_dd += diag(σ_event²)
-            P = P + np.where(stale[:, None, None], Pev[k], 0.0)
+            # the plant changed when the rejections began, τ ago: the disturbances may have
+            # jumped then, and the states have moved with them since. P += F_τ·P_ev·F_τᵀ,
+            # with P_ev = diag(0, σ_event²) and F_τ = ∂s(t)/∂s(t − τ) over the run
+            tau = np.where(stale, state.t_s - since[:, k], 0.0)
+            _, F_tau, _ = aug.step(am, s, state.u, tau)
+            Pev = np.zeros((ns, ns))
+            if k < len(tun.event_std):
+                Pev[am.n :, am.n :] = np.diag(np.square(tun.event_std[k]))
+            P_jump = F_tau @ Pev @ F_tau.transpose(0, 2, 1)
+            P = P + np.where(stale[:, None, None], P_jump, 0.0)
             PH = np.einsum("bij,bj->bi", P, H)
             HPH = np.einsum("bi,bi->b", H, PH)
         # and if that is not enough, inflate P along P·Hᵀ so that λ·HPHᵀ + R = ν²:

@@ -19,10 +19,15 @@ the mean, over c = [s; governor integrals; governors' previous outputs]:
                                               ∂u_prev/∂c             at a rate limit
     I' = I + ki·(sp − y)·h             ∂I'/∂c = ∂I/∂c − ki·h·∂y/∂c (0 while winding)
     s' = f(s, u)                       ∂s'/∂c = F·∂s/∂c + G·∂u/∂c
-    P_c' = Φ·P_c·Φᵀ + Q                with Q the model error and the disturbances'
-                                       random walks (no sensor noise: it is the future)
+    P_c' = Φ·P_c·Φᵀ + Q                with Q the model error on the states (no sensor
+                                       noise: it is the future; the disturbances' random
+                                       walks only with disturbance_walk=True)
 
-A derivative term (kd) acts in the mean but is left out of the linearization. Bands are
+A derivative term (kd) acts in the mean but is left out of the linearization. An input
+held at its last sample carries no error of its own here: the filter has fitted the state
+and the disturbances to that sample already (the leak absorbs a steam-valve error), and
+adding the sensor's σ again made the bell_astrom level bands hold 99-100 % instead of 90 %.
+Bands are
 mean ± z·std of the true value (z = 1.645 for 90 %). A limit's crossing time is where the
 mean crosses; its band is where the band edges cross: P(X(t) beyond L) = 5 % when the near
 edge touches L and 95 % when the far edge does, so the two times bound the crossing time
@@ -253,8 +258,15 @@ def forecast(
     plan: InputPlan | None = None,
     limits: Sequence[Limit] = (),
     band: float = 0.90,
+    disturbance_walk: bool = False,
 ) -> Forecast:
-    """Forecast every boiler from its estimate; see the module docstring for the maths."""
+    """Forecast every boiler from its estimate; see the module docstring for the maths.
+
+    governors: who acts on the inputs no plan fixes (default_governors(est, fp) for the
+    onboard governors started bumpless; None: every unplanned input held where it is).
+    disturbance_walk: let the disturbances keep random-walking over the horizon at the
+    filter's rates (wider bands) instead of holding them at their estimates.
+    """
     if not (step_s > 0 and horizon_s >= step_s):
         raise ValueError(f"need 0 < step_s <= horizon_s, got {step_s}, {horizon_s}")
     if not 0 < band < 1:
@@ -283,8 +295,10 @@ def forecast(
     eye_I = np.zeros((g, nc))
     eye_I[:, ns : ns + g] = np.eye(g)
     eye_u = np.zeros((g, nc))
-    eye_u[:, ns + g :] = np.eye(g)
-    q_s = fp.q_s
+    eye_u[:, ns + g : ns + 2 * g] = np.eye(g)
+    q_s = fp.q_s.copy()
+    if not disturbance_walk:
+        q_s[am.n :] = 0.0  # the disturbances keep their estimated values (and uncertainty)
     s, gs = est.s.copy(), gov.state if gov is not None else None
     for k in range(n_steps + 1):
         u = est.u.copy()
@@ -328,7 +342,7 @@ def forecast(
         if g:
             Phi[:, :ns, :] += G[:, :, gidx] @ du_dc
             Phi[:, ns : ns + g, :] = dI_dc
-            Phi[:, ns + g :, :] = du_dc
+            Phi[:, ns + g : ns + 2 * g, :] = du_dc
             gs = gs_new
         # P_c = Φ·P_c·Φᵀ + Q
         Pc = Phi @ Pc @ Phi.transpose(0, 2, 1) + Q

@@ -63,23 +63,26 @@ def rate_jacobians(
 def output_jacobians(
     model: Model, x: FloatArray, u: FloatArray
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Outputs y (b, o) and ∂y/∂x (b, o, n), ∂y/∂u (b, o, m), by complex step."""
-    y = model.output_fn(x, u)
+    """Outputs y (b, o) and ∂y/∂x (b, o, n), ∂y/∂u (b, o, m), by complex step.
+
+    All n + m perturbations go through the output function in one call, stacked on the
+    batch axis; the real part of any of them is y itself (to rounding, h² = 1e-60).
+    """
     b, n = x.shape
-    m, o = u.shape[1], y.shape[1]
-    dydx = np.zeros((b, o, n))
-    dydu = np.zeros((b, o, m))
-    if o == 0:
-        return y, dydx, dydu
-    for j in range(n):
-        xc = x.astype(np.complex128)
-        xc[:, j] += 1j * COMPLEX_STEP
-        dydx[:, :, j] = np.imag(model.output_fn(cast(FloatArray, xc), u)) / COMPLEX_STEP
-    for j in range(m):
-        uc = u.astype(np.complex128)
-        uc[:, j] += 1j * COMPLEX_STEP
-        dydu[:, :, j] = np.imag(model.output_fn(x, cast(FloatArray, uc))) / COMPLEX_STEP
-    return y, dydx, dydu
+    m = u.shape[1]
+    if not model.outputs:
+        return model.output_fn(x, u), np.zeros((b, 0, n)), np.zeros((b, 0, m))
+    k = n + m
+    # perturbation j moves variable j (the states first, then the inputs) by i·h
+    step = np.zeros((k, 1, k), dtype=np.complex128)
+    step[np.arange(k), 0, np.arange(k)] = 1j * COMPLEX_STEP
+    v = np.concatenate([x, u], axis=1).astype(np.complex128)[None] + step  # (k, b, k)
+    flat = v.reshape(k * b, k)
+    out = model.output_fn(cast(FloatArray, flat[:, :n]), cast(FloatArray, flat[:, n:]))
+    out = out.reshape(k, b, -1)
+    y: FloatArray = np.real(out[0]).copy()
+    d = np.imag(out).transpose(1, 2, 0) / COMPLEX_STEP  # (b, o, k)
+    return y, d[:, :, :n].copy(), d[:, :, n:].copy()
 
 
 def expm(M: FloatArray) -> FloatArray:

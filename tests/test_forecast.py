@@ -1,0 +1,314 @@
+"""Forecasts on seeded runs with known truth (tests/twin_truth.py), both models.
+
+The scenario suite (twin_truth.suite): a fleet per model in three groups, a steam-demand
+step up, a step down and a steam leak opening, all at 100 s; forecasts are issued from
+the filter's estimate 5–60 s after the event and before it, under the default assumption
+(governors keep acting on the current demand, disturbances keep their estimates), which
+the truth then follows.
+"""
+
+from __future__ import annotations
+
+import functools
+import re
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from tests import twin_truth as tt
+from twin_core.estimation import filter_params, initial_state
+from twin_core.forecast import (
+    Crossing,
+    InputPlan,
+    Limit,
+    default_governors,
+    engineering_bands,
+    forecast,
+)
+from twin_core.models import MODELS, SEED
+from twin_core.rating import SIGNALS, to_engineering
+from twin_core.sensor_models import default_rating
+
+MODEL_NAMES = ("seed", "bell_astrom")
+PRESSURE = {"seed": "phi_k", "bell_astrom": "x1"}
+LEVEL = {"seed": "phi_y", "bell_astrom": "y3"}
+AFTER_S = (105.0, 115.0, 130.0, 160.0)
+"""Issue times 5–60 s after the suite's event: the plant is in its transient."""
+STEADY_S = (30.0, 40.0)
+"""Issue times in steady state, the horizon ending before the event."""
+
+
+def _truth(run: tt.Run, model_name: str, var: str) -> np.ndarray:
+    model = MODELS[model_name]
+    if var in model.states:
+        return run.x[:, :, model.states.index(var)]
+    return run.y[:, :, model.outputs.index(var)]
+
+
+@functools.cache
+def _suite_forecasts(
+    name: str, issue_s: tuple[float, ...] = AFTER_S, lead_s: float = 60.0
+) -> dict[str, np.ndarray]:
+    """Over the issue times and boilers: forecast error, persistence error, z-scores."""
+    s = tt.suite(name)
+    names, est_mean, _ = tt.estimates(s.filtered, s.fp)
+    out: dict[str, list[np.ndarray]] = {}
+    for t0 in issue_s:
+        k0 = round(t0 / tt.DT_S)
+        st = s.filtered.states[k0]
+        fc = forecast(st, s.fp, default_governors(st, s.fp), horizon_s=lead_s)
+        assert fc.assumption == "governors"
+        for var in (PRESSURE[name], LEVEL[name]):
+            truth = _truth(s.run, name, var)
+            m, sd = fc[var]
+            leads = np.arange(len(fc.lead_s))
+            ahead = truth[k0 + np.round(fc.lead_s / tt.DT_S).astype(int)]  # (T+1, b)
+            out.setdefault(f"{var}:err", []).append(m[-1] - ahead[-1])
+            # persistence: the value the twin holds now stays
+            out.setdefault(f"{var}:persist", []).append(
+                est_mean[k0, :, names.index(var)] - ahead[-1]
+            )
+            z = (m[leads[1:]] - ahead[1:]) / sd[leads[1:]]
+            out.setdefault(f"{var}:z", []).append(z.ravel())
+    return {k: np.concatenate(v) for k, v in out.items()}
+
+
+@pytest.mark.parametrize("name", MODEL_NAMES)
+def test_forecast_beats_persistence_at_60_s(name: str) -> None:
+    """RMS error 60 s ahead, issued 5–60 s after the event, against holding the current
+    estimate (measured: pressure 0.05 (seed) and 0.38 (bell_astrom) of persistence's,
+    level 0.01 and 0.10)."""
+    r = _suite_forecasts(name)
+    for var in (PRESSURE[name], LEVEL[name]):
+        rms = float(np.sqrt(np.mean(r[f"{var}:err"] ** 2)))
+        persist = float(np.sqrt(np.mean(r[f"{var}:persist"] ** 2)))
+        assert rms < 0.5 * persist, f"{var}: {rms:.3g} vs persistence {persist:.3g}"
+
+
+@pytest.mark.parametrize("name", MODEL_NAMES)
+def test_90_percent_band_holds_about_90_percent(name: str) -> None:
+    """Every lead 1–60 s, pressure and level, issued 5–60 s after the event, all boilers
+    (thousands of outcomes, strongly correlated along a path): measured 0.87–0.96. In
+    steady state the bands are wider than needed (measured 0.93–1.0): at least 0.8."""
+    r = _suite_forecasts(name)
+    for var in (PRESSURE[name], LEVEL[name]):
+        z = r[f"{var}:z"]
+        coverage = float(np.mean(np.abs(z) <= 1.6449))
+        assert 0.8 <= coverage <= 0.97, f"{var}: {coverage:.3f} of {z.size}"
+    steady = _suite_forecasts(name, STEADY_S)
+    for var in (PRESSURE[name], LEVEL[name]):
+        assert float(np.mean(np.abs(steady[f"{var}:z"]) <= 1.6449)) >= 0.8, var
+
+
+def test_lead_zero_is_the_estimate() -> None:
+    s = tt.suite("seed")
+    st = s.filtered.states[1200]
+    fc = forecast(st, s.fp, default_governors(st, s.fp), horizon_s=10.0)
+    names, mean, std = tt.estimates(s.filtered, s.fp)
+    for var in ("phi_k", "phi_y"):
+        m, sd = fc[var]
+        np.testing.assert_allclose(m[0], mean[1200, :, names.index(var)], rtol=1e-12)
+        # the same std, less the held steam valve's sensor error the estimate adds
+        est_sd = std[1200, :, names.index(var)]
+        assert np.all(sd[0] <= est_sd * (1 + 1e-9)) and np.all(sd[0] > 0.85 * est_sd)
+    # the governors start bumpless: the valves at lead 0 are the held measured ones
+    np.testing.assert_allclose(fc["mu_g"][0][0], st.u[:, 0], rtol=1e-12)
+
+
+def _feed_trip(name: str, b: int = 24, t0: float = 40.0) -> tuple[tt.Run, tt.Filtered, float]:
+    """Feed water lost at t0 (the plant's feed input gain drops to 0)."""
+    model = MODELS[name]
+    fp = filter_params(model, batch=b)
+    op = tt.operating_point(model, b, np.random.default_rng(21))
+    feed, steam = fp.am.roles.feed, fp.am.roles.steam
+    base = op["u0"][:, steam].copy()
+
+    def faults(k: int) -> tt.InputFaults:
+        f = tt.InputFaults.none(b, fp.am.m)
+        if k * tt.DT_S >= t0:
+            f.gain[:, feed] = 0.0
+        return f
+
+    run = tt.simulate_fleet(
+        fp, duration_s=t0 + 45.0, demand=lambda t: base, faults=faults, seed=22, **op
+    )
+    # the twin's estimate when the feed is lost: the filter runs up to t0 only
+    k0 = round(t0 / tt.DT_S)
+    upto = replace(run, t_s=run.t_s[: k0 + 1], meas=run.meas[: k0 + 1])
+    first = initial_state(fp, 0.0, op["x0"], op["u0"])
+    return run, tt.run_filter(upto, fp, first, keep_states=True), t0
+
+
+LOW_LOW = {"seed": 0.7, "bell_astrom": -0.1}  # −150 mm on ±500 mm; −100 mm
+
+
+@pytest.mark.parametrize("name", MODEL_NAMES)
+def test_what_if_feed_lost_reports_the_low_low_crossing(name: str) -> None:
+    """What if the feed water stops now? A plan closing the feed valve, the fuel governor
+    still acting: the forecast reports when the level reaches low-low, with a 90 % band
+    that holds the true crossing (measured: seed in 12–18 s, mean error 0.1 s, band 0.6 s
+    wide; bell_astrom 31 s, error 0.4 s, band 2.5 s)."""
+    run, f, t0 = _feed_trip(name)
+    model = MODELS[name]
+    fp = filter_params(model, batch=run.x.shape[1])
+    k0 = round(t0 / tt.DT_S)
+    st = f.states[k0]
+    feed_name = model.inputs[fp.am.roles.feed]
+    plan = InputPlan(np.array([0.0]), {feed_name: np.zeros(1)})
+    limit = Limit("low_low_level", LEVEL[name], LOW_LOW[name], "below")
+    fc = forecast(st, fp, default_governors(st, fp), horizon_s=45.0, plan=plan, limits=[limit])
+    assert fc.assumption == "plan+governors"
+    (c,) = fc.crossings
+    assert isinstance(c, Crossing) and c.limit is limit and c.band == 0.9
+    truth = _truth(run, name, LEVEL[name])[k0:]
+    true_s = np.argmax(truth <= LOW_LOW[name], axis=0) * tt.DT_S
+    assert np.all(truth.min(axis=0) <= LOW_LOW[name])
+    assert np.all(c.early_s <= c.mean_s) and np.all(c.mean_s <= c.late_s)
+    inside = (true_s >= c.early_s - tt.DT_S) & (true_s <= c.late_s + tt.DT_S)
+    assert float(np.mean(inside)) >= 0.8
+    assert float(np.mean(np.abs(c.mean_s - true_s))) < 1.0
+    # without the plan the twin does not know of the trip: no crossing in sight
+    calm = forecast(st, fp, default_governors(st, fp), horizon_s=45.0, limits=[limit])
+    assert np.all(np.isnan(calm.crossings[0].mean_s))
+    # the message, as the operator reads it
+    text = c.describe(0)
+    m = re.fullmatch(r"low_low_level in (\d+) s, 90 % band (\d+)–(\d+) s", text)
+    assert m is not None, text
+    lo, mid, hi = int(m[2]), int(m[1]), int(m[3])
+    assert lo <= mid <= hi and abs(mid - c.mean_s[0]) <= 0.5
+
+
+def test_crossing_descriptions() -> None:
+    limit = Limit("high_pressure", "phi_k", 1.1, "above")
+    nan = np.array([np.nan])
+    none = Crossing(limit, nan, nan, nan, 600.0, 0.9)
+    assert none.describe() == "high_pressure: no crossing within 600 s"
+    possible = Crossing(limit, nan, np.array([400.0]), nan, 600.0, 0.9)
+    assert possible.describe() == "high_pressure possible, 90 % band 400–beyond 600 s"
+    sure = Crossing(limit, np.array([42.0]), np.array([35.0]), np.array([50.0]), 600.0, 0.9)
+    assert sure.describe() == "high_pressure in 42 s, 90 % band 35–50 s"
+
+
+@pytest.mark.parametrize("name", MODEL_NAMES)
+def test_what_if_steam_demand_plan_follows_the_truth(name: str) -> None:
+    """A given steam-demand profile (a step 10 s ahead), governors on fuel and feed: the
+    planned forecast tracks the truth that gets that profile, and the default forecast,
+    which holds the steam valve, does not. At the default 1 s step the governors act ten
+    times more coarsely than onboard, which in this sharp transient costs coverage (seed
+    level 0.64); at the governors' 0.1 s the band holds (measured 0.89–0.98)."""
+    s = tt.suite(name)
+    model = MODELS[name]
+    t0, step_at = 150.0, 10.0
+    k0 = round(t0 / tt.DT_S)
+    st = s.filtered.states[k0]
+    steam = model.inputs[s.fp.am.roles.steam]
+    now = st.u[:, s.fp.am.roles.steam]
+    size = tt.SUITE_SIZES[name][0]
+    plan = InputPlan(np.array([0.0, step_at]), {steam: np.stack([now, now + size])})
+    planned = forecast(st, s.fp, default_governors(st, s.fp), horizon_s=50.0, plan=plan)
+    held = forecast(st, s.fp, default_governors(st, s.fp), horizon_s=50.0)
+    # at the governors' own rate the closed loop is the onboard one, transient included
+    fine = forecast(
+        st, s.fp, default_governors(st, s.fp), horizon_s=50.0, plan=plan, step_s=tt.DT_S
+    )
+    np.testing.assert_allclose(planned[steam][0][-1], now + size)
+    # the truth under the same profile, from the same (filtered) start: rerun the suite's
+    # boilers with the step; the measurements up to t0 are the same (same seed), so is
+    # the filter's estimate at t0
+    rerun = _rerun_with_step(s, t0 + step_at, size, t0 + 50.0)
+    for var in (PRESSURE[name], LEVEL[name]):
+        truth = _truth(rerun, name, var)[k0 + np.round(planned.lead_s / tt.DT_S).astype(int)]
+        err_plan = float(np.sqrt(np.mean((planned[var][0] - truth) ** 2)))
+        err_held = float(np.sqrt(np.mean((held[var][0] - truth) ** 2)))
+        assert err_plan < 0.3 * err_held, var
+        m, sd = fine[var]
+        fine_truth = _truth(rerun, name, var)[k0 : k0 + len(fine.lead_s)]
+        assert float(np.mean(np.abs(m - fine_truth) <= 1.6449 * sd)) > 0.8, var
+
+
+def _rerun_with_step(s: tt.Suite, at_s: float, size: float, until_s: float) -> tt.Run:
+    fp = s.fp
+    b = fp.batch
+    steam = fp.am.roles.steam
+    g = np.array(s.group)
+    step_size = tt.SUITE_SIZES[s.model][0]
+    amp = np.where(g == "demand_up", step_size, np.where(g == "demand_down", -step_size, 0.0))
+    base = s.run.u[0, :, steam]
+
+    def demand(t: float) -> np.ndarray:
+        return base + (amp if t >= tt.EVENT_S else 0.0) + (size if t >= at_s else 0.0)
+
+    def faults(k: int) -> tt.InputFaults:
+        f = tt.InputFaults.none(b, fp.am.m)
+        if k * tt.DT_S >= tt.EVENT_S:
+            f.offset[:, steam] = s.leak
+        return f
+
+    op = tt.operating_point(fp.model, b, np.random.default_rng(7))
+    run = tt.simulate_fleet(fp, duration_s=until_s, demand=demand, faults=faults, seed=7, **op)
+    k = round(at_s / tt.DT_S)
+    np.testing.assert_array_equal(run.meas[:k], s.run.meas[:k])  # the same world until then
+    return run
+
+
+def test_plan_for_every_input_is_open_loop() -> None:
+    """With every valve planned the forecast needs no governors and says so; without a plan
+    and without governors the valves are held."""
+    s = tt.suite("seed")
+    st = s.filtered.states[600]
+    u = st.u
+    plan = InputPlan(
+        np.array([0.0]),
+        {n: u[:, j][None] for j, n in enumerate(SEED.inputs)},
+    )
+    a = forecast(st, s.fp, default_governors(st, s.fp), horizon_s=20.0, plan=plan)
+    b = forecast(st, s.fp, None, horizon_s=20.0)
+    assert a.assumption == "plan" and b.assumption == "governors"
+    for var in ("phi_k", "phi_y"):
+        np.testing.assert_allclose(a[var][0], b[var][0], rtol=1e-12)
+        np.testing.assert_allclose(a[var][1], b[var][1], rtol=1e-9)
+    with pytest.raises(ValueError, match="not an input"):
+        forecast(st, s.fp, None, plan=InputPlan(np.array([0.0]), {"nope": np.zeros(1)}))
+
+
+def test_bands_widen_with_a_disturbance_walk() -> None:
+    s = tt.suite("seed")
+    st = s.filtered.states[600]
+    held = forecast(st, s.fp, default_governors(st, s.fp), horizon_s=300.0)
+    walk = forecast(st, s.fp, default_governors(st, s.fp), horizon_s=300.0, disturbance_walk=True)
+    np.testing.assert_allclose(held["phi_y"][0], walk["phi_y"][0], rtol=1e-12)
+    assert np.all(walk["phi_y"][1][-1] > held["phi_y"][1][-1])
+
+
+def test_forecast_rejects_bad_arguments() -> None:
+    s = tt.suite("seed")
+    st = s.filtered.states[10]
+    with pytest.raises(ValueError, match="step_s"):
+        forecast(st, s.fp, None, horizon_s=0.5)
+    with pytest.raises(ValueError, match="band"):
+        forecast(st, s.fp, None, horizon_s=10.0, band=1.0)
+    with pytest.raises(KeyError, match="variables"):
+        forecast(st, s.fp, None, horizon_s=2.0)["nope"]
+
+
+@pytest.mark.parametrize("name", MODEL_NAMES)
+def test_engineering_bands(name: str) -> None:
+    s = tt.suite(name)
+    st = s.filtered.states[900]
+    fc = forecast(st, s.fp, default_governors(st, s.fp), horizon_s=30.0)
+    rating = default_rating(name)
+    bands = engineering_bands(fc, MODELS[name], rating)
+    assert set(bands) == set(SIGNALS)
+    means = {n: fc.mean[:, :, i] for i, n in enumerate(fc.names)}
+    eng = to_engineering(MODELS[name], rating, means)
+    for sig, (mid, lo, hi) in bands.items():
+        assert mid.shape == (31, s.fp.batch)
+        np.testing.assert_allclose(mid, eng[sig])
+        assert np.all(lo <= mid + 1e-12) and np.all(mid <= hi + 1e-12)
+    # a 90 % band of pressure in bar: 2·1.645·σ wide
+    _, p_lo, p_hi = bands["drum_pressure"]
+    _, sd = fc[PRESSURE[name]]
+    moved = {**means, PRESSURE[name]: means[PRESSURE[name]] + 1.0}
+    per_unit = to_engineering(MODELS[name], rating, moved)["drum_pressure"] - eng["drum_pressure"]
+    np.testing.assert_allclose(p_hi - p_lo, 2 * fc.z * sd * per_unit, rtol=1e-9)

@@ -25,12 +25,21 @@ from services.bus.codec import (
     encode,
 )
 from services.bus.schemas import (
+    ALARM_ACTIONS,
     ALARM_STATES,
     QUALITY_FLAGS,
     SCHEMAS,
     SENSOR_FAULT_KINDS,
     UNITS,
+    AlarmChatter,
+    AlarmCommand,
+    AlarmCount,
     AlarmEvent,
+    AlarmFlood,
+    AlarmList,
+    AlarmPerformance,
+    AlarmStale,
+    AlarmStatus,
     Band,
     BusModel,
     Covariance,
@@ -178,6 +187,54 @@ what_ifs = st.builds(
     ),
 )
 
+alarm_commands = st.builds(
+    AlarmCommand,
+    action=st.sampled_from(ALARM_ACTIONS),
+    alarm=names,
+    user=st.text(min_size=1, max_size=10),
+    comment=st.text(min_size=1, max_size=20).filter(str.strip),
+    shelve_s=st.floats(1.0, 3600.0),
+)
+alarm_statuses = st.builds(
+    AlarmStatus,
+    alarm=names,
+    state=st.sampled_from(ALARM_STATES),
+    priority=st.sampled_from(["low", "medium", "high", "critical"]),
+    kind=st.sampled_from(["process", "predictive", "sensor", "diagnostic"]),
+    message=st.text(max_size=40),
+    since_s=finite,
+    active=st.booleans(),
+    first_out=st.booleans(),
+    value=st.none() | finite,
+    limit=st.none() | finite,
+    acked_by=st.none() | st.text(min_size=1, max_size=10),
+    comment=st.none() | st.text(max_size=20),
+    shelved_until_s=st.none() | finite,
+)
+alarm_lists = st.builds(AlarmList, t_s=finite, alarms=st.lists(alarm_statuses, max_size=3))
+alarm_performances = st.builds(
+    AlarmPerformance,
+    start_s=st.just(0.0),
+    end_s=st.floats(0.0, 1e6),
+    boiler=st.none() | st.just("ship1/b1"),
+    activations=st.integers(0, 1000),
+    rate_per_10min=st.floats(0.0, 100.0),
+    peak_per_10min=st.integers(0, 1000),
+    floods=st.lists(
+        st.builds(AlarmFlood, start_s=finite, end_s=finite, activations=st.integers(0, 99)),
+        max_size=2,
+    ),
+    time_in_flood_s=st.floats(0.0, 1e6),
+    chattering=st.lists(
+        st.builds(AlarmChatter, alarm=names, per_minute=st.integers(3, 60)), max_size=2
+    ),
+    stale=st.lists(st.builds(AlarmStale, alarm=names, since_s=finite), max_size=2),
+    most_frequent=st.lists(
+        st.builds(AlarmCount, alarm=names, count=st.integers(0, 99), share=st.floats(0.0, 1.0)),
+        max_size=3,
+    ),
+)
+
 MESSAGES: dict[type[BusModel], st.SearchStrategy[Any]] = {
     SensorSample: sensor_samples,
     SensorBatch: sensor_batches,
@@ -187,6 +244,9 @@ MESSAGES: dict[type[BusModel], st.SearchStrategy[Any]] = {
     FaultCommand: fault_commands,
     FaultTruth: fault_truths,
     WhatIfRequest: what_ifs,
+    AlarmCommand: alarm_commands,
+    AlarmList: alarm_lists,
+    AlarmPerformance: alarm_performances,
 }
 any_message: st.SearchStrategy[BusModel] = st.one_of(*MESSAGES.values())
 

@@ -28,6 +28,7 @@ from twin_core.fault_kinds import SENSOR_FAULT_KINDS as _SENSOR_FAULT_KINDS
 from twin_core.fault_kinds import FaultKind
 
 __all__ = [
+    "ALARM_ACTIONS",
     "ALARM_PRIORITIES",
     "ALARM_STATES",
     "FAULT_KINDS",
@@ -37,9 +38,19 @@ __all__ = [
     "SCHEMA_NAMESPACE",
     "SENSOR_FAULT_KINDS",
     "UNITS",
+    "AlarmAction",
+    "AlarmChatter",
+    "AlarmCommand",
+    "AlarmCount",
     "AlarmEvent",
+    "AlarmFlood",
+    "AlarmKind",
+    "AlarmList",
+    "AlarmPerformance",
     "AlarmPriority",
+    "AlarmStale",
     "AlarmState",
+    "AlarmStatus",
     "Band",
     "BusModel",
     "Covariance",
@@ -395,6 +406,132 @@ class AlarmEvent(BusModel):
     comment: Text | None = None
 
 
+AlarmAction = Literal["ack", "shelve", "unshelve", "remove_from_service", "return_to_service"]
+ALARM_ACTIONS: Final[tuple[str, ...]] = get_args(AlarmAction)
+AlarmKind = Literal["process", "predictive", "sensor", "diagnostic"]
+User = Annotated[str, Field(min_length=1, max_length=200)]
+
+
+class AlarmCommand(BusModel):
+    """An operator action on one alarm: the payload of a get on ``.../twin/alarms``.
+
+    The twin answers with the AlarmEvent of the resulting change, journaled before it
+    is published on ``.../alarm/{alarm}``; a refused command gets an error reply that
+    names the field at fault. ``shelve`` needs ``comment`` and ``shelve_s``;
+    ``remove_from_service`` needs ``comment``.
+    """
+
+    SCHEMA: ClassVar[str] = "boiler-twin/alarm-command/1"
+    schema_id: Literal["boiler-twin/alarm-command/1"] = Field(
+        default="boiler-twin/alarm-command/1", alias="schema"
+    )
+    action: AlarmAction
+    alarm: Name = Field(description="alarm tag")
+    user: User
+    comment: Text | None = None
+    shelve_s: float | None = Field(default=None, gt=0.0, description="shelving duration [s]")
+
+    @model_validator(mode="after")
+    def _needs(self) -> Self:
+        if self.action == "shelve" and self.shelve_s is None:
+            raise ValueError("shelve needs shelve_s")
+        if self.action in ("shelve", "remove_from_service") and not (self.comment or "").strip():
+            raise ValueError(f"{self.action} needs a comment (the reason)")
+        return self
+
+
+class AlarmStatus(_Part):
+    """One alarm's current lifecycle state (an item of an AlarmList)."""
+
+    alarm: Name
+    state: AlarmState
+    priority: AlarmPriority
+    kind: AlarmKind
+    message: Text
+    since_s: float = Field(description="time of its last state change, sensor time")
+    active: bool = Field(description="whether its condition is active now")
+    first_out: bool = False
+    value: float | None = None
+    limit: float | None = None
+    acked_by: User | None = None
+    comment: Text | None = None
+    shelved_until_s: float | None = None
+
+
+class AlarmList(BusModel):
+    """The alarms of one boiler not in normal (or all, on request): the reply to a get
+    on ``.../twin/alarms``; highest priority first."""
+
+    SCHEMA: ClassVar[str] = "boiler-twin/alarm-list/1"
+    schema_id: Literal["boiler-twin/alarm-list/1"] = Field(
+        default="boiler-twin/alarm-list/1", alias="schema"
+    )
+    t_s: float = Field(description="sensor time of the list")
+    alarms: list[AlarmStatus] = Field(default_factory=list, max_length=10_000)
+
+
+Source = Annotated[str, Field(min_length=1, max_length=400)]
+"""An alarm tag, or ``vessel/boiler/tag`` in fleet-wide figures."""
+
+
+class AlarmFlood(_Part):
+    """A period of more than 10 activations within 10 minutes."""
+
+    start_s: float
+    end_s: float
+    activations: int = Field(ge=0)
+
+
+class AlarmCount(_Part):
+    """How often one alarm activated in the window; ``share`` of all activations."""
+
+    alarm: Source
+    count: int = Field(ge=0)
+    share: float = Field(ge=0.0, le=1.0)
+
+
+class AlarmChatter(_Part):
+    """An alarm that activated ``per_minute`` (≥ 3) times within one minute."""
+
+    alarm: Source
+    per_minute: int = Field(ge=0)
+
+
+class AlarmStale(_Part):
+    """An alarm active without a break since ``since_s`` (longer than the stale limit)."""
+
+    alarm: Source
+    since_s: float
+
+
+class AlarmPerformance(BusModel):
+    """Alarm-system figures over a window (ISA-18.2 / EEMUA 191): activations, the rate
+    per 10 minutes (guideline: about 1), floods, chattering and stale alarms, the most
+    frequent alarms. ``alarm`` names are tags, or ``vessel/boiler/tag`` over a fleet."""
+
+    SCHEMA: ClassVar[str] = "boiler-twin/alarm-performance/1"
+    schema_id: Literal["boiler-twin/alarm-performance/1"] = Field(
+        default="boiler-twin/alarm-performance/1", alias="schema"
+    )
+    start_s: float
+    end_s: float
+    boiler: str | None = Field(default=None, description="vessel/boiler, or None: all")
+    activations: int = Field(ge=0)
+    rate_per_10min: float = Field(ge=0.0)
+    peak_per_10min: int = Field(ge=0)
+    floods: list[AlarmFlood] = Field(default_factory=list, max_length=10_000)
+    time_in_flood_s: float = Field(default=0.0, ge=0.0)
+    chattering: list[AlarmChatter] = Field(default_factory=list, max_length=10_000)
+    stale: list[AlarmStale] = Field(default_factory=list, max_length=10_000)
+    most_frequent: list[AlarmCount] = Field(default_factory=list, max_length=1000)
+
+    @model_validator(mode="after")
+    def _window(self) -> Self:
+        if self.end_s < self.start_s:
+            raise ValueError("end_s must not be before start_s")
+        return self
+
+
 # -- what-if ---------------------------------------------------------------------------
 
 PlannedSignal = Literal["fuel_valve", "feed_valve", "steam_valve"]
@@ -505,6 +642,9 @@ SCHEMAS: Final[dict[str, type[BusModel]]] = _registry(
     TwinState,
     Forecast,
     AlarmEvent,
+    AlarmCommand,
+    AlarmList,
+    AlarmPerformance,
     FaultCommand,
     FaultTruth,
     WhatIfRequest,

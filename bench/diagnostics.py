@@ -1,0 +1,278 @@
+"""The fault-injection suite: every fault kind, seeded, against its ground truth.
+
+Offline, no zenoh: twin_core.onboard (plant, governors, sensors, faults) → twin_core.estimation
+(Kalman filter) → twin_core.forecast (every few seconds) → twin_core.diagnostics →
+twin_core.alarms, one boiler per fault in one batch, the fault injected at ``--onset``
+seconds into a steady run in port. For each fault: whether the right alarm was raised,
+its detection delay after the onset, and the false alarms (activations on that boiler
+that neither diagnose the fault nor follow from what it really did to the boiler). Then
+a long nominal run of a fleet on a seeded voyage profile (port, manoeuvring, sea): its
+false alarms and its alarm rate per 10 minutes, against the guideline of one.
+
+    .venv/bin/python bench/diagnostics.py                # the table (≈ 1 minute)
+    .venv/bin/python bench/diagnostics.py --nominal-hours 4 --boilers 8
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from twin_core import alarms as al
+from twin_core import diagnostics as dg
+from twin_core import estimation as est
+from twin_core import forecast as fc
+from twin_core.faults import Fault, make_fault
+from twin_core.onboard import build_fleet, fleet_step, initial_fleet_state, time_at
+from twin_core.rating import SIGNALS
+from twin_core.scenario import builtin
+from twin_core.voyage import generate_voyage, steam_schedule
+
+LEVEL_CONSEQUENCES = {
+    "LAL_A",
+    "LALL_A",
+    "LAL_B",
+    "LALL_B",
+    "LAL_EST",
+    "LALL_EST",
+    "LAH",
+    "LAHH",
+    "PRED_LALL",
+    "PRED_LAHH",
+    "LT_A_RANGE",
+    "LT_B_RANGE",
+}
+
+
+@dataclass(frozen=True)
+class Case:
+    """One injected fault, the alarms that diagnose it, and those it may cause."""
+
+    kind: str
+    target: str
+    magnitude: float
+    expected: frozenset[str]
+    consequences: frozenset[str] = frozenset()
+
+    @property
+    def name(self) -> str:
+        return f"{self.kind} {self.target} {self.magnitude:g}"
+
+
+def _case(kind: str, target: str, magnitude: float, expected: str, *also: str) -> Case:
+    return Case(kind, target, magnitude, frozenset(expected.split("|")), frozenset(also))
+
+
+CASES: tuple[Case, ...] = (
+    # sensor faults: magnitudes in the signal's unit (level ±500 mm, pressure 16 bar(g))
+    # the feed governor acts on transmitter A: a fault of A moves the real level
+    _case("bias", "level_a", 40.0, "LT_A_BIAS", *LEVEL_CONSEQUENCES),
+    _case("drift", "level_a", 0.5, "LT_A_DRIFT", *LEVEL_CONSEQUENCES),
+    _case("gain", "drum_pressure", 1.05, "PT_BIAS", "PAL", "PRED_PAL"),
+    _case("bias", "drum_pressure", 0.5, "PT_BIAS"),
+    _case("noise", "level_b", 15.0, "LT_B_NOISY"),
+    _case("stuck", "level_a", 0.0, "LT_A_STUCK", *LEVEL_CONSEQUENCES, "FEED_GOV_SAT", "LT_B_RANGE"),
+    _case("spike", "drum_pressure", 1.0, "PT_SPIKE"),
+    _case("dropout", "level_b", 0.0, "LT_B_STALE"),
+    _case("nan", "drum_pressure", 0.0, "PT_BAD"),
+    _case("bias", "level_b", 600.0, "LT_B_RANGE", "LT_B_BIAS", "LT_DISAGREE"),
+    # process faults (fractions of the input's range, or of its flow)
+    _case("steam_leak", "steam", 0.1, "STEAM_LEAK"),
+    _case("leak", "feed", 0.1, "FEED_LOSS"),
+    _case("feed_pump", "feed", 0.5, "FEED_LOSS", "FEED_GOV_SAT", *LEVEL_CONSEQUENCES),
+    _case("feed_pump", "feed", 1.0, "FEED_LOSS", "FEED_GOV_SAT", *LEVEL_CONSEQUENCES),
+    _case(
+        "flame_failure",
+        "fuel",
+        1.0,
+        "FLAME_FAILURE",
+        "FUEL_LOSS",
+        "FUEL_GOV_SAT",
+        "PAL",
+        "PRED_PAL",
+        "PT_RANGE",
+        *LEVEL_CONSEQUENCES,
+    ),
+    _case("fuel_loss", "fuel", 0.3, "FUEL_LOSS", "PRED_PAL"),
+    _case("fouling", "fuel", 0.3, "FOULING", "FUEL_LOSS"),
+    _case("actuator_stuck", "feed", 0.0, "FEED_VALVE_STUCK", *LEVEL_CONSEQUENCES),
+    _case("actuator_stuck", "fuel", 0.0, "FUEL_VALVE_STUCK", "PAL", "PAH", "PRED_PAL", "PRED_PAH"),
+    _case("actuator_bias", "fuel", 0.1, "-"),
+)
+"""Every fault kind of twin_core.fault_kinds at least once; actuator_bias moves the
+valve its position sensor reads, so the twin (whose inputs are those readings) sees a
+consistent boiler: it is listed to show that, with no alarm expected ("-")."""
+
+
+@dataclass
+class Run:
+    """Transitions of a batch run, and the figures of each boiler."""
+
+    t_s: float
+    activations: list[list[tuple[float, str]]] = field(default_factory=list)
+    transitions: int = 0
+    wall_s: float = 0.0
+
+
+def run_batch(
+    scenario: str,
+    batch: int,
+    duration_s: float,
+    faults: Sequence[Fault],
+    *,
+    seed: int,
+    voyage: bool = False,
+    forecast_every_s: float = 5.0,
+    horizon_s: float = 300.0,
+) -> Run:
+    """Run the pipeline on ``batch`` boilers for ``duration_s``; activations per boiler."""
+    rng = np.random.default_rng(seed)
+    sc = builtin(scenario)
+    steam = None
+    if voyage:
+        profile = generate_voyage(np.random.default_rng(seed + 7), duration_s, scale=0.1)
+        steam = steam_schedule(profile, sc.model)
+    fleet = build_fleet(sc, batch, rng, steam=steam)
+    fs0 = initial_fleet_state(fleet)
+    fp = est.filter_params(fleet.model, batch=batch, dt_s=fleet.dt_s, ratings=fleet.rating)
+    fs = est.initial_state(fp, fleet.t0_s, fleet.x0, fs0.valve)
+    table = al.alarm_table(al.builtin_alarm_set(fleet.model.name), batch, dg.CONDITIONS)
+    bank = al.initial_bank(table, fleet.t0_s)
+    dp = dg.diagnostic_params(fp, fleet.bank.specs, fleet.rating)
+    ds = dg.initial_state(dp, fleet.t0_s)
+    limits = dg.forecast_limits(table, fleet.model, fleet.rating)
+    noise = np.random.default_rng(seed + 1)
+    last_seen = np.full((batch, len(SIGNALS)), fleet.t0_s)
+    exclude = np.zeros((batch, len(SIGNALS)), dtype=bool)
+    cross_abs = np.full((batch, len(dg.FORECAST_LIMITS)), np.nan)
+    next_fc = fleet.t0_s
+    run = Run(0.0, [[] for _ in range(batch)])
+    cols = [dg.CONDITIONS.index(n) for n in table.signals]
+    state = fs0
+    start = time.perf_counter()
+    for _ in range(round(duration_s / fleet.dt_s)):
+        t = time_at(fleet, state.step)
+        state, smp = fleet_step(fleet, state, noise, faults)
+        value = np.where(smp.emitted, smp.value, np.nan)
+        last_seen = np.where(smp.emitted, t, last_seen)
+        use = smp.emitted & np.isfinite(smp.value) & ~exclude
+        meas = est.Measurements.from_engineering(fp, np.where(use, smp.value, 0.0), use)
+        fs, inn = est.step(fs, meas, fp, t)
+        if t >= next_fc - 1e-9:
+            f = fc.forecast(
+                fs, fp, fc.default_governors(fs, fp), horizon_s=horizon_s, step_s=2.0, limits=limits
+            )
+            cross_abs = dg.crossing_times(f.crossings, fs.t_s, 0.0)
+            next_fc = t + forecast_every_s
+        x = dg.tick_inputs(
+            t,
+            fp,
+            fs,
+            inn,
+            value,
+            smp.emitted,
+            t - last_seen,
+            out_of_range=smp.out_of_range,
+            crossing_s=np.maximum(cross_abs - t, 0.0),
+        )
+        ds, out = dg.step(ds, x, dp)
+        exclude = out.exclude
+        bank, trs = al.evaluate(table, bank, out.values[:, cols], t, out.secured)
+        run.transitions += len(trs)
+        for tr in trs:
+            if tr.is_activation:
+                run.activations[tr.boiler].append((tr.t_s, tr.alarm))
+    run.wall_s = time.perf_counter() - start
+    run.t_s = time_at(fleet, state.step)
+    return run
+
+
+def fault_suite(
+    duration_s: float, onset_s: float, seed: int
+) -> list[tuple[Case, bool, float, list[str], list[str]]]:
+    """Each case on its own boiler: (case, detected, delay, false alarms, before onset)."""
+    sc = builtin("in_port")
+    signals = SIGNALS
+    faults = [
+        make_fault(
+            f"f{i}",
+            c.kind,
+            c.target,
+            i,
+            onset_s,
+            None,
+            c.magnitude,
+            signals=signals,
+            batch=len(CASES),
+        )
+        for i, c in enumerate(CASES)
+    ]
+    del sc
+    run = run_batch("in_port", len(CASES), duration_s, faults, seed=seed)
+    rows = []
+    for i, c in enumerate(CASES):
+        acts = run.activations[i]
+        before = [tag for t, tag in acts if t < onset_s]
+        after = [(t, tag) for t, tag in acts if t >= onset_s]
+        hits = [t for t, tag in after if tag in c.expected]
+        false = sorted({tag for _, tag in after if tag not in c.expected | c.consequences})
+        rows.append((c, bool(hits), (hits[0] - onset_s) if hits else float("nan"), false, before))
+    return rows
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--duration", type=float, default=900.0, help="fault runs, seconds")
+    ap.add_argument("--onset", type=float, default=120.0, help="fault onset, seconds")
+    ap.add_argument("--nominal-hours", type=float, default=2.0)
+    ap.add_argument("--boilers", type=int, default=8, help="boilers of the nominal run")
+    args = ap.parse_args(argv)
+
+    t0 = time.perf_counter()
+    rows = fault_suite(args.duration, args.onset, args.seed)
+    print(
+        f"fault suite: seed {args.seed}, in port, onset {args.onset:g} s, "
+        f"{args.duration:g} s per run ({time.perf_counter() - t0:.0f} s wall)\n"
+    )
+    print(f"| {'fault':<28} | {'expected alarm':<18} | detected | {'delay':>7} | false alarms |")
+    print(f"|{'-' * 30}|{'-' * 20}|----------|---------|--------------|")
+    n_false = 0
+    for c, hit, delay, false, before in rows:
+        exp = "/".join(sorted(c.expected))
+        d = f"{delay:5.1f} s" if hit else "      -"
+        det = "yes" if hit else ("n/a" if exp == "-" else "NO")
+        fa = ", ".join(false + [f"{b} (before onset)" for b in before]) or "0"
+        n_false += len(false) + len(before)
+        print(f"| {c.name:<28} | {exp:<18} | {det:<8} | {d:>7} | {fa} |")
+    print(f"\nfalse alarms in the fault suite: {n_false}")
+
+    t1 = time.perf_counter()
+    dur = args.nominal_hours * 3600.0
+    nom = run_batch("in_port", args.boilers, dur, (), seed=args.seed + 100, voyage=True)
+    total = sum(len(a) for a in nom.activations)
+    hours = args.boilers * args.nominal_hours
+    per_10 = total / (hours * 6.0)
+    tags = sorted({tag for a in nom.activations for _, tag in a})
+    print(
+        f"\nnominal voyage: {args.boilers} boilers × {args.nominal_hours:g} h "
+        f"(seed {args.seed + 100}, port / manoeuvring / sea at 0.1 time scale), "
+        f"{time.perf_counter() - t1:.0f} s wall"
+    )
+    print(f"  false alarms: {total} ({', '.join(tags) or 'none'})")
+    print(f"  alarm rate: {per_10:.3f} per 10 minutes per boiler (guideline: ≤ 1)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

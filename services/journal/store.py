@@ -1,0 +1,492 @@
+"""The alarm journal: every alarm transition in SQLite (WAL), committed before it is published.
+
+``Journal.record(boiler, transitions)`` writes a tick's transitions of one boiler in one
+transaction and returns the AlarmEvent messages to publish: the caller publishes only
+what ``record`` returned, so nothing reaches the bus that the journal lacks. At restart
+``Journal.restored(boilers)`` gives each alarm's last state for
+``twin_core.alarms.restore``. The REST layer reads ``history``, ``active`` and
+``performance``.
+
+Durability: WAL with ``synchronous=FULL``: each commit syncs the WAL to disk, so a
+committed transition survives a killed process *and* a power loss. NORMAL would survive
+a killed process (the WAL is written before COMMIT returns) but could lose the last
+commits to a power failure, which aboard is the kind of upset that raises alarms. The
+price is one fsync per commit, paid once per tick that has transitions (the twin
+records a tick's transitions together), not per transition.
+
+Threads: one writer (a lock serializes ``record``) and any number of readers, each
+thread with its own read-only connection; WAL lets them read while it writes.
+"""
+
+from __future__ import annotations
+
+import math
+import sqlite3
+import threading
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Final
+
+from pydantic import ValidationError
+
+from services.bus.schemas import (
+    ALARM_PRIORITIES,
+    ALARM_STATES,
+    AlarmChatter,
+    AlarmCount,
+    AlarmEvent,
+    AlarmFlood,
+    AlarmPerformance,
+    AlarmStale,
+)
+from twin_core.alarms import MODES, STALE_AFTER_S, Restored, Transition, performance
+
+SCHEMA_ID: Final = "boiler-twin/journal/1"
+DEFAULT_LIMIT: Final = 100
+MAX_LIMIT: Final = 10_000
+
+_DDL: Final = """
+CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS transitions (
+    seq INTEGER PRIMARY KEY AUTOINCREMENT,
+    boiler TEXT NOT NULL,
+    alarm TEXT NOT NULL,
+    t_s REAL NOT NULL,
+    state TEXT NOT NULL,
+    previous TEXT,
+    priority TEXT NOT NULL,
+    kind TEXT NOT NULL,
+    cause TEXT NOT NULL,
+    message TEXT NOT NULL,
+    value REAL,
+    limit_value REAL,
+    user TEXT,
+    comment TEXT,
+    first_out INTEGER NOT NULL DEFAULT 0,
+    shelved_until_s REAL,
+    recorded_at REAL NOT NULL
+);
+CREATE INDEX IF NOT EXISTS transitions_by_alarm ON transitions (boiler, alarm, seq);
+CREATE INDEX IF NOT EXISTS transitions_by_time ON transitions (t_s);
+CREATE TABLE IF NOT EXISTS current (
+    boiler TEXT NOT NULL,
+    alarm TEXT NOT NULL,
+    seq INTEGER NOT NULL REFERENCES transitions (seq),
+    PRIMARY KEY (boiler, alarm)
+);
+"""
+_COLUMNS: Final = (
+    "seq, boiler, alarm, t_s, state, previous, priority, kind, cause, message, value, "
+    "limit_value, user, comment, first_out, shelved_until_s, recorded_at"
+)
+_ACTIVATION: Final = (
+    "state = 'unack' AND previous IN ('normal', 'rtn_unack', "
+    + ", ".join(f"'{m}'" for m in MODES)
+    + ")"
+)
+
+
+class JournalError(RuntimeError):
+    """The journal cannot be opened, read or written; the message says which file and why."""
+
+
+@dataclass(frozen=True)
+class Entry:
+    """One journaled transition: its sequence number, boiler ("vessel/boiler"), the
+    AlarmEvent published for it, and what the event does not carry."""
+
+    seq: int
+    boiler: str
+    event: AlarmEvent
+    kind: str
+    cause: str
+    first_out: bool
+    shelved_until_s: float | None
+    recorded_at: float  # wall-clock time of the commit, seconds since the epoch
+
+    def as_dict(self) -> dict[str, Any]:
+        """A flat JSON-ready dict (the REST layer's row)."""
+        doc = self.event.model_dump(by_alias=False, exclude={"schema_id"})
+        doc.update(
+            seq=self.seq,
+            boiler=self.boiler,
+            kind=self.kind,
+            cause=self.cause,
+            first_out=self.first_out,
+            shelved_until_s=self.shelved_until_s,
+            recorded_at=self.recorded_at,
+        )
+        return doc
+
+
+def to_event(tr: Transition) -> AlarmEvent:
+    """The AlarmEvent message of a core transition."""
+    return AlarmEvent(
+        alarm=tr.alarm,
+        state=tr.state,  # type: ignore[arg-type]
+        previous=tr.previous,  # type: ignore[arg-type]
+        priority=tr.priority,  # type: ignore[arg-type]
+        message=tr.message,
+        t_s=tr.t_s,
+        value=_finite(tr.value),
+        limit=_finite(tr.limit),
+        user=tr.user,
+        comment=tr.comment,
+    )
+
+
+def _finite(x: float | None) -> float | None:
+    return x if x is not None and math.isfinite(x) else None
+
+
+class Journal:
+    """An alarm journal in one SQLite file (created if missing)."""
+
+    def __init__(self, path: str | Path, *, synchronous: str = "FULL") -> None:
+        self.path = Path(path)
+        if synchronous not in ("FULL", "NORMAL", "EXTRA"):
+            raise JournalError(f"journal {self.path}: synchronous must be FULL, NORMAL or EXTRA")
+        self._lock = threading.Lock()
+        self._local = threading.local()
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            con = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False)
+            mode = con.execute("PRAGMA journal_mode=WAL").fetchone()[0]
+            if str(mode).lower() != "wal":
+                raise JournalError(f"journal {self.path}: cannot use WAL (journal_mode={mode})")
+            con.execute(f"PRAGMA synchronous={synchronous}")
+            con.execute("PRAGMA foreign_keys=ON")
+            con.executescript(_DDL)
+            row = con.execute("SELECT value FROM meta WHERE key = 'schema'").fetchone()
+            if row is None:
+                con.execute("INSERT INTO meta (key, value) VALUES ('schema', ?)", (SCHEMA_ID,))
+            elif row[0] != SCHEMA_ID:
+                raise JournalError(
+                    f"journal {self.path}: schema {row[0]!r}, this code reads {SCHEMA_ID!r}"
+                )
+        except sqlite3.DatabaseError as exc:
+            raise JournalError(
+                f"journal {self.path}: not a usable SQLite database ({exc})"
+            ) from None
+        except OSError as exc:
+            raise JournalError(f"journal {self.path}: {exc}") from None
+        self._writer = con
+
+    # -- writing ---------------------------------------------------------------------
+
+    def record(
+        self, boiler: str, transitions: Transition | Iterable[Transition]
+    ) -> list[AlarmEvent]:
+        """Write the transitions of one boiler ("vessel/boiler") in one transaction and
+        return their AlarmEvents, in order, once committed: publish only those."""
+        trs = [transitions] if isinstance(transitions, Transition) else list(transitions)
+        return [ev for _, ev in self._write([(boiler, tr) for tr in trs])]
+
+    def record_all(
+        self, boilers: Sequence[str], transitions: Iterable[Transition]
+    ) -> list[tuple[str, AlarmEvent]]:
+        """A whole fleet's tick in one transaction (one sync): ``Transition.boiler``
+        indexes ``boilers``. Returns the (boiler, event) pairs to publish, once committed."""
+        return self._write([(boilers[tr.boiler], tr) for tr in transitions])
+
+    def _write(self, items: list[tuple[str, Transition]]) -> list[tuple[str, AlarmEvent]]:
+        if not items:
+            return []
+        try:  # validate everything before anything is written
+            out = [(boiler, to_event(tr)) for boiler, tr in items]
+        except ValidationError as exc:
+            raise JournalError(f"journal {self.path}: refused a transition ({exc})") from None
+        now = time.time()
+        with self._lock:
+            con = self._writer
+            try:
+                con.execute("BEGIN IMMEDIATE")
+                for boiler, tr in items:
+                    cur = con.execute(
+                        "INSERT INTO transitions (boiler, alarm, t_s, state, previous, priority,"
+                        " kind, cause, message, value, limit_value, user, comment, first_out,"
+                        " shelved_until_s, recorded_at) VALUES"
+                        " (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                        (
+                            boiler,
+                            tr.alarm,
+                            tr.t_s,
+                            tr.state,
+                            tr.previous,
+                            tr.priority,
+                            tr.kind,
+                            tr.cause,
+                            tr.message,
+                            _finite(tr.value),
+                            _finite(tr.limit),
+                            tr.user,
+                            tr.comment,
+                            int(tr.first_out),
+                            _finite(tr.shelved_until_s),
+                            now,
+                        ),
+                    )
+                    con.execute(
+                        "INSERT OR REPLACE INTO current (boiler, alarm, seq) VALUES (?, ?, ?)",
+                        (boiler, tr.alarm, cur.lastrowid),
+                    )
+                con.execute("COMMIT")
+            except sqlite3.Error as exc:
+                if con.in_transaction:
+                    con.execute("ROLLBACK")
+                raise JournalError(f"journal {self.path}: write failed ({exc})") from None
+        return out
+
+    def close(self) -> None:
+        with self._lock:
+            self._writer.close()
+        con = getattr(self._local, "con", None)
+        if con is not None:
+            con.close()
+            self._local.con = None
+
+    def __enter__(self) -> Journal:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- reading ---------------------------------------------------------------------
+
+    def _reader(self) -> sqlite3.Connection:
+        con: sqlite3.Connection | None = getattr(self._local, "con", None)
+        if con is None:
+            try:
+                con = sqlite3.connect(
+                    f"file:{self.path}?mode=ro",
+                    uri=True,
+                    isolation_level=None,
+                    check_same_thread=False,
+                )
+            except sqlite3.Error as exc:
+                raise JournalError(
+                    f"journal {self.path}: cannot open for reading ({exc})"
+                ) from None
+            self._local.con = con
+        return con
+
+    def _query(self, sql: str, args: Sequence[object] = ()) -> list[tuple[Any, ...]]:
+        try:
+            return list(self._reader().execute(sql, tuple(args)).fetchall())
+        except sqlite3.DatabaseError as exc:
+            raise JournalError(f"journal {self.path}: read failed ({exc})") from None
+
+    def _entry(self, row: tuple[Any, ...]) -> Entry:
+        (
+            seq,
+            boiler,
+            alarm,
+            t_s,
+            state,
+            previous,
+            priority,
+            kind,
+            cause,
+            message,
+            value,
+            limit,
+            user,
+            comment,
+            first_out,
+            until,
+            recorded,
+        ) = row
+        try:
+            event = AlarmEvent(
+                alarm=alarm,
+                state=state,
+                previous=previous,
+                priority=priority,
+                message=message,
+                t_s=t_s,
+                value=value,
+                limit=limit,
+                user=user,
+                comment=comment,
+            )
+        except ValidationError as exc:
+            err = exc.errors()[0]
+            where = ".".join(str(p) for p in err["loc"])
+            raise JournalError(
+                f"journal {self.path}: row {seq} is not a valid alarm transition "
+                f"({where}: {err['msg']})"
+            ) from None
+        if not isinstance(boiler, str) or not isinstance(kind, str):
+            raise JournalError(f"journal {self.path}: row {seq} has no boiler or kind")
+        return Entry(
+            int(seq), boiler, event, kind, str(cause), bool(first_out), until, float(recorded)
+        )
+
+    def history(
+        self,
+        boiler: str | None = None,
+        alarm: str | None = None,
+        priority: str | None = None,
+        state: str | None = None,
+        since_s: float | None = None,
+        until_s: float | None = None,
+        limit: int = DEFAULT_LIMIT,
+        offset: int = 0,
+    ) -> list[Entry]:
+        """Transitions, newest first, filtered; ``since_s`` ≤ t_s ≤ ``until_s``."""
+        if priority is not None and priority not in ALARM_PRIORITIES:
+            raise ValueError(f"priority: {priority!r} is not one of {list(ALARM_PRIORITIES)}")
+        if state is not None and state not in ALARM_STATES:
+            raise ValueError(f"state: {state!r} is not one of {list(ALARM_STATES)}")
+        if not (isinstance(limit, int) and 1 <= limit <= MAX_LIMIT):
+            raise ValueError(f"limit: must be an integer in 1 … {MAX_LIMIT}, got {limit!r}")
+        if not (isinstance(offset, int) and offset >= 0):
+            raise ValueError(f"offset: must be an integer >= 0, got {offset!r}")
+        where: list[str] = []
+        args: list[object] = []
+        for column, value in (
+            ("boiler", boiler),
+            ("alarm", alarm),
+            ("priority", priority),
+            ("state", state),
+        ):
+            if value is not None:
+                where.append(f"{column} = ?")
+                args.append(value)
+        if since_s is not None:
+            where.append("t_s >= ?")
+            args.append(float(since_s))
+        if until_s is not None:
+            where.append("t_s <= ?")
+            args.append(float(until_s))
+        clause = f" WHERE {' AND '.join(where)}" if where else ""
+        rows = self._query(
+            f"SELECT {_COLUMNS} FROM transitions{clause} ORDER BY seq DESC LIMIT ? OFFSET ?",
+            [*args, limit, offset],
+        )
+        return [self._entry(r) for r in rows]
+
+    def current(self, boiler: str | None = None) -> list[Entry]:
+        """The last transition of every alarm journaled (of one boiler, or all)."""
+        clause, args = ("WHERE c.boiler = ?", [boiler]) if boiler is not None else ("", [])
+        cols = ", ".join(f"t.{c.strip()}" for c in _COLUMNS.split(","))
+        rows = self._query(
+            f"SELECT {cols} FROM current c JOIN transitions t ON t.seq = c.seq {clause}"
+            " ORDER BY t.seq",
+            args,
+        )
+        return [self._entry(r) for r in rows]
+
+    def active(self, boiler: str | None = None) -> list[Entry]:
+        """Alarms whose last state is not normal (active, unacknowledged, shelved, …)."""
+        return [e for e in self.current(boiler) if e.event.state != "normal"]
+
+    def restored(self, boilers: Sequence[str]) -> list[Restored]:
+        """Each alarm's last state for ``twin_core.alarms.restore``; ``Restored.boiler``
+        indexes ``boilers`` (alarms of other boilers are left out)."""
+        index = {b: i for i, b in enumerate(boilers)}
+        out = []
+        for e in self.current():
+            if e.boiler not in index:
+                continue
+            ev = e.event
+            out.append(
+                Restored(
+                    boiler=index[e.boiler],
+                    alarm=ev.alarm,
+                    state=ev.state,
+                    since_s=ev.t_s,
+                    first_out=e.first_out,
+                    shelved_until_s=e.shelved_until_s,
+                    user=ev.user,
+                    comment=ev.comment,
+                    action=e.cause if ev.user is not None else None,
+                )
+            )
+        return out
+
+    def count(self) -> int:
+        return int(self._query("SELECT COUNT(*) FROM transitions")[0][0])
+
+    def check(self) -> None:
+        """SQLite's integrity check; JournalError if the file is damaged."""
+        rows = self._query("PRAGMA integrity_check")
+        if [r[0] for r in rows] != ["ok"]:
+            raise JournalError(
+                f"journal {self.path}: damaged ({'; '.join(str(r[0]) for r in rows[:3])})"
+            )
+
+    def performance(
+        self,
+        boiler: str | None = None,
+        since_s: float | None = None,
+        until_s: float | None = None,
+        *,
+        stale_after_s: float | None = None,
+    ) -> AlarmPerformance:
+        """Alarm-system figures over [since_s, until_s] (default: all the journal holds)
+        of one boiler (sources are tags) or of all (sources "vessel/boiler/tag")."""
+        where: list[str] = [_ACTIVATION]
+        args: list[object] = []
+        if boiler is not None:
+            where.append("boiler = ?")
+            args.append(boiler)
+        rows = self._query(
+            f"SELECT t_s, boiler, alarm FROM transitions WHERE {' AND '.join(where)} ORDER BY t_s",
+            args,
+        )
+        span = self._query(
+            "SELECT MIN(t_s), MAX(t_s) FROM transitions" + (" WHERE boiler = ?" if boiler else ""),
+            [boiler] if boiler else [],
+        )[0]
+        start = since_s if since_s is not None else (span[0] if span[0] is not None else 0.0)
+        end = until_s if until_s is not None else (span[1] if span[1] is not None else start)
+        end = max(end, start)
+
+        def source(b: str, a: str) -> str:
+            return a if boiler is not None else f"{b}/{a}"
+
+        times = [r[0] for r in rows]
+        sources = [source(r[1], r[2]) for r in rows]
+        active_since = []
+        for e in self.current(boiler):
+            if e.event.state in ("unack", "acked"):
+                last = self._query(
+                    "SELECT MAX(t_s) FROM transitions WHERE boiler = ? AND alarm = ?"
+                    f" AND {_ACTIVATION}",
+                    [e.boiler, e.event.alarm],
+                )[0][0]
+                active_since.append(
+                    (
+                        source(e.boiler, e.event.alarm),
+                        float(last if last is not None else e.event.t_s),
+                    )
+                )
+        perf = performance(
+            times,
+            sources,
+            float(start),
+            float(end),
+            active_since,
+            stale_after_s=STALE_AFTER_S if stale_after_s is None else stale_after_s,
+        )
+        return AlarmPerformance(
+            start_s=perf.start_s,
+            end_s=perf.end_s,
+            boiler=boiler,
+            activations=perf.activations,
+            rate_per_10min=perf.rate_per_10min,
+            peak_per_10min=perf.peak_per_10min,
+            floods=[
+                AlarmFlood(start_s=f.start_s, end_s=f.end_s, activations=f.activations)
+                for f in perf.floods
+            ],
+            time_in_flood_s=perf.time_in_flood_s,
+            chattering=[AlarmChatter(alarm=s, per_minute=c) for s, c in perf.chattering],
+            stale=[AlarmStale(alarm=s, since_s=t) for s, t in perf.stale],
+            most_frequent=[
+                AlarmCount(alarm=s, count=c, share=sh) for s, c, sh in perf.most_frequent
+            ],
+        )

@@ -1,6 +1,6 @@
 """Bus benchmark: the sensors service's publishing path against bare zenoh, same payloads.
 
-    .venv/bin/python bench/bus.py                 # 1,000 boilers, about a minute on 2 cores
+    .venv/bin/python bench/bus.py                 # 1,000 boilers, about 2 minutes on 2 cores
     .venv/bin/python bench/bus.py --boilers 100 --steps 30 --paced-s 5   # a smoke run
 
 A subscriber runs in a second process (an embedded peer listening on 127.0.0.1, as a

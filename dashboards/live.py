@@ -16,6 +16,7 @@ flush), which is about a hundred times cheaper than a ``log`` call per point.
 
 from __future__ import annotations
 
+import threading
 from collections import defaultdict
 from pathlib import Path
 
@@ -54,6 +55,7 @@ class TwinRecorder:
         if viewer_url is not None:
             self.rec.connect_grpc(viewer_url, default_blueprint=blueprint)
         self._series: dict[str, tuple[list[float], list[float]]] = defaultdict(lambda: ([], []))
+        self._lock = threading.RLock()  # the twin logs from its loop and its forecaster
         self._pending = 0
         for b in boilers:
             self._static_styles(b)
@@ -75,12 +77,13 @@ class TwinRecorder:
                 )
 
     def _add(self, entity: str, t_s: float, value: float) -> None:
-        times, values = self._series[entity]
-        times.append(t_s)
-        values.append(value)
-        self._pending += 1
-        if self._pending >= FLUSH_POINTS:
-            self.flush()
+        with self._lock:
+            times, values = self._series[entity]
+            times.append(t_s)
+            values.append(value)
+            self._pending += 1
+            if self._pending >= FLUSH_POINTS:
+                self.flush()
 
     def measurement(self, boiler: str, signal: str, t_s: float, value: float) -> None:
         """A raw sample; NaN values are kept as gaps."""
@@ -106,25 +109,31 @@ class TwinRecorder:
         """A forecast issued at ``t_s``: curves against seconds ahead, and its 60 s value."""
         root = f"{self._root(boiler)}/twin/forecast/{signal}"
         strips = [np.column_stack([ahead_s, y]) for y in (mean, lower, upper)]
-        self.rec.set_time(TIMELINE, duration=t_s)
-        self.rec.log(
-            root,
-            rr.LineStrips2D(
-                strips,
-                colors=[[31, 119, 180], [150, 150, 150], [150, 150, 150]],
-                labels=["mean", "90 % lower", "90 % upper"],
-            ),
-        )
+        with self._lock:
+            self.rec.set_time(TIMELINE, duration=t_s)
+            self.rec.log(
+                root,
+                rr.LineStrips2D(
+                    strips,
+                    colors=[[31, 119, 180], [150, 150, 150], [150, 150, 150]],
+                    labels=["mean", "90 % lower", "90 % upper"],
+                ),
+            )
         if ahead_s.size and ahead_s[-1] >= 60.0:
             self._add(f"{root}/ahead_60s", t_s + 60.0, float(np.interp(60.0, ahead_s, mean)))
 
     def event(self, boiler: str, t_s: float, level: str, text: str) -> None:
         """A data-quality or alarm event (level: INFO, WARN, ERROR)."""
-        self.rec.set_time(TIMELINE, duration=t_s)
-        self.rec.log(f"{self._root(boiler)}/events", rr.TextLog(text, level=level))
+        with self._lock:
+            self.rec.set_time(TIMELINE, duration=t_s)
+            self.rec.log(f"{self._root(boiler)}/events", rr.TextLog(text, level=level))
 
     def flush(self) -> None:
         """Send every buffered series as columns."""
+        with self._lock:
+            self._flush()
+
+    def _flush(self) -> None:
         for entity, (times, values) in self._series.items():
             if not times:
                 continue

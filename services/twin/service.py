@@ -262,6 +262,42 @@ class Publisher:
             p.undeclare()  # type: ignore[no-untyped-call]
 
 
+class Forecaster:
+    """Publishes the fleet's forecasts on a thread of its own, so that the loop keeps
+    taking samples in while a forecast is computed (the core's forecast only reads the
+    filter state, an immutable value the loop replaces). A request while one is running
+    is dropped: the next cadence takes the newest estimate anyway."""
+
+    def __init__(self, work: Callable[[], None], out: TextIO) -> None:
+        self._work, self._out = work, out
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self._busy = threading.Lock()
+        self.errors = 0
+        self._thread = threading.Thread(target=self._run, name="forecaster", daemon=True)
+        self._thread.start()
+
+    def request(self) -> None:
+        if not self._busy.locked():
+            self._wake.set()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            if not self._wake.wait(0.1):
+                continue
+            self._wake.clear()
+            with self._busy:
+                try:
+                    self._work()
+                except Exception as err:  # reported and counted; the twin goes on
+                    self.errors += 1
+                    _log(f"forecast failed: {err!r}", self._out)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(10.0)
+
+
 def main(
     config: zenoh.Config,
     settings: TwinSettings,
@@ -365,6 +401,7 @@ def main(
         for i, doc in zip(ready_hits, docs, strict=True):
             query.reply(pub.forecast_keys[i], doc, encoding=JSON)
 
+    sys.setswitchinterval(0.0005)  # the forecaster thread yields the GIL often
     started = time.monotonic()
     last_status = started
     last_sample = started
@@ -372,6 +409,7 @@ def main(
     last_state = np.full(len(boilers), -np.inf)
     with zenoh.open(config) as session, stop_on_signals(stop, caught):
         pub = Publisher(session, keys, boilers)
+        forecaster = Forecaster(lambda: _publish_forecasts(twin, pub, recorder, recorded), out)
         entities = ExitStack()  # leaving it undeclares them
         vessel = settings.vessel
         entities.enter_context(session.declare_subscriber(keys.sensors(vessel=vessel), on_sample))
@@ -419,7 +457,7 @@ def main(
                     )
                 clock = _fleet_clock(twin)
                 if np.isfinite(clock) and clock >= next_forecast and twin.initialized.any():
-                    _publish_forecasts(twin, pub, recorder, recorded)
+                    forecaster.request()  # a no-op while the previous one is running
                     next_forecast = clock + settings.forecast_every_s
                 if settings.duration_s is not None and clock >= settings.duration_s:
                     summary.stopped_by = "duration"
@@ -436,6 +474,7 @@ def main(
             if not summary.stopped_by:
                 summary.stopped_by = caught[0] if caught else "stop"
         finally:
+            forecaster.close()
             entities.close()
             pub.close()
             if recorder is not None:

@@ -1,0 +1,241 @@
+"""The alarm journal on a real SQLite file: written before published, read back with
+filters, restored after a writer killed with SIGKILL, safe for one writer and many
+readers, and clear errors for damaged files and rows."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from services.journal import Journal, JournalError
+from twin_core import alarms as al
+
+ROOT = Path(__file__).resolve().parents[1]
+BOILERS = ("ship1/b1", "ship1/b2", "ship2/b1")
+DEFS = {
+    "model": "test",
+    "alarms": [
+        {"tag": "LAL", "kind": "process", "signal": "level", "comparison": "<",
+         "setpoint": -100, "priority": "high", "message": "low level {value:.0f} mm"},
+        {"tag": "PAL", "kind": "process", "signal": "pressure", "comparison": "<",
+         "setpoint": 10, "priority": "medium", "message": "low pressure {value:.1f} bar"},
+    ],
+}  # fmt: skip
+
+
+def table(batch: int = len(BOILERS)) -> al.AlarmTable:
+    return al.alarm_table(al.parse_alarm_set(DEFS), batch)
+
+
+def values(k: int, batch: int = len(BOILERS)) -> np.ndarray:
+    """A scripted upset: each boiler's level and pressure go low and recover in turn."""
+    i = np.arange(batch)
+    level = np.where(((k + 3 * i) // 7) % 2 == 0, -200.0, 0.0)
+    pressure = np.where(((k + 5 * i) // 11) % 2 == 0, 5.0, 15.0)
+    return np.stack([level, pressure], axis=1)
+
+
+def drive(
+    journal: Journal, tab: al.AlarmTable, bank: al.AlarmBank, k0: int, k1: int
+) -> tuple[al.AlarmBank, list[tuple[str, str, str, float]]]:
+    """Ticks k0 … k1 − 1, acknowledging every third tick; what was published."""
+    published = []
+    for k in range(k0, k1):
+        bank, trs = al.evaluate(tab, bank, values(k, tab.batch), float(k))
+        if k % 3 == 0:
+            for i, j in np.argwhere(bank.published() == al.UNACK):
+                bank, tr = al.command(tab, bank, int(i), tab.alarms.tags[j], "ack", "op", float(k))
+                trs.append(tr)
+        for boiler, ev in journal.record_all(BOILERS[: tab.batch], trs):
+            published.append((boiler, ev.alarm, ev.state, ev.t_s))
+    return bank, published
+
+
+def test_record_then_read_back_with_filters(tmp_path: Path) -> None:
+    tab = table()
+    with Journal(tmp_path / "j.sqlite") as j:
+        bank, published = drive(j, tab, al.initial_bank(tab), 0, 40)
+        assert j.count() == len(published) > 20
+        newest = j.history(limit=5)
+        assert [e.seq for e in newest] == sorted((e.seq for e in newest), reverse=True)
+        assert (newest[0].boiler, newest[0].event.alarm, newest[0].event.state) == published[-1][:3]
+        b2 = j.history(boiler="ship1/b2", alarm="LAL", limit=1000)
+        assert {(e.boiler, e.event.alarm) for e in b2} == {("ship1/b2", "LAL")}
+        assert len(b2) == sum(1 for p in published if p[:2] == ("ship1/b2", "LAL"))
+        acked = j.history(state="acked", limit=1000)
+        assert acked and all(e.event.user == "op" and e.cause == "ack" for e in acked)
+        window = j.history(since_s=10.0, until_s=20.0, priority="medium", limit=1000)
+        assert window and all(
+            10 <= e.event.t_s <= 20 and e.event.priority == "medium" for e in window
+        )
+        page = j.history(limit=3, offset=3)
+        assert [e.seq for e in page] == [e.seq for e in j.history(limit=6)][3:]
+        row = newest[0].as_dict()
+        assert {"seq", "boiler", "alarm", "state", "t_s", "first_out", "cause"} <= set(row)
+        json.dumps(row)
+        # active: the last state of each alarm not normal, as the bank has it
+        live = {
+            (BOILERS[s.boiler], s.alarm, s.state)
+            for i in range(tab.batch)
+            for s in al.statuses(tab, bank, i)
+        }
+        assert {(e.boiler, e.event.alarm, e.event.state) for e in j.active()} == live
+        for bad in ({"state": "loud"}, {"priority": "urgent"}, {"limit": 0}, {"offset": -1}):
+            with pytest.raises(ValueError):
+                j.history(**bad)  # type: ignore[arg-type]
+
+
+def test_performance_from_the_journal(tmp_path: Path) -> None:
+    tab = table()
+    with Journal(tmp_path / "j.sqlite") as j:
+        _, published = drive(j, tab, al.initial_bank(tab), 0, 120)
+        perf = j.performance()
+        activations = [p for p in published if p[2] == "unack"]
+        assert perf.activations == len(activations)
+        assert perf.end_s - perf.start_s == pytest.approx(published[-1][3] - published[0][3])
+        assert perf.peak_per_10min == perf.activations  # all within 2 minutes: a flood
+        assert perf.floods and perf.floods[0].activations == perf.activations
+        one = j.performance(boiler="ship1/b1")
+        assert {c.alarm for c in one.most_frequent} <= {"LAL", "PAL"}
+        assert sum(c.count for c in one.most_frequent) == one.activations
+        assert {c.alarm.split("/")[0] for c in perf.most_frequent} <= {"ship1", "ship2"}
+
+
+def test_restore_gives_back_the_states_and_continues_without_a_duplicate(tmp_path: Path) -> None:
+    tab = table()
+    path = tmp_path / "j.sqlite"
+    with Journal(path) as j:
+        bank, _ = drive(j, tab, al.initial_bank(tab), 0, 30)
+        bank, tr = al.command(tab, bank, 2, "PAL", "shelve", "c.engineer", 30.0, "known", 600.0)
+        j.record(BOILERS[2], tr)
+    with Journal(path) as j:
+        back = al.restore(tab, j.restored(BOILERS), 30.0)
+        np.testing.assert_array_equal(back.published(), bank.published())
+        assert al.statuses(tab, back, 2)[0].shelved_until_s == 630.0
+        # the next tick with the last tick's conditions changes nothing
+        _, trs = al.evaluate(tab, back, values(29), 30.5)
+        assert trs == []
+
+
+WRITER = """
+import json, sys, time
+import numpy as np
+sys.path.insert(0, {root!r})
+from tests.test_journal import BOILERS, table, values
+from services.journal import Journal
+from twin_core import alarms as al
+tab = table()
+j = Journal({path!r})
+bank = al.restore(tab, j.restored(BOILERS))
+k = {k0}
+while True:
+    bank, trs = al.evaluate(tab, bank, values(k), float(k))
+    for boiler, ev in j.record_all(BOILERS, trs):  # committed: now publish
+        print(json.dumps([boiler, ev.alarm, ev.state, ev.t_s]), flush=True)
+    k += 1
+    time.sleep(0.002)
+"""
+
+
+def test_a_writer_killed_with_sigkill_loses_no_published_transition(tmp_path: Path) -> None:
+    path = tmp_path / "j.sqlite"
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    published: list[list[object]] = []
+    for k0 in (0, 10_000):  # the second run is the restart, restoring the first's states
+        script = WRITER.format(root=str(ROOT), path=str(path), k0=k0)
+        proc = subprocess.Popen(
+            [sys.executable, "-c", script], stdout=subprocess.PIPE, text=True, env=env
+        )
+        assert proc.stdout is not None
+        try:
+            for line in proc.stdout:
+                published.append(json.loads(line))
+                if len(published) >= 60 * (1 + k0 // 10_000):
+                    break
+        finally:
+            os.kill(proc.pid, signal.SIGKILL)  # mid-run: no cleanup, no final commit
+            proc.wait(timeout=30)
+        assert proc.returncode == -signal.SIGKILL
+    with Journal(path) as j:
+        j.check()
+        rows = [
+            [e.boiler, e.event.alarm, e.event.state, e.event.t_s]
+            for e in reversed(j.history(limit=10_000))
+        ]
+    # everything published is in the journal, in order; what the journal has past the
+    # last line read was committed and would have been published next
+    it = iter(rows)
+    assert all(any(p == r for r in it) for p in published)
+    # the restart restored the states: its first transitions continue the lifecycle
+    first_run = [p for p in published if float(p[3]) < 10_000]
+    second_run = [p for p in published if float(p[3]) >= 10_000]
+    assert first_run and second_run
+    last: dict[tuple[object, object], object] = {}
+    for b, a, state, _ in rows:
+        last[(b, a)] = state
+    with Journal(path) as j:
+        back = al.restore(table(), j.restored(BOILERS))
+    states = {
+        (BOILERS[s.boiler], s.alarm): s.state
+        for i in range(3)
+        for s in al.statuses(table(), back, i)
+    }
+    assert states == {k: v for k, v in last.items() if v != "normal"}
+
+
+def test_concurrent_readers_while_one_writer_writes(tmp_path: Path) -> None:
+    tab = table()
+    errors: list[BaseException] = []
+    with Journal(tmp_path / "j.sqlite") as j:
+        done = threading.Event()
+
+        def read() -> None:
+            try:
+                while not done.is_set():
+                    j.history(limit=50)
+                    j.active()
+                    j.performance()
+            except BaseException as exc:
+                errors.append(exc)
+
+        readers = [threading.Thread(target=read) for _ in range(4)]
+        for r in readers:
+            r.start()
+        _, published = drive(j, tab, al.initial_bank(tab), 0, 60)
+        done.set()
+        for r in readers:
+            r.join(timeout=30)
+        assert not errors
+        assert j.count() == len(published)
+
+
+def test_a_damaged_file_or_row_is_a_clear_error(tmp_path: Path) -> None:
+    junk = tmp_path / "junk.sqlite"
+    junk.write_bytes(b"this is not a database" * 100)
+    with pytest.raises(JournalError, match=r"junk\.sqlite: not a usable SQLite database"):
+        Journal(junk)
+    path = tmp_path / "j.sqlite"
+    tab = table()
+    with Journal(path) as j:
+        drive(j, tab, al.initial_bank(tab), 0, 10)
+    con = sqlite3.connect(path)
+    con.execute("UPDATE transitions SET state = 'exploded' WHERE seq = 2")
+    con.commit()
+    con.close()
+    with Journal(path) as j, pytest.raises(JournalError, match="row 2 is not a valid alarm"):
+        j.history(limit=1000)
+    con = sqlite3.connect(path)
+    con.execute("UPDATE meta SET value = 'someone-else/9' WHERE key = 'schema'")
+    con.commit()
+    con.close()
+    with pytest.raises(JournalError, match="schema 'someone-else/9'"):
+        Journal(path)

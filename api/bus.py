@@ -7,6 +7,13 @@ zenoh threads and are handed to the event loop with ``call_soon_threadsafe``: a 
 never blocks the server. It decodes nothing itself beyond checking that a reply is a
 valid message of the schema asked for (``services.bus.codec``): the twin's logic stays
 in the twin.
+
+The latest state and forecast are what the twin also publishes on the same keys. Once a
+client has asked for a boiler's key, the bus subscribes to it and keeps the last valid
+message; a later ask within ``max_age_s`` of that message's arrival is answered from it
+(exactly what the twin's queryable would return: its latest), saving a round trip
+through the twin. At most ``MAX_WATCHED`` keys are followed, the least recently asked
+dropped first.
 """
 
 from __future__ import annotations
@@ -17,7 +24,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Literal, TypeVar
+from typing import Any, Literal, TypeVar
 
 import zenoh
 
@@ -25,7 +32,7 @@ from api.errors import ApiError
 from services.bus.codec import DecodeError, decode
 from services.bus.keys import BoilerId, KeyExprError, KeySpace
 from services.bus.schemas import BusModel
-from services.bus.zenoh_config import JSON
+from services.bus.zenoh_config import JSON, decode_sample
 
 T = TypeVar("T", bound=BusModel)
 
@@ -40,6 +47,22 @@ class Reply:
     payload: bytes
     encoding: str
     ok: bool
+
+
+MAX_WATCHED = 512
+"""Keys followed for their latest message at most."""
+
+
+@dataclass
+class _Latest:
+    payload: bytes
+    at: float  # time.monotonic() of arrival
+
+
+@dataclass
+class _Watch:
+    subscriber: Any
+    asked: float
 
 
 @dataclass
@@ -65,6 +88,8 @@ class LiveBus:
         self._on_query = on_query
         self._lock = threading.Lock()
         self._boilers: dict[BoilerId, _Seen] = {}
+        self._latest: dict[str, _Latest] = {}
+        self._watched: dict[str, _Watch] = {}
         self._subscriber = session.liveliness().declare_subscriber(
             keys.alives(), self._on_liveliness, history=True
         )
@@ -234,11 +259,46 @@ class LiveBus:
                 f"the twin's {what} reply is not a valid {model.SCHEMA}: {exc}",
             ) from None
 
+    async def latest(
+        self, key: str, model: type[T], *, timeout_s: float, max_age_s: float, what: str
+    ) -> bytes:
+        """The twin's latest ``model`` message on ``key``: the one it published last if
+        that arrived within ``max_age_s``, else asked of its queryable (``ask``)."""
+        if max_age_s > 0:
+            now = time.monotonic()
+            watch = self._watched.get(key)
+            if watch is None:
+                self._watch(key, model, now)
+            else:
+                watch.asked = now
+            entry = self._latest.get(key)
+            if entry is not None and now - entry.at <= max_age_s:
+                self._count(what, "cached", time.perf_counter())
+                return entry.payload
+        _, raw = await self.ask(key, model, timeout_s=timeout_s, what=what)
+        return raw
+
+    def _watch(self, key: str, model: type[T], now: float) -> None:
+        def on_sample(sample: zenoh.Sample) -> None:
+            try:
+                decode_sample(sample, model)
+            except DecodeError:
+                return
+            self._latest[key] = _Latest(sample.payload.to_bytes(), time.monotonic())
+
+        if len(self._watched) >= MAX_WATCHED:
+            oldest = min(self._watched, key=lambda k: self._watched[k].asked)
+            self._watched.pop(oldest).subscriber.undeclare()
+            self._latest.pop(oldest, None)
+        self._watched[key] = _Watch(self.session.declare_subscriber(key, on_sample), now)
+
     def _count(self, what: str, outcome: str, start: float) -> None:
         if self._on_query is not None:
             self._on_query(what, outcome, time.perf_counter() - start)
 
     def close(self) -> None:
+        for watch in self._watched.values():
+            watch.subscriber.undeclare()
         self._subscriber.undeclare()  # type: ignore[no-untyped-call]
 
 

@@ -29,24 +29,24 @@ api_key_header = APIKeyHeader(
 )
 
 
-def _settings(request: Request) -> ApiSettings:
+async def _settings(request: Request) -> ApiSettings:
     settings: ApiSettings = request.app.state.settings
     return settings
 
 
-def _bus(request: Request) -> LiveBus:
+async def _bus(request: Request) -> LiveBus:
     bus: LiveBus | None = getattr(request.app.state, "bus", None)
     if bus is None:
         raise ApiError(503, "bus_unavailable", "the zenoh session is not open")
     return bus
 
 
-def _runs(request: Request) -> RunManager:
+async def _runs(request: Request) -> RunManager:
     runs: RunManager = request.app.state.runs
     return runs
 
 
-def _metrics(request: Request) -> ApiMetrics:
+async def _metrics(request: Request) -> ApiMetrics:
     metrics: ApiMetrics = request.app.state.metrics
     return metrics
 

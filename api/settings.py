@@ -94,6 +94,13 @@ class ApiSettings(BaseSettings):
     query_timeout_s: float = Field(
         default=2.0, gt=0, le=60, description="how long the twin has to answer a query [s]"
     )
+    live_cache_s: float = Field(
+        default=2.0,
+        ge=0,
+        le=60,
+        description="answer latest state / forecast from the twin's last publication if it "
+        "is at most this old [s]; 0: always ask the twin's queryable",
+    )
     what_if_timeout_s: float = Field(
         default=10.0, gt=0, le=120, description="how long the twin has for a what-if [s]"
     )

@@ -272,6 +272,23 @@ def test_latest_state_is_the_twins(api: httpx.Client) -> None:
     assert r.json() == twin_state().model_dump(mode="json", by_alias=True)
 
 
+def test_latest_state_comes_from_the_twins_publications_while_fresh(
+    live: tuple[ApiServer, FakeTwin],
+) -> None:
+    server, twin = live
+    assert server.client.get("/boilers/aurora/b2/state").json()["t_s"] == 120.0  # a get
+
+    def published() -> bool:
+        twin.publish_state("b2", 777.0)  # the API follows the key once asked for it
+        return server.client.get("/boilers/aurora/b2/state").json()["t_s"] == 777.0
+
+    assert wait_until(published)
+    # older than live_cache_s (1 s): asked of the queryable again
+    assert wait_until(lambda: server.client.get("/boilers/aurora/b2/state").json()["t_s"] == 120.0)
+    text = server.client.get("/metrics").text
+    assert 'boiler_twin_api_zenoh_queries_total{outcome="cached",what="state"}' in text
+
+
 def test_latest_forecast_with_and_without_horizon(api: httpx.Client) -> None:
     default = api.get("/boilers/aurora/b1/forecast").json()
     assert default["horizon_s"] == 600.0 and default["schema"] == "boiler-twin/forecast/1"

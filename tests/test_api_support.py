@@ -39,7 +39,13 @@ import zenoh
 from services.bus import BoilerId, KeySpace
 from services.bus.codec import DecodeError, decode
 from services.bus.schemas import Forecast, TwinState, WhatIfRequest
-from services.bus.zenoh_config import JSON, bound_endpoints, embedded_config, reply_json
+from services.bus.zenoh_config import (
+    JSON,
+    bound_endpoints,
+    embedded_config,
+    put_json,
+    reply_json,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 KEY = "test-key-0123456789"
@@ -233,6 +239,10 @@ class FakeTwin:
         horizon = query.parameters.get("horizon_s")
         reply_json(query, key, forecast(float(horizon) if horizon else 600.0))
 
+    def publish_state(self, name: str, t_s: float) -> None:
+        """Put a state on the boiler's key, as the twin publishes after each update."""
+        put_json(self.session, KEYS.state(BoilerId("aurora", name)), twin_state(t_s))
+
     def drop(self, name: str) -> None:
         """Undeclare one boiler's liveliness token (its twin goes away)."""
         self.tokens.pop(name).undeclare()
@@ -275,6 +285,7 @@ def api_with_fake_twin(**settings: object) -> Iterator[tuple[ApiServer, FakeTwin
             "max_horizon_s": 1200,
             "query_timeout_s": 0.5,
             "what_if_timeout_s": 1.0,
+            "live_cache_s": 1.0,
         }
         base.update(settings)
         with ApiServer("--connect", twin.endpoint, **base) as server:

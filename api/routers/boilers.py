@@ -60,7 +60,8 @@ async def get_boiler(bus: BusDep, boiler: BoilerDep) -> BoilerInfo:
 @router.get(
     "/{vessel}/{boiler}/state",
     summary="The latest estimated state, with its uncertainty and quality",
-    description="Asked of the twin (a zenoh get on `.../twin/state`): each state's mean "
+    description="The twin's latest (its last publication on `.../twin/state` if that "
+    "arrived within live_cache_s, else a zenoh get on its queryable): each state's mean "
     "and standard deviation, the joint covariance, the twin's status and the age of the "
     "inputs the estimate rests on.",
     response_model=TwinState,
@@ -68,8 +69,12 @@ async def get_boiler(bus: BusDep, boiler: BoilerDep) -> BoilerInfo:
 )
 async def get_state(bus: BusDep, settings: SettingsDep, boiler: BoilerDep) -> Response:
     bus.require_alive(boiler)
-    _, raw = await bus.ask(
-        bus.keys.state(boiler), TwinState, timeout_s=settings.query_timeout_s, what="state"
+    raw = await bus.latest(
+        bus.keys.state(boiler),
+        TwinState,
+        timeout_s=settings.query_timeout_s,
+        max_age_s=settings.live_cache_s,
+        what="state",
     )
     return _json(raw)
 
@@ -77,6 +82,8 @@ async def get_state(bus: BusDep, settings: SettingsDep, boiler: BoilerDep) -> Re
 @router.get(
     "/{vessel}/{boiler}/forecast",
     summary="The latest forecast, with its bands and predicted limit crossings",
+    description="Without parameters: the twin's latest (as for the state). With "
+    "`horizon_s` or `step_s`: a fresh forecast the twin computes for them.",
     response_model=Forecast,
     responses=_LIVE,
 )
@@ -110,8 +117,18 @@ async def get_forecast(
                 field="query.step_s",
             )
         params.append(f"step_s={step_s!r}")
-    selector = bus.keys.forecast(boiler) + (f"?{'&'.join(params)}" if params else "")
+    key = bus.keys.forecast(boiler)
     bus.require_alive(boiler)
+    if not params:
+        raw = await bus.latest(
+            key,
+            Forecast,
+            timeout_s=settings.query_timeout_s,
+            max_age_s=settings.live_cache_s,
+            what="forecast",
+        )
+        return _json(raw)
+    selector = f"{key}?{'&'.join(params)}"
     _, raw = await bus.ask(selector, Forecast, timeout_s=settings.query_timeout_s, what="forecast")
     return _json(raw)
 

@@ -174,6 +174,7 @@ def _api(args: argparse.Namespace) -> int:
         "zenoh_connect": tuple(args.connect) if args.connect else None,
         "zenoh_listen": tuple(args.listen) if args.listen else None,
         "zenoh_config": args.zenoh_config,
+        "journal": args.journal,
     }
     flags = {"zenoh_connect": "connect", "zenoh_listen": "listen"}
     run(build_settings(ApiSettings, given, flags))
@@ -189,6 +190,7 @@ def _add_api_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         "writes from BOILER_TWIN_API_KEY.",
     )
     ap.add_argument("--port", type=int, metavar="P", help="TCP port (default 8000)")
+    ap.add_argument("--journal", metavar="FILE", help="the twin's alarm journal (SQLite)")
     _add_zenoh_arguments(ap)
     ap.set_defaults(func=_api)
 
@@ -320,6 +322,37 @@ def _add_demo_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
     de.set_defaults(func=_demo)
 
 
+def _inject(args: argparse.Namespace) -> int:
+    from services.bus import KeySpace
+    from services.bus.zenoh_config import service_config
+    from services.sensors.inject import commands
+    from services.sensors.inject import main as send_commands
+
+    targets = commands(args.spec, args.vessel, KeySpace(args.prefix))
+    config = service_config(
+        connect=args.connect or (), listen=args.listen or (), config_file=args.zenoh_config
+    )
+    return send_commands(config, targets, timeout_s=args.timeout)
+
+
+def _add_inject_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    from twin_core.faults import FAULT_KINDS
+
+    ij = sub.add_parser(
+        "inject",
+        help="inject a fault into running simulated sensors, over zenoh",
+        description="Sends a fault command to a running boiler-twin sensors and prints its "
+        "answer per boiler; exit status 1 if any boiler refused it. Kinds: "
+        + ", ".join(FAULT_KINDS),
+    )
+    ij.add_argument("spec", help="KIND[:TARGET][,start=S][,end=S][,magnitude=M],boiler=bN[,id=ID]")
+    ij.add_argument("--vessel", default="aurora", help="the vessel's name (aurora)")
+    ij.add_argument("--prefix", default="fleet", help="root of every key (fleet)")
+    ij.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for answers")
+    _add_zenoh_arguments(ij)
+    ij.set_defaults(func=_inject)
+
+
 class OneLineParser(argparse.ArgumentParser):
     """argparse, but a usage error is one line on stderr (contract.md), status 2."""
 
@@ -356,6 +389,7 @@ def build_parser() -> argparse.ArgumentParser:
     st.set_defaults(func=_structure)
 
     _add_sensors_parser(sub)
+    _add_inject_parser(sub)
     _add_twin_parser(sub)
     _add_demo_parser(sub)
     _add_api_parser(sub)

@@ -19,8 +19,8 @@ from pathlib import Path
 from typing import Any
 
 from services.bus.zenoh_config import embedded_config
-from services.sensors.service import _stop_on_signals as stop_on_signals
 from services.sensors.service import main as run_sensors
+from services.sensors.service import stop_on_signals
 from services.sensors.settings import SensorSettings, parse_fault_spec
 from services.twin.service import Summary as TwinSummary
 from services.twin.service import main as run_twin

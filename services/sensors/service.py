@@ -256,7 +256,7 @@ class FaultBook:
 
 
 @contextmanager
-def _stop_on_signals(stop: threading.Event, caught: list[str]) -> Iterator[None]:
+def stop_on_signals(stop: threading.Event, caught: list[str]) -> Iterator[None]:
     """SIGINT and SIGTERM set ``stop`` (main thread only; elsewhere nothing changes)."""
     if threading.current_thread() is not threading.main_thread():
         yield
@@ -362,7 +362,7 @@ def main(
                 _log(f"truth query: internal error {err!r}")
 
     wall0 = time.monotonic()
-    with _stop_on_signals(stop, caught), _open(config, summary.problems) as session:
+    with stop_on_signals(stop, caught), _open(config, summary.problems) as session:
         sinks: list[SampleSink] = []
         if settings.publish in ("samples", "both"):
             sinks.append(

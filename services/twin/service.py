@@ -46,7 +46,7 @@ from services.bus.schemas import (
     WhatIfRequest,
 )
 from services.bus.zenoh_config import JSON, check_encoding, declare_json_publisher
-from services.sensors.service import _stop_on_signals as stop_on_signals
+from services.sensors.service import stop_on_signals
 from services.twin import messages
 from services.twin.settings import TwinSettings
 from twin_core.rating import SIGNALS, UNITS

@@ -23,7 +23,7 @@ from api.bus import LiveBus
 from api.deps import ReadAccess
 from api.errors import install_error_handlers
 from api.metrics import ApiMetrics, MetricsMiddleware
-from api.routers import boilers, health, models, scenarios
+from api.routers import alarms, boilers, health, models, scenarios
 from api.routers.health import VERSION
 from api.runs import RunManager
 from api.settings import API_KEY_ENV, API_KEY_HEADER, ApiSettings
@@ -76,6 +76,8 @@ def create_app(settings: ApiSettings | None = None) -> FastAPI:
             finally:
                 app.state.runs.close()
                 app.state.bus.close()
+                if getattr(app.state, "journal", None) is not None:
+                    app.state.journal.close()
         finally:
             session.close()  # type: ignore[no-untyped-call]  # untyped in zenoh 1.10
 
@@ -93,7 +95,7 @@ def create_app(settings: ApiSettings | None = None) -> FastAPI:
     # Reads carry the key check only where they are closed, so that the document says
     # exactly which operations need the key.
     reads = [] if cfg.reads_open else [ReadAccess]
-    for router in (models.router, scenarios.router, boilers.router):
+    for router in (models.router, scenarios.router, boilers.router, alarms.router):
         app.include_router(router, dependencies=reads)
     app.include_router(health.router)
     app.add_middleware(BodyLimitMiddleware, max_bytes=cfg.max_body_bytes)

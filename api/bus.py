@@ -232,12 +232,16 @@ class LiveBus:
         timeout_s: float,
         payload: bytes | None = None,
         what: str = "query",
+        refused: Callable[[str], ApiError] | None = None,
     ) -> tuple[T, bytes]:
         """The first reply as a valid ``model`` message, with its raw JSON bytes (to pass
-        on unchanged); ApiError 502 when the twin answers with an error or garbage."""
+        on unchanged); ApiError 502 when the twin answers with an error or garbage, or
+        ``refused(its message)`` for an error reply where the twin judges the request."""
         reply = (await self.query(selector, timeout_s=timeout_s, payload=payload, what=what))[0]
         if not reply.ok:
             text = _error_text(reply.payload)
+            if refused is not None and "no estimate yet" not in text:
+                raise refused(text)
             if "no estimate yet" in text:
                 raise ApiError(
                     503,

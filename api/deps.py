@@ -1,7 +1,8 @@
 """The dependencies of the routers, as ``Annotated`` aliases, in one place.
 
 Shared resources live on ``app.state`` (opened and closed by the lifespan in
-api/app.py): the settings, the live bus, the run manager and the metrics. Access rules:
+api/app.py): the settings, the live bus, the run manager, the metrics, and the alarm
+journal (opened at its first use, once the twin has created the file). Access rules:
 ``WriteAccess`` on every route that changes something; ``ReadAccess`` is added to
 the read routers by the app only where ``reads_open`` is off.
 """
@@ -20,6 +21,7 @@ from api.metrics import ApiMetrics
 from api.runs import RunManager
 from api.settings import API_KEY_ENV, API_KEY_HEADER, ApiSettings
 from services.bus.keys import BoilerId, KeyExprError
+from services.journal.store import Journal, JournalError
 
 api_key_header = APIKeyHeader(
     name=API_KEY_HEADER,
@@ -46,6 +48,24 @@ async def _runs(request: Request) -> RunManager:
     return runs
 
 
+async def _journal(request: Request) -> Journal:
+    journal: Journal | None = getattr(request.app.state, "journal", None)
+    if journal is not None:
+        return journal
+    settings: ApiSettings = request.app.state.settings
+    path = settings.journal
+    if path is None:
+        raise ApiError(503, "journal_unavailable", "no alarm journal is configured (--journal)")
+    if not path.is_file():
+        raise ApiError(503, "journal_unavailable", f"the alarm journal {path} does not exist yet")
+    try:
+        journal = Journal(path)
+    except JournalError as exc:
+        raise ApiError(503, "journal_unavailable", str(exc)) from None
+    request.app.state.journal = journal
+    return journal
+
+
 async def _metrics(request: Request) -> ApiMetrics:
     metrics: ApiMetrics = request.app.state.metrics
     return metrics
@@ -55,6 +75,7 @@ SettingsDep = Annotated[ApiSettings, Depends(_settings)]
 BusDep = Annotated[LiveBus, Depends(_bus)]
 RunsDep = Annotated[RunManager, Depends(_runs)]
 MetricsDep = Annotated[ApiMetrics, Depends(_metrics)]
+JournalDep = Annotated[Journal, Depends(_journal)]
 KeyHeader = Annotated[str | None, Security(api_key_header)]
 
 

@@ -239,7 +239,8 @@ _DESCRIPTIONS = {
     401: "No or wrong API key (X-API-Key) on a write, or on a read where reads are closed",
     403: "Writes (or closed reads) are disabled: the server has no API key configured",
     404: "No such resource",
-    409: "The resource is not in a state that allows this (e.g. a run not finished)",
+    409: "Not possible in the resource's present state (a run not finished, an alarm "
+    "command the twin refuses)",
     413: "The request body exceeds max_body_bytes",
     422: "A field is invalid or a request asks more than a limit allows (named in the body)",
     429: "Too many runs at once (max_concurrent_runs)",

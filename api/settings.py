@@ -81,6 +81,9 @@ class ApiSettings(BaseSettings):
     )
     log_level: str = Field(default="info", description="uvicorn's log level")
 
+    journal: Path | None = Field(
+        default=None, description="the twin's alarm journal (SQLite), read for history"
+    )
     zenoh_connect: tuple[str, ...] = Field(
         default=(), description="zenoh endpoints to connect to (``--connect``)"
     )

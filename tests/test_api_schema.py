@@ -128,29 +128,43 @@ BOILER = "/boilers/{vessel}/{boiler}"
 PLAN = {"horizon_s": 300, "inputs": {"fuel_valve": {"times_s": [0, 30], "values": [40, 60]}}}
 
 
+B1 = {"vessel": "aurora", "boiler": "b1"}
+ALARM = "/alarms/{vessel}/{boiler}/{alarm}"
+NOTE = {"user": "c.engineer", "comment": "checked"}
+
+
 @pytest.mark.parametrize(
-    ("method", "path", "boiler", "extra", "status"),
+    ("method", "path", "params", "extra", "status"),
     [
-        ("GET", BOILER, "b1", {}, 200),
-        ("GET", f"{BOILER}/state", "b1", {}, 200),
-        ("GET", f"{BOILER}/forecast", "b2", {"query": {"horizon_s": 300}}, 200),
-        ("POST", f"{BOILER}/forecast/what-if", "b1", {"body": PLAN}, 200),
-        ("GET", f"{BOILER}/state", "slow", {}, 504),
-        ("GET", f"{BOILER}/forecast", "mute", {}, 503),
-        ("POST", f"{BOILER}/forecast/what-if", "garbage", {"body": PLAN}, 502),
+        ("GET", BOILER, B1, {}, 200),
+        ("GET", f"{BOILER}/state", B1, {}, 200),
+        ("GET", f"{BOILER}/forecast", {**B1, "boiler": "b2"}, {"query": {"horizon_s": 300}}, 200),
+        ("POST", f"{BOILER}/forecast/what-if", B1, {"body": PLAN}, 200),
+        ("GET", f"{BOILER}/state", {**B1, "boiler": "slow"}, {}, 504),
+        ("GET", f"{BOILER}/forecast", {**B1, "boiler": "mute"}, {}, 503),
+        ("POST", f"{BOILER}/forecast/what-if", {**B1, "boiler": "garbage"}, {"body": PLAN}, 502),
+        ("GET", "/alarms", {}, {"query": {"priority": ["high"]}}, 200),
+        ("GET", "/alarms/history", {}, {"query": {"boiler": "aurora/b1", "limit": 5}}, 200),
+        ("GET", "/alarms/performance", {}, {}, 200),
+        ("POST", f"{ALARM}/acknowledge", {**B1, "alarm": "LAH-drum"}, {"body": NOTE}, 200),
+        ("POST", f"{ALARM}/unshelve", {**B1, "alarm": "LAH-drum"}, {"body": NOTE}, 409),
+        ("POST", f"{ALARM}/acknowledge", {**B1, "alarm": "NOPE"}, {"body": NOTE}, 404),
     ],
 )
 def test_live_answers_keep_the_document(
-    api_schema: Any, method: str, path: str, boiler: str, extra: dict[str, Any], status: int
+    api_schema: Any,
+    method: str,
+    path: str,
+    params: dict[str, str],
+    extra: dict[str, Any],
+    status: int,
 ) -> None:
-    """The answers fuzzing cannot reach (boilers it cannot guess), the twin's failures
-    among them, validated against the document."""
-    case = _operation(api_schema, method, path).Case(
-        path_parameters={"vessel": "aurora", "boiler": boiler}, **extra
-    )
+    """The answers fuzzing cannot reach (boilers and alarms it cannot guess), the
+    twin's failures among them, validated against the document."""
+    case = _operation(api_schema, method, path).Case(path_parameters=params, **extra)
     checks = CHECKS if status < 500 else CHECKS[1:]
     response = case.call_and_validate(headers=AUTH, checks=checks)
-    assert response.status_code == status
+    assert response.status_code == status, response.text
 
 
 def test_a_run_and_its_files_keep_the_document(api_schema: Any, live: tuple[Any, Any]) -> None:

@@ -38,7 +38,14 @@ import zenoh
 
 from services.bus import BoilerId, KeySpace
 from services.bus.codec import DecodeError, decode
-from services.bus.schemas import Forecast, TwinState, WhatIfRequest
+from services.bus.schemas import (
+    AlarmCommand,
+    AlarmEvent,
+    AlarmList,
+    Forecast,
+    TwinState,
+    WhatIfRequest,
+)
 from services.bus.zenoh_config import (
     JSON,
     bound_endpoints,
@@ -46,6 +53,8 @@ from services.bus.zenoh_config import (
     put_json,
     reply_json,
 )
+from services.journal.store import Journal
+from twin_core.alarms import Transition
 
 REPO = Path(__file__).resolve().parents[1]
 KEY = "test-key-0123456789"
@@ -148,6 +157,60 @@ def twin_state(t_s: float = 120.0) -> TwinState:
     )
 
 
+def alarm_list(name: str) -> AlarmList:
+    """b1: a high alarm unacknowledged and a medium one acknowledged; b2: one shelved;
+    the others: none."""
+    items: dict[str, list[dict[str, Any]]] = {
+        "b1": [
+            {"alarm": "LAH-drum", "state": "unack", "priority": "high", "kind": "process",
+             "message": "Drum level high", "since_s": 100.0, "active": True, "first_out": True,
+             "value": 84.0, "limit": 80.0},
+            {"alarm": "PAL-steam", "state": "acked", "priority": "medium", "kind": "process",
+             "message": "Steam pressure low", "since_s": 110.0, "active": True,
+             "acked_by": "c.engineer"},
+        ],
+        "b2": [
+            {"alarm": "LAL-drum", "state": "shelved", "priority": "medium",
+             "kind": "predictive", "message": "Drum level low in 40 s", "since_s": 90.0,
+             "active": False, "shelved_until_s": 1900.0, "comment": "transmitter serviced"},
+        ],
+    }  # fmt: skip
+    return AlarmList.model_validate(
+        {"schema": "boiler-twin/alarm-list/1", "t_s": 120.0, "alarms": items.get(name, [])}
+    )
+
+
+def journal_with_history(path: Path) -> Path:
+    """An alarm journal in which b1's drum level went high, was acknowledged and
+    returned, five times, and b2's steam pressure went low once."""
+    with Journal(path) as journal:
+        for k in range(5):
+            t0 = 100.0 + 60.0 * k
+            steps = [
+                ("unack", "normal", "condition", None, t0),
+                ("acked", "unack", "ack", "c.engineer", t0 + 10.0),
+                ("normal", "acked", "condition", None, t0 + 30.0),
+            ]
+            for state, previous, cause, user, t_s in steps:
+                journal.record(
+                    "aurora/b1",
+                    Transition(
+                        boiler=0, alarm="LAH-drum", state=state, previous=previous,
+                        priority="high", kind="process", message="Drum level high", t_s=t_s,
+                        cause=cause, value=84.0, limit=80.0, user=user,
+                    ),
+                )  # fmt: skip
+        journal.record(
+            "aurora/b2",
+            Transition(
+                boiler=0, alarm="PAL-steam", state="unack", previous="normal",
+                priority="medium", kind="process", message="Steam pressure low", t_s=250.0,
+                cause="condition",
+            ),
+        )  # fmt: skip
+    return path
+
+
 def forecast(horizon_s: float = 600.0, step_s: float = 5.0, plan: bool = False) -> Forecast:
     issued = 120.0
     n = int(horizon_s // step_s)
@@ -191,7 +254,9 @@ class FakeTwin:
         self.queryables = [
             self.session.declare_queryable(KEYS.states(vessel="aurora"), self._on_state),
             self.session.declare_queryable(KEYS.forecasts(vessel="aurora"), self._on_forecast),
+            self.session.declare_queryable("fleet/aurora/*/twin/alarms", self._on_alarms),
         ]
+        self.commands: list[AlarmCommand] = []
 
     @staticmethod
     def _boiler(query: zenoh.Query) -> str:
@@ -239,6 +304,58 @@ class FakeTwin:
         horizon = query.parameters.get("horizon_s")
         reply_json(query, key, forecast(float(horizon) if horizon else 600.0))
 
+    def _on_alarms(self, query: zenoh.Query) -> None:
+        name = self._boiler(query)
+        if name == "*":  # the fleet's list: every boiler that answers, one reply each
+            for other in [n for n in self.tokens if n not in ("slow", "mute")]:
+                key = f"fleet/aurora/{other}/twin/alarms"
+                if other == "garbage":
+                    query.reply(key, b"[]", encoding=JSON)
+                else:
+                    reply_json(query, key, alarm_list(other))
+            return
+        if name in ("slow", "mute"):
+            if name == "slow":
+                self._hold(query)
+            return
+        key = f"fleet/aurora/{name}/twin/alarms"
+        if name == "garbage":
+            query.reply(key, b'{"schema": "boiler-twin/alarm-list/1"}', encoding=JSON)
+            return
+        payload = query.payload
+        if payload is None:
+            reply_json(query, key, alarm_list(name))
+            return
+        try:
+            command = decode(payload.to_bytes(), AlarmCommand)
+        except DecodeError as exc:
+            query.reply_err(json.dumps({"error": str(exc)}).encode(), encoding=JSON)
+            return
+        with self.lock:
+            self.commands.append(command)
+        current = {a.alarm: a for a in alarm_list(name).alarms}
+        if command.alarm not in current:
+            error = {"error": f"unknown alarm {command.alarm!r}"}
+            query.reply_err(json.dumps(error).encode(), encoding=JSON)
+            return
+        status = current[command.alarm]
+        after = {"ack": "acked", "shelve": "shelved", "unshelve": "unack"}
+        if command.action == "unshelve" and status.state != "shelved":
+            error = {"error": f"{command.alarm} is {status.state}, not shelved"}
+            query.reply_err(json.dumps(error).encode(), encoding=JSON)
+            return
+        event = AlarmEvent(
+            alarm=command.alarm,
+            state=after.get(command.action, "out_of_service"),  # type: ignore[arg-type]
+            previous=status.state,
+            priority=status.priority,
+            message=status.message,
+            t_s=130.0,
+            user=command.user,
+            comment=command.comment,
+        )
+        reply_json(query, key, event)
+
     def publish_state(self, name: str, t_s: float) -> None:
         """Put a state on the boiler's key, as the twin publishes after each update."""
         put_json(self.session, KEYS.state(BoilerId("aurora", name)), twin_state(t_s))
@@ -273,8 +390,8 @@ def wait_for(predicate: Any, timeout_s: float = 10.0, step_s: float = 0.05) -> b
 
 @contextlib.contextmanager
 def api_with_fake_twin(**settings: object) -> Iterator[tuple[ApiServer, FakeTwin]]:
-    """A fake twin, and the API connected to it with the test settings."""
-    with FakeTwin() as twin:
+    """A fake twin, and the API connected to it with the test settings and a journal."""
+    with FakeTwin() as twin, tempfile.TemporaryDirectory() as tmp:
         base: dict[str, object] = {
             "key": KEY,
             "max_duration_s": 1000,
@@ -286,6 +403,7 @@ def api_with_fake_twin(**settings: object) -> Iterator[tuple[ApiServer, FakeTwin
             "query_timeout_s": 0.5,
             "what_if_timeout_s": 1.0,
             "live_cache_s": 1.0,
+            "journal": journal_with_history(Path(tmp) / "journal.sqlite"),
         }
         base.update(settings)
         with ApiServer("--connect", twin.endpoint, **base) as server:

@@ -93,11 +93,22 @@ async def get_forecast(
     boiler: BoilerDep,
     horizon_s: Annotated[
         float | None,
-        Query(gt=0, description="how far ahead [s]; default: the twin's", examples=[600]),
+        Query(
+            gt=0,
+            allow_inf_nan=False,
+            description="how far ahead [s]; default: the twin's",
+            examples=[600],
+        ),
     ] = None,
     step_s: Annotated[
         float | None,
-        Query(gt=0, le=60, description="forecast step [s]; default: the twin's", examples=[5]),
+        Query(
+            gt=0,
+            le=60,
+            allow_inf_nan=False,
+            description="forecast step [s]; default: the twin's",
+            examples=[5],
+        ),
     ] = None,
 ) -> Response:
     params = []

@@ -1,0 +1,312 @@
+"""``/alarms``: active alarms as the twins report them now (a zenoh get on each twin's
+``.../twin/alarms``), the journal's history and alarm-performance figures (the twin's
+SQLite journal, read only), and operator actions (acknowledge, shelve, unshelve, remove
+from and return to service), each a get on the twin's ``.../twin/alarms`` with an
+``AlarmCommand`` payload, answered with the resulting ``AlarmEvent``."""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import Callable
+from typing import Annotated, Any, TypeVar
+
+from fastapi import APIRouter, Body, Path, Query
+from fastapi.responses import Response
+from pydantic import ValidationError
+
+from api.deps import BoilerDep, BusDep, JournalDep, SettingsDep, WriteAccess
+from api.errors import ApiError, responses
+from api.schemas import (
+    ActiveAlarm,
+    ActiveAlarms,
+    AlarmHistory,
+    JournalEntry,
+    OperatorNote,
+    ShelveRequest,
+)
+from services.bus.codec import DecodeError, decode, encode
+from services.bus.keys import BoilerId, KeyExprError, validate_chunk
+from services.bus.schemas import (
+    AlarmAction,
+    AlarmCommand,
+    AlarmEvent,
+    AlarmList,
+    AlarmPerformance,
+    AlarmPriority,
+    AlarmState,
+)
+from services.journal.store import MAX_LIMIT, JournalError
+
+router = APIRouter(prefix="/alarms", tags=["alarms"])
+F = TypeVar("F", bound=Callable[..., Any])
+
+BoilerFilter = Annotated[
+    str | None,
+    Query(description="one boiler, vessel/boiler", examples=["aurora/b1"], max_length=401),
+]
+SinceS = Annotated[
+    float | None, Query(description="from this sensor time [s]", allow_inf_nan=False)
+]
+UntilS = Annotated[
+    float | None, Query(description="up to this sensor time [s]", allow_inf_nan=False)
+]
+AlarmTag = Annotated[
+    str, Path(description="the alarm's tag", examples=["LAH-drum"], max_length=200)
+]
+
+
+def alarms_key(prefix: str, vessel: str, boiler: str) -> str:
+    """``{prefix}/{vessel}/{boiler}/twin/alarms``: the twin's alarm list and commands."""
+    return f"{prefix}/{vessel}/{boiler}/twin/alarms"
+
+
+def _boiler_filter(text: str | None) -> BoilerId | None:
+    if text is None:
+        return None
+    try:
+        return BoilerId.parse(text)
+    except KeyExprError as exc:
+        raise ApiError(
+            422, "validation_error", f"query.boiler: {exc}", field="query.boiler"
+        ) from None
+
+
+def _journal_failed(exc: JournalError) -> ApiError:
+    return ApiError(503, "journal_unavailable", str(exc))
+
+
+@router.get(
+    "",
+    summary="Active alarms, as the twins report them now",
+    description="Every alarm not in normal, of every boiler a twin serves (or of one), "
+    "highest priority first per boiler, filtered by priority, state and the time of "
+    "their last change.",
+    responses=responses(404, 502, 503, 504),
+)
+async def active_alarms(
+    bus: BusDep,
+    settings: SettingsDep,
+    boiler: BoilerFilter = None,
+    priority: Annotated[list[AlarmPriority] | None, Query(description="any of")] = None,
+    state: Annotated[list[AlarmState] | None, Query(description="any of")] = None,
+    since_s: SinceS = None,
+    until_s: UntilS = None,
+) -> ActiveAlarms:
+    one = _boiler_filter(boiler)
+    prefix = bus.keys.prefix
+    if one is not None:
+        bus.require_alive(one)
+        selector = alarms_key(prefix, one.vessel, one.boiler)
+        expected = [one]
+    else:
+        selector = alarms_key(prefix, "*", "*")
+        expected = [b for b, _ in bus.alive()]
+    replies = []
+    if expected:
+        try:
+            replies = await bus.query(
+                selector,
+                timeout_s=settings.query_timeout_s,
+                first_only=one is not None,
+                what="alarms",
+            )
+        except ApiError as exc:
+            if one is not None or exc.status not in (503, 504):
+                raise
+            # over the fleet, twins that do not answer are listed as unanswered
+    found: list[ActiveAlarm] = []
+    answered: set[str] = set()
+    for reply in replies:
+        parts = reply.key.removeprefix(prefix + "/").split("/")
+        if not reply.ok or len(parts) != 4:
+            continue
+        try:
+            listed = decode(reply.payload, AlarmList)
+        except DecodeError:
+            continue
+        who = f"{parts[0]}/{parts[1]}"
+        answered.add(who)
+        found += [
+            ActiveAlarm(boiler=who, **a.model_dump())
+            for a in listed.alarms
+            if (not priority or a.priority in priority)
+            and (not state or a.state in state)
+            and (since_s is None or a.since_s >= since_s)
+            and (until_s is None or a.since_s <= until_s)
+        ]
+    if one is not None and str(one) not in answered:
+        raise ApiError(502, "twin_bad_reply", f"the twin of {one} sent no valid alarm list")
+    unanswered = sorted(str(b) for b in expected if str(b) not in answered)
+    return ActiveAlarms(alarms=found, count=len(found), unanswered=unanswered)
+
+
+@router.get(
+    "/history",
+    summary="Journaled alarm transitions, newest first",
+    responses=responses(503),
+)
+async def alarm_history(
+    journal: JournalDep,
+    boiler: BoilerFilter = None,
+    alarm: Annotated[str | None, Query(description="one alarm tag", max_length=200)] = None,
+    priority: Annotated[AlarmPriority | None, Query()] = None,
+    state: Annotated[AlarmState | None, Query()] = None,
+    since_s: SinceS = None,
+    until_s: UntilS = None,
+    limit: Annotated[int, Query(ge=1, le=MAX_LIMIT, description="rows at most")] = 100,
+    offset: Annotated[int, Query(ge=0, le=10**9, description="rows skipped")] = 0,
+) -> AlarmHistory:
+    one = _boiler_filter(boiler)
+    try:
+        entries = await asyncio.to_thread(
+            journal.history,
+            boiler=None if one is None else str(one),
+            alarm=alarm,
+            priority=priority,
+            state=state,
+            since_s=since_s,
+            until_s=until_s,
+            limit=limit,
+            offset=offset,
+        )
+    except JournalError as exc:
+        raise _journal_failed(exc) from None
+    rows = [JournalEntry.model_validate(e.as_dict()) for e in entries]
+    return AlarmHistory(entries=rows, count=len(rows), limit=limit, offset=offset)
+
+
+@router.get(
+    "/performance",
+    summary="Alarm-system performance (ISA-18.2 / EEMUA 191) from the journal",
+    description="Activations, the rate per 10 minutes (guideline: about 1), floods, "
+    "chattering and stale alarms and the most frequent, over a window of sensor time "
+    "(default: all the journal holds), of one boiler or the fleet.",
+    response_model=AlarmPerformance,
+    responses=responses(503),
+)
+async def alarm_performance(
+    journal: JournalDep,
+    boiler: BoilerFilter = None,
+    since_s: SinceS = None,
+    until_s: UntilS = None,
+    stale_after_s: Annotated[
+        float | None,
+        Query(gt=0, allow_inf_nan=False, description="active longer than this is stale [s]"),
+    ] = None,
+) -> Response:
+    one = _boiler_filter(boiler)
+    if since_s is not None and until_s is not None and until_s < since_s:
+        raise ApiError(
+            422,
+            "validation_error",
+            "query.until_s: must not be before since_s",
+            field="query.until_s",
+        )
+    try:
+        perf = await asyncio.to_thread(
+            journal.performance,
+            None if one is None else str(one),
+            since_s,
+            until_s,
+            stale_after_s=stale_after_s,
+        )
+    except JournalError as exc:
+        raise _journal_failed(exc) from None
+    return Response(encode(perf), media_type="application/json")
+
+
+# -- operator actions ---------------------------------------------------------------------
+
+_COMMAND = {
+    **responses(401, 403, 404, 409, 502, 503, 504),
+    200: {"description": "the alarm's resulting change, as the twin journaled and published it"},
+}
+
+
+async def _command(
+    bus: BusDep,
+    settings: SettingsDep,
+    boiler: BoilerId,
+    alarm: str,
+    action: AlarmAction,
+    note: OperatorNote,
+    shelve_s: float | None = None,
+) -> Response:
+    try:
+        validate_chunk(alarm, "alarm")
+    except KeyExprError as exc:
+        raise ApiError(422, "validation_error", f"path.alarm: {exc}", field="path.alarm") from None
+    try:
+        command = AlarmCommand(
+            action=action, alarm=alarm, user=note.user, comment=note.comment, shelve_s=shelve_s
+        )
+    except ValidationError as exc:
+        msg = exc.errors()[0]["msg"].removeprefix("Value error, ")
+        field = next((f"body.{f}" for f in ("shelve_s", "comment") if f in msg), "body")
+        raise ApiError(422, "validation_error", f"{field}: {msg}", field=field) from None
+    bus.require_alive(boiler)
+
+    def refused(text: str) -> ApiError:
+        if "unknown alarm" in text or "no alarm" in text:
+            return ApiError(404, "unknown_alarm", text, field="path.alarm")
+        return ApiError(409, "command_refused", f"the twin refused to {action}: {text}")
+
+    _, raw = await bus.ask(
+        alarms_key(bus.keys.prefix, boiler.vessel, boiler.boiler),
+        AlarmEvent,
+        timeout_s=settings.query_timeout_s,
+        payload=encode(command),
+        what=f"alarm {action}",
+        refused=refused,
+    )
+    return Response(raw, media_type="application/json")
+
+
+def _action(path: str, summary: str) -> Callable[[F], F]:
+    """The POST route of one operator action on ``/{vessel}/{boiler}/{alarm}/{path}``."""
+    return router.post(
+        f"/{{vessel}}/{{boiler}}/{{alarm}}/{path}",
+        summary=summary,
+        response_model=AlarmEvent,
+        responses=_COMMAND,
+        dependencies=[WriteAccess],
+    )
+
+
+@_action("acknowledge", "Acknowledge an alarm")
+async def acknowledge(
+    bus: BusDep, settings: SettingsDep, boiler: BoilerDep, alarm: AlarmTag, note: OperatorNote
+) -> Response:
+    return await _command(bus, settings, boiler, alarm, "ack", note)
+
+
+@_action("shelve", "Shelve an alarm for a while")
+async def shelve(
+    bus: BusDep,
+    settings: SettingsDep,
+    boiler: BoilerDep,
+    alarm: AlarmTag,
+    body: Annotated[ShelveRequest, Body()],
+) -> Response:
+    return await _command(bus, settings, boiler, alarm, "shelve", body, body.shelve_s)
+
+
+@_action("unshelve", "Unshelve an alarm")
+async def unshelve(
+    bus: BusDep, settings: SettingsDep, boiler: BoilerDep, alarm: AlarmTag, note: OperatorNote
+) -> Response:
+    return await _command(bus, settings, boiler, alarm, "unshelve", note)
+
+
+@_action("remove-from-service", "Take an alarm out of service (needs a comment)")
+async def remove_from_service(
+    bus: BusDep, settings: SettingsDep, boiler: BoilerDep, alarm: AlarmTag, note: OperatorNote
+) -> Response:
+    return await _command(bus, settings, boiler, alarm, "remove_from_service", note)
+
+
+@_action("return-to-service", "Return an alarm to service")
+async def return_to_service(
+    bus: BusDep, settings: SettingsDep, boiler: BoilerDep, alarm: AlarmTag, note: OperatorNote
+) -> Response:
+    return await _command(bus, settings, boiler, alarm, "return_to_service", note)

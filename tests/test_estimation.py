@@ -29,7 +29,7 @@ from twin_core.estimation import (
     step,
     update,
 )
-from twin_core.jacobians import expm, output_jacobians, rate_jacobians
+from twin_core.jacobians import expm, expm_phi1, output_jacobians, rate_jacobians
 from twin_core.models import MODELS, SEED
 from twin_core.rating import SIGNALS, VARIABLE, Rating, to_engineering
 from twin_core.sensor_models import default_rating, default_specs
@@ -37,15 +37,11 @@ from twin_core.terms import evaluate_rates
 
 MODEL_NAMES = ("seed", "bell_astrom")
 SETTLE_S = 30.0
-PRESSURE = {"seed": "phi_k", "bell_astrom": "x1"}
-LEVEL = {"seed": "phi_y", "bell_astrom": "y3"}
+PRESSURE, LEVEL = tt.PRESSURE, tt.LEVEL
 
 
 def _truth(s: tt.Suite, name: str) -> np.ndarray:
-    model = s.fp.model
-    if name in model.states:
-        return s.run.x[:, :, model.states.index(name)]
-    return s.run.y[:, :, model.outputs.index(name)]
+    return tt.truth_of(s.run, s.fp.model, name)
 
 
 # --- noise defaults from the sensor specifications -------------------------------------
@@ -126,31 +122,8 @@ def test_reported_std_matches_the_actual_error(name: str) -> None:
 
 @pytest.fixture(scope="module", params=MODEL_NAMES)
 def matched(request: pytest.FixtureRequest) -> tuple[tt.Run, tt.Filtered, int]:
-    """A truth drawn from the filter's own model of the world: random-walk disturbances of
-    the tuning's σ from a start drawn from the prior, white state noise, the prior's error
-    on the initial state."""
-    name: str = request.param
-    model = MODELS[name]
-    b = 40 if name == "seed" else 24
-    fp = filter_params(model, batch=b)
-    tun = fp.tuning
-    rng = np.random.default_rng(11)
-    op = tt.operating_point(model, b, rng)
-    n = fp.am.n
-    prior = np.asarray(tun.prior_std)
-    d0 = np.tile(aug.NEUTRAL, (b, 1)) + rng.standard_normal((b, 4)) * prior[n:]
-    steam = fp.am.roles.steam
-    base = op["u0"][:, steam].copy()
-    at = rng.uniform(40.0, 100.0, b)
-    amp = rng.uniform(-1.0, 1.0, b) * tt.SUITE_SIZES[name][0]
-
-    def demand(t: float) -> np.ndarray:
-        return base + np.where(t >= at, amp, 0.0)
-
-    run = tt.simulate_fleet(fp, duration_s=120.0, demand=demand, walk=tun, d0=d0, seed=12, **op)
-    x_start = op["x0"] + rng.standard_normal((b, n)) * prior[:n]
-    first = initial_state(fp, 0.0, x_start, op["u0"])
-    return run, tt.run_filter(run, fp, first), fp.am.ns
+    """A truth drawn from the filter's own model of the world (twin_truth.matched)."""
+    return tt.matched(request.param)
 
 
 def test_nees_within_chi_square_bounds(matched: tuple[tt.Run, tt.Filtered, int]) -> None:
@@ -417,6 +390,15 @@ def test_expm_matches_scipy() -> None:
     ours = expm(M)
     for i in range(5):
         np.testing.assert_allclose(ours[i], scipy.linalg.expm(M[i]), rtol=1e-10, atol=1e-12)
+    # e^X and φ₁(X) from the augmented exponential [X I; 0 0], both branches (‖X‖ ≶ 1/2)
+    X = rng.standard_normal((4, 3, 3)) * np.array([1e-3, 0.05, 0.15, 2.0])[:, None, None]
+    E, phi1 = expm_phi1(X)
+    for i in range(4):
+        aug_m = np.zeros((6, 6))
+        aug_m[:3, :3], aug_m[:3, 3:] = X[i], np.eye(3)
+        ref = scipy.linalg.expm(aug_m)
+        np.testing.assert_allclose(E[i], ref[:3, :3], rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(phi1[i], ref[:3, 3:], rtol=1e-12, atol=1e-14)
 
 
 @pytest.mark.parametrize("name", MODEL_NAMES)

@@ -9,15 +9,12 @@ the truth then follows.
 
 from __future__ import annotations
 
-import functools
 import re
-from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from tests import twin_truth as tt
-from twin_core.estimation import filter_params, initial_state
 from twin_core.forecast import (
     Crossing,
     InputPlan,
@@ -31,47 +28,12 @@ from twin_core.rating import SIGNALS, to_engineering
 from twin_core.sensor_models import default_rating
 
 MODEL_NAMES = ("seed", "bell_astrom")
-PRESSURE = {"seed": "phi_k", "bell_astrom": "x1"}
-LEVEL = {"seed": "phi_y", "bell_astrom": "y3"}
-AFTER_S = (105.0, 115.0, 130.0, 160.0)
-"""Issue times 5–60 s after the suite's event: the plant is in its transient."""
-STEADY_S = (30.0, 40.0)
-"""Issue times in steady state, the horizon ending before the event."""
+PRESSURE, LEVEL = tt.PRESSURE, tt.LEVEL
+LOW_LOW = tt.LOW_LOW
 
 
 def _truth(run: tt.Run, model_name: str, var: str) -> np.ndarray:
-    model = MODELS[model_name]
-    if var in model.states:
-        return run.x[:, :, model.states.index(var)]
-    return run.y[:, :, model.outputs.index(var)]
-
-
-@functools.cache
-def _suite_forecasts(
-    name: str, issue_s: tuple[float, ...] = AFTER_S, lead_s: float = 60.0
-) -> dict[str, np.ndarray]:
-    """Over the issue times and boilers: forecast error, persistence error, z-scores."""
-    s = tt.suite(name)
-    names, est_mean, _ = tt.estimates(s.filtered, s.fp)
-    out: dict[str, list[np.ndarray]] = {}
-    for t0 in issue_s:
-        k0 = round(t0 / tt.DT_S)
-        st = s.filtered.states[k0]
-        fc = forecast(st, s.fp, default_governors(st, s.fp), horizon_s=lead_s)
-        assert fc.assumption == "governors"
-        for var in (PRESSURE[name], LEVEL[name]):
-            truth = _truth(s.run, name, var)
-            m, sd = fc[var]
-            leads = np.arange(len(fc.lead_s))
-            ahead = truth[k0 + np.round(fc.lead_s / tt.DT_S).astype(int)]  # (T+1, b)
-            out.setdefault(f"{var}:err", []).append(m[-1] - ahead[-1])
-            # persistence: the value the twin holds now stays
-            out.setdefault(f"{var}:persist", []).append(
-                est_mean[k0, :, names.index(var)] - ahead[-1]
-            )
-            z = (m[leads[1:]] - ahead[1:]) / sd[leads[1:]]
-            out.setdefault(f"{var}:z", []).append(z.ravel())
-    return {k: np.concatenate(v) for k, v in out.items()}
+    return tt.truth_of(run, MODELS[model_name], var)
 
 
 @pytest.mark.parametrize("name", MODEL_NAMES)
@@ -79,7 +41,7 @@ def test_forecast_beats_persistence_at_60_s(name: str) -> None:
     """RMS error 60 s ahead, issued 5–60 s after the event, against holding the current
     estimate (measured: pressure 0.05 (seed) and 0.38 (bell_astrom) of persistence's,
     level 0.01 and 0.10)."""
-    r = _suite_forecasts(name)
+    r = tt.suite_forecasts(name)
     for var in (PRESSURE[name], LEVEL[name]):
         rms = float(np.sqrt(np.mean(r[f"{var}:err"] ** 2)))
         persist = float(np.sqrt(np.mean(r[f"{var}:persist"] ** 2)))
@@ -91,12 +53,12 @@ def test_90_percent_band_holds_about_90_percent(name: str) -> None:
     """Every lead 1–60 s, pressure and level, issued 5–60 s after the event, all boilers
     (thousands of outcomes, strongly correlated along a path): measured 0.87–0.96. In
     steady state the bands are wider than needed (measured 0.93–1.0): at least 0.8."""
-    r = _suite_forecasts(name)
+    r = tt.suite_forecasts(name)
     for var in (PRESSURE[name], LEVEL[name]):
         z = r[f"{var}:z"]
         coverage = float(np.mean(np.abs(z) <= 1.6449))
         assert 0.8 <= coverage <= 0.97, f"{var}: {coverage:.3f} of {z.size}"
-    steady = _suite_forecasts(name, STEADY_S)
+    steady = tt.suite_forecasts(name, tt.STEADY_S)
     for var in (PRESSURE[name], LEVEL[name]):
         assert float(np.mean(np.abs(steady[f"{var}:z"]) <= 1.6449)) >= 0.8, var
 
@@ -116,42 +78,14 @@ def test_lead_zero_is_the_estimate() -> None:
     np.testing.assert_allclose(fc["mu_g"][0][0], st.u[:, 0], rtol=1e-12)
 
 
-def _feed_trip(name: str, b: int = 24, t0: float = 40.0) -> tuple[tt.Run, tt.Filtered, float]:
-    """Feed water lost at t0 (the plant's feed input gain drops to 0)."""
-    model = MODELS[name]
-    fp = filter_params(model, batch=b)
-    op = tt.operating_point(model, b, np.random.default_rng(21))
-    feed, steam = fp.am.roles.feed, fp.am.roles.steam
-    base = op["u0"][:, steam].copy()
-
-    def faults(k: int) -> tt.InputFaults:
-        f = tt.InputFaults.none(b, fp.am.m)
-        if k * tt.DT_S >= t0:
-            f.gain[:, feed] = 0.0
-        return f
-
-    run = tt.simulate_fleet(
-        fp, duration_s=t0 + 45.0, demand=lambda t: base, faults=faults, seed=22, **op
-    )
-    # the twin's estimate when the feed is lost: the filter runs up to t0 only
-    k0 = round(t0 / tt.DT_S)
-    upto = replace(run, t_s=run.t_s[: k0 + 1], meas=run.meas[: k0 + 1])
-    first = initial_state(fp, 0.0, op["x0"], op["u0"])
-    return run, tt.run_filter(upto, fp, first, keep_states=True), t0
-
-
-LOW_LOW = {"seed": 0.7, "bell_astrom": -0.1}  # −150 mm on ±500 mm; −100 mm
-
-
 @pytest.mark.parametrize("name", MODEL_NAMES)
 def test_what_if_feed_lost_reports_the_low_low_crossing(name: str) -> None:
     """What if the feed water stops now? A plan closing the feed valve, the fuel governor
     still acting: the forecast reports when the level reaches low-low, with a 90 % band
     that holds the true crossing (measured: seed in 12–18 s, mean error 0.1 s, band 0.6 s
     wide; bell_astrom 31 s, error 0.4 s, band 2.5 s)."""
-    run, f, t0 = _feed_trip(name)
+    run, f, fp, t0 = tt.feed_trip(name)
     model = MODELS[name]
-    fp = filter_params(model, batch=run.x.shape[1])
     k0 = round(t0 / tt.DT_S)
     st = f.states[k0]
     feed_name = model.inputs[fp.am.roles.feed]

@@ -34,6 +34,7 @@ from twin_core.estimation import (
     step,
 )
 from twin_core.estimation import initial_state as filter_initial
+from twin_core.forecast import default_governors, forecast
 from twin_core.governors import PIDParams, PIDState, pid_params, pid_step
 from twin_core.models import MODELS, Model
 from twin_core.plant import (
@@ -373,3 +374,109 @@ def suite(model_name: str, seed: int = 7) -> Suite:
     )
     first = filter_initial(fp, 0.0, op["x0"], op["u0"])
     return Suite(model_name, fp, run, run_filter(run, fp, first, keep_states=True), group, leak)
+
+
+PRESSURE: dict[str, str] = {"seed": "phi_k", "bell_astrom": "x1"}
+LEVEL: dict[str, str] = {"seed": "phi_y", "bell_astrom": "y3"}
+"""The model variable the pressure and level sensors read, per model."""
+
+
+def truth_of(run: Run, model: Model, var: str) -> FloatArray:
+    """A state's or an output's true value over a run (T, b)."""
+    if var in model.states:
+        return run.x[:, :, model.states.index(var)]
+    return run.y[:, :, model.outputs.index(var)]
+
+
+MATCHED_BATCH: dict[str, int] = {"seed": 40, "bell_astrom": 24}
+
+
+@functools.cache
+def matched(model_name: str, duration_s: float = 120.0) -> tuple[Run, Filtered, int]:
+    """A truth drawn from the filter's own model of the world (simulate_fleet's walk):
+    random-walk disturbances of the tuning's σ from a start drawn from the prior, white
+    state noise, steam-demand steps, and the prior's error on the filter's initial state.
+    Returns the run, the filtered estimate and the augmented state's size."""
+    model = MODELS[model_name]
+    b = MATCHED_BATCH[model_name]
+    fp = filter_params(model, batch=b)
+    tun = fp.tuning
+    rng = np.random.default_rng(11)
+    op = operating_point(model, b, rng)
+    n = fp.am.n
+    prior = np.asarray(tun.prior_std)
+    d0 = np.tile(aug.NEUTRAL, (b, 1)) + rng.standard_normal((b, 4)) * prior[n:]
+    base = op["u0"][:, fp.am.roles.steam].copy()
+    at = rng.uniform(40.0, 100.0, b)
+    amp = rng.uniform(-1.0, 1.0, b) * SUITE_SIZES[model_name][0]
+
+    def demand(t: float) -> FloatArray:
+        return base + np.where(t >= at, amp, 0.0)
+
+    run = simulate_fleet(fp, duration_s=duration_s, demand=demand, walk=tun, d0=d0, seed=12, **op)
+    x_start = op["x0"] + rng.standard_normal((b, n)) * prior[:n]
+    first = filter_initial(fp, 0.0, x_start, op["u0"])
+    return run, run_filter(run, fp, first), fp.am.ns
+
+
+AFTER_S = (105.0, 115.0, 130.0, 160.0)
+"""Forecast issue times 5–60 s after the suite's event: the plant is in its transient."""
+STEADY_S = (30.0, 40.0)
+"""Forecast issue times in steady state, the horizon ending before the event."""
+
+
+@functools.cache
+def suite_forecasts(
+    model_name: str, issue_s: tuple[float, ...] = AFTER_S, lead_s: float = 60.0
+) -> dict[str, FloatArray]:
+    """Forecasts of the suite under the default assumption, over issue times and boilers:
+    ``{var}:err`` the error at lead_s, ``{var}:persist`` persistence's (the current
+    estimate held), ``{var}:z`` the normalized error at every lead 1…lead_s s."""
+    s = suite(model_name)
+    model = s.fp.model
+    names, est_mean, _ = estimates(s.filtered, s.fp)
+    out: dict[str, list[FloatArray]] = {}
+    for t0 in issue_s:
+        k0 = round(t0 / DT_S)
+        st = s.filtered.states[k0]
+        fc = forecast(st, s.fp, default_governors(st, s.fp), horizon_s=lead_s)
+        for var in (PRESSURE[model_name], LEVEL[model_name]):
+            m, sd = fc[var]
+            ahead = truth_of(s.run, model, var)[k0 + np.round(fc.lead_s / DT_S).astype(int)]
+            out.setdefault(f"{var}:err", []).append(m[-1] - ahead[-1])
+            out.setdefault(f"{var}:persist", []).append(
+                est_mean[k0, :, names.index(var)] - ahead[-1]
+            )
+            out.setdefault(f"{var}:z", []).append(((m[1:] - ahead[1:]) / sd[1:]).T)
+    return {k: np.concatenate(v) for k, v in out.items()}
+
+
+LOW_LOW: dict[str, float] = {"seed": 0.7, "bell_astrom": -0.1}
+"""A low-low level limit per model: −150 mm on the seed's ±500 mm span; −100 mm."""
+
+
+@functools.cache
+def feed_trip(
+    model_name: str, batch: int = 24, t0: float = 40.0, after_s: float = 45.0
+) -> tuple[Run, Filtered, FilterParams, float]:
+    """Feed water lost at t0 (the plant's feed input gain drops to 0) on a steady fleet;
+    the filter runs up to t0 only (the twin's estimate when it happens)."""
+    model = MODELS[model_name]
+    fp = filter_params(model, batch=batch)
+    op = operating_point(model, batch, np.random.default_rng(21))
+    feed = fp.am.roles.feed
+    base = op["u0"][:, fp.am.roles.steam].copy()
+
+    def faults(k: int) -> InputFaults:
+        f = InputFaults.none(batch, fp.am.m)
+        if k * DT_S >= t0:
+            f.gain[:, feed] = 0.0
+        return f
+
+    run = simulate_fleet(
+        fp, duration_s=t0 + after_s, demand=lambda t: base, faults=faults, seed=22, **op
+    )
+    k0 = round(t0 / DT_S)
+    upto = replace(run, t_s=run.t_s[: k0 + 1], meas=run.meas[: k0 + 1])
+    first = filter_initial(fp, 0.0, op["x0"], op["u0"])
+    return run, run_filter(upto, fp, first, keep_states=True), fp, t0

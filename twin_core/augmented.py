@@ -25,18 +25,20 @@ a linear model, ``z' = Ad·z + Bd·[u_eff; d_p]``, and its Jacobians are exact t
     G = ∂s'/∂u = Bd[:, :m]·diag(g_fuel, g_feed, 1 in their columns)
 
 For a nonlinear model the mean is stepped by RK4 (as twin_core.plant does) and F, G come
-from the analytic Jacobian of the term table: ``[F G; 0 I] = exp([A_s B_s; 0 0]·dt)``.
+from the analytic Jacobian of the term table: ``[F G; 0 I] = exp([A_s B_s; 0 0]·dt)``,
+computed from the states' block alone (``e^(A·dt)`` and ``∫₀^dt e^(A·τ) dτ``).
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
+from functools import cached_property
 
 import numpy as np
 
 from twin_core import discretize
-from twin_core.jacobians import expm, output_jacobians, rate_jacobians
+from twin_core.jacobians import expm, expm_phi1, output_jacobians, rate_jacobians
 from twin_core.models import Model
 from twin_core.rating import VARIABLE
 from twin_core.terms import Descriptor, FloatArray, descriptor, evaluate_rates
@@ -84,19 +86,19 @@ class AugmentedModel:
     dt_s: float
     max_substep_s: float = 1.0  # RK4 substep of a nonlinear model
 
-    @property
+    @cached_property
     def n(self) -> int:
         return len(self.model.states)
 
-    @property
+    @cached_property
     def m(self) -> int:
         return len(self.model.inputs)
 
-    @property
+    @cached_property
     def ns(self) -> int:
         return self.n + len(DISTURBANCES)
 
-    @property
+    @cached_property
     def batch(self) -> int:
         return int(next(iter(self.coeffs.values())).shape[0])
 
@@ -216,16 +218,18 @@ def step(
         k4 = _rates(am, x + h * k3, u_eff, d_p)
         x = x + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
     s_new[:, :n] = x
-    # [F G; 0 I] = exp([A_s B_s; 0 0]·dt), A_s = ∂f_s/∂s, B_s = ∂f_s/∂u at the start
+    # [F G; 0 I] = exp([A C; 0 0]·dt) with A = ∂f/∂x (n, n) and C = ∂f/∂[d; u] at the
+    # start: F_x = e^(A·dt) and [F_d G] = W·C with W = ∫₀^dt e^(A·τ) dτ = dt·φ₁(A·dt)
     dfdx, dfdu = rate_jacobians(am.model.definition, s[:, :n], u_eff, am.coeffs)
-    M = np.zeros((b, ns + m, ns + m))
-    M[:, :n, :n] = dfdx
-    M[:, :n, n:ns] = dfdu @ ds[:, :, n:]
-    M[:, r.pressure, n + OFFSET] += 1.0
-    M[:, :n, ns:] = dfdu @ du
-    Phi = expm(M * dt[:, None, None])
-    F[:, :n, :] = Phi[:, :n, :ns]
-    G[:, :n, :] = Phi[:, :n, ns:]
+    C = np.zeros((b, n, ns - n + m))
+    C[:, :, : ns - n] = dfdu @ ds[:, :, n:]
+    C[:, r.pressure, OFFSET] += 1.0
+    C[:, :, ns - n :] = dfdu @ du
+    E, phi1 = expm_phi1(dfdx * dt[:, None, None])
+    F[:, :n, :n] = E
+    WC = (phi1 * dt[:, None, None]) @ C
+    F[:, :n, n:] = WC[:, :, : ns - n]
+    G[:, :n, :] = WC[:, :, ns - n :]
     return s_new, F, G
 
 

@@ -13,6 +13,7 @@ and so is exact to rounding.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from typing import cast
 
@@ -86,21 +87,57 @@ def output_jacobians(
 
 
 def expm(M: FloatArray) -> FloatArray:
-    """exp(M) for a batch of small matrices (b, k, k): scaling and squaring, Taylor order 12.
+    """exp(M) for a batch of small matrices (b, k, k): scaling and squaring, Taylor series.
 
-    M is scaled by 2^−s so that every ‖M/2^s‖₁ ≤ 1/2; the Taylor remainder of order 12 is
-    then below 0.5^13/13! ≈ 2e-14 relative, and s squarings restore exp(M). One s for the
-    whole batch, so the work is a fixed number of batched matrix products.
+    M is scaled by 2^−s so that every ‖M/2^s‖₁ = ν ≤ 1/2; the Taylor series is cut at the
+    lowest order q ≤ 12 whose remainder bound ν^(q+1)/(q+1)!·e^ν is below 1e-16 (at
+    ν = 1/2, q = 12 and 2e-14 relative; a filter step of 0.1 s needs q ≈ 6), and s
+    squarings restore exp(M). One s and q for the whole batch, so the work is a fixed
+    number of batched matrix products.
     """
     b, k, _ = M.shape
     norm = float(np.max(np.abs(M).sum(axis=1))) if b else 0.0
     s = max(0, int(np.ceil(np.log2(norm / 0.5)))) if norm > 0.5 else 0
+    nu = norm / 2.0**s
+    q, bound = 1, nu * nu / 2.0 * math.exp(nu)
+    while q < 12 and bound > 1e-16:
+        q += 1
+        bound *= nu / (q + 1)
     A = M / (2.0**s)
     eye = np.broadcast_to(np.eye(k), M.shape)
-    # Horner: exp(A) ≈ I + A(I + A/2(I + A/3(… (I + A/12))))
-    E = eye + A / 12.0
-    for j in range(11, 0, -1):
+    # Horner: exp(A) ≈ I + A(I + A/2(I + A/3(… (I + A/q))))
+    E = eye + A / float(q)
+    for j in range(q - 1, 0, -1):
         E = eye + (A @ E) / float(j)
     for _ in range(s):
         E = E @ E
     return np.asarray(E, dtype=np.float64)
+
+
+def expm_phi1(X: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """e^X and φ₁(X) = Σ X^k/(k+1)! (so that ∫₀^h e^(A·τ) dτ = h·φ₁(A·h)), batched.
+
+    For ‖X‖₁ ≤ 1/2 (a filter or forecast step of a slow plant) by one Taylor series of
+    φ₁, cut as in expm, and e^X = I + X·φ₁(X); otherwise from the exponential of the
+    augmented matrix [X I; 0 0] = [e^X φ₁(X); 0 I].
+    """
+    b, n, _ = X.shape
+    norm = float(np.max(np.abs(X).sum(axis=1))) if b else 0.0
+    eye = np.broadcast_to(np.eye(n), X.shape)
+    if norm > 0.5:
+        M = np.zeros((b, 2 * n, 2 * n))
+        M[:, :n, :n] = X
+        M[:, :n, n:] = np.eye(n)
+        Phi = expm(M)
+        return Phi[:, :n, :n].copy(), Phi[:, :n, n:].copy()
+    # the remainder of φ₁ cut after X^q/(q+1)! is below ν^(q+1)/(q+2)!·e^ν
+    q, bound = 0, norm / 2.0 * math.exp(norm)
+    while q < 12 and bound > 1e-16:
+        q += 1
+        bound *= norm / (q + 2)
+    # Horner: φ₁(X) ≈ I + X/2(I + X/3(… (I + X/(q+1))))
+    phi1 = eye + X / float(q + 1) if q else eye.copy()
+    for j in range(q, 1, -1):
+        phi1 = eye + (X @ phi1) / float(j)
+    E = eye + X @ phi1
+    return np.asarray(E, dtype=np.float64), np.asarray(phi1, dtype=np.float64)

@@ -7,7 +7,7 @@ from and return to service), each a get on the twin's ``.../twin/alarms`` with a
 from __future__ import annotations
 
 import asyncio
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from typing import Annotated, Any, TypeVar
 
 from fastapi import APIRouter, Body, Path, Query
@@ -273,14 +273,33 @@ def _action(path: str, summary: str) -> Callable[[F], F]:
     )
 
 
-@_action("acknowledge", "Acknowledge an alarm")
-async def acknowledge(
-    bus: BusDep, settings: SettingsDep, boiler: BoilerDep, alarm: AlarmTag, note: OperatorNote
-) -> Response:
-    return await _command(bus, settings, boiler, alarm, "ack", note)
+def _noted(action: AlarmAction) -> Callable[..., Awaitable[Response]]:
+    """The handler of an action that takes an operator's note only."""
+
+    async def handler(
+        bus: BusDep, settings: SettingsDep, boiler: BoilerDep, alarm: AlarmTag, note: OperatorNote
+    ) -> Response:
+        return await _command(bus, settings, boiler, alarm, action, note)
+
+    handler.__name__ = action
+    return handler
 
 
-@_action("shelve", "Shelve an alarm for a while")
+_NOTED: tuple[tuple[str, AlarmAction, str], ...] = (
+    ("acknowledge", "ack", "Acknowledge an alarm"),
+    ("unshelve", "unshelve", "Unshelve an alarm"),
+    (
+        "remove-from-service",
+        "remove_from_service",
+        "Take an alarm out of service (needs a comment)",
+    ),
+    ("return-to-service", "return_to_service", "Return an alarm to service"),
+)
+for _path, _act, _summary in _NOTED:
+    _action(_path, _summary)(_noted(_act))
+
+
+@_action("shelve", "Shelve an alarm for a while (needs a comment and shelve_s)")
 async def shelve(
     bus: BusDep,
     settings: SettingsDep,
@@ -289,24 +308,3 @@ async def shelve(
     body: Annotated[ShelveRequest, Body()],
 ) -> Response:
     return await _command(bus, settings, boiler, alarm, "shelve", body, body.shelve_s)
-
-
-@_action("unshelve", "Unshelve an alarm")
-async def unshelve(
-    bus: BusDep, settings: SettingsDep, boiler: BoilerDep, alarm: AlarmTag, note: OperatorNote
-) -> Response:
-    return await _command(bus, settings, boiler, alarm, "unshelve", note)
-
-
-@_action("remove-from-service", "Take an alarm out of service (needs a comment)")
-async def remove_from_service(
-    bus: BusDep, settings: SettingsDep, boiler: BoilerDep, alarm: AlarmTag, note: OperatorNote
-) -> Response:
-    return await _command(bus, settings, boiler, alarm, "remove_from_service", note)
-
-
-@_action("return-to-service", "Return an alarm to service")
-async def return_to_service(
-    bus: BusDep, settings: SettingsDep, boiler: BoilerDep, alarm: AlarmTag, note: OperatorNote
-) -> Response:
-    return await _command(bus, settings, boiler, alarm, "return_to_service", note)

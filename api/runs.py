@@ -149,6 +149,7 @@ class RunManager:
             exc = fut.exception()
             if exc is None:
                 run.state, run.progress, run.figures = "succeeded", 1.0, fut.result()
+                run.started_unix_s = run.started_unix_s or run.figures.get("started_unix_s")
             elif isinstance(exc, worker.RunStoppedError):
                 run.state, run.error = "cancelled", str(exc)
             elif isinstance(exc, ValueError):

@@ -55,6 +55,7 @@ def execute(
     from twin_core.simulate import simulate
 
     t0 = time.perf_counter()
+    started = time.time()
     shared = _shared
 
     def progress(fraction: float) -> None:
@@ -89,6 +90,7 @@ def execute(
     write_csv(traj, out / "trajectory.csv")
     record_trajectory(traj, out / "recording.rrd")
     return {
+        "started_unix_s": started,
         "samples": int(traj.time_s.shape[0]),
         "simulate_s": t_sim,
         "total_s": time.perf_counter() - t0,

@@ -62,8 +62,10 @@ def test_forecasts_latest_with_horizon_and_what_if(fleet: tuple[httpx.Client, Bo
     assert wait_for(lambda: client.get("/boilers/aurora/b1/forecast").status_code == 200)
     latest = client.get("/boilers/aurora/b1/forecast").json()
     assert latest["horizon_s"] == 120 and "drum_level" in latest["signals"]
-    short = client.get("/boilers/aurora/b2/forecast", params={"horizon_s": 60}).json()
-    assert short["horizon_s"] == 60
+    short = client.get("/boilers/aurora/b2/forecast", params={"horizon_s": 60, "step_s": 20})
+    assert short.status_code == 200, short.text
+    short = short.json()
+    assert short["horizon_s"] == 60 and len(short["t_s"]) == 4
     assert abs(short["t_s"][-1] - short["issued_t_s"] - 60) < 1e-6
     plan = {"horizon_s": 120, "inputs": {"steam_valve": {"times_s": [0, 30], "values": [40, 80]}}}
     r = client.post("/boilers/aurora/b1/forecast/what-if", json=plan)

@@ -122,6 +122,7 @@ def test_a_run_from_post_to_result_csv_and_recording(api: httpx.Client) -> None:
     final = seen[-1]
     assert final["state"] == "succeeded", final
     assert final["steps"] == 30_000 and final["output_samples"] == 301
+    assert final["started_at"] is not None and final["finished_at"] >= final["started_at"]
     result = api.get(final["links"]["result"]).json()
     expected = simulate(parse_scenario(doc))
     assert result["columns"] == ["time_s", *expected.names]
@@ -294,6 +295,8 @@ def test_latest_forecast_with_and_without_horizon(api: httpx.Client) -> None:
     assert default["horizon_s"] == 600.0 and default["schema"] == "boiler-twin/forecast/1"
     short = api.get("/boilers/aurora/b2/forecast", params={"horizon_s": 300}).json()
     assert short["horizon_s"] == 300.0 and len(short["t_s"]) == 60
+    both = api.get("/boilers/aurora/b2/forecast", params={"horizon_s": 300, "step_s": 60}).json()
+    assert both["horizon_s"] == 300.0 and len(both["t_s"]) == 5
     r = api.get("/boilers/aurora/b1/forecast", params={"horizon_s": 5000})
     assert_error(r, 422, "query.horizon_s", error="limit_exceeded", limit="max_horizon_s")
     assert_error(

@@ -301,8 +301,12 @@ class FakeTwin:
                 self.what_ifs.append(request)
             reply_json(query, key, forecast(request.horizon_s, request.step_s or 5.0, plan=True))
             return
-        horizon = query.parameters.get("horizon_s")
-        reply_json(query, key, forecast(float(horizon) if horizon else 600.0))
+        horizon, step = query.parameters.get("horizon_s"), query.parameters.get("step_s")
+        reply_json(
+            query,
+            key,
+            forecast(float(horizon) if horizon else 600.0, float(step) if step else 5.0),
+        )
 
     def _on_alarms(self, query: zenoh.Query) -> None:
         name = self._boiler(query)

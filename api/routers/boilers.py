@@ -139,7 +139,7 @@ async def get_forecast(
             what="forecast",
         )
         return _json(raw)
-    selector = f"{key}?{'&'.join(params)}"
+    selector = f"{key}?{';'.join(params)}"  # zenoh separates parameters by ;
     _, raw = await bus.ask(selector, Forecast, timeout_s=settings.query_timeout_s, what="forecast")
     return _json(raw)
 

@@ -18,7 +18,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -130,15 +130,18 @@ def run_batch(
     *,
     seed: int,
     voyage: bool = False,
+    voyage_scale: float = 0.1,
     forecast_every_s: float = 5.0,
     horizon_s: float = 300.0,
+    on_tick: Callable[[float, dg.Output], None] | None = None,
 ) -> Run:
-    """Run the pipeline on ``batch`` boilers for ``duration_s``; activations per boiler."""
+    """Run the pipeline on ``batch`` boilers for ``duration_s``; activations per boiler.
+    ``on_tick(t, output)`` sees the diagnostics of every tick."""
     rng = np.random.default_rng(seed)
     sc = builtin(scenario)
     steam = None
     if voyage:
-        profile = generate_voyage(np.random.default_rng(seed + 7), duration_s, scale=0.1)
+        profile = generate_voyage(np.random.default_rng(seed + 7), duration_s, scale=voyage_scale)
         steam = steam_schedule(profile, sc.model)
     fleet = build_fleet(sc, batch, rng, steam=steam)
     fs0 = initial_fleet_state(fleet)
@@ -185,6 +188,8 @@ def run_batch(
         )
         ds, out = dg.step(ds, x, dp)
         exclude = out.exclude
+        if on_tick is not None:
+            on_tick(t, out)
         bank, trs = al.evaluate(table, bank, out.values[:, cols], t, out.secured)
         run.transitions += len(trs)
         for tr in trs:

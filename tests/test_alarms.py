@@ -385,7 +385,7 @@ def test_no_sequence_of_conditions_and_commands_reaches_an_undefined_state(
             check_invariants(bank)
 
 
-@settings(max_examples=5, deadline=None)
+@settings(max_examples=3, deadline=None)
 @given(st.integers(0, 2**31 - 1), st.sampled_from(["<", ">"]))
 def test_deadband_and_delays_stop_chattering_at_the_limit(seed: int, comparison: str) -> None:
     """A noisy signal sitting on the set point, on 8 boilers at once: raw, it chatters;

@@ -149,6 +149,11 @@ class DiagnosticParams:
     baseline_tau_s: float = 1800.0
     baseline_band: float = 0.03  # leak-equivalent
     fouling_tau_s: float = 900.0
+    fouling_min_span_s: float = 60.0
+    fouling_warmup_s: float = 600.0  # EW std of t before a slope is believed
+    load_ridge: float = 1e-4
+    spike_jump_sigma: float = 5.0
+    spike_noise_ratio: float = 2.0  # a signal this noisy has no spikes, only noise
     motion_tau_s: float = 15.0
     saturation_margin_pct: float = 1.0
     secured_fuel_pct: float = 1.0
@@ -306,6 +311,7 @@ class DiagnosticState:
     """Detector memory, arrays over (b, s) unless noted; times are sensor time."""
 
     t_s: float
+    started_s: float  # when the detectors started
     last: FloatArray  # last finite sample
     changed_at_s: FloatArray  # when the value last changed
     bad_since_s: FloatArray  # NaN: the latest sample was good
@@ -313,6 +319,7 @@ class DiagnosticState:
     prev_nis: FloatArray
     run: FloatArray  # length of the current outlier run
     run_nu: FloatArray  # innovation at its start, if it began abruptly
+    run_jump: BoolArray  # the run began with a jump of the raw signal
     spikes: FloatArray  # spike count, decayed over a minute
     step: FloatArray  # latched step size
     step_at_s: FloatArray
@@ -327,7 +334,8 @@ class DiagnosticState:
     reanchored_s: FloatArray  # (b,) when the believed transmitters last changed
     residual: FloatArray  # (b, 2) smoothed balances (leak-equivalent units)
     baseline: FloatArray  # (b, 2) their learned healthy offsets
-    ew: FloatArray  # (b, 5) EW sums 1, t, t², y, t·y of the fuel deficit, for its slope
+    ew_xx: FloatArray  # (b, 3, 3) EW sums x·xᵀ of x = [1, t (h), load] …
+    ew_xy: FloatArray  # (b, 3) … and x·y, y the fuel deficit: its trend
     saturated_since_s: FloatArray  # (b, 2) per governed valve
     secured_since_s: FloatArray  # (b,)
 
@@ -340,6 +348,7 @@ def initial_state(params: DiagnosticParams, t_s: float = 0.0) -> DiagnosticState
     z = np.zeros((b, s))
     return DiagnosticState(
         t_s=float(t_s),
+        started_s=float(t_s),
         last=nan,
         changed_at_s=np.full((b, s), float(t_s)),
         bad_since_s=nan.copy(),
@@ -347,6 +356,7 @@ def initial_state(params: DiagnosticParams, t_s: float = 0.0) -> DiagnosticState
         prev_nis=nan.copy(),
         run=z,
         run_nu=nan.copy(),
+        run_jump=np.zeros((b, s), dtype=bool),
         spikes=z.copy(),
         step=z.copy(),
         step_at_s=nan.copy(),
@@ -361,7 +371,8 @@ def initial_state(params: DiagnosticParams, t_s: float = 0.0) -> DiagnosticState
         reanchored_s=np.full(b, np.nan),
         residual=np.full((b, 2), np.nan),
         baseline=np.full((b, 2), np.nan),
-        ew=np.zeros((b, 5)),
+        ew_xx=np.zeros((b, 3, 3)),
+        ew_xy=np.zeros((b, 3)),
         saturated_since_s=np.full((b, 2), np.nan),
         secured_since_s=np.full(b, np.nan),
     )
@@ -433,11 +444,14 @@ def step(
     has = ~np.isnan(nis)
     outlier = has & (nis > p.spike_nis)
     normal = has & (nis <= 9.0)
-    ended = normal & (state.run >= 1) & (state.run <= 2)
+    # a spike jumps in the raw signal, not only against the model, and is over in ≤ 2 samples
+    jump = np.nan_to_num(diff) > p.spike_jump_sigma * math.sqrt(2.0) * sigma
+    ended = normal & (state.run >= 1) & (state.run <= 2) & state.run_jump
     spikes = state.spikes * math.exp(-dt / 60.0) + ended
     going = outlier | (has & ~normal & (state.run > 0))
     run = np.where(going, state.run + 1, np.where(normal, 0.0, state.run))
     starts = outlier & (state.run == 0)
+    run_jump = np.where(starts, jump, state.run_jump)
     abrupt = starts & (state.prev_nis <= 9.0) & (nis > p.step_sigma**2)
     run_nu = np.where(
         starts, np.where(abrupt, x.nu, np.nan), np.where(normal, np.nan, state.run_nu)
@@ -465,7 +479,7 @@ def step(
     ratio = abs_diff / (2.0 * sigma / math.sqrt(math.pi))
     noisy = ratio >= p.noisy_ratio
     # outliers of a noisy signal are its noise, not spikes
-    spikes = np.where(noisy, 0.0, spikes)
+    spikes = np.where(ratio >= p.spike_noise_ratio, 0.0, spikes)
     own_fault = (frozen_s >= p.frozen_s) | noisy | (bad_s >= 1.0) | (range_s >= 1.0) | stale
 
     # -- the level pair: which transmitter moved in a way the model's own level did not
@@ -506,7 +520,8 @@ def step(
     near = np.linalg.norm(dev, axis=1) < p.baseline_band
     baseline = _ew(base0, residual, dt, p.baseline_tau_s, (near & ok)[:, None])
     amounts = _explain(dev, dirs)  # (b, 3): leak, feed, fuel as fractions
-    sensors_ok = ~own_fault[:, _S["drum_pressure"]] & ~(fa & fb)
+    # the balances rest on the pressure and on both level transmitters agreeing
+    sensors_ok = ~own_fault[:, _S["drum_pressure"]] & ~fa & ~fb & (blame < 0)
     settled = np.isnan(reanchored) | (t - reanchored >= p.settle_s)
     trusted = sensors_ok & settled & ok
     valve_open = x.u[:, [p.am.roles.feed, p.am.roles.fuel]] >= p.min_valve
@@ -514,19 +529,28 @@ def step(
     feed_pct = np.where(trusted & valve_open[:, 0], 100.0 * amounts[:, 1], np.nan)
     fuel_pct = np.where(trusted & valve_open[:, 1], 100.0 * amounts[:, 2], np.nan)
     # fouling: the EW least-squares slope of the fuel balance, while no sudden loss
+    # y = a + slope·t + c·load by EW least squares: the trend the load does not explain
     wf = 1.0 - math.exp(-dt / p.fouling_tau_s)
     y = np.where(valve_open[:, 1], amounts[:, 2], np.nan)
     fin = np.isfinite(y)
-    obs = np.stack([np.ones(b), np.full(b, t), np.full(b, t * t), y, t * y], axis=1)
-    ew = np.where(fin[:, None], state.ew + wf * (np.nan_to_num(obs) - state.ew), state.ew)
-    n0 = np.maximum(ew[:, 0], 1e-12)
-    mt, mtt, my, mty = (ew[:, k] / n0 for k in (1, 2, 3, 4))
-    var_t = mtt - mt * mt
-    slope = np.where(
-        var_t > (0.2 * p.fouling_tau_s) ** 2, (mty - mt * my) / np.maximum(var_t, 1e-9), 0.0
+    th = (t - state.started_s) / 3600.0
+    xr = np.stack([np.ones(b), np.full(b, th), x.u[:, p.am.roles.steam]], axis=1)
+    xx = np.where(
+        fin[:, None, None],
+        state.ew_xx + wf * (xr[:, :, None] * xr[:, None, :] - state.ew_xx),
+        state.ew_xx,
     )
+    xy = np.where(
+        fin[:, None], state.ew_xy + wf * (xr * np.nan_to_num(y)[:, None] - state.ew_xy), state.ew_xy
+    )
+    n0 = np.maximum(xx[:, 0, 0], 1e-12)
+    var_t = xx[:, 1, 1] / n0 - (xx[:, 0, 1] / n0) ** 2
+    ridge = np.diag([1e-9, 1e-9, p.load_ridge])
+    coef = np.linalg.solve(xx / n0[:, None, None] + ridge, (xy / n0[:, None])[:, :, None])[:, :, 0]
+    slope = np.where(var_t > (p.fouling_min_span_s / 3600.0) ** 2, coef[:, 1], 0.0)
     sudden = ~(np.nan_to_num(fuel_pct) < p.fouling_max_loss_pct)
-    fouling = np.where(trusted & ~sudden, np.maximum(slope * 3600.0 * 100.0, 0.0), np.nan)
+    warm = t - state.started_s >= p.fouling_warmup_s  # the estimate's own convergence is no trend
+    fouling = np.where(trusted & ~sudden & warm, np.maximum(100.0 * slope, 0.0), np.nan)
 
     # -- governors: saturation and stuck valves
     ip = _S["drum_pressure"]
@@ -592,12 +616,14 @@ def step(
         v[:, _C[f"{valve}.saturated_s"]] = saturated_s[:, k]
         v[:, _C[f"{valve}.motion"]] = motion[:, k]
 
+    # a transmitter is left out when blamed, or faulty on its own while the other is not
     exclude = np.zeros((b, len(SIGNALS)), dtype=bool)
-    exclude[:, ia] = blame == 0
-    exclude[:, ib] = blame == 1
-    believed = np.where(blame == 0, 1, np.where(blame == 1, 0, -1)).astype(np.int8)
+    exclude[:, ia] = (blame == 0) | (fa & ~fb)
+    exclude[:, ib] = ((blame == 1) | (fb & ~fa)) & ~exclude[:, ia]
+    believed = np.where(exclude[:, ia], 1, np.where(exclude[:, ib], 0, -1)).astype(np.int8)
     new = DiagnosticState(
         t_s=t,
+        started_s=state.started_s,
         last=last,
         changed_at_s=changed_at,
         bad_since_s=bad_since,
@@ -605,6 +631,7 @@ def step(
         prev_nis=prev_nis,
         run=run,
         run_nu=run_nu,
+        run_jump=run_jump,
         spikes=spikes,
         step=step_val,
         step_at_s=step_at,
@@ -619,7 +646,8 @@ def step(
         reanchored_s=reanchored,
         residual=residual,
         baseline=baseline,
-        ew=ew,
+        ew_xx=xx,
+        ew_xy=xy,
         saturated_since_s=sat_since,
         secured_since_s=secured_since,
     )

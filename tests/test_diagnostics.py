@@ -1,0 +1,208 @@
+"""Diagnostics on seeded runs of the simulated fleet (twin_core.onboard) with injected
+faults and their ground truth: each fault kind raises the alarm that names it, and
+nothing else that its effect on the boiler does not explain; no alarm in a nominal
+voyage; the transmitter not believed is the faulty one; the balances tell a leak, a
+feed loss and a fuel loss apart."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from bench.diagnostics import CASES, run_batch
+from twin_core import diagnostics as dg
+from twin_core.fault_kinds import FAULT_KINDS
+from twin_core.faults import make_fault
+from twin_core.rating import SIGNALS
+
+ONSET_S = 40.0
+DURATION_S = 240.0
+# one case per fault kind (and the out-of-range bias) but fouling, which needs the estimate
+# settled for 10 minutes: bench/diagnostics.py shows it, and a synthetic test below
+_SKIP = {("bias", "drum_pressure"), ("feed_pump", "feed", 1.0), ("actuator_stuck", "fuel")}
+TEST_CASES = tuple(
+    c
+    for c in CASES
+    if (c.kind, c.target) not in _SKIP
+    and (c.kind, c.target, c.magnitude) not in _SKIP
+    and c.kind != "fouling"
+)
+
+
+@dataclasses.dataclass
+class Suite:
+    activations: list[list[tuple[float, str]]]
+    believed: np.ndarray
+    exclude: np.ndarray
+    trusted_share: np.ndarray
+
+
+@pytest.fixture(scope="module")
+def suite() -> Suite:
+    batch = len(TEST_CASES) + 1  # the last boiler has no fault
+    faults = [
+        make_fault(
+            f"f{i}", c.kind, c.target, i, ONSET_S, None, c.magnitude, signals=SIGNALS, batch=batch
+        )
+        for i, c in enumerate(TEST_CASES)
+    ]
+    last: dict[str, np.ndarray] = {}
+    trusted = np.zeros(batch)
+
+    def tick(t: float, out: dg.Output) -> None:
+        last["believed"], last["exclude"] = out.believed, out.exclude
+        trusted[:] += out.trusted
+
+    run = run_batch(
+        "in_port", batch, DURATION_S, faults, seed=11, forecast_every_s=np.inf, on_tick=tick
+    )
+    return Suite(
+        run.activations, last["believed"], last["exclude"], trusted / round(DURATION_S / 0.1)
+    )
+
+
+def test_every_fault_kind_is_covered() -> None:
+    assert {c.kind for c in TEST_CASES} == set(FAULT_KINDS) - {"fouling"}
+    assert {c.kind for c in CASES} == set(FAULT_KINDS)
+
+
+@pytest.mark.parametrize("i", range(len(TEST_CASES)), ids=[c.name for c in TEST_CASES])
+def test_each_fault_raises_its_alarm_and_no_false_one(suite: Suite, i: int) -> None:
+    c = TEST_CASES[i]
+    acts = suite.activations[i]
+    assert not [tag for t, tag in acts if t < ONSET_S], "an alarm before the fault"
+    raised = {tag for _, tag in acts}
+    if c.expected == {"-"}:
+        assert raised == set()  # the twin sees a consistent boiler: nothing to say
+        return
+    assert raised & c.expected, f"{c.name}: raised {sorted(raised)}"
+    assert raised <= c.expected | c.consequences, sorted(raised - c.expected - c.consequences)
+
+
+def test_the_boiler_without_fault_raises_nothing(suite: Suite) -> None:
+    assert suite.activations[-1] == []
+    assert suite.trusted_share[-1] > 0.99
+
+
+def test_the_faulty_level_transmitter_is_not_believed_and_left_out(suite: Suite) -> None:
+    names = [c.name for c in TEST_CASES]
+    for name, faulty in (("bias level_a 40", 0), ("drift level_a 0.5", 0), ("noise level_b 15", 1)):
+        i = names.index(name)
+        assert suite.believed[i] == 1 - faulty, name
+        assert suite.exclude[i, SIGNALS.index(("level_a", "level_b")[faulty])], name
+    assert suite.believed[-1] == -1 and not suite.exclude[-1].any()
+
+
+def test_a_nominal_voyage_raises_no_alarm() -> None:
+    """Port, manoeuvring and sea legs at 1/20 of their durations and hold times: the
+    steam demand changes every few seconds."""
+    run = run_batch(
+        "in_port", 2, 300.0, (), seed=3, voyage=True, voyage_scale=0.05, forecast_every_s=np.inf
+    )
+    assert run.activations == [[], []]
+
+
+# -- the balances -----------------------------------------------------------------------
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.integers(0, 2),
+    st.floats(0.02, 1.0),
+    st.floats(0.1, 0.9),
+    st.floats(0.1, 0.9),
+    st.floats(0.1, 0.9),
+)
+def test_a_single_fault_is_explained_as_itself(
+    k: int, amount: float, u_fuel: float, u_feed: float, u_steam: float
+) -> None:
+    """The signature of one fault, at any valve positions, is classified as that fault,
+    with its amount."""
+    from twin_core.estimation import filter_params
+    from twin_core.models import get_model
+
+    fp = filter_params(get_model("seed"), batch=1)
+    p = dg.diagnostic_params(fp, _specs(), fp_rating())
+    s = np.array([[0.0, 0.0, 0.0, 0.0, 1.0, 1.0]])
+    u = np.array([[u_fuel, u_feed, u_steam]])
+    _, dirs = dg._balances(p, s, u)
+    out = dg._explain(amount * dirs[:, k], dirs)
+    expected = np.zeros(3)
+    expected[k] = amount
+    np.testing.assert_allclose(out[0], expected, rtol=1e-9, atol=1e-12)
+
+
+def test_the_balances_of_the_estimated_disturbances() -> None:
+    """A leak, a feed loss and a fuel loss in the filter's own disturbance states read as
+    themselves, in % of rated steam and of the valve's flow."""
+    from twin_core.estimation import filter_params
+    from twin_core.models import get_model
+
+    fp = filter_params(get_model("seed"), batch=3)
+    p = dg.diagnostic_params(fp, _specs(), fp_rating())
+    s = np.tile([0.0, 0.0, 0.0, 0.0, 1.0, 1.0], (3, 1))
+    s[0, 2] = 0.08  # d_leak
+    s[1, 5] = 0.6  # g_feed: 40 % of the feed missing
+    s[2, 4] = 0.75  # g_fuel: 25 % of the fuel's effect missing
+    u = np.tile([0.6, 0.3, 0.4], (3, 1))
+    r, dirs = dg._balances(p, s, u)
+    np.testing.assert_allclose(
+        dg._explain(r, dirs), [[0.08, 0, 0], [0, 0.4, 0], [0, 0, 0.25]], atol=1e-9
+    )
+
+
+def test_fouling_is_a_trend_of_the_fuel_balance_not_an_offset_or_a_load_change() -> None:
+    """Three boilers fed the same estimate but for the fuel's effect g_fuel: falling by
+    30 %/h after 15 minutes; a constant 8 % short (a model mismatch); following the
+    steam load up and down. Only the first raises the fouling condition."""
+    from twin_core.estimation import filter_params
+    from twin_core.models import get_model
+
+    fp = filter_params(get_model("seed"), batch=3)
+    p = dg.diagnostic_params(fp, _specs(), fp_rating())
+    state = dg.initial_state(p, 0.0)
+    n_sig = len(SIGNALS)
+    value = np.tile([16.0, 0.0, 0.0, 59.0, 22.0, 15.0, 3.0], (3, 1))
+    worst = np.zeros(3)
+    first = np.full(3, np.inf)
+    for k in range(1800):  # 1 Hz for 30 minutes
+        t = float(k)
+        load = 0.15 + 0.1 * np.sin(2 * np.pi * t / 600.0)
+        g = np.array([1.0 - 0.3 * max(0.0, t - 900.0) / 3600.0, 0.92, 1.0 - 0.4 * (load - 0.15)])
+        s = np.zeros((3, 6))
+        s[:, 4], s[:, 5] = g, 1.0
+        u = np.stack([np.full(3, 0.59), np.full(3, 0.22), np.full(3, load)], axis=1)
+        x = dg.TickInputs(
+            t,
+            value + 0.01 * k % 2,
+            np.ones((3, n_sig), bool),
+            np.zeros((3, n_sig)),
+            np.zeros((3, n_sig), bool),
+            *(np.full((3, n_sig), np.nan),) * 3,
+            s,
+            u,
+            np.zeros(3),
+            np.full((3, 4), np.inf),
+        )
+        state, out = dg.step(state, x, p)
+        f = np.nan_to_num(out["process.fouling_pct_h"])
+        worst = np.maximum(worst, f)
+        first = np.where((f >= 10.0) & np.isinf(first), t, first)
+    assert first[0] < 1800 and worst[0] > 15.0
+    assert worst[1] < 5.0 and worst[2] < 5.0
+
+
+def _specs():  # type: ignore[no-untyped-def]
+    from twin_core.sensor_models import default_specs
+
+    return default_specs(fp_rating())
+
+
+def fp_rating():  # type: ignore[no-untyped-def]
+    from twin_core.rating import Rating
+
+    return Rating()

@@ -216,6 +216,10 @@ def test_concurrent_readers_while_one_writer_writes(tmp_path: Path) -> None:
             r.join(timeout=30)
         assert not errors
         assert j.count() == len(published)
+    with Journal(tmp_path / "j.sqlite", readonly=True) as ro:
+        assert ro.count() == len(published)
+        with pytest.raises(JournalError, match="read-only"):
+            ro.record("ship1/b1", [])  # nothing to write is still refused: no writer
 
 
 def test_a_damaged_file_or_row_is_a_clear_error(tmp_path: Path) -> None:
@@ -239,3 +243,7 @@ def test_a_damaged_file_or_row_is_a_clear_error(tmp_path: Path) -> None:
     con.close()
     with pytest.raises(JournalError, match="schema 'someone-else/9'"):
         Journal(path)
+    with pytest.raises(JournalError, match="schema 'someone-else/9'"):
+        Journal(path, readonly=True)
+    with pytest.raises(JournalError, match="no such file"):
+        Journal(tmp_path / "missing.sqlite", readonly=True)

@@ -144,12 +144,28 @@ def _finite(x: float | None) -> float | None:
 class Journal:
     """An alarm journal in one SQLite file (created if missing)."""
 
-    def __init__(self, path: str | Path, *, synchronous: str = "FULL") -> None:
+    def __init__(
+        self, path: str | Path, *, synchronous: str = "FULL", readonly: bool = False
+    ) -> None:
+        """Open (the writer: create) the journal at ``path``. ``readonly``: a reader
+        only (the REST layer), which never writes and needs the file to exist."""
         self.path = Path(path)
         if synchronous not in ("FULL", "NORMAL", "EXTRA"):
             raise JournalError(f"journal {self.path}: synchronous must be FULL, NORMAL or EXTRA")
         self._lock = threading.Lock()
         self._local = threading.local()
+        self.readonly = readonly
+        self._writer: sqlite3.Connection | None = None
+        if readonly:
+            if not self.path.is_file():
+                raise JournalError(f"journal {self.path}: no such file")
+            rows = self._query("SELECT value FROM meta WHERE key = 'schema'")
+            if not rows or rows[0][0] != SCHEMA_ID:
+                found = rows[0][0] if rows else None
+                raise JournalError(
+                    f"journal {self.path}: schema {found!r}, this code reads {SCHEMA_ID!r}"
+                )
+            return
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             con = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False)
@@ -192,6 +208,8 @@ class Journal:
         return self._write([(boilers[tr.boiler], tr) for tr in transitions])
 
     def _write(self, items: list[tuple[str, Transition]]) -> list[tuple[str, AlarmEvent]]:
+        if self._writer is None:
+            raise JournalError(f"journal {self.path}: opened read-only")
         if not items:
             return []
         try:  # validate everything before anything is written
@@ -241,7 +259,8 @@ class Journal:
 
     def close(self) -> None:
         with self._lock:
-            self._writer.close()
+            if self._writer is not None:
+                self._writer.close()
         con = getattr(self._local, "con", None)
         if con is not None:
             con.close()

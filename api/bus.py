@@ -14,6 +14,10 @@ message; a later ask within ``max_age_s`` of that message's arrival is answered 
 (exactly what the twin's queryable would return: its latest), saving a round trip
 through the twin. At most ``MAX_WATCHED`` keys are followed, the least recently asked
 dropped first.
+
+Reads that are identical to one in flight (same selector and payload: the same latest
+state, the same what-if plan) share its answer (``ask_shared``), so a burst of them costs
+the twin one computation. Commands are never shared.
 """
 
 from __future__ import annotations
@@ -90,6 +94,7 @@ class LiveBus:
         self._boilers: dict[BoilerId, _Seen] = {}
         self._latest: dict[str, _Latest] = {}
         self._watched: dict[str, _Watch] = {}
+        self._inflight: dict[tuple[str, bytes | None], asyncio.Future[bytes]] = {}
         self._subscriber = session.liveliness().declare_subscriber(
             keys.alives(), self._on_liveliness, history=True
         )
@@ -224,6 +229,40 @@ class LiveBus:
         self._count(what, "ok", start)
         return result
 
+    async def ask_shared(
+        self,
+        selector: str,
+        model: type[T],
+        *,
+        timeout_s: float,
+        payload: bytes | None = None,
+        what: str = "query",
+    ) -> bytes:
+        """``ask`` for a read, shared: a request identical to one in flight (same
+        selector, same payload) waits for that one's answer instead of asking the twin
+        again. For reads only; never for commands."""
+        token = (selector, payload)
+        task = self._inflight.get(token)
+        if task is None:
+
+            async def once() -> bytes:
+                return (
+                    await self.ask(selector, model, timeout_s=timeout_s, payload=payload, what=what)
+                )[1]
+
+            task = asyncio.ensure_future(once())
+            self._inflight[token] = task
+
+            def done(t: asyncio.Future[bytes]) -> None:
+                self._inflight.pop(token, None)
+                if not t.cancelled():
+                    t.exception()  # retrieved, even if every waiter went away
+
+            task.add_done_callback(done)
+        else:
+            self._count(what, "shared", time.perf_counter())
+        return await asyncio.shield(task)
+
     async def ask(
         self,
         selector: str,
@@ -279,8 +318,7 @@ class LiveBus:
             if entry is not None and now - entry.at <= max_age_s:
                 self._count(what, "cached", time.perf_counter())
                 return entry.payload
-        _, raw = await self.ask(key, model, timeout_s=timeout_s, what=what)
-        return raw
+        return await self.ask_shared(key, model, timeout_s=timeout_s, what=what)
 
     def _watch(self, key: str, model: type[T], now: float) -> None:
         def on_sample(sample: zenoh.Sample) -> None:

@@ -13,14 +13,18 @@ drives each endpoint in turn from a separate process at 32 connections, in round
 - ``GET /hello``: the ceiling, FastAPI + uvicorn + the API's middleware and nothing else;
 - ``GET /boilers/aurora/b1/state``: latest state, a zenoh get answered by the twin;
 - ``GET /boilers/aurora/b1/forecast``: latest forecast (120 s horizon, 5 s step);
-- ``POST /boilers/aurora/b1/forecast/what-if``: a what-if the twin computes on request.
+- ``POST /boilers/aurora/b1/forecast/what-if``: a what-if the twin computes on request,
+  once with the same plan on every connection (identical requests in flight share one
+  computation in the API) and once with a different plan in every request (each one
+  computed by the twin).
 
 The load generator is wrk (Debian package ``wrk``) when installed, else an httpx
 asyncio client in its own process. Prints requests per second, p50 and p99 latency,
 errors, and each rate as a fraction of hello-world's; then a what-if at 1 connection
-(the twin's own time for one, without queueing). Every process shares the same two
-cores, so the figures are a floor; the ratios are the point. Aims (issue 6): state and
-forecast at half of hello-world's rate or more; what-if p99 under 50 ms.
+with distinct plans (the twin's own time for one, without queueing). Every process
+shares the same two cores, so the figures are a floor; the ratios are the point. Aims
+(issue 6): state and forecast at half of hello-world's rate or more; what-if p99 under
+50 ms.
 """
 
 from __future__ import annotations
@@ -43,12 +47,37 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 PLAN = {"horizon_s": 120, "inputs": {"steam_valve": {"times_s": [0, 30], "values": [40, 80]}}}
-ENDPOINTS: list[tuple[str, str, str, dict[str, Any] | None]] = [
+DISTINCT = "distinct"
+"""The body of a what-if whose plan differs from request to request (steam valve to
+40 … 80 % at 30 s), so that no two in flight are the same and none is shared."""
+ENDPOINTS: list[tuple[str, str, str, dict[str, Any] | str | None]] = [
     ("hello-world", "GET", "/hello", None),
     ("latest state", "GET", "/boilers/aurora/b1/state", None),
     ("latest forecast", "GET", "/boilers/aurora/b1/forecast", None),
-    ("what-if forecast", "POST", "/boilers/aurora/b1/forecast/what-if", PLAN),
+    ("what-if, one plan", "POST", "/boilers/aurora/b1/forecast/what-if", PLAN),
+    ("what-if, distinct", "POST", "/boilers/aurora/b1/forecast/what-if", DISTINCT),
 ]
+
+
+def distinct_plan(i: int) -> bytes:
+    value = 40.0 + (i % 4000) / 100.0
+    plan = {
+        "horizon_s": 120,
+        "inputs": {"steam_valve": {"times_s": [0, 30], "values": [40, value]}},
+    }
+    return json.dumps(plan).encode()
+
+
+_WRK_DISTINCT = """
+counter = 0
+request = function()
+  counter = counter + 1
+  local v = 40 + (counter % 4000) / 100
+  local body = string.format('{"horizon_s": 120, "inputs": {"steam_valve": '
+    .. '{"times_s": [0, 30], "values": [40, %.2f]}}}', v)
+  return wrk.format(nil, nil, nil, body)
+end
+"""
 
 
 def free_port() -> int:
@@ -90,6 +119,7 @@ def load_httpx(url: str, method: str, body: bytes | None, connections: int, seco
     async def run() -> dict[str, Any]:
         limits = httpx.Limits(max_connections=connections, max_keepalive_connections=connections)
         headers = {"Content-Type": "application/json"} if body else {}
+        sent = 0
         latencies: list[float] = []
         errors = 0
         async with httpx.AsyncClient(limits=limits, timeout=10.0) as client:
@@ -97,12 +127,14 @@ def load_httpx(url: str, method: str, body: bytes | None, connections: int, seco
             start = end = 0.0
 
             async def worker() -> None:
-                nonlocal errors
+                nonlocal errors, sent
                 while True:
                     t0 = time.perf_counter()
                     if t0 >= end and end:
                         return
-                    r = await client.request(method, url, content=body, headers=headers)
+                    sent += 1
+                    content = distinct_plan(sent) if body == DISTINCT.encode() else body
+                    r = await client.request(method, url, content=content, headers=headers)
                     t1 = time.perf_counter()
                     if t0 >= start and start:
                         latencies.append(t1 - t0)
@@ -143,8 +175,11 @@ def load_wrk(url: str, method: str, body: bytes | None, connections: int, second
     with script:
         script.write(f'wrk.method = "{method}"\n')
         if body is not None:
-            script.write(f"wrk.body = {json.dumps(body.decode())}\n")
             script.write('wrk.headers["Content-Type"] = "application/json"\n')
+            if body == DISTINCT.encode():
+                script.write(_WRK_DISTINCT)
+            else:
+                script.write(f"wrk.body = {json.dumps(body.decode())}\n")
     try:
         subprocess.run(  # warm-up
             ["wrk", "-t1", f"-c{connections}", "-d1s", "-s", script.name, url],
@@ -233,7 +268,7 @@ def _load(tool: str, base: str, endpoint: tuple[str, str, str, Any], conns: int,
     label, method, path, body = endpoint
     cmd = [sys.executable, __file__, "load", tool, method, base + path, str(conns), str(secs)]
     if body is not None:
-        cmd.append(json.dumps(body))
+        cmd.append(body if isinstance(body, str) else json.dumps(body))
     out = subprocess.run(cmd, capture_output=True, text=True, check=True, cwd=ROOT).stdout
     return {"endpoint": label, "path": path, "connections": conns, **json.loads(out)}
 
@@ -267,7 +302,7 @@ def main() -> None:
         wait_ready(base)
         for _ in range(args.rounds):  # interleaved, so that a busy moment hits them all
             rounds.append([_load(tool, base, e, args.connections, args.seconds) for e in ENDPOINTS])
-        single = _load(tool, base, ENDPOINTS[3], 1, args.seconds)
+        single = _load(tool, base, ENDPOINTS[4], 1, args.seconds)
         import httpx
 
         metrics = httpx.get(f"{base}/metrics").text
@@ -302,15 +337,19 @@ def main() -> None:
             f"{row['errors']:>8d}{ratio:>9.2f}"
         )
     print(
-        f"{'what-if, 1 connection':<22}{single['rps']:>8.0f}{single['p50_ms']:>9.2f}"
+        f"{'distinct, 1 connection':<22}{single['rps']:>8.0f}{single['p50_ms']:>9.2f}"
         f"{single['p99_ms']:>9.2f}{single['errors']:>8d}"
     )
-    state, forecast, what_if = summary[1], summary[2], summary[3]
+    state, forecast, one, distinct = summary[1], summary[2], summary[3], summary[4]
     print(
         f"aims: state {state['x_hello']:.2f} and forecast {forecast['x_hello']:.2f} of "
-        f"hello-world's rate (>= 0.5); what-if p99 {what_if['p99_ms']:.1f} ms (< 50)"
+        f"hello-world's rate (>= 0.5); what-if p99 {one['p99_ms']:.1f} ms with one plan, "
+        f"{distinct['p99_ms']:.1f} ms with distinct plans (< 50)"
     )
-    print("zenoh side (cached: answered from the twin's last publication, ok: by a get):")
+    print(
+        "zenoh side (cached: from the twin's last publication; shared: the answer of an "
+        "identical request in flight; ok: a get answered by the twin):"
+    )
     for line in metrics.splitlines():
         if line.startswith("boiler_twin_api_zenoh_queries_total"):
             print("  " + line.removeprefix("boiler_twin_api_zenoh_queries_total"))

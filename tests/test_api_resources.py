@@ -7,6 +7,7 @@ import io
 import json
 import time
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import httpx
@@ -362,6 +363,27 @@ def test_twins_that_do_not_answer_properly(api: httpx.Client) -> None:
     assert_error(api.get("/boilers/aurora/garbage/forecast"), 502, error="twin_bad_reply")
     assert_error(api.get("/boilers/aurora/b9/state"), 404, "path.boiler")
     assert_error(api.get("/boilers/a%20b/b1/state"), 422, "path.vessel")
+
+
+def test_identical_what_ifs_in_flight_share_one_question(
+    live: tuple[ApiServer, FakeTwin],
+) -> None:
+    """Five identical what-ifs at once to a twin that holds its queries: it is asked once,
+    and all five hear the same timeout."""
+    server, twin = live
+    plan = {"horizon_s": 200, "inputs": {"feed_valve": {"times_s": [0], "values": [33]}}}
+    held = len(twin.held)
+
+    def ask(_: int) -> int:
+        with httpx.Client(base_url=server.url, timeout=10.0) as c:
+            return c.post("/boilers/aurora/slow/forecast/what-if", json=plan).status_code
+
+    with ThreadPoolExecutor(5) as pool:
+        statuses = list(pool.map(ask, range(5)))
+    assert statuses == [504] * 5
+    assert len(twin.held) - held == 1
+    text = server.client.get("/metrics").text
+    assert 'boiler_twin_api_zenoh_queries_total{outcome="shared",what="what-if"}' in text
 
 
 def test_a_boiler_whose_twin_left_is_503(live: tuple[ApiServer, FakeTwin]) -> None:

@@ -140,7 +140,9 @@ async def get_forecast(
         )
         return _json(raw)
     selector = f"{key}?{';'.join(params)}"  # zenoh separates parameters by ;
-    _, raw = await bus.ask(selector, Forecast, timeout_s=settings.query_timeout_s, what="forecast")
+    raw = await bus.ask_shared(
+        selector, Forecast, timeout_s=settings.query_timeout_s, what="forecast"
+    )
     return _json(raw)
 
 
@@ -165,7 +167,7 @@ async def what_if(
             "max_horizon_s", limit, f"horizon_s = {plan.horizon_s:g} s", field="body.horizon_s"
         )
     bus.require_alive(boiler)
-    _, raw = await bus.ask(
+    raw = await bus.ask_shared(
         bus.keys.forecast(boiler),
         Forecast,
         timeout_s=settings.what_if_timeout_s,

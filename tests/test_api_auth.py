@@ -31,7 +31,8 @@ def _error(r: httpx.Response, status: int, error: str) -> None:
 
 
 @pytest.mark.parametrize(
-    "path", ["/models", "/scenarios", "/boilers", "/scenarios/runs", "/models/seed/structure"]
+    "path",
+    ["/models", "/scenarios", "/boilers", "/scenarios/runs", "/models/seed/structure", "/alarms"],
 )
 def test_closed_reads_need_the_key(closed: httpx.Client, path: str) -> None:
     r = closed.get(path)

@@ -59,7 +59,7 @@ async def _journal(request: Request) -> Journal:
     if not path.is_file():
         raise ApiError(503, "journal_unavailable", f"the alarm journal {path} does not exist yet")
     try:
-        journal = Journal(path)
+        journal = Journal(path, readonly=True)
     except JournalError as exc:
         raise ApiError(503, "journal_unavailable", str(exc)) from None
     request.app.state.journal = journal

@@ -90,6 +90,27 @@ class ModelDetail(ModelSummary):
 
 
 class ParameterList(_Out):
+    model_config = ConfigDict(
+        frozen=True,
+        json_schema_extra={
+            "example": {
+                "model": "seed",
+                "param_set": "nominal",
+                "label": "assumption: no published values exist for this model's coefficients",
+                "parameters": [
+                    {
+                        "name": "ta1",
+                        "unit": "s",
+                        "description": "time constant of the pressure balance",
+                        "lower": 0.01,
+                        "upper": None,
+                        "value": 30.0,
+                    }
+                ],
+            }
+        },
+    )
+
     model: str
     param_set: str
     label: str
@@ -117,6 +138,27 @@ class StructureLoop(_Out):
 class StructureDoc(_Out):
     """The causal structure, as ``boiler-twin structure --json`` prints it."""
 
+    model_config = ConfigDict(
+        frozen=True,
+        json_schema_extra={
+            "example": {
+                "model": "seed",
+                "governors": {"mu_g": "phi_k"},
+                "nodes": [
+                    {"name": "phi_k", "kind": "state"},
+                    {"name": "dphi_k_dt", "kind": "rate"},
+                    {"name": "mu_g", "kind": "input"},
+                ],
+                "links": [
+                    {"from": "mu_g", "to": "dphi_k_dt", "sign": "+"},
+                    {"from": "dphi_k_dt", "to": "phi_k", "sign": "+"},
+                    {"from": "phi_k", "to": "mu_g", "sign": "-"},
+                ],
+                "loops": [{"nodes": ["phi_k", "mu_g", "dphi_k_dt"], "polarity": "-"}],
+            }
+        },
+    )
+
     model: str
     governors: dict[str, str]
     nodes: list[StructureNode]
@@ -128,6 +170,19 @@ class StructureDoc(_Out):
 
 
 class ScenarioSummary(_Out):
+    model_config = ConfigDict(
+        frozen=True,
+        json_schema_extra={
+            "example": {
+                "name": "paper",
+                "model": "seed",
+                "duration_s": 400.0,
+                "dt_s": 0.01,
+                "description": "steam valve pulse from 200 s to 250 s, both governors closed",
+            }
+        },
+    )
+
     name: str
     model: str
     duration_s: float
@@ -188,6 +243,8 @@ class RunStatus(_Out):
 
 
 class RunList(_Out):
+    model_config = ConfigDict(frozen=True, json_schema_extra={"example": {"runs": []}})
+
     runs: list[RunStatus]
 
 
@@ -244,6 +301,24 @@ class BoilerInfo(_Out):
 
 
 class BoilerList(_Out):
+    model_config = ConfigDict(
+        frozen=True,
+        json_schema_extra={
+            "example": {
+                "boilers": [
+                    {
+                        "id": "aurora/b1",
+                        "vessel": "aurora",
+                        "boiler": "b1",
+                        "alive": True,
+                        "since": "2026-12-15T17:00:00Z",
+                    }
+                ],
+                "count": 1,
+            }
+        },
+    )
+
     boilers: list[BoilerInfo]
     count: int
 
@@ -391,6 +466,38 @@ class JournalEntry(_Out):
 
 
 class AlarmHistory(_Out):
+    model_config = ConfigDict(
+        frozen=True,
+        json_schema_extra={
+            "example": {
+                "entries": [
+                    {
+                        "seq": 812,
+                        "boiler": "aurora/b1",
+                        "alarm": "LAH-drum",
+                        "state": "acked",
+                        "previous": "unack",
+                        "priority": "high",
+                        "message": "Drum level high",
+                        "t_s": 670.0,
+                        "value": 84.0,
+                        "limit": 80.0,
+                        "user": "c.engineer",
+                        "comment": "feed valve checked",
+                        "kind": "process",
+                        "cause": "ack",
+                        "first_out": False,
+                        "shelved_until_s": None,
+                        "recorded_at": 1797353000.1,
+                    }
+                ],
+                "count": 1,
+                "limit": 100,
+                "offset": 0,
+            }
+        },
+    )
+
     entries: list[JournalEntry] = Field(description="newest first")
     count: int
     limit: int

@@ -72,8 +72,22 @@ def test_every_operation_documents_its_success_and_its_errors(document: dict[str
         assert {"404", "502", "503", "504"} <= set(op["responses"])
 
 
+def _has_example(content: dict[str, Any], schemas: dict[str, Any]) -> bool:
+    if "example" in content or "examples" in content:
+        return True
+    schema = content.get("schema", {})
+    schema = schema.get("items", schema) if schema.get("type") == "array" else schema
+    ref = schema.get("$ref", "")
+    return bool(ref) and "example" in schemas[ref.rsplit("/", 1)[-1]]
+
+
 def test_the_document_carries_examples_and_the_key_scheme(document: dict[str, Any]) -> None:
     schemas = document["components"]["schemas"]
+    for path, method, op in _operations(document):
+        for status, answer in op["responses"].items():
+            json_content = answer.get("content", {}).get("application/json")
+            if json_content is not None:
+                assert _has_example(json_content, schemas), f"{method} {path} {status}"
     for name in ("ErrorBody", "RunStatus", "RunResult", "WhatIfPlan", "Health", "BoilerInfo"):
         assert "example" in schemas[name], name
     run = document["paths"]["/scenarios/runs"]["post"]

@@ -14,6 +14,7 @@ from fastapi import APIRouter, Body, Path, Query
 from fastapi.responses import Response
 from pydantic import ValidationError
 
+from api import examples
 from api.deps import BoilerDep, BusDep, JournalDep, SettingsDep, WriteAccess
 from api.errors import ApiError, responses
 from api.schemas import (
@@ -182,7 +183,7 @@ async def alarm_history(
     "chattering and stale alarms and the most frequent, over a window of sensor time "
     "(default: all the journal holds), of one boiler or the fleet.",
     response_model=AlarmPerformance,
-    responses=responses(503),
+    responses={**responses(503), **examples.ok(examples.PERFORMANCE, "the figures")},
 )
 async def alarm_performance(
     journal: JournalDep,
@@ -219,7 +220,9 @@ async def alarm_performance(
 
 _COMMAND = {
     **responses(401, 403, 404, 409, 502, 503, 504),
-    200: {"description": "the alarm's resulting change, as the twin journaled and published it"},
+    **examples.ok(
+        examples.ALARM_EVENT, "the alarm's resulting change, as the twin journaled and published it"
+    ),
 }
 
 

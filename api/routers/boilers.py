@@ -10,6 +10,7 @@ from typing import Annotated
 from fastapi import APIRouter, Body, Query
 from fastapi.responses import Response
 
+from api import examples
 from api.deps import BoilerDep, BusDep, SettingsDep
 from api.errors import ApiError, limit_exceeded, responses
 from api.schemas import BoilerInfo, BoilerList, WhatIfPlan
@@ -23,6 +24,8 @@ BUS_HORIZON_LIMIT_S = 3600.0
 """The longest horizon the bus schema (WhatIfRequest) carries."""
 
 _LIVE = responses(404, 502, 503, 504)
+_STATE = {**_LIVE, **examples.ok(examples.STATE, "the twin's latest state")}
+_FORECAST = {**_LIVE, **examples.ok(examples.FORECAST, "the forecast")}
 
 
 def _json(raw: bytes) -> Response:
@@ -65,7 +68,7 @@ async def get_boiler(bus: BusDep, boiler: BoilerDep) -> BoilerInfo:
     "and standard deviation, the joint covariance, the twin's status and the age of the "
     "inputs the estimate rests on.",
     response_model=TwinState,
-    responses=_LIVE,
+    responses=_STATE,
 )
 async def get_state(bus: BusDep, settings: SettingsDep, boiler: BoilerDep) -> Response:
     bus.require_alive(boiler)
@@ -85,7 +88,7 @@ async def get_state(bus: BusDep, settings: SettingsDep, boiler: BoilerDep) -> Re
     description="Without parameters: the twin's latest (as for the state). With "
     "`horizon_s` or `step_s`: a fresh forecast the twin computes for them.",
     response_model=Forecast,
-    responses=_LIVE,
+    responses=_FORECAST,
 )
 async def get_forecast(
     bus: BusDep,
@@ -153,7 +156,7 @@ async def get_forecast(
     "time); the others stay under their governors. Changes nothing: it needs the key "
     "only where reads are closed.",
     response_model=Forecast,
-    responses=_LIVE,
+    responses=_FORECAST,
 )
 async def what_if(
     bus: BusDep,

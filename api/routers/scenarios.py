@@ -10,6 +10,7 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Body, Path, Response
 from fastapi.responses import FileResponse
 
+from api import examples
 from api.deps import RunsDep, WriteAccess
 from api.errors import ApiError, responses
 from api.runs import Run
@@ -179,7 +180,7 @@ async def get_recording(runs: RunsDep, run_id: RunId) -> FileResponse:
     "/{name}",
     summary="A built-in scenario's document",
     response_model_exclude_none=True,
-    responses=responses(404),
+    responses={**responses(404), **examples.ok(_PAPER, "the scenario document")},
 )
 async def get_scenario(name: ScenarioName) -> Scenario:
     return _builtin(name)

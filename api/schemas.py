@@ -14,6 +14,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from api import examples
 from services.bus.schemas import (
     AlarmPriority,
     AlarmState,
@@ -474,16 +475,7 @@ class AlarmHistory(_Out):
                     {
                         "seq": 812,
                         "boiler": "aurora/b1",
-                        "alarm": "LAH-drum",
-                        "state": "acked",
-                        "previous": "unack",
-                        "priority": "high",
-                        "message": "Drum level high",
-                        "t_s": 670.0,
-                        "value": 84.0,
-                        "limit": 80.0,
-                        "user": "c.engineer",
-                        "comment": "feed valve checked",
+                        **{k: v for k, v in examples.ALARM_EVENT.items() if k != "schema"},
                         "kind": "process",
                         "cause": "ack",
                         "first_out": False,

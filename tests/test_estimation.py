@@ -12,6 +12,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import scipy.linalg
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.stats import chi2
 
 from tests import twin_truth as tt
@@ -262,6 +264,48 @@ def test_a_real_step_is_reacquired() -> None:
     np.testing.assert_allclose(phi_k, run.x[-1, :, 0], atol=3e-3)
 
 
+@pytest.mark.parametrize("name", MODEL_NAMES)
+def test_a_biased_transmitter_is_outvoted_by_its_partner(name: str) -> None:
+    """One level transmitter reads 30 mm or 100 mm high from 20 s on (a sensor fault, not
+    the plant): its samples stay gated, it is never re-acquired while the other
+    transmitter agrees with the model, and the level estimate stays on the truth."""
+    model = MODELS[name]
+    b = 3
+    fp = filter_params(model, batch=b)
+    op = tt.operating_point(model, b, np.random.default_rng(5))
+    base = op["u0"][:, fp.am.roles.steam].copy()
+    run = tt.simulate_fleet(fp, duration_s=45.0, demand=lambda t: base, seed=6, **op)
+    la = SIGNALS.index("level_a")
+    per_mm = abs(float(fp.gain[0, la]))  # model units per mm
+    meas = run.meas.copy()
+    meas[200:, :, la] += np.array([0.0, 30.0, 100.0]) * per_mm
+    f = tt.run_filter(
+        replace(run, meas=meas), fp, initial_state(fp, 0.0, op["x0"], op["u0"]), keep_states=True
+    )
+    inn = f.innovations[200:]
+    assert not any(np.any(i.reacquired) for i in inn)
+    k = aug.MEASURED.index("level_a")
+    assert not any(np.any(i.accepted[1:, k]) for i in inn)
+    names, mean, std = tt.estimates(f, fp)
+    i = names.index(LEVEL[name])
+    err = np.abs(mean[200:, :, i] - tt.truth_of(run, model, LEVEL[name])[200:])
+    assert np.all(err < 4.0 * std[200:, :, i]), float((err / std[200:, :, i]).max())
+
+
+def test_rows_and_where_keep_every_field() -> None:
+    s = tt.suite("seed")
+    a, b = s.filtered.states[50], s.filtered.states[60]
+    sub = b.rows(np.array([2, 0]))
+    np.testing.assert_array_equal(sub.s, b.s[[2, 0]])
+    assert sub.last_accepted_s is not None and sub.last_accepted_s.shape == (2, 4)
+    mask = np.arange(s.fp.batch) % 2 == 0
+    mixed = type(a).where(mask, a, b)
+    np.testing.assert_array_equal(mixed.P[mask], a.P[mask])
+    np.testing.assert_array_equal(mixed.rejecting_since_s[~mask], b.rejecting_since_s[~mask])
+    assert mixed.last_accepted_s is not None
+    np.testing.assert_array_equal(mixed.last_accepted_s[~mask], b.last_accepted_s[~mask])
+
+
 def _leak_fault(b: int, leak: np.ndarray) -> tt.InputFaults:
     f = tt.InputFaults.none(b, 3)
     f.offset[:, 2] = leak
@@ -425,3 +469,45 @@ def test_augmented_step_jacobian_matches_differences(name: str) -> None:
         e[:, j] = h
         num = (aug.step(fp.am, s, st.u + e, dt)[0] - aug.step(fp.am, s, st.u - e, dt)[0]) / (2 * h)
         np.testing.assert_allclose(G[:, :, j], num, rtol=rtol, atol=1e-6)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    data=st.data(),
+    name=st.sampled_from(MODEL_NAMES),
+)
+def test_bad_samples_never_corrupt_the_state(data: st.DataObject, name: str) -> None:
+    """Any mix of present, absent, NaN, infinite and wild samples at any forward times
+    leaves every boiler's estimate finite and its covariance symmetric positive definite."""
+    model = MODELS[name]
+    b = 3
+    fp = filter_params(model, batch=b)
+    op = tt.operating_point(model, b, np.random.default_rng(0))
+    state = initial_state(fp, 0.0, op["x0"], op["u0"])
+    truth = to_engineering(
+        model,
+        default_rating(name),
+        {
+            **{v: op["x0"][:, i] for i, v in enumerate(model.states)},
+            **{v: op["u0"][:, j] for j, v in enumerate(model.inputs)},
+            **{v: model.output_fn(op["x0"], op["u0"])[:, i] for i, v in enumerate(model.outputs)},
+        },
+    )
+    base = np.stack([np.broadcast_to(truth[s], (b,)) for s in SIGNALS], axis=1)
+    weird = st.sampled_from([np.nan, np.inf, -np.inf, 0.0, 1e6, -1e6])
+    t = 0.0
+    for _ in range(data.draw(st.integers(1, 6))):
+        t += data.draw(st.sampled_from([0.0, 0.1, 0.5, 3.0]))
+        values = base.copy()
+        for _ in range(data.draw(st.integers(0, 4))):
+            i, j = data.draw(st.integers(0, b - 1)), data.draw(st.integers(0, len(SIGNALS) - 1))
+            values[i, j] = data.draw(weird)
+        present = np.array(
+            data.draw(st.lists(st.booleans(), min_size=b * 7, max_size=b * 7))
+        ).reshape(b, 7)
+        meas = Measurements.from_engineering(fp, values, present)
+        state, inn = step(state, meas, fp, t)
+        assert np.all(np.isfinite(state.s)) and np.all(np.isfinite(state.u))
+        np.testing.assert_allclose(state.P, state.P.transpose(0, 2, 1), atol=1e-12)
+        assert np.all(np.linalg.eigvalsh(state.P) > 0)
+        assert not np.any(inn.accepted & ~inn.present)

@@ -19,7 +19,9 @@ whichever measurements are present, one scalar update per signal:
     s ← s + K·ν
     P ← (I − K·H)·P·(I − K·H)ᵀ + K·R_eff·Kᵀ      (Joseph form: symmetric PSD for any K)
 
-A signal rejected for reacquire_s without a break is taken as a real change, not a spike:
+A signal rejected for reacquire_s without a break is taken as a real change, not a spike
+(unless a redundant transmitter of the same variable is inside its gate at the same
+sample: then it is the sensor that is wrong, and it stays rejected):
 the disturbances' covariance gets the tuning's event σ² as of when the rejections began,
 carried to now through the model (so the states' drift since is covered too); if the
 sample is still out of the gate, P is inflated along P·Hᵀ (the directions this signal
@@ -224,7 +226,10 @@ class FilterState:
 
     t_s (b,); s (b, ns) the mean and P (b, ns, ns) its covariance, in the coordinates of
     twin_core/augmented.py; u (b, m) the held measured inputs; rejecting_since_s (b, k)
-    when the current unbroken run of gated samples of each MEASURED signal began (NaN: none).
+    when the current unbroken run of gated samples of each MEASURED signal began (NaN:
+    none); last_accepted_s (b, k) when each was last accepted (NaN: never; None: not
+    tracked, as in a state built before it existed: no transmitter then vetoes another's
+    re-acquisition). ``rows`` and ``where`` select boilers with every field.
     """
 
     t_s: FloatArray
@@ -232,6 +237,36 @@ class FilterState:
     P: FloatArray
     u: FloatArray
     rejecting_since_s: FloatArray
+    last_accepted_s: FloatArray | None = None
+
+    def rows(self, idx: np.ndarray | slice) -> FilterState:
+        """The boilers ``idx`` (an index array, a mask or a slice), every field."""
+        la = None if self.last_accepted_s is None else self.last_accepted_s[idx]
+        return FilterState(
+            self.t_s[idx], self.s[idx], self.P[idx], self.u[idx], self.rejecting_since_s[idx], la
+        )
+
+    @staticmethod
+    def where(mask: np.ndarray, a: FilterState, b: FilterState) -> FilterState:
+        """Boilers of ``a`` where mask (b,), of ``b`` elsewhere, every field."""
+
+        def pick(x: FloatArray, y: FloatArray) -> FloatArray:
+            out: FloatArray = np.where(np.asarray(mask).reshape((-1,) + (1,) * (x.ndim - 1)), x, y)
+            return out
+
+        la = (
+            None
+            if a.last_accepted_s is None or b.last_accepted_s is None
+            else pick(a.last_accepted_s, b.last_accepted_s)
+        )
+        return FilterState(
+            pick(a.t_s, b.t_s),
+            pick(a.s, b.s),
+            pick(a.P, b.P),
+            pick(a.u, b.u),
+            pick(a.rejecting_since_s, b.rejecting_since_s),
+            la,
+        )
 
 
 @dataclass(frozen=True)
@@ -285,7 +320,8 @@ def initial_state(
     P = np.tile(np.diag(np.square(fp.tuning.prior_std)), (b, 1, 1)) if P0 is None else P0.copy()
     t = np.broadcast_to(np.asarray(t_s, dtype=np.float64), (b,)).copy()
     since = np.full((b, len(MEASURED)), np.nan)
-    return FilterState(t, s, P, np.asarray(u0, dtype=np.float64).copy(), since)
+    u = np.asarray(u0, dtype=np.float64).copy()
+    return FilterState(t, s, P, u, since, since.copy())
 
 
 def predict(state: FilterState, fp: FilterParams, t_s: float | FloatArray) -> FilterState:
@@ -302,23 +338,32 @@ def predict(state: FilterState, fp: FilterParams, t_s: float | FloatArray) -> Fi
 
 
 def apply_inputs(state: FilterState, fp: FilterParams, meas: Measurements) -> FilterState:
-    """Hold the valve samples present in ``meas`` as the inputs from now on."""
-    var = VARIABLE[fp.model.name]
+    """Hold the valve samples present in ``meas`` as the inputs from now on: a value that
+    is not finite is taken as absent, one beyond the valve's declared travel
+    (``Model.ranges``, [0, 1]) as the end it is beyond."""
+    model = fp.model
+    var = VARIABLE[model.name]
     u = state.u.copy()
     for sig in INPUT_SIGNALS:
-        k, j = SIGNALS.index(sig), fp.model.inputs.index(var[sig])
-        u[:, j] = np.where(meas.present[:, k], meas.values[:, k], u[:, j])
+        k, j = SIGNALS.index(sig), model.inputs.index(var[sig])
+        lo, hi = model.ranges.get(var[sig], (-np.inf, np.inf))
+        use = meas.present[:, k] & np.isfinite(meas.values[:, k])
+        u[:, j] = np.where(use, np.clip(meas.values[:, k], lo, hi), u[:, j])
     return replace(state, u=u)
 
 
 def update(
     state: FilterState, fp: FilterParams, meas: Measurements
 ) -> tuple[FilterState, Innovations]:
-    """Sequential scalar updates with the MEASURED signals present in ``meas``, gated."""
+    """Sequential scalar updates with the MEASURED signals present in ``meas``, gated.
+
+    A value that is not finite counts as absent (``Innovations.present`` False).
+    """
     am, tun = fp.am, fp.tuning
     b, ns, k_all = fp.batch, am.ns, len(MEASURED)
     cols = [SIGNALS.index(sig) for sig in MEASURED]
-    y, present = meas.values[:, cols], meas.present[:, cols]
+    y = meas.values[:, cols]
+    present = meas.present[:, cols] & np.isfinite(y)  # NaN or inf: as if absent
     s, P = state.s.copy(), state.P.copy()
     since = state.rejecting_since_s.copy()
     nu = np.full((b, k_all), np.nan)
@@ -329,10 +374,21 @@ def update(
     eye = np.eye(ns)
     h0, H0, D0 = aug.measure(am, s, state.u)
     s0 = s.copy()
+    last = (
+        np.full((b, k_all), np.nan)
+        if state.last_accepted_s is None
+        else state.last_accepted_s.copy()
+    )
     for k in range(k_all):
         pres = present[:, k]
         if not pres.any():
             continue
+        # a redundant transmitter of the same variable accepted within reacquire_s vetoes
+        # re-acquiring on this one: one of two level transmitters out of its gate is a
+        # sensor fault, both out of theirs a real change
+        vetoed = np.zeros(b, dtype=bool)
+        for j in _PARTNERS[fp.model.name][k]:
+            vetoed |= state.t_s - last[:, j] < tun.reacquire_s
         H = H0[:, k]
         # h(s) = h(s0) + H·(s − s0): exact for a linear model; for a nonlinear one the
         # EKF's linearization at the predicted mean s0, once per sample time (relinearizing
@@ -345,7 +401,7 @@ def update(
         v = np.where(pres, y[:, k] - h, 0.0)
         nis = v**2 / S
         reject = pres & (nis > tun.gate_nis)
-        stale = reject & (state.t_s - since[:, k] >= tun.reacquire_s)
+        stale = reject & ~vetoed & (state.t_s - since[:, k] >= tun.reacquire_s)
         if stale.any():
             # the plant changed when the rejections began, τ ago: the disturbances may have
             # jumped then, and the states have moved with them since. P += F_τ·P_ev·F_τᵀ,
@@ -361,8 +417,10 @@ def update(
             HPH = np.einsum("bi,bi->b", H, PH)
         # and if that is not enough, inflate P along P·Hᵀ so that λ·HPHᵀ + R = ν²:
         # P ← P + (λ − 1)·(P·Hᵀ)(P·Hᵀ)ᵀ / HPHᵀ
-        lam = np.where(stale, np.maximum(1.0, (v**2 - r) / np.maximum(HPH, 1e-300)), 1.0)
-        w = (lam - 1.0) / np.maximum(HPH, 1e-300)
+        den = np.maximum(HPH, 1e-300)
+        ratio = np.divide(v**2 - r, den, out=np.ones_like(den), where=stale)
+        lam = np.where(stale, np.maximum(1.0, ratio), 1.0)
+        w = np.divide(lam - 1.0, den, out=np.zeros_like(den), where=stale)
         P = P + w[:, None, None] * (PH[:, :, None] * PH[:, None, :])
         PH, S_used = PH * lam[:, None], HPH * lam + r
         acc = pres & (~reject | stale)
@@ -380,10 +438,25 @@ def update(
         S_out[:, k] = np.where(pres, S, np.nan)
         nis_out[:, k] = np.where(pres, nis, np.nan)
         accepted[:, k], reacquired[:, k] = acc, stale
+        last[:, k] = np.where(acc, state.t_s, last[:, k])
     if tun.leak_nonnegative:
         s = _project_leak(am, s, P)
     inn = Innovations(MEASURED, nu, S_out, nis_out, present.copy(), accepted, reacquired)
-    return replace(state, s=s, P=P, rejecting_since_s=since), inn
+    return replace(state, s=s, P=P, rejecting_since_s=since, last_accepted_s=last), inn
+
+
+def _redundant(model_name: str) -> tuple[tuple[int, ...], ...]:
+    """For each MEASURED signal, the other MEASURED signals of the same model variable."""
+    var = VARIABLE[model_name]
+    return tuple(
+        tuple(j for j, other in enumerate(MEASURED) if j != k and var[other] == var[sig])
+        for k, sig in enumerate(MEASURED)
+    )
+
+
+_PARTNERS: Mapping[str, tuple[tuple[int, ...], ...]] = MappingProxyType(
+    {name: _redundant(name) for name in VARIABLE}
+)
 
 
 def _project_leak(am: AugmentedModel, s: FloatArray, P: FloatArray) -> FloatArray:

@@ -11,7 +11,7 @@ from fastapi import APIRouter, Body, Path, Response
 from fastapi.responses import FileResponse
 
 from api import examples
-from api.deps import RunsDep, WriteAccess
+from api.deps import MetricsDep, RunsDep, WriteAccess
 from api.errors import ApiError, responses
 from api.runs import Run
 from api.schemas import RunLinks, RunList, RunResult, RunStatus, ScenarioSummary
@@ -86,8 +86,9 @@ async def list_scenarios() -> list[ScenarioSummary]:
 _RUN_ERRORS = responses(401, 403, 429)
 
 
-def _start(runs: RunsDep, scenario: Scenario, response: Response) -> RunStatus:
+def _start(runs: RunsDep, metrics: MetricsDep, scenario: Scenario, response: Response) -> RunStatus:
     run = runs.submit(scenario)
+    metrics.runs_started.inc()
     response.headers["Location"] = f"/scenarios/runs/{run.run_id}"
     return status_of(run)
 
@@ -104,10 +105,11 @@ def _start(runs: RunsDep, scenario: Scenario, response: Response) -> RunStatus:
 )
 async def start_run(
     runs: RunsDep,
+    metrics: MetricsDep,
     scenario: Annotated[Scenario, Body(openapi_examples=EXAMPLES)],
     response: Response,
 ) -> RunStatus:
-    return _start(runs, scenario, response)
+    return _start(runs, metrics, scenario, response)
 
 
 @router.get("/runs", summary="Every run the server keeps", responses=responses())
@@ -193,8 +195,10 @@ async def get_scenario(name: ScenarioName) -> Scenario:
     responses={**_RUN_ERRORS, **responses(404)},
     dependencies=[WriteAccess],
 )
-async def start_builtin_run(runs: RunsDep, name: ScenarioName, response: Response) -> RunStatus:
-    return _start(runs, _builtin(name), response)
+async def start_builtin_run(
+    runs: RunsDep, metrics: MetricsDep, name: ScenarioName, response: Response
+) -> RunStatus:
+    return _start(runs, metrics, _builtin(name), response)
 
 
 def _builtin(name: str) -> Scenario:

@@ -283,19 +283,7 @@ def timings(fleets: tuple[int, ...]) -> None:
             op = tt.operating_point(model, b, np.random.default_rng(0))
             st = initial_state(fp, 0.0, op["x0"], op["u0"])
             # a full set of samples, every signal present, at the operating point
-            eng = to_engineering(
-                model,
-                default_rating(name),
-                {
-                    **{v: op["x0"][:, i] for i, v in enumerate(model.states)},
-                    **{v: op["u0"][:, j] for j, v in enumerate(model.inputs)},
-                    **{
-                        v: model.output_fn(op["x0"], op["u0"])[:, i]
-                        for i, v in enumerate(model.outputs)
-                    },
-                },
-            )
-            values = np.stack([np.broadcast_to(eng[s], (b,)) for s in SIGNALS], axis=1)
+            values = tt.engineering_at(model, op)
             meas = Measurements.from_engineering(fp, values, np.ones_like(values, dtype=bool))
             t_step, st = time_steps(st, meas, fp, 20 if b < 1000 else 8)
             gov = default_governors(st, fp)

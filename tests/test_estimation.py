@@ -484,16 +484,7 @@ def test_bad_samples_never_corrupt_the_state(data: st.DataObject, name: str) -> 
     fp = filter_params(model, batch=b)
     op = tt.operating_point(model, b, np.random.default_rng(0))
     state = initial_state(fp, 0.0, op["x0"], op["u0"])
-    truth = to_engineering(
-        model,
-        default_rating(name),
-        {
-            **{v: op["x0"][:, i] for i, v in enumerate(model.states)},
-            **{v: op["u0"][:, j] for j, v in enumerate(model.inputs)},
-            **{v: model.output_fn(op["x0"], op["u0"])[:, i] for i, v in enumerate(model.outputs)},
-        },
-    )
-    base = np.stack([np.broadcast_to(truth[s], (b,)) for s in SIGNALS], axis=1)
+    base = tt.engineering_at(model, op)
     weird = st.sampled_from([np.nan, np.inf, -np.inf, 0.0, 1e6, -1e6])
     t = 0.0
     for _ in range(data.draw(st.integers(1, 6))):

@@ -45,8 +45,8 @@ from twin_core.plant import (
     outputs,
     plant_step,
 )
-from twin_core.rating import SIGNALS, VARIABLE
-from twin_core.sensor_models import RULES
+from twin_core.rating import SIGNALS, VARIABLE, to_engineering
+from twin_core.sensor_models import RULES, default_rating
 from twin_core.terms import FloatArray
 
 DT_S = 0.1
@@ -320,6 +320,20 @@ def operating_point(model: Model, batch: int, rng: np.random.Generator) -> dict[
     u0 = np.tile([0.340, 0.690, 0.436], (batch, 1))
     x0 = np.tile([108.0, 66.65, 427.9], (batch, 1))
     return {"x0": x0, "u0": u0, "integral0": u0[:, [0, 2]].copy()}
+
+
+def engineering_at(model: Model, op: dict[str, FloatArray]) -> FloatArray:
+    """Every signal in engineering units (b, 7), SIGNALS order, at an operating point of
+    operating_point (default rating): a full, noise-free set of samples."""
+    x, u = op["x0"], op["u0"]
+    y = model.output_fn(x, u)
+    values = {
+        **{v: x[:, i] for i, v in enumerate(model.states)},
+        **{v: u[:, j] for j, v in enumerate(model.inputs)},
+        **{v: y[:, i] for i, v in enumerate(model.outputs)},
+    }
+    eng = to_engineering(model, default_rating(model.name), values)
+    return np.stack([np.broadcast_to(eng[s], (x.shape[0],)) for s in SIGNALS], axis=1)
 
 
 SUITE_SIZES: dict[str, tuple[float, tuple[float, float]]] = {

@@ -15,9 +15,7 @@ from fastapi.responses import Response
 from pydantic import ValidationError
 
 from api import examples
-from api.deps import BoilerDep, BusDep, JournalDep, SettingsDep, WriteAccess
-from api.errors import ApiError, responses
-from api.schemas import (
+from api.alarm_schemas import (
     ActiveAlarm,
     ActiveAlarms,
     AlarmHistory,
@@ -25,6 +23,8 @@ from api.schemas import (
     OperatorNote,
     ShelveRequest,
 )
+from api.deps import BoilerDep, BusDep, JournalDep, SettingsDep, WriteAccess
+from api.errors import ApiError, responses
 from services.bus.codec import DecodeError, decode, encode
 from services.bus.keys import BoilerId, KeyExprError, validate_chunk
 from services.bus.schemas import (

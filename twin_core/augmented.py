@@ -324,8 +324,10 @@ def process_noise(
        + G·diag(q_u/dt)·Gᵀ          for white input noise of PSD q_u (b, m): held over a
                                    step, its average has variance q_u/dt.
     """
-    # Qc is diagonal: F·Qc·Fᵀ = (F·q_s)·Fᵀ
-    FQF = (F * q_s) @ F.transpose(0, 2, 1)
+    # Qc is diagonal: F·Qc·Fᵀ = (F·√q_s)·(F·√q_s)ᵀ over the states it is nonzero on
+    nz = np.flatnonzero(q_s)
+    Fq = F[:, :, nz] * np.sqrt(q_s[nz])
+    FQF = Fq @ Fq.transpose(0, 2, 1)
     Q = 0.5 * (FQF + np.diag(q_s)) * dt[:, None, None]
     if q_u is not None:
         w = np.where(dt > 0, 1.0 / np.where(dt > 0, dt, 1.0), 0.0)

@@ -287,32 +287,41 @@ def forecast(
     lead: FloatArray = np.arange(n_steps + 1, dtype=np.float64) * np.float64(step_s)
     mean = np.empty((n_steps + 1, b, len(names)))
     var = np.empty_like(mean)
-    Pc = np.zeros((b, nc, nc))
+    # c in the order [x; integrals; previous outputs; disturbances]: the disturbances'
+    # rows of Φ are the identity, so only the first n + 2g rows of P_c need propagating
+    n = am.n
+    X, GI, GU = slice(0, n), slice(n, n + g), slice(n + g, n + 2 * g)
+    D, npg = slice(n + 2 * g, nc), n + 2 * g
+    orig = [*range(n), *range(ns, ns + 2 * g), *range(n, ns)]  # c index → [s; I; u] index
+    P0 = np.zeros((b, nc, nc))
     if gov is not None and gov.cov is not None:
-        Pc[:] = gov.cov
+        P0[:] = gov.cov
     else:
-        Pc[:, :ns, :ns] = est.P
+        P0[:, :ns, :ns] = est.P
+    Pc = P0[:, orig][:, :, orig]
     eye_I = np.zeros((g, nc))
-    eye_I[:, ns : ns + g] = np.eye(g)
+    eye_I[:, GI] = np.eye(g)
     eye_u = np.zeros((g, nc))
-    eye_u[:, ns + g : ns + 2 * g] = np.eye(g)
+    eye_u[:, GU] = np.eye(g)
     q_s = fp.q_s.copy()
     if not disturbance_walk:
         q_s[am.n :] = 0.0  # the disturbances keep their estimated values (and uncertainty)
     s, gs = est.s.copy(), gov.state if gov is not None else None
+    L = np.zeros((b, len(names), nc))
+    M = np.zeros((b, g, nc))
+    Phi = np.zeros((b, npg, nc))  # the rows of Φ for [x; I; u]
     for k in range(n_steps + 1):
         u = est.u.copy()
         if plan is not None:
-            for n, v in plan.at(float(lead[k]), b).items():
-                u[:, model.inputs.index(n)] = v
+            for nm, val in plan.at(float(lead[k]), b).items():
+                u[:, model.inputs.index(nm)] = val
         du_dc = np.zeros((b, g, nc))
         if gov is not None and gs is not None:
             prev = np.where(np.isnan(gs.prev_output), est.u[:, gidx], gs.prev_output)
             u[:, gidx] = prev
             y, dy_ds, dy_du = aug.observe(am, s, u, gov.measured)
-            M = np.zeros((b, g, nc))
-            M[:, :, :ns] = dy_ds
-            M[:, :, ns + g :] = dy_du[:, :, gidx]
+            M[:, :, X], M[:, :, D] = dy_ds[:, :, :n], dy_ds[:, :, n:]
+            M[:, :, GU] = dy_du[:, :, gidx]
             p = gov.params
             gs_new, u_gov = pid_step(gs, y, p, step_s)
             e = p.setpoint - y
@@ -326,8 +335,7 @@ def forecast(
             dI_dc = eye_I - np.where(winding, 0.0, p.ki * step_s)[:, :, None] * M
             u[:, gidx] = u_gov
         v_rec, d_s, d_u = aug.observe(am, s, u, names)
-        L = np.zeros((b, len(names), nc))
-        L[:, :, :ns] = d_s
+        L[:, :, X], L[:, :, n:npg], L[:, :, D] = d_s[:, :, :n], 0.0, d_s[:, :, n:]
         if g:
             L += d_u[:, :, gidx] @ du_dc
         mean[k] = v_rec
@@ -335,17 +343,23 @@ def forecast(
         if k == n_steps:
             break
         s, F, G = aug.step(am, s, u, h)
-        Phi = np.zeros((b, nc, nc))
-        Phi[:, :ns, :ns] = F
-        Q = np.zeros((b, nc, nc))
-        Q[:, :ns, :ns] = aug.process_noise(F, G, h, q_s, None)
+        Phi[:, X, X], Phi[:, X, D] = F[:, :n, :n], F[:, :n, n:]
+        Phi[:, X, n:npg] = 0.0
         if g:
-            Phi[:, :ns, :] += G[:, :, gidx] @ du_dc
-            Phi[:, ns : ns + g, :] = dI_dc
-            Phi[:, ns + g : ns + 2 * g, :] = du_dc
+            Phi[:, X, :] += G[:, :n, gidx] @ du_dc
+            Phi[:, GI, :] = dI_dc
+            Phi[:, GU, :] = du_dc
             gs = gs_new
-        # P_c = Φ·P_c·Φᵀ + Q
-        Pc = Phi @ Pc @ Phi.transpose(0, 2, 1) + Q
+        Qs = aug.process_noise(F, G, h, q_s, None)
+        # P_c = Φ·P_c·Φᵀ + Q, by blocks: T = Φ_p·P_c; P_pp = T·Φ_pᵀ, P_pd = T_d, P_dd kept
+        T = Phi @ Pc
+        Pc[:, :npg, :npg] = T @ Phi.transpose(0, 2, 1)
+        Pc[:, :npg, D] = T[:, :, D]
+        Pc[:, D, :npg] = T[:, :, D].transpose(0, 2, 1)
+        Pc[:, X, X] += Qs[:, :n, :n]
+        Pc[:, X, D] += Qs[:, :n, n:]
+        Pc[:, D, X] += Qs[:, n:, :n]
+        Pc[:, D, D] += Qs[:, n:, n:]
     assumption = "plan" if plan is not None else "governors"
     if plan is not None and gov is not None:
         assumption = "plan+governors"

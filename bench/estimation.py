@@ -288,7 +288,7 @@ def timings(fleets: tuple[int, ...]) -> None:
             t_step, st = time_steps(st, meas, fp, 20 if b < 1000 else 8)
             gov = default_governors(st, fp)
             t_fc = best_of(
-                functools.partial(forecast, st, fp, gov, horizon_s=600.0), 3 if b < 1000 else 1
+                functools.partial(forecast, st, fp, gov, horizon_s=600.0), 3 if b < 1000 else 2
             )
             rows.append(
                 [

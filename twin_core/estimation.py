@@ -20,9 +20,9 @@ whichever measurements are present, one scalar update per signal:
     P ← (I − K·H)·P·(I − K·H)ᵀ + K·R_eff·Kᵀ      (Joseph form: symmetric PSD for any K)
 
 A signal rejected for reacquire_s without a break is taken as a real change, not a spike
-(unless a redundant transmitter of the same variable is inside its gate at the same
-sample: then it is the sensor that is wrong, and it stays rejected):
-the disturbances' covariance gets the tuning's event σ² as of when the rejections began,
+(unless a redundant transmitter of the same variable was accepted within reacquire_s:
+then it is the sensor that is wrong, and it stays rejected): the disturbances'
+covariance gets the tuning's event σ² as of when the rejections began,
 carried to now through the model (so the states' drift since is covered too); if the
 sample is still out of the gate, P is inflated along P·Hᵀ (the directions this signal
 informs) so that its innovation is one standard deviation; and it is accepted.

@@ -266,12 +266,13 @@ def test_a_real_step_is_reacquired() -> None:
 
 @pytest.mark.parametrize("name", MODEL_NAMES)
 def test_a_biased_transmitter_is_outvoted_by_its_partner(name: str) -> None:
-    """One level transmitter reads 30 mm or 100 mm high from 20 s on (a sensor fault, not
-    the plant): its samples stay gated, it is never re-acquired while the other
-    transmitter agrees with the model, and the level estimate stays on the truth."""
+    """With the redundancy veto, one level transmitter reading 30 mm or 100 mm high from
+    20 s on (a sensor fault, not the plant) stays gated, is never re-acquired while the
+    other transmitter agrees with the model, and the level estimate stays on the truth
+    (without it: re-acquired 9–14 times a minute, g_feed swinging to 5)."""
     model = MODELS[name]
     b = 3
-    fp = filter_params(model, batch=b)
+    fp = filter_params(model, batch=b, tuning=replace(TUNING[name], redundancy_veto=True))
     op = tt.operating_point(model, b, np.random.default_rng(5))
     base = op["u0"][:, fp.am.roles.steam].copy()
     run = tt.simulate_fleet(fp, duration_s=45.0, demand=lambda t: base, seed=6, **op)

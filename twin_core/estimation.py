@@ -20,9 +20,9 @@ whichever measurements are present, one scalar update per signal:
     P ← (I − K·H)·P·(I − K·H)ᵀ + K·R_eff·Kᵀ      (Joseph form: symmetric PSD for any K)
 
 A signal rejected for reacquire_s without a break is taken as a real change, not a spike
-(unless a redundant transmitter of the same variable was accepted within reacquire_s:
-then it is the sensor that is wrong, and it stays rejected): the disturbances'
-covariance gets the tuning's event σ² as of when the rejections began,
+(with Tuning.redundancy_veto, not while a redundant transmitter of the same variable is
+in its gate: then it is the sensor that is wrong, and it stays rejected): the
+disturbances' covariance gets the tuning's event σ² as of when the rejections began,
 carried to now through the model (so the states' drift since is covered too); if the
 sample is still out of the gate, P is inflated along P·Hᵀ (the directions this signal
 informs) so that its innovation is one standard deviation; and it is accepted.
@@ -86,6 +86,12 @@ class Tuning:
         disturbances' covariance grows by diag(event_std²) (a jump: a leak opens, a pump
         trips), P is inflated further along P·Hᵀ if the sample is still out of the gate,
         and the sample is accepted.
+    redundancy_veto: a level transmitter is not re-acquired while its partner is in its
+        gate (its latest sample accepted within reacquire_s): a step bias on one
+        transmitter then stays gated instead of being re-acquired again and again. Off by
+        default: on a slow drift the estimate can follow the drifting transmitter while
+        both are in their gates, and the veto then locks the healthy one out; telling
+        which transmitter to believe is twin_core.diagnostics' job.
     leak_nonnegative: project the mean onto d_leak ≥ 0 after each update. Off by default:
         repeated projection of the mean (not of P) ratchets the correlated disturbances
         (g_feed, d_p) away from the truth on a healthy boiler; a reader wanting a
@@ -100,6 +106,7 @@ class Tuning:
     gate_nis: float = 12.25
     reacquire_s: float = 2.0
     leak_nonnegative: bool = False
+    redundancy_veto: bool = False
 
 
 TUNING: Mapping[str, Tuning] = MappingProxyType(
@@ -383,12 +390,12 @@ def update(
         pres = present[:, k]
         if not pres.any():
             continue
-        # a redundant transmitter of the same variable accepted within reacquire_s vetoes
-        # re-acquiring on this one: one of two level transmitters out of its gate is a
-        # sensor fault, both out of theirs a real change
+        # redundancy_veto: a redundant transmitter of the same variable whose latest
+        # sample was accepted, within reacquire_s, vetoes re-acquiring on this one (one of
+        # two level transmitters out of its gate is a sensor fault, both a real change)
         vetoed = np.zeros(b, dtype=bool)
-        for j in _PARTNERS[fp.model.name][k]:
-            vetoed |= state.t_s - last[:, j] < tun.reacquire_s
+        for j in _PARTNERS[fp.model.name][k] if tun.redundancy_veto else ():
+            vetoed |= np.isnan(since[:, j]) & (state.t_s - last[:, j] < tun.reacquire_s)
         H = H0[:, k]
         # h(s) = h(s0) + H·(s − s0): exact for a linear model; for a nonlinear one the
         # EKF's linearization at the predicted mean s0, once per sample time (relinearizing

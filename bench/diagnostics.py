@@ -200,10 +200,24 @@ def run_batch(
     return run
 
 
-def fault_suite(
-    duration_s: float, onset_s: float, seed: int
-) -> list[tuple[Case, bool, float, list[str], list[str]]]:
-    """Each case on its own boiler: (case, detected, delay, false alarms, before onset)."""
+PREDICTED = {"PRED_LALL": "LALL_EST", "PRED_LAHH": "LAHH", "PRED_PAL": "PAL", "PRED_PAH": "PAH"}
+
+
+@dataclass(frozen=True)
+class Row:
+    """One fault's result: detected, delay, false alarms (after and before the onset),
+    and the predictive alarms that came before their limit (alarm, lead time [s])."""
+
+    case: Case
+    detected: bool
+    delay_s: float
+    false: list[str]
+    before: list[str]
+    leads: list[tuple[str, float]]
+
+
+def fault_suite(duration_s: float, onset_s: float, seed: int) -> list[Row]:
+    """Each case on its own boiler, against its ground truth."""
     sc = builtin("in_port")
     signals = SIGNALS
     faults = [
@@ -229,7 +243,16 @@ def fault_suite(
         after = [(t, tag) for t, tag in acts if t >= onset_s]
         hits = [t for t, tag in after if tag in c.expected]
         false = sorted({tag for _, tag in after if tag not in c.expected | c.consequences})
-        rows.append((c, bool(hits), (hits[0] - onset_s) if hits else float("nan"), false, before))
+        first: dict[str, float] = {}
+        for t, tag in after:
+            first.setdefault(tag, t)
+        leads = [
+            (pred, first[limit] - first[pred])
+            for pred, limit in PREDICTED.items()
+            if pred in first and limit in first
+        ]
+        delay = (hits[0] - onset_s) if hits else float("nan")
+        rows.append(Row(c, bool(hits), delay, false, before, leads))
     return rows
 
 
@@ -253,7 +276,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"| {'fault':<28} | {'expected alarm':<18} | detected | {'delay':>7} | false alarms |")
     print(f"|{'-' * 30}|{'-' * 20}|----------|---------|--------------|")
     n_false = 0
-    for c, hit, delay, false, before in rows:
+    for row in rows:
+        c, hit, delay, false, before = row.case, row.detected, row.delay_s, row.false, row.before
         exp = "/".join(sorted(c.expected))
         d = f"{delay:5.1f} s" if hit else "      -"
         det = "yes" if hit else ("n/a" if exp == "-" else "NO")
@@ -261,6 +285,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         n_false += len(false) + len(before)
         print(f"| {c.name:<28} | {exp:<18} | {det:<8} | {d:>7} | {fa} |")
     print(f"\nfalse alarms in the fault suite: {n_false}")
+    print("predictive alarms against the limit alarms they foresee:")
+    for row in rows:
+        for pred, lead in row.leads:
+            when = f"{lead:.0f} s before" if lead >= 0 else f"{-lead:.0f} s after"
+            print(f"  {row.case.name}: {pred} raised {when} {PREDICTED[pred]}")
 
     t1 = time.perf_counter()
     dur = args.nominal_hours * 3600.0

@@ -227,6 +227,7 @@ def _twin(args: argparse.Namespace) -> int:
         "duration_s": args.duration,
         "idle_timeout_s": args.idle_timeout,
         "rrd": args.rrd,
+        "journal": args.journal,
         "status_every_s": args.status_every,
     }
     flags = {
@@ -267,6 +268,9 @@ def _add_twin_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
     tw.add_argument("--duration", type=float, metavar="S", help="stop after S s sensor time")
     tw.add_argument("--idle-timeout", type=float, metavar="S", help="stop after S s idle")
     tw.add_argument("--rrd", metavar="PATH", help="write the rerun recording to PATH")
+    tw.add_argument(
+        "--journal", metavar="FILE", help="alarm journal, SQLite (out/twin/journal.sqlite)"
+    )
     tw.add_argument("--status-every", type=float, metavar="S", help="status line every S s")
     tw.add_argument("--json-summary", action="store_true", help="print the summary as JSON")
     _add_zenoh_arguments(tw)

@@ -49,13 +49,13 @@ def _say(text: str) -> None:
     print(f"demo: {text}", file=sys.stderr, flush=True)
 
 
-def _start_api(port: int, endpoint: str) -> tuple[Any, threading.Thread]:
+def _start_api(port: int, endpoint: str, journal: Path) -> tuple[Any, threading.Thread]:
     import uvicorn
 
     from api.app import create_app
     from api.settings import ApiSettings
 
-    settings = ApiSettings(port=port, zenoh_connect=(endpoint,))
+    settings = ApiSettings(port=port, zenoh_connect=(endpoint,), journal=journal)
     server = uvicorn.Server(
         uvicorn.Config(
             create_app(settings),
@@ -94,7 +94,10 @@ def main(settings: DemoSettings) -> TwinSummary:
         faults=faults,
         status_every_s=0,
     )
-    twin = TwinSettings(boilers=settings.boilers, rrd=settings.rrd, status_every_s=10.0)
+    journal = settings.rrd.parent / "journal.sqlite"
+    twin = TwinSettings(
+        boilers=settings.boilers, rrd=settings.rrd, journal=journal, status_every_s=10.0
+    )
     result: list[TwinSummary] = []
     twin_ready = threading.Event()
 
@@ -121,7 +124,7 @@ def main(settings: DemoSettings) -> TwinSummary:
         twin_ready.wait(30.0)
         server = None
         if settings.api:
-            server, _ = _start_api(settings.port, endpoint)
+            server, _ = _start_api(settings.port, endpoint, journal)
             if server.started:
                 _say(f"REST API on http://127.0.0.1:{settings.port} (docs at /docs)")
             else:
@@ -142,4 +145,5 @@ def main(settings: DemoSettings) -> TwinSummary:
             server.should_exit = True
     summary = result[0] if result else TwinSummary(settings.boilers, stopped_by="error")
     _say(f"recording: {settings.rrd}  (open it with: .venv/bin/rerun {settings.rrd})")
+    _say(f"alarm journal: {journal}")
     return summary

@@ -15,8 +15,17 @@ import zenoh
 
 from services.bus import KeySpace, decode, encode
 from services.bus.keys import BoilerId
-from services.bus.schemas import Forecast, SensorSample, TwinState, WhatIfRequest
+from services.bus.schemas import (
+    AlarmCommand,
+    AlarmEvent,
+    AlarmList,
+    Forecast,
+    SensorSample,
+    TwinState,
+    WhatIfRequest,
+)
 from services.bus.zenoh_config import JSON, embedded_config
+from services.journal.store import Journal
 from tests.processes import BoilerTwin, free_port
 from tests.test_live_recording import read_back
 
@@ -219,3 +228,76 @@ def test_late_out_of_order_duplicated_missing_and_malformed_samples_are_counted(
         "unknown_boiler": 1,
         "wrong_encoding": 1,
     }, json.dumps(rejected)
+
+
+def test_alarms_are_raised_journaled_published_acknowledged_and_survive_a_sigkill(
+    tmp_path: Path,
+) -> None:
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    journal = tmp_path / "journal.sqlite"
+    twin_args = ("--boilers", "2", "--listen", ep, "--journal", str(journal), "--status-every", "0")
+    events: list[AlarmEvent] = []
+    lock = threading.Lock()
+
+    def on_alarm(sample: zenoh.Sample) -> None:
+        with lock:
+            events.append(decode(sample.payload.to_bytes(), AlarmEvent))
+
+    def leak_events() -> list[AlarmEvent]:
+        with lock:
+            return [e for e in events if e.alarm == "STEAM_LEAK"]
+
+    b2 = BoilerId("aurora", "b2")
+    twin = BoilerTwin("twin", *twin_args)
+    try:
+        twin.wait_for("twin: ready")
+        with zenoh.open(embedded_config(connect=[ep])) as session:
+            session.declare_subscriber(KEYS.alarms(vessel="aurora"), on_alarm)
+            with BoilerTwin(
+                "sensors", "--boilers", "2", "--connect", ep, "--speed", "10",
+                "--duration", "400", "--status-every", "0",
+                "--fault", "steam_leak,start=60,magnitude=0.08,boiler=b2",
+            ):  # fmt: skip
+                assert wait_until(lambda: bool(leak_events()), 60.0), twin.output()
+                raised = leak_events()[0]
+                assert raised.state == "unack" and raised.t_s > 60.0 and raised.priority
+                # the twin's list has it, and an acknowledgement by a named user goes through
+                (r,) = get_all(session, KEYS.alarm_list(b2))
+                listed = decode(r.ok.payload.to_bytes(), AlarmList)
+                assert "STEAM_LEAK" in [a.alarm for a in listed.alarms]
+                ack = AlarmCommand(
+                    action="ack", alarm="STEAM_LEAK", user="c.engineer", comment="leak checked"
+                )
+                (r,) = get_all(session, KEYS.alarm_list(b2), encode(ack))
+                assert r.ok is not None, twin.output()
+                acked = decode(r.ok.payload.to_bytes(), AlarmEvent)
+                assert acked.state == "acked" and acked.user == "c.engineer"
+                # a refused command names its field
+                bad = AlarmCommand(action="ack", alarm="NO_SUCH_TAG", user="c.engineer")
+                (r,) = get_all(session, KEYS.alarm_list(b2), encode(bad))
+                assert r.err is not None and "alarm" in r.err.payload.to_string()
+                assert wait_until(lambda: any(e.state == "acked" for e in leak_events()), 10.0)
+                # kill the twin outright: whatever was published was journaled first
+                twin.proc.kill()
+                twin.wait(10.0)
+                with lock:
+                    published = list(events)
+                rows = Journal(journal, readonly=True)
+                assert rows.count() >= len(published)
+                journaled = {
+                    (e.event.alarm, e.event.state, e.event.t_s) for e in rows.history(limit=10_000)
+                }
+                assert {(e.alarm, e.state, e.t_s) for e in published} <= journaled
+                # restarted on the same journal, it knows the alarm is active and acknowledged
+                twin = BoilerTwin("twin", *twin_args)
+                twin.wait_for("twin: ready")
+                assert "restored" in twin.output()
+                with zenoh.open(embedded_config(connect=[ep])) as again:
+                    time.sleep(0.5)  # let the new session learn of the twin's queryables
+                    (r,) = get_all(again, KEYS.alarm_list(b2))
+                after = {a.alarm: a for a in decode(r.ok.payload.to_bytes(), AlarmList).alarms}
+                assert after["STEAM_LEAK"].state == "acked"
+                assert after["STEAM_LEAK"].acked_by == "c.engineer"
+        assert twin.stop() == 0
+    finally:
+        twin.__exit__(None, None, None)

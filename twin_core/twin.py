@@ -31,6 +31,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from twin_core import alarms as al
+from twin_core import diagnostics as dg
 from twin_core import discretize
 from twin_core import estimation as est
 from twin_core.augmented import INPUT_SIGNALS, MEASURED, with_step
@@ -51,8 +53,14 @@ class LimitSpec:
 
     tag: str
     signal: str
-    value: float
+    value: float | FloatArray  # one for the fleet, or one per boiler
     direction: str  # "below" | "above"
+
+    def at(self, boilers: np.ndarray) -> FloatArray:
+        """The limit of each of ``boilers`` (indices into the fleet)."""
+        v = np.asarray(self.value, dtype=np.float64)
+        out: FloatArray = np.full(len(boilers), float(v)) if v.ndim == 0 else v[boilers]
+        return out
 
 
 def default_limits(rating: Rating) -> tuple[LimitSpec, ...]:
@@ -86,7 +94,8 @@ class TwinConfig:
     horizon_s: float = 600.0
     forecast_step_s: float = 5.0
     band: float = 0.9
-    limits: tuple[LimitSpec, ...] | None = None  # None: default_limits(rating)
+    limits: tuple[LimitSpec, ...] | None = None  # None: the alarm set's, else defaults
+    alarms: bool = True  # diagnostics and alarms (twin_core.diagnostics, .alarms)
 
     def __post_init__(self) -> None:
         for name in ("dt_s", "horizon_s", "forecast_step_s", "settle_s"):
@@ -106,6 +115,7 @@ class Update:
     rounds: int
     innovations: tuple[Innovations, ...]
     samples: int
+    transitions: tuple[al.Transition, ...] = ()
 
 
 @dataclass
@@ -116,6 +126,7 @@ class Counters:
     unusable: int = 0  # accepted but without a value (flagged bad / out of range / NaN)
     applied: int = 0
     gated: int = 0
+    excluded: int = 0  # samples of sensors diagnosed faulty, left out of the estimate
     rounds: int = 0
 
 
@@ -156,7 +167,20 @@ class FleetTwin:
         self.state: FilterState = est.initial_state(self.fp, 0.0, x0, u0)
         self.counters = Counters()
         self._fp_forecast = replace(self.fp, am=with_step(self.fp.am, cfg.forecast_step_s))
-        self.limits = cfg.limits if cfg.limits is not None else default_limits(self.rating)
+        self.alarms_on = cfg.alarms
+        self.table = al.alarm_table(al.builtin_alarm_set(self.model.name), n_boilers, dg.CONDITIONS)
+        self.bank = al.initial_bank(self.table, 0.0)
+        self.dp = dg.diagnostic_params(self.fp, tuple(specs.values()), self.rating)
+        self.ds = dg.initial_state(self.dp, 0.0)
+        self._alarm_cols = [dg.CONDITIONS.index(c) for c in self.table.signals]
+        self.exclude = np.zeros((n_boilers, len(SIGNALS)), dtype=bool)
+        self.crossing_abs = np.full((n_boilers, len(dg.FORECAST_LIMITS)), np.nan)
+        if cfg.limits is not None:
+            self.limits = cfg.limits
+        elif cfg.alarms:
+            self.limits = self._alarm_limits()
+        else:
+            self.limits = default_limits(self.rating)
         self._limits = tuple(self._model_limit(lim) for lim in self.limits)
         self._measured_cols = [SIGNALS.index(s) for s in MEASURED]
         var = VARIABLE[self.model.name]
@@ -201,17 +225,25 @@ class FleetTwin:
         boiler_start = np.maximum.accumulate(np.where(first_of_boiler, group, 0))
         rnd = group - boiler_start
         inns = []
+        transitions: list[al.Transition] = []
         for r in range(int(rnd.max()) + 1):
             sel = rnd == r
-            inns.append(self._round(b[sel], j[sel], t[sel], v[sel]))
+            inn, trs = self._round(b[sel], j[sel], t[sel], v[sel])
+            inns.append(inn)
+            transitions += trs
         self.counters.rounds += len(inns)
-        return Update(np.unique(b), len(inns), tuple(inns), len(rel))
+        return Update(np.unique(b), len(inns), tuple(inns), len(rel), tuple(transitions))
 
-    def _round(self, b: np.ndarray, j: np.ndarray, t: FloatArray, v: FloatArray) -> Innovations:
+    def _round(
+        self, b: np.ndarray, j: np.ndarray, t: FloatArray, v: FloatArray
+    ) -> tuple[Innovations, list[al.Transition]]:
         n = self.n
         values = np.full((n, len(SIGNALS)), np.nan)
         values[b, j] = v
-        present = np.isfinite(values)
+        arrived = np.zeros((n, len(SIGNALS)), dtype=bool)
+        arrived[b, j] = True
+        # a sensor the diagnostics found faulty does not update the estimate
+        present = np.isfinite(values) & ~self.exclude
         self.counters.unusable += int(np.count_nonzero(~np.isfinite(v)))
         times = self.state.t_s.copy()
         times[b] = t
@@ -224,7 +256,73 @@ class FleetTwin:
         self.state, inn = est.step(self.state, meas, self.fp, times)
         self.counters.applied += int(np.count_nonzero(inn.present))
         self.counters.gated += int(np.count_nonzero(inn.present & ~inn.accepted))
-        return inn
+        self.counters.excluded += int(np.count_nonzero(np.isfinite(values) & self.exclude))
+        if not self.alarms_on:
+            return inn, []
+        return inn, self._diagnose(float(t.max()), values, arrived, inn)
+
+    def _diagnose(
+        self, t: float, values: FloatArray, arrived: np.ndarray, inn: Innovations
+    ) -> list[al.Transition]:
+        """Diagnostics and alarms at fleet time t after a round of the filter."""
+        age = np.maximum(t - self.aligner.last_t, 0.0)
+        x = dg.tick_inputs(
+            t,
+            self.fp,
+            self.state,
+            inn,
+            values,
+            arrived,
+            age,
+            crossing_s=np.maximum(self.crossing_abs - t, 0.0),
+        )
+        self.ds, out = dg.step(self.ds, x, self.dp)
+        self.exclude = out.exclude
+        self.bank, trs = al.evaluate(
+            self.table, self.bank, out.values[:, self._alarm_cols], t, out.secured
+        )
+        return trs
+
+    def command(
+        self,
+        boiler: int,
+        alarm: str,
+        action: str,
+        user: str,
+        comment: str | None = None,
+        shelve_s: float | None = None,
+    ) -> al.Transition:
+        """An operator's action on one alarm at the boiler's time; AlarmError if refused."""
+        t = float(self.state.t_s[boiler]) if self.initialized[boiler] else 0.0
+        self.bank, tr = al.command(
+            self.table, self.bank, boiler, alarm, action, user, t, comment, shelve_s
+        )
+        return tr
+
+    def restore(self, rows: Sequence[al.Restored]) -> None:
+        """Alarm states from a journal (the last transition of each alarm)."""
+        self.bank = al.restore(self.table, rows, 0.0)
+
+    def set_crossings(self, fc: Forecast, boilers: np.ndarray) -> None:
+        """Take a forecast's limit crossings for the predictive alarms."""
+        if not self.alarms_on:
+            return
+        cross = dg.crossing_times(fc.crossings, fc.t0_s, 0.0)
+        table = self.crossing_abs.copy()
+        table[boilers] = cross
+        self.crossing_abs = table
+
+    def _alarm_limits(self) -> tuple[LimitSpec, ...]:
+        """The forecast limits at the set points of the process alarms they anticipate."""
+        out = []
+        for name in dg.FORECAST_LIMITS:
+            k = self.table.alarms.index(dg.LIMIT_ALARM[name])
+            d = self.table.defs[k]
+            signal = "level_a" if d.signal.startswith("level") else d.signal
+            below = d.comparison in ("<", "<=")
+            sp = self.table.setpoint[:, k].copy()
+            out.append(LimitSpec(name, signal, sp, "below" if below else "above"))
+        return tuple(out)
 
     def _initialize(
         self, fresh: np.ndarray, times: FloatArray, values: FloatArray, present: np.ndarray
@@ -320,7 +418,7 @@ class FleetTwin:
 
     def _model_limit(self, spec: LimitSpec) -> Limit:
         var = VARIABLE[self.model.name][spec.signal]
-        value = to_model(self.model, self.rating, spec.signal, np.full(self.n, spec.value))
+        value = to_model(self.model, self.rating, spec.signal, spec.at(np.arange(self.n)))
         if spec.direction not in ("below", "above"):
             raise ValueError(f"limit {spec.tag}: direction must be below or above")
         return Limit(spec.tag, var, value, "below" if spec.direction == "below" else "above")

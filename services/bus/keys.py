@@ -69,7 +69,7 @@ class KeyKind(StrEnum):
 # Families whose last part is a fixed word, and the words each allows.
 _FIXED_NAMES: dict[KeyKind, frozenset[str]] = {
     KeyKind.BATCH: frozenset({"sensor"}),
-    KeyKind.TWIN: frozenset({"state", "forecast", "alive"}),
+    KeyKind.TWIN: frozenset({"state", "forecast", "alive", "alarms"}),
     KeyKind.SIM: frozenset({"fault", "truth"}),
 }
 # Families whose last part is a free name, and what that name is called.
@@ -185,6 +185,14 @@ class KeySpace:
     def alive(self, boiler: BoilerId) -> str:
         """``{prefix}/{vessel}/{boiler}/twin/alive``: liveliness token of the twin."""
         return self._key(boiler, KeyKind.TWIN, "alive")
+
+    def alarm_list(self, boiler: BoilerId) -> str:
+        """``{prefix}/{vessel}/{boiler}/twin/alarms``: the twin's alarm list and commands."""
+        return self._key(boiler, KeyKind.TWIN, "alarms")
+
+    def alarm_lists(self, boiler: BoilerId | None = None, *, vessel: str | None = None) -> str:
+        """The twins' alarm-list queryables: ``fleet/*/*/twin/alarms`` or narrower."""
+        return self._selector(KeyKind.TWIN, "alarms", boiler, vessel)
 
     def alarm(self, boiler: BoilerId, alarm: str) -> str:
         """``{prefix}/{vessel}/{boiler}/alarm/{alarm}``: an alarm's state change."""

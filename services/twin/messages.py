@@ -15,7 +15,8 @@ from typing import Any
 import numpy as np
 import orjson
 
-from services.bus.schemas import UNITS, Forecast, TwinState
+from services.bus.schemas import UNITS, AlarmList, Forecast, TwinState
+from twin_core.alarms import statuses
 from twin_core.estimation import Estimate
 from twin_core.forecast import Forecast as CoreForecast
 from twin_core.forecast import engineering_bands
@@ -23,7 +24,7 @@ from twin_core.models import Model
 from twin_core.rating import SIGNALS, Rating
 from twin_core.rating import UNITS as SIGNAL_UNITS
 from twin_core.terms import FloatArray
-from twin_core.twin import LimitSpec
+from twin_core.twin import FleetTwin, LimitSpec
 
 FORECAST_SIGNALS: dict[str, str] = {
     "drum_pressure": "drum_pressure",
@@ -86,11 +87,16 @@ def state_documents(
 
 
 def forecast_documents(
-    fc: CoreForecast, model: Model, rating: Rating, limits: Sequence[LimitSpec]
+    fc: CoreForecast,
+    model: Model,
+    rating: Rating,
+    limits: Sequence[LimitSpec],
+    boilers: np.ndarray,
 ) -> list[bytes]:
-    """One Forecast JSON document per boiler of ``fc`` (in its batch order); ``limits``
-    are the engineering-unit limits its crossings were computed for."""
+    """One Forecast JSON document per boiler of ``fc`` (in its batch order: ``boilers``
+    of the fleet); ``limits`` are the engineering-unit limits of its crossings."""
     spec = {lim.tag: lim for lim in limits}
+    thresholds = {lim.tag: lim.at(boilers).tolist() for lim in limits}
     bands = engineering_bands(fc, model, rating)
     lead = fc.lead_s
     horizon = float(lead[-1])
@@ -120,7 +126,7 @@ def forecast_documents(
                 {
                     "signal": FORECAST_SIGNALS[lim.signal],
                     "limit": c.limit.name,
-                    "threshold": lim.value,
+                    "threshold": thresholds[lim.tag][i],
                     "direction": "falling" if c.limit.direction == "below" else "rising",
                     "t_s": t0[i] + m_s,
                     "probability": None,
@@ -144,3 +150,27 @@ def forecast_documents(
             )
         )
     return out
+
+
+def alarm_list(twin: FleetTwin, boiler: int, include_normal: bool = False) -> bytes:
+    """The AlarmList of one boiler: its alarms not in normal (or all), highest first."""
+    t = float(twin.state.t_s[boiler]) if twin.initialized[boiler] else 0.0
+    items = [
+        {
+            "alarm": st.alarm,
+            "state": st.state,
+            "priority": st.priority,
+            "kind": st.kind,
+            "message": st.message,
+            "since_s": st.since_s if math.isfinite(st.since_s) else t,
+            "active": st.active,
+            "first_out": st.first_out,
+            "value": st.value,
+            "limit": st.limit if math.isfinite(st.limit) else None,
+            "acked_by": st.acked_by,
+            "comment": st.comment,
+            "shelved_until_s": st.shelved_until_s,
+        }
+        for st in statuses(twin.table, twin.bank, boiler, include_normal)
+    ]
+    return orjson.dumps({"schema": AlarmList.SCHEMA, "t_s": t, "alarms": items})

@@ -28,17 +28,19 @@ from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from contextlib import ExitStack
 from dataclasses import asdict, dataclass, field
-from typing import Annotated, Literal, TextIO
+from typing import Annotated, Any, Literal, TextIO
 
 import msgspec
 import numpy as np
 import zenoh
 
 from dashboards.live import TwinRecorder
-from services.bus import BoilerId, DecodeError, KeySpace, decode
+from services.bus import BoilerId, DecodeError, KeySpace, decode, encode
 from services.bus.codec import MAX_PAYLOAD_BYTES, RejectCounter
 from services.bus.schemas import (
     QUALITY_FLAGS,
+    AlarmCommand,
+    AlarmEvent,
     QualityFlag,
     Reading,
     SensorBatch,
@@ -46,9 +48,11 @@ from services.bus.schemas import (
     WhatIfRequest,
 )
 from services.bus.zenoh_config import JSON, check_encoding, declare_json_publisher
+from services.journal.store import Journal, to_event
 from services.sensors.service import stop_on_signals
 from services.twin import messages
 from services.twin.settings import TwinSettings
+from twin_core.alarms import Transition
 from twin_core.rating import SIGNALS, UNITS
 from twin_core.stream import CODES
 from twin_core.twin import FleetTwin, TwinConfig
@@ -78,6 +82,8 @@ class Summary:
     gated: int = 0
     states_published: int = 0
     forecasts_published: int = 0
+    alarm_events: int = 0
+    excluded: int = 0
     queries: int = 0
     stopped_by: str = ""
     recording: str | None = None
@@ -91,7 +97,8 @@ class Summary:
             f"  missed (sequence gaps) {self.missed}, unusable values {self.unusable}, "
             f"gated by the filter {self.gated}",
             f"  published {self.states_published} states, {self.forecasts_published} "
-            f"forecasts; answered {self.queries} queries",
+            f"forecasts, {self.alarm_events} alarm events; answered {self.queries} queries",
+            f"  samples of sensors diagnosed faulty, left out of the estimate: {self.excluded}",
         ]
         if self.recording:
             lines.append(f"  recording: {self.recording}")
@@ -397,10 +404,80 @@ def main(
         except ValueError as err:
             query.reply_err(json.dumps({"error": str(err)}).encode(), encoding=JSON)
             return
-        docs = messages.forecast_documents(fc, model, rating, twin.limits)
+        docs = messages.forecast_documents(
+            fc, model, rating, twin.limits, np.asarray(ready_hits, dtype=np.int64)
+        )
         for i, doc in zip(ready_hits, docs, strict=True):
             query.reply(pub.forecast_keys[i], doc, encoding=JSON)
 
+    names = [str(b) for b in boilers]
+    journal = Journal(settings.journal) if settings.journal is not None else None
+    if journal is not None:
+        restored = journal.restored(names)
+        twin.restore(restored)
+        if restored:
+            _log(f"restored {len(restored)} alarm states from {settings.journal}", out)
+    lock = threading.Lock()  # the loop and the command queries both change the alarms
+    aindex = {keys.alarm_list(b): i for i, b in enumerate(boilers)}
+
+    def on_alarms_query(query: zenoh.Query) -> None:
+        queries[0] += 1
+        with query:
+            try:
+                answer_alarms(query)
+            except Exception as err:  # a zenoh thread must not die; the asker hears why
+                _log(f"alarms query: internal error {err!r}", out)
+                query.reply_err(json.dumps({"error": "internal error"}).encode(), encoding=JSON)
+
+    def answer_alarms(query: zenoh.Query) -> None:
+        hits = matching(str(query.key_expr), aindex)
+        payload = query.payload.to_bytes() if query.payload is not None else b""
+        if not payload:
+            include = query.parameters.get("all") in ("1", "true")
+            for i in hits:
+                doc = messages.alarm_list(twin, i, include)
+                query.reply(keys.alarm_list(boilers[i]), doc, encoding=JSON)
+            return
+        try:
+            check_encoding(query.encoding)
+            cmd = decode(payload, AlarmCommand)
+            if len(hits) != 1:
+                raise ValueError("a command is for one boiler: give its key, not a wildcard")
+            with lock:
+                tr = twin.command(
+                    hits[0], cmd.alarm, cmd.action, cmd.user, cmd.comment, cmd.shelve_s
+                )
+                published = alarm_out([tr])
+        except (ValueError, DecodeError) as err:
+            field = getattr(err, "field", None)
+            body = {"error": str(err), "field": field}
+            query.reply_err(json.dumps(body).encode(), encoding=JSON)
+            return
+        for _, ev in published:  # on the queried key: a reply must match the query
+            query.reply(keys.alarm_list(boilers[hits[0]]), encode(ev), encoding=JSON)
+
+    def alarm_out(trs: Sequence[Transition]) -> list[tuple[str, AlarmEvent]]:
+        """Journal the transitions (committed), then publish them; what was published."""
+        if not trs:
+            return []
+        if journal is not None:
+            pairs = journal.record_all(names, trs)
+        else:
+            pairs = [(names[tr.boiler], to_event(tr)) for tr in trs]
+        outgoing = []
+        for (name, ev), tr in zip(pairs, trs, strict=True):
+            key = keys.alarm(boilers[tr.boiler], ev.alarm)
+            session_ref[0].put(key, encode(ev), encoding=JSON)
+            outgoing.append((key, ev))
+            if recorder is not None and tr.boiler < len(recorded):
+                level = "ERROR" if ev.state == "unack" else "INFO"
+                text = f"{ev.alarm} {ev.previous} → {ev.state}: {ev.message}"
+                recorder.event(name, ev.t_s, level, text)
+        alarms_published[0] += len(outgoing)
+        return outgoing
+
+    session_ref: list[Any] = [None]
+    alarms_published = [0]
     sys.setswitchinterval(0.0005)  # the forecaster thread yields the GIL often
     started = time.monotonic()
     last_status = started
@@ -422,6 +499,10 @@ def main(
         entities.enter_context(
             session.declare_queryable(keys.forecasts(vessel=vessel), on_forecast_query)
         )
+        entities.enter_context(
+            session.declare_queryable(keys.alarm_lists(vessel=vessel), on_alarms_query)
+        )
+        session_ref[0] = session
         for boiler in boilers:
             entities.enter_context(session.liveliness().declare_token(keys.alive(boiler)))
         msg = (
@@ -450,7 +531,9 @@ def main(
                         codes = twin.offer_many(bi, ji, ti, np.asarray(q, dtype=np.int64), vi)
                         if recorder is not None:
                             _record_samples(recorder, recorded, bi, ji, ti, vi, codes)
-                upd = twin.advance()
+                with lock:
+                    upd = twin.advance()
+                    alarm_out(upd.transitions)
                 if len(upd.boilers):
                     _publish_states(
                         twin, pub, upd.boilers, settings, last_state, recorder, recorded
@@ -477,6 +560,8 @@ def main(
             forecaster.close()
             entities.close()
             pub.close()
+            if journal is not None:
+                journal.close()
             if recorder is not None:
                 recorder.close()
     summary.wall_s = time.monotonic() - started
@@ -489,6 +574,8 @@ def main(
     summary.gated = twin.counters.gated
     summary.states_published = pub.states
     summary.forecasts_published = pub.forecasts
+    summary.alarm_events = alarms_published[0]
+    summary.excluded = twin.counters.excluded
     summary.queries = queries[0]
     summary.recording = str(settings.rrd) if settings.rrd is not None else None
     _log(f"stopped by {summary.stopped_by}", out)
@@ -541,7 +628,8 @@ def _publish_forecasts(
 ) -> None:
     idx = np.flatnonzero(twin.initialized)
     fc = twin.forecast(idx)
-    docs = messages.forecast_documents(fc, twin.model, twin.rating, twin.limits)
+    twin.set_crossings(fc, idx)
+    docs = messages.forecast_documents(fc, twin.model, twin.rating, twin.limits, idx)
     pub.forecasts_out(idx, docs)
     if recorder is None:
         return

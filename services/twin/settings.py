@@ -42,6 +42,10 @@ class TwinSettings(BaseSettings):
         default=None, gt=0, description="stop when no sample came for this long (wall s)"
     )
     rrd: Path | None = Field(default=None, description="write the rerun recording here")
+    journal: Path | None = Field(
+        default=Path("out/twin/journal.sqlite"),
+        description="the alarm journal (SQLite, WAL); None: alarms are not journaled",
+    )
     record_boilers: int = Field(default=16, ge=0, description="boilers logged to the recording")
     status_every_s: float = Field(default=30.0, ge=0, description="wall s between status lines")
 

@@ -51,6 +51,10 @@ def test_active_alarms_over_the_fleet(api: httpx.Client) -> None:
         ({"priority": "high"}, [("aurora/b1", "LAH-drum")]),
         ({"priority": ["high", "medium"], "state": "shelved"}, [("aurora/b2", "LAL-drum")]),
         ({"since_s": 95, "until_s": 105}, [("aurora/b1", "LAH-drum")]),
+        (
+            {"boiler": "aurora/b1", "include_normal": True},
+            [("aurora/b1", "LAH-drum"), ("aurora/b1", "PAH-drum"), ("aurora/b1", "PAL-steam")],
+        ),
     ],
 )
 def test_active_alarms_filtered(
@@ -157,6 +161,10 @@ def test_alarm_commands_that_are_refused(api: httpx.Client) -> None:
     assert r.status_code == 422 and r.json()["field"] == "body.comment", r.text
     r = api.post("/alarms/aurora/b1/NOPE/acknowledge", json={"user": "x"}, headers=AUTH)
     assert r.status_code == 404 and r.json()["error"] == "unknown_alarm", r.text
+    r = api.post(
+        f"{base}/shelve", json={"user": "x", "comment": "c", "shelve_s": 86400}, headers=AUTH
+    )
+    assert r.status_code == 422 and r.json()["field"] == "body.shelve_s", r.text  # the twin's limit
     r = api.post(f"{base}/unshelve", json={"user": "x"}, headers=AUTH)
     assert r.status_code == 409 and "not shelved" in r.json()["message"], r.text
     r = api.post("/alarms/aurora/b9/LAH-drum/acknowledge", json={"user": "x"}, headers=AUTH)

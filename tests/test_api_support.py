@@ -157,9 +157,9 @@ def twin_state(t_s: float = 120.0) -> TwinState:
     )
 
 
-def alarm_list(name: str) -> AlarmList:
-    """b1: a high alarm unacknowledged and a medium one acknowledged; b2: one shelved;
-    the others: none."""
+def alarm_list(name: str, include_normal: bool = False) -> AlarmList:
+    """b1: a high alarm unacknowledged and a medium one acknowledged (and one in normal,
+    listed with ``include_normal``); b2: one shelved; the others: none."""
     items: dict[str, list[dict[str, Any]]] = {
         "b1": [
             {"alarm": "LAH-drum", "state": "unack", "priority": "high", "kind": "process",
@@ -175,8 +175,13 @@ def alarm_list(name: str) -> AlarmList:
              "active": False, "shelved_until_s": 1900.0, "comment": "transmitter serviced"},
         ],
     }  # fmt: skip
+    listed = items.get(name, [])
+    if include_normal and name == "b1":
+        normal = {"alarm": "PAH-drum", "state": "normal", "priority": "high", "kind": "process",
+                  "message": "Drum pressure high", "since_s": 0.0, "active": False}  # fmt: skip
+        listed = [*listed, normal]
     return AlarmList.model_validate(
-        {"schema": "boiler-twin/alarm-list/1", "t_s": 120.0, "alarms": items.get(name, [])}
+        {"schema": "boiler-twin/alarm-list/1", "t_s": 120.0, "alarms": listed}
     )
 
 
@@ -328,7 +333,8 @@ class FakeTwin:
             return
         payload = query.payload
         if payload is None:
-            reply_json(query, key, alarm_list(name))
+            listed = alarm_list(name, include_normal=query.parameters.get("all") == "true")
+            reply_json(query, key, listed)
             return
         try:
             command = decode(payload.to_bytes(), AlarmCommand)
@@ -338,14 +344,20 @@ class FakeTwin:
         with self.lock:
             self.commands.append(command)
         current = {a.alarm: a for a in alarm_list(name).alarms}
-        if command.alarm not in current:
-            error = {"error": f"unknown alarm {command.alarm!r}"}
+        if command.alarm not in current:  # the twin's AlarmError texts: "field: message"
+            error = {"error": f"alarm: no alarm {command.alarm!r}; alarms: {sorted(current)}"}
             query.reply_err(json.dumps(error).encode(), encoding=JSON)
             return
         status = current[command.alarm]
+        if command.shelve_s is not None and command.shelve_s > 28_800:
+            error = {"error": f"shelve_s: must be in (0, 28800] s, got {command.shelve_s:g}"}
+            query.reply_err(json.dumps(error).encode(), encoding=JSON)
+            return
         after = {"ack": "acked", "shelve": "shelved", "unshelve": "unack"}
         if command.action == "unshelve" and status.state != "shelved":
-            error = {"error": f"{command.alarm} is {status.state}, not shelved"}
+            error = {
+                "error": f"action: unshelve {command.alarm}: not shelved (it is {status.state})"
+            }
             query.reply_err(json.dumps(error).encode(), encoding=JSON)
             return
         event = AlarmEvent(

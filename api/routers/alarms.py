@@ -79,7 +79,8 @@ def _journal_failed(exc: JournalError) -> ApiError:
 @router.get(
     "",
     summary="Active alarms, as the twins report them now",
-    description="Every alarm not in normal, of every boiler a twin serves (or of one), "
+    description="Every alarm not in normal (or every alarm, with include_normal), of "
+    "every boiler a twin serves (or of one), "
     "highest priority first per boiler, filtered by priority, state and the time of "
     "their last change.",
     responses=responses(404, 502, 503, 504),
@@ -92,6 +93,9 @@ async def active_alarms(
     state: Annotated[list[AlarmState] | None, Query(description="any of")] = None,
     since_s: SinceS = None,
     until_s: UntilS = None,
+    include_normal: Annotated[
+        bool, Query(description="also the alarms in normal (the twin's ?all=true)")
+    ] = False,
 ) -> ActiveAlarms:
     one = _boiler_filter(boiler)
     prefix = bus.keys.prefix
@@ -102,6 +106,8 @@ async def active_alarms(
     else:
         selector = alarms_key(prefix, "*", "*")
         expected = [b for b, _ in bus.alive()]
+    if include_normal:
+        selector += "?all=true"
     replies = []
     if expected:
         try:
@@ -250,8 +256,12 @@ async def _command(
     bus.require_alive(boiler)
 
     def refused(text: str) -> ApiError:
-        if "unknown alarm" in text or "no alarm" in text:
+        # the twin's AlarmError: "field: message"
+        field, _, _ = text.partition(":")
+        if field == "alarm" or "no alarm" in text or "unknown alarm" in text:
             return ApiError(404, "unknown_alarm", text, field="path.alarm")
+        if field in ("shelve_s", "comment", "user"):
+            return ApiError(422, "validation_error", f"body.{text}", field=f"body.{field}")
         return ApiError(409, "command_refused", f"the twin refused to {action}: {text}")
 
     _, raw = await bus.ask(

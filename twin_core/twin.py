@@ -278,9 +278,10 @@ class FleetTwin:
         )
         self.ds, out = dg.step(self.ds, x, self.dp)
         self.exclude = out.exclude
-        self.bank, trs = al.evaluate(
-            self.table, self.bank, out.values[:, self._alarm_cols], t, out.secured
-        )
+        values = out.values[:, self._alarm_cols]
+        # a boiler not heard from yet is not judged: its alarms stay as they are
+        values = np.where(self.initialized[:, None], values, np.nan)
+        self.bank, trs = al.evaluate(self.table, self.bank, values, t, out.secured)
         return trs
 
     def command(

@@ -52,7 +52,7 @@ from services.journal.store import Journal, to_event
 from services.sensors.service import stop_on_signals
 from services.twin import messages
 from services.twin.settings import TwinSettings
-from twin_core.alarms import Transition
+from twin_core.alarms import STATES, Transition
 from twin_core.rating import SIGNALS, UNITS
 from twin_core.stream import CODES
 from twin_core.twin import FleetTwin, TwinConfig
@@ -553,7 +553,7 @@ def main(
                     break
                 if settings.status_every_s and now - last_status >= settings.status_every_s:
                     last_status = now
-                    _log(_status_line(twin, intake, clock), out)
+                    _log(_status_line(twin, intake, names, clock), out)
             if not summary.stopped_by:
                 summary.stopped_by = caught[0] if caught else "stop"
         finally:
@@ -588,12 +588,19 @@ def _fleet_clock(twin: FleetTwin) -> float:
     return float(twin.state.t_s[twin.initialized].max())
 
 
-def _status_line(twin: FleetTwin, intake: Intake, clock: float) -> str:
+def _status_line(twin: FleetTwin, intake: Intake, names: list[str], clock: float) -> str:
     status = twin.status()
     counts = {s: status.count(s) for s in sorted(set(status))}
+    pub = twin.bank.published()
+    rows, cols = np.nonzero(pub != STATES.index("normal"))
+    shown = [
+        f"{names[i]} {twin.table.defs[j].tag}" for i, j in zip(rows[:8], cols[:8], strict=True)
+    ]
+    more = f" and {len(rows) - 8} more" if len(rows) > 8 else ""
+    alarms = ", ".join(shown) + more if shown else "none"
     return (
-        f"sensor time {clock:.1f} s; boilers {counts}; verdicts "
-        f"{dict(twin.aligner.counts)}; rejected {intake.rejected()}"
+        f"sensor time {clock:.1f} s; boilers {counts}; alarms not normal: {alarms}; "
+        f"verdicts {dict(twin.aligner.counts)}; rejected {intake.rejected()}"
     )
 
 

@@ -91,8 +91,8 @@ def test_from_engineering_inverts_the_rating() -> None:
 
 @pytest.mark.parametrize("name", MODEL_NAMES)
 def test_estimate_error_well_inside_raw_sensor_noise(name: str) -> None:
-    """Measured (seed 7, 30 boilers, after 30 s): pressure RMS error 0.33σ (seed) and 0.10σ
-    (bell_astrom) of one pressure sample; level 0.08σ and 0.33σ of one transmitter."""
+    """Measured (seed 7, 30 and 18 boilers, after 30 s): pressure RMS error 0.34σ (seed) and
+    0.10σ (bell_astrom) of one pressure sample; level 0.18σ and 0.33σ of one transmitter."""
     s = tt.suite(name)
     names, mean, _ = tt.estimates(s.filtered, s.fp)
     k0 = round(SETTLE_S / tt.DT_S)
@@ -112,7 +112,7 @@ def test_estimate_error_well_inside_raw_sensor_noise(name: str) -> None:
 @pytest.mark.parametrize("name", MODEL_NAMES)
 def test_reported_std_matches_the_actual_error(name: str) -> None:
     """The published band is honest on a realistic run too: normalized errors of pressure
-    and level have an RMS near 1 (measured 0.88–1.26)."""
+    and level have an RMS near 1 (measured 0.87–1.21)."""
     s = tt.suite(name)
     names, mean, std = tt.estimates(s.filtered, s.fp)
     k0 = round(SETTLE_S / tt.DT_S)
@@ -158,13 +158,13 @@ def test_nis_is_chi_square_with_one_dof(matched: tuple[tt.Run, tt.Filtered, int]
 @pytest.mark.parametrize("name", MODEL_NAMES)
 def test_injected_steam_leak_is_estimated(name: str) -> None:
     """A leak opening at 100 s (seed 0.03–0.08, bell_astrom 0.01–0.03 in steam-valve units)
-    is estimated 60 s later within 0.012 (seed) and 0.02 (bell_astrom) on every leaking
-    boiler (measured max 0.008 and 0.012; RMS 0.003 and 0.007); healthy boilers show no
-    leak beyond 3σ."""
+    is estimated 60 s and 120 s later within 0.015 (seed) and 0.02 (bell_astrom) on every
+    leaking boiler (measured max 0.012 and 0.016; RMS 0.006 and 0.009); healthy boilers
+    show no leak beyond 3σ."""
     s = tt.suite(name)
     names, mean, std = tt.estimates(s.filtered, s.fp)
     i = names.index("d_leak")
-    tol, rms_tol = {"seed": (0.012, 0.006), "bell_astrom": (0.02, 0.01)}[name]
+    tol, rms_tol = {"seed": (0.015, 0.008), "bell_astrom": (0.02, 0.012)}[name]
     leaking = s.members("leak")
     for after_s in (60.0, 120.0):
         k = round((tt.EVENT_S + after_s) / tt.DT_S)

@@ -24,6 +24,7 @@ import numpy as np
 
 from twin_core import augmented as aug
 from twin_core.estimation import (
+    TUNING,
     FilterParams,
     FilterState,
     Innovations,
@@ -413,8 +414,9 @@ def matched(model_name: str, duration_s: float = 120.0) -> tuple[Run, Filtered, 
     Returns the run, the filtered estimate and the augmented state's size."""
     model = MODELS[model_name]
     b = MATCHED_BATCH[model_name]
-    fp = filter_params(model, batch=b)
-    tun = fp.tuning
+    # the truth's governors act on the true state: their valves do not jitter
+    tun = replace(TUNING[model_name], governor_jitter=False)
+    fp = filter_params(model, batch=b, tuning=tun)
     rng = np.random.default_rng(11)
     op = operating_point(model, b, rng)
     n = fp.am.n

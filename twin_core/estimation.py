@@ -41,6 +41,7 @@ from twin_core import augmented as aug
 from twin_core.augmented import DISTURBANCES, INPUT_SIGNALS, LEAK, MEASURED, NEUTRAL, AugmentedModel
 from twin_core.models import Model
 from twin_core.rating import KG_S_TO_T_H, SIGNALS, VARIABLE, Rating, to_model
+from twin_core.scenario import Pid, builtin, measured_of
 from twin_core.sensor_models import default_rating, default_specs
 from twin_core.terms import FloatArray
 
@@ -86,6 +87,9 @@ class Tuning:
         disturbances' covariance grows by diag(event_std²) (a jump: a leak opens, a pump
         trips), P is inflated further along P·Hᵀ if the sample is still out of the gate,
         and the sample is accepted.
+    governor_jitter: add the governed valves' motion between their samples to the input
+        noise (valve_jitter_std): on the onboard simulator, whose governors act on noisy
+        samples, the level estimate was overconfident by 2.5 without it.
     redundancy_veto: a level transmitter is not re-acquired while its partner is in its
         gate (its latest sample accepted within reacquire_s): a step bias on one
         transmitter then stays gated instead of being re-acquired again and again. Off by
@@ -107,6 +111,7 @@ class Tuning:
     reacquire_s: float = 2.0
     leak_nonnegative: bool = False
     redundancy_veto: bool = False
+    governor_jitter: bool = True
 
 
 TUNING: Mapping[str, Tuning] = MappingProxyType(
@@ -137,6 +142,37 @@ TUNING: Mapping[str, Tuning] = MappingProxyType(
         ),
     }
 )
+
+
+DEFAULT_GOVERNOR_SCENARIO: Mapping[str, str] = MappingProxyType(
+    {"seed": "paper", "bell_astrom": "steam_valve_step"}
+)
+"""The scenario whose governors a boiler of each model is taken to run (gains, limits)."""
+
+
+def valve_jitter_std(model: Model, sensor_std_model: FloatArray, dt_s: float) -> FloatArray:
+    """How far a governed valve moves between two of its 2 Hz samples, σ (b, m), model units.
+
+    A governor aboard acts on every new sample of the signal it regulates, noise and all,
+    so its valve jitters by kp·σ of that sensor each step of dt_s (at most its rate limit
+    times dt_s); the twin sees the valve only at its samples and holds it in between.
+    That motion is input noise on top of the valve sensor's own (sensor_std_model: (b, 7)
+    σ of every signal in model units). The gains are the model's default scenario's.
+    """
+    sc = builtin(DEFAULT_GOVERNOR_SCENARIO[model.name])
+    var = VARIABLE[model.name]
+    out = np.zeros((sensor_std_model.shape[0], len(model.inputs)))
+    for j, name in enumerate(model.inputs):
+        spec = sc.inputs[name]
+        if not isinstance(spec, Pid):
+            continue
+        regulated = measured_of(sc, name)
+        signal = next(s for s in SIGNALS if var[s] == regulated)
+        sigma = spec.kp * sensor_std_model[:, SIGNALS.index(signal)]
+        if spec.rate_limits is not None:
+            sigma = np.minimum(sigma, max(spec.rate_limits) * dt_s)
+        out[:, j] = sigma
+    return out
 
 
 @dataclass(frozen=True)
@@ -223,6 +259,10 @@ def filter_params(
     input_var = np.empty((batch, am.m))
     for sig in INPUT_SIGNALS:
         input_var[:, model.inputs.index(var[sig])] = std[:, SIGNALS.index(sig)] ** 2
+    if tun.governor_jitter:
+        # held for input_hold_s, a sample's jitter and the jitter since (white at dt_s)
+        # add up to (1 + dt_s/hold)·σ_j² in the input's integrated error
+        input_var += valve_jitter_std(model, std, dt_s) ** 2 * (1.0 + dt_s / tun.input_hold_s)
     q_s = np.array([*tun.state_rw, *tun.disturbance_rw]) ** 2
     return FilterParams(am, tun, gain, offset, R, input_var, q_s, input_var * tun.input_hold_s)
 

@@ -44,15 +44,14 @@ from typing import Literal
 import numpy as np
 
 from twin_core import augmented as aug
-from twin_core.estimation import FilterParams, FilterState
+from twin_core.augmented import MEASURED
+from twin_core.estimation import DEFAULT_GOVERNOR_SCENARIO, FilterParams, FilterState
 from twin_core.governors import PIDParams, PIDState, pid_step
 from twin_core.models import Model
-from twin_core.rating import Rating, to_engineering
+from twin_core.rating import VARIABLE, Rating, to_engineering
 from twin_core.scenario import Pid, builtin, measured_of
+from twin_core.sensor_models import RULES
 from twin_core.terms import FloatArray
-
-DEFAULT_GOVERNOR_SCENARIO: Mapping[str, str] = {"seed": "paper", "bell_astrom": "steam_valve_step"}
-"""The scenario whose governor gains a forecast assumes by default, per model."""
 
 
 @dataclass(frozen=True)
@@ -61,6 +60,9 @@ class Governors:
 
     cov: joint covariance (b, nc, nc) of [s; integral; prev_output] with the estimate, or
     None for governor states known exactly (uncorrelated with s).
+    noise_psd: (b, g) PSD [unit²·s] of the sensor noise on what each governor acts on
+    (σ²·sample period, model units); the governors pass it to their valves over the
+    horizon. None: governors acting on the true value.
     """
 
     inputs: tuple[str, ...]
@@ -68,6 +70,7 @@ class Governors:
     params: PIDParams
     state: PIDState
     cov: FloatArray | None = None
+    noise_psd: FloatArray | None = None
 
 
 def scenario_gains(
@@ -130,7 +133,20 @@ def bumpless(
     Pin[:, :ns, :ns] = est.P
     Pin[:, ns:, ns:] = np.einsum("bj,jk->bjk", fp.input_var[:, gidx], np.eye(g))
     cov = C @ Pin @ C.transpose(0, 2, 1)
-    return Governors(inputs, measured, params, state, cov)
+    return Governors(inputs, measured, params, state, cov, measurement_psd(fp, measured))
+
+
+def measurement_psd(fp: FilterParams, measured: tuple[str, ...]) -> FloatArray:
+    """(b, g) PSD σ²·period of the sensor a governor of each measured variable reads aboard:
+    the first signal of twin_core.rating.SIGNALS that measures it (level_a for the level,
+    as twin_core.onboard picks), its σ in the filter's R and its rate in the specs."""
+    var = VARIABLE[fp.model.name]
+    out = np.zeros((fp.batch, len(measured)))
+    for j, name in enumerate(measured):
+        signal = next((s for s in MEASURED if var[s] == name), None)
+        if signal is not None:
+            out[:, j] = fp.R[:, MEASURED.index(signal)] / RULES[signal].rate_hz
+    return out
 
 
 def default_governors(est: FilterState, fp: FilterParams) -> Governors:
@@ -307,6 +323,9 @@ def forecast(
     if not disturbance_walk:
         q_s[am.n :] = 0.0  # the disturbances keep their estimated values (and uncertainty)
     s, gs = est.s.copy(), gov.state if gov is not None else None
+    # held over a forecast step, white noise of PSD q has variance q/step_s
+    nvar = None if gov is None or gov.noise_psd is None else gov.noise_psd / step_s
+    du_dn = dI_dn = np.zeros((b, g))
     L = np.zeros((b, len(names), nc))
     M = np.zeros((b, g, nc))
     Phi = np.zeros((b, npg, nc))  # the rows of Φ for [x; I; u]
@@ -333,6 +352,9 @@ def forecast(
             du_dc = np.where(linear[:, :, None], eye_I - p.kp[:, :, None] * M, 0.0)
             du_dc = np.where(rate[:, :, None], eye_u, du_dc)
             dI_dc = eye_I - np.where(winding, 0.0, p.ki * step_s)[:, :, None] * M
+            # the sensor noise n the governors act on: ∂u/∂n = −kp (linear), ∂I'/∂n = −ki·h
+            du_dn = np.where(linear, -p.kp, 0.0)
+            dI_dn = np.where(winding, 0.0, -p.ki * step_s)
             u[:, gidx] = u_gov
         v_rec, d_s, d_u = aug.observe(am, s, u, names)
         L[:, :, X], L[:, :, n:npg], L[:, :, D] = d_s[:, :, :n], 0.0, d_s[:, :, n:]
@@ -340,6 +362,8 @@ def forecast(
             L += d_u[:, :, gidx] @ du_dc
         mean[k] = v_rec
         var[k] = np.einsum("bki,bki->bk", L @ Pc, L)
+        if nvar is not None:
+            var[k] += np.einsum("bkg,bg->bk", (d_u[:, :, gidx] * du_dn[:, None, :]) ** 2, nvar)
         if k == n_steps:
             break
         s, F, G = aug.step(am, s, u, h)
@@ -360,6 +384,13 @@ def forecast(
         Pc[:, X, D] += Qs[:, :n, n:]
         Pc[:, D, X] += Qs[:, n:, :n]
         Pc[:, D, D] += Qs[:, n:, n:]
+        if nvar is not None:
+            # P_pp += Γ·diag(σ_n²)·Γᵀ, Γ = ∂[x; I; u]'/∂n
+            Gam = np.zeros((b, npg, g))
+            Gam[:, X] = G[:, :n, gidx] * du_dn[:, None, :]
+            Gam[:, GI] = np.einsum("bg,gh->bgh", dI_dn, np.eye(g))
+            Gam[:, GU] = np.einsum("bg,gh->bgh", du_dn, np.eye(g))
+            Pc[:, :npg, :npg] += (Gam * nvar[:, None, :]) @ Gam.transpose(0, 2, 1)
     assumption = "plan" if plan is not None else "governors"
     if plan is not None and gov is not None:
         assumption = "plan+governors"
@@ -396,7 +427,12 @@ def _keep_unplanned(gov: Governors, planned: set[str], ns: int) -> Governors | N
         rows = list(range(ns)) + [ns + j for j in keep] + [ns + g + j for j in keep]
         cov = gov.cov[:, rows][:, :, rows]
     return Governors(
-        tuple(gov.inputs[j] for j in keep), tuple(gov.measured[j] for j in keep), params, state, cov
+        tuple(gov.inputs[j] for j in keep),
+        tuple(gov.measured[j] for j in keep),
+        params,
+        state,
+        cov,
+        None if gov.noise_psd is None else gov.noise_psd[:, keep],
     )
 
 

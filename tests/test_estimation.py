@@ -30,6 +30,7 @@ from twin_core.estimation import (
     sensor_std,
     step,
     update,
+    valve_jitter_std,
 )
 from twin_core.jacobians import expm, expm_phi1, output_jacobians, rate_jacobians
 from twin_core.models import MODELS, SEED
@@ -503,3 +504,22 @@ def test_bad_samples_never_corrupt_the_state(data: st.DataObject, name: str) -> 
         np.testing.assert_allclose(state.P, state.P.transpose(0, 2, 1), atol=1e-12)
         assert np.all(np.linalg.eigvalsh(state.P) > 0)
         assert not np.any(inn.accepted & ~inn.present)
+
+
+def test_governed_valves_jitter_by_gain_times_sensor_noise() -> None:
+    """kp·σ of the regulated sensor (seed: fuel kp 3 on the pressure, feed kp 4 on level_a),
+    capped by the rate limit times the step (bell_astrom's fuel valve: 0.007/s)."""
+    for name, expected in (
+        ("seed", lambda s: [3.0 * s[0], 4.0 * s[1], 0.0]),
+        ("bell_astrom", lambda s: [min(0.02 * s[0], 0.0007), 0.0, min(0.5 * s[1], 0.005)]),
+    ):
+        model = MODELS[name]
+        plain = filter_params(model, tuning=replace(TUNING[name], governor_jitter=False))
+        fp = filter_params(model)
+        sigma = np.sqrt(plain.R[0])  # pressure, level_a, level_b, steam flow
+        every = np.zeros((1, len(SIGNALS)))
+        every[0, [SIGNALS.index(s) for s in aug.MEASURED]] = sigma
+        jitter = valve_jitter_std(model, every, plain.am.dt_s)[0]
+        np.testing.assert_allclose(jitter, expected(sigma), rtol=1e-12)
+        extra = fp.input_var[0] - plain.input_var[0]
+        np.testing.assert_allclose(extra, jitter**2 * (1 + 0.1 / 0.5), rtol=1e-12)

@@ -9,6 +9,7 @@ the truth then follows.
 
 from __future__ import annotations
 
+import dataclasses
 import re
 
 import numpy as np
@@ -246,3 +247,17 @@ def test_engineering_bands(name: str) -> None:
     moved = {**means, PRESSURE[name]: means[PRESSURE[name]] + 1.0}
     per_unit = to_engineering(MODELS[name], rating, moved)["drum_pressure"] - eng["drum_pressure"]
     np.testing.assert_allclose(p_hi - p_lo, 2 * fc.z * sd * per_unit, rtol=1e-9)
+
+
+def test_governors_pass_their_sensor_noise_to_the_forecast() -> None:
+    """The governors act on noisy samples over the horizon: the valves' and the states'
+    bands are wider than with governors on the true value; the mean is the same."""
+    s = tt.suite("seed")
+    st = s.filtered.states[600]
+    gov = default_governors(st, s.fp)
+    assert gov.noise_psd is not None and np.all(gov.noise_psd > 0)
+    noisy = forecast(st, s.fp, gov, horizon_s=60.0)
+    exact = forecast(st, s.fp, dataclasses.replace(gov, noise_psd=None), horizon_s=60.0)
+    np.testing.assert_allclose(noisy.mean, exact.mean, rtol=1e-12)
+    for var in ("mu_v", "phi_y"):
+        assert np.all(noisy[var][1][5:] > exact[var][1][5:]), var

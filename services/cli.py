@@ -66,8 +66,6 @@ def _structure(args: argparse.Namespace) -> int:
 
 
 def _sensors(args: argparse.Namespace) -> int:
-    from pydantic import ValidationError
-
     from services.bus.zenoh_config import service_config
     from services.sensors.service import main as run_sensors
     from services.sensors.service import print_summary
@@ -91,16 +89,8 @@ def _sensors(args: argparse.Namespace) -> int:
     }
     if args.fault:
         given["faults"] = tuple(parse_fault_spec(spec) for spec in args.fault)
-    try:
-        settings = SensorSettings(**{k: v for k, v in given.items() if v is not None})
-    except ValidationError as err:
-        first = err.errors()[0]
-        name = str(first["loc"][0]) if first["loc"] else "settings"
-        flag = {"duration_s": "duration", "dt_s": "dt", "status_every_s": "status-every"}.get(
-            name, name
-        )
-        msg = first["msg"].removeprefix("Value error, ")
-        raise CliError(f"--{flag.replace('_', '-')}: {msg}") from None
+    flags = {"duration_s": "duration", "dt_s": "dt", "status_every_s": "status-every"}
+    settings = build_settings(SensorSettings, given, flags)
     config = service_config(
         connect=args.connect or (), listen=args.listen or (), config_file=args.zenoh_config
     )

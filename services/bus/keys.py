@@ -25,7 +25,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from enum import StrEnum
-from typing import NamedTuple
+from typing import Annotated, NamedTuple
+
+from pydantic import AfterValidator
 
 __all__ = [
     "DEFAULT_PREFIX",
@@ -107,6 +109,21 @@ def _validate_prefix(prefix: str) -> str:
         except KeyExprError as exc:
             raise KeyExprError("prefix", prefix, f"chunk {chunk!r}: {exc.problem}") from None
     return prefix
+
+
+def validate_vessel(value: str) -> str:
+    return validate_chunk(value, "vessel")
+
+
+def validate_prefix(prefix: str) -> str:
+    """``prefix`` if it is a valid key prefix (one or more chunks), else KeyExprError."""
+    return _validate_prefix(prefix)
+
+
+Vessel = Annotated[str, AfterValidator(validate_vessel)]
+"""A vessel name as a pydantic field type (services' settings)."""
+Prefix = Annotated[str, AfterValidator(validate_prefix)]
+"""A key prefix as a pydantic field type."""
 
 
 @dataclass(frozen=True, slots=True)

@@ -11,10 +11,10 @@ from __future__ import annotations
 import math
 from typing import Literal
 
-from pydantic import Field, ValidationError, field_validator
+from pydantic import Field, ValidationError
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-from services.bus.keys import validate_chunk
+from services.bus.keys import Prefix, Vessel
 from twin_core.fault_kinds import FAULT_KINDS, NO_MAGNITUDE
 from twin_core.scenario import FaultSpec
 
@@ -32,8 +32,8 @@ class SensorSettings(BaseSettings):
     )
 
     boilers: int = Field(default=1, ge=1, le=100_000, description="boilers in the fleet")
-    vessel: str = Field(default="aurora", description="the vessel's name, a key chunk")
-    prefix: str = Field(default="fleet", description="root of every key")
+    vessel: Vessel = Field(default="aurora", description="the vessel's name, a key chunk")
+    prefix: Prefix = Field(default="fleet", description="root of every key")
     speed: float = Field(default=1.0, gt=0, le=1e6, description="sensor time / wall time")
     seed: int = Field(default=0, ge=0, description="seeds coefficients, noise and voyage")
     scenario: str | None = Field(default=None, description="built-in name or file")
@@ -48,18 +48,6 @@ class SensorSettings(BaseSettings):
     publish: Publish = "samples"
     history: int = Field(default=0, ge=0, le=10_000, description="samples cached per key")
     status_every_s: float = Field(default=30.0, ge=0, description="wall s between status")
-
-    @field_validator("vessel")
-    @classmethod
-    def _vessel(cls, v: str) -> str:
-        return validate_chunk(v, "vessel")
-
-    @field_validator("prefix")
-    @classmethod
-    def _prefix(cls, v: str) -> str:
-        for chunk in v.split("/"):
-            validate_chunk(chunk, "prefix")
-        return v
 
     @property
     def scenario_name(self) -> str:

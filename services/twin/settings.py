@@ -7,7 +7,7 @@ from pathlib import Path
 from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-from services.bus.keys import validate_chunk
+from services.bus.keys import Prefix, Vessel
 from twin_core.models import MODELS
 
 
@@ -19,8 +19,8 @@ class TwinSettings(BaseSettings):
     )
 
     boilers: int = Field(default=1, ge=1, le=100_000, description="boilers served: b1 … bN")
-    vessel: str = Field(default="aurora", description="the vessel's name, a key chunk")
-    prefix: str = Field(default="fleet", description="root of every key")
+    vessel: Vessel = Field(default="aurora", description="the vessel's name, a key chunk")
+    prefix: Prefix = Field(default="fleet", description="root of every key")
     model: str = Field(default="seed", description="the model the twin runs")
     lateness_s: float = Field(
         default=0.2, ge=0, le=60, description="sensor-time wait for late samples"
@@ -48,18 +48,6 @@ class TwinSettings(BaseSettings):
     )
     record_boilers: int = Field(default=16, ge=0, description="boilers logged to the recording")
     status_every_s: float = Field(default=30.0, ge=0, description="wall s between status lines")
-
-    @field_validator("vessel")
-    @classmethod
-    def _vessel(cls, v: str) -> str:
-        return validate_chunk(v, "vessel")
-
-    @field_validator("prefix")
-    @classmethod
-    def _prefix(cls, v: str) -> str:
-        for chunk in v.split("/"):
-            validate_chunk(chunk, "prefix")
-        return v
 
     @field_validator("model")
     @classmethod

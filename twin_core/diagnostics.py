@@ -155,6 +155,9 @@ class DiagnosticParams:
     spike_jump_sigma: float = 5.0
     spike_noise_ratio: float = 2.0  # a signal this noisy has no spikes, only noise
     motion_tau_s: float = 15.0
+    motion_learn_min: float = 1.6  # a ratio above this is the loop's healthy motion …
+    motion_base_min: float = 1.8  # … and a loop whose usual motion is below this is quiet
+    motion_base_tau_s: float = 300.0
     saturation_margin_pct: float = 1.0
     secured_fuel_pct: float = 1.0
     secured_steam_pct: float = 2.0
@@ -337,6 +340,7 @@ class DiagnosticState:
     ew_xx: FloatArray  # (b, 3, 3) EW sums x·xᵀ of x = [1, t (h), load] …
     ew_xy: FloatArray  # (b, 3) … and x·y, y the fuel deficit: its trend
     saturated_since_s: FloatArray  # (b, 2) per governed valve
+    motion_base: FloatArray  # (b, 2) each governed valve's usual motion ratio
     secured_since_s: FloatArray  # (b,)
 
 
@@ -374,6 +378,7 @@ def initial_state(params: DiagnosticParams, t_s: float = 0.0) -> DiagnosticState
         ew_xx=np.zeros((b, 3, 3)),
         ew_xy=np.zeros((b, 3)),
         saturated_since_s=np.full((b, 2), np.nan),
+        motion_base=np.full((b, 2), np.nan),
         secured_since_s=np.full(b, np.nan),
     )
 
@@ -557,6 +562,7 @@ def step(
     pressure = np.where(stale[:, ip], np.nan, last[:, ip])
     sat_since = state.saturated_since_s.copy()
     motion = np.empty((b, 2))
+    motion_base = state.motion_base.copy()
     blind = {
         "fuel_valve": own_fault[:, ip],
         "feed_valve": own_fault[:, ia] | own_fault[:, ib],
@@ -574,7 +580,12 @@ def step(
             high = x.level_est_mm > p.level_setpoint + p.level_band_mm
         sat = (hi_hit & low) | (lo_hit & high)
         sat_since[:, k] = _since(state.saturated_since_s[:, k], sat, t)
-        motion[:, k] = np.where(lo_hit | hi_hit | blind[valve], np.nan, ratio[:, j])
+        # judged only on a loop that normally moves clearly more than its sensor's noise
+        r = ratio[:, j]
+        learn = (r >= p.motion_learn_min) & ~(lo_hit | hi_hit | blind[valve])
+        motion_base[:, k] = _ew(state.motion_base[:, k], r, dt, p.motion_base_tau_s, learn)
+        judged = ~np.isnan(motion_base[:, k]) & (motion_base[:, k] >= p.motion_base_min)
+        motion[:, k] = np.where(lo_hit | hi_hit | blind[valve] | ~judged, np.nan, r)
     saturated_s = np.where(np.isnan(sat_since), 0.0, t - sat_since)
 
     # -- secured: no fire and no steam for a while
@@ -649,6 +660,7 @@ def step(
         ew_xx=xx,
         ew_xy=xy,
         saturated_since_s=sat_since,
+        motion_base=motion_base,
         secured_since_s=secured_since,
     )
     return new, Output(v, exclude, secured, believed, trusted)

@@ -256,6 +256,43 @@ def fault_suite(duration_s: float, onset_s: float, seed: int) -> list[Row]:
     return rows
 
 
+def cost(
+    batches: Sequence[int] = (1, 100, 1000), ticks: int = 100
+) -> list[tuple[int, float, float]]:
+    """Wall time of one diagnostics step and one alarm evaluation per tick [ms], by fleet
+    size, on steady inputs (the per-tick cost the twin pays besides its filter)."""
+    from twin_core.models import get_model
+    from twin_core.rating import Rating
+    from twin_core.sensor_models import default_specs
+
+    out = []
+    for b in batches:
+        fp = est.filter_params(get_model("seed"), batch=b)
+        p = dg.diagnostic_params(fp, default_specs(Rating()), Rating())
+        state = dg.initial_state(p)
+        s = np.tile([0.0, 0.0, 0.0, 0.0, 1.0, 1.0], (b, 1))
+        u = np.tile([0.6, 0.22, 0.15], (b, 1))
+        n = len(SIGNALS)
+        value = np.tile([16.0, 0.0, 0.0, 59.0, 22.0, 15.0, 3.0], (b, 1))
+        table = al.alarm_table(al.builtin_alarm_set("seed"), b, dg.CONDITIONS)
+        bank = al.initial_bank(table)
+        cols = [dg.CONDITIONS.index(c) for c in table.signals]
+        nan = np.full((b, n), np.nan)
+        t0 = time.perf_counter()
+        for k in range(ticks):
+            x = dg.TickInputs(
+                0.1 * k, value + 0.01 * (k % 3), np.ones((b, n), bool), np.zeros((b, n)),
+                np.zeros((b, n), bool), nan, nan, nan, s, u, np.zeros(b), np.full((b, 4), np.inf),
+            )  # fmt: skip
+            state, o = dg.step(state, x, p)
+        t1 = time.perf_counter()
+        for k in range(ticks):
+            bank, _ = al.evaluate(table, bank, o.values[:, cols], 10.0 + 0.1 * k, o.secured)
+        t2 = time.perf_counter()
+        out.append((b, 1e3 * (t1 - t0) / ticks, 1e3 * (t2 - t1) / ticks))
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -305,6 +342,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     print(f"  false alarms: {total} ({', '.join(tags) or 'none'})")
     print(f"  alarm rate: {per_10:.3f} per 10 minutes per boiler (guideline: ≤ 1)")
+    print("\ncost per tick (diagnostics.step, alarms.evaluate):")
+    for b, d_ms, a_ms in cost():
+        print(f"  {b:>5} boilers: {d_ms:.2f} ms + {a_ms:.2f} ms")
     return 0
 
 

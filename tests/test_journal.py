@@ -16,7 +16,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from services.journal import Journal, JournalError
+from services.bus.codec import decode_any, encode
+from services.bus.schemas import AlarmList
+from services.journal import Journal, JournalError, to_status
 from twin_core import alarms as al
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -89,6 +91,9 @@ def test_record_then_read_back_with_filters(tmp_path: Path) -> None:
             for s in al.statuses(tab, bank, i)
         }
         assert {(e.boiler, e.event.alarm, e.event.state) for e in j.active()} == live
+        # the twin's reply to a get on .../twin/alarms
+        reply = AlarmList(t_s=40.0, alarms=[to_status(s) for s in al.statuses(tab, bank, 0)])
+        assert decode_any(encode(reply)) == reply
         for bad in ({"state": "loud"}, {"priority": "urgent"}, {"limit": 0}, {"offset": -1}):
             with pytest.raises(ValueError):
                 j.history(**bad)  # type: ignore[arg-type]

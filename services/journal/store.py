@@ -40,8 +40,9 @@ from services.bus.schemas import (
     AlarmFlood,
     AlarmPerformance,
     AlarmStale,
+    AlarmStatus,
 )
-from twin_core.alarms import MODES, STALE_AFTER_S, Restored, Transition, performance
+from twin_core.alarms import MODES, STALE_AFTER_S, Restored, Status, Transition, performance
 
 SCHEMA_ID: Final = "boiler-twin/journal/1"
 DEFAULT_LIMIT: Final = 100
@@ -134,6 +135,25 @@ def to_event(tr: Transition) -> AlarmEvent:
         limit=_finite(tr.limit),
         user=tr.user,
         comment=tr.comment,
+    )
+
+
+def to_status(st: Status) -> AlarmStatus:
+    """The AlarmStatus (an item of an AlarmList) of a core status."""
+    return AlarmStatus(
+        alarm=st.alarm,
+        state=st.state,  # type: ignore[arg-type]
+        priority=st.priority,  # type: ignore[arg-type]
+        kind=st.kind,  # type: ignore[arg-type]
+        message=st.message,
+        since_s=st.since_s,
+        active=st.active,
+        first_out=st.first_out,
+        value=_finite(st.value),
+        limit=_finite(st.limit),
+        acked_by=st.acked_by,
+        comment=st.comment,
+        shelved_until_s=_finite(st.shelved_until_s),
     )
 
 

@@ -140,11 +140,7 @@ class FleetTwin:
         self.model: Model = get_model(cfg.model)
         self.rating = default_rating(self.model.name)
         specs = {s.signal: s for s in default_specs(self.rating)}
-        # the sensor's noise and its quantization (uniform: q²/12) make up its σ
-        sensor_std = {
-            s: math.sqrt(specs[s].noise_std ** 2 + specs[s].quantum ** 2 / 12.0) for s in SIGNALS
-        }
-        self.sensor_std = sensor_std
+        self.sensor_std = sensor_std = est.sensor_std(self.rating)  # noise and quantization
         self.n = n_boilers
         self.fp = est.filter_params(
             self.model,
@@ -337,7 +333,7 @@ class FleetTwin:
         for i, col in self._inputs.items():
             u[:, i] = np.where(present[:, col], model_values[:, col], u[:, i])
         init = est.initial_state(self.fp, times, x, u)
-        self.state = _select(fresh, init, self.state)
+        self.state = FilterState.where(fresh, init, self.state)
         self.initialized |= fresh
         self.since_s = np.where(fresh, times, self.since_s)
 
@@ -393,7 +389,7 @@ class FleetTwin:
         idx = np.arange(self.n) if boilers is None else np.asarray(boilers, dtype=np.int64)
         base = self._fp_forecast if step == self._fp_forecast.am.dt_s else self.fp
         fp = _subset_params(base, idx)
-        st = _subset_state(self.state, idx)
+        st = self.state.rows(idx)
         input_plan = None
         if plan:
             var = VARIABLE[self.model.name]
@@ -423,27 +419,6 @@ class FleetTwin:
         if spec.direction not in ("below", "above"):
             raise ValueError(f"limit {spec.tag}: direction must be below or above")
         return Limit(spec.tag, var, value, "below" if spec.direction == "below" else "above")
-
-
-def _select(mask: np.ndarray, a: FilterState, b: FilterState) -> FilterState:
-    """Rows of ``a`` where mask, of ``b`` elsewhere."""
-
-    def pick(x: FloatArray, y: FloatArray) -> FloatArray:
-        m = mask.reshape((-1,) + (1,) * (x.ndim - 1))
-        out: FloatArray = np.where(m, x, y)
-        return out
-
-    return FilterState(
-        pick(a.t_s, b.t_s),
-        pick(a.s, b.s),
-        pick(a.P, b.P),
-        pick(a.u, b.u),
-        pick(a.rejecting_since_s, b.rejecting_since_s),
-    )
-
-
-def _subset_state(s: FilterState, idx: np.ndarray) -> FilterState:
-    return FilterState(s.t_s[idx], s.s[idx], s.P[idx], s.u[idx], s.rejecting_since_s[idx])
 
 
 def _subset_params(fp: est.FilterParams, idx: np.ndarray) -> est.FilterParams:

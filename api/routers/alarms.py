@@ -56,11 +56,6 @@ AlarmTag = Annotated[
 ]
 
 
-def alarms_key(prefix: str, vessel: str, boiler: str) -> str:
-    """``{prefix}/{vessel}/{boiler}/twin/alarms``: the twin's alarm list and commands."""
-    return f"{prefix}/{vessel}/{boiler}/twin/alarms"
-
-
 def _boiler_filter(text: str | None) -> BoilerId | None:
     if text is None:
         return None
@@ -98,13 +93,12 @@ async def active_alarms(
     ] = False,
 ) -> ActiveAlarms:
     one = _boiler_filter(boiler)
-    prefix = bus.keys.prefix
     if one is not None:
         bus.require_alive(one)
-        selector = alarms_key(prefix, one.vessel, one.boiler)
+        selector = bus.keys.alarm_lists(one)
         expected = [one]
     else:
-        selector = alarms_key(prefix, "*", "*")
+        selector = bus.keys.alarm_lists()
         expected = [b for b, _ in bus.alive()]
     if include_normal:
         selector += "?all=true"
@@ -124,14 +118,13 @@ async def active_alarms(
     found: list[ActiveAlarm] = []
     answered: set[str] = set()
     for reply in replies:
-        parts = reply.key.removeprefix(prefix + "/").split("/")
-        if not reply.ok or len(parts) != 4:
+        if not reply.ok:
             continue
         try:
+            who = str(bus.keys.parse(reply.key).boiler_id)
             listed = decode(reply.payload, AlarmList)
-        except DecodeError:
+        except (KeyExprError, DecodeError):
             continue
-        who = f"{parts[0]}/{parts[1]}"
         answered.add(who)
         found += [
             ActiveAlarm(boiler=who, **a.model_dump())
@@ -265,7 +258,7 @@ async def _command(
         return ApiError(409, "command_refused", f"the twin refused to {action}: {text}")
 
     _, raw = await bus.ask(
-        alarms_key(bus.keys.prefix, boiler.vessel, boiler.boiler),
+        bus.keys.alarm_list(boiler),
         AlarmEvent,
         timeout_s=settings.query_timeout_s,
         payload=encode(command),

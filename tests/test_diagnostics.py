@@ -206,3 +206,58 @@ def fp_rating():  # type: ignore[no-untyped-def]
     from twin_core.rating import Rating
 
     return Rating()
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    st.lists(
+        st.tuples(
+            st.lists(
+                st.sampled_from([np.nan, 0.0, -600.0, 600.0, 16.0, 55.0, 100.0]),
+                min_size=7,
+                max_size=7,
+            ),
+            st.lists(st.booleans(), min_size=7, max_size=7),
+            st.lists(st.sampled_from([np.nan, 0.5, 60.0, 1e4]), min_size=4, max_size=4),
+            st.sampled_from([0.0, 0.1, 5.0]),
+        ),
+        min_size=1,
+        max_size=30,
+    )
+)
+def test_any_inputs_give_defined_outputs(
+    ticks: list[tuple[list[float], list[bool], list[float], float]],
+) -> None:
+    """Missing, NaN, out-of-range samples and wild innovations never raise; the outputs
+    keep their shapes, are finite or NaN, and never leave both transmitters out."""
+    from twin_core.estimation import filter_params
+    from twin_core.models import get_model
+
+    fp = filter_params(get_model("seed"), batch=2)
+    p = dg.diagnostic_params(fp, _specs(), fp_rating())
+    state = dg.initial_state(p)
+    n = len(SIGNALS)
+    t = 0.0
+    ages = np.zeros((2, n))
+    for value, present, nis4, dt in ticks:
+        t += dt
+        v = np.tile(value, (2, 1))
+        pr = np.tile(present, (2, 1))
+        ages = np.where(pr, 0.0, ages + dt)
+        nis = np.full((2, n), np.nan)
+        nis[:, [SIGNALS.index(s) for s in dg.FAST]] = nis4
+        s = np.tile([0.0, 0.0, 0.0, 0.0, 1.0, 1.0], (2, 1))
+        u = np.tile([0.6, 0.22, 0.15], (2, 1))
+        x = dg.TickInputs(
+            t, np.where(pr, v, np.nan), pr, ages, np.zeros((2, n), bool),
+            np.sqrt(nis), np.ones((2, n)), nis, s, u, np.zeros(2), np.full((2, 4), np.inf),
+        )  # fmt: skip
+        state, out = dg.step(state, x, p)
+        assert out.values.shape == (2, len(dg.CONDITIONS))
+        assert not np.isinf(
+            out.values[
+                :, [dg.CONDITIONS.index(c) for c in dg.CONDITIONS if not c.startswith("forecast.")]
+            ]
+        ).any()
+        ia, ib = SIGNALS.index("level_a"), SIGNALS.index("level_b")
+        assert not (out.exclude[:, ia] & out.exclude[:, ib]).any()

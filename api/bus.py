@@ -345,10 +345,13 @@ class LiveBus:
 
 
 def _error_text(payload: bytes) -> str:
-    """The message of a twin's error reply (``{"error": "..."}``, or plain text)."""
-    text = payload.decode("utf-8", "replace")[:500]
+    """The message of a twin's error reply (``{"error": "...", "field": ...}``, or plain
+    text), at most 500 characters."""
+    text = payload[:65536].decode("utf-8", "replace")
     try:
         doc = json.loads(text)
     except ValueError:
-        return text
-    return str(doc.get("error", text)) if isinstance(doc, dict) else text
+        doc = None
+    if isinstance(doc, dict) and "error" in doc:
+        text = str(doc["error"])
+    return text if len(text) <= 500 else text[:499] + "…"

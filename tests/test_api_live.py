@@ -1,7 +1,8 @@
 """The API over the real thing: ``boiler-twin sensors`` → zenoh → ``boiler-twin twin``
-→ zenoh → ``boiler-twin api``, three processes on loopback. The boilers the twin serves,
-their latest state with its uncertainty, forecasts and a what-if, and what happens when
-the twin goes away."""
+(with its alarm journal) → zenoh → ``boiler-twin api``, three processes on loopback. The
+boilers the twin serves, their latest state with its uncertainty, forecasts and a
+what-if, an alarm raised by a transmitter fault acknowledged and found in the journal,
+and what happens when the twin goes away."""
 
 from __future__ import annotations
 
@@ -15,17 +16,22 @@ from tests.processes import BoilerTwin, free_port
 from tests.test_api_support import KEY, ApiServer, wait_for
 
 QUIET = ("--status-every", "0")
+LEVEL_A_LOW_ON_B2 = "bias:level_a,start=5,magnitude=-300,boiler=b2"
+"""Boiler 2's first level transmitter reads 300 mm low from 5 s on: its low-low alarm."""
+AUTH = {"X-API-Key": KEY}
 
 
 @pytest.fixture(scope="module")
-def fleet() -> Iterator[tuple[httpx.Client, BoilerTwin]]:
+def fleet(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[httpx.Client, BoilerTwin]]:
     ep = f"tcp/127.0.0.1:{free_port()}"
-    with BoilerTwin("twin", "--boilers", "2", "--listen", ep, "--horizon", "120", *QUIET) as twin:
+    journal = str(tmp_path_factory.mktemp("journal") / "journal.sqlite")
+    twin_args = ("--boilers", "2", "--listen", ep, "--horizon", "120", "--journal", journal)
+    with BoilerTwin("twin", *twin_args, *QUIET) as twin:
         twin.wait_for("twin: ready")
         sensors = ("--boilers", "2", "--connect", ep, "--speed", "10", "--duration", "900")
         with (
-            BoilerTwin("sensors", *sensors, *QUIET),
-            ApiServer("--connect", ep, key=KEY, query_timeout_s=2.0) as api,
+            BoilerTwin("sensors", *sensors, "--fault", LEVEL_A_LOW_ON_B2, *QUIET),
+            ApiServer("--connect", ep, "--journal", journal, key=KEY, query_timeout_s=2.0) as api,
         ):
             client = api.client
             ready = wait_for(
@@ -77,6 +83,35 @@ def test_forecasts_latest_with_horizon_and_what_if(fleet: tuple[httpx.Client, Bo
     assert np.allclose(steam[lead < 30], 40.0) and np.allclose(steam[lead >= 30], 80.0)
     bad = client.post("/boilers/aurora/b1/forecast/what-if", json={**plan, "step_s": 500})
     assert bad.status_code == 422 and bad.json()["field"] == "body.step_s"
+
+
+def test_alarms_acknowledged_journaled_and_counted(fleet: tuple[httpx.Client, BoilerTwin]) -> None:
+    client, _ = fleet
+    b2 = {"boiler": "aurora/b2"}
+    assert wait_for(lambda: client.get("/alarms", params=b2).json().get("count", 0) > 0, 30.0)
+    standing = client.get("/alarms", params=b2).json()["alarms"]
+    low = next(a for a in standing if a["alarm"] == "LALL_A")
+    assert low["priority"] == "critical" and low["value"] < low["limit"]
+    note = {"user": "c.engineer", "comment": "transmitter A checked"}
+    if low["state"] in ("unack", "rtn_unack"):
+        r = client.post("/alarms/aurora/b2/LALL_A/acknowledge", json=note, headers=AUTH)
+        assert r.status_code == 200, r.text
+        assert r.json()["user"] == "c.engineer" and r.json()["previous"] == low["state"]
+    again = client.post("/alarms/aurora/b2/LALL_A/acknowledge", json=note, headers=AUTH)
+    assert again.status_code == 409 and again.json()["error"] == "command_refused", again.text
+    r = client.post("/alarms/aurora/b2/NOPE/acknowledge", json=note, headers=AUTH)
+    assert r.status_code == 404 and "no alarm 'NOPE'" in r.json()["message"], r.text
+    r = client.post(
+        "/alarms/aurora/b2/LALL_A/shelve", json={**note, "shelve_s": 90_000}, headers=AUTH
+    )
+    assert r.status_code == 422 and r.json()["field"] == "body.shelve_s", r.text  # the twin: 8 h
+    history = client.get("/alarms/history", params={**b2, "alarm": "LALL_A"}).json()
+    causes = [(e["state"], e["cause"], e["user"]) for e in history["entries"]]
+    assert ("acked", "ack", "c.engineer") in causes and ("unack", "condition", None) in causes
+    perf = client.get("/alarms/performance", params=b2).json()
+    assert perf["activations"] >= 1 and "LALL_A" in [m["alarm"] for m in perf["most_frequent"]]
+    everything = client.get("/alarms", params={**b2, "include_normal": True}).json()
+    assert everything["count"] > len(standing)
 
 
 def test_when_the_twin_stops_its_boilers_are_unavailable(

@@ -78,7 +78,8 @@ SEQ_WINDOW = 64
 
 @dataclass(frozen=True)
 class Released:
-    """Samples released together, as arrays in time order (ties: boiler, signal, seq)."""
+    """Samples released together, as arrays in time order (ties: boiler, signal, seq;
+    when all have one time, their arrival order)."""
 
     t_s: FloatArray
     boiler: np.ndarray
@@ -101,6 +102,24 @@ class Released:
                 strict=True,
             )
         ]
+
+
+def _first_of_each(keys: np.ndarray, n_keys: int) -> np.ndarray:
+    """Positions of the first occurrence of each key, in order: O(n), no sort."""
+    pos = np.arange(len(keys))
+    first = np.full(n_keys, len(keys))
+    np.minimum.at(first, keys, pos)
+    out: np.ndarray = pos[first[keys] == pos]
+    return out
+
+
+def _last_of_each(keys: np.ndarray, n_keys: int) -> np.ndarray:
+    """Positions of the last occurrence of each key, in order: O(n), no sort."""
+    pos = np.arange(len(keys))
+    last = np.full(n_keys, -1)
+    np.maximum.at(last, keys, pos)
+    out: np.ndarray = pos[last[keys] == pos]
+    return out
 
 
 class StreamAligner:
@@ -161,11 +180,7 @@ class StreamAligner:
         while len(todo):
             # the first remaining sample of each (boiler, signal) goes in this pass
             flat = boiler[todo] * self.n_signals + signal[todo]
-            if np.bincount(flat, minlength=1).max() <= 1:  # the usual case: all distinct
-                first = np.arange(len(todo))
-            else:
-                _, first = np.unique(flat, return_index=True)
-                first = np.sort(first)
+            first = _first_of_each(flat, self.n_boilers * self.n_signals)
             now = todo[first]
             codes[now] = self._judge(boiler[now], signal[now], t_s[now], seq[now])
             ok = (codes[now] == _ACC) | (codes[now] == _OOO)
@@ -254,17 +269,14 @@ class StreamAligner:
         self._pending = [(t[keep], b[keep], j[keep], q[keep], v[keep])] if keep.any() else []
         self._n_pending = int(np.count_nonzero(keep))
         t, b, j, q, v = t[due], b[due], j[due], q[due], v[due]
-        order = np.lexsort((q, j, b, t))
-        t, b, j, q, v = t[order], b[order], j[order], q[order], v[order]
+        if len(t) and t.min() != t.max():  # one time (the usual release): arrival order
+            order = np.lexsort((q, j, b, t))
+            t, b, j, q, v = t[order], b[order], j[order], q[order], v[order]
         if len(t):
             np.maximum.at(self.applied_s, b, t)
             # the last in time order of each (boiler, signal) is its newest value
             flat = b * self.n_signals + j
-            if np.bincount(flat).max() <= 1:
-                last = np.arange(len(flat))
-            else:
-                _, last_rev = np.unique(flat[::-1], return_index=True)
-                last = len(flat) - 1 - last_rev
+            last = _last_of_each(flat, self.n_boilers * self.n_signals)
             self.last_t[b[last], j[last]] = t[last]
             self.last_value[b[last], j[last]] = v[last]
         self.counts["released"] += len(t)

@@ -46,6 +46,9 @@ from twin_core.terms import FloatArray
 
 STATUS = ("initializing", "ok", "degraded", "stale")
 
+Plan = Mapping[str, tuple[Sequence[float], Sequence[float]]]
+"""A what-if plan: valve signal → (lead times [s], positions [%]), piecewise constant."""
+
 
 @dataclass(frozen=True)
 class LimitSpec:
@@ -210,16 +213,20 @@ class FleetTwin:
         rel = self.aligner.release_arrays()
         if not len(rel):
             return Update(np.zeros(0, dtype=np.int64), 0, (), 0)
-        # round of each sample: the rank of its time among its boiler's distinct times
-        order = np.lexsort((rel.t_s, rel.boiler))
-        t, b, j, v = rel.t_s[order], rel.boiler[order], rel.signal[order], rel.value[order]
-        new_group = np.ones(len(t), dtype=bool)
-        new_group[1:] = (b[1:] != b[:-1]) | (t[1:] != t[:-1])
-        group = np.cumsum(new_group) - 1
-        first_of_boiler = np.ones(len(t), dtype=bool)
-        first_of_boiler[1:] = b[1:] != b[:-1]
-        boiler_start = np.maximum.accumulate(np.where(first_of_boiler, group, 0))
-        rnd = group - boiler_start
+        t, b, j, v = rel.t_s, rel.boiler, rel.signal, rel.value
+        if t.min() == t.max():  # the usual release: one time, one round
+            rnd = np.zeros(len(t), dtype=np.int64)
+        else:
+            # round of each sample: the rank of its time among its boiler's distinct times
+            order = np.lexsort((t, b))
+            t, b, j, v = t[order], b[order], j[order], v[order]
+            new_group = np.ones(len(t), dtype=bool)
+            new_group[1:] = (b[1:] != b[:-1]) | (t[1:] != t[:-1])
+            group = np.cumsum(new_group) - 1
+            first_of_boiler = np.ones(len(t), dtype=bool)
+            first_of_boiler[1:] = b[1:] != b[:-1]
+            boiler_start = np.maximum.accumulate(np.where(first_of_boiler, group, 0))
+            rnd = group - boiler_start
         inns = []
         transitions: list[al.Transition] = []
         for r in range(int(rnd.max()) + 1):
@@ -228,7 +235,9 @@ class FleetTwin:
             inns.append(inn)
             transitions += trs
         self.counters.rounds += len(inns)
-        return Update(np.unique(b), len(inns), tuple(inns), len(rel), tuple(transitions))
+        touched = np.zeros(self.n, dtype=bool)
+        touched[b] = True
+        return Update(np.flatnonzero(touched), len(inns), tuple(inns), len(rel), tuple(transitions))
 
     def _round(
         self, b: np.ndarray, j: np.ndarray, t: FloatArray, v: FloatArray
@@ -376,12 +385,15 @@ class FleetTwin:
         *,
         horizon_s: float | None = None,
         step_s: float | None = None,
-        plan: Mapping[str, tuple[Sequence[float], Sequence[float]]] | None = None,
+        plan: Plan | None = None,
+        plans: Sequence[Plan] | None = None,
     ) -> Forecast:
         """Forecast the given boilers (default all) from their current estimates.
 
         plan: valve signal → (lead times [s], positions [%]), piecewise constant; the other
-        governed valves stay under their governors.
+        governed valves stay under their governors. plans: one plan per row of
+        ``boilers`` instead (a boiler may appear in several rows), all naming the same
+        valves: several what-ifs computed together.
         """
         cfg = self.config
         horizon = cfg.horizon_s if horizon_s is None else horizon_s
@@ -390,17 +402,10 @@ class FleetTwin:
         base = self._fp_forecast if step == self._fp_forecast.am.dt_s else self.fp
         fp = _subset_params(base, idx)
         st = self.state.rows(idx)
-        input_plan = None
-        if plan:
-            var = VARIABLE[self.model.name]
-            leads = sorted({float(x) for lead, _ in plan.values() for x in lead})
-            values: dict[str, FloatArray] = {}
-            for sig, (lead, pos) in plan.items():
-                col = SIGNALS.index(sig)
-                at = np.searchsorted(np.asarray(lead), leads, side="right") - 1
-                series = np.asarray(pos, dtype=np.float64)[np.maximum(at, 0)]
-                values[var[sig]] = fp.gain[:, col][None, :] * series[:, None] + fp.offset[:, col]
-            input_plan = InputPlan(np.asarray(leads), values)
+        rows = list(plans) if plans is not None else [plan] * len(idx) if plan else []
+        if rows and len(rows) != len(idx):
+            raise ValueError(f"plans: {len(rows)} given for {len(idx)} rows")
+        input_plan = self._input_plan(fp, rows) if rows else None
         limits = [_subset_limit(lim, idx) for lim in self._limits]
         return forecast(
             st,
@@ -412,6 +417,24 @@ class FleetTwin:
             limits=limits,
             band=cfg.band,
         )
+
+    def _input_plan(self, fp: est.FilterParams, rows: Sequence[Plan]) -> InputPlan:
+        """One InputPlan (T, rows) in model units from a plan per row."""
+        signals = sorted(rows[0])
+        if any(sorted(r) != signals for r in rows):
+            raise ValueError("plans: every row must plan the same valves")
+        var = VARIABLE[self.model.name]
+        leads = np.array(sorted({float(x) for r in rows for lead, _ in r.values() for x in lead}))
+        values: dict[str, FloatArray] = {}
+        for sig in signals:
+            col = SIGNALS.index(sig)
+            series = np.empty((len(leads), len(rows)))
+            for k, r in enumerate(rows):
+                lead, pos = r[sig]
+                at = np.searchsorted(np.asarray(lead, dtype=np.float64), leads, side="right") - 1
+                series[:, k] = np.asarray(pos, dtype=np.float64)[np.maximum(at, 0)]
+            values[var[sig]] = fp.gain[:, col][None, :] * series + fp.offset[:, col][None, :]
+        return InputPlan(leads, values)
 
     def _model_limit(self, spec: LimitSpec) -> Limit:
         var = VARIABLE[self.model.name][spec.signal]

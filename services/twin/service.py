@@ -55,7 +55,7 @@ from services.twin.settings import TwinSettings
 from twin_core.alarms import STATES, Transition
 from twin_core.rating import SIGNALS, UNITS
 from twin_core.stream import CODES
-from twin_core.twin import FleetTwin, TwinConfig
+from twin_core.twin import FleetTwin, Plan, TwinConfig
 
 BAD_QUALITY = frozenset({"bad", "out_of_range"})
 JSON_TEXT = str(JSON)
@@ -305,6 +305,89 @@ class Forecaster:
         self._thread.join(10.0)
 
 
+@dataclass
+class WhatIf:
+    """A fresh or what-if forecast asked for, waiting to be computed."""
+
+    query: zenoh.Query
+    boilers: list[int]
+    horizon_s: float | None
+    step_s: float | None
+    plan: Plan | None
+
+
+class WhatIfBatcher:
+    """Computes the forecasts queries ask for on a thread of its own, the ones waiting
+    together: queries with the same horizon, step and planned valves become the rows of
+    one batched FleetTwin.forecast (one row per boiler and plan), so thirty what-ifs cost
+    little more than one. Each query is answered and finalized here."""
+
+    def __init__(self, twin: FleetTwin, keys: list[str], out: TextIO) -> None:
+        self._twin, self._keys, self._out = twin, keys, out
+        self._queue: deque[WhatIf | None] = deque()
+        self._wake = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="what-if", daemon=True)
+        self._thread.start()
+
+    def submit(self, item: WhatIf) -> None:
+        self._queue.append(item)
+        self._wake.set()
+
+    def close(self) -> None:
+        self._queue.append(None)
+        self._wake.set()
+        self._thread.join(10.0)
+
+    def _run(self) -> None:
+        while True:
+            self._wake.wait()
+            self._wake.clear()
+            items: list[WhatIf] = []
+            while self._queue:
+                item = self._queue.popleft()
+                if item is None:
+                    self._answer_all(items)
+                    return
+                items.append(item)
+            self._answer_all(items)
+
+    def _answer_all(self, items: list[WhatIf]) -> None:
+        groups: dict[tuple[Any, ...], list[WhatIf]] = {}
+        for it in items:
+            planned = tuple(sorted(it.plan)) if it.plan else ()
+            groups.setdefault((it.horizon_s, it.step_s, planned), []).append(it)
+        for group in groups.values():
+            try:
+                self._answer(group)
+            except Exception as err:  # reported to every asker of the group
+                if not isinstance(err, ValueError):
+                    _log(f"what-if: internal error {err!r}", self._out)
+                body = json.dumps(
+                    {"error": str(err) if isinstance(err, ValueError) else "internal error"}
+                )
+                for it in group:
+                    it.query.reply_err(body.encode(), encoding=JSON)
+            finally:
+                for it in group:
+                    it.query.drop()  # type: ignore[no-untyped-call]
+
+    def _answer(self, group: list[WhatIf]) -> None:
+        twin = self._twin
+        rows = [(it, i) for it in group for i in it.boilers]
+        idx = np.array([i for _, i in rows], dtype=np.int64)
+        first = group[0]
+        plans = [it.plan for it, _ in rows] if first.plan else None
+        fc = twin.forecast(
+            idx,
+            horizon_s=first.horizon_s,
+            step_s=first.step_s,
+            plans=[p for p in plans if p is not None] if plans else None,
+        )
+        docs = messages.forecast_documents(fc, twin.model, twin.rating, twin.limits, idx)
+        for (it, i), doc in zip(rows, docs, strict=True):
+            it.query.reply(self._keys[i], doc, encoding=JSON)
+
+
 def main(
     config: zenoh.Config,
     settings: TwinSettings,
@@ -329,7 +412,7 @@ def main(
             forecast_step_s=settings.forecast_step_s,
         ),
     )
-    model, rating = twin.model, twin.rating
+    model = twin.model
     intake = Intake(settings, boilers)
     summary = Summary(len(boilers))
     recorded = boilers[: settings.record_boilers]
@@ -365,14 +448,17 @@ def main(
 
     def on_forecast_query(query: zenoh.Query) -> None:
         queries[0] += 1
-        with query:
-            try:
-                answer_forecast(query)
-            except Exception as err:  # a zenoh thread must not die; the asker hears why
-                _log(f"forecast query: internal error {err!r}", out)
-                query.reply_err(json.dumps({"error": "internal error"}).encode(), encoding=JSON)
+        try:
+            deferred = answer_forecast(query)
+        except Exception as err:  # a zenoh thread must not die; the asker hears why
+            _log(f"forecast query: internal error {err!r}", out)
+            query.reply_err(json.dumps({"error": "internal error"}).encode(), encoding=JSON)
+            deferred = False
+        if not deferred:
+            query.drop()  # type: ignore[no-untyped-call]  # answered: finalize it now
 
-    def answer_forecast(query: zenoh.Query) -> None:
+    def answer_forecast(query: zenoh.Query) -> bool:
+        """Answer at once, or hand a fresh forecast to the batcher (True)."""
         try:
             horizon, step = _param(query, "horizon_s"), _param(query, "step_s")
             plan: Mapping[str, tuple[Sequence[float], Sequence[float]]] | None = None
@@ -386,29 +472,21 @@ def main(
                 raise ValueError(f"parameter horizon_s={horizon:g} exceeds 3600 s")
         except (ValueError, DecodeError) as err:
             query.reply_err(json.dumps({"error": str(err)}).encode(), encoding=JSON)
-            return
+            return False
         hits = matching(str(query.key_expr), findex)
         if horizon is None and step is None and plan is None:
             for i in hits:
                 doc = pub.latest_forecast[i]
                 if doc is not None:
                     query.reply(pub.forecast_keys[i], doc, encoding=JSON)
-            return
+            return False
         ready_hits = [i for i in hits if twin.initialized[i]]
         if not ready_hits:
             if hits:
                 query.reply_err(b'{"error": "no estimate yet for this boiler"}', encoding=JSON)
-            return
-        try:
-            fc = twin.forecast(ready_hits, horizon_s=horizon, step_s=step, plan=plan)
-        except ValueError as err:
-            query.reply_err(json.dumps({"error": str(err)}).encode(), encoding=JSON)
-            return
-        docs = messages.forecast_documents(
-            fc, model, rating, twin.limits, np.asarray(ready_hits, dtype=np.int64)
-        )
-        for i, doc in zip(ready_hits, docs, strict=True):
-            query.reply(pub.forecast_keys[i], doc, encoding=JSON)
+            return False
+        whatifs.submit(WhatIf(query, ready_hits, horizon, step, plan))
+        return True
 
     names = [str(b) for b in boilers]
     journal = Journal(settings.journal) if settings.journal is not None else None
@@ -487,6 +565,7 @@ def main(
     with zenoh.open(config) as session, stop_on_signals(stop, caught):
         pub = Publisher(session, keys, boilers)
         forecaster = Forecaster(lambda: _publish_forecasts(twin, pub, recorder, recorded), out)
+        whatifs = WhatIfBatcher(twin, pub.forecast_keys, out)
         entities = ExitStack()  # leaving it undeclares them
         vessel = settings.vessel
         entities.enter_context(session.declare_subscriber(keys.sensors(vessel=vessel), on_sample))
@@ -558,6 +637,7 @@ def main(
                 summary.stopped_by = caught[0] if caught else "stop"
         finally:
             forecaster.close()
+            whatifs.close()
             entities.close()
             pub.close()
             if journal is not None:

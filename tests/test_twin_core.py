@@ -122,3 +122,15 @@ def test_the_forecast_of_some_boilers_equals_their_rows_of_the_fleet_forecast() 
     assert plan.assumption == "plan+governors"
     steam = plan["mu_p"][0][:, 0]
     assert np.allclose(steam[plan.lead_s < 60], 0.3) and np.allclose(steam[plan.lead_s >= 60], 0.9)
+
+
+def test_what_ifs_computed_together_equal_each_computed_alone() -> None:
+    twin = FleetTwin(2, TwinConfig(lateness_s=0.0, horizon_s=120.0))
+    feed(twin, 2, 10.0)
+    p1 = {"steam_valve": ([0.0, 30.0], [40.0, 70.0])}
+    p2 = {"steam_valve": ([0.0, 45.0, 90.0], [60.0, 20.0, 50.0])}
+    together = twin.forecast([1, 0, 1], plans=[p1, p2, p2])
+    for row, (boiler, plan) in enumerate(((1, p1), (0, p2), (1, p2))):
+        alone = twin.forecast([boiler], plan=plan)
+        assert np.allclose(together.mean[:, row], alone.mean[:, 0])
+        assert np.allclose(together.std[:, row], alone.std[:, 0])

@@ -151,6 +151,26 @@ def fast_readings(payload: bytes, batch: bool) -> Sequence[_Reading] | None:
     return readings
 
 
+FIFO_CAPACITY = 100_000
+"""Messages zenoh holds for the twin before it holds the senders back."""
+IDLE_POLL_S = 0.0005
+"""How long the loop sleeps when nothing has arrived (a bound on the added latency)."""
+MAX_DRAIN = 20_000
+"""Messages taken per loop at most, so that states go out while a backlog is worked off."""
+
+
+def _drain(subs: list[Any]) -> list[tuple[str, bytes, str]]:
+    """Everything waiting in the subscribers' FIFOs, up to MAX_DRAIN messages."""
+    items: list[tuple[str, bytes, str]] = []
+    for sub in subs:
+        while len(items) < MAX_DRAIN:
+            sample = sub.try_recv()
+            if sample is None:
+                break
+            items.append((str(sample.key_expr), sample.payload.to_bytes(), str(sample.encoding)))
+    return items
+
+
 class Intake:
     """Turns received payloads into arrays for the core, counting what it cannot use."""
 
@@ -421,13 +441,7 @@ def main(
         if settings.rrd is not None
         else None
     )
-    inbox: deque[tuple[str, bytes, str]] = deque()
-    wake = threading.Event()
     queries = [0]
-
-    def on_sample(sample: zenoh.Sample) -> None:
-        inbox.append((str(sample.key_expr), sample.payload.to_bytes(), str(sample.encoding)))
-        wake.set()
 
     index = {keys.state(b): i for i, b in enumerate(boilers)}
     findex = {keys.forecast(b): i for i, b in enumerate(boilers)}
@@ -568,10 +582,14 @@ def main(
         whatifs = WhatIfBatcher(twin, pub.forecast_keys, out)
         entities = ExitStack()  # leaving it undeclares them
         vessel = settings.vessel
-        entities.enter_context(session.declare_subscriber(keys.sensors(vessel=vessel), on_sample))
-        entities.enter_context(
-            session.declare_subscriber(keys.sensor_batches(vessel=vessel), on_sample)
-        )
+        # samples wait in zenoh's own FIFO (no Python on zenoh's receive thread, no GIL
+        # to contend for); a full FIFO holds the sender back (BLOCK), so nothing is lost
+        subs = [
+            entities.enter_context(
+                session.declare_subscriber(key, zenoh.handlers.FifoChannel(FIFO_CAPACITY))
+            )
+            for key in (keys.sensors(vessel=vessel), keys.sensor_batches(vessel=vessel))
+        ]
         entities.enter_context(
             session.declare_queryable(keys.states(vessel=vessel), on_state_query)
         )
@@ -593,11 +611,9 @@ def main(
             ready(msg)
         try:
             while not stop.is_set():
-                wake.wait(0.05)
-                wake.clear()
-                items = []
-                while inbox:
-                    items.append(inbox.popleft())
+                items = _drain(subs)
+                if not items:
+                    time.sleep(IDLE_POLL_S)
                 now = time.monotonic()
                 if items:
                     last_sample = now

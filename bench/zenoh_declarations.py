@@ -37,6 +37,10 @@ def subscriber(endpoint: str, seconds: float, mode: str) -> None:
                 session.liveliness().declare_token(f"fleet/aurora/b{i}/twin/alive")
                 for i in range(1, 1001)
             ]
+        elif mode == "tokens_elsewhere":  # the same tokens under another root
+            keep += [
+                session.liveliness().declare_token(f"elsewhere/b{i}/alive") for i in range(1, 1001)
+            ]
         elif mode == "publishers":
             keep += [
                 declare_json_publisher(session, f"fleet/aurora/b{i}/twin/state")
@@ -101,10 +105,21 @@ def main() -> int:
         return 0
     print("| boilers' traffic | declared in the subscriber's session | zenoh rx | python |")
     print("|---:|---|---:|---:|")
-    cases = ((1000, "none"), (1000, "tokens"), (1000, "publishers"), (100, "tokens"))
+    cases = (
+        (1000, "none"),
+        (1000, "tokens"),
+        (1000, "tokens_elsewhere"),
+        (1000, "publishers"),
+        (100, "tokens"),
+    )
     for boilers, mode in cases:
         r = measure(boilers, mode)
-        what = {"none": "nothing", "tokens": "1,000 tokens", "publishers": "1,000 publishers"}
+        what = {
+            "none": "nothing",
+            "tokens": "1,000 tokens `fleet/aurora/bN/twin/alive`",
+            "tokens_elsewhere": "1,000 tokens `elsewhere/bN/alive`",
+            "publishers": "1,000 publishers `fleet/aurora/bN/twin/state`",
+        }
         rx, py = r.get("rx", 0.0), r.get("python", 0.0)
         print(f"| {boilers:,} | {what[mode]} | {rx:.2f} | {py:.2f} |", flush=True)
     return 0

@@ -198,7 +198,7 @@ def test_late_out_of_order_duplicated_missing_and_malformed_samples_are_counted(
                 pub.put(payload)
             session.put(key, sample("drum_pressure", "mm", 3.1, 200), encoding=JSON)  # unit
             session.put(key, sample("level_a", "mm", 3.1, 201), encoding=JSON)  # key mismatch
-            session.put(  # a boiler it does not serve
+            session.put(  # a boiler it does not serve: not even delivered to it
                 KEYS.sensor(BoilerId("aurora", "b9"), "drum_pressure"),
                 sample("drum_pressure", "bar(g)", 3.1, 0),
                 encoding=JSON,
@@ -225,7 +225,6 @@ def test_late_out_of_order_duplicated_missing_and_malformed_samples_are_counted(
         "unknown_schema_version": 1,
         "unit_mismatch": 1,
         "key_mismatch": 1,
-        "unknown_boiler": 1,
         "wrong_encoding": 1,
     }, json.dumps(rejected)
 

@@ -151,8 +151,8 @@ def fast_readings(payload: bytes, batch: bool) -> Sequence[_Reading] | None:
     return readings
 
 
-FIFO_CAPACITY = 100_000
-"""Messages zenoh holds for the twin before it holds the senders back."""
+FIFO_CAPACITY = 1_000
+"""Messages zenoh holds per boiler and key for the twin before it holds the sender back."""
 IDLE_POLL_S = 0.0005
 """How long the loop sleeps when nothing has arrived (a bound on the added latency)."""
 MAX_DRAIN = 20_000
@@ -584,11 +584,16 @@ def main(
         vessel = settings.vessel
         # samples wait in zenoh's own FIFO (no Python on zenoh's receive thread, no GIL
         # to contend for); a full FIFO holds the sender back (BLOCK), so nothing is lost
+        # one pair per boiler, on its own keys: with a wildcard over the boilers, zenoh's
+        # receive path would match every message against every declaration under the
+        # fleet's tree, the twin's own tokens and publishers among them (0.9 of a core at
+        # 1,000 boilers: bench/zenoh_declarations.py); each FIFO keeps its boiler's order
         subs = [
             entities.enter_context(
                 session.declare_subscriber(key, zenoh.handlers.FifoChannel(FIFO_CAPACITY))
             )
-            for key in (keys.sensors(vessel=vessel), keys.sensor_batches(vessel=vessel))
+            for boiler in boilers
+            for key in (keys.sensors(boiler), keys.sensor_batch(boiler))
         ]
         entities.enter_context(
             session.declare_queryable(keys.states(vessel=vessel), on_state_query)

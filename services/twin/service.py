@@ -153,8 +153,9 @@ def fast_readings(payload: bytes, batch: bool) -> Sequence[_Reading] | None:
 
 FIFO_CAPACITY = 1_000
 """Messages zenoh holds per boiler and key for the twin before it holds the sender back."""
-IDLE_POLL_S = 0.0005
-"""How long the loop sleeps when nothing has arrived (a bound on the added latency)."""
+IDLE_POLL_S = (0.0005, 0.004)
+"""The loop's sleep when nothing has arrived: the first, doubling while idle up to the
+second (bounds on the latency it adds, and on the polling an idle twin does)."""
 MAX_DRAIN = 20_000
 """Messages taken per loop at most, so that states go out while a backlog is worked off."""
 
@@ -615,10 +616,14 @@ def main(
         if ready is not None:
             ready(msg)
         try:
+            idle_s = IDLE_POLL_S[0]
             while not stop.is_set():
                 items = _drain(subs)
-                if not items:
-                    time.sleep(IDLE_POLL_S)
+                if items:
+                    idle_s = IDLE_POLL_S[0]
+                else:
+                    time.sleep(idle_s)
+                    idle_s = min(2 * idle_s, IDLE_POLL_S[1])
                 now = time.monotonic()
                 if items:
                     last_sample = now

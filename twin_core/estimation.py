@@ -43,6 +43,7 @@ from twin_core.models import Model
 from twin_core.rating import KG_S_TO_T_H, SIGNALS, VARIABLE, Rating, to_model
 from twin_core.scenario import Pid, builtin, measured_of
 from twin_core.sensor_models import default_rating, default_specs
+from twin_core.sensor_models import ranges as instrument_ranges
 from twin_core.terms import FloatArray
 
 
@@ -58,6 +59,9 @@ def sensor_std(rating: Rating) -> dict[str, float]:
         for spec in default_specs(rating)
     }
 
+
+MAX_INFLATION = 1e6
+"""The largest factor re-acquisition inflates P by along one measurement's direction."""
 
 DEFAULT_RATING = Rating()
 """The seed model's default rating (twin_core.sensor_models.default_rating)."""
@@ -187,6 +191,8 @@ class FilterParams:
     input_var: FloatArray  # (b, m) variances of the measured inputs, model units
     q_s: FloatArray  # (ns,) white-noise PSD on the augmented state's rates
     q_u: FloatArray  # (b, m) input-noise PSD, input_var·input_hold_s
+    valid_lo: FloatArray | None = None  # (b, 7) each instrument's range, engineering units:
+    valid_hi: FloatArray | None = None  # a value outside it is no measurement of the process
 
     @property
     def model(self) -> Model:
@@ -264,7 +270,12 @@ def filter_params(
         # add up to (1 + dt_s/hold)·σ_j² in the input's integrated error
         input_var += valve_jitter_std(model, std, dt_s) ** 2 * (1.0 + dt_s / tun.input_hold_s)
     q_s = np.array([*tun.state_rw, *tun.disturbance_rw]) ** 2
-    return FilterParams(am, tun, gain, offset, R, input_var, q_s, input_var * tun.input_hold_s)
+    bounds = {r: instrument_ranges(r) for r in set(per_boiler)}
+    lo = np.array([[bounds[r][s][0] for s in SIGNALS] for r in per_boiler])
+    hi = np.array([[bounds[r][s][1] for s in SIGNALS] for r in per_boiler])
+    return FilterParams(
+        am, tun, gain, offset, R, input_var, q_s, input_var * tun.input_hold_s, lo, hi
+    )
 
 
 @dataclass(frozen=True)
@@ -325,8 +336,13 @@ class Measurements:
 
     @staticmethod
     def from_engineering(fp: FilterParams, values: FloatArray, present: np.ndarray) -> Measurements:
-        """Convert gateway values (engineering units, SIGNALS order) to model units."""
-        return Measurements(fp.gain * values + fp.offset, np.asarray(present, dtype=bool))
+        """Convert gateway values (engineering units, SIGNALS order) to model units; a
+        value outside its instrument's range (a wild or corrupt sample) counts as absent."""
+        present = np.asarray(present, dtype=bool)
+        if fp.valid_lo is not None and fp.valid_hi is not None:
+            with np.errstate(invalid="ignore"):
+                present = present & (values >= fp.valid_lo) & (values <= fp.valid_hi)
+        return Measurements(fp.gain * values + fp.offset, present)
 
 
 @dataclass(frozen=True)
@@ -466,7 +482,8 @@ def update(
         # P ← P + (λ − 1)·(P·Hᵀ)(P·Hᵀ)ᵀ / HPHᵀ
         den = np.maximum(HPH, 1e-300)
         ratio = np.divide(v**2 - r, den, out=np.ones_like(den), where=stale)
-        lam = np.where(stale, np.maximum(1.0, ratio), 1.0)
+        # at most MAX_INFLATION: a wild sample (1e6 bar) re-acquired must not overflow P
+        lam = np.where(stale, np.clip(ratio, 1.0, MAX_INFLATION), 1.0)
         w = np.divide(lam - 1.0, den, out=np.zeros_like(den), where=stale)
         P = P + w[:, None, None] * (PH[:, :, None] * PH[:, None, :])
         PH, S_used = PH * lam[:, None], HPH * lam + r
@@ -486,6 +503,11 @@ def update(
         nis_out[:, k] = np.where(pres, nis, np.nan)
         accepted[:, k], reacquired[:, k] = acc, stale
         last[:, k] = np.where(acc, state.t_s, last[:, k])
+    if am.cz is None:
+        # a nonlinear model's mean stays within its declared state ranges (x1 < 0 would
+        # make the next step's x1^(9/8) NaN): an update that overshoots stops at the bound
+        lo, hi = _state_bounds(am.model)
+        s[:, : am.n] = np.clip(s[:, : am.n], lo, hi)
     if tun.leak_nonnegative:
         s = _project_leak(am, s, P)
     inn = Innovations(MEASURED, nu, S_out, nis_out, present.copy(), accepted, reacquired)
@@ -504,6 +526,13 @@ def _redundant(model_name: str) -> tuple[tuple[int, ...], ...]:
 _PARTNERS: Mapping[str, tuple[tuple[int, ...], ...]] = MappingProxyType(
     {name: _redundant(name) for name in VARIABLE}
 )
+
+
+def _state_bounds(model: Model) -> tuple[FloatArray, FloatArray]:
+    """The declared range of each state (unbounded where the model declares none)."""
+    lo = np.array([model.ranges.get(x, (-np.inf, np.inf))[0] for x in model.states])
+    hi = np.array([model.ranges.get(x, (-np.inf, np.inf))[1] for x in model.states])
+    return lo, hi
 
 
 def _project_leak(am: AugmentedModel, s: FloatArray, P: FloatArray) -> FloatArray:

@@ -334,8 +334,7 @@ class FleetTwin:
         self, fresh: np.ndarray, times: FloatArray, values: FloatArray, present: np.ndarray
     ) -> None:
         model_values = self.fp.gain * values + self.fp.offset
-        x = est.estimate(self.state, self.fp).mean[:, : self.fp.am.n].copy()
-        x[:] = [self.model.default_initial[s] for s in self.model.states]
+        x = np.tile([self.model.default_initial[s] for s in self.model.states], (self.n, 1))
         for i, col in self._direct.items():
             x[:, i] = np.where(present[:, col], model_values[:, col], x[:, i])
         u = self.state.u.copy()
@@ -471,6 +470,8 @@ def _subset_params(fp: est.FilterParams, idx: np.ndarray) -> est.FilterParams:
         R=take(fp.R),
         input_var=take(fp.input_var),
         q_u=take(fp.q_u),
+        valid_lo=None if fp.valid_lo is None else take(fp.valid_lo),
+        valid_hi=None if fp.valid_hi is None else take(fp.valid_hi),
     )
 
 

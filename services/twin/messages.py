@@ -15,7 +15,9 @@ from typing import Any
 import numpy as np
 import orjson
 
+from services.bus import encode
 from services.bus.schemas import UNITS, AlarmList, Forecast, TwinState
+from services.journal.store import to_status
 from twin_core.alarms import statuses
 from twin_core.estimation import Estimate
 from twin_core.forecast import Forecast as CoreForecast
@@ -35,8 +37,6 @@ FORECAST_SIGNALS: dict[str, str] = {
     "steam_valve": "steam_valve",
 }
 """Signals a forecast carries (the level once, as ``drum_level``) and their names."""
-
-DISTURBANCE_UNITS = {"d_leak": "1", "d_p": "1", "g_fuel": "1", "g_feed": "1"}
 
 
 def unit_of(model: Model, name: str) -> str:
@@ -92,12 +92,14 @@ def forecast_documents(
     rating: Rating,
     limits: Sequence[LimitSpec],
     boilers: np.ndarray,
+    bands: dict[str, tuple[FloatArray, FloatArray, FloatArray]] | None = None,
 ) -> list[bytes]:
     """One Forecast JSON document per boiler of ``fc`` (in its batch order: ``boilers``
     of the fleet); ``limits`` are the engineering-unit limits of its crossings."""
     spec = {lim.tag: lim for lim in limits}
     thresholds = {lim.tag: lim.at(boilers).tolist() for lim in limits}
-    bands = engineering_bands(fc, model, rating)
+    if bands is None:
+        bands = engineering_bands(fc, model, rating)
     lead = fc.lead_s
     horizon = float(lead[-1])
     b = fc.mean.shape[1]
@@ -155,22 +157,5 @@ def forecast_documents(
 def alarm_list(twin: FleetTwin, boiler: int, include_normal: bool = False) -> bytes:
     """The AlarmList of one boiler: its alarms not in normal (or all), highest first."""
     t = float(twin.state.t_s[boiler]) if twin.initialized[boiler] else 0.0
-    items = [
-        {
-            "alarm": st.alarm,
-            "state": st.state,
-            "priority": st.priority,
-            "kind": st.kind,
-            "message": st.message,
-            "since_s": st.since_s if math.isfinite(st.since_s) else t,
-            "active": st.active,
-            "first_out": st.first_out,
-            "value": st.value,
-            "limit": st.limit if math.isfinite(st.limit) else None,
-            "acked_by": st.acked_by,
-            "comment": st.comment,
-            "shelved_until_s": st.shelved_until_s,
-        }
-        for st in statuses(twin.table, twin.bank, boiler, include_normal)
-    ]
-    return orjson.dumps({"schema": AlarmList.SCHEMA, "t_s": t, "alarms": items})
+    items = [to_status(st) for st in statuses(twin.table, twin.bank, boiler, include_normal)]
+    return encode(AlarmList(t_s=t, alarms=items))

@@ -53,6 +53,7 @@ from services.sensors.service import stop_on_signals
 from services.twin import messages
 from services.twin.settings import TwinSettings
 from twin_core.alarms import STATES, Transition
+from twin_core.forecast import engineering_bands
 from twin_core.rating import SIGNALS, UNITS
 from twin_core.stream import CODES
 from twin_core.twin import FleetTwin, Plan, TwinConfig
@@ -742,13 +743,11 @@ def _publish_forecasts(
     idx = np.flatnonzero(twin.initialized)
     fc = twin.forecast(idx)
     twin.set_crossings(fc, idx)
-    docs = messages.forecast_documents(fc, twin.model, twin.rating, twin.limits, idx)
+    bands = engineering_bands(fc, twin.model, twin.rating)
+    docs = messages.forecast_documents(fc, twin.model, twin.rating, twin.limits, idx, bands)
     pub.forecasts_out(idx, docs)
     if recorder is None:
         return
-    from twin_core.forecast import engineering_bands
-
-    bands = engineering_bands(fc, twin.model, twin.rating)
     for r, i in enumerate(idx.tolist()):
         if i >= len(recorded):
             break

@@ -18,6 +18,7 @@ import pytest
 from tests import twin_truth as tt
 from twin_core.forecast import (
     Crossing,
+    Governors,
     InputPlan,
     Limit,
     default_governors,
@@ -261,3 +262,73 @@ def test_governors_pass_their_sensor_noise_to_the_forecast() -> None:
     np.testing.assert_allclose(noisy.mean, exact.mean, rtol=1e-12)
     for var in ("mu_v", "phi_y"):
         assert np.all(noisy[var][1][5:] > exact[var][1][5:]), var
+
+
+def _stressed(gov: Governors, rng: np.random.Generator) -> Governors:
+    """Governors pushed into every branch of their linearization: tight output limits
+    (saturated, winding), slow slew rates (rate-limited) and a derivative term."""
+    p = gov.params
+    b, g = p.kp.shape
+
+    def some(lo: float, hi: float) -> np.ndarray:
+        return rng.uniform(lo, hi, (b, g))
+
+    return dataclasses.replace(
+        gov,
+        params=dataclasses.replace(
+            p,
+            hi=np.where(rng.random((b, g)) < 0.5, p.hi, gov.state.prev_output + some(0, 0.02)),
+            lo=np.where(rng.random((b, g)) < 0.5, p.lo, gov.state.prev_output - some(0, 0.02)),
+            rate_up=np.where(rng.random((b, g)) < 0.5, p.rate_up, some(1e-4, 1e-3)),
+            rate_down=np.where(rng.random((b, g)) < 0.5, p.rate_down, some(1e-4, 1e-3)),
+            kd=some(0.0, 0.5),
+        ),
+    )
+
+
+@pytest.mark.parametrize("case", ["governors", "stressed", "plan", "held", "walk", "no_noise"])
+def test_compiled_forecast_equals_the_numpy_reference(case: str) -> None:
+    """twin_core.kernels.linear_forecast against the numpy loop, every branch: means to
+    1e-12, standard deviations to 1e-9 relative (fused multiply-adds and reordered sums
+    are the only difference)."""
+    s = tt.suite("seed")
+    st = s.filtered.states[1500]
+    rng = np.random.default_rng(3)
+    gov: Governors | None = default_governors(st, s.fp)
+    plan = None
+    walk = case == "walk"
+    if case == "stressed":
+        gov = _stressed(default_governors(st, s.fp), rng)
+    elif case == "plan":  # the steam valve stepped, the fuel valve planned per boiler
+        b = st.s.shape[0]
+        plan = InputPlan(
+            np.array([0.0, 12.0, 31.0]),
+            {"mu_p": np.array([0.6, 0.9, 0.4]), "mu_g": rng.uniform(0.3, 0.9, (3, b))},
+        )
+    elif case == "held":
+        gov = None
+    elif case == "no_noise":
+        assert gov is not None
+        gov = dataclasses.replace(gov, noise_psd=None)
+    kw = dict(horizon_s=120.0, step_s=1.0, plan=plan, disturbance_walk=walk)
+    ref = forecast(st, s.fp, gov, engine="numpy", **kw)  # type: ignore[arg-type]
+    out = forecast(st, s.fp, gov, engine="numba", **kw)  # type: ignore[arg-type]
+    assert out.assumption == ref.assumption and out.names == ref.names
+    np.testing.assert_allclose(out.mean, ref.mean, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(out.std, ref.std, rtol=1e-9, atol=1e-15)
+    if case == "stressed":  # the limits and slew rates did bind
+        free = forecast(st, s.fp, default_governors(st, s.fp), engine="numpy", **kw)  # type: ignore[arg-type]
+        moved = np.abs(out["mu_g"][0] - free["mu_g"][0]).max(axis=0)
+        assert np.count_nonzero(moved > 1e-3) > len(moved) // 4
+
+
+def test_compiled_forecast_is_used_for_the_seed_model_only() -> None:
+    """A nonlinear model (bell_astrom) runs in numpy under either engine; an unknown
+    engine is refused by name."""
+    s = tt.suite("bell_astrom")
+    st = s.filtered.states[900]
+    a = forecast(st, s.fp, default_governors(st, s.fp), horizon_s=10.0, engine="numba")
+    b = forecast(st, s.fp, default_governors(st, s.fp), horizon_s=10.0, engine="numpy")
+    np.testing.assert_array_equal(a.mean, b.mean)
+    with pytest.raises(ValueError, match="unknown engine 'jax'"):
+        forecast(st, s.fp, None, horizon_s=10.0, engine="jax")  # type: ignore[arg-type]

@@ -38,16 +38,18 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
+from functools import cache
 from statistics import NormalDist
 from typing import Literal
 
 import numpy as np
 
 from twin_core import augmented as aug
+from twin_core import kernels
 from twin_core.augmented import MEASURED
 from twin_core.estimation import DEFAULT_GOVERNOR_SCENARIO, FilterParams, FilterState
 from twin_core.governors import PIDParams, PIDState, pid_step
-from twin_core.models import Model
+from twin_core.models import Model, get_model
 from twin_core.rating import VARIABLE, Rating, to_engineering
 from twin_core.scenario import Pid, builtin, measured_of
 from twin_core.sensor_models import RULES
@@ -77,10 +79,23 @@ def scenario_gains(
     model: Model, batch: int, scenario: str | None = None
 ) -> tuple[tuple[str, ...], tuple[str, ...], PIDParams]:
     """Governed inputs, what each regulates, and their gains and limits from a scenario."""
-    sc = builtin(scenario or DEFAULT_GOVERNOR_SCENARIO[model.name])
-    if sc.model != model.name:
-        raise ValueError(f"scenario {sc.name!r} is for {sc.model}, not {model.name}")
-    names = tuple(n for n in model.inputs if isinstance(sc.inputs[n], Pid))
+    names, measured, fields = _gains(model.name, scenario or DEFAULT_GOVERNOR_SCENARIO[model.name])
+    params = PIDParams(
+        **{f: np.tile(np.asarray(v, dtype=np.float64), (batch, 1)) for f, v in fields.items()}
+    )
+    return names, measured, params
+
+
+@cache
+def _gains(
+    model: str, scenario: str
+) -> tuple[tuple[str, ...], tuple[str, ...], dict[str, tuple[float, ...]]]:
+    """The governors of a built-in scenario, parsed once."""
+    sc = builtin(scenario)
+    if sc.model != model:
+        raise ValueError(f"scenario {sc.name!r} is for {sc.model}, not {model}")
+    names = tuple(n for n in sc.inputs if isinstance(sc.inputs[n], Pid))
+    names = tuple(n for n in get_model(model).inputs if n in names)
     fields: dict[str, list[float]] = {f: [] for f in PIDParams.__dataclass_fields__}
     for n in names:
         spec = sc.inputs[n]
@@ -98,10 +113,8 @@ def scenario_gains(
             ("rate_up", rates[1]),
         ):
             fields[f].append(v)
-    params = PIDParams(
-        **{f: np.tile(np.asarray(v, dtype=np.float64), (batch, 1)) for f, v in fields.items()}
-    )
-    return names, tuple(measured_of(sc, n) for n in names), params
+    measured = tuple(measured_of(sc, n) for n in names)
+    return names, measured, {f: tuple(v) for f, v in fields.items()}
 
 
 def bumpless(
@@ -264,6 +277,11 @@ def crossing(fc: Forecast, limit: Limit) -> Crossing:
     )
 
 
+CHUNK = 64
+"""Boilers the compiled forecast takes through the horizon at a time: its working set,
+about 2.5 kB a boiler for the seed model, then stays in the cache."""
+
+
 def forecast(
     est: FilterState,
     fp: FilterParams,
@@ -275,6 +293,7 @@ def forecast(
     limits: Sequence[Limit] = (),
     band: float = 0.90,
     disturbance_walk: bool = False,
+    engine: Literal["numba", "numpy"] = "numba",
 ) -> Forecast:
     """Forecast every boiler from its estimate; see the module docstring for the maths.
 
@@ -282,57 +301,197 @@ def forecast(
     onboard governors started bumpless; None: every unplanned input held where it is).
     disturbance_walk: let the disturbances keep random-walking over the horizon at the
     filter's rates (wider bands) instead of holding them at their estimates.
+    engine: "numba" runs a linear model without outputs whose governors measure states
+    (the seed model) in the compiled loop twin_core.kernels.linear_forecast, anything else
+    in numpy; "numpy" always in numpy (the reference the tests hold the kernel to).
     """
     if not (step_s > 0 and horizon_s >= step_s):
         raise ValueError(f"need 0 < step_s <= horizon_s, got {step_s}, {horizon_s}")
     if not 0 < band < 1:
         raise ValueError(f"band must be in (0, 1), got {band}")
+    if engine not in ("numba", "numpy"):
+        raise ValueError(f"unknown engine {engine!r}; known: numba, numpy")
     am, model = aug.with_step(fp.am, step_s), fp.model
-    b, ns = fp.batch, am.ns
+    ns = am.ns
     planned = set(plan.values) if plan is not None else set()
     unknown = sorted(planned - set(model.inputs))
     if unknown:
         raise ValueError(f"plan: {unknown[0]!r} is not an input of {model.name}")
     gov = _keep_unplanned(governors, planned, ns) if governors is not None else None
-    g = len(gov.inputs) if gov is not None else 0
-    nc = ns + 2 * g
-    gidx = [model.inputs.index(n) for n in gov.inputs] if gov is not None else []
-    n_steps = round(horizon_s / step_s)
-    h = np.full(b, float(step_s))
-    names = model.states + model.outputs + model.inputs
-    lead: FloatArray = np.arange(n_steps + 1, dtype=np.float64) * np.float64(step_s)
-    mean = np.empty((n_steps + 1, b, len(names)))
+    loop = _Loop.setup(est, fp, am, gov, horizon_s, step_s, plan, disturbance_walk)
+    run = _run_compiled if engine == "numba" and loop.compilable() else _run_numpy
+    mean, var = run(loop)
+    assumption = "plan" if plan is not None else "governors"
+    if plan is not None and gov is not None:
+        assumption = "plan+governors"
+    fc = Forecast(
+        model.name,
+        assumption,
+        est.t_s.copy(),
+        loop.lead,
+        loop.names,
+        mean,
+        np.sqrt(np.maximum(var, 0.0)),
+        band,
+        (),
+    )
+    return replace(fc, crossings=tuple(crossing(fc, lim) for lim in limits))
+
+
+@dataclass(frozen=True)
+class _Loop:
+    """What both forms of the forecast loop start from.
+
+    c is ordered [x; integrals; previous outputs; disturbances]: the disturbances' rows of
+    Φ are the identity, so only the first n + 2g rows of P_c need propagating.
+    """
+
+    est: FilterState
+    am: aug.AugmentedModel
+    gov: Governors | None
+    plan: InputPlan | None
+    step_s: float
+    n_steps: int
+    lead: FloatArray
+    names: tuple[str, ...]
+    gidx: list[int]
+    Pc: FloatArray  # (b, nc, nc) at lead 0
+    q_s: FloatArray  # (ns,)
+    nvar: FloatArray | None  # (b, g) variance of the governors' sensor noise over a step
+
+    @staticmethod
+    def setup(
+        est: FilterState,
+        fp: FilterParams,
+        am: aug.AugmentedModel,
+        gov: Governors | None,
+        horizon_s: float,
+        step_s: float,
+        plan: InputPlan | None,
+        disturbance_walk: bool,
+    ) -> _Loop:
+        model, ns, n = fp.model, am.ns, am.n
+        g = len(gov.inputs) if gov is not None else 0
+        n_steps = round(horizon_s / step_s)
+        lead: FloatArray = np.arange(n_steps + 1, dtype=np.float64) * np.float64(step_s)
+        orig = [*range(n), *range(ns, ns + 2 * g), *range(n, ns)]  # c index → [s; I; u]
+        P0 = np.zeros((fp.batch, ns + 2 * g, ns + 2 * g))
+        if gov is not None and gov.cov is not None:
+            P0[:] = gov.cov
+        else:
+            P0[:, :ns, :ns] = est.P
+        q_s = fp.q_s.copy()
+        if not disturbance_walk:
+            q_s[n:] = 0.0  # the disturbances keep their estimated values (and uncertainty)
+        # held over a forecast step, white noise of PSD q has variance q/step_s
+        nvar = None if gov is None or gov.noise_psd is None else gov.noise_psd / step_s
+        return _Loop(
+            est,
+            am,
+            gov,
+            plan,
+            float(step_s),
+            n_steps,
+            lead,
+            model.states + model.outputs + model.inputs,
+            [model.inputs.index(nm) for nm in gov.inputs] if gov is not None else [],
+            P0[:, orig][:, :, orig],
+            q_s,
+            nvar,
+        )
+
+    def compilable(self) -> bool:
+        """Whether twin_core.kernels.linear_forecast computes this forecast."""
+        model = self.am.model
+        measured_states = self.gov is None or all(v in model.states for v in self.gov.measured)
+        return self.am.cz is not None and not model.outputs and measured_states
+
+
+def _run_compiled(loop: _Loop) -> tuple[FloatArray, FloatArray]:
+    """Mean and variance (T+1, b, k) from the compiled loop (a linear model, no outputs),
+    CHUNK boilers at a time so that the kernel's working set stays in the cache."""
+    am, gov, est = loop.am, loop.gov, loop.est
+    assert am.cached is not None and am.cz is not None
+    b, m, g = am.batch, am.m, len(loop.gidx)
+    if gov is not None:
+        p, st = gov.params, gov.state
+        pid = np.stack([getattr(p, f) for f in PIDParams.__dataclass_fields__], axis=1)
+        pstate = np.stack([getattr(st, f) for f in PIDState.__dataclass_fields__], axis=1)
+        gmeas = np.array([am.model.states.index(v) for v in gov.measured], dtype=np.int64)
+    else:
+        pid, pstate, gmeas = np.zeros((b, 9, 0)), np.zeros((b, 4, 0)), np.zeros(0, np.int64)
+    if loop.plan is not None:
+        lead_p = np.asarray(loop.plan.lead_s, dtype=np.float64)
+        pidx = np.array([am.model.inputs.index(nm) for nm in loop.plan.values], dtype=np.int64)
+        tp = len(lead_p)
+        vals = [
+            np.broadcast_to(np.asarray(v, dtype=np.float64).reshape(tp, -1), (tp, b)).T
+            for v in loop.plan.values.values()
+        ]
+        pval = np.stack(vals, axis=2)  # (b, Tp, p)
+    else:
+        lead_p, pidx, pval = np.zeros(1), np.zeros(0, np.int64), np.zeros((b, 1, 0))
+    # per-boiler inputs, boiler axis first; the kernel takes each chunk boiler-last
+    rows = (
+        am.cached.Ad,
+        am.cached.Bd,
+        am.cz.J[:, :, :m],
+        est.s,
+        est.u,
+        loop.Pc,
+        pid,
+        pstate,
+        loop.nvar if loop.nvar is not None else np.zeros((b, g)),
+        pval,
+    )
+    roles = np.array([am.roles.fuel, am.roles.feed, am.roles.steam], dtype=np.int64)
+    gidx = np.array(loop.gidx, dtype=np.int64)
+    q_s = np.ascontiguousarray(loop.q_s, dtype=np.float64)
+    k = len(loop.names)
+    mean = np.empty((loop.n_steps + 1, b, k))
     var = np.empty_like(mean)
-    # c in the order [x; integrals; previous outputs; disturbances]: the disturbances'
-    # rows of Φ are the identity, so only the first n + 2g rows of P_c need propagating
-    n = am.n
+    for i0 in range(0, b, CHUNK):
+        i1 = min(i0 + CHUNK, b)
+        Ad, Bd, J, s, u, Pc, pid_c, pst, nvar, pv = (
+            np.ascontiguousarray(np.moveaxis(a[i0:i1], 0, -1)) for a in rows
+        )
+        mc = np.empty((loop.n_steps + 1, k, i1 - i0))
+        vc = np.empty_like(mc)
+        kernels.linear_forecast(
+            Ad, Bd, J, s, u, Pc, roles, gidx, gmeas, pid_c, pst, loop.nvar is not None, nvar,
+            q_s, lead_p, pidx, pv,
+            loop.step_s, loop.n_steps, mc, vc,
+        )  # fmt: skip
+        mean[:, i0:i1] = mc.transpose(0, 2, 1)
+        var[:, i0:i1] = vc.transpose(0, 2, 1)
+    return mean, var
+
+
+def _run_numpy(loop: _Loop) -> tuple[FloatArray, FloatArray]:
+    """Mean and variance (T+1, b, k) from the loop in numpy, for any model."""
+    am, gov, est, plan, step_s = loop.am, loop.gov, loop.est, loop.plan, loop.step_s
+    model, b, n, names, gidx = am.model, am.batch, am.n, loop.names, loop.gidx
+    g = len(gidx)
+    nc = am.ns + 2 * g
     X, GI, GU = slice(0, n), slice(n, n + g), slice(n + g, n + 2 * g)
     D, npg = slice(n + 2 * g, nc), n + 2 * g
-    orig = [*range(n), *range(ns, ns + 2 * g), *range(n, ns)]  # c index → [s; I; u] index
-    P0 = np.zeros((b, nc, nc))
-    if gov is not None and gov.cov is not None:
-        P0[:] = gov.cov
-    else:
-        P0[:, :ns, :ns] = est.P
-    Pc = P0[:, orig][:, :, orig]
+    h = np.full(b, step_s)
+    mean = np.empty((loop.n_steps + 1, b, len(names)))
+    var = np.empty_like(mean)
+    Pc = loop.Pc.copy()
     eye_I = np.zeros((g, nc))
     eye_I[:, GI] = np.eye(g)
     eye_u = np.zeros((g, nc))
     eye_u[:, GU] = np.eye(g)
-    q_s = fp.q_s.copy()
-    if not disturbance_walk:
-        q_s[am.n :] = 0.0  # the disturbances keep their estimated values (and uncertainty)
-    s, gs = est.s.copy(), gov.state if gov is not None else None
-    # held over a forecast step, white noise of PSD q has variance q/step_s
-    nvar = None if gov is None or gov.noise_psd is None else gov.noise_psd / step_s
+    s, gs, nvar = est.s.copy(), gov.state if gov is not None else None, loop.nvar
     du_dn = dI_dn = np.zeros((b, g))
     L = np.zeros((b, len(names), nc))
     M = np.zeros((b, g, nc))
     Phi = np.zeros((b, npg, nc))  # the rows of Φ for [x; I; u]
-    for k in range(n_steps + 1):
+    for k in range(loop.n_steps + 1):
         u = est.u.copy()
         if plan is not None:
-            for nm, val in plan.at(float(lead[k]), b).items():
+            for nm, val in plan.at(float(loop.lead[k]), b).items():
                 u[:, model.inputs.index(nm)] = val
         du_dc = np.zeros((b, g, nc))
         if gov is not None and gs is not None:
@@ -364,7 +523,7 @@ def forecast(
         var[k] = np.einsum("bki,bki->bk", L @ Pc, L)
         if nvar is not None:
             var[k] += np.einsum("bkg,bg->bk", (d_u[:, :, gidx] * du_dn[:, None, :]) ** 2, nvar)
-        if k == n_steps:
+        if k == loop.n_steps:
             break
         s, F, G = aug.step(am, s, u, h)
         Phi[:, X, X], Phi[:, X, D] = F[:, :n, :n], F[:, :n, n:]
@@ -374,7 +533,7 @@ def forecast(
             Phi[:, GI, :] = dI_dc
             Phi[:, GU, :] = du_dc
             gs = gs_new
-        Qs = aug.process_noise(F, G, h, q_s, None)
+        Qs = aug.process_noise(F, G, h, loop.q_s, None)
         # P_c = Φ·P_c·Φᵀ + Q, by blocks: T = Φ_p·P_c; P_pp = T·Φ_pᵀ, P_pd = T_d, P_dd kept
         T = Phi @ Pc
         Pc[:, :npg, :npg] = T @ Phi.transpose(0, 2, 1)
@@ -391,21 +550,7 @@ def forecast(
             Gam[:, GI] = np.einsum("bg,gh->bgh", dI_dn, np.eye(g))
             Gam[:, GU] = np.einsum("bg,gh->bgh", du_dn, np.eye(g))
             Pc[:, :npg, :npg] += (Gam * nvar[:, None, :]) @ Gam.transpose(0, 2, 1)
-    assumption = "plan" if plan is not None else "governors"
-    if plan is not None and gov is not None:
-        assumption = "plan+governors"
-    fc = Forecast(
-        model.name,
-        assumption,
-        est.t_s.copy(),
-        lead,
-        names,
-        mean,
-        np.sqrt(np.maximum(var, 0.0)),
-        band,
-        (),
-    )
-    return replace(fc, crossings=tuple(crossing(fc, lim) for lim in limits))
+    return mean, var
 
 
 def _keep_unplanned(gov: Governors, planned: set[str], ns: int) -> Governors | None:

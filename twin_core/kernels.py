@@ -115,3 +115,331 @@ def linear_closed_loop(
                 zr, zn = z[r], znew[r]
                 for i in range(b):
                     zr[i] = zn[i]
+
+
+# the augmented state's disturbances, after the n model states (twin_core.augmented)
+LEAK, OFFSET, GAIN, FEED_GAIN = range(4)
+FAST = {"contract", "reassoc", "nsz", "arcp"}
+"""Floating-point liberties for the forecast: fused multiply-adds and reordered sums (the
+results move by rounding only), never the assumption that no value is infinite or NaN."""
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy", fastmath=FAST)
+def linear_forecast(
+    Ad: FloatArray,  # (n, n, b) the exact step of z for h
+    Bd: FloatArray,  # (n, m + 1, b), column m: the pressure offset d_p
+    J: FloatArray,  # (n, m, b): x = z + J·u_eff
+    s: FloatArray,  # (n + 4, b) the augmented state [z; d_leak; d_p; g_fuel; g_feed], in place
+    u0: FloatArray,  # (m, b) the valves held (where neither a plan nor a governor acts)
+    Pc: FloatArray,  # (nc, nc, b) covariance of c = [x; integrals; prev outputs; d], in place
+    roles: np.ndarray,  # (3,) int: the fuel, feed and steam inputs
+    gidx: np.ndarray,  # (g,) int: the input each governor drives
+    gmeas: np.ndarray,  # (g,) int: the state each governor measures
+    pid: FloatArray,  # (9, g, b): setpoint kp ki kd tf lo hi rate_down rate_up
+    pstate: FloatArray,  # (4, g, b): integral deriv prev_measured prev_output, in place
+    noisy: bool,  # governors act on measurements with sensor noise of variance nvar
+    nvar: FloatArray,  # (g, b)
+    q_s: FloatArray,  # (n + 4,) white-noise PSD on the augmented state's rates
+    plan_lead: FloatArray,  # (Tp,) ascending lead times from which plan_val holds
+    plan_idx: np.ndarray,  # (p,) int: the planned inputs
+    plan_val: FloatArray,  # (Tp, p, b)
+    h: float,
+    n_steps: int,
+    mean: FloatArray,  # out (n_steps + 1, n + m, b): states, then inputs
+    var: FloatArray,  # out (n_steps + 1, n + m, b)
+) -> None:
+    """twin_core.forecast.forecast for a linear model without outputs, compiled.
+
+    The same closed loop and the same linearization, step for step (tests hold the two
+    equal): the mean through the saturating governors, the covariance of
+    c = [x; integrals; previous outputs; disturbances] through Φ·P_c·Φᵀ + Q, with the
+    disturbances' rows of Φ the identity, so only its first n + 2g rows are formed.
+    """
+    n, m, b = J.shape[0], J.shape[1], J.shape[2]
+    g, p, nc = gidx.shape[0], plan_idx.shape[0], Pc.shape[0]
+    npg = D = n + 2 * g  # rows of Φ formed; the first disturbance column of c
+    fuel, feed, steam = roles[0], roles[1], roles[2]
+    u = np.empty((m, b))
+    fac = np.ones((m, b))  # ∂u_eff/∂u: g_fuel, g_feed, else 1
+    ueff = np.empty((m, b))
+    x = np.empty((n, b))
+    dx_dd = np.zeros((n, 4, b))  # ∂x/∂d through u_eff (J·∂u_eff/∂d)
+    ys = np.empty((g, b))
+    M = np.zeros((g, nc, b))  # ∂y/∂c of what each governor measures
+    du_dc = np.zeros((g, nc, b))
+    dI_dc = np.zeros((g, nc, b))
+    du_dn = np.zeros((g, b))
+    dI_dn = np.zeros((g, b))
+    L = np.zeros((n + m, nc, b))
+    Phi = np.zeros((npg, nc, b))
+    T = np.empty((npg, nc, b))
+    gam = np.zeros((npg, b))
+    acc = np.empty(b)
+    kplan = 0
+    for k in range(n_steps + 1):
+        lead = k * h
+        for j in range(m):
+            for i in range(b):
+                u[j, i] = u0[j, i]
+        if p > 0:
+            while kplan + 1 < plan_lead.shape[0] and plan_lead[kplan + 1] <= lead + 1e-9:
+                kplan += 1
+            for q in range(p):
+                for i in range(b):
+                    u[plan_idx[q], i] = plan_val[kplan, q, i]
+        for i in range(b):
+            fac[fuel, i] = s[n + GAIN, i]
+            fac[feed, i] = s[n + FEED_GAIN, i]
+        if g > 0:
+            # the governors read the plant driven by their previous outputs
+            for a in range(g):
+                jj = gidx[a]
+                for i in range(b):
+                    prev = pstate[3, a, i]
+                    u[jj, i] = u0[jj, i] if np.isnan(prev) else prev
+            _effective(u, s, fac, steam, n, ueff)
+            for a in range(g):
+                r = gmeas[a]
+                for i in range(b):
+                    y = s[r, i]
+                    for j in range(m):
+                        y += J[r, j, i] * ueff[j, i]
+                    ys[a, i] = y
+                    for c in range(nc):
+                        M[a, c, i] = 0.0
+                    M[a, r, i] = 1.0
+                    M[a, D + LEAK, i] = J[r, steam, i]
+                    M[a, D + GAIN, i] = J[r, fuel, i] * u[fuel, i]
+                    M[a, D + FEED_GAIN, i] = J[r, feed, i] * u[feed, i]
+                    for a2 in range(g):
+                        j2 = gidx[a2]
+                        M[a, n + g + a2, i] = J[r, j2, i] * fac[j2, i]
+            for a in range(g):
+                jj = gidx[a]
+                for i in range(b):
+                    uu, lin, rate, wind = _governor(pid, pstate, a, i, ys[a, i], h)
+                    kp, ki = pid[1, a, i], pid[2, a, i]
+                    wi = 0.0 if wind else ki * h
+                    for c in range(nc):
+                        du_dc[a, c, i] = -kp * M[a, c, i] if lin else 0.0
+                        dI_dc[a, c, i] = -wi * M[a, c, i]
+                    if lin:
+                        du_dc[a, n + a, i] += 1.0
+                    elif rate:
+                        du_dc[a, n + g + a, i] = 1.0
+                    dI_dc[a, n + a, i] += 1.0
+                    du_dn[a, i] = -kp if lin else 0.0
+                    dI_dn[a, i] = -wi
+                    u[jj, i] = uu
+        # the variables x = z + J·u_eff and the valves, with their rows L of ∂/∂c
+        _effective(u, s, fac, steam, n, ueff)
+        for r in range(n):
+            for i in range(b):
+                xr = s[r, i]
+                for j in range(m):
+                    xr += J[r, j, i] * ueff[j, i]
+                x[r, i] = xr
+                mean[k, r, i] = xr
+                dx_dd[r, LEAK, i] = J[r, steam, i]
+                dx_dd[r, OFFSET, i] = 0.0
+                dx_dd[r, GAIN, i] = J[r, fuel, i] * u[fuel, i]
+                dx_dd[r, FEED_GAIN, i] = J[r, feed, i] * u[feed, i]
+                for c in range(nc):
+                    L[r, c, i] = 0.0
+                L[r, r, i] = 1.0
+                for dd in range(4):
+                    L[r, D + dd, i] = dx_dd[r, dd, i]
+            _through_governors(L, r, J, fac, gidx, du_dc)
+        for j in range(m):
+            for i in range(b):
+                mean[k, n + j, i] = u[j, i]
+            for c in range(nc):
+                for i in range(b):
+                    L[n + j, c, i] = 0.0
+            for a in range(g):
+                if gidx[a] == j:
+                    for c in range(nc):
+                        for i in range(b):
+                            L[n + j, c, i] = du_dc[a, c, i]
+        # var = diag(L·P_c·Lᵀ), P_c symmetric: each pair of columns once
+        for r in range(n + m):
+            for i in range(b):
+                acc[i] = 0.0
+            for c1 in range(nc):
+                for i in range(b):
+                    acc[i] += L[r, c1, i] * Pc[c1, c1, i] * L[r, c1, i]
+                for c2 in range(c1 + 1, nc):
+                    for i in range(b):
+                        acc[i] += 2.0 * L[r, c1, i] * Pc[c1, c2, i] * L[r, c2, i]
+            if noisy:
+                for a in range(g):
+                    jj = gidx[a]
+                    for i in range(b):
+                        # ∂(variable r)/∂u_jj: through J·fac for a state, 1 for itself
+                        d = J[r, jj, i] * fac[jj, i] if r < n else (1.0 if r - n == jj else 0.0)
+                        w = d * du_dn[a, i]
+                        acc[i] += w * w * nvar[a, i]
+            for i in range(b):
+                var[k, r, i] = acc[i]
+        if k == n_steps:
+            break
+        # Φ's rows for x: [Ad | 0 | ∂z'/∂d] + G_gov·∂u/∂c with G = Bd·diag(fac); then
+        # the integrals' and the outputs' rows
+        for r in range(n):
+            for i in range(b):
+                for c in range(n):
+                    Phi[r, c, i] = Ad[r, c, i]
+                for c in range(n, D):
+                    Phi[r, c, i] = 0.0
+                for dd in range(4):
+                    Phi[r, D + dd, i] = _dz_dd(r, dd, Bd, u, fuel, feed, steam, m, i)
+            _through_governors(Phi, r, Bd, fac, gidx, du_dc)
+        for a in range(g):
+            for c in range(nc):
+                for i in range(b):
+                    Phi[n + a, c, i] = dI_dc[a, c, i]
+                    Phi[n + g + a, c, i] = du_dc[a, c, i]
+        # T = Φ_p·P_c; P_pp = T·Φ_pᵀ, P_pd = T_d, P_dd kept
+        for r in range(npg):
+            for c in range(nc):
+                for i in range(b):
+                    T[r, c, i] = 0.0
+                for a in range(nc):
+                    for i in range(b):
+                        T[r, c, i] += Phi[r, a, i] * Pc[a, c, i]
+        for r in range(npg):
+            for c in range(r, npg):
+                for i in range(b):
+                    Pc[r, c, i] = 0.0
+                for a in range(nc):
+                    for i in range(b):
+                        Pc[r, c, i] += T[r, a, i] * Phi[c, a, i]
+                for i in range(b):
+                    Pc[c, r, i] = Pc[r, c, i]
+            for c in range(D, nc):
+                for i in range(b):
+                    Pc[r, c, i] = T[r, c, i]
+                    Pc[c, r, i] = T[r, c, i]
+        # + Q = ½(F·Qc·Fᵀ + Qc)·h over [x; d], F's x rows those of Φ before the governors
+        for r in range(n):
+            for r2 in range(r, n):
+                for i in range(b):
+                    qq = q_s[r] if r == r2 else 0.0
+                    for c in range(n):
+                        qq += Ad[r, c, i] * q_s[c] * Ad[r2, c, i]
+                    for dd in range(4):
+                        qq += (
+                            _dz_dd(r, dd, Bd, u, fuel, feed, steam, m, i)
+                            * q_s[n + dd]
+                            * _dz_dd(r2, dd, Bd, u, fuel, feed, steam, m, i)
+                        )
+                    Pc[r, r2, i] += 0.5 * h * qq
+                    if r2 != r:
+                        Pc[r2, r, i] = Pc[r, r2, i]
+            for dd in range(4):
+                for i in range(b):
+                    qd = 0.5 * h * _dz_dd(r, dd, Bd, u, fuel, feed, steam, m, i) * q_s[n + dd]
+                    Pc[r, D + dd, i] += qd
+                    Pc[D + dd, r, i] += qd
+        for dd in range(4):
+            for i in range(b):
+                Pc[D + dd, D + dd, i] += h * q_s[n + dd]
+        if noisy:
+            # + Γ·diag(σ_n²)·Γᵀ, Γ[:, a] = ∂[x; I; u]'/∂n_a: nonzero on x, I_a and u_a
+            for a in range(g):
+                jj = gidx[a]
+                for i in range(b):
+                    for r in range(n):
+                        gam[r, i] = Bd[r, jj, i] * fac[jj, i] * du_dn[a, i]
+                    gam[n, i] = dI_dn[a, i]
+                    gam[n + 1, i] = du_dn[a, i]
+                for r1 in range(n + 2):
+                    c1 = r1 if r1 < n else (n + a if r1 == n else n + g + a)
+                    for r2 in range(n + 2):
+                        c2 = r2 if r2 < n else (n + a if r2 == n else n + g + a)
+                        for i in range(b):
+                            Pc[c1, c2, i] += gam[r1, i] * nvar[a, i] * gam[r2, i]
+        # z' = Ad·z + Bd·[u_eff; d_p]; the disturbances are held
+        for r in range(n):
+            for i in range(b):
+                z = Bd[r, m, i] * s[n + OFFSET, i]
+                for c in range(n):
+                    z += Ad[r, c, i] * s[c, i]
+                for j in range(m):
+                    z += Bd[r, j, i] * ueff[j, i]
+                x[r, i] = z
+        for r in range(n):
+            for i in range(b):
+                s[r, i] = x[r, i]
+
+
+@numba.njit(inline="always", fastmath=FAST)
+def _effective(
+    u: FloatArray, s: FloatArray, fac: FloatArray, steam: int, n: int, out: FloatArray
+) -> None:
+    """u_eff = u·fac with the leak added to the steam valve (twin_core.augmented)."""
+    m, b = u.shape
+    for j in range(m):
+        for i in range(b):
+            out[j, i] = u[j, i] * fac[j, i]
+    for i in range(b):
+        out[steam, i] += s[n + LEAK, i]
+
+
+@numba.njit(inline="always", fastmath=FAST)
+def _through_governors(
+    out: FloatArray, r: int, W: FloatArray, fac: FloatArray, gidx: np.ndarray, du_dc: FloatArray
+) -> None:
+    """out[r] += Σ_a W[r, gidx[a]]·fac[gidx[a]]·∂u_a/∂c: row r's dependence on c through
+    the governed inputs (W = J for x, Bd for z')."""
+    nc, b = du_dc.shape[1], du_dc.shape[2]
+    for a in range(gidx.shape[0]):
+        jj = gidx[a]
+        for c in range(nc):
+            for i in range(b):
+                out[r, c, i] += W[r, jj, i] * fac[jj, i] * du_dc[a, c, i]
+
+
+@numba.njit(inline="always", fastmath=FAST)
+def _dz_dd(
+    r: int, dd: int, Bd: FloatArray, u: FloatArray, fuel: int, feed: int, steam: int, m: int, i: int
+) -> float:
+    """∂z'_r/∂d_dd: the disturbances through the inputs they act on."""
+    if dd == LEAK:
+        return Bd[r, steam, i]
+    if dd == OFFSET:
+        return Bd[r, m, i]
+    if dd == GAIN:
+        return Bd[r, fuel, i] * u[fuel, i]
+    return Bd[r, feed, i] * u[feed, i]
+
+
+@numba.njit(inline="always", fastmath=FAST)
+def _governor(
+    pid: FloatArray, pstate: FloatArray, a: int, i: int, y: float, h: float
+) -> tuple[float, bool, bool, bool]:
+    """One sample of governor a of boiler i (twin_core.governors.pid_step, in place):
+    its output, and whether it acts linearly, at a rate limit, or winds (integral held)."""
+    sp, kp, ki, kd, tf = pid[0, a, i], pid[1, a, i], pid[2, a, i], pid[3, a, i], pid[4, a, i]
+    lo, hi, rdn, rup = pid[5, a, i], pid[6, a, i], pid[7, a, i], pid[8, a, i]
+    e = sp - y
+    yprev = pstate[2, a, i]
+    first = np.isnan(yprev)
+    dy = 0.0 if first else y - yprev
+    deriv = (tf * pstate[1, a, i] - kd * dy) / (tf + h)
+    integ = pstate[0, a, i]
+    v = kp * e + integ + deriv
+    lim = min(max(v, lo), hi)
+    uu = lim
+    if not first:
+        prev = pstate[3, a, i]
+        uu = min(max(lim, prev - rdn * h), prev + rup * h)
+    push, held = ki * e, v - uu
+    wind = uu != v and ((push > 0.0 and held > 0.0) or (push < 0.0 and held < 0.0))
+    rate = (not first) and uu != lim
+    lin = (not rate) and lim == v
+    pstate[0, a, i] = integ if wind else integ + push * h
+    pstate[1, a, i] = deriv
+    pstate[2, a, i] = y
+    pstate[3, a, i] = uu
+    return uu, lin, rate, wind

@@ -239,13 +239,22 @@ def latency(n: int, seconds: float) -> dict[str, np.ndarray]:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--only", choices=("throughput", "latency"), help="run one part only")
     ap.add_argument("--echo", metavar="ENDPOINT", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.echo:
         echo(args.echo)
         return 0
-    fleets = (100,) if args.quick else (100, 1000)
-    duration = 15.0 if args.quick else 30.0
+    if args.only != "latency":
+        throughput_table(args.quick)
+    if args.only != "throughput":
+        latency_table(args.quick)
+    return 0
+
+
+def throughput_table(quick: bool) -> None:
+    fleets = (100,) if quick else (100, 1000)
+    duration = 15.0 if quick else 30.0
     print(f"## Throughput: twin process, sensors at full rates, speed 1, {duration:g} s\n")
     print("Forecasts (600 s ahead, 5 s step, every boiler) every 1 s, and every 10 s.\n")
     print(
@@ -263,7 +272,10 @@ def main() -> int:
             f"{r['rejected']:.0f} | {r['sensor_lag_s']:.2f} |",
             flush=True,
         )
-    n, seconds = 100, (10.0 if args.quick else 20.0)
+
+
+def latency_table(quick: bool) -> None:
+    n, seconds = 100, (10.0 if quick else 20.0)
     lat = latency(n, seconds)
     print(f"\n## Latency: {n} boilers, 10 Hz batches for {seconds:g} s, lateness 0\n")
     print("| path | samples | p50 ms | p99 ms |")
@@ -276,7 +288,6 @@ def main() -> int:
         print(f"| {name} | {len(v):,} | {np.percentile(v, 50):.2f} | {np.percentile(v, 99):.2f} |")
     added = np.percentile(lat["state"], 99) - np.percentile(lat["ping"], 99)
     print(f"\nadded p99 latency of the twin: {added * 1e3:.2f} ms (aim: within 2 ms)")
-    return 0
 
 
 if __name__ == "__main__":

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from services.sensors.service import build
-from services.sensors.settings import SensorSettings
+from services.sensors.settings import SensorSettings, parse_fault_spec
+from twin_core import twin as tw
 from twin_core.onboard import fleet_step, true_values
 from twin_core.rating import SIGNALS
 from twin_core.twin import FleetTwin, TwinConfig
@@ -134,3 +136,50 @@ def test_what_ifs_computed_together_equal_each_computed_alone() -> None:
         alone = twin.forecast([boiler], plan=plan)
         assert np.allclose(together.mean[:, row], alone.mean[:, 0])
         assert np.allclose(together.std[:, row], alone.std[:, 0])
+
+
+def _staggered_run(twin: FleetTwin, seconds: float, groups: int, defer: bool) -> list[object]:
+    """A simulated fleet (at 20 s a pressure transmitter biased on b2, a steam leak on
+    b5) whose samples reach the twin a group of boilers at a time, as drains of a
+    service's queue do; the alarm transitions."""
+    n = twin.n
+    faults = (
+        parse_fault_spec("bias:drum_pressure,start=20,magnitude=1.0,boiler=b2"),
+        parse_fault_spec("steam_leak,start=20,magnitude=0.2,boiler=b5"),
+    )
+    setup = build(SensorSettings(boilers=n, duration_s=seconds, seed=5, faults=faults))
+    fleet, state, rng = setup.fleet, setup.state, setup.noise_rng
+    transitions: list[object] = []
+    for _ in range(round(seconds / fleet.dt_s)):
+        state, s = fleet_step(fleet, state, rng, setup.faults)
+        for g in range(groups):
+            rows, cols = np.nonzero(s.emitted)
+            keep = rows % groups == g
+            rows, cols = rows[keep], cols[keep]
+            twin.offer_many(
+                rows, cols, np.full(len(rows), s.t_s), s.seq[rows, cols], s.value[rows, cols]
+            )
+            upd = twin.advance(defer_diagnostics=defer)
+            transitions += [(tr.boiler, tr.alarm, tr.state, tr.t_s) for tr in upd.transitions]
+            if defer:
+                transitions += [
+                    (tr.boiler, tr.alarm, tr.state, tr.t_s) for tr in twin.diagnose_pending()
+                ]
+    return transitions
+
+
+def test_rounds_of_a_few_boilers_step_those_alone_and_change_nothing(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A round with samples for few boilers steps only their rows, and deferring the
+    diagnostics past the publication of the states: the same estimates (to rounding)
+    and the same alarm transitions as stepping the whole fleet and diagnosing at once."""
+    n, seconds = 6, 60.0
+    fast = FleetTwin(n, TwinConfig(lateness_s=0.0))
+    got = _staggered_run(fast, seconds, groups=3, defer=True)
+    monkeypatch.setattr(tw, "ROWS_STEPPED_ALONE", 0.0)
+    whole = FleetTwin(n, TwinConfig(lateness_s=0.0))
+    want = _staggered_run(whole, seconds, groups=3, defer=False)
+    np.testing.assert_allclose(fast.state.s, whole.state.s, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(fast.state.P, whole.state.P, rtol=1e-10, atol=1e-15)
+    assert got == want and len(got) >= 2, got

@@ -162,19 +162,30 @@ def input_jacobians(
 
 
 def _discrete(am: AugmentedModel, dt: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """Ad (b, n, n) and Bd (b, n, m+1) for per-boiler steps dt (b,)."""
+    """Ad (b, n, n) and Bd (b, n, m+1) for per-boiler steps dt (b,).
+
+    The usual steps cost no exponential: the cached step (up to clock rounding) and a
+    step of zero (a boiler a filter round leaves where it is: Ad = I, Bd = 0).
+    """
     assert am.cz is not None and am.cached is not None
-    if np.all(np.abs(dt - am.dt_s) <= 1e-9 * am.dt_s):  # the cached step, up to clock rounding
+    cached = np.abs(dt - am.dt_s) <= 1e-9 * am.dt_s
+    if cached.all():
         return am.cached.Ad, am.cached.Bd
     A, B = am.cz.A, am.cz.B
     b, n, m1 = B.shape
-    M = np.zeros((b, n + m1, n + m1))
-    M[:, :n, :n] = A * dt[:, None, None]
-    M[:, :n, n:] = B * dt[:, None, None]
-    # boilers that share coefficients and dt share one exponential
-    flat, inverse = np.unique(M.reshape(b, -1), axis=0, return_inverse=True)
-    Phi = expm(flat.reshape(-1, n + m1, n + m1))[inverse.reshape(-1)]
-    return Phi[:, :n, :n], Phi[:, :n, n:]
+    Ad = np.broadcast_to(np.eye(n), (b, n, n)).copy()
+    Bd = np.zeros((b, n, m1))
+    Ad[cached], Bd[cached] = am.cached.Ad[cached], am.cached.Bd[cached]
+    other = np.flatnonzero(~cached & (dt != 0.0))
+    if len(other):
+        M = np.zeros((len(other), n + m1, n + m1))
+        M[:, :n, :n] = A[other] * dt[other, None, None]
+        M[:, :n, n:] = B[other] * dt[other, None, None]
+        # boilers that share coefficients and dt share one exponential
+        flat, inverse = np.unique(M.reshape(len(other), -1), axis=0, return_inverse=True)
+        Phi = expm(flat.reshape(-1, n + m1, n + m1))[inverse.reshape(-1)]
+        Ad[other], Bd[other] = Phi[:, :n, :n], Phi[:, :n, n:]
+    return Ad, Bd
 
 
 def _rates(am: AugmentedModel, x: FloatArray, u_eff: FloatArray, d_p: FloatArray) -> FloatArray:

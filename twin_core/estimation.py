@@ -304,6 +304,29 @@ class FilterState:
             self.t_s[idx], self.s[idx], self.P[idx], self.u[idx], self.rejecting_since_s[idx], la
         )
 
+    def with_rows(self, idx: np.ndarray, sub: FilterState) -> FilterState:
+        """A new state: these boilers' fields from ``sub`` (its rows in the order of idx),
+        every other boiler's from this one (which is left as it was)."""
+
+        def put(x: FloatArray, y: FloatArray) -> FloatArray:
+            out = x.copy()
+            out[idx] = y
+            return out
+
+        la = (
+            None
+            if self.last_accepted_s is None or sub.last_accepted_s is None
+            else put(self.last_accepted_s, sub.last_accepted_s)
+        )
+        return FilterState(
+            put(self.t_s, sub.t_s),
+            put(self.s, sub.s),
+            put(self.P, sub.P),
+            put(self.u, sub.u),
+            put(self.rejecting_since_s, sub.rejecting_since_s),
+            la,
+        )
+
     @staticmethod
     def where(mask: np.ndarray, a: FilterState, b: FilterState) -> FilterState:
         """Boilers of ``a`` where mask (b,), of ``b`` elsewhere, every field."""
@@ -360,6 +383,26 @@ class Innovations:
     present: np.ndarray
     accepted: np.ndarray
     reacquired: np.ndarray
+
+    @staticmethod
+    def scatter(batch: int, idx: np.ndarray, sub: Innovations) -> Innovations:
+        """The innovations of a fleet of ``batch`` boilers of which only ``idx`` had
+        samples (``sub``, in the order of idx): the others saw none."""
+
+        def put(y: np.ndarray, fill: float | bool) -> np.ndarray:
+            out = np.full((batch, *y.shape[1:]), fill, dtype=y.dtype)
+            out[idx] = y
+            return out
+
+        return Innovations(
+            sub.signals,
+            put(sub.nu, np.nan),
+            put(sub.S, np.nan),
+            put(sub.nis, np.nan),
+            put(sub.present, False),
+            put(sub.accepted, False),
+            put(sub.reacquired, False),
+        )
 
 
 def initial_state(

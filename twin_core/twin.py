@@ -46,6 +46,10 @@ from twin_core.terms import FloatArray
 
 STATUS = ("initializing", "ok", "degraded", "stale")
 
+ROWS_STEPPED_ALONE = 0.5
+"""A filter round with samples for at most this share of the fleet steps those boilers
+only (the rest of a round's cost would go to boilers it leaves where they are)."""
+
 Plan = Mapping[str, tuple[Sequence[float], Sequence[float]]]
 """A what-if plan: valve signal → (lead times [s], positions [%]), piecewise constant."""
 
@@ -121,6 +125,18 @@ class Update:
     transitions: tuple[al.Transition, ...] = ()
 
 
+@dataclass(frozen=True)
+class _Tick:
+    """What the diagnostics of one filter round take, kept as it was after the round."""
+
+    t: float  # the fleet's time: the round's latest sample
+    values: FloatArray  # (b, signals) engineering units, NaN: none or unusable
+    arrived: np.ndarray  # (b, signals)
+    inn: Innovations
+    state: FilterState
+    age: FloatArray  # (b, signals) sensor-time age of each signal's last sample
+
+
 @dataclass
 class Counters:
     """Counts of what the filter did with the released samples (the aligner counts the
@@ -173,6 +189,7 @@ class FleetTwin:
         self.ds = dg.initial_state(self.dp, 0.0)
         self._alarm_cols = [dg.CONDITIONS.index(c) for c in self.table.signals]
         self.exclude = np.zeros((n_boilers, len(SIGNALS)), dtype=bool)
+        self._pending: _Tick | None = None  # a round whose diagnostics were deferred
         self.crossing_abs = np.full((n_boilers, len(dg.FORECAST_LIMITS)), np.nan)
         if cfg.limits is not None:
             self.limits = cfg.limits
@@ -208,11 +225,18 @@ class FleetTwin:
         """Take arriving samples as arrays, in arrival order; verdict codes (stream.CODES)."""
         return self.aligner.offer_many(boiler, signal, t_s, seq, value)
 
-    def advance(self) -> Update:
-        """Apply every sample the lateness window releases, in rounds of the filter."""
+    def advance(self, *, defer_diagnostics: bool = False) -> Update:
+        """Apply every sample the lateness window releases, in rounds of the filter.
+
+        defer_diagnostics: leave the last round's diagnostics and alarms for
+        ``diagnose_pending`` (a service publishes the new estimates first); the next
+        ``advance`` runs them first if nobody did, so every round is diagnosed, in order,
+        before the next round's samples are applied.
+        """
+        earlier = self.diagnose_pending()
         rel = self.aligner.release_arrays()
         if not len(rel):
-            return Update(np.zeros(0, dtype=np.int64), 0, (), 0)
+            return Update(np.zeros(0, dtype=np.int64), 0, (), 0, earlier)
         t, b, j, v = rel.t_s, rel.boiler, rel.signal, rel.value
         if t.min() == t.max():  # the usual release: one time, one round
             rnd = np.zeros(len(t), dtype=np.int64)
@@ -228,10 +252,13 @@ class FleetTwin:
             boiler_start = np.maximum.accumulate(np.where(first_of_boiler, group, 0))
             rnd = group - boiler_start
         inns = []
-        transitions: list[al.Transition] = []
-        for r in range(int(rnd.max()) + 1):
+        transitions: list[al.Transition] = list(earlier)
+        last = int(rnd.max())
+        for r in range(last + 1):
             sel = rnd == r
-            inn, trs = self._round(b[sel], j[sel], t[sel], v[sel])
+            inn, trs = self._round(
+                b[sel], j[sel], t[sel], v[sel], r < last or not defer_diagnostics
+            )
             inns.append(inn)
             transitions += trs
         self.counters.rounds += len(inns)
@@ -240,7 +267,7 @@ class FleetTwin:
         return Update(np.flatnonzero(touched), len(inns), tuple(inns), len(rel), tuple(transitions))
 
     def _round(
-        self, b: np.ndarray, j: np.ndarray, t: FloatArray, v: FloatArray
+        self, b: np.ndarray, j: np.ndarray, t: FloatArray, v: FloatArray, diagnose: bool
     ) -> tuple[Innovations, list[al.Transition]]:
         n = self.n
         values = np.full((n, len(SIGNALS)), np.nan)
@@ -257,24 +284,43 @@ class FleetTwin:
         fresh &= ~self.initialized
         if fresh.any():
             self._initialize(fresh, times, values, present)
-        meas = Measurements.from_engineering(self.fp, values, present)
-        self.state, inn = est.step(self.state, meas, self.fp, times)
+        rows = np.unique(b)
+        if len(rows) <= ROWS_STEPPED_ALONE * n:
+            # only the boilers with samples: the others would stay where they are anyway
+            fp = _subset_params(self.fp, rows)
+            meas = Measurements.from_engineering(fp, values[rows], present[rows])
+            sub, inn_rows = est.step(self.state.rows(rows), meas, fp, times[rows])
+            self.state = self.state.with_rows(rows, sub)
+            inn = Innovations.scatter(n, rows, inn_rows)
+        else:
+            meas = Measurements.from_engineering(self.fp, values, present)
+            self.state, inn = est.step(self.state, meas, self.fp, times)
         self.counters.applied += int(np.count_nonzero(inn.present))
         self.counters.gated += int(np.count_nonzero(inn.present & ~inn.accepted))
         self.counters.excluded += int(np.count_nonzero(np.isfinite(values) & self.exclude))
         if not self.alarms_on:
             return inn, []
-        return inn, self._diagnose(float(t.max()), values, arrived, inn)
+        at = float(t.max())
+        tick = _Tick(
+            at, values, arrived, inn, self.state, np.maximum(at - self.aligner.last_t, 0.0)
+        )
+        if not diagnose:
+            self._pending = tick
+            return inn, []
+        return inn, self._diagnose(tick)
 
-    def _diagnose(
-        self, t: float, values: FloatArray, arrived: np.ndarray, inn: Innovations
-    ) -> list[al.Transition]:
+    def diagnose_pending(self) -> tuple[al.Transition, ...]:
+        """The diagnostics and alarms of a round that ``advance`` deferred, if any."""
+        tick, self._pending = self._pending, None
+        return tuple(self._diagnose(tick)) if tick is not None else ()
+
+    def _diagnose(self, tick: _Tick) -> list[al.Transition]:
         """Diagnostics and alarms at fleet time t after a round of the filter."""
-        age = np.maximum(t - self.aligner.last_t, 0.0)
+        t, values, arrived, inn, age = tick.t, tick.values, tick.arrived, tick.inn, tick.age
         x = dg.tick_inputs(
             t,
             self.fp,
-            self.state,
+            tick.state,
             inn,
             values,
             arrived,
@@ -361,11 +407,18 @@ class FleetTwin:
         age, _ = self.aligner.quality(self.state.t_s)
         return age
 
-    def estimate(self) -> est.Estimate:
-        return est.estimate(self.state, self.fp)
+    def estimate(self, rows: np.ndarray | None = None) -> est.Estimate:
+        """The estimate of every boiler, or of the boilers ``rows`` (in that order)."""
+        if rows is None:
+            return est.estimate(self.state, self.fp)
+        return est.estimate(self.state.rows(rows), _subset_params(self.fp, rows))
 
-    def engineering(self, e: est.Estimate) -> dict[str, tuple[FloatArray, FloatArray]]:
-        """Drum pressure, level and steam flow (mean, std) in engineering units (b,)."""
+    def engineering(
+        self, e: est.Estimate, rows: np.ndarray | None = None
+    ) -> dict[str, tuple[FloatArray, FloatArray]]:
+        """Drum pressure, level and steam flow (mean, std) in engineering units (b,), of
+        an estimate of every boiler or of the boilers ``rows``."""
+        fp = self.fp if rows is None else _subset_params(self.fp, rows)
         out = {}
         var = VARIABLE[self.model.name]
         for sig in ("drum_pressure", "level_a", "steam_flow"):
@@ -373,7 +426,7 @@ class FleetTwin:
             if name not in e.names:
                 continue
             k = SIGNALS.index(sig)
-            gain, offset = self.fp.gain[:, k], self.fp.offset[:, k]
+            gain, offset = fp.gain[:, k], fp.offset[:, k]
             m, s = e[name]
             out["drum_level" if sig == "level_a" else sig] = ((m - offset) / gain, s / np.abs(gain))
         return out

@@ -435,6 +435,9 @@ def main(
         ),
     )
     model = twin.model
+    # the forecast's compiled loop is built (or loaded from numba's cache) now, not on the
+    # forecaster thread while samples come in: a first build holds the GIL for seconds
+    twin.forecast(np.arange(1))
     intake = Intake(settings, boilers)
     summary = Summary(len(boilers))
     recorded = boilers[: settings.record_boilers]
@@ -638,12 +641,14 @@ def main(
                         if recorder is not None:
                             _record_samples(recorder, recorded, bi, ji, ti, vi, codes)
                 with lock:
-                    upd = twin.advance()
+                    upd = twin.advance(defer_diagnostics=True)
                     alarm_out(upd.transitions)
                 if len(upd.boilers):
                     _publish_states(
                         twin, pub, upd.boilers, settings, last_state, recorder, recorded
                     )
+                with lock:  # the states are out: now the diagnostics of their round
+                    alarm_out(twin.diagnose_pending())
                 clock = _fleet_clock(twin)
                 if np.isfinite(clock) and clock >= next_forecast and twin.initialized.any():
                     forecaster.request()  # a no-op while the previous one is running
@@ -726,15 +731,21 @@ def _publish_states(
     if not len(due):
         return
     last_state[due] = t[due]
-    e = twin.estimate()
-    eng = twin.engineering(e)
-    docs = messages.state_documents(t, twin.model, due, e, eng, twin.status(), twin.ages())
+    e = twin.estimate(due)  # row r is boiler due[r]
+    eng = twin.engineering(e, due)
+    status = twin.status()
+    rows = np.arange(len(due))
+    docs = messages.state_documents(
+        t[due], twin.model, rows, e, eng, [status[i] for i in due], twin.ages()[due]
+    )
     pub.states_out(due, docs)
     if recorder is not None:
-        for i in due[due < len(recorded)].tolist():
+        for r, i in enumerate(due.tolist()):
+            if i >= len(recorded):
+                continue
             name = str(recorded[i])
             for sig, (m, s) in eng.items():
-                recorder.estimate(name, sig, float(t[i]), float(m[i]), float(s[i]))
+                recorder.estimate(name, sig, float(t[i]), float(m[r]), float(s[r]))
 
 
 def _publish_forecasts(

@@ -31,7 +31,7 @@ informs) so that its innovation is one standard deviation; and it is accepted.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from types import MappingProxyType
 
@@ -313,19 +313,7 @@ class FilterState:
             out[idx] = y
             return out
 
-        la = (
-            None
-            if self.last_accepted_s is None or sub.last_accepted_s is None
-            else put(self.last_accepted_s, sub.last_accepted_s)
-        )
-        return FilterState(
-            put(self.t_s, sub.t_s),
-            put(self.s, sub.s),
-            put(self.P, sub.P),
-            put(self.u, sub.u),
-            put(self.rejecting_since_s, sub.rejecting_since_s),
-            la,
-        )
+        return FilterState._combine(put, self, sub)
 
     @staticmethod
     def where(mask: np.ndarray, a: FilterState, b: FilterState) -> FilterState:
@@ -335,17 +323,24 @@ class FilterState:
             out: FloatArray = np.where(np.asarray(mask).reshape((-1,) + (1,) * (x.ndim - 1)), x, y)
             return out
 
+        return FilterState._combine(pick, a, b)
+
+    @staticmethod
+    def _combine(
+        f: Callable[[FloatArray, FloatArray], FloatArray], a: FilterState, b: FilterState
+    ) -> FilterState:
+        """Field by field f(a's, b's); last_accepted_s None unless both have it."""
         la = (
             None
             if a.last_accepted_s is None or b.last_accepted_s is None
-            else pick(a.last_accepted_s, b.last_accepted_s)
+            else f(a.last_accepted_s, b.last_accepted_s)
         )
         return FilterState(
-            pick(a.t_s, b.t_s),
-            pick(a.s, b.s),
-            pick(a.P, b.P),
-            pick(a.u, b.u),
-            pick(a.rejecting_since_s, b.rejecting_since_s),
+            f(a.t_s, b.t_s),
+            f(a.s, b.s),
+            f(a.P, b.P),
+            f(a.u, b.u),
+            f(a.rejecting_since_s, b.rejecting_since_s),
             la,
         )
 

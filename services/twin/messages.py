@@ -103,14 +103,16 @@ def forecast_documents(
     lead = fc.lead_s
     horizon = float(lead[-1])
     b = fc.mean.shape[1]
+    # rows of (b, T) C-contiguous arrays, which orjson writes as lists without a detour
+    # through Python floats (OPT_SERIALIZE_NUMPY; NaN as null, like a float's)
     per_signal = {
-        name: tuple(a.T.tolist() for a in bands[sig])
+        name: tuple(np.ascontiguousarray(a.T, dtype=np.float64) for a in bands[sig])
         for sig, name in FORECAST_SIGNALS.items()
         if sig in bands
     }
     units = {name: SIGNAL_UNITS[sig] for sig, name in FORECAST_SIGNALS.items()}
     t0 = fc.t0_s.tolist()
-    lead_l = lead.tolist()
+    times = np.ascontiguousarray(fc.t0_s[:, None] + lead[None, :], dtype=np.float64)
     out = []
     for i in range(b):
         signals = {
@@ -143,12 +145,13 @@ def forecast_documents(
                     "schema": Forecast.SCHEMA,
                     "issued_t_s": t0[i],
                     "horizon_s": horizon,
-                    "t_s": [t0[i] + x for x in lead_l],
+                    "t_s": times[i],
                     "coverage": fc.band,
                     "assumption": fc.assumption,
                     "signals": signals,
                     "crossings": crossings,
-                }
+                },
+                option=orjson.OPT_SERIALIZE_NUMPY,
             )
         )
     return out

@@ -11,7 +11,8 @@
    number of boilers one core serves. Its lag (the sensors' clock minus the twin's at the
    end) and the samples it lost are printed too.
 2. Latency. This process plays a data-acquisition gateway for 100 boilers: every 0.1 s of
-   wall time it publishes one batch per boiler and records when; the twin (lateness 0,
+   wall time it encodes a scan, then publishes it back to back, one batch per boiler, and
+   records when each went out; the twin (lateness 0,
    a state after every update) publishes each boiler's state; the latency of a sample is
    the time from its publication to the arrival here of the first state whose time
    includes it. Against it, in the same run, a bare zenoh ping-pong through a process
@@ -164,26 +165,18 @@ def latency(n: int, seconds: float) -> dict[str, np.ndarray]:
     state_lat: list[float] = []
     ping_rtt: list[float] = []
     seen = np.full(n, -1)
-    lock = threading.Lock()
     index = {KEYS.state(b): i for i, b in enumerate(boilers)}
 
+    # the callbacks only note what came when (a callback that decodes would delay the
+    # ones queued behind it, and be measured as the twin's latency); decoded afterwards
+    arrivals: list[tuple[float, str, bytes]] = []
+
     def on_state(sample: zenoh.Sample) -> None:
-        now = time.perf_counter()
-        i = index[str(sample.key_expr)]
-        doc = json.loads(sample.payload.to_bytes())
-        k = round(doc["t_s"] * 10)
-        with lock:
-            for kk in range(seen[i] + 1, k + 1):
-                t_sent = sent.pop((i, kk), None)
-                if t_sent is not None:
-                    state_lat.append(now - t_sent)
-            seen[i] = max(seen[i], k)
+        arrivals.append((time.perf_counter(), str(sample.key_expr), sample.payload.to_bytes()))
 
     def on_pong(sample: zenoh.Sample) -> None:
         now = time.perf_counter()
-        t_sent = float(sample.payload.to_string().split(",", 1)[0])
-        with lock:
-            ping_rtt.append(now - t_sent)
+        ping_rtt.append(now - float(sample.payload.to_string().split(",", 1)[0]))
 
     config = embedded_config(connect=[ep_twin, ep_echo])
     with zenoh.open(config) as session:
@@ -211,17 +204,20 @@ def latency(n: int, seconds: float) -> dict[str, np.ndarray]:
             t_s = f"{0.1 * k:.1f}"
             fast = k % 5 == 0
             cols = range(len(SIGNALS)) if fast else (0, 1, 2)
-            for i, pub in enumerate(pubs):
-                readings = [
-                    wire.reading(j, 16.0 if j == 0 else float(rng.normal(0, 2)), t_s, k, "[]")
-                    for j in cols
-                ]
-                payload = wire.batch(readings).encode()
-                now = time.perf_counter()
-                with lock:
-                    sent[(i, k)] = now
+            # the scan is encoded first, then published back to back, as a gateway would
+            payloads = [
+                wire.batch(
+                    [
+                        wire.reading(j, 16.0 if j == 0 else float(rng.normal(0, 2)), t_s, k, "[]")
+                        for j in cols
+                    ]
+                ).encode()
+                for _ in pubs
+            ]
+            for i, (pub, payload) in enumerate(zip(pubs, payloads, strict=True)):
+                sent[(i, k)] = time.perf_counter()
                 pub.put(payload)
-            # the same number of messages of the same size through the echo process
+            # a tenth as many messages of the same size through the echo process
             for i in range(n // 10):
                 pings[i].put(f"{time.perf_counter()!r},".encode().ljust(len(payload), b" "))
             delay = start + 0.1 * (k + 1) - time.perf_counter()
@@ -232,6 +228,14 @@ def latency(n: int, seconds: float) -> dict[str, np.ndarray]:
     twin.wait(timeout=60)
     echoer.kill()
     echoer.wait()
+    for now, key, payload in arrivals:
+        i = index[key]
+        k = round(json.loads(payload)["t_s"] * 10)
+        for kk in range(seen[i] + 1, k + 1):
+            t_sent = sent.pop((i, kk), None)
+            if t_sent is not None:
+                state_lat.append(now - t_sent)
+        seen[i] = max(seen[i], k)
     warm = int(len(state_lat) * 0.1)  # the first second: the twin initializes every boiler
     return {"state": np.array(state_lat[warm:]), "ping": np.array(ping_rtt[warm // 10 :])}
 

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Any
 
 import numpy as np
 import orjson
@@ -55,34 +54,40 @@ def state_documents(
     ages: FloatArray,
 ) -> list[bytes]:
     """One TwinState JSON document per boiler in ``idx`` (indices into the batch)."""
-    mean, std, cov = e.mean[idx], e.std[idx], e.cov[idx]
-    eng = {k: (m[idx].tolist(), s[idx].tolist()) for k, (m, s) in engineering.items()}
-    units = [unit_of(model, n) for n in e.names]
-    eng_units = {k: SIGNAL_UNITS["level_a" if k == "drum_level" else k] for k in engineering}
-    mean_l, std_l = mean.tolist(), std.tolist()
-    cov_l = (0.5 * (cov + cov.transpose(0, 2, 1))).tolist()
-    age_l = ages[idx].tolist()
+    names = (*e.names, *engineering)
+    units = [unit_of(model, n) for n in e.names] + [
+        SIGNAL_UNITS["level_a" if k == "drum_level" else k] for k in engineering
+    ]
+    # the model's variables, then the engineering signals, one row per document
+    mean_l = np.column_stack([e.mean[idx], *(m[idx] for m, _ in engineering.values())]).tolist()
+    std_l = np.column_stack([e.std[idx], *(s[idx] for _, s in engineering.values())]).tolist()
+    cov = e.cov[idx]
+    cov = np.ascontiguousarray(0.5 * (cov + cov.transpose(0, 2, 1)))  # rows written by orjson
+    age = ages[idx]
+    with np.errstate(invalid="ignore"):
+        known = (np.isfinite(age) & (age >= 0)).tolist()
+    age_l = age.tolist()
     times = t_s[idx].tolist()
+    cov_names = list(e.names)
     out = []
     for r, i in enumerate(idx.tolist()):
-        states: dict[str, Any] = {
-            n: {"mean": mean_l[r][k], "std": std_l[r][k], "unit": units[k]}
-            for k, n in enumerate(e.names)
-        }
-        for k, (m, s) in eng.items():
-            states[k] = {"mean": m[r], "std": s[r], "unit": eng_units[k]}
+        m, s = mean_l[r], std_l[r]
         doc = {
             "schema": TwinState.SCHEMA,
             "t_s": times[r],
             "model": model.name,
-            "states": states,
-            "covariance": {"names": list(e.names), "matrix": cov_l[r]},
+            "states": {
+                n: {"mean": m[k], "std": s[k], "unit": units[k]} for k, n in enumerate(names)
+            },
+            "covariance": {"names": cov_names, "matrix": cov[r]},
             "status": status[i],
             "input_age_s": {
-                SIGNALS[j]: a for j, a in enumerate(age_l[r]) if math.isfinite(a) and a >= 0
+                SIGNALS[j]: a
+                for j, (a, ok) in enumerate(zip(age_l[r], known[r], strict=True))
+                if ok
             },
         }
-        out.append(orjson.dumps(doc))
+        out.append(orjson.dumps(doc, option=orjson.OPT_SERIALIZE_NUMPY))
     return out
 
 

@@ -20,6 +20,7 @@ SIGTERM, after ``duration_s`` of sensor time or ``idle_timeout_s`` without sampl
 
 from __future__ import annotations
 
+import gc
 import json
 import sys
 import threading
@@ -154,9 +155,11 @@ def fast_readings(payload: bytes, batch: bool) -> Sequence[_Reading] | None:
 
 FIFO_CAPACITY = 1_000
 """Messages zenoh holds per boiler and key for the twin before it holds the sender back."""
-IDLE_POLL_S = (0.0005, 0.004)
-"""The loop's sleep when nothing has arrived: the first, doubling while idle up to the
-second (bounds on the latency it adds, and on the polling an idle twin does)."""
+IDLE_POLL_S = (0.0002, 0.004)
+"""Bounds on the loop's sleep when nothing has arrived: it starts at the first and doubles
+while idle up to a cap, between the first and the second, at which polling every FIFO
+costs POLL_SHARE of a core (the cap bounds the latency a sample waits to be seen)."""
+POLL_SHARE = 0.02
 MAX_DRAIN = 20_000
 """Messages taken per loop at most, so that states go out while a backlog is worked off."""
 
@@ -612,6 +615,10 @@ def main(
         session_ref[0] = session
         for boiler in boilers:
             entities.enter_context(session.liveliness().declare_token(keys.alive(boiler)))
+        # everything built so far lives as long as the twin: out of the collector's sight,
+        # so that a full collection does not walk it in the middle of a burst of samples
+        gc.collect()
+        gc.freeze()
         msg = (
             f"ready: serving {len(boilers)} boilers of {settings.vessel} ({model.name}), "
             f"listening on {keys.sensors(vessel=settings.vessel)}"
@@ -620,14 +627,18 @@ def main(
         if ready is not None:
             ready(msg)
         try:
-            idle_s = IDLE_POLL_S[0]
+            idle_s, poll_s = IDLE_POLL_S[0], 0.0  # poll_s: what an empty poll costs
             while not stop.is_set():
+                polled = time.perf_counter()
                 items = _drain(subs)
                 if items:
                     idle_s = IDLE_POLL_S[0]
                 else:
+                    cost = time.perf_counter() - polled
+                    poll_s = cost if poll_s == 0.0 else 0.9 * poll_s + 0.1 * cost
                     time.sleep(idle_s)
-                    idle_s = min(2 * idle_s, IDLE_POLL_S[1])
+                    cap = min(max(poll_s / POLL_SHARE, IDLE_POLL_S[0]), IDLE_POLL_S[1])
+                    idle_s = min(2 * idle_s, cap)
                 now = time.monotonic()
                 if items:
                     last_sample = now

@@ -523,3 +523,55 @@ def test_governed_valves_jitter_by_gain_times_sensor_noise() -> None:
         np.testing.assert_allclose(jitter, expected(sigma), rtol=1e-12)
         extra = fp.input_var[0] - plain.input_var[0]
         np.testing.assert_allclose(extra, jitter**2 * (1 + 0.1 / 0.5), rtol=1e-12)
+
+
+@pytest.mark.parametrize("name", MODEL_NAMES)
+def test_compiled_updates_equal_the_numpy_reference(name: str) -> None:
+    """twin_core.kernels.scalar_updates against the numpy updates, step by step through
+    a run with every branch: accepted samples, 30σ spikes gated, a biased level
+    transmitter held off by the redundancy veto, absent and NaN samples, and a burst
+    tube (a 0.3 leak) that makes boilers re-acquire, which the kernel hands back (the
+    numpy update runs instead, so both agree there by construction)."""
+    model = MODELS[name]
+    b = 4
+    fp = filter_params(model, batch=b, tuning=replace(TUNING[name], redundancy_veto=True))
+    op = tt.operating_point(model, b, np.random.default_rng(8))
+    steam = fp.am.roles.steam
+    base = op["u0"][:, steam].copy()
+    leak = np.array([0.0, 0.0, 0.0, 0.3])
+    run = tt.simulate_fleet(
+        fp,
+        duration_s=40.0,
+        demand=lambda t: base,
+        faults=lambda k: _leak_fault(b, leak if k * tt.DT_S >= 25.0 else 0.0 * leak),
+        seed=9,
+        **op,
+    )
+    meas, present = run.meas.copy(), run.present.copy()
+    la, p = SIGNALS.index("level_a"), SIGNALS.index("drum_pressure")
+    meas[120:, 1, la] += 60.0 * abs(float(fp.gain[1, la]))  # a biased transmitter
+    meas[150, :, p] += 30.0 * math.sqrt(fp.R[0, 0]) / abs(float(fp.gain[0, p]))  # a spike
+    meas[160, 2, la] = np.nan
+    present[170:175, 0] = False
+    state = initial_state(fp, 0.0, op["x0"], op["u0"])
+    handed_back = gated = vetoed_runs = 0
+    for k, t in enumerate(run.t_s):
+        m = Measurements(meas[k], present[k])
+        pred = apply_inputs(predict(state, fp, float(t)), fp, m)
+        ref, inn_ref = update(pred, fp, m, engine="numpy")
+        out, inn = update(pred, fp, m, engine="numba")
+        handed_back += int(np.any(inn_ref.reacquired))
+        gated += int(np.sum(inn_ref.present & ~inn_ref.accepted))
+        vetoed_runs += int(np.sum(~np.isnan(ref.rejecting_since_s[1, 1:3])))
+        for field in ("s", "P", "rejecting_since_s", "last_accepted_s"):
+            np.testing.assert_allclose(
+                getattr(out, field), getattr(ref, field), rtol=1e-9, atol=1e-14, err_msg=field
+            )
+        for field in ("nu", "S", "nis", "present", "accepted", "reacquired"):
+            np.testing.assert_allclose(
+                getattr(inn, field), getattr(inn_ref, field), rtol=1e-9, atol=1e-14
+            )
+        state = ref
+    assert handed_back and gated > 20 and vetoed_runs > 50, (handed_back, gated, vetoed_runs)
+    with pytest.raises(ValueError, match="unknown engine"):
+        update(state, fp, Measurements(meas[0], present[0]), engine="jax")  # type: ignore[arg-type]

@@ -34,10 +34,12 @@ import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from types import MappingProxyType
+from typing import Literal
 
 import numpy as np
 
 from twin_core import augmented as aug
+from twin_core import kernels
 from twin_core.augmented import DISTURBANCES, INPUT_SIGNALS, LEAK, MEASURED, NEUTRAL, AugmentedModel
 from twin_core.models import Model
 from twin_core.rating import KG_S_TO_T_H, SIGNALS, VARIABLE, Rating, to_model
@@ -454,17 +456,87 @@ def apply_inputs(state: FilterState, fp: FilterParams, meas: Measurements) -> Fi
 
 
 def update(
-    state: FilterState, fp: FilterParams, meas: Measurements
+    state: FilterState,
+    fp: FilterParams,
+    meas: Measurements,
+    engine: Literal["numba", "numpy"] = "numba",
 ) -> tuple[FilterState, Innovations]:
     """Sequential scalar updates with the MEASURED signals present in ``meas``, gated.
 
-    A value that is not finite counts as absent (``Innovations.present`` False).
+    A value that is not finite counts as absent (``Innovations.present`` False). engine
+    "numba" runs the updates in twin_core.kernels.scalar_updates unless a boiler
+    re-acquires a signal; "numpy" always here (the reference the tests hold it to).
     """
-    am, tun = fp.am, fp.tuning
-    b, ns, k_all = fp.batch, am.ns, len(MEASURED)
     cols = [SIGNALS.index(sig) for sig in MEASURED]
     y = meas.values[:, cols]
     present = meas.present[:, cols] & np.isfinite(y)  # NaN or inf: as if absent
+    if engine == "numba":
+        done = _update_compiled(state, fp, y, present)
+        if done is not None:
+            return done
+    elif engine != "numpy":
+        raise ValueError(f"unknown engine {engine!r}; known: numba, numpy")
+    return _update_numpy(state, fp, y, present)
+
+
+def _update_compiled(
+    state: FilterState, fp: FilterParams, y: FloatArray, present: np.ndarray
+) -> tuple[FilterState, Innovations] | None:
+    """The updates through the compiled kernel; None where one boiler re-acquires."""
+    am, tun = fp.am, fp.tuning
+    b, k_all = fp.batch, len(MEASURED)
+    h0, H0, D0 = aug.measure(am, state.s, state.u)
+    r = fp.R + np.einsum("bkj,bj->bk", D0**2, fp.input_var)
+    partners = np.full((k_all, 2), -1, dtype=np.int64)
+    if tun.redundancy_veto:
+        for k, js in enumerate(_PARTNERS[fp.model.name]):
+            partners[k, : len(js)] = js
+    last = np.full((b, k_all), np.nan) if state.last_accepted_s is None else state.last_accepted_s
+    c = np.ascontiguousarray  # the kernel takes the boiler axis last
+    s, P = c(state.s.T), c(state.P.transpose(1, 2, 0))
+    since, last_t = c(state.rejecting_since_s.T), c(last.T)
+    nu, S_out, nis_out = (np.empty((k_all, b)) for _ in range(3))
+    accepted = np.empty((k_all, b), dtype=bool)
+    done = kernels.scalar_updates(
+        s, P, c(y.T), c(present.T), c(h0.T), c(H0.transpose(1, 2, 0)), c(r.T), c(state.t_s),
+        since, last_t, partners, tun.gate_nis, tun.reacquire_s, nu, S_out, nis_out, accepted,
+    )  # fmt: skip
+    if not done:
+        return None
+    reacquired = np.zeros((b, k_all), dtype=bool)
+    inn = Innovations(MEASURED, nu.T, S_out.T, nis_out.T, present.copy(), accepted.T, reacquired)
+    return _finish(state, fp, s.T, P.transpose(2, 0, 1), since.T, last_t.T, inn)
+
+
+def _finish(
+    state: FilterState,
+    fp: FilterParams,
+    s: FloatArray,
+    P: FloatArray,
+    since: FloatArray,
+    last: FloatArray,
+    inn: Innovations,
+) -> tuple[FilterState, Innovations]:
+    """The updated state, a nonlinear mean kept in its states' ranges, the leak projected."""
+    am = fp.am
+    s = np.ascontiguousarray(s)
+    if am.cz is None:
+        # a nonlinear model's mean stays within its declared state ranges (x1 < 0 would
+        # make the next step's x1^(9/8) NaN): an update that overshoots stops at the bound
+        lo, hi = _state_bounds(am.model)
+        s[:, : am.n] = np.clip(s[:, : am.n], lo, hi)
+    if fp.tuning.leak_nonnegative:
+        s = _project_leak(am, s, P)
+    since, last = np.ascontiguousarray(since), np.ascontiguousarray(last)
+    P = np.ascontiguousarray(P)
+    return replace(state, s=s, P=P, rejecting_since_s=since, last_accepted_s=last), inn
+
+
+def _update_numpy(
+    state: FilterState, fp: FilterParams, y: FloatArray, present: np.ndarray
+) -> tuple[FilterState, Innovations]:
+    am, tun = fp.am, fp.tuning
+    b, ns, k_all = fp.batch, am.ns, len(MEASURED)
     s, P = state.s.copy(), state.P.copy()
     since = state.rejecting_since_s.copy()
     nu = np.full((b, k_all), np.nan)
@@ -541,15 +613,8 @@ def update(
         nis_out[:, k] = np.where(pres, nis, np.nan)
         accepted[:, k], reacquired[:, k] = acc, stale
         last[:, k] = np.where(acc, state.t_s, last[:, k])
-    if am.cz is None:
-        # a nonlinear model's mean stays within its declared state ranges (x1 < 0 would
-        # make the next step's x1^(9/8) NaN): an update that overshoots stops at the bound
-        lo, hi = _state_bounds(am.model)
-        s[:, : am.n] = np.clip(s[:, : am.n], lo, hi)
-    if tun.leak_nonnegative:
-        s = _project_leak(am, s, P)
     inn = Innovations(MEASURED, nu, S_out, nis_out, present.copy(), accepted, reacquired)
-    return replace(state, s=s, P=P, rejecting_since_s=since, last_accepted_s=last), inn
+    return _finish(state, fp, s, P, since, last, inn)
 
 
 def _redundant(model_name: str) -> tuple[tuple[int, ...], ...]:

@@ -443,3 +443,87 @@ def _governor(
     pstate[2, a, i] = y
     pstate[3, a, i] = uu
     return uu, lin, rate, wind
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def scalar_updates(
+    s: FloatArray,  # (ns, b) the predicted mean, updated in place
+    P: FloatArray,  # (ns, ns, b) its covariance, updated in place
+    y: FloatArray,  # (k, b) the measurements
+    present: np.ndarray,  # (k, b) bool
+    h0: FloatArray,  # (k, b) the predicted measurements at the predicted mean s0
+    H0: FloatArray,  # (k, ns, b) their Jacobian there
+    r: FloatArray,  # (k, b) measurement variance, the inputs' error included
+    t: FloatArray,  # (b,) the boilers' time
+    since: FloatArray,  # (k, b) start of each signal's run of rejections (NaN: none), in place
+    last: FloatArray,  # (k, b) when each was last accepted (NaN: never), in place
+    partners: np.ndarray,  # (k, p) int: redundant signals of the same variable, -1 padded
+    gate_nis: float,
+    reacquire_s: float,
+    nu: FloatArray,  # out (k, b), NaN where absent
+    S_out: FloatArray,  # out (k, b)
+    nis_out: FloatArray,  # out (k, b)
+    accepted: np.ndarray,  # out (k, b) bool
+) -> bool:
+    """twin_core.estimation.update's sequential scalar updates, compiled: gated, in the
+    Joseph form. Returns False, leaving the outputs half-written, as soon as a boiler
+    would re-acquire a signal (a run of rejections of reacquire_s): that rare case, with
+    its covariance jump, is the numpy update's alone."""
+    ns, b = s.shape
+    n_k = y.shape[0]
+    s0 = s.copy()
+    PH = np.empty((ns, b))
+    gain = np.empty((ns, b))
+    for k in range(n_k):
+        for i in range(b):
+            nu[k, i] = np.nan
+            S_out[k, i] = np.nan
+            nis_out[k, i] = np.nan
+            accepted[k, i] = False
+        for i in range(b):
+            if not present[k, i]:
+                continue
+            vetoed = False
+            for q in range(partners.shape[1]):
+                j = partners[k, q]
+                if j >= 0 and np.isnan(since[j, i]) and t[i] - last[j, i] < reacquire_s:
+                    vetoed = True
+            h = h0[k, i]
+            for c in range(ns):
+                h += H0[k, c, i] * (s[c, i] - s0[c, i])
+            hph = 0.0
+            for c in range(ns):
+                acc = 0.0
+                for d in range(ns):
+                    acc += P[c, d, i] * H0[k, d, i]
+                PH[c, i] = acc
+                hph += H0[k, c, i] * acc
+            S = hph + r[k, i]
+            v = y[k, i] - h
+            nis = v * v / S
+            reject = nis > gate_nis
+            if reject and not vetoed and t[i] - since[k, i] >= reacquire_s:
+                return False
+            nu[k, i], S_out[k, i], nis_out[k, i] = v, S, nis
+            if reject:
+                if np.isnan(since[k, i]):
+                    since[k, i] = t[i]
+                continue
+            accepted[k, i] = True
+            since[k, i] = np.nan
+            last[k, i] = t[i]
+            for c in range(ns):
+                gain[c, i] = PH[c, i] / S
+                s[c, i] += gain[c, i] * v
+            # P ← (I − K·Hᵀ)·P·(I − K·Hᵀ)ᵀ + r·K·Kᵀ = P − K·(PH)ᵀ − PH·Kᵀ + S·K·Kᵀ
+            for c in range(ns):
+                for d in range(c, ns):
+                    p = (
+                        P[c, d, i]
+                        - gain[c, i] * PH[d, i]
+                        - PH[c, i] * gain[d, i]
+                        + S * gain[c, i] * gain[d, i]
+                    )
+                    P[c, d, i] = p
+                    P[d, c, i] = p
+    return True

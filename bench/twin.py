@@ -11,8 +11,9 @@
    number of boilers one core serves. Its lag (the sensors' clock minus the twin's at the
    end) and the samples it lost are printed too.
 2. Latency. This process plays a data-acquisition gateway for 100 boilers: every 0.1 s of
-   wall time it encodes a scan, then publishes it back to back, one batch per boiler, and
-   records when each went out; the twin (lateness 0,
+   wall time it steps a simulated fleet (the readings `boiler-twin sensors` makes),
+   encodes the scan, then publishes it back to back, one batch per boiler, and records
+   when each went out; the twin (lateness 0,
    a state after every update) publishes each boiler's state; the latency of a sample is
    the time from its publication to the arrival here of the first state whose time
    includes it. Against it, in the same run, a bare zenoh ping-pong through a process
@@ -41,6 +42,9 @@ import zenoh  # noqa: E402
 from services.bus import BoilerId, KeySpace  # noqa: E402
 from services.bus.zenoh_config import JSON, embedded_config  # noqa: E402
 from services.sensors.publishing import Wire  # noqa: E402
+from services.sensors.service import build  # noqa: E402
+from services.sensors.settings import SensorSettings  # noqa: E402
+from twin_core.onboard import fleet_step  # noqa: E402
 from twin_core.rating import SIGNALS, UNITS  # noqa: E402
 
 KEYS = KeySpace()
@@ -197,30 +201,24 @@ def latency(n: int, seconds: float) -> dict[str, np.ndarray]:
             for i in range(n)
         ]
         time.sleep(1.0)
-        rng = np.random.default_rng(0)
-        ticks = int(seconds * 10)
+        # the readings of a simulated fleet (twin_core.onboard, as `boiler-twin sensors`
+        # makes them), so that the twin's filter sees what it would aboard
+        setup = build(SensorSettings(boilers=n, seed=1))
+        fleet, plant, noise = setup.fleet, setup.state, setup.noise_rng
+        ticks = int(seconds / fleet.dt_s)
         start = time.perf_counter()
         for k in range(ticks):
-            t_s = f"{0.1 * k:.1f}"
-            fast = k % 5 == 0
-            cols = range(len(SIGNALS)) if fast else (0, 1, 2)
+            plant, samples = fleet_step(fleet, plant, noise, setup.faults)
+            tick = round(float(samples.t_s) * 10)
             # the scan is encoded first, then published back to back, as a gateway would
-            payloads = [
-                wire.batch(
-                    [
-                        wire.reading(j, 16.0 if j == 0 else float(rng.normal(0, 2)), t_s, k, "[]")
-                        for j in cols
-                    ]
-                ).encode()
-                for _ in pubs
-            ]
-            for i, (pub, payload) in enumerate(zip(pubs, payloads, strict=True)):
-                sent[(i, k)] = time.perf_counter()
-                pub.put(payload)
+            scan = [(i, text.encode()) for i, text in wire.batch_messages(samples)]
+            for i, payload in scan:
+                sent[(i, tick)] = time.perf_counter()
+                pubs[i].put(payload)
             # a tenth as many messages of the same size through the echo process
             for i in range(n // 10):
-                pings[i].put(f"{time.perf_counter()!r},".encode().ljust(len(payload), b" "))
-            delay = start + 0.1 * (k + 1) - time.perf_counter()
+                pings[i].put(f"{time.perf_counter()!r},".encode().ljust(len(scan[0][1]), b" "))
+            delay = start + fleet.dt_s * (k + 1) - time.perf_counter()
             if delay > 0:
                 time.sleep(delay)
         time.sleep(1.0)

@@ -274,7 +274,10 @@ def time_steps(
 
 
 def timings(fleets: tuple[int, ...]) -> None:
-    print("## Cost on this machine (best of a few; one core, numpy)\n")
+    print(
+        "## Cost on this machine (best of a few; one core; the updates, and the seed "
+        "model's forecast, in compiled kernels)\n"
+    )
     rows = []
     for name in MODEL_NAMES:
         model = MODELS[name]

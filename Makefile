@@ -8,7 +8,7 @@ STAMP := $(VENV)/.installed
 ARGS ?=
 DEMO ?= --duration 600 --speed 20
 
-.PHONY: run test lint typecheck pytest bench clean
+.PHONY: run test lint typecheck pytest bench bench-quick clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -31,8 +31,24 @@ pytest: $(STAMP)
 
 test: lint typecheck pytest
 
+# every benchmark at full size, about 20 minutes on 2 cores (bench/README.md has the figures);
+# bench-quick: each one small, for a smoke run of a few minutes
 bench: $(STAMP)
 	$(BIN)/python bench/simulate.py
+	$(BIN)/python bench/bus.py
+	$(BIN)/python bench/estimation.py
+	$(BIN)/python bench/diagnostics.py
+	$(BIN)/python bench/twin.py
+	$(BIN)/python bench/zenoh_declarations.py
+	$(BIN)/python bench/api.py
+
+bench-quick: $(STAMP)
+	$(BIN)/python bench/simulate.py --quick
+	$(BIN)/python bench/bus.py --boilers 100 --steps 30 --paced-s 5 --repeat 1
+	$(BIN)/python bench/estimation.py --quick
+	$(BIN)/python bench/diagnostics.py --duration 300 --nominal-hours 0.05 --boilers 2
+	$(BIN)/python bench/twin.py --quick
+	$(BIN)/python bench/api.py --rounds 1 --seconds 2
 
 clean:
 	rm -rf out .pytest_cache .mypy_cache .ruff_cache

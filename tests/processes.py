@@ -41,6 +41,7 @@ class BoilerTwin:
         )
         self.lines: list[str] = []
         self.stdout: list[str] = []
+        self.stderr: list[str] = []
         self._cv = threading.Condition()
         assert self.proc.stdout is not None and self.proc.stderr is not None
         self._threads = [
@@ -54,8 +55,7 @@ class BoilerTwin:
         for line in stream:
             with self._cv:
                 self.lines.append(line.rstrip("\n"))
-                if is_stdout:
-                    self.stdout.append(line.rstrip("\n"))
+                (self.stdout if is_stdout else self.stderr).append(line.rstrip("\n"))
                 self._cv.notify_all()
 
     def wait_for(self, text: str, timeout_s: float = 30.0) -> str:
@@ -103,6 +103,12 @@ class BoilerTwin:
         data: dict[str, Any] = json.loads(self.stdout[-1])
         return data
 
+    def kill(self) -> None:
+        """SIGKILL, if it still runs, and reap it."""
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
+
     def __enter__(self) -> Self:
         return self
 
@@ -112,6 +118,4 @@ class BoilerTwin:
         exc: BaseException | None,
         tb: TracebackType | None,
     ) -> None:
-        if self.proc.poll() is None:
-            self.proc.kill()
-            self.proc.wait()
+        self.kill()

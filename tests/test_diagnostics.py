@@ -14,10 +14,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from bench.diagnostics import CASES, run_batch
+from services.sensors.service import build
+from services.sensors.settings import SensorSettings, parse_fault_spec
 from twin_core import diagnostics as dg
 from twin_core.fault_kinds import FAULT_KINDS
 from twin_core.faults import make_fault
+from twin_core.onboard import fleet_step
 from twin_core.rating import SIGNALS
+from twin_core.twin import FleetTwin, TwinConfig
 
 ONSET_S = 40.0
 DURATION_S = 240.0
@@ -261,3 +265,27 @@ def test_any_inputs_give_defined_outputs(
         ).any()
         ia, ib = SIGNALS.index("level_a"), SIGNALS.index("level_b")
         assert not (out.exclude[:, ia] & out.exclude[:, ib]).any()
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="known (issue 4's closing note): on a voyage, b5 of this fleet has its 10 % steam "
+    "leak named a feed loss at 49 s; b2-b4 and b6 get STEAM_LEAK at 40-46 s",
+)
+def test_a_steam_leak_on_a_voyage_is_named_a_steam_leak() -> None:
+    """The simulated sensors of `boiler-twin sensors` (a voyage's demand, seed 5), a 10 %
+    steam leak from 20 s on b5, through FleetTwin: STEAM_LEAK within 60 s, no FEED_LOSS."""
+    n = 6
+    leak = parse_fault_spec("steam_leak,start=20,magnitude=0.1,boiler=b5")
+    setup = build(SensorSettings(boilers=n, seed=5, faults=(leak,)))
+    fleet, state, rng = setup.fleet, setup.state, setup.noise_rng
+    twin = FleetTwin(n, TwinConfig(lateness_s=0.0))
+    raised = set()
+    for _ in range(600):
+        state, s = fleet_step(fleet, state, rng, setup.faults)
+        rows, cols = np.nonzero(s.emitted)
+        twin.offer_many(
+            rows, cols, np.full(len(rows), s.t_s), s.seq[rows, cols], s.value[rows, cols]
+        )
+        raised |= {(tr.boiler, tr.alarm) for tr in twin.advance().transitions}
+    assert (4, "STEAM_LEAK") in raised and (4, "FEED_LOSS") not in raised, raised

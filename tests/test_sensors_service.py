@@ -7,17 +7,11 @@ from __future__ import annotations
 
 import itertools
 import json
-import os
-import queue
 import signal
-import socket
-import subprocess
-import sys
 import threading
 import time
 from collections import defaultdict
 from pathlib import Path
-from typing import Any
 
 import pytest
 import zenoh
@@ -35,18 +29,13 @@ from services.bus import (
     encode,
 )
 from services.bus.zenoh_config import JSON, decode_sample, embedded_config, fleet_config, put_json
+from tests.processes import BoilerTwin, free_port
 from tests.zenoh_helpers import Child, wait_until
 from twin_core.rating import SIGNALS
 
 REPO = Path(__file__).resolve().parents[1]
 KEYS = KeySpace()
 RATE_HZ = {s: (10.0 if s in ("drum_pressure", "level_a", "level_b") else 2.0) for s in SIGNALS}
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def client_file(folder: Path, endpoint: str) -> Path:
@@ -65,73 +54,17 @@ def client_file(folder: Path, endpoint: str) -> Path:
     return path
 
 
-class Service:
-    """``python -m services.cli sensors ARGS`` with its output read on threads."""
+class Service(BoilerTwin):
+    """``python -m services.cli sensors ARGS`` (no status lines) as a process."""
 
     def __init__(self, *args: str) -> None:
-        env = dict(os.environ)
-        env["PYTHONPATH"] = os.pathsep.join(p for p in (str(REPO), env.get("PYTHONPATH", "")) if p)
-        env["PYTHONUNBUFFERED"] = "1"
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "services.cli", "sensors", "--status-every", "0", *args],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-            cwd=REPO,
-            env=env,
-        )
-        self.out: queue.Queue[str] = queue.Queue()
-        self.stdout: list[str] = []
-        self.stderr: list[str] = []
-        assert self.proc.stdout is not None and self.proc.stderr is not None
-        self._threads = [
-            threading.Thread(target=self._read, args=(self.proc.stdout, True), daemon=True),
-            threading.Thread(target=self._read, args=(self.proc.stderr, False), daemon=True),
-        ]
-        for t in self._threads:
-            t.start()
-
-    def _read(self, stream: Any, is_stdout: bool) -> None:
-        for line in stream:
-            line = line.rstrip("\n")
-            (self.stdout if is_stdout else self.stderr).append(line)
-            if is_stdout:
-                self.out.put(line)
+        super().__init__("sensors", "--status-every", "0", *args)
 
     def ready(self, timeout_s: float = 15.0) -> str:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            try:
-                line = self.out.get(timeout=0.1)
-            except queue.Empty:
-                if self.proc.poll() is not None:
-                    break
-                continue
-            if line.startswith("sensors: ready:"):
-                return line
-        raise AssertionError("no ready line; stderr:\n" + "\n".join(self.stderr))
+        return self.wait_for("sensors: ready:", timeout_s)
 
     def stop(self, sig: signal.Signals = signal.SIGTERM, timeout_s: float = 10.0) -> int:
-        if self.proc.poll() is None:
-            self.proc.send_signal(sig)
-        try:
-            rc = self.proc.wait(timeout=timeout_s)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait()
-            raise
-        for t in self._threads:
-            t.join(timeout=2.0)
-        return rc
-
-    def summary(self) -> dict[str, Any]:
-        data: dict[str, Any] = json.loads(self.stdout[-1])
-        return data
-
-    def kill(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.kill()
-            self.proc.wait()
+        return super().stop(sig, timeout_s)
 
 
 class Collector:

@@ -18,7 +18,9 @@
    the time from its publication to the arrival here of the first state whose time
    includes it. Against it, in the same run, a bare zenoh ping-pong through a process
    that echoes every message back (the same round trip through a second process,
-   without the twin's work): the added latency is the difference.
+   without the twin's work): the added latency is the difference. Twice where there are
+   two CPUs: on shared CPUs, then with the twin on a CPU of its own (on shared CPUs the
+   twin's work also delays the ping-pong's processes, which flatters the difference).
 """
 
 from __future__ import annotations
@@ -66,7 +68,8 @@ def cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / TICKS
 
 
-def service(*args: str) -> subprocess.Popen[str]:
+def service(*args: str, cpus: set[int] | None = None) -> subprocess.Popen[str]:
+    """``boiler-twin ARGS`` as a process; on the CPUs ``cpus`` only, if given."""
     env = dict(os.environ, PYTHONPATH=str(ROOT), PYTHONUNBUFFERED="1")
     return subprocess.Popen(
         [sys.executable, "-m", "services.cli", *args],
@@ -75,7 +78,14 @@ def service(*args: str) -> subprocess.Popen[str]:
         text=True,
         cwd=ROOT,
         env=env,
+        preexec_fn=None if cpus is None else lambda: os.sched_setaffinity(0, cpus),
     )
+
+
+def split_cpus() -> tuple[set[int], set[int]] | None:
+    """The last CPU for the twin and the others for everything else, if there are two."""
+    cpus = sorted(os.sched_getaffinity(0))
+    return ({cpus[-1]}, set(cpus[:-1])) if len(cpus) >= 2 else None
 
 
 def wait_line(
@@ -147,15 +157,24 @@ def echo(listen: str) -> None:
         threading.Event().wait()
 
 
-def latency(n: int, seconds: float) -> dict[str, np.ndarray]:
-    """Per-sample latency to the state [s], and the bare ping-pong round trips [s]."""
+def latency(n: int, seconds: float, pin: bool = False) -> dict[str, np.ndarray]:
+    """Per-sample latency to the state [s], and the bare ping-pong round trips [s].
+
+    pin: the twin on a CPU of its own, this process and the echo on the others (the
+    twin's work then no longer delays the bare round trip's processes).
+    """
     ep_twin = f"tcp/127.0.0.1:{free_port()}"
     ep_echo = f"tcp/127.0.0.1:{free_port()}"
+    split = split_cpus() if pin else None
+    mine = os.sched_getaffinity(0)
     twin = service(
         "twin", "--boilers", str(n), "--listen", ep_twin, "--status-every", "0",
         "--lateness", "0", "--state-every", "0", "--forecast-every", FORECAST_EVERY,
+        cpus=split[0] if split else None,
     )  # fmt: skip
     wait_line(twin, "twin: ready")
+    if split:
+        os.sched_setaffinity(0, split[1])  # the threads started from now on inherit it
     echoer = subprocess.Popen(
         [sys.executable, __file__, "--echo", ep_echo],
         stderr=subprocess.PIPE,
@@ -234,6 +253,7 @@ def latency(n: int, seconds: float) -> dict[str, np.ndarray]:
             if t_sent is not None:
                 state_lat.append(now - t_sent)
         seen[i] = max(seen[i], k)
+    os.sched_setaffinity(0, mine)
     warm = int(len(state_lat) * 0.1)  # the first second: the twin initializes every boiler
     return {"state": np.array(state_lat[warm:]), "ping": np.array(ping_rtt[warm // 10 :])}
 
@@ -278,18 +298,24 @@ def throughput_table(quick: bool) -> None:
 
 def latency_table(quick: bool) -> None:
     n, seconds = 100, (10.0 if quick else 20.0)
-    lat = latency(n, seconds)
     print(f"\n## Latency: {n} boilers, 10 Hz batches for {seconds:g} s, lateness 0\n")
-    print("| path | samples | p50 ms | p99 ms |")
-    print("|---|---:|---:|---:|")
-    for name, key in (
-        ("sample → twin → state (round trip)", "state"),
-        ("bare zenoh ping-pong", "ping"),
-    ):
-        v = lat[key] * 1e3
-        print(f"| {name} | {len(v):,} | {np.percentile(v, 50):.2f} | {np.percentile(v, 99):.2f} |")
-    added = np.percentile(lat["state"], 99) - np.percentile(lat["ping"], 99)
-    print(f"\nadded p99 latency of the twin: {added * 1e3:.2f} ms (aim: within 2 ms)")
+    print("| CPUs | path | samples | p50 ms | p99 ms |")
+    print("|---|---|---:|---:|---:|")
+    added = {}
+    for pin in (False, True) if split_cpus() else (False,):
+        lat = latency(n, seconds, pin)
+        cpus = "the twin on its own" if pin else "shared"
+        for name, key in (
+            ("sample → twin → state (round trip)", "state"),
+            ("bare zenoh ping-pong", "ping"),
+        ):
+            v = lat[key] * 1e3
+            p50, p99 = np.percentile(v, 50), np.percentile(v, 99)
+            print(f"| {cpus} | {name} | {len(v):,} | {p50:.2f} | {p99:.2f} |", flush=True)
+        added[cpus] = np.percentile(lat["state"], 99) - np.percentile(lat["ping"], 99)
+    print()
+    for cpus, a in added.items():
+        print(f"added p99 latency of the twin ({cpus} CPUs): {a * 1e3:.2f} ms (aim: within 2 ms)")
 
 
 if __name__ == "__main__":

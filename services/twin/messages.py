@@ -9,7 +9,7 @@ decode every kind with the strict codec, so the two cannot drift apart.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 
 import numpy as np
 import orjson
@@ -52,8 +52,9 @@ def state_documents(
     engineering: dict[str, tuple[FloatArray, FloatArray]],
     status: Sequence[str],
     ages: FloatArray,
-) -> list[bytes]:
-    """One TwinState JSON document per boiler in ``idx`` (indices into the batch)."""
+) -> Iterator[bytes]:
+    """One TwinState JSON document per boiler in ``idx`` (indices into the batch), each
+    made when it is asked for (a publisher sends the first before the last is built)."""
     names = (*e.names, *engineering)
     units = [unit_of(model, n) for n in e.names] + [
         SIGNAL_UNITS["level_a" if k == "drum_level" else k] for k in engineering
@@ -69,7 +70,6 @@ def state_documents(
     age_l = age.tolist()
     times = t_s[idx].tolist()
     cov_names = list(e.names)
-    out = []
     for r, i in enumerate(idx.tolist()):
         m, s = mean_l[r], std_l[r]
         doc = {
@@ -87,8 +87,7 @@ def state_documents(
                 if ok
             },
         }
-        out.append(orjson.dumps(doc, option=orjson.OPT_SERIALIZE_NUMPY))
-    return out
+        yield orjson.dumps(doc, option=orjson.OPT_SERIALIZE_NUMPY)
 
 
 def forecast_documents(

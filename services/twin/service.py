@@ -26,7 +26,7 @@ import sys
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from contextlib import ExitStack
 from dataclasses import asdict, dataclass, field
 from typing import Annotated, Any, Literal, TextIO
@@ -277,11 +277,11 @@ class Publisher:
         self.latest_forecast: list[bytes | None] = [None] * len(boilers)
         self.states = self.forecasts = 0
 
-    def states_out(self, idx: np.ndarray, docs: list[bytes]) -> None:
+    def states_out(self, idx: np.ndarray, docs: Iterable[bytes]) -> None:
         for i, doc in zip(idx.tolist(), docs, strict=True):
             self.latest_state[i] = doc
             self.state_pubs[i].put(doc, encoding=JSON)
-        self.states += len(docs)
+        self.states += len(idx)
 
     def forecasts_out(self, idx: np.ndarray, docs: list[bytes]) -> None:
         for i, doc in zip(idx.tolist(), docs, strict=True):

@@ -269,8 +269,9 @@ def test_any_inputs_give_defined_outputs(
 
 @pytest.mark.xfail(
     strict=True,
-    reason="known (issue 4's closing note): on a voyage, b5 of this fleet has its 10 % steam "
-    "leak named a feed loss at 49 s; b2-b4 and b6 get STEAM_LEAK at 40-46 s",
+    reason="known (issue 4's closing note): the filter puts part of b5's leak into g_fuel and "
+    "d_p, so the balances read (0.03, 0.16) for a 0.115 leak, which a feed loss explains "
+    "better: FEED_LOSS at 49 s, no STEAM_LEAK; b2-b4 and b6 get STEAM_LEAK at 40-46 s",
 )
 def test_a_steam_leak_on_a_voyage_is_named_a_steam_leak() -> None:
     """The simulated sensors of `boiler-twin sensors` (a voyage's demand, seed 5), a 10 %

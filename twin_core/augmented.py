@@ -102,6 +102,12 @@ class AugmentedModel:
     def batch(self) -> int:
         return int(next(iter(self.coeffs.values())).shape[0])
 
+    @cached_property
+    def state_bounds(self) -> tuple[FloatArray, FloatArray]:
+        """The declared range of each of the model's states (unbounded where none is)."""
+        ranges = [self.model.ranges.get(x, (-np.inf, np.inf)) for x in self.model.states]
+        return np.array([r[0] for r in ranges]), np.array([r[1] for r in ranges])
+
 
 def make_augmented(
     model: Model, coeffs: Mapping[str, FloatArray], dt_s: float, max_substep_s: float = 1.0
@@ -189,7 +195,10 @@ def _discrete(am: AugmentedModel, dt: FloatArray) -> tuple[FloatArray, FloatArra
 
 
 def _rates(am: AugmentedModel, x: FloatArray, u_eff: FloatArray, d_p: FloatArray) -> FloatArray:
-    f = evaluate_rates(am.model.definition, x, u_eff, am.coeffs)
+    """The state's rates, evaluated within the states' declared ranges: an RK4 stage that
+    overshoots (after a wild re-acquisition, say) must not take x1^(9/8) of a negative x1."""
+    lo, hi = am.state_bounds
+    f = evaluate_rates(am.model.definition, np.clip(x, lo, hi), u_eff, am.coeffs)
     f[:, am.roles.pressure] += d_p
     return f
 
@@ -228,7 +237,7 @@ def step(
         k3 = _rates(am, x + 0.5 * h * k2, u_eff, d_p)
         k4 = _rates(am, x + h * k3, u_eff, d_p)
         x = x + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-    s_new[:, :n] = x
+    s_new[:, :n] = np.clip(x, *am.state_bounds)
     # [F G; 0 I] = exp([A C; 0 0]·dt) with A = ∂f/∂x (n, n) and C = ∂f/∂[d; u] at the
     # start: F_x = e^(A·dt) and [F_d G] = W·C with W = ∫₀^dt e^(A·τ) dτ = dt·φ₁(A·dt)
     dfdx, dfdu = rate_jacobians(am.model.definition, s[:, :n], u_eff, am.coeffs)

@@ -523,8 +523,7 @@ def _finish(
     if am.cz is None:
         # a nonlinear model's mean stays within its declared state ranges (x1 < 0 would
         # make the next step's x1^(9/8) NaN): an update that overshoots stops at the bound
-        lo, hi = _state_bounds(am.model)
-        s[:, : am.n] = np.clip(s[:, : am.n], lo, hi)
+        s[:, : am.n] = np.clip(s[:, : am.n], *am.state_bounds)
     if fp.tuning.leak_nonnegative:
         s = _project_leak(am, s, P)
     since, last = np.ascontiguousarray(since), np.ascontiguousarray(last)
@@ -629,13 +628,6 @@ def _redundant(model_name: str) -> tuple[tuple[int, ...], ...]:
 _PARTNERS: Mapping[str, tuple[tuple[int, ...], ...]] = MappingProxyType(
     {name: _redundant(name) for name in VARIABLE}
 )
-
-
-def _state_bounds(model: Model) -> tuple[FloatArray, FloatArray]:
-    """The declared range of each state (unbounded where the model declares none)."""
-    lo = np.array([model.ranges.get(x, (-np.inf, np.inf))[0] for x in model.states])
-    hi = np.array([model.ranges.get(x, (-np.inf, np.inf))[1] for x in model.states])
-    return lo, hi
 
 
 def _project_leak(am: AugmentedModel, s: FloatArray, P: FloatArray) -> FloatArray:

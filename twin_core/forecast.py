@@ -81,7 +81,7 @@ def scenario_gains(
     """Governed inputs, what each regulates, and their gains and limits from a scenario."""
     names, measured, fields = _gains(model.name, scenario or DEFAULT_GOVERNOR_SCENARIO[model.name])
     params = PIDParams(
-        **{f: np.tile(np.asarray(v, dtype=np.float64), (batch, 1)) for f, v in fields.items()}
+        **{f: np.tile(np.asarray(v, dtype=np.float64), (batch, 1)) for f, v in fields}
     )
     return names, measured, params
 
@@ -89,13 +89,12 @@ def scenario_gains(
 @cache
 def _gains(
     model: str, scenario: str
-) -> tuple[tuple[str, ...], tuple[str, ...], dict[str, tuple[float, ...]]]:
-    """The governors of a built-in scenario, parsed once."""
+) -> tuple[tuple[str, ...], tuple[str, ...], tuple[tuple[str, tuple[float, ...]], ...]]:
+    """The governors of a built-in scenario, parsed once (immutable: it is shared)."""
     sc = builtin(scenario)
     if sc.model != model:
         raise ValueError(f"scenario {sc.name!r} is for {sc.model}, not {model}")
-    names = tuple(n for n in sc.inputs if isinstance(sc.inputs[n], Pid))
-    names = tuple(n for n in get_model(model).inputs if n in names)
+    names = tuple(n for n in get_model(model).inputs if isinstance(sc.inputs[n], Pid))
     fields: dict[str, list[float]] = {f: [] for f in PIDParams.__dataclass_fields__}
     for n in names:
         spec = sc.inputs[n]
@@ -114,7 +113,7 @@ def _gains(
         ):
             fields[f].append(v)
     measured = tuple(measured_of(sc, n) for n in names)
-    return names, measured, {f: tuple(v) for f, v in fields.items()}
+    return names, measured, tuple((f, tuple(v)) for f, v in fields.items())
 
 
 def bumpless(

@@ -4,13 +4,16 @@
 
     offer(sample)            twin_core.stream: time order, duplicates, lateness, gaps
     advance()                released samples → rounds of the Kalman filter
-                             (twin_core.estimation), all boilers in one batched step
+                             (twin_core.estimation), the boilers in one batched step;
+                             then each round's diagnostics and alarms (or, deferred,
+                             diagnose_pending() after the states are published)
     forecast(...)            twin_core.forecast from the current estimates
 
 Samples are grouped into *rounds*: the k-th distinct measurement time of each boiler in a
 release goes into round k, so one filter step (predict to each boiler's own time, take in
 its valves, update with its measurements) serves the whole fleet, and a boiler with no
-sample in a round stays where it is. A sample whose value is unusable (NaN: the gateway
+sample in a round stays where it is (a round with samples for at most ROWS_STEPPED_ALONE
+of the fleet steps those boilers' rows only). A sample whose value is unusable (NaN: the gateway
 flagged it bad or out of range) still counts for the sequence bookkeeping but does not
 update the estimate.
 

@@ -1,10 +1,18 @@
-"""Compiled inner loops (numba): the closed loop of a linear model, stepped exactly.
+"""Compiled inner loops (numba), each held by tests to the numpy code it replaces:
+
+- ``linear_closed_loop``: the closed loop of a linear model, stepped exactly (the fleet
+  simulation, twin_core.simulate);
+- ``linear_forecast``: twin_core.forecast's mean and covariance loop for a linear model
+  without outputs (the seed model);
+- ``scalar_updates``: twin_core.estimation's sequential gated measurement updates.
 
 Arrays are laid out boiler-last (structure of arrays), and every innermost loop runs
-over the boilers of a fleet on a contiguous 1-D slice taken outside it, so LLVM
-vectorizes it; time runs in the outer loop, so one call advances a whole fleet over
-many steps. The governor law is the scalar form of twin_core.governors.pid_step; tests
-keep the two equal. No fastmath: infinite rate limits must stay infinite.
+over the boilers of a fleet, ``for i in range(b)`` on a contiguous axis, so LLVM
+vectorizes it (a loop over ``range(i0, i1)`` did not: its indices might be negative);
+time runs in an outer loop, so one call advances a whole fleet over many steps. The
+governor law is the scalar form of twin_core.governors.pid_step. No ``fastmath``
+assumption of finite values: infinite rate limits must stay infinite (the forecast
+allows itself only contraction and reassociation, FAST).
 """
 
 from __future__ import annotations

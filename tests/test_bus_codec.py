@@ -444,8 +444,11 @@ def test_models_refuse_bad_values_at_construction() -> None:
             states={"phi_k": Estimate(mean=0.0, std=1.0)},
             covariance=Covariance(names=["phi_y"], matrix=[[1.0]]),
         )
-    with pytest.raises(ValidationError, match="exceeds upper"):
-        Band(unit="mm", mean=[0.0], lower=[1.0], upper=[0.5])
+    with pytest.raises(ValidationError, match=r"lower\[2\] = 3.0 exceeds upper\[2\] = 2.5"):
+        Band(unit="mm", mean=[0.0] * 3, lower=[0.0, 1.0, 3.0], upper=[0.5, 1.0, 2.5])
+    band = Band(unit="mm", mean=[1.0] * 4, lower=[0.0] * 4, upper=[2.0] * 4)
+    with pytest.raises(ValidationError, match=r"strictly increasing \(at t_s\[2\]\)"):
+        Forecast(issued_t_s=0.0, horizon_s=9.0, t_s=[1.0, 2.0, 2.0, 3.0], signals={"x": band})
     assert FaultCommand(fault_id="f", kind="bias", target="x", start_s=0).target_kind == "signal"
     assert FaultCommand(fault_id="f", kind="leak", target="x", start_s=0).target_kind == "process"
 

@@ -144,11 +144,6 @@ class _DuplicateError(Exception):
         self.key = key
 
 
-def _finite_float(text: str) -> float | _NonFinite:
-    value = float(text)
-    return value if math.isfinite(value) else _NonFinite(text)  # 1e999 overflows to inf
-
-
 def _no_duplicates(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for key, value in pairs:
@@ -168,12 +163,9 @@ def _load(payload: bytes | bytearray | memoryview, max_bytes: int) -> Any:
     except UnicodeDecodeError as exc:
         raise DecodeError(Reason.INVALID_UTF8, f"not UTF-8 at byte {exc.start}") from None
     try:
-        doc = json.loads(
-            text,
-            parse_constant=_NonFinite,
-            parse_float=_finite_float,
-            object_pairs_hook=_no_duplicates,
-        )
+        # numbers are parsed natively (1e999 overflows to inf, which the walk rejects);
+        # NaN and Infinity literals become _NonFinite, which it names
+        doc = json.loads(text, parse_constant=_NonFinite, object_pairs_hook=_no_duplicates)
     except _DuplicateError as exc:
         raise DecodeError(
             Reason.DUPLICATE_FIELD, f"field {exc.key!r} appears twice", exc.key
@@ -188,10 +180,30 @@ def _load(payload: bytes | bytearray | memoryview, max_bytes: int) -> Any:
     return doc
 
 
+def _non_finite(value: Any) -> str | None:
+    """The text of a non-finite number (a NaN/Infinity literal, or a float that overflowed
+    while parsing), else None."""
+    if isinstance(value, _NonFinite):
+        return value.text
+    if type(value) is float and not math.isfinite(value):
+        return repr(value)
+    return None
+
+
+def _finite_numbers(node: list[Any]) -> bool:
+    """True if every element is a finite number, told by one sum in C (a string, a
+    container, a non-finite number or an overflowing sum: False, and the walk looks)."""
+    try:
+        return math.isfinite(sum(node, 0.0))
+    except (TypeError, OverflowError):
+        return False
+
+
 def _walk(doc: Any) -> None:
     """Reject non-finite numbers (naming the field) and nesting deeper than MAX_DEPTH."""
-    if isinstance(doc, _NonFinite):
-        raise DecodeError(Reason.NON_FINITE, f"non-finite number {doc.text!r}")
+    text = _non_finite(doc)
+    if text is not None:
+        raise DecodeError(Reason.NON_FINITE, f"non-finite number {text!r}")
     stack: list[tuple[Any, tuple[int | str, ...]]] = [(doc, ())]
     while stack:
         node, loc = stack.pop()
@@ -205,12 +217,15 @@ def _walk(doc: Any) -> None:
             raise DecodeError(
                 Reason.TOO_DEEP, f"nested deeper than {MAX_DEPTH} levels at {_path(loc)!r}"
             )
+        if type(node) is list and _finite_numbers(node):
+            continue  # a series of numbers (a forecast's): nothing nested, nothing to name
         nested: list[tuple[Any, tuple[int | str, ...]]] = []
         for key, child in items:
-            if isinstance(child, _NonFinite):
+            text = _non_finite(child)
+            if text is not None:
                 field = _path((*loc, key))
                 raise DecodeError(
-                    Reason.NON_FINITE, f"non-finite number {child.text!r} in {field!r}", field
+                    Reason.NON_FINITE, f"non-finite number {text!r} in {field!r}", field
                 )
             if isinstance(child, dict | list):
                 nested.append((child, (*loc, key)))

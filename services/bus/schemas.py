@@ -17,6 +17,7 @@ codec taught to read both. Never change the meaning of an existing version.
 from __future__ import annotations
 
 import math
+import operator
 from collections.abc import Iterable
 from typing import Annotated, ClassVar, Final, Literal, Self, get_args
 
@@ -307,9 +308,13 @@ class Band(_Part):
     def _ordered(self) -> Self:
         if not len(self.mean) == len(self.lower) == len(self.upper):
             raise ValueError("band mean, lower and upper must have the same length")
-        for i, (lo, hi) in enumerate(zip(self.lower, self.upper, strict=True)):
-            if lo > hi:
-                raise ValueError(f"band lower[{i}] = {lo} exceeds upper[{i}] = {hi}")
+        if any(map(operator.gt, self.lower, self.upper)):  # the loop in C; then which one
+            i = next(
+                i for i, (lo, hi) in enumerate(zip(self.lower, self.upper, strict=True)) if lo > hi
+            )
+            raise ValueError(
+                f"band lower[{i}] = {self.lower[i]} exceeds upper[{i}] = {self.upper[i]}"
+            )
         return self
 
 
@@ -364,9 +369,9 @@ class Forecast(BusModel):
         tol = 1e-9 * max(1.0, abs(end))
         if self.t_s[0] < self.issued_t_s - tol or self.t_s[-1] > end + tol:
             raise ValueError("t_s must lie within [issued_t_s, issued_t_s + horizon_s]")
-        for i in range(1, len(self.t_s)):
-            if self.t_s[i] <= self.t_s[i - 1]:
-                raise ValueError(f"t_s must be strictly increasing (at t_s[{i}])")
+        if any(map(operator.le, self.t_s[1:], self.t_s)):  # the loop in C; then where
+            i = next(i for i in range(1, len(self.t_s)) if self.t_s[i] <= self.t_s[i - 1])
+            raise ValueError(f"t_s must be strictly increasing (at t_s[{i}])")
         n = len(self.t_s)
         for name, band in self.signals.items():
             if len(band.mean) != n:

@@ -1,12 +1,15 @@
-"""Shared test helpers."""
+"""Shared test helpers, and the fixtures of the API tests against a fake twin."""
 
 from __future__ import annotations
 
 import copy
+from collections.abc import Iterator
 from typing import Any
 
+import httpx
 import pytest
 
+from tests.test_api_support import ApiServer, FakeTwin, api_with_fake_twin
 from twin_core.scenario import builtin
 
 
@@ -20,3 +23,16 @@ def scenario_doc(name: str = "paper", **changes: Any) -> dict[str, Any]:
 @pytest.fixture
 def paper_doc() -> dict[str, Any]:
     return scenario_doc("paper")
+
+
+@pytest.fixture(scope="module")
+def live() -> Iterator[tuple[ApiServer, FakeTwin]]:
+    """The API and a fake twin, for one test module (a module may give its own)."""
+    with api_with_fake_twin() as pair:
+        yield pair
+
+
+@pytest.fixture(scope="module")
+def api(live: tuple[ApiServer, FakeTwin]) -> httpx.Client:
+    """A client of the ``live`` API."""
+    return live[0].client

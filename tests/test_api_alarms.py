@@ -4,26 +4,12 @@ sent to the twin as AlarmCommand payloads, with their auth and refusals."""
 
 from __future__ import annotations
 
-from collections.abc import Iterator
 from typing import Any
 
 import httpx
 import pytest
 
-from tests.test_api_support import KEY, ApiServer, FakeTwin, api_with_fake_twin
-
-AUTH = {"X-API-Key": KEY}
-
-
-@pytest.fixture(scope="module")
-def live() -> Iterator[tuple[ApiServer, FakeTwin]]:
-    with api_with_fake_twin() as pair:
-        yield pair
-
-
-@pytest.fixture(scope="module")
-def api(live: tuple[ApiServer, FakeTwin]) -> httpx.Client:
-    return live[0].client
+from tests.test_api_support import AUTH, ApiServer, FakeTwin
 
 
 def _tags(body: dict[str, Any]) -> list[tuple[str, str]]:

@@ -13,12 +13,11 @@ import numpy as np
 import pytest
 
 from tests.processes import BoilerTwin, free_port
-from tests.test_api_support import KEY, ApiServer, wait_for
+from tests.test_api_support import AUTH, KEY, ApiServer, wait_for
 
 QUIET = ("--status-every", "0")
 LEVEL_A_LOW_ON_B2 = "bias:level_a,start=5,magnitude=-300,boiler=b2"
 """Boiler 2's first level transmitter reads 300 mm low from 5 s on: its low-low alarm."""
-AUTH = {"X-API-Key": KEY}
 
 
 @pytest.fixture(scope="module")

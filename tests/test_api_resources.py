@@ -16,24 +16,11 @@ import pytest
 
 from services.cli import main as cli_main
 from tests.conftest import scenario_doc
-from tests.test_api_support import KEY, ApiServer, FakeTwin, api_with_fake_twin, twin_state
+from tests.test_api_support import AUTH, ApiServer, FakeTwin, twin_state
 from tests.test_api_support import wait_for as wait_until
 from twin_core import scenario as catalogue
 from twin_core.scenario import parse_scenario
 from twin_core.simulate import simulate
-
-AUTH = {"X-API-Key": KEY}
-
-
-@pytest.fixture(scope="module")
-def live() -> Iterator[tuple[ApiServer, FakeTwin]]:
-    with api_with_fake_twin() as pair:
-        yield pair
-
-
-@pytest.fixture(scope="module")
-def api(live: tuple[ApiServer, FakeTwin]) -> httpx.Client:
-    return live[0].client
 
 
 def short_doc(**changes: Any) -> dict[str, Any]:

@@ -21,9 +21,8 @@ from schemathesis.specs.openapi.checks import (
 )
 
 from tests.conftest import scenario_doc
-from tests.test_api_support import KEY, ApiServer, FakeTwin, api_with_fake_twin
+from tests.test_api_support import AUTH, ApiServer, FakeTwin, api_with_fake_twin
 
-AUTH = {"X-API-Key": KEY}
 CHECKS = [
     not_a_server_error,
     status_code_conformance,

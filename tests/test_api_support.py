@@ -58,6 +58,8 @@ from twin_core.alarms import Transition
 
 REPO = Path(__file__).resolve().parents[1]
 KEY = "test-key-0123456789"
+AUTH = {"X-API-Key": KEY}
+"""The header of a request that writes."""
 KEYS = KeySpace()
 GOOD = ("b1", "b2")
 

@@ -21,6 +21,7 @@ from twin_core import augmented as aug
 from twin_core.estimation import (
     DEFAULT_SENSOR_STD,
     TUNING,
+    FilterParams,
     Measurements,
     apply_inputs,
     estimate,
@@ -239,16 +240,8 @@ def test_a_real_step_is_reacquired() -> None:
     b = 4
     fp = filter_params(SEED, batch=b)
     op = tt.operating_point(SEED, b, np.random.default_rng(5))
-    base = op["u0"][:, 2].copy()
     leak = np.array([0.0, 0.0, 0.3, 0.3])
-    run = tt.simulate_fleet(
-        fp,
-        duration_s=60.0,
-        demand=lambda t: base,
-        faults=lambda k: _leak_fault(b, leak if k * tt.DT_S >= 20.0 else 0.0 * leak),
-        seed=6,
-        **op,
-    )
+    run = _leaking_run(fp, op, leak, onset_s=20.0, duration_s=60.0, seed=6)
     f = tt.run_filter(run, fp, initial_state(fp, 0.0, op["x0"], op["u0"]), keep_states=True)
     reacq = np.stack([i.reacquired for i in f.innovations])  # (T, b, k)
     rejected = np.stack([i.present & ~i.accepted for i in f.innovations])
@@ -308,10 +301,28 @@ def test_rows_and_where_keep_every_field() -> None:
     np.testing.assert_array_equal(mixed.last_accepted_s[~mask], b.last_accepted_s[~mask])
 
 
-def _leak_fault(b: int, leak: np.ndarray) -> tt.InputFaults:
-    f = tt.InputFaults.none(b, 3)
-    f.offset[:, 2] = leak
-    return f
+def _leaking_run(
+    fp: FilterParams,
+    op: dict[str, np.ndarray],
+    leak: np.ndarray,
+    *,
+    onset_s: float,
+    duration_s: float,
+    seed: int,
+) -> tt.Run:
+    """A run at steady steam demand in which each boiler loses ``leak`` (steam-valve
+    units, an offset on the steam the plant receives) from ``onset_s`` on."""
+    b, steam = fp.batch, fp.am.roles.steam
+    base = op["u0"][:, steam].copy()
+
+    def faults(k: int) -> tt.InputFaults:
+        f = tt.InputFaults.none(b, fp.am.m)
+        f.offset[:, steam] = leak if k * tt.DT_S >= onset_s else 0.0
+        return f
+
+    return tt.simulate_fleet(
+        fp, duration_s=duration_s, demand=lambda t: base, faults=faults, seed=seed, **op
+    )
 
 
 # --- the innovations, the API ----------------------------------------------------------
@@ -536,17 +547,8 @@ def test_compiled_updates_equal_the_numpy_reference(name: str) -> None:
     b = 4
     fp = filter_params(model, batch=b, tuning=replace(TUNING[name], redundancy_veto=True))
     op = tt.operating_point(model, b, np.random.default_rng(8))
-    steam = fp.am.roles.steam
-    base = op["u0"][:, steam].copy()
     leak = np.array([0.0, 0.0, 0.0, 0.3])
-    run = tt.simulate_fleet(
-        fp,
-        duration_s=40.0,
-        demand=lambda t: base,
-        faults=lambda k: _leak_fault(b, leak if k * tt.DT_S >= 25.0 else 0.0 * leak),
-        seed=9,
-        **op,
-    )
+    run = _leaking_run(fp, op, leak, onset_s=25.0, duration_s=40.0, seed=9)
     meas, present = run.meas.copy(), run.present.copy()
     la, p = SIGNALS.index("level_a"), SIGNALS.index("drum_pressure")
     meas[120:, 1, la] += 60.0 * abs(float(fp.gain[1, la]))  # a biased transmitter

@@ -193,6 +193,7 @@ class FleetTwin:
         self._alarm_cols = [dg.CONDITIONS.index(c) for c in self.table.signals]
         self.exclude = np.zeros((n_boilers, len(SIGNALS)), dtype=bool)
         self._pending: _Tick | None = None  # a round whose diagnostics were deferred
+        self._rows_fp: tuple[bytes, est.FilterParams] | None = None  # see _params_of
         self.crossing_abs = np.full((n_boilers, len(dg.FORECAST_LIMITS)), np.nan)
         if cfg.limits is not None:
             self.limits = cfg.limits
@@ -290,7 +291,7 @@ class FleetTwin:
         rows = np.unique(b)
         if len(rows) <= ROWS_STEPPED_ALONE * n:
             # only the boilers with samples: the others would stay where they are anyway
-            fp = _subset_params(self.fp, rows)
+            fp = self._params_of(rows)
             meas = Measurements.from_engineering(fp, values[rows], present[rows])
             sub, inn_rows = est.step(self.state.rows(rows), meas, fp, times[rows])
             self.state = self.state.with_rows(rows, sub)
@@ -398,30 +399,41 @@ class FleetTwin:
 
     def status(self) -> list[str]:
         """Each boiler's status, from its samples' ages and how long it has been watched."""
-        _, stale = self.aligner.quality(self.state.t_s)
+        return self.quality()[0]
+
+    def ages(self) -> FloatArray:
+        """Sensor-time age (b, signals) of each signal's last applied sample."""
+        return self.quality()[1]
+
+    def quality(self) -> tuple[list[str], FloatArray]:
+        """``status()`` and ``ages()`` from one look at the samples' ages."""
+        age, stale = self.aligner.quality(self.state.t_s)
         m = stale[:, self._measured_cols]
         settled = self.state.t_s - self.since_s >= self.config.settle_s
         code = np.where(m.all(axis=1), 3, np.where(stale.any(axis=1), 2, 1))
         code = np.where(self.initialized & settled, code, 0)
-        return [STATUS[c] for c in code.tolist()]
-
-    def ages(self) -> FloatArray:
-        """Sensor-time age (b, signals) of each signal's last applied sample."""
-        age, _ = self.aligner.quality(self.state.t_s)
-        return age
+        return [STATUS[c] for c in code.tolist()], age
 
     def estimate(self, rows: np.ndarray | None = None) -> est.Estimate:
         """The estimate of every boiler, or of the boilers ``rows`` (in that order)."""
         if rows is None:
             return est.estimate(self.state, self.fp)
-        return est.estimate(self.state.rows(rows), _subset_params(self.fp, rows))
+        return est.estimate(self.state.rows(rows), self._params_of(rows))
+
+    def _params_of(self, rows: np.ndarray) -> est.FilterParams:
+        """The filter parameters of the boilers ``rows``; the last ones asked for are kept
+        (a round and the states it publishes ask for the same boilers)."""
+        key = rows.tobytes()
+        if self._rows_fp is None or self._rows_fp[0] != key:
+            self._rows_fp = (key, _subset_params(self.fp, rows))
+        return self._rows_fp[1]
 
     def engineering(
         self, e: est.Estimate, rows: np.ndarray | None = None
     ) -> dict[str, tuple[FloatArray, FloatArray]]:
         """Drum pressure, level and steam flow (mean, std) in engineering units (b,), of
         an estimate of every boiler or of the boilers ``rows``."""
-        fp = self.fp if rows is None else _subset_params(self.fp, rows)
+        take = slice(None) if rows is None else rows
         out = {}
         var = VARIABLE[self.model.name]
         for sig in ("drum_pressure", "level_a", "steam_flow"):
@@ -429,7 +441,7 @@ class FleetTwin:
             if name not in e.names:
                 continue
             k = SIGNALS.index(sig)
-            gain, offset = fp.gain[:, k], fp.offset[:, k]
+            gain, offset = self.fp.gain[take, k], self.fp.offset[take, k]
             m, s = e[name]
             out["drum_level" if sig == "level_a" else sig] = ((m - offset) / gain, s / np.abs(gain))
         return out

@@ -744,10 +744,10 @@ def _publish_states(
     last_state[due] = t[due]
     e = twin.estimate(due)  # row r is boiler due[r]
     eng = twin.engineering(e, due)
-    status = twin.status()
+    status, ages = twin.quality()
     rows = np.arange(len(due))
     docs = messages.state_documents(
-        t[due], twin.model, rows, e, eng, [status[i] for i in due], twin.ages()[due]
+        t[due], twin.model, rows, e, eng, [status[i] for i in due], ages[due]
     )
     pub.states_out(due, docs)
     if recorder is not None:

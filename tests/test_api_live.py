@@ -90,7 +90,11 @@ def test_alarms_acknowledged_journaled_and_counted(fleet: tuple[httpx.Client, Bo
     assert wait_for(lambda: client.get("/alarms", params=b2).json().get("count", 0) > 0, 30.0)
     standing = client.get("/alarms", params=b2).json()["alarms"]
     low = next(a for a in standing if a["alarm"] == "LALL_A")
-    assert low["priority"] == "critical" and low["value"] < low["limit"]
+    assert low["priority"] == "critical" and low["limit"] == -250
+    # ``value`` is the latest evaluation: the level swings with the voyage's demand, so a
+    # standing alarm may have returned to normal (rtn_unack) or sit in its 10 mm deadband.
+    if low["state"] in ("unack", "acked"):
+        assert low["value"] < low["limit"] + 10.0, low
     note = {"user": "c.engineer", "comment": "transmitter A checked"}
     if low["state"] in ("unack", "rtn_unack"):
         r = client.post("/alarms/aurora/b2/LALL_A/acknowledge", json=note, headers=AUTH)
@@ -107,6 +111,8 @@ def test_alarms_acknowledged_journaled_and_counted(fleet: tuple[httpx.Client, Bo
     history = client.get("/alarms/history", params={**b2, "alarm": "LALL_A"}).json()
     causes = [(e["state"], e["cause"], e["user"]) for e in history["entries"]]
     assert ("acked", "ack", "c.engineer") in causes and ("unack", "condition", None) in causes
+    raised = [e for e in history["entries"] if (e["state"], e["cause"]) == ("unack", "condition")]
+    assert all(e["value"] < e["limit"] for e in raised), raised  # raised past the set point
     perf = client.get("/alarms/performance", params=b2).json()
     assert perf["activations"] >= 1 and "LALL_A" in [m["alarm"] for m in perf["most_frequent"]]
     everything = client.get("/alarms", params={**b2, "include_normal": True}).json()

@@ -13,14 +13,16 @@
 2. Latency. This process plays a data-acquisition gateway for 100 boilers: every 0.1 s of
    wall time it steps a simulated fleet (the readings `boiler-twin sensors` makes),
    encodes the scan, then publishes it back to back, one batch per boiler, and records
-   when each went out; the twin (lateness 0,
-   a state after every update) publishes each boiler's state; the latency of a sample is
-   the time from its publication to the arrival here of the first state whose time
-   includes it. Against it, in the same run, a bare zenoh ping-pong through a process
-   that echoes every message back (the same round trip through a second process,
-   without the twin's work): the added latency is the difference. Twice where there are
-   two CPUs: on shared CPUs, then with the twin on a CPU of its own (on shared CPUs the
-   twin's work also delays the ping-pong's processes, which flatters the difference).
+   when each went out; the twin (lateness 0, a state after every update) publishes each
+   boiler's state; the latency of a sample is the time from its publication to the
+   arrival here of the first state whose time includes it. Against it, in the same run,
+   a bare zenoh ping-pong with the same traffic: scans alternate between the twin and a
+   process that echoes every message, 100 messages of a batch's size per scan, each
+   answered with one of a state's size, so the two paths carry the same messages
+   through the same processes' zenoh stacks, without contending with each other. The
+   added latency is the difference of the p99s. Twice where there are two CPUs: on
+   shared CPUs, then with the twin on a CPU of its own and this process and the echo on
+   the other.
 """
 
 from __future__ import annotations
@@ -139,7 +141,8 @@ def throughput(n: int, duration_s: float, forecast_every: str) -> dict[str, floa
 
 
 def echo(listen: str) -> None:
-    """The ping-pong peer: every message on bench/ping/** comes back on bench/pong/**."""
+    """The ping-pong peer: every message on bench/ping/** comes back on bench/pong/**,
+    padded to the size its header asks for (``SENT_AT,SIZE,``: a state document's)."""
     with zenoh.open(embedded_config(listen=[listen])) as session:
         pubs: dict[str, zenoh.Publisher] = {}
 
@@ -148,9 +151,11 @@ def echo(listen: str) -> None:
             pub = pubs.get(key)
             if pub is None:
                 pub = pubs[key] = session.declare_publisher(
-                    key, congestion_control=zenoh.CongestionControl.BLOCK
+                    key, encoding=JSON, congestion_control=zenoh.CongestionControl.BLOCK
                 )
-            pub.put(sample.payload.to_bytes())
+            payload = sample.payload.to_bytes()
+            size = int(payload.split(b",", 2)[1])
+            pub.put(payload[:size].ljust(size, b" "))
 
         session.declare_subscriber("bench/ping/**", on_ping)
         print("echo: ready", file=sys.stderr, flush=True)
@@ -160,6 +165,9 @@ def echo(listen: str) -> None:
 def latency(n: int, seconds: float, pin: bool = False) -> dict[str, np.ndarray]:
     """Per-sample latency to the state [s], and the bare ping-pong round trips [s].
 
+    Scans alternate: one goes to the twin (a batch per boiler), the next to the echo (a
+    message of the batch's size per boiler, answered with one of the state's size), so
+    both paths carry the same traffic through the same CPUs at the same moments.
     pin: the twin on a CPU of its own, this process and the echo on the others (the
     twin's work then no longer delays the bare round trip's processes).
     """
@@ -189,17 +197,18 @@ def latency(n: int, seconds: float, pin: bool = False) -> dict[str, np.ndarray]:
     ping_rtt: list[float] = []
     seen = np.full(n, -1)
     index = {KEYS.state(b): i for i, b in enumerate(boilers)}
+    state_bytes = [0]  # the size of the states seen, which the pongs are padded to
 
     # the callbacks only note what came when (a callback that decodes would delay the
     # ones queued behind it, and be measured as the twin's latency); decoded afterwards
     arrivals: list[tuple[float, str, bytes]] = []
+    pongs: list[tuple[float, bytes]] = []
 
     def on_state(sample: zenoh.Sample) -> None:
         arrivals.append((time.perf_counter(), str(sample.key_expr), sample.payload.to_bytes()))
 
     def on_pong(sample: zenoh.Sample) -> None:
-        now = time.perf_counter()
-        ping_rtt.append(now - float(sample.payload.to_string().split(",", 1)[0]))
+        pongs.append((time.perf_counter(), sample.payload.to_bytes()))
 
     config = embedded_config(connect=[ep_twin, ep_echo])
     with zenoh.open(config) as session:
@@ -215,7 +224,7 @@ def latency(n: int, seconds: float, pin: bool = False) -> dict[str, np.ndarray]:
         ]
         pings = [
             session.declare_publisher(
-                f"bench/ping/{i}", congestion_control=zenoh.CongestionControl.BLOCK
+                f"bench/ping/{i}", encoding=JSON, congestion_control=zenoh.CongestionControl.BLOCK
             )
             for i in range(n)
         ]
@@ -224,19 +233,25 @@ def latency(n: int, seconds: float, pin: bool = False) -> dict[str, np.ndarray]:
         # makes them), so that the twin's filter sees what it would aboard
         setup = build(SensorSettings(boilers=n, seed=1))
         fleet, plant, noise = setup.fleet, setup.state, setup.noise_rng
-        ticks = int(seconds / fleet.dt_s)
+        scans = 2 * int(seconds / fleet.dt_s)
         start = time.perf_counter()
-        for k in range(ticks):
-            plant, samples = fleet_step(fleet, plant, noise, setup.faults)
-            tick = round(float(samples.t_s) * 10)
-            # the scan is encoded first, then published back to back, as a gateway would
-            scan = [(i, text.encode()) for i, text in wire.batch_messages(samples)]
-            for i, payload in scan:
-                sent[(i, tick)] = time.perf_counter()
-                pubs[i].put(payload)
-            # a tenth as many messages of the same size through the echo process
-            for i in range(n // 10):
-                pings[i].put(f"{time.perf_counter()!r},".encode().ljust(len(scan[0][1]), b" "))
+        scan: list[tuple[int, bytes]] = []
+        for k in range(scans):
+            if k % 2 == 0:
+                plant, samples = fleet_step(fleet, plant, noise, setup.faults)
+                tick = round(float(samples.t_s) * 10)
+                # a scan is encoded first, then published back to back, as a gateway would
+                scan = [(i, text.encode()) for i, text in wire.batch_messages(samples)]
+                for i, payload in scan:
+                    sent[(i, tick)] = time.perf_counter()
+                    pubs[i].put(payload)
+            else:  # as many messages of the same sizes, through the echo
+                if arrivals:
+                    state_bytes[0] = len(arrivals[-1][2])
+                size = state_bytes[0] or len(scan[0][1])
+                for i, payload in scan:
+                    head = f"{time.perf_counter()!r},{size},".encode()
+                    pings[i].put(head.ljust(len(payload), b" "))
             delay = start + fleet.dt_s * (k + 1) - time.perf_counter()
             if delay > 0:
                 time.sleep(delay)
@@ -253,9 +268,11 @@ def latency(n: int, seconds: float, pin: bool = False) -> dict[str, np.ndarray]:
             if t_sent is not None:
                 state_lat.append(now - t_sent)
         seen[i] = max(seen[i], k)
+    for now, payload in pongs:
+        ping_rtt.append(now - float(payload.split(b",", 1)[0]))
     os.sched_setaffinity(0, mine)
     warm = int(len(state_lat) * 0.1)  # the first second: the twin initializes every boiler
-    return {"state": np.array(state_lat[warm:]), "ping": np.array(ping_rtt[warm // 10 :])}
+    return {"state": np.array(state_lat[warm:]), "ping": np.array(ping_rtt[warm:])}
 
 
 def main() -> int:
@@ -298,7 +315,10 @@ def throughput_table(quick: bool) -> None:
 
 def latency_table(quick: bool) -> None:
     n, seconds = 100, (10.0 if quick else 20.0)
-    print(f"\n## Latency: {n} boilers, 10 Hz batches for {seconds:g} s, lateness 0\n")
+    print(
+        f"\n## Latency: {n} boilers, a scan every 0.1 s, alternately to the twin and to the "
+        f"echo, for {2 * seconds:g} s; lateness 0\n"
+    )
     print("| CPUs | path | samples | p50 ms | p99 ms |")
     print("|---|---|---:|---:|---:|")
     added = {}

@@ -16,8 +16,10 @@ from tests.processes import BoilerTwin, free_port
 from tests.test_api_support import AUTH, KEY, ApiServer, wait_for
 
 QUIET = ("--status-every", "0")
-LEVEL_A_LOW_ON_B2 = "bias:level_a,start=5,magnitude=-300,boiler=b2"
-"""Boiler 2's first level transmitter reads 300 mm low from 5 s on: its low-low alarm."""
+LEVEL_B_LOW_ON_B2 = "bias:level_b,start=5,magnitude=-300,boiler=b2"
+"""Boiler 2's second level transmitter reads 300 mm low from 5 s on: its low-low alarm
+stands (the feed governor acts on transmitter A, so the water does not follow B; a bias
+on A would raise the level until A read normal again, clearing the alarm in seconds)."""
 
 
 @pytest.fixture(scope="module")
@@ -29,7 +31,7 @@ def fleet(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[httpx.Clie
         twin.wait_for("twin: ready")
         sensors = ("--boilers", "2", "--connect", ep, "--speed", "10", "--duration", "900")
         with (
-            BoilerTwin("sensors", *sensors, "--fault", LEVEL_A_LOW_ON_B2, *QUIET),
+            BoilerTwin("sensors", *sensors, "--fault", LEVEL_B_LOW_ON_B2, *QUIET),
             ApiServer("--connect", ep, "--journal", journal, key=KEY, query_timeout_s=2.0) as api,
         ):
             client = api.client
@@ -87,34 +89,36 @@ def test_forecasts_latest_with_horizon_and_what_if(fleet: tuple[httpx.Client, Bo
 def test_alarms_acknowledged_journaled_and_counted(fleet: tuple[httpx.Client, BoilerTwin]) -> None:
     client, _ = fleet
     b2 = {"boiler": "aurora/b2"}
-    assert wait_for(lambda: client.get("/alarms", params=b2).json().get("count", 0) > 0, 30.0)
+
+    def low_low() -> dict[str, object] | None:
+        standing = client.get("/alarms", params=b2).json().get("alarms", [])
+        return next((a for a in standing if a["alarm"] == "LALL_B"), None)
+
+    assert wait_for(lambda: low_low() is not None, 30.0), client.get("/alarms", params=b2).text
     standing = client.get("/alarms", params=b2).json()["alarms"]
-    low = next(a for a in standing if a["alarm"] == "LALL_A")
+    low = next(a for a in standing if a["alarm"] == "LALL_B")
+    # B reads about -300 mm (the true level within 20 mm of normal) against -250 mm
     assert low["priority"] == "critical" and low["limit"] == -250
-    # ``value`` is the latest evaluation: the level swings with the voyage's demand, so a
-    # standing alarm may have returned to normal (rtn_unack) or sit in its 10 mm deadband.
-    if low["state"] in ("unack", "acked"):
-        assert low["value"] < low["limit"] + 10.0, low
-    note = {"user": "c.engineer", "comment": "transmitter A checked"}
-    if low["state"] in ("unack", "rtn_unack"):
-        r = client.post("/alarms/aurora/b2/LALL_A/acknowledge", json=note, headers=AUTH)
-        assert r.status_code == 200, r.text
-        assert r.json()["user"] == "c.engineer" and r.json()["previous"] == low["state"]
-    again = client.post("/alarms/aurora/b2/LALL_A/acknowledge", json=note, headers=AUTH)
+    assert low["state"] == "unack" and low["value"] < low["limit"], low
+    note = {"user": "c.engineer", "comment": "transmitter B checked"}
+    r = client.post("/alarms/aurora/b2/LALL_B/acknowledge", json=note, headers=AUTH)
+    assert r.status_code == 200, r.text
+    assert r.json()["user"] == "c.engineer" and r.json()["previous"] == "unack"
+    again = client.post("/alarms/aurora/b2/LALL_B/acknowledge", json=note, headers=AUTH)
     assert again.status_code == 409 and again.json()["error"] == "command_refused", again.text
     r = client.post("/alarms/aurora/b2/NOPE/acknowledge", json=note, headers=AUTH)
     assert r.status_code == 404 and "no alarm 'NOPE'" in r.json()["message"], r.text
     r = client.post(
-        "/alarms/aurora/b2/LALL_A/shelve", json={**note, "shelve_s": 90_000}, headers=AUTH
+        "/alarms/aurora/b2/LALL_B/shelve", json={**note, "shelve_s": 90_000}, headers=AUTH
     )
     assert r.status_code == 422 and r.json()["field"] == "body.shelve_s", r.text  # the twin: 8 h
-    history = client.get("/alarms/history", params={**b2, "alarm": "LALL_A"}).json()
+    history = client.get("/alarms/history", params={**b2, "alarm": "LALL_B"}).json()
     causes = [(e["state"], e["cause"], e["user"]) for e in history["entries"]]
     assert ("acked", "ack", "c.engineer") in causes and ("unack", "condition", None) in causes
     raised = [e for e in history["entries"] if (e["state"], e["cause"]) == ("unack", "condition")]
     assert all(e["value"] < e["limit"] for e in raised), raised  # raised past the set point
     perf = client.get("/alarms/performance", params=b2).json()
-    assert perf["activations"] >= 1 and "LALL_A" in [m["alarm"] for m in perf["most_frequent"]]
+    assert perf["activations"] >= 1 and "LALL_B" in [m["alarm"] for m in perf["most_frequent"]]
     everything = client.get("/alarms", params={**b2, "include_normal": True}).json()
     assert everything["count"] > len(standing)
 

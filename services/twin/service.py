@@ -161,7 +161,9 @@ while idle up to a cap, between the first and the second, at which polling every
 costs POLL_SHARE of a core (the cap bounds the latency a sample waits to be seen)."""
 POLL_SHARE = 0.02
 MAX_DRAIN = 20_000
-"""Messages taken per loop at most, so that states go out while a backlog is worked off."""
+"""Messages taken per drain at most, so that states go out while a backlog is worked off."""
+TOP_UPS = 2
+"""Drains after the first that join its round when samples keep coming."""
 
 
 def _drain(subs: list[Any]) -> list[tuple[str, bytes, str]]:
@@ -626,6 +628,18 @@ def main(
         _log(msg, out)
         if ready is not None:
             ready(msg)
+
+        def take_in(items: list[tuple[str, bytes, str]]) -> None:
+            b, j, t, q, v = intake.take(items)
+            if b:
+                summary.samples += len(b)
+                bi = np.asarray(b, dtype=np.int64)
+                ji = np.asarray(j, dtype=np.int64)
+                ti, vi = np.asarray(t), np.asarray(v)
+                codes = twin.offer_many(bi, ji, ti, np.asarray(q, dtype=np.int64), vi)
+                if recorder is not None:
+                    _record_samples(recorder, recorded, bi, ji, ti, vi, codes)
+
         try:
             idle_s, poll_s = IDLE_POLL_S[0], 0.0  # poll_s: what an empty poll costs
             while not stop.is_set():
@@ -642,15 +656,14 @@ def main(
                 now = time.monotonic()
                 if items:
                     last_sample = now
-                    b, j, t, q, v = intake.take(items)
-                    if b:
-                        summary.samples += len(b)
-                        bi = np.asarray(b, dtype=np.int64)
-                        ji = np.asarray(j, dtype=np.int64)
-                        ti, vi = np.asarray(t), np.asarray(v)
-                        codes = twin.offer_many(bi, ji, ti, np.asarray(q, dtype=np.int64), vi)
-                        if recorder is not None:
-                            _record_samples(recorder, recorded, bi, ji, ti, vi, codes)
+                    take_in(items)
+                    # what came while these were taken in joins their round (a scan of the
+                    # fleet that zenoh delivers over a millisecond makes one round, not two)
+                    for _ in range(TOP_UPS):
+                        items = _drain(subs)
+                        if not items:
+                            break
+                        take_in(items)
                 with lock:
                     upd = twin.advance(defer_diagnostics=True)
                     alarm_out(upd.transitions)

@@ -40,6 +40,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/diagnostics.py
 	$(BIN)/python bench/twin.py
 	$(BIN)/python bench/zenoh_declarations.py
+	$(BIN)/python bench/zenoh_put.py
 	$(BIN)/python bench/api.py
 
 bench-quick: $(STAMP)

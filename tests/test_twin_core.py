@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -10,6 +12,7 @@ from services.sensors.settings import SensorSettings, parse_fault_spec
 from twin_core import twin as tw
 from twin_core.onboard import fleet_step, true_values
 from twin_core.rating import SIGNALS
+from twin_core.sensor_models import Samples
 from twin_core.twin import FleetTwin, TwinConfig
 
 ALL = np.arange(len(SIGNALS))
@@ -183,3 +186,74 @@ def test_rounds_of_a_few_boilers_step_those_alone_and_change_nothing(
     np.testing.assert_allclose(fast.state.s, whole.state.s, rtol=1e-10, atol=1e-12)
     np.testing.assert_allclose(fast.state.P, whole.state.P, rtol=1e-10, atol=1e-15)
     assert got == want and len(got) >= 2, got
+
+
+def _run_split(split: bool) -> tuple[list[tuple[object, ...]], FleetTwin]:
+    """A faulty fleet's scans fed as the service does (rounds deferred, diagnosed after the
+    states): each scan whole, or in two drains with no diagnosis between them."""
+    n, seconds = 6, 120.0
+    faults = [
+        parse_fault_spec("bias:level_b,start=20,magnitude=-300,boiler=b2"),
+        parse_fault_spec("steam_leak,start=40,magnitude=0.1,boiler=b4"),
+        parse_fault_spec("stuck:drum_pressure,start=30,boiler=b5"),
+    ]
+    setup = build(SensorSettings(boilers=n, duration_s=seconds, seed=2, faults=faults))
+    fleet, state, rng = setup.fleet, setup.state, setup.noise_rng
+    twin = FleetTwin(n, TwinConfig(lateness_s=0.0))
+    seen: list[tuple[object, ...]] = []
+
+    def take(rows: np.ndarray, cols: np.ndarray, s: Samples) -> None:
+        t = np.full(len(rows), s.t_s)
+        twin.offer_many(rows, cols, t, s.seq[rows, cols], s.value[rows, cols])
+        for tr in twin.advance(defer_diagnostics=True).transitions:
+            seen.append((tr.boiler, tr.alarm, tr.state, tr.previous))
+
+    for k in range(round(seconds / fleet.dt_s)):
+        state, s = fleet_step(fleet, state, rng, setup.faults)
+        rows, cols = np.nonzero(s.emitted)
+        first = rows < 1 + k % (n - 1)
+        if split:
+            take(rows[first], cols[first], s)
+            take(rows[~first], cols[~first], s)
+        else:
+            take(rows, cols, s)
+        seen += [(tr.boiler, tr.alarm, tr.state, tr.previous) for tr in twin.diagnose_pending()]
+    return seen, twin
+
+
+def test_a_scan_that_comes_in_two_drains_is_diagnosed_as_one_round() -> None:
+    whole, one = _run_split(False)
+    split, two = _run_split(True)
+    assert len(whole) >= 5 and split == whole  # the same alarms, in the same order
+    assert np.allclose(two.state.s, one.state.s, rtol=0, atol=1e-9)
+    assert np.array_equal(two.bank.published(), one.bank.published())
+    assert np.array_equal(two.exclude, one.exclude)
+    # the detectors too (diagnosed part by part, 13 of their fields would differ: a
+    # balance statistic by 24, an onset by a sample)
+    for field in dataclasses.fields(one.ds):
+        a, b = getattr(one.ds, field.name), getattr(two.ds, field.name)
+        assert np.allclose(a, b, rtol=0, atol=1e-9, equal_nan=True), field.name
+    assert {a for _, a, _, _ in whole} >= {"LALL_B", "LT_B_BIAS", "PT_STUCK", "STEAM_LEAK"}
+    # every scan split (its first part 1 to 5 of the 6 boilers), and one tick a scan
+    assert two.counters.rounds == 2 * one.counters.rounds
+    assert two.counters.diagnosed == one.counters.diagnosed == one.counters.rounds
+
+
+def test_a_later_round_or_one_on_the_same_boiler_waits_for_the_diagnostics_before_it() -> None:
+    twin = FleetTwin(2, TwinConfig(lateness_s=0.0))
+    feed(twin, 2, 2.0)  # both boilers up, every round diagnosed at once
+    ticks = twin.counters.diagnosed
+
+    def part(boiler: int, signals: list[int], t: float) -> None:
+        b = np.full(len(signals), boiler)
+        seq = np.full(len(b), round(t * 10))
+        values = np.array([16.0, 0.0, 0.0, 50.0, 50.0, 50.0, 10.0])[signals]
+        twin.offer_many(b, np.array(signals), np.full(len(b), t), seq, values)
+        twin.advance(defer_diagnostics=True)
+
+    part(0, [0, 1], 2.0)
+    part(0, [2], 2.0)  # the same boiler: the first part is diagnosed before it
+    part(1, [0, 1, 2], 2.1)  # a later time: likewise
+    part(0, [0, 1, 2], 2.1)  # the rest of that scan: joins it
+    twin.diagnose_pending()
+    assert twin.counters.diagnosed - ticks == 3 and twin.counters.rounds == 20 + 4

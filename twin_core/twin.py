@@ -139,6 +139,40 @@ class _Tick:
     state: FilterState
     age: FloatArray  # (b, signals) sensor-time age of each signal's last sample
 
+    def joins(self, t_s: FloatArray, boiler: np.ndarray) -> bool:
+        """Whether a round of these samples can be diagnosed with this one: all of this
+        round's time, on boilers it did not touch (one scan of the fleet that came in
+        two drains)."""
+        return bool((t_s == self.t).all() and not self.arrived[boiler].any())
+
+    def merged(self, later: _Tick) -> _Tick:
+        """This round and a later one that ``joins`` it, as the one round both would
+        have made had their samples come together: each boiler's rows from the round
+        that touched it, the state and ages after the later one."""
+        rows = later.arrived.any(axis=1)
+
+        def pick(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+            return np.where(rows.reshape(-1, *([1] * (a.ndim - 1))), b, a)
+
+        mine, theirs = self.inn, later.inn
+        inn = Innovations(
+            mine.signals,
+            pick(mine.nu, theirs.nu),
+            pick(mine.S, theirs.S),
+            pick(mine.nis, theirs.nis),
+            pick(mine.present, theirs.present),
+            pick(mine.accepted, theirs.accepted),
+            pick(mine.reacquired, theirs.reacquired),
+        )
+        return _Tick(
+            later.t,
+            pick(self.values, later.values),
+            self.arrived | later.arrived,
+            inn,
+            later.state,
+            later.age,
+        )
+
 
 @dataclass
 class Counters:
@@ -150,6 +184,7 @@ class Counters:
     gated: int = 0
     excluded: int = 0  # samples of sensors diagnosed faulty, left out of the estimate
     rounds: int = 0
+    diagnosed: int = 0  # diagnostics ticks: a round, or the two parts of a scan joined
 
 
 class FleetTwin:
@@ -235,13 +270,20 @@ class FleetTwin:
         defer_diagnostics: leave the last round's diagnostics and alarms for
         ``diagnose_pending`` (a service publishes the new estimates first); the next
         ``advance`` runs them first if nobody did, so every round is diagnosed, in order,
-        before the next round's samples are applied.
+        before the next round's samples are applied. One exception: a next round all at
+        the waiting round's time, on boilers it did not touch (the rest of a scan of the
+        fleet), is diagnosed together with it, as the one round both would have been had
+        their samples come in one drain.
         """
-        earlier = self.diagnose_pending()
         rel = self.aligner.release_arrays()
+        t, b, j, v = rel.t_s, rel.boiler, rel.signal, rel.value
+        pending = self._pending
+        # the rest of a scan whose first part's diagnostics wait joins them; otherwise
+        # the waiting round is diagnosed before these samples are applied
+        joining = defer_diagnostics and pending is not None and len(rel) > 0 and pending.joins(t, b)
+        earlier = () if joining else self.diagnose_pending()
         if not len(rel):
             return Update(np.zeros(0, dtype=np.int64), 0, (), 0, earlier)
-        t, b, j, v = rel.t_s, rel.boiler, rel.signal, rel.value
         if t.min() == t.max():  # the usual release: one time, one round
             rnd = np.zeros(len(t), dtype=np.int64)
         else:
@@ -309,7 +351,7 @@ class FleetTwin:
             at, values, arrived, inn, self.state, np.maximum(at - self.aligner.last_t, 0.0)
         )
         if not diagnose:
-            self._pending = tick
+            self._pending = tick if self._pending is None else self._pending.merged(tick)
             return inn, []
         return inn, self._diagnose(tick)
 
@@ -332,6 +374,7 @@ class FleetTwin:
             crossing_s=np.maximum(self.crossing_abs - t, 0.0),
         )
         self.ds, out = dg.step(self.ds, x, self.dp)
+        self.counters.diagnosed += 1
         self.exclude = out.exclude
         values = out.values[:, self._alarm_cols]
         # a boiler not heard from yet is not judged: its alarms stay as they are

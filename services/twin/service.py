@@ -640,11 +640,20 @@ def main(
                 if recorder is not None:
                     _record_samples(recorder, recorded, bi, ji, ti, vi, codes)
 
+        def round_out() -> None:
+            """A round of the filter over what has been taken in, and its states out."""
+            with lock:
+                upd = twin.advance(defer_diagnostics=True)
+                alarm_out(upd.transitions)
+            if len(upd.boilers):
+                _publish_states(twin, pub, upd.boilers, settings, last_state, recorder, recorded)
+
         try:
             idle_s, poll_s = IDLE_POLL_S[0], 0.0  # poll_s: what an empty poll costs
+            carry: list[tuple[str, bytes, str]] = []
             while not stop.is_set():
                 polled = time.perf_counter()
-                items = _drain(subs)
+                items, carry = carry or _drain(subs), []
                 if items:
                     idle_s = IDLE_POLL_S[0]
                 else:
@@ -654,7 +663,8 @@ def main(
                     cap = min(max(poll_s / POLL_SHARE, IDLE_POLL_S[0]), IDLE_POLL_S[1])
                     idle_s = min(2 * idle_s, cap)
                 now = time.monotonic()
-                if items:
+                took = bool(items)
+                if took:
                     last_sample = now
                     take_in(items)
                     # what came while these were taken in joins their round (a scan of the
@@ -664,15 +674,14 @@ def main(
                         if not items:
                             break
                         take_in(items)
-                with lock:
-                    upd = twin.advance(defer_diagnostics=True)
-                    alarm_out(upd.transitions)
-                if len(upd.boilers):
-                    _publish_states(
-                        twin, pub, upd.boilers, settings, last_state, recorder, recorded
-                    )
-                with lock:  # the states are out: now the diagnostics of their round
-                    alarm_out(twin.diagnose_pending())
+                round_out()
+                # what came while the states went out goes first in the next loop; its
+                # round may be the rest of their scan, diagnosed with them (FleetTwin.
+                # advance), so their diagnostics wait for it rather than delay it
+                carry = _drain(subs) if took else []
+                if not carry:
+                    with lock:
+                        alarm_out(twin.diagnose_pending())
                 clock = _fleet_clock(twin)
                 if np.isfinite(clock) and clock >= next_forecast and twin.initialized.any():
                     forecaster.request()  # a no-op while the previous one is running
@@ -689,6 +698,11 @@ def main(
                 if settings.status_every_s and now - last_status >= settings.status_every_s:
                     last_status = now
                     _log(_status_line(twin, intake, names, clock), out)
+            if carry:  # taken from zenoh: counted and applied before the twin stops
+                take_in(carry)
+                round_out()
+            with lock:
+                alarm_out(twin.diagnose_pending())
             if not summary.stopped_by:
                 summary.stopped_by = caught[0] if caught else "stop"
         finally:

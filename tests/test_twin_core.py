@@ -188,9 +188,10 @@ def test_rounds_of_a_few_boilers_step_those_alone_and_change_nothing(
     assert got == want and len(got) >= 2, got
 
 
-def _run_split(split: bool) -> tuple[list[tuple[object, ...]], FleetTwin]:
+def _run_split(split: str) -> tuple[list[tuple[object, ...]], FleetTwin]:
     """A faulty fleet's scans fed as the service does (rounds deferred, diagnosed after the
-    states): each scan whole, or in two drains with no diagnosis between them."""
+    states): each scan whole ("no"), or in two drains with no diagnosis between them
+    ("joined") or with one ("apart": its first part's diagnostics ran before the rest came)."""
     n, seconds = 6, 120.0
     faults = [
         parse_fault_spec("bias:level_b,start=20,magnitude=-300,boiler=b2"),
@@ -212,8 +213,12 @@ def _run_split(split: bool) -> tuple[list[tuple[object, ...]], FleetTwin]:
         state, s = fleet_step(fleet, state, rng, setup.faults)
         rows, cols = np.nonzero(s.emitted)
         first = rows < 1 + k % (n - 1)
-        if split:
+        if split != "no":
             take(rows[first], cols[first], s)
+            if split == "apart":
+                seen.extend(
+                    (tr.boiler, tr.alarm, tr.state, tr.previous) for tr in twin.diagnose_pending()
+                )
             take(rows[~first], cols[~first], s)
         else:
             take(rows, cols, s)
@@ -221,22 +226,25 @@ def _run_split(split: bool) -> tuple[list[tuple[object, ...]], FleetTwin]:
     return seen, twin
 
 
-def test_a_scan_that_comes_in_two_drains_is_diagnosed_as_one_round() -> None:
-    whole, one = _run_split(False)
-    split, two = _run_split(True)
-    assert len(whole) >= 5 and split == whole  # the same alarms, in the same order
+@pytest.mark.parametrize("split", ["joined", "apart"])
+def test_a_scan_that_comes_in_two_drains_ends_as_if_it_came_whole(split: str) -> None:
+    whole, one = _run_split("no")
+    parts, two = _run_split(split)
+    assert len(whole) >= 5 and parts == whole  # the same alarms, in the same order
+    assert {a for _, a, _, _ in whole} >= {"LALL_B", "LT_B_BIAS", "PT_STUCK", "STEAM_LEAK"}
     assert np.allclose(two.state.s, one.state.s, rtol=0, atol=1e-9)
     assert np.array_equal(two.bank.published(), one.bank.published())
     assert np.array_equal(two.exclude, one.exclude)
-    # the detectors too (diagnosed part by part, 13 of their fields would differ: a
-    # balance statistic by 24, an onset by a sample)
+    # the detectors too: each boiler's run on its own clock (on the fleet's, a boiler's
+    # samples in a second tick at the same time weighed nothing, and 13 of their fields
+    # ended otherwise, a balance statistic by 24)
     for field in dataclasses.fields(one.ds):
         a, b = getattr(one.ds, field.name), getattr(two.ds, field.name)
         assert np.allclose(a, b, rtol=0, atol=1e-9, equal_nan=True), field.name
-    assert {a for _, a, _, _ in whole} >= {"LALL_B", "LT_B_BIAS", "PT_STUCK", "STEAM_LEAK"}
-    # every scan split (its first part 1 to 5 of the 6 boilers), and one tick a scan
+    # every scan split (its first part 1 to 5 of the 6 boilers); joined, one tick a scan
     assert two.counters.rounds == 2 * one.counters.rounds
-    assert two.counters.diagnosed == one.counters.diagnosed == one.counters.rounds
+    ticks = one.counters.rounds if split == "joined" else two.counters.rounds
+    assert two.counters.diagnosed == ticks and one.counters.diagnosed == one.counters.rounds
 
 
 def test_a_later_round_or_one_on_the_same_boiler_waits_for_the_diagnostics_before_it() -> None:

@@ -342,6 +342,7 @@ class DiagnosticState:
     saturated_since_s: FloatArray  # (b, 2) per governed valve
     motion_base: FloatArray  # (b, 2) each governed valve's usual motion ratio
     secured_since_s: FloatArray  # (b,)
+    heard_s: FloatArray  # (b,) each boiler's latest tick with samples: its detectors' clock
 
 
 def initial_state(params: DiagnosticParams, t_s: float = 0.0) -> DiagnosticState:
@@ -380,6 +381,7 @@ def initial_state(params: DiagnosticParams, t_s: float = 0.0) -> DiagnosticState
         saturated_since_s=np.full((b, 2), np.nan),
         motion_base=np.full((b, 2), np.nan),
         secured_since_s=np.full(b, np.nan),
+        heard_s=np.full(b, float(t_s)),
     )
 
 
@@ -400,9 +402,12 @@ class Output:
         return self.values[:, _C[name]]
 
 
-def _ew(old: FloatArray, new: FloatArray, dt: float, tau: float, where: BoolArray) -> FloatArray:
-    """Exponentially weighted mean updated where ``where`` (old NaN: start at new)."""
-    w = 1.0 - math.exp(-dt / tau) if tau > 0 else 1.0
+def _ew(
+    old: FloatArray, new: FloatArray, dt: FloatArray, tau: float, where: BoolArray
+) -> FloatArray:
+    """Exponentially weighted mean updated where ``where`` (old NaN: start at new); dt
+    per boiler, broadcast against ``old``."""
+    w = 1.0 - np.exp(-dt / tau) if tau > 0 else 1.0
     upd = np.where(np.isnan(old), new, old + w * (new - old))
     out: FloatArray = np.where(where, upd, old)
     return out
@@ -421,8 +426,14 @@ def step(
 ) -> tuple[DiagnosticState, Output]:
     """Advance every detector to ``x.t_s``; see the module docstring."""
     t = x.t_s
-    dt = max(t - state.t_s, 0.0)
     b = x.value.shape[0]
+    # each boiler's detectors run on its own clock: a tick that brings a boiler nothing
+    # (others' samples, maybe at the same fleet time) leaves them where they are, and
+    # its next samples weigh for all the time since its last (with the fleet's dt
+    # instead, a boiler's samples in a second tick at the same time weighed nothing)
+    heard: BoolArray = np.asarray(x.present.any(axis=1))
+    dt = np.where(heard, np.maximum(t - state.heard_s, 0.0), 0.0)  # (b,)
+    dt2 = dt[:, None]
     sigma = p.noise_std
     good = x.present & np.isfinite(x.value)
     nan_sample = x.present & ~np.isfinite(x.value)
@@ -452,7 +463,7 @@ def step(
     # a spike jumps in the raw signal, not only against the model, and is over in ≤ 2 samples
     jump = np.nan_to_num(diff) > p.spike_jump_sigma * math.sqrt(2.0) * sigma
     ended = normal & (state.run >= 1) & (state.run <= 2) & state.run_jump
-    spikes = state.spikes * math.exp(-dt / 60.0) + ended
+    spikes = state.spikes * np.exp(-dt2 / 60.0) + ended
     going = outlier | (has & ~normal & (state.run > 0))
     run = np.where(going, state.run + 1, np.where(normal, 0.0, state.run))
     starts = outlier & (state.run == 0)
@@ -493,9 +504,9 @@ def step(
     delta = _ew(state.delta, x.value[:, ia] - x.value[:, ib], dt, p.disagree_tau_s, both)
     model_mm = state.model_mm + _level_rate_mm(p, x.s, x.u) * dt
     lv = np.concatenate([x.value[:, [ia, ib]], model_mm[:, None]], axis=1)
-    g3 = np.concatenate([good[:, [ia, ib]], np.ones((b, 1), dtype=bool)], axis=1)
-    fast = _ew(state.fast, lv, dt, p.disagree_tau_s, g3)
-    slow = _ew(state.slow, lv, dt, p.ref_tau_s, g3)
+    g3 = np.concatenate([good[:, [ia, ib]], heard[:, None]], axis=1)
+    fast = _ew(state.fast, lv, dt2, p.disagree_tau_s, g3)
+    slow = _ew(state.slow, lv, dt2, p.ref_tau_s, g3)
     mag = np.abs(delta)
     third = mag >= p.disagree_mm / 3.0
     onset = np.where(third, np.where(np.isnan(state.onset_s), t, state.onset_s), np.nan)
@@ -519,11 +530,12 @@ def step(
     # -- process: the two balances, classified as the one fault that explains them best
     raw, dirs = _balances(p, x.s, x.u)
     ok: BoolArray = np.asarray(np.isfinite(raw).all(axis=1))
-    residual = _ew(state.residual, raw, dt, p.residual_tau_s, ok[:, None])
+    # (an EW with no history starts at its first value: only on a boiler heard from)
+    residual = _ew(state.residual, raw, dt2, p.residual_tau_s, (ok & heard)[:, None])
     base0 = np.where(np.isnan(state.baseline), residual, state.baseline)
     dev = residual - base0
     near = np.linalg.norm(dev, axis=1) < p.baseline_band
-    baseline = _ew(base0, residual, dt, p.baseline_tau_s, (near & ok)[:, None])
+    baseline = _ew(base0, residual, dt2, p.baseline_tau_s, (near & ok & heard)[:, None])
     amounts = _explain(dev, dirs)  # (b, 3): leak, feed, fuel as fractions
     # the balances rest on the pressure and on both level transmitters agreeing
     sensors_ok = ~own_fault[:, _S["drum_pressure"]] & ~fa & ~fb & (blame < 0)
@@ -535,18 +547,20 @@ def step(
     fuel_pct = np.where(trusted & valve_open[:, 1], 100.0 * amounts[:, 2], np.nan)
     # fouling: the EW least-squares slope of the fuel balance, while no sudden loss
     # y = a + slope·t + c·load by EW least squares: the trend the load does not explain
-    wf = 1.0 - math.exp(-dt / p.fouling_tau_s)
+    wf = 1.0 - np.exp(-dt / p.fouling_tau_s)
     y = np.where(valve_open[:, 1], amounts[:, 2], np.nan)
     fin = np.isfinite(y)
     th = (t - state.started_s) / 3600.0
     xr = np.stack([np.ones(b), np.full(b, th), x.u[:, p.am.roles.steam]], axis=1)
     xx = np.where(
         fin[:, None, None],
-        state.ew_xx + wf * (xr[:, :, None] * xr[:, None, :] - state.ew_xx),
+        state.ew_xx + wf[:, None, None] * (xr[:, :, None] * xr[:, None, :] - state.ew_xx),
         state.ew_xx,
     )
     xy = np.where(
-        fin[:, None], state.ew_xy + wf * (xr * np.nan_to_num(y)[:, None] - state.ew_xy), state.ew_xy
+        fin[:, None],
+        state.ew_xy + wf[:, None] * (xr * np.nan_to_num(y)[:, None] - state.ew_xy),
+        state.ew_xy,
     )
     n0 = np.maximum(xx[:, 0, 0], 1e-12)
     var_t = xx[:, 1, 1] / n0 - (xx[:, 0, 1] / n0) ** 2
@@ -583,7 +597,7 @@ def step(
         # judged only on a loop that normally moves clearly more than its sensor's noise
         r = ratio[:, j]
         learn = (r >= p.motion_learn_min) & ~(lo_hit | hi_hit | blind[valve])
-        motion_base[:, k] = _ew(state.motion_base[:, k], r, dt, p.motion_base_tau_s, learn)
+        motion_base[:, k] = _ew(state.motion_base[:, k], r, dt, p.motion_base_tau_s, learn & heard)
         judged = ~np.isnan(motion_base[:, k]) & (motion_base[:, k] >= p.motion_base_min)
         motion[:, k] = np.where(lo_hit | hi_hit | blind[valve] | ~judged, np.nan, r)
     saturated_s = np.where(np.isnan(sat_since), 0.0, t - sat_since)
@@ -662,6 +676,7 @@ def step(
         saturated_since_s=sat_since,
         motion_base=motion_base,
         secured_since_s=secured_since,
+        heard_s=np.where(heard, t, state.heard_s),
     )
     return new, Output(v, exclude, secured, believed, trusted)
 

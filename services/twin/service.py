@@ -164,13 +164,6 @@ MAX_DRAIN = 20_000
 """Messages taken per drain at most, so that states go out while a backlog is worked off."""
 TOP_UPS = 2
 """Drains after the first that join its round when samples keep coming."""
-PHASE_LEAD_S = 0.0005
-PHASE_WINDOW_S = 0.003
-"""Gateways publish their scans on a cadence, which the loop learns (an EW mean of the
-intervals between the bursts it sees, under a second): from PHASE_LEAD_S before the next
-burst is due, for PHASE_WINDOW_S, it polls every IDLE_POLL_S[0] instead of backing off,
-so a scan is seen within about that of its arrival (a cadence it cannot learn leaves the
-backoff as it is)."""
 
 
 def _drain(subs: list[Any]) -> list[tuple[str, bytes, str]]:
@@ -658,29 +651,15 @@ def main(
         try:
             idle_s, poll_s = IDLE_POLL_S[0], 0.0  # poll_s: what an empty poll costs
             carry: list[tuple[str, bytes, str]] = []
-            burst_at, period, idle_before = -1.0, 0.0, True
             while not stop.is_set():
                 polled = time.perf_counter()
                 items, carry = carry or _drain(subs), []
                 if items:
-                    if idle_before:  # a burst begins: learn the sources' cadence
-                        gap = polled - burst_at
-                        if burst_at > 0 and gap < 1.0:
-                            period = gap if period == 0.0 else 0.8 * period + 0.2 * gap
-                        burst_at = polled
-                    idle_s, idle_before = IDLE_POLL_S[0], False
+                    idle_s = IDLE_POLL_S[0]
                 else:
-                    idle_before = True
                     cost = time.perf_counter() - polled
                     poll_s = cost if poll_s == 0.0 else 0.9 * poll_s + 0.1 * cost
-                    nap = idle_s
-                    if period > 0.0:
-                        ahead = burst_at + period - PHASE_LEAD_S - time.perf_counter()
-                        if -PHASE_WINDOW_S < ahead <= 0.0:
-                            nap = IDLE_POLL_S[0]  # the next burst is due: look often
-                        elif ahead > 0.0:
-                            nap = min(nap, ahead)
-                    time.sleep(nap)
+                    time.sleep(idle_s)
                     cap = min(max(poll_s / POLL_SHARE, IDLE_POLL_S[0]), IDLE_POLL_S[1])
                     idle_s = min(2 * idle_s, cap)
                 now = time.monotonic()

@@ -197,7 +197,6 @@ def latency(n: int, seconds: float, pin: bool = False) -> dict[str, np.ndarray]:
     ping_rtt: list[float] = []
     seen = np.full(n, -1)
     index = {KEYS.state(b): i for i, b in enumerate(boilers)}
-    state_bytes = [0]  # the size of the states seen, which the pongs are padded to
 
     # the callbacks only note what came when (a callback that decodes would delay the
     # ones queued behind it, and be measured as the twin's latency); decoded afterwards
@@ -246,9 +245,8 @@ def latency(n: int, seconds: float, pin: bool = False) -> dict[str, np.ndarray]:
                     sent[(i, tick)] = time.perf_counter()
                     pubs[i].put(payload)
             else:  # as many messages of the same sizes, through the echo
-                if arrivals:
-                    state_bytes[0] = len(arrivals[-1][2])
-                size = state_bytes[0] or len(scan[0][1])
+                # answered with a state's size (a batch's until a state has come)
+                size = len(arrivals[-1][2]) if arrivals else len(scan[0][1])
                 for i, payload in scan:
                     head = f"{time.perf_counter()!r},{size},".encode()
                     pings[i].put(head.ljust(len(payload), b" "))

@@ -10,24 +10,26 @@ import pytest
 from services.sensors.service import build
 from services.sensors.settings import SensorSettings, parse_fault_spec
 from twin_core import twin as tw
+from twin_core.alarms import Transition
 from twin_core.onboard import fleet_step, true_values
 from twin_core.rating import SIGNALS
 from twin_core.sensor_models import Samples
 from twin_core.twin import FleetTwin, TwinConfig
 
 ALL = np.arange(len(SIGNALS))
+VALUES = np.array([16.0, 0.0, 0.0, 50.0, 50.0, 50.0, 10.0])
+"""A steady reading of each signal, in SIGNALS order."""
 
 
 def feed(
     twin: FleetTwin, n: int, seconds: float, signals: np.ndarray = ALL, t0: float = 0.0
 ) -> None:
-    values = np.array([16.0, 0.0, 0.0, 50.0, 50.0, 50.0, 10.0])
     for k in range(round(seconds * 10)):
         t = t0 + 0.1 * k
         b = np.repeat(np.arange(n), len(signals))
         j = np.tile(signals, n)
         seq = np.full(len(b), round(t * 10))
-        twin.offer_many(b, j, np.full(len(b), t), seq, values[j])
+        twin.offer_many(b, j, np.full(len(b), t), seq, VALUES[j])
         twin.advance()
 
 
@@ -203,11 +205,13 @@ def _run_split(split: str) -> tuple[list[tuple[object, ...]], FleetTwin]:
     twin = FleetTwin(n, TwinConfig(lateness_s=0.0))
     seen: list[tuple[object, ...]] = []
 
+    def note(transitions: tuple[Transition, ...]) -> None:
+        seen.extend((tr.boiler, tr.alarm, tr.state, tr.previous) for tr in transitions)
+
     def take(rows: np.ndarray, cols: np.ndarray, s: Samples) -> None:
         t = np.full(len(rows), s.t_s)
         twin.offer_many(rows, cols, t, s.seq[rows, cols], s.value[rows, cols])
-        for tr in twin.advance(defer_diagnostics=True).transitions:
-            seen.append((tr.boiler, tr.alarm, tr.state, tr.previous))
+        note(twin.advance(defer_diagnostics=True).transitions)
 
     for k in range(round(seconds / fleet.dt_s)):
         state, s = fleet_step(fleet, state, rng, setup.faults)
@@ -216,13 +220,11 @@ def _run_split(split: str) -> tuple[list[tuple[object, ...]], FleetTwin]:
         if split != "no":
             take(rows[first], cols[first], s)
             if split == "apart":
-                seen.extend(
-                    (tr.boiler, tr.alarm, tr.state, tr.previous) for tr in twin.diagnose_pending()
-                )
+                note(twin.diagnose_pending())
             take(rows[~first], cols[~first], s)
         else:
             take(rows, cols, s)
-        seen += [(tr.boiler, tr.alarm, tr.state, tr.previous) for tr in twin.diagnose_pending()]
+        note(twin.diagnose_pending())
     return seen, twin
 
 
@@ -255,8 +257,7 @@ def test_a_later_round_or_one_on_the_same_boiler_waits_for_the_diagnostics_befor
     def part(boiler: int, signals: list[int], t: float) -> None:
         b = np.full(len(signals), boiler)
         seq = np.full(len(b), round(t * 10))
-        values = np.array([16.0, 0.0, 0.0, 50.0, 50.0, 50.0, 10.0])[signals]
-        twin.offer_many(b, np.array(signals), np.full(len(b), t), seq, values)
+        twin.offer_many(b, np.array(signals), np.full(len(b), t), seq, VALUES[signals])
         twin.advance(defer_diagnostics=True)
 
     part(0, [0, 1], 2.0)

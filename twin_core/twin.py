@@ -149,10 +149,10 @@ class _Tick:
         """This round and a later one that ``joins`` it, as the one round both would
         have made had their samples come together: each boiler's rows from the round
         that touched it, the state and ages after the later one."""
-        rows = later.arrived.any(axis=1)
+        rows = np.asarray(later.arrived.any(axis=1))[:, None]  # every array picked is (b, k)
 
         def pick(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-            return np.where(rows.reshape(-1, *([1] * (a.ndim - 1))), b, a)
+            return np.where(rows, b, a)
 
         mine, theirs = self.inn, later.inn
         inn = Innovations(

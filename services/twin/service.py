@@ -178,6 +178,85 @@ def _drain(subs: list[Any]) -> list[tuple[str, bytes, str]]:
     return items
 
 
+BELL_PATIENCE = 10
+"""Bursts of samples that may come without the doorbell ringing before it moves."""
+BELL_MOVE_S = 1.0
+"""Wall time the doorbell stays on a key at least, between moves."""
+
+
+class Doorbell:
+    """Wakes the idle loop when a sample comes on one chosen key, instead of at its next
+    poll (which can be IDLE_POLL_S[1] away, half of it on average).
+
+    A second subscriber on one of the fleet's keys, with a ring of one sample (only the
+    bell: the samples themselves still come through the FIFOs, in order), and a thread
+    blocked in zenoh's receive, without the GIL, that sets an Event the loop sleeps on.
+    The bell starts on the key a gateway publishing in the fleet's order sends last, so
+    that a woken drain finds the scan whole; if it has not rung over BELL_PATIENCE bursts
+    of samples (that boiler gone quiet, or its samples on other keys), it moves to a key
+    of the latest burst. With several gateways out of phase it wakes the loop for one of
+    them; the others are seen at the loop's polls, as without a bell.
+    """
+
+    def __init__(self, session: zenoh.Session, key: str) -> None:
+        self._session = session
+        self.rung = threading.Event()
+        self.key = ""
+        self.moves = self.rings = 0
+        self._sub: Any = None
+        self._thread: threading.Thread | None = None
+        self._moved = -np.inf
+        self._silent = 0  # bursts the bell has not rung in
+        self._burst = self._rang = False
+        self._last = ""
+        self._move(key)
+
+    def _move(self, key: str) -> None:
+        self.close()
+        self.key, self._moved, self._silent = key, time.monotonic(), 0
+        self._sub = self._session.declare_subscriber(key, zenoh.handlers.RingChannel(1))
+        handler = self._sub.handler  # received on (not the subscriber, which closes it)
+        self._thread = threading.Thread(
+            target=self._ring, args=(handler,), name="doorbell", daemon=True
+        )
+        self._thread.start()
+        self.moves += 1
+
+    def _ring(self, handler: Any) -> None:
+        while True:
+            try:
+                handler.recv()
+            except zenoh.ZError:  # undeclared: the channel is closed
+                return
+            self.rings += 1
+            self._rang = True
+            self.rung.set()
+
+    def wait(self, timeout_s: float) -> None:
+        """Sleep until the bell rings or ``timeout_s`` has passed."""
+        self.rung.wait(timeout_s)
+
+    def after(self, items: Sequence[tuple[str, bytes, str]]) -> None:
+        """Learn from a drain of the loop (empty: the burst before it is over)."""
+        if items:
+            self._burst, self._last = True, items[-1][0]
+            return
+        if not self._burst:
+            return
+        self._silent = 0 if self._rang else self._silent + 1
+        self._burst = self._rang = False
+        if self._silent >= BELL_PATIENCE and time.monotonic() - self._moved >= BELL_MOVE_S:
+            self._move(self._last)
+
+    def close(self) -> None:
+        if self._sub is not None:
+            self._sub.undeclare()
+            self._sub = None
+        if self._thread is not None:
+            self._thread.join(1.0)
+            self._thread = None
+
+
 class Intake:
     """Turns received payloads into arrays for the core, counting what it cannot use."""
 
@@ -605,6 +684,10 @@ def main(
             for boiler in boilers
             for key in (keys.sensors(boiler), keys.sensor_batch(boiler))
         ]
+        # a gateway publishes its scan in the fleet's order, most likely: the bell starts
+        # on the last boiler's batches and learns from there
+        bell = Doorbell(session, keys.sensor_batch(boilers[-1]))
+        entities.callback(bell.close)
         entities.enter_context(
             session.declare_queryable(keys.states(vessel=vessel), on_state_query)
         )
@@ -628,6 +711,12 @@ def main(
         _log(msg, out)
         if ready is not None:
             ready(msg)
+
+        def drain() -> list[tuple[str, bytes, str]]:
+            bell.rung.clear()  # a sample that rings it from now on is in a later drain
+            items = _drain(subs)
+            bell.after(items)
+            return items
 
         def take_in(items: list[tuple[str, bytes, str]]) -> None:
             b, j, t, q, v = intake.take(items)
@@ -653,13 +742,13 @@ def main(
             carry: list[tuple[str, bytes, str]] = []
             while not stop.is_set():
                 polled = time.perf_counter()
-                items, carry = carry or _drain(subs), []
+                items, carry = carry or drain(), []
                 if items:
                     idle_s = IDLE_POLL_S[0]
                 else:
                     cost = time.perf_counter() - polled
                     poll_s = cost if poll_s == 0.0 else 0.9 * poll_s + 0.1 * cost
-                    time.sleep(idle_s)
+                    bell.wait(idle_s)
                     cap = min(max(poll_s / POLL_SHARE, IDLE_POLL_S[0]), IDLE_POLL_S[1])
                     idle_s = min(2 * idle_s, cap)
                 now = time.monotonic()
@@ -670,7 +759,7 @@ def main(
                     # what came while these were taken in joins their round (a scan of the
                     # fleet that zenoh delivers over a millisecond makes one round, not two)
                     for _ in range(TOP_UPS):
-                        items = _drain(subs)
+                        items = drain()
                         if not items:
                             break
                         take_in(items)
@@ -678,7 +767,7 @@ def main(
                 # what came while the states went out goes first in the next loop; its
                 # round may be the rest of their scan, diagnosed with them (FleetTwin.
                 # advance), so their diagnostics wait for it rather than delay it
-                carry = _drain(subs) if took else []
+                carry = drain() if took else []
                 if not carry:
                     with lock:
                         alarm_out(twin.diagnose_pending())

@@ -1,0 +1,85 @@
+"""The twin's doorbell: a sample on its key wakes the idle loop; a silent bell moves."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Iterator
+
+import pytest
+import zenoh
+
+from services.bus.zenoh_config import embedded_config
+from services.twin import service
+from services.twin.service import BELL_PATIENCE, Doorbell
+
+A, B = "fleet/aurora/b1/sensors/batch", "fleet/aurora/b2/sensors/batch"
+
+
+@pytest.fixture
+def session() -> Iterator[zenoh.Session]:
+    with zenoh.open(embedded_config(listen=["tcp/127.0.0.1:0"])) as s:
+        yield s
+
+
+def bells() -> list[threading.Thread]:
+    return [t for t in threading.enumerate() if t.name == "doorbell"]
+
+
+def burst(bell: Doorbell, key: str) -> None:
+    """What the loop tells the bell of a burst of samples on ``key``: one drain, then an
+    empty one."""
+    bell.after([(key, b"{}", "application/json")])
+    bell.after([])
+
+
+def test_a_sample_on_its_key_rings_the_bell_and_one_on_another_does_not(
+    session: zenoh.Session,
+) -> None:
+    bell = Doorbell(session, A)
+    try:
+        session.put(B, b"{}")
+        time.sleep(0.3)
+        assert not bell.rung.is_set() and bell.rings == 0
+        session.put(A, b"{}")
+        assert bell.rung.wait(5.0)
+        assert bell.rings == 1
+    finally:
+        bell.close()
+    assert bells() == []
+
+
+def test_a_bell_that_rings_stays_and_a_silent_one_moves_to_a_key_that_came(
+    session: zenoh.Session, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(service, "BELL_MOVE_S", 0.0)
+    bell = Doorbell(session, A)
+    try:
+        for _ in range(2 * BELL_PATIENCE):  # rung by every burst: it stays
+            bell.rung.clear()
+            session.put(A, b"{}")
+            assert bell.rung.wait(5.0)
+            burst(bell, A)
+        assert (bell.key, bell.moves) == (A, 1)
+        for _ in range(BELL_PATIENCE - 1):  # the samples now come on B only
+            burst(bell, B)
+        assert bell.key == A
+        burst(bell, B)
+        assert (bell.key, bell.moves) == (B, 2)
+        assert len(bells()) == 1  # the old bell's thread ended with its subscriber
+        bell.rung.clear()
+        session.put(B, b"{}")
+        assert bell.rung.wait(5.0)
+    finally:
+        bell.close()
+    assert bells() == []
+
+
+def test_a_silent_bell_moves_at_most_once_in_bell_move_s(session: zenoh.Session) -> None:
+    bell = Doorbell(session, A)
+    try:
+        for _ in range(3 * BELL_PATIENCE):
+            burst(bell, B)
+        assert (bell.key, bell.moves) == (A, 1)  # BELL_MOVE_S has not passed since it began
+    finally:
+        bell.close()

@@ -97,9 +97,10 @@ def forecast_documents(
     limits: Sequence[LimitSpec],
     boilers: np.ndarray,
     bands: dict[str, tuple[FloatArray, FloatArray, FloatArray]] | None = None,
-) -> list[bytes]:
+) -> Iterator[bytes]:
     """One Forecast JSON document per boiler of ``fc`` (in its batch order: ``boilers``
-    of the fleet); ``limits`` are the engineering-unit limits of its crossings."""
+    of the fleet), each made when it is asked for; ``limits`` are the engineering-unit
+    limits of its crossings."""
     spec = {lim.tag: lim for lim in limits}
     thresholds = {lim.tag: lim.at(boilers).tolist() for lim in limits}
     if bands is None:
@@ -117,7 +118,6 @@ def forecast_documents(
     units = {name: SIGNAL_UNITS[sig] for sig, name in FORECAST_SIGNALS.items()}
     t0 = fc.t0_s.tolist()
     times = np.ascontiguousarray(fc.t0_s[:, None] + lead[None, :], dtype=np.float64)
-    out = []
     for i in range(b):
         signals = {
             name: {"unit": units[name], "mean": m[i], "lower": lo[i], "upper": hi[i]}
@@ -143,22 +143,19 @@ def forecast_documents(
                     "text": c.describe(i),
                 }
             )
-        out.append(
-            orjson.dumps(
-                {
-                    "schema": Forecast.SCHEMA,
-                    "issued_t_s": t0[i],
-                    "horizon_s": horizon,
-                    "t_s": times[i],
-                    "coverage": fc.band,
-                    "assumption": fc.assumption,
-                    "signals": signals,
-                    "crossings": crossings,
-                },
-                option=orjson.OPT_SERIALIZE_NUMPY,
-            )
+        yield orjson.dumps(
+            {
+                "schema": Forecast.SCHEMA,
+                "issued_t_s": t0[i],
+                "horizon_s": horizon,
+                "t_s": times[i],
+                "coverage": fc.band,
+                "assumption": fc.assumption,
+                "signals": signals,
+                "crossings": crossings,
+            },
+            option=orjson.OPT_SERIALIZE_NUMPY,
         )
-    return out
 
 
 def alarm_list(twin: FleetTwin, boiler: int, include_normal: bool = False) -> bytes:

@@ -26,7 +26,7 @@ import sys
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from contextlib import ExitStack
 from dataclasses import asdict, dataclass, field
 from typing import Annotated, Any, Literal, TextIO
@@ -164,6 +164,9 @@ MAX_DRAIN = 20_000
 """Messages taken per drain at most, so that states go out while a backlog is worked off."""
 TOP_UPS = 2
 """Drains after the first that join its round when samples keep coming."""
+FORECASTER_YIELD_S = 0.05
+"""How long the forecaster waits at most, before each document, for the loop to have sent
+its states (a bound, so that forecasts still go out while the loop never rests)."""
 
 
 def _drain(subs: list[Any]) -> list[tuple[str, bytes, str]]:
@@ -364,15 +367,30 @@ class Publisher:
             self.state_pubs[i].put(doc, encoding=JSON)
         self.states += len(idx)
 
-    def forecasts_out(self, idx: np.ndarray, docs: list[bytes]) -> None:
-        for i, doc in zip(idx.tolist(), docs, strict=True):
+    def forecasts_out(
+        self, idx: np.ndarray, docs: Iterable[bytes], pause: Callable[[], object] | None = None
+    ) -> None:
+        """``pause``: called before each document is made and sent (the forecaster waits
+        there while the loop takes samples in and sends their states)."""
+        for i, doc in zip(idx.tolist(), _paced(docs, pause), strict=True):
             self.latest_forecast[i] = doc
             self.forecast_pubs[i].put(doc, encoding=JSON)
-        self.forecasts += len(docs)
+        self.forecasts += len(idx)
 
     def close(self) -> None:
         for p in self.state_pubs + self.forecast_pubs:
             p.undeclare()  # type: ignore[no-untyped-call]
+
+
+def _paced(docs: Iterable[bytes], pause: Callable[[], object] | None) -> Iterator[bytes]:
+    it = iter(docs)
+    while True:
+        if pause is not None:
+            pause()
+        doc = next(it, None)
+        if doc is None:
+            return
+        yield doc
 
 
 class Forecaster:
@@ -667,7 +685,17 @@ def main(
     last_state = np.full(len(boilers), -np.inf)
     with zenoh.open(config) as session, stop_on_signals(stop, caught):
         pub = Publisher(session, keys, boilers)
-        forecaster = Forecaster(lambda: _publish_forecasts(twin, pub, recorder, recorded), out)
+        # the forecaster's documents (Python, holding the GIL) wait while the loop takes a
+        # scan in and sends its states: each put of the loop gives the GIL up, and would
+        # wait for it back behind the forecaster
+        quiet = threading.Event()
+        quiet.set()
+        forecaster = Forecaster(
+            lambda: _publish_forecasts(
+                twin, pub, recorder, recorded, lambda: quiet.wait(FORECASTER_YIELD_S)
+            ),
+            out,
+        )
         whatifs = WhatIfBatcher(twin, pub.forecast_keys, out)
         entities = ExitStack()  # leaving it undeclares them
         vessel = settings.vessel
@@ -754,6 +782,7 @@ def main(
                 now = time.monotonic()
                 took = bool(items)
                 if took:
+                    quiet.clear()
                     last_sample = now
                     take_in(items)
                     # what came while these were taken in joins their round (a scan of the
@@ -764,6 +793,7 @@ def main(
                             break
                         take_in(items)
                 round_out()
+                quiet.set()
                 # what came while the states went out goes first in the next loop; its
                 # round may be the rest of their scan, diagnosed with them (FleetTwin.
                 # advance), so their diagnostics wait for it rather than delay it
@@ -876,14 +906,18 @@ def _publish_states(
 
 
 def _publish_forecasts(
-    twin: FleetTwin, pub: Publisher, recorder: TwinRecorder | None, recorded: list[BoilerId]
+    twin: FleetTwin,
+    pub: Publisher,
+    recorder: TwinRecorder | None,
+    recorded: list[BoilerId],
+    pause: Callable[[], object] | None = None,
 ) -> None:
     idx = np.flatnonzero(twin.initialized)
     fc = twin.forecast(idx)
     twin.set_crossings(fc, idx)
     bands = engineering_bands(fc, twin.model, twin.rating)
     docs = messages.forecast_documents(fc, twin.model, twin.rating, twin.limits, idx, bands)
-    pub.forecasts_out(idx, docs)
+    pub.forecasts_out(idx, docs, pause)
     if recorder is None:
         return
     for r, i in enumerate(idx.tolist()):

@@ -1,4 +1,5 @@
-"""The twin's doorbell: a sample on its key wakes the idle loop; a silent bell moves."""
+"""How the twin's loop is woken and given way to: its doorbell (a sample on its key wakes
+the idle loop; a silent bell moves) and the forecaster's pauses."""
 
 from __future__ import annotations
 
@@ -6,12 +7,14 @@ import threading
 import time
 from collections.abc import Iterator
 
+import numpy as np
 import pytest
 import zenoh
 
+from services.bus import BoilerId, KeySpace
 from services.bus.zenoh_config import embedded_config
 from services.twin import service
-from services.twin.service import BELL_PATIENCE, Doorbell
+from services.twin.service import BELL_PATIENCE, Doorbell, Publisher
 
 A, B = "fleet/aurora/b1/sensors/batch", "fleet/aurora/b2/sensors/batch"
 
@@ -83,3 +86,23 @@ def test_a_silent_bell_moves_at_most_once_in_bell_move_s(session: zenoh.Session)
         assert (bell.key, bell.moves) == (A, 1)  # BELL_MOVE_S has not passed since it began
     finally:
         bell.close()
+
+
+def test_the_forecaster_pauses_before_it_makes_each_document_and_sends_it(
+    session: zenoh.Session,
+) -> None:
+    boilers = [BoilerId("aurora", f"b{i}") for i in (1, 2, 3)]
+    pub = Publisher(session, KeySpace(), boilers)
+    log: list[str] = []
+
+    def docs() -> Iterator[bytes]:
+        for i in range(3):
+            log.append(f"made {i}")
+            yield b"{}"
+
+    try:
+        pub.forecasts_out(np.array([2, 0, 1]), docs(), lambda: log.append("pause"))
+    finally:
+        pub.close()
+    assert log[:6] == ["pause", "made 0", "pause", "made 1", "pause", "made 2"]
+    assert pub.forecasts == 3 and all(d == b"{}" for d in pub.latest_forecast)

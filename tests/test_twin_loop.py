@@ -78,6 +78,31 @@ def test_a_bell_that_rings_stays_and_a_silent_one_moves_to_a_key_that_came(
     assert bells() == []
 
 
+def test_a_burst_that_began_before_its_bell_rang_waits_for_it_if_the_last_one_rang(
+    session: zenoh.Session,
+) -> None:
+    bell = Doorbell(session, A)
+    try:
+        bell.after([(B, b"{}", "application/json")])
+        assert not bell.due()  # it has never rung: nothing to wait for
+        bell.after([])
+        session.put(A, b"{}")  # a burst that rang it
+        assert bell.rung.wait(5.0)
+        burst(bell, A)
+        bell.after([(B, b"{}", "application/json")])  # a poll in the middle of a scan
+        assert bell.due()
+        bell.rung.clear()
+        session.put(A, b"{}")  # the end of the scan
+        assert bell.rung.wait(5.0)
+        assert not bell.due()
+        bell.after([])
+        burst(bell, B)  # a burst that did not ring it: the next does not wait
+        bell.after([(B, b"{}", "application/json")])
+        assert not bell.due()
+    finally:
+        bell.close()
+
+
 def test_a_silent_bell_moves_at_most_once_in_bell_move_s(session: zenoh.Session) -> None:
     bell = Doorbell(session, A)
     try:

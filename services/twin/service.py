@@ -185,6 +185,9 @@ BELL_PATIENCE = 10
 """Bursts of samples that may come without the doorbell ringing before it moves."""
 BELL_MOVE_S = 1.0
 """Wall time the doorbell stays on a key at least, between moves."""
+BELL_GATHER_S = 0.002
+"""How long a round waits at most for a bell that rang in the last burst, when a poll
+found a scan before its bell rang (the rest of the scan is on its way)."""
 
 
 class Doorbell:
@@ -197,8 +200,10 @@ class Doorbell:
     The bell starts on the key a gateway publishing in the fleet's order sends last, so
     that a woken drain finds the scan whole; if it has not rung over BELL_PATIENCE bursts
     of samples (that boiler gone quiet, or its samples on other keys), it moves to a key
-    of the latest burst. With several gateways out of phase it wakes the loop for one of
-    them; the others are seen at the loop's polls, as without a bell.
+    of the latest burst. A poll that finds a scan before its bell rang (``due``) waits
+    for the bell, up to BELL_GATHER_S, so that the scan makes one round, not two. With
+    several gateways out of phase it wakes the loop for one of them; the others are seen
+    at the loop's polls, as without a bell.
     """
 
     def __init__(self, session: zenoh.Session, key: str) -> None:
@@ -238,6 +243,11 @@ class Doorbell:
     def wait(self, timeout_s: float) -> None:
         """Sleep until the bell rings or ``timeout_s`` has passed."""
         self.rung.wait(timeout_s)
+
+    def due(self) -> bool:
+        """Whether the burst being drained has not rung the bell yet, though the last one
+        did: a poll came in the middle of a scan, whose end the bell will tell."""
+        return self._burst and not self._rang and self._silent == 0 and self.rings > 0
 
     def after(self, items: Sequence[tuple[str, bytes, str]]) -> None:
         """Learn from a drain of the loop (empty: the burst before it is over)."""
@@ -786,8 +796,13 @@ def main(
                     last_sample = now
                     take_in(items)
                     # what came while these were taken in joins their round (a scan of the
-                    # fleet that zenoh delivers over a millisecond makes one round, not two)
+                    # fleet that zenoh delivers over a millisecond makes one round, not two);
+                    # a poll that came before the scan's bell waits for it, once
+                    waited = False
                     for _ in range(TOP_UPS):
+                        if not waited and bell.due():
+                            waited = True
+                            bell.wait(BELL_GATHER_S)
                         items = drain()
                         if not items:
                             break

@@ -14,15 +14,16 @@
    wall time it steps a simulated fleet (the readings `boiler-twin sensors` makes),
    encodes the scan, then publishes it back to back, one batch per boiler, and records
    when each went out; the twin (lateness 0, a state after every update) publishes each
-   boiler's state; the latency of a sample is the time from its publication to the
-   arrival here of the first state whose time includes it. Against it, in the same run,
-   a bare zenoh ping-pong with the same traffic: scans alternate between the twin and a
-   process that echoes every message, 100 messages of a batch's size per scan, each
-   answered with one of a state's size, so the two paths carry the same messages
-   through the same processes' zenoh stacks, without contending with each other. The
-   added latency is the difference of the p99s. Twice where there are two CPUs: on
-   shared CPUs, then with the twin on a CPU of its own and this process and the echo on
-   the other.
+   boiler's state, and the fleet's forecasts at its default cadence (1 s; the
+   environment's FORECAST_EVERY changes it); the latency of a sample is the time from
+   its publication to the arrival here of the first state whose time includes it.
+   Against it, in the same run, a bare zenoh ping-pong with the same traffic: scans
+   alternate between the twin and a process that echoes every message, 100 messages of
+   a batch's size per scan, each answered with one of a state's size, so the two paths
+   carry the same messages through the same processes' zenoh stacks, without contending
+   with each other. The added latency is the difference of the p99s. Twice where there
+   are two CPUs: on shared CPUs, then with the twin on a CPU of its own and this process
+   and the echo on the other.
 """
 
 from __future__ import annotations
@@ -48,11 +49,15 @@ from services.bus.zenoh_config import JSON, embedded_config  # noqa: E402
 from services.sensors.publishing import Wire  # noqa: E402
 from services.sensors.service import build  # noqa: E402
 from services.sensors.settings import SensorSettings  # noqa: E402
+from services.twin.settings import TwinSettings  # noqa: E402
 from twin_core.onboard import fleet_step  # noqa: E402
 from twin_core.rating import SIGNALS, UNITS  # noqa: E402
 
 KEYS = KeySpace()
-FORECAST_EVERY = os.environ.get("FORECAST_EVERY", "5")
+FORECAST_EVERY = os.environ.get(
+    "FORECAST_EVERY", f"{TwinSettings.model_fields['forecast_every_s'].default:g}"
+)
+"""The latency run's forecast cadence [s of sensor time]: the twin's default."""
 TICKS = os.sysconf("SC_CLK_TCK")
 
 

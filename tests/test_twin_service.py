@@ -287,16 +287,18 @@ def test_alarms_are_raised_journaled_published_acknowledged_and_survive_a_sigkil
                     (e.event.alarm, e.event.state, e.event.t_s) for e in rows.history(limit=10_000)
                 }
                 assert {(e.alarm, e.state, e.t_s) for e in published} <= journaled
-                # restarted on the same journal, it knows the alarm is active and acknowledged
-                twin = BoilerTwin("twin", *twin_args)
-                twin.wait_for("twin: ready")
-                assert "restored" in twin.output()
-                with zenoh.open(embedded_config(connect=[ep])) as again:
-                    time.sleep(0.5)  # let the new session learn of the twin's queryables
-                    (r,) = get_all(again, KEYS.alarm_list(b2))
-                after = {a.alarm: a for a in decode(r.ok.payload.to_bytes(), AlarmList).alarms}
-                assert after["STEAM_LEAK"].state == "acked"
-                assert after["STEAM_LEAK"].acked_by == "c.engineer"
+            # restarted on the same journal, with the sensors stopped (a new filter, fed,
+            # would begin to judge the leak afresh), it knows the alarm is active and
+            # acknowledged
+            twin = BoilerTwin("twin", *twin_args)
+            twin.wait_for("twin: ready")
+            assert "restored" in twin.output()
+        with zenoh.open(embedded_config(connect=[ep])) as again:
+            time.sleep(0.5)  # let the new session learn of the twin's queryables
+            (r,) = get_all(again, KEYS.alarm_list(b2))
+        after = {a.alarm: a for a in decode(r.ok.payload.to_bytes(), AlarmList).alarms}
+        assert after["STEAM_LEAK"].state == "acked"
+        assert after["STEAM_LEAK"].acked_by == "c.engineer"
         assert twin.stop() == 0
     finally:
         twin.__exit__(None, None, None)

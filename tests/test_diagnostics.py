@@ -89,7 +89,9 @@ def test_each_fault_raises_its_alarm_and_no_false_one(suite: Suite, i: int) -> N
 
 def test_the_boiler_without_fault_raises_nothing(suite: Suite) -> None:
     assert suite.activations[-1] == []
-    assert suite.trusted_share[-1] > 0.99
+    # its balances are judged all along, but for the first baseline_init_s (its offset)
+    untrusted = dg.DiagnosticParams.baseline_init_s / DURATION_S
+    assert suite.trusted_share[-1] > 0.99 - untrusted
 
 
 def test_the_faulty_level_transmitter_is_not_believed_and_left_out(suite: Suite) -> None:
@@ -267,12 +269,6 @@ def test_any_inputs_give_defined_outputs(
         assert not (out.exclude[:, ia] & out.exclude[:, ib]).any()
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="known (issue 4's closing note): the filter puts part of b5's leak into g_fuel and "
-    "d_p, so the balances read (0.03, 0.16) for a 0.115 leak, which a feed loss explains "
-    "better: FEED_LOSS at 49 s, no STEAM_LEAK; b2-b4 and b6 get STEAM_LEAK at 40-46 s",
-)
 def test_a_steam_leak_on_a_voyage_is_named_a_steam_leak() -> None:
     """The simulated sensors of `boiler-twin sensors` (a voyage's demand, seed 5), a 10 %
     steam leak from 20 s on b5, through FleetTwin: STEAM_LEAK within 60 s, no FEED_LOSS."""
@@ -290,3 +286,30 @@ def test_a_steam_leak_on_a_voyage_is_named_a_steam_leak() -> None:
         )
         raised |= {(tr.boiler, tr.alarm) for tr in twin.advance().transitions}
     assert (4, "STEAM_LEAK") in raised and (4, "FEED_LOSS") not in raised, raised
+
+
+def test_a_steam_leak_is_named_a_steam_leak_on_every_boiler_of_a_fleet() -> None:
+    """24 boilers of a voyage's fleet (seed 1), each with its own departures from the
+    model, a 10 % steam leak on every one from 30 s: STEAM_LEAK on all within 60 s, no
+    other process fault. (With the healthy offset taken at a boiler's first samples, 6 of
+    them read the leak as a feed loss: their offset stayed in the balances.)"""
+    n, onset = 24, 30.0
+    faults = tuple(
+        parse_fault_spec(f"steam_leak,start={onset},magnitude=0.1,boiler=b{i + 1}")
+        for i in range(n)
+    )
+    setup = build(SensorSettings(boilers=n, seed=1, faults=faults))
+    fleet, state, rng = setup.fleet, setup.state, setup.noise_rng
+    twin = FleetTwin(n, TwinConfig(lateness_s=0.0))
+    first: dict[int, tuple[str, float]] = {}
+    for _ in range(round((onset + 60.0) / fleet.dt_s)):
+        state, s = fleet_step(fleet, state, rng, setup.faults)
+        rows, cols = np.nonzero(s.emitted)
+        twin.offer_many(
+            rows, cols, np.full(len(rows), s.t_s), s.seq[rows, cols], s.value[rows, cols]
+        )
+        for tr in twin.advance().transitions:
+            if tr.state == "unack" and tr.alarm in ("STEAM_LEAK", "FEED_LOSS", "FUEL_LOSS"):
+                first.setdefault(tr.boiler, (tr.alarm, float(s.t_s)))
+    assert {i: a for i, (a, _) in first.items()} == dict.fromkeys(range(n), "STEAM_LEAK")
+    assert all(onset < t < onset + 60.0 for _, t in first.values())

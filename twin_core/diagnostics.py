@@ -42,9 +42,11 @@ is split, in the pressure and level rows, into a steam draw no meter sees (the l
 α ≥ 0 that both rows support), then a feed deficit (level row), then a fuel deficit
 (pressure row): leak_pct = 100·α (of the steam input's range), feed_loss_pct and
 fuel_loss_pct in % of what the valve passes. Each is smoothed, less the boiler's own
-healthy offset (learned while the value stays within ``baseline_band`` of it: model
-mismatch). fouling_pct_h is the EW regression slope of the fuel deficit over
-fouling_tau_s. A governed valve is *saturated* while it sits at a limit and its variable
+healthy offset (model mismatch: taken ``baseline_init_s`` after the boiler's first
+samples, once the estimate has settled, then learned while the value stays within
+``baseline_band`` of it); until it is taken the balances are not judged.
+fouling_pct_h is the EW regression slope of the fuel deficit over fouling_tau_s. A
+governed valve is *saturated* while it sits at a limit and its variable
 is off set point the way the valve cannot help; it is *stuck* when it moves no more than
 its sensor's noise (motion = mean |Δu| over 2σ/√π) although its governor acts on a noisy
 measurement.
@@ -148,6 +150,7 @@ class DiagnosticParams:
     residual_tau_s: float = 5.0
     baseline_tau_s: float = 1800.0
     baseline_band: float = 0.03  # leak-equivalent
+    baseline_init_s: float = 15.0  # from a boiler's first samples until its offset is taken
     fouling_tau_s: float = 900.0
     fouling_min_span_s: float = 60.0
     fouling_warmup_s: float = 600.0  # EW std of t before a slope is believed
@@ -343,6 +346,7 @@ class DiagnosticState:
     motion_base: FloatArray  # (b, 2) each governed valve's usual motion ratio
     secured_since_s: FloatArray  # (b,)
     heard_s: FloatArray  # (b,) each boiler's latest tick with samples: its detectors' clock
+    first_heard_s: FloatArray  # (b,) its first tick with samples (NaN: none yet)
 
 
 def initial_state(params: DiagnosticParams, t_s: float = 0.0) -> DiagnosticState:
@@ -382,6 +386,7 @@ def initial_state(params: DiagnosticParams, t_s: float = 0.0) -> DiagnosticState
         motion_base=np.full((b, 2), np.nan),
         secured_since_s=np.full(b, np.nan),
         heard_s=np.full(b, float(t_s)),
+        first_heard_s=np.full(b, np.nan),
     )
 
 
@@ -532,7 +537,12 @@ def step(
     ok: BoolArray = np.asarray(np.isfinite(raw).all(axis=1))
     # (an EW with no history starts at its first value: only on a boiler heard from)
     residual = _ew(state.residual, raw, dt2, p.residual_tau_s, (ok & heard)[:, None])
-    base0 = np.where(np.isnan(state.baseline), residual, state.baseline)
+    # the healthy offset is taken once the estimate has settled (at the boiler's first
+    # samples the disturbances are at their priors and the balances read 0, whatever the
+    # boiler's own offset), then learnt slowly while the balances stay near it
+    first_heard = np.where(heard & np.isnan(state.first_heard_s), t, state.first_heard_s)
+    ready = heard & ok & (t - first_heard >= p.baseline_init_s)  # (NaN: not heard yet)
+    base0 = np.where(np.isnan(state.baseline) & ready[:, None], residual, state.baseline)
     dev = residual - base0
     near = np.linalg.norm(dev, axis=1) < p.baseline_band
     baseline = _ew(base0, residual, dt2, p.baseline_tau_s, (near & ok & heard)[:, None])
@@ -540,7 +550,7 @@ def step(
     # the balances rest on the pressure and on both level transmitters agreeing
     sensors_ok = ~own_fault[:, _S["drum_pressure"]] & ~fa & ~fb & (blame < 0)
     settled = np.isnan(reanchored) | (t - reanchored >= p.settle_s)
-    trusted = sensors_ok & settled & ok
+    trusted = sensors_ok & settled & ok & np.isfinite(base0).all(axis=1)
     valve_open = x.u[:, [p.am.roles.feed, p.am.roles.fuel]] >= p.min_valve
     leak_pct = np.where(trusted, 100.0 * amounts[:, 0], np.nan)
     feed_pct = np.where(trusted & valve_open[:, 0], 100.0 * amounts[:, 1], np.nan)
@@ -677,6 +687,7 @@ def step(
         motion_base=motion_base,
         secured_since_s=secured_since,
         heard_s=np.where(heard, t, state.heard_s),
+        first_heard_s=first_heard,
     )
     return new, Output(v, exclude, secured, believed, trusted)
 

@@ -556,9 +556,13 @@ def step(
     feed_pct = np.where(trusted & valve_open[:, 0], 100.0 * amounts[:, 1], np.nan)
     fuel_pct = np.where(trusted & valve_open[:, 1], 100.0 * amounts[:, 2], np.nan)
     # fouling: the EW least-squares slope of the fuel balance, while no sudden loss
-    # y = a + slope·t + c·load by EW least squares: the trend the load does not explain
+    # y = a + slope·t + c·load by EW least squares: the trend the load does not explain;
+    # fed only while the balances are judged and no other fault explains them better (a
+    # fuel deficit read as 0 while a leak or a feed deficit explains a small residual,
+    # then as itself, is a step the regression would take for a trend)
     wf = 1.0 - np.exp(-dt / p.fouling_tau_s)
-    y = np.where(valve_open[:, 1], amounts[:, 2], np.nan)
+    other = (amounts[:, 0] > 0) | (amounts[:, 1] > 0)
+    y = np.where(valve_open[:, 1] & trusted & ~other, amounts[:, 2], np.nan)
     fin = np.isfinite(y)
     th = (t - state.started_s) / 3600.0
     xr = np.stack([np.ones(b), np.full(b, th), x.u[:, p.am.roles.steam]], axis=1)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from twin_core.stream import CODES, Sample, StreamAligner, StreamPolicy, Verdict
@@ -111,6 +111,10 @@ def test_with_a_fleet_clock_a_lagging_boiler_is_too_late_beyond_the_window() -> 
     ),
     st.integers(1, 7),
 )
+# found by hypothesis in a make test run on 2026-12-18: a sample older than its signal's newest,
+# at the same time as another signal's, was held after it (the batch held each pass's
+# samples together), and released out of arrival order
+@example(arrivals=[(0.5, 2, 1, 1), (0.5, 0, 1, 1), (0.5, 1, 2, 1)], chunk=3)
 def test_a_batch_is_judged_as_the_same_samples_offered_one_by_one(
     arrivals: list[tuple[float, int, int, int]], chunk: int
 ) -> None:

@@ -183,16 +183,14 @@ class StreamAligner:
             first = _first_of_each(flat, self.n_boilers * self.n_signals)
             now = todo[first]
             codes[now] = self._judge(boiler[now], signal[now], t_s[now], seq[now])
-            ok = (codes[now] == _ACC) | (codes[now] == _OOO)
-            take = now[ok]
-            if len(take):
-                self._pending.append(
-                    (t_s[take], boiler[take], signal[take], seq[take], value[take])
-                )
-                self._n_pending += len(take)
             mask = np.ones(len(todo), dtype=bool)
             mask[first] = False
             todo = todo[mask]
+        # held in arrival order, as if offered singly (a release at one time keeps it)
+        take = np.flatnonzero((codes == _ACC) | (codes == _OOO))
+        if len(take):
+            self._pending.append((t_s[take], boiler[take], signal[take], seq[take], value[take]))
+            self._n_pending += len(take)
         tally = np.bincount(codes, minlength=len(CODES))
         for k, n in enumerate(tally.tolist()):
             if n:

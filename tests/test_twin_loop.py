@@ -78,32 +78,47 @@ def test_a_bell_that_rings_stays_and_a_silent_one_moves_to_a_key_that_came(
     assert bells() == []
 
 
-def test_a_burst_that_began_before_its_bell_rang_waits_for_it_if_the_last_one_rang(
+def test_a_poll_in_the_middle_of_the_bells_scan_waits_for_it_and_one_of_another_does_not(
     session: zenoh.Session,
 ) -> None:
+    """A scan of the bell's gateway begins with B and ends with the bell's key A; another
+    gateway's begins with C."""
+    c = "fleet/aurora/b3/sensors/batch"
+
+    def drained(key: str) -> None:
+        bell.after([(key, b"{}", "application/json")])
+
+    def ring() -> None:
+        bell.rung.clear()
+        session.put(A, b"{}")
+        assert bell.rung.wait(5.0)
+
     bell = Doorbell(session, A)
     try:
-        bell.after([(B, b"{}", "application/json")])
+        drained(B)
         assert not bell.due()  # it has never rung: nothing to wait for
+        ring()
+        drained(A)
         bell.after([])
-        session.put(A, b"{}")  # a burst that rang it
-        assert bell.rung.wait(5.0)
-        burst(bell, A)
-        bell.after([(B, b"{}", "application/json")])  # a poll in the middle of a scan
+        drained(B)  # a poll in the middle of the next scan of the bell's gateway
         assert bell.due()
-        bell.rung.clear()
-        session.put(A, b"{}")  # the end of the scan
-        assert bell.rung.wait(5.0)
+        ring()  # the end of that scan
+        assert not bell.due()
+        drained(A)
+        bell.after([])
+        drained(c)  # another gateway's scan: the bell will not tell its end
         assert not bell.due()
         bell.after([])
-        burst(bell, B)  # a burst that did not ring it: the next does not wait
-        bell.after([(B, b"{}", "application/json")])
-        assert not bell.due()
+        drained(B)  # the bell's gateway again, after a burst that did not ring
+        assert bell.due()
     finally:
         bell.close()
 
 
-def test_a_silent_bell_moves_at_most_once_in_bell_move_s(session: zenoh.Session) -> None:
+def test_a_silent_bell_moves_at_most_once_in_bell_move_s(
+    session: zenoh.Session, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(service, "BELL_MOVE_S", 3600.0)
     bell = Doorbell(session, A)
     try:
         for _ in range(3 * BELL_PATIENCE):
@@ -129,5 +144,19 @@ def test_the_forecaster_pauses_before_it_makes_each_document_and_sends_it(
         pub.forecasts_out(np.array([2, 0, 1]), docs(), lambda: log.append("pause"))
     finally:
         pub.close()
-    assert log[:6] == ["pause", "made 0", "pause", "made 1", "pause", "made 2"]
+    assert log == ["pause", "made 0", "pause", "made 1", "pause", "made 2"]
     assert pub.forecasts == 3 and all(d == b"{}" for d in pub.latest_forecast)
+
+
+def test_the_forecasters_pauses_last_forecaster_yield_s_at_most_in_all_over_a_forecast() -> None:
+    quiet = threading.Event()  # the loop busy all along
+    pause = service._Yield(quiet)
+    t0 = time.monotonic()
+    for _ in range(20):
+        pause()
+    waited = time.monotonic() - t0
+    assert service.FORECASTER_YIELD_S <= waited < service.FORECASTER_YIELD_S + 1.0
+    quiet.set()
+    t0 = time.monotonic()
+    service._Yield(quiet)()  # the loop resting: no wait
+    assert time.monotonic() - t0 < service.FORECASTER_YIELD_S

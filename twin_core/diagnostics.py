@@ -537,19 +537,20 @@ def step(
     ok: BoolArray = np.asarray(np.isfinite(raw).all(axis=1))
     # (an EW with no history starts at its first value: only on a boiler heard from)
     residual = _ew(state.residual, raw, dt2, p.residual_tau_s, (ok & heard)[:, None])
+    # the balances rest on the pressure and on both level transmitters agreeing
+    sensors_ok = ~own_fault[:, _S["drum_pressure"]] & ~fa & ~fb & (blame < 0)
+    settled = np.isnan(reanchored) | (t - reanchored >= p.settle_s)
     # the healthy offset is taken once the estimate has settled (at the boiler's first
     # samples the disturbances are at their priors and the balances read 0, whatever the
-    # boiler's own offset), then learnt slowly while the balances stay near it
+    # boiler's own offset), from healthy sensors, then learnt slowly while the balances
+    # stay near it
     first_heard = np.where(heard & np.isnan(state.first_heard_s), t, state.first_heard_s)
-    ready = heard & ok & (t - first_heard >= p.baseline_init_s)  # (NaN: not heard yet)
+    ready = heard & ok & sensors_ok & settled & (t - first_heard >= p.baseline_init_s)
     base0 = np.where(np.isnan(state.baseline) & ready[:, None], residual, state.baseline)
     dev = residual - base0
     near = np.linalg.norm(dev, axis=1) < p.baseline_band
     baseline = _ew(base0, residual, dt2, p.baseline_tau_s, (near & ok & heard)[:, None])
     amounts = _explain(dev, dirs)  # (b, 3): leak, feed, fuel as fractions
-    # the balances rest on the pressure and on both level transmitters agreeing
-    sensors_ok = ~own_fault[:, _S["drum_pressure"]] & ~fa & ~fb & (blame < 0)
-    settled = np.isnan(reanchored) | (t - reanchored >= p.settle_s)
     trusted = sensors_ok & settled & ok & np.isfinite(base0).all(axis=1)
     valve_open = x.u[:, [p.am.roles.feed, p.am.roles.fuel]] >= p.min_valve
     leak_pct = np.where(trusted, 100.0 * amounts[:, 0], np.nan)

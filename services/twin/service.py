@@ -26,7 +26,7 @@ import sys
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from contextlib import ExitStack
 from dataclasses import asdict, dataclass, field
 from typing import Annotated, Any, Literal, TextIO
@@ -164,9 +164,10 @@ MAX_DRAIN = 20_000
 """Messages taken per drain at most, so that states go out while a backlog is worked off."""
 TOP_UPS = 2
 """Drains after the first that join its round when samples keep coming."""
-FORECASTER_YIELD_S = 0.05
-"""How long the forecaster waits at most, before each document, for the loop to have sent
-its states (a bound, so that forecasts still go out while the loop never rests)."""
+FORECASTER_YIELD_S = 0.2
+"""How long the forecaster waits at most in all, over one forecast's documents, for the
+loop to have sent its states (a bound, so that forecasts still go out while the loop
+never rests)."""
 
 
 def _drain(subs: list[Any]) -> list[tuple[str, bytes, str]]:
@@ -196,32 +197,38 @@ class Doorbell:
 
     A second subscriber on one of the fleet's keys, with a ring of one sample (only the
     bell: the samples themselves still come through the FIFOs, in order), and a thread
-    blocked in zenoh's receive, without the GIL, that sets an Event the loop sleeps on.
-    The bell starts on the key a gateway publishing in the fleet's order sends last, so
-    that a woken drain finds the scan whole; if it has not rung over BELL_PATIENCE bursts
-    of samples (that boiler gone quiet, or its samples on other keys), it moves to a key
-    of the latest burst. A poll that finds a scan before its bell rang (``due``) waits
-    for the bell, up to BELL_GATHER_S, so that the scan makes one round, not two. With
-    several gateways out of phase it wakes the loop for one of them; the others are seen
-    at the loop's polls, as without a bell.
+    blocked in zenoh's receive, without the GIL, that counts the rings and sets an Event
+    the loop sleeps on. The bell starts on the key a gateway publishing in the fleet's
+    order sends last, so that a woken drain finds the scan whole; if it has not rung over
+    BELL_PATIENCE bursts of samples (that boiler gone quiet, or its samples on other
+    keys), it moves to a key of the latest burst, at most once in BELL_MOVE_S.
+
+    A poll that finds a scan before its bell rang (``due``) waits for the bell, up to
+    BELL_GATHER_S, so that the scan makes one round, not two: only a burst that begins as
+    bursts that rang it began (the same first key in the drain's FIFO order), so that
+    with several gateways out of phase, the scans of those the bell is not on do not
+    wait for it; they are seen at the loop's polls, as without a bell.
     """
 
     def __init__(self, session: zenoh.Session, key: str) -> None:
         self._session = session
         self.rung = threading.Event()
         self.key = ""
-        self.moves = self.rings = 0
+        self.moves = self.rings = 0  # rings: written by the bell's thread only
         self._sub: Any = None
         self._thread: threading.Thread | None = None
         self._moved = -np.inf
         self._silent = 0  # bursts the bell has not rung in
-        self._burst = self._rang = False
-        self._last = ""
+        self._burst = False
+        self._rings0 = 0  # rings when the last burst ended: more since, it rang in this one
+        self._first = self._last = ""  # the burst's first and last keys, in FIFO order
+        self._ringing: set[str] = set()  # the first keys of bursts that rang it
         self._move(key)
 
     def _move(self, key: str) -> None:
         self.close()
         self.key, self._moved, self._silent = key, time.monotonic(), 0
+        self._ringing.clear()
         self._sub = self._session.declare_subscriber(key, zenoh.handlers.RingChannel(1))
         handler = self._sub.handler  # received on (not the subscriber, which closes it)
         self._thread = threading.Thread(
@@ -237,7 +244,6 @@ class Doorbell:
             except zenoh.ZError:  # undeclared: the channel is closed
                 return
             self.rings += 1
-            self._rang = True
             self.rung.set()
 
     def wait(self, timeout_s: float) -> None:
@@ -245,19 +251,29 @@ class Doorbell:
         self.rung.wait(timeout_s)
 
     def due(self) -> bool:
-        """Whether the burst being drained has not rung the bell yet, though the last one
-        did: a poll came in the middle of a scan, whose end the bell will tell."""
-        return self._burst and not self._rang and self._silent == 0 and self.rings > 0
+        """Whether the burst being drained has not rung the bell yet and began as bursts
+        that rang it: a poll came in the middle of the bell's scan, whose end the bell
+        will tell."""
+        return self._burst and self.rings == self._rings0 and self._first in self._ringing
 
     def after(self, items: Sequence[tuple[str, bytes, str]]) -> None:
         """Learn from a drain of the loop (empty: the burst before it is over)."""
         if items:
-            self._burst, self._last = True, items[-1][0]
+            if not self._burst:
+                self._burst, self._first = True, items[0][0]
+            self._last = items[-1][0]
             return
         if not self._burst:
             return
-        self._silent = 0 if self._rang else self._silent + 1
-        self._burst = self._rang = False
+        rings = self.rings
+        if rings > self._rings0:
+            if len(self._ringing) >= 64:  # bounded; it learns them again
+                self._ringing.clear()
+            self._ringing.add(self._first)
+            self._silent = 0
+        else:
+            self._silent += 1
+        self._burst, self._rings0 = False, rings
         if self._silent >= BELL_PATIENCE and time.monotonic() - self._moved >= BELL_MOVE_S:
             self._move(self._last)
 
@@ -382,9 +398,17 @@ class Publisher:
     ) -> None:
         """``pause``: called before each document is made and sent (the forecaster waits
         there while the loop takes samples in and sends their states)."""
-        for i, doc in zip(idx.tolist(), _paced(docs, pause), strict=True):
+        it = iter(docs)
+        for i in idx.tolist():
+            if pause is not None:
+                pause()
+            doc = next(it, None)
+            if doc is None:
+                raise ValueError(f"{len(idx)} boilers and fewer forecast documents")
             self.latest_forecast[i] = doc
             self.forecast_pubs[i].put(doc, encoding=JSON)
+        if next(it, None) is not None:
+            raise ValueError(f"{len(idx)} boilers and more forecast documents")
         self.forecasts += len(idx)
 
     def close(self) -> None:
@@ -392,15 +416,20 @@ class Publisher:
             p.undeclare()  # type: ignore[no-untyped-call]
 
 
-def _paced(docs: Iterable[bytes], pause: Callable[[], object] | None) -> Iterator[bytes]:
-    it = iter(docs)
-    while True:
-        if pause is not None:
-            pause()
-        doc = next(it, None)
-        if doc is None:
+class _Yield:
+    """The forecaster's pause: waits until ``quiet`` is set, FORECASTER_YIELD_S at most in
+    all over one forecast's documents (so that they still go out while the loop never
+    rests)."""
+
+    def __init__(self, quiet: threading.Event) -> None:
+        self.quiet, self.left = quiet, FORECASTER_YIELD_S
+
+    def __call__(self) -> None:
+        if self.left <= 0.0 or self.quiet.is_set():
             return
-        yield doc
+        t0 = time.monotonic()
+        self.quiet.wait(self.left)
+        self.left -= time.monotonic() - t0
 
 
 class Forecaster:
@@ -517,7 +546,8 @@ class WhatIfBatcher:
             step_s=first.step_s,
             plans=[p for p in plans if p is not None] if plans else None,
         )
-        docs = messages.forecast_documents(fc, twin.model, twin.rating, twin.limits, idx)
+        # all made before any is sent: an error answers every query of the group alike
+        docs = list(messages.forecast_documents(fc, twin.model, twin.rating, twin.limits, idx))
         for (it, i), doc in zip(rows, docs, strict=True):
             it.query.reply(self._keys[i], doc, encoding=JSON)
 
@@ -701,9 +731,7 @@ def main(
         quiet = threading.Event()
         quiet.set()
         forecaster = Forecaster(
-            lambda: _publish_forecasts(
-                twin, pub, recorder, recorded, lambda: quiet.wait(FORECASTER_YIELD_S)
-            ),
+            lambda: _publish_forecasts(twin, pub, recorder, recorded, _Yield(quiet)),
             out,
         )
         whatifs = WhatIfBatcher(twin, pub.forecast_keys, out)
@@ -840,6 +868,7 @@ def main(
             if not summary.stopped_by:
                 summary.stopped_by = caught[0] if caught else "stop"
         finally:
+            quiet.set()  # a forecast under way goes on without waiting for the loop
             forecaster.close()
             whatifs.close()
             entities.close()

@@ -87,7 +87,13 @@ class BoilerTwin:
         except subprocess.TimeoutExpired:
             self.proc.kill()
             self.proc.wait()
-            raise
+            for t in self._threads:
+                t.join(timeout=5.0)
+            raise AssertionError(
+                f"boiler-twin {self.proc.args[3]} did not exit within {timeout_s:g} s of "
+                f"{sig.name}; "
+                f"it printed:\n{self.output()}"
+            ) from None
         for t in self._threads:
             t.join(timeout=5.0)
         return rc

@@ -63,7 +63,10 @@ class Service(BoilerTwin):
     def ready(self, timeout_s: float = 15.0) -> str:
         return self.wait_for("sensors: ready:", timeout_s)
 
-    def stop(self, sig: signal.Signals = signal.SIGTERM, timeout_s: float = 10.0) -> int:
+    def stop(self, sig: signal.Signals = signal.SIGTERM, timeout_s: float = 30.0) -> int:
+        # 30 s: once (a clean-clone CI run, 2026-12-18) a SIGTERM took over 10 s here,
+        # right after the test's session had closed, not reproduced since (a put held by
+        # congestion control BLOCK towards the closing peer, possibly)
         return super().stop(sig, timeout_s)
 
 

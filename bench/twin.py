@@ -183,6 +183,7 @@ def latency(n: int, seconds: float, pin: bool = False) -> dict[str, np.ndarray]:
     twin = service(
         "twin", "--boilers", str(n), "--listen", ep_twin, "--status-every", "0",
         "--lateness", "0", "--state-every", "0", "--forecast-every", FORECAST_EVERY,
+        "--json-summary",
         cpus=split[0] if split else None,
     )  # fmt: skip
     wait_line(twin, "twin: ready")
@@ -260,7 +261,8 @@ def latency(n: int, seconds: float, pin: bool = False) -> dict[str, np.ndarray]:
                 time.sleep(delay)
         time.sleep(1.0)
     twin.send_signal(2)
-    twin.wait(timeout=60)
+    out, _ = twin.communicate(timeout=60)
+    summary = json.loads(out.strip().splitlines()[-1])
     echoer.kill()
     echoer.wait()
     for now, key, payload in arrivals:
@@ -275,7 +277,14 @@ def latency(n: int, seconds: float, pin: bool = False) -> dict[str, np.ndarray]:
         ping_rtt.append(now - float(payload.split(b",", 1)[0]))
     os.sched_setaffinity(0, mine)
     warm = int(len(state_lat) * 0.1)  # the first second: the twin initializes every boiler
-    return {"state": np.array(state_lat[warm:]), "ping": np.array(ping_rtt[warm:])}
+    # the forecasts went out too (the forecaster gives way to the loop, within a bound)
+    fleet_forecasts = summary["forecasts_published"] / n
+    due = summary["sensor_time_s"] / float(FORECAST_EVERY)
+    return {
+        "state": np.array(state_lat[warm:]),
+        "ping": np.array(ping_rtt[warm:]),
+        "forecasts": np.array([fleet_forecasts, due]),
+    }
 
 
 def main() -> int:
@@ -324,7 +333,8 @@ def latency_table(quick: bool) -> None:
     )
     print("| CPUs | path | samples | p50 ms | p99 ms |")
     print("|---|---|---:|---:|---:|")
-    added = {}
+    added: dict[str, float] = {}
+    forecasts: dict[str, str] = {}
     for pin in (False, True) if split_cpus() else (False,):
         lat = latency(n, seconds, pin)
         cpus = "the twin on its own" if pin else "shared"
@@ -336,7 +346,11 @@ def latency_table(quick: bool) -> None:
             p50, p99 = np.percentile(v, 50), np.percentile(v, 99)
             print(f"| {cpus} | {name} | {len(v):,} | {p50:.2f} | {p99:.2f} |", flush=True)
         added[cpus] = np.percentile(lat["state"], 99) - np.percentile(lat["ping"], 99)
+        done, due = lat["forecasts"]
+        forecasts[cpus] = f"{done:.0f} of the fleet's forecasts out, {due:.0f} due"
     print()
+    for cpus, text in forecasts.items():
+        print(f"forecasts ({cpus} CPUs): {text}")
     for cpus, a in added.items():
         print(f"added p99 latency of the twin ({cpus} CPUs): {a * 1e3:.2f} ms (aim: within 2 ms)")
 

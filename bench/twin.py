@@ -36,6 +36,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -110,6 +111,13 @@ def wait_line(
     raise RuntimeError(f"no {text!r} from {proc.args}")
 
 
+def json_summary(proc: subprocess.Popen[str], timeout_s: float) -> dict[str, Any]:
+    """The ``--json-summary`` a service prints last, once it has exited."""
+    out, _ = proc.communicate(timeout=timeout_s)
+    summary: dict[str, Any] = json.loads(out.strip().splitlines()[-1])
+    return summary
+
+
 def throughput(n: int, duration_s: float, forecast_every: str) -> dict[str, float]:
     """The twin's CPU share of one core serving n boilers at speed 1, and its losses."""
     ep = f"tcp/127.0.0.1:{free_port()}"
@@ -129,10 +137,8 @@ def throughput(n: int, duration_s: float, forecast_every: str) -> dict[str, floa
     c1, w1 = cpu_s(twin.pid), time.monotonic()
     time.sleep(1.0)
     twin.send_signal(2)
-    out, _ = twin.communicate(timeout=60)
-    s_out, _ = sensors.communicate(timeout=10)
-    summary = json.loads(out.strip().splitlines()[-1])
-    sent = json.loads(s_out.strip().splitlines()[-1])
+    summary = json_summary(twin, 60.0)
+    sent = json_summary(sensors, 10.0)
     wall = w1 - w0
     return {
         "boilers": n,
@@ -261,8 +267,7 @@ def latency(n: int, seconds: float, pin: bool = False) -> dict[str, np.ndarray]:
                 time.sleep(delay)
         time.sleep(1.0)
     twin.send_signal(2)
-    out, _ = twin.communicate(timeout=60)
-    summary = json.loads(out.strip().splitlines()[-1])
+    summary = json_summary(twin, 60.0)
     echoer.kill()
     echoer.wait()
     for now, key, payload in arrivals:

@@ -16,10 +16,10 @@ from hypothesis import strategies as st
 from bench.diagnostics import CASES, run_batch
 from services.sensors.service import build
 from services.sensors.settings import SensorSettings, parse_fault_spec
+from tests.twin_truth import fed_scans
 from twin_core import diagnostics as dg
 from twin_core.fault_kinds import FAULT_KINDS
 from twin_core.faults import make_fault
-from twin_core.onboard import fleet_step
 from twin_core.rating import SIGNALS
 from twin_core.twin import FleetTwin, TwinConfig
 
@@ -275,16 +275,10 @@ def test_a_steam_leak_on_a_voyage_is_named_a_steam_leak() -> None:
     n = 6
     leak = parse_fault_spec("steam_leak,start=20,magnitude=0.1,boiler=b5")
     setup = build(SensorSettings(boilers=n, seed=5, faults=(leak,)))
-    fleet, state, rng = setup.fleet, setup.state, setup.noise_rng
     twin = FleetTwin(n, TwinConfig(lateness_s=0.0))
     raised = set()
-    for _ in range(600):
-        state, s = fleet_step(fleet, state, rng, setup.faults)
-        rows, cols = np.nonzero(s.emitted)
-        twin.offer_many(
-            rows, cols, np.full(len(rows), s.t_s), s.seq[rows, cols], s.value[rows, cols]
-        )
-        raised |= {(tr.boiler, tr.alarm) for tr in twin.advance().transitions}
+    for _, _, upd in fed_scans(twin, setup, 600):
+        raised |= {(tr.boiler, tr.alarm) for tr in upd.transitions}
     assert (4, "STEAM_LEAK") in raised and (4, "FEED_LOSS") not in raised, raised
 
 
@@ -299,16 +293,10 @@ def test_a_steam_leak_is_named_a_steam_leak_on_every_boiler_of_a_fleet() -> None
         for i in range(n)
     )
     setup = build(SensorSettings(boilers=n, seed=1, faults=faults))
-    fleet, state, rng = setup.fleet, setup.state, setup.noise_rng
     twin = FleetTwin(n, TwinConfig(lateness_s=0.0))
     first: dict[int, tuple[str, float]] = {}
-    for _ in range(round((onset + 60.0) / fleet.dt_s)):
-        state, s = fleet_step(fleet, state, rng, setup.faults)
-        rows, cols = np.nonzero(s.emitted)
-        twin.offer_many(
-            rows, cols, np.full(len(rows), s.t_s), s.seq[rows, cols], s.value[rows, cols]
-        )
-        for tr in twin.advance().transitions:
+    for _, s, upd in fed_scans(twin, setup, round((onset + 60.0) / setup.fleet.dt_s)):
+        for tr in upd.transitions:
             if tr.state == "unack" and tr.alarm in ("STEAM_LEAK", "FEED_LOSS", "FUEL_LOSS"):
                 first.setdefault(tr.boiler, (tr.alarm, float(s.t_s)))
     assert {i: a for i, (a, _) in first.items()} == dict.fromkeys(range(n), "STEAM_LEAK")

@@ -9,6 +9,7 @@ import pytest
 
 from services.sensors.service import build
 from services.sensors.settings import SensorSettings, parse_fault_spec
+from tests.twin_truth import fed_scans
 from twin_core import twin as tw
 from twin_core.alarms import Transition
 from twin_core.onboard import fleet_step, true_values
@@ -36,17 +37,11 @@ def feed(
 def test_the_estimate_tracks_a_simulated_fleet_well_inside_the_sensor_noise() -> None:
     n, seconds = 4, 120.0
     setup = build(SensorSettings(boilers=n, duration_s=seconds, seed=3))
-    fleet, state, rng = setup.fleet, setup.state, setup.noise_rng
     twin = FleetTwin(n, TwinConfig(lateness_s=0.0))
     errors = []
-    for k in range(round(seconds / fleet.dt_s)):
-        truth = true_values(fleet, state.plant, state.valve)
-        state, s = fleet_step(fleet, state, rng, setup.faults)
-        rows, cols = np.nonzero(s.emitted)
-        twin.offer_many(
-            rows, cols, np.full(len(rows), s.t_s), s.seq[rows, cols], s.value[rows, cols]
-        )
-        twin.advance()
+    scans = fed_scans(twin, setup, round(seconds / setup.fleet.dt_s))
+    for k, (read, _, _) in enumerate(scans):
+        truth = true_values(setup.fleet, read.plant, read.valve)
         if k > 300:  # after 30 s
             e = twin.engineering(twin.estimate())
             errors.append([e["drum_pressure"][0] - truth[:, 0], e["drum_level"][0] - truth[:, 1]])
@@ -108,15 +103,9 @@ def test_a_bad_value_counts_but_does_not_move_the_estimate() -> None:
 def test_the_forecast_of_some_boilers_equals_their_rows_of_the_fleet_forecast() -> None:
     n = 5
     setup = build(SensorSettings(boilers=n, duration_s=30.0, seed=1))
-    fleet, state, rng = setup.fleet, setup.state, setup.noise_rng
     twin = FleetTwin(n, TwinConfig(lateness_s=0.0, horizon_s=120.0))
-    for _ in range(300):
-        state, s = fleet_step(fleet, state, rng, setup.faults)
-        rows, cols = np.nonzero(s.emitted)
-        twin.offer_many(
-            rows, cols, np.full(len(rows), s.t_s), s.seq[rows, cols], s.value[rows, cols]
-        )
-        twin.advance()
+    for _ in fed_scans(twin, setup, 300):
+        pass
     whole = twin.forecast()
     some = twin.forecast([3, 1])
     assert np.allclose(some.mean, whole.mean[:, [3, 1]]) and np.allclose(

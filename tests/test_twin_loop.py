@@ -29,11 +29,22 @@ def bells() -> list[threading.Thread]:
     return [t for t in threading.enumerate() if t.name == "doorbell"]
 
 
-def burst(bell: Doorbell, key: str) -> None:
-    """What the loop tells the bell of a burst of samples on ``key``: one drain, then an
-    empty one."""
+def drained(bell: Doorbell, key: str) -> None:
+    """What the loop tells the bell of a drain that found a sample on ``key``."""
     bell.after([(key, b"{}", "application/json")])
+
+
+def burst(bell: Doorbell, key: str) -> None:
+    """A burst of samples on ``key``: one drain, then an empty one."""
+    drained(bell, key)
     bell.after([])
+
+
+def ring(bell: Doorbell, session: zenoh.Session, key: str) -> None:
+    """A sample on ``key``, which the bell is on: it rings."""
+    bell.rung.clear()
+    session.put(key, b"{}")
+    assert bell.rung.wait(5.0)
 
 
 def test_a_sample_on_its_key_rings_the_bell_and_one_on_another_does_not(
@@ -59,9 +70,7 @@ def test_a_bell_that_rings_stays_and_a_silent_one_moves_to_a_key_that_came(
     bell = Doorbell(session, A)
     try:
         for _ in range(2 * BELL_PATIENCE):  # rung by every burst: it stays
-            bell.rung.clear()
-            session.put(A, b"{}")
-            assert bell.rung.wait(5.0)
+            ring(bell, session, A)
             burst(bell, A)
         assert (bell.key, bell.moves) == (A, 1)
         for _ in range(BELL_PATIENCE - 1):  # the samples now come on B only
@@ -70,9 +79,7 @@ def test_a_bell_that_rings_stays_and_a_silent_one_moves_to_a_key_that_came(
         burst(bell, B)
         assert (bell.key, bell.moves) == (B, 2)
         assert len(bells()) == 1  # the old bell's thread ended with its subscriber
-        bell.rung.clear()
-        session.put(B, b"{}")
-        assert bell.rung.wait(5.0)
+        ring(bell, session, B)
     finally:
         bell.close()
     assert bells() == []
@@ -84,32 +91,21 @@ def test_a_poll_in_the_middle_of_the_bells_scan_waits_for_it_and_one_of_another_
     """A scan of the bell's gateway begins with B and ends with the bell's key A; another
     gateway's begins with C."""
     c = "fleet/aurora/b3/sensors/batch"
-
-    def drained(key: str) -> None:
-        bell.after([(key, b"{}", "application/json")])
-
-    def ring() -> None:
-        bell.rung.clear()
-        session.put(A, b"{}")
-        assert bell.rung.wait(5.0)
-
     bell = Doorbell(session, A)
     try:
-        drained(B)
+        drained(bell, B)
         assert not bell.due()  # it has never rung: nothing to wait for
-        ring()
-        drained(A)
-        bell.after([])
-        drained(B)  # a poll in the middle of the next scan of the bell's gateway
+        ring(bell, session, A)
+        burst(bell, A)
+        drained(bell, B)  # a poll in the middle of the next scan of the bell's gateway
         assert bell.due()
-        ring()  # the end of that scan
+        ring(bell, session, A)  # the end of that scan
         assert not bell.due()
-        drained(A)
-        bell.after([])
-        drained(c)  # another gateway's scan: the bell will not tell its end
+        burst(bell, A)
+        drained(bell, c)  # another gateway's scan: the bell will not tell its end
         assert not bell.due()
         bell.after([])
-        drained(B)  # the bell's gateway again, after a burst that did not ring
+        drained(bell, B)  # the bell's gateway again, after a burst that did not ring
         assert bell.due()
     finally:
         bell.close()

@@ -17,8 +17,9 @@ get white noise of the tuning's PSD. That is the truth a NEES test needs.
 from __future__ import annotations
 
 import functools
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -49,6 +50,12 @@ from twin_core.plant import (
 from twin_core.rating import SIGNALS, VARIABLE, to_engineering
 from twin_core.sensor_models import RULES, default_rating
 from twin_core.terms import FloatArray
+
+if TYPE_CHECKING:
+    from services.sensors.service import Setup
+    from twin_core.onboard import FleetState
+    from twin_core.sensor_models import Samples
+    from twin_core.twin import FleetTwin, Update
 
 DT_S = 0.1
 PERIOD_STEPS: dict[str, int] = {s: round(1.0 / (RULES[s].rate_hz * DT_S)) for s in SIGNALS}
@@ -496,3 +503,21 @@ def feed_trip(
     upto = replace(run, t_s=run.t_s[: k0 + 1], meas=run.meas[: k0 + 1])
     first = filter_initial(fp, 0.0, op["x0"], op["u0"])
     return run, run_filter(upto, fp, first, keep_states=True), fp, t0
+
+
+def fed_scans(
+    twin: FleetTwin, setup: Setup, steps: int
+) -> Iterator[tuple[FleetState, Samples, Update]]:
+    """``steps`` scans of the simulated fleet of ``setup`` (twin_core.onboard, as
+    `boiler-twin sensors` makes them), each offered to ``twin`` and advanced in one
+    round: per scan, the fleet's state it was read from, its samples, the round."""
+    from twin_core.onboard import fleet_step
+
+    state = setup.state
+    for _ in range(steps):
+        read, (state, s) = state, fleet_step(setup.fleet, state, setup.noise_rng, setup.faults)
+        rows, cols = np.nonzero(s.emitted)
+        twin.offer_many(
+            rows, cols, np.full(len(rows), s.t_s), s.seq[rows, cols], s.value[rows, cols]
+        )
+        yield read, s, twin.advance()

@@ -24,6 +24,11 @@
    with each other. The added latency is the difference of the p99s. Twice where there
    are two CPUs: on shared CPUs, then with the twin on a CPU of its own and this process
    and the echo on the other.
+3. The floor of a Python twin. The same run again with, in the twin's place, a process
+   that does only what any twin in Python must do per boiler, without a filter: it
+   decodes each batch as the twin does (a callback per message, as the echo), writes a
+   state document of the twin's shape and size (a state the twin published in part 2)
+   with orjson, and puts it. Its added p99 is what is left for the estimation itself.
 """
 
 from __future__ import annotations
@@ -31,6 +36,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import subprocess
 import sys
 import threading
@@ -39,6 +45,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import orjson
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -50,6 +57,7 @@ from services.bus.zenoh_config import JSON, embedded_config  # noqa: E402
 from services.sensors.publishing import Wire  # noqa: E402
 from services.sensors.service import build  # noqa: E402
 from services.sensors.settings import SensorSettings  # noqa: E402
+from services.twin.service import fast_readings  # noqa: E402
 from services.twin.settings import TwinSettings  # noqa: E402
 from twin_core.onboard import fleet_step  # noqa: E402
 from twin_core.rating import SIGNALS, UNITS  # noqa: E402
@@ -60,6 +68,8 @@ FORECAST_EVERY = os.environ.get(
 )
 """The latency run's forecast cadence [s of sensor time]: the twin's default."""
 TICKS = os.sysconf("SC_CLK_TCK")
+TEMPLATE = ROOT / "out" / "bench-twin-state.json"
+"""A state the twin published in the latency run, the floor's document."""
 
 
 def free_port() -> int:
@@ -173,7 +183,42 @@ def echo(listen: str) -> None:
         threading.Event().wait()
 
 
-def latency(n: int, seconds: float, pin: bool = False) -> dict[str, np.ndarray]:
+def floor(listen: str, template: str) -> None:
+    """The floor of a twin in Python: per batch message, the twin's decode, a state
+    document of the twin's (the ``template`` file: one it published) written with orjson,
+    and its put; no filter. Prints the twin's ``--json-summary`` fields the bench reads."""
+    doc = orjson.loads(Path(template).read_bytes())
+    states = doc["states"]
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    with zenoh.open(embedded_config(listen=[listen])) as session:
+        pubs: dict[str, zenoh.Publisher] = {}
+
+        def on_batch(sample: zenoh.Sample) -> None:
+            readings = fast_readings(sample.payload.to_bytes(), True)
+            if readings is None:
+                raise ValueError(f"a batch the twin would not take on {sample.key_expr}")
+            key = str(sample.key_expr).removesuffix("/batch/sensor") + "/twin/state"
+            pub = pubs.get(key)
+            if pub is None:
+                pub = pubs[key] = session.declare_publisher(
+                    key, encoding=JSON, congestion_control=zenoh.CongestionControl.BLOCK
+                )
+            doc["t_s"] = readings[0].t_s
+            for r in readings:  # the readings' values, so that no two documents are alike
+                if r.signal in states:
+                    states[r.signal]["mean"] = r.value
+            pub.put(orjson.dumps(doc))
+
+        session.declare_subscriber(KEYS.sensor_batches(), on_batch)
+        print("twin: ready", file=sys.stderr, flush=True)
+        stop.wait()
+    print(json.dumps({"forecasts_published": 0, "sensor_time_s": 0.0}), flush=True)
+
+
+def latency(
+    n: int, seconds: float, pin: bool = False, template: Path | None = None
+) -> dict[str, np.ndarray]:
     """Per-sample latency to the state [s], and the bare ping-pong round trips [s].
 
     Scans alternate: one goes to the twin (a batch per boiler), the next to the echo (a
@@ -186,12 +231,22 @@ def latency(n: int, seconds: float, pin: bool = False) -> dict[str, np.ndarray]:
     ep_echo = f"tcp/127.0.0.1:{free_port()}"
     split = split_cpus() if pin else None
     mine = os.sched_getaffinity(0)
-    twin = service(
-        "twin", "--boilers", str(n), "--listen", ep_twin, "--status-every", "0",
-        "--lateness", "0", "--state-every", "0", "--forecast-every", FORECAST_EVERY,
-        "--json-summary",
-        cpus=split[0] if split else None,
-    )  # fmt: skip
+    if template is None:
+        twin = service(
+            "twin", "--boilers", str(n), "--listen", ep_twin, "--status-every", "0",
+            "--lateness", "0", "--state-every", "0", "--forecast-every", FORECAST_EVERY,
+            "--json-summary",
+            cpus=split[0] if split else None,
+        )  # fmt: skip
+    else:
+        twin = subprocess.Popen(
+            [sys.executable, __file__, "--floor", ep_twin, str(template)],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=dict(os.environ, PYTHONPATH=str(ROOT)),
+            preexec_fn=None if split is None else lambda: os.sched_setaffinity(0, split[0]),
+        )
     wait_line(twin, "twin: ready")
     if split:
         os.sched_setaffinity(0, split[1])  # the threads started from now on inherit it
@@ -281,6 +336,8 @@ def latency(n: int, seconds: float, pin: bool = False) -> dict[str, np.ndarray]:
     for now, payload in pongs:
         ping_rtt.append(now - float(payload.split(b",", 1)[0]))
     os.sched_setaffinity(0, mine)
+    if template is None and arrivals:
+        TEMPLATE.write_bytes(arrivals[-1][2])
     warm = int(len(state_lat) * 0.1)  # the first second: the twin initializes every boiler
     # the forecasts went out too (the forecaster gives way to the loop, within a bound)
     fleet_forecasts = summary["forecasts_published"] / n
@@ -297,9 +354,13 @@ def main() -> int:
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--only", choices=("throughput", "latency"), help="run one part only")
     ap.add_argument("--echo", metavar="ENDPOINT", help=argparse.SUPPRESS)
+    ap.add_argument("--floor", nargs=2, metavar=("ENDPOINT", "TEMPLATE"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.echo:
         echo(args.echo)
+        return 0
+    if args.floor:
+        floor(*args.floor)
         return 0
     if args.only != "latency":
         throughput_table(args.quick)
@@ -338,26 +399,31 @@ def latency_table(quick: bool) -> None:
     )
     print("| CPUs | path | samples | p50 ms | p99 ms |")
     print("|---|---|---:|---:|---:|")
-    added: dict[str, float] = {}
+    added: dict[tuple[str, str], float] = {}
     forecasts: dict[str, str] = {}
     for pin in (False, True) if split_cpus() else (False,):
-        lat = latency(n, seconds, pin)
         cpus = "the twin on its own" if pin else "shared"
-        for name, key in (
-            ("sample → twin → state (round trip)", "state"),
-            ("bare zenoh ping-pong", "ping"),
-        ):
-            v = lat[key] * 1e3
-            p50, p99 = np.percentile(v, 50), np.percentile(v, 99)
-            print(f"| {cpus} | {name} | {len(v):,} | {p50:.2f} | {p99:.2f} |", flush=True)
-        added[cpus] = np.percentile(lat["state"], 99) - np.percentile(lat["ping"], 99)
-        done, due = lat["forecasts"]
-        forecasts[cpus] = f"{done:.0f} of the fleet's forecasts out, {due:.0f} due"
+        for who, template in (("twin", None), ("floor", TEMPLATE)):
+            lat = latency(n, seconds, pin, template)
+            path = (
+                "sample → twin → state (round trip)"
+                if template is None
+                else "sample → floor (decode, document, put) → state"
+            )
+            for name, key in ((path, "state"), ("bare zenoh ping-pong", "ping")):
+                v = lat[key] * 1e3
+                p50, p99 = np.percentile(v, 50), np.percentile(v, 99)
+                print(f"| {cpus} | {name} | {len(v):,} | {p50:.2f} | {p99:.2f} |", flush=True)
+            added[who, cpus] = np.percentile(lat["state"], 99) - np.percentile(lat["ping"], 99)
+            if template is None:
+                done, due = lat["forecasts"]
+                forecasts[cpus] = f"{done:.0f} of the fleet's forecasts out, {due:.0f} due"
     print()
     for cpus, text in forecasts.items():
         print(f"forecasts ({cpus} CPUs): {text}")
-    for cpus, a in added.items():
-        print(f"added p99 latency of the twin ({cpus} CPUs): {a * 1e3:.2f} ms (aim: within 2 ms)")
+    for (who, cpus), a in added.items():
+        aim = " (aim: within 2 ms)" if who == "twin" else " (no filter: the floor)"
+        print(f"added p99 latency of the {who} ({cpus} CPUs): {a * 1e3:.2f} ms{aim}")
 
 
 if __name__ == "__main__":

@@ -31,7 +31,15 @@ from twin_core import diagnostics as dg
 from twin_core import estimation as est
 from twin_core import forecast as fc
 from twin_core.faults import Fault, make_fault
-from twin_core.onboard import build_fleet, fleet_step, initial_fleet_state, time_at
+from twin_core.onboard import (
+    Fleet,
+    FleetState,
+    build_fleet,
+    fleet_step,
+    initial_fleet_state,
+    time_at,
+)
+from twin_core.plant import outputs
 from twin_core.rating import SIGNALS
 from twin_core.scenario import builtin
 from twin_core.voyage import generate_voyage, steam_schedule
@@ -112,14 +120,35 @@ valve its position sensor reads, so the twin (whose inputs are those readings) s
 consistent boiler: it is listed to show that, with no alarm expected ("-")."""
 
 
+CONFIRM_S = 180.0
+"""A predictive alarm is confirmed when the true boiler crosses its limit within this
+long after it was raised: the alarm's 120 s lead, plus a minute for the forecast's error."""
+
+
 @dataclass
 class Run:
-    """Transitions of a batch run, and the figures of each boiler."""
+    """Transitions of a batch run, the figures of each boiler, and when the true boiler
+    was beyond each forecast limit (``beyond[k, i, j]``: at ``t_s0 + k·dt_s``, boiler i,
+    limit ``dg.FORECAST_LIMITS[j]``)."""
 
     t_s: float
     activations: list[list[tuple[float, str]]] = field(default_factory=list)
     transitions: int = 0
     wall_s: float = 0.0
+    beyond: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 0), bool))
+    t_s0: float = 0.0
+    dt_s: float = 0.1
+
+    def confirmed(self, boiler: int, t_s: float, tag: str) -> bool:
+        """Whether a predictive alarm (PRED_X) raised at ``t_s`` came true: the truth
+        beyond X's limit within CONFIRM_S after it."""
+        name = tag.removeprefix("PRED_")
+        if not tag.startswith("PRED_") or name not in dg.FORECAST_LIMITS:
+            return False
+        j = dg.FORECAST_LIMITS.index(name)
+        k0 = max(0, round((t_s - self.t_s0) / self.dt_s))
+        k1 = round((t_s + CONFIRM_S - self.t_s0) / self.dt_s) + 1
+        return bool(self.beyond[k0:k1, boiler, j].any())
 
 
 def run_batch(
@@ -157,12 +186,15 @@ def run_batch(
     exclude = np.zeros((batch, len(SIGNALS)), dtype=bool)
     cross_abs = np.full((batch, len(dg.FORECAST_LIMITS)), np.nan)
     next_fc = fleet.t0_s
-    run = Run(0.0, [[] for _ in range(batch)])
+    ticks = round(duration_s / fleet.dt_s)
+    run = Run(0.0, [[] for _ in range(batch)], t_s0=fleet.t0_s, dt_s=fleet.dt_s)
+    run.beyond = np.zeros((ticks, batch, len(limits)), bool)
     cols = [dg.CONDITIONS.index(n) for n in table.signals]
     state = fs0
     start = time.perf_counter()
-    for _ in range(round(duration_s / fleet.dt_s)):
+    for k in range(ticks):
         t = time_at(fleet, state.step)
+        run.beyond[k] = _beyond(fleet, state, limits)  # the truth at t, before the step
         state, smp = fleet_step(fleet, state, noise, faults)
         value = np.where(smp.emitted, smp.value, np.nan)
         last_seen = np.where(smp.emitted, t, last_seen)
@@ -200,13 +232,29 @@ def run_batch(
     return run
 
 
+def _beyond(fleet: Fleet, state: FleetState, limits: Sequence[fc.Limit]) -> np.ndarray:
+    """(b, limits): whether each true boiler is beyond each forecast limit."""
+    model, plant = fleet.model, state.plant
+    out = np.zeros((fleet.batch, len(limits)), bool)
+    y = outputs(fleet.plant, plant) if model.outputs else None
+    for j, lim in enumerate(limits):
+        if lim.variable in model.states:
+            v = plant.x[:, model.states.index(lim.variable)]
+        else:
+            assert y is not None, f"{lim.variable} is neither a state nor an output"
+            v = y[:, model.outputs.index(lim.variable)]
+        out[:, j] = v < lim.value if lim.direction == "below" else v > lim.value
+    return out
+
+
 PREDICTED = {"PRED_LALL": "LALL_EST", "PRED_LAHH": "LAHH", "PRED_PAL": "PAL", "PRED_PAH": "PAH"}
 
 
 @dataclass(frozen=True)
 class Row:
     """One fault's result: detected, delay, false alarms (after and before the onset),
-    and the predictive alarms that came before their limit (alarm, lead time [s])."""
+    the predictive alarms that came before their limit (alarm, lead time [s]), and the
+    predictive alarms the case does not list that the true boiler bore out."""
 
     case: Case
     detected: bool
@@ -214,6 +262,7 @@ class Row:
     false: list[str]
     before: list[str]
     leads: list[tuple[str, float]]
+    came_true: list[str] = field(default_factory=list)
 
 
 def fault_suite(duration_s: float, onset_s: float, seed: int) -> list[Row]:
@@ -242,7 +291,13 @@ def fault_suite(duration_s: float, onset_s: float, seed: int) -> list[Row]:
         before = [tag for t, tag in acts if t < onset_s]
         after = [(t, tag) for t, tag in acts if t >= onset_s]
         hits = [t for t, tag in after if tag in c.expected]
-        false = sorted({tag for _, tag in after if tag not in c.expected | c.consequences})
+        allowed = c.expected | c.consequences
+        false = sorted(
+            {tag for t, tag in after if tag not in allowed and not run.confirmed(i, t, tag)}
+        )
+        came_true = sorted(
+            {tag for t, tag in after if tag not in allowed and run.confirmed(i, t, tag)}
+        )
         first: dict[str, float] = {}
         for t, tag in after:
             first.setdefault(tag, t)
@@ -252,7 +307,7 @@ def fault_suite(duration_s: float, onset_s: float, seed: int) -> list[Row]:
             if pred in first and limit in first
         ]
         delay = (hits[0] - onset_s) if hits else float("nan")
-        rows.append(Row(c, bool(hits), delay, false, before, leads))
+        rows.append(Row(c, bool(hits), delay, false, before, leads, came_true))
     return rows
 
 
@@ -322,6 +377,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         n_false += len(false) + len(before)
         print(f"| {c.name:<28} | {exp:<18} | {det:<8} | {d:>7} | {fa} |")
     print(f"\nfalse alarms in the fault suite: {n_false}")
+    for row in rows:
+        if row.came_true:
+            print(
+                f"  not counted, {row.case.name}: {', '.join(row.came_true)}, borne out by the "
+                f"true boiler within {CONFIRM_S:.0f} s"
+            )
     print("predictive alarms against the limit alarms they foresee:")
     for row in rows:
         for pred, lead in row.leads:
@@ -331,16 +392,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     t1 = time.perf_counter()
     dur = args.nominal_hours * 3600.0
     nom = run_batch("in_port", args.boilers, dur, (), seed=args.seed + 100, voyage=True)
-    total = sum(len(a) for a in nom.activations)
+    came_true = [
+        (i, tag) for i, a in enumerate(nom.activations) for t, tag in a if nom.confirmed(i, t, tag)
+    ]
+    total = sum(len(a) for a in nom.activations) - len(came_true)
     hours = args.boilers * args.nominal_hours
     per_10 = total / (hours * 6.0)
-    tags = sorted({tag for a in nom.activations for _, tag in a})
+    tags = sorted(
+        {tag for i, a in enumerate(nom.activations) for t, tag in a if not nom.confirmed(i, t, tag)}
+    )
     print(
         f"\nnominal voyage: {args.boilers} boilers × {args.nominal_hours:g} h "
         f"(seed {args.seed + 100}, port / manoeuvring / sea at 0.1 time scale), "
         f"{time.perf_counter() - t1:.0f} s wall"
     )
     print(f"  false alarms: {total} ({', '.join(tags) or 'none'})")
+    if came_true:
+        print(f"  predictive alarms borne out by the true boiler (not counted): {came_true}")
     print(f"  alarm rate: {per_10:.3f} per 10 minutes per boiler (guideline: ≤ 1)")
     print("\ncost per tick (diagnostics.step, alarms.evaluate):")
     for b, d_ms, a_ms in cost():

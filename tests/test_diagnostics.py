@@ -13,7 +13,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from bench.diagnostics import CASES, run_batch
+from bench.diagnostics import CASES, Run, run_batch
 from services.sensors.service import build
 from services.sensors.settings import SensorSettings, parse_fault_spec
 from tests.twin_truth import fed_scans
@@ -43,6 +43,7 @@ class Suite:
     believed: np.ndarray
     exclude: np.ndarray
     trusted_share: np.ndarray
+    run: Run
 
 
 @pytest.fixture(scope="module")
@@ -65,7 +66,7 @@ def suite() -> Suite:
         "in_port", batch, DURATION_S, faults, seed=11, forecast_every_s=np.inf, on_tick=tick
     )
     return Suite(
-        run.activations, last["believed"], last["exclude"], trusted / round(DURATION_S / 0.1)
+        run.activations, last["believed"], last["exclude"], trusted / round(DURATION_S / 0.1), run
     )
 
 
@@ -92,6 +93,26 @@ def test_the_boiler_without_fault_raises_nothing(suite: Suite) -> None:
     # its balances are judged all along, but for the first baseline_init_s (its offset)
     untrusted = dg.DiagnosticParams.baseline_init_s / DURATION_S
     assert suite.trusted_share[-1] > 0.99 - untrusted
+
+
+def test_the_bench_judges_predictive_alarms_against_the_true_boiler(suite: Suite) -> None:
+    """The suite's truth: a flame failure takes the true pressure below PAL's set point
+    after the onset, not before; the boiler without fault is never beyond a limit; a
+    predictive alarm counts as borne out only with the truth beyond its limit soon after."""
+    run, names = suite.run, [c.name for c in TEST_CASES]
+    pal = dg.FORECAST_LIMITS.index("PAL")
+    i = names.index("flame_failure fuel 1")
+    k_onset = round(ONSET_S / run.dt_s)
+    assert not run.beyond[:k_onset, i].any()
+    crossed = k_onset + int(np.argmax(run.beyond[k_onset:, i, pal]))
+    assert run.beyond[crossed, i, pal], "the true pressure never fell below PAL"
+    assert not run.beyond[:, -1].any()
+    t_cross = run.t_s0 + crossed * run.dt_s
+    assert run.confirmed(i, t_cross - 100.0, "PRED_PAL")
+    assert not run.confirmed(i, t_cross - 200.0, "PRED_PAL")  # more than CONFIRM_S before
+    assert not run.confirmed(i, t_cross, "PRED_PAH")
+    assert not run.confirmed(i, t_cross, "PAL")  # only predictive alarms are judged so
+    assert not run.confirmed(len(TEST_CASES), 10.0, "PRED_LALL")
 
 
 def test_the_faulty_level_transmitter_is_not_believed_and_left_out(suite: Suite) -> None:

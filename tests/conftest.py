@@ -3,14 +3,24 @@
 from __future__ import annotations
 
 import copy
+import os
 from collections.abc import Iterator
 from typing import Any
 
 import httpx
 import pytest
+from hypothesis import settings
 
 from tests.test_api_support import ApiServer, FakeTwin, api_with_fake_twin
 from twin_core.scenario import builtin
+
+# Property tests search at random in `make test` (a counterexample found is kept in
+# .hypothesis/ and replayed first); CI (.ci/run: HYPOTHESIS_PROFILE=ci) runs the same
+# fixed sequence of examples each time, so a rare counterexample found by chance fails a
+# developer's run, not a submission.
+settings.register_profile("dev", print_blob=True)
+settings.register_profile("ci", derandomize=True, print_blob=True)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "dev"))
 
 
 def scenario_doc(name: str = "paper", **changes: Any) -> dict[str, Any]:

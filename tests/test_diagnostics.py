@@ -223,6 +223,22 @@ def test_fouling_is_a_trend_of_the_fuel_balance_not_an_offset_or_a_load_change()
     assert worst[1] < 5.0 and worst[2] < 5.0
 
 
+def test_a_voyage_from_port_to_sea_is_no_fouling_and_a_fouling_on_it_is() -> None:
+    """The seed-102 voyage fleet (port, manoeuvring, sea within its first ten minutes),
+    fouling of 30 %/h from 120 s on boilers 2–5: FOULING on those four, none on the
+    others. Boilers 0 and 6 have a fuel deficit under 1 % in port, 3.4 % and 2.2 % at sea;
+    regressed on the steam demand itself (not as the balances follow it), its settling
+    read as 18 and 13 %/h, and both raised FOULING at 720 s."""
+    fouled = (2, 3, 4, 5)
+    faults = [
+        make_fault(f"f{i}", "fouling", "fuel", i, 120.0, None, 0.3, signals=SIGNALS, batch=8)
+        for i in fouled
+    ]
+    run = run_batch("in_port", 8, 900.0, faults, seed=102, voyage=True, forecast_every_s=np.inf)
+    raised = {i for i, acts in enumerate(run.activations) for _, tag in acts if tag == "FOULING"}
+    assert raised == set(fouled), run.activations
+
+
 def _specs():  # type: ignore[no-untyped-def]
     from twin_core.sensor_models import default_specs
 

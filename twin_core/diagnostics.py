@@ -45,7 +45,9 @@ fuel_loss_pct in % of what the valve passes. Each is smoothed, less the boiler's
 healthy offset (model mismatch: taken ``baseline_init_s`` after the boiler's first
 samples, once the estimate has settled, then learned while the value stays within
 ``baseline_band`` of it); until it is taken the balances are not judged.
-fouling_pct_h is the EW regression slope of the fuel deficit over fouling_tau_s. A
+fouling_pct_h is the EW regression slope of the fuel deficit over fouling_tau_s, with the
+steam demand as the balances follow it (through a lag of fouling_load_lag_s) as a second
+regressor: a boiler's load-dependent mismatch is no trend, also while it settles. A
 governed valve is *saturated* while it sits at a limit and its variable
 is off set point the way the valve cannot help; it is *stuck* when it moves no more than
 its sensor's noise (motion = mean |Δu| over 2σ/√π) although its governor acts on a noisy
@@ -153,7 +155,11 @@ class DiagnosticParams:
     baseline_init_s: float = 15.0  # from a boiler's first samples until its offset is taken
     fouling_tau_s: float = 900.0
     fouling_min_span_s: float = 60.0
-    fouling_warmup_s: float = 600.0  # EW std of t before a slope is believed
+    # the balances follow a change of the steam demand as the operating point does: the
+    # pressure loop's slow closed-loop mode (Ta1·s² + (k + Kp)·s + Ki: 32 s on the nominal
+    # set and governors); the fouling regression takes the demand through this lag
+    fouling_load_lag_s: float = 30.0
+    fouling_warmup_s: float = 600.0  # from the detectors' start until a slope is believed
     load_ridge: float = 1e-4
     spike_jump_sigma: float = 5.0
     spike_noise_ratio: float = 2.0  # a signal this noisy has no spikes, only noise
@@ -340,7 +346,8 @@ class DiagnosticState:
     reanchored_s: FloatArray  # (b,) when the believed transmitters last changed
     residual: FloatArray  # (b, 2) smoothed balances (leak-equivalent units)
     baseline: FloatArray  # (b, 2) their learned healthy offsets
-    ew_xx: FloatArray  # (b, 3, 3) EW sums x·xᵀ of x = [1, t (h), load] …
+    load_lag: FloatArray  # (b,) the steam demand through fouling_load_lag_s
+    ew_xx: FloatArray  # (b, 3, 3) EW sums x·xᵀ of x = [1, t (h), load_lag] …
     ew_xy: FloatArray  # (b, 3) … and x·y, y the fuel deficit: its trend
     saturated_since_s: FloatArray  # (b, 2) per governed valve
     motion_base: FloatArray  # (b, 2) each governed valve's usual motion ratio
@@ -380,6 +387,7 @@ def initial_state(params: DiagnosticParams, t_s: float = 0.0) -> DiagnosticState
         reanchored_s=np.full(b, np.nan),
         residual=np.full((b, 2), np.nan),
         baseline=np.full((b, 2), np.nan),
+        load_lag=np.full(b, np.nan),
         ew_xx=np.zeros((b, 3, 3)),
         ew_xy=np.zeros((b, 3)),
         saturated_since_s=np.full((b, 2), np.nan),
@@ -560,13 +568,19 @@ def step(
     # y = a + slope·t + c·load by EW least squares: the trend the load does not explain;
     # fed only while the balances are judged and no other fault explains them better (a
     # fuel deficit read as 0 while a leak or a feed deficit explains a small residual,
-    # then as itself, is a step the regression would take for a trend)
+    # then as itself, is a step the regression would take for a trend). The load is the
+    # steam demand as the balances follow it: a boiler's load-dependent mismatch settles
+    # with the operating point after each change of demand, and against the demand itself
+    # that settling (and, while manoeuvring, the demand's jumps every few seconds that the
+    # balances average) is a misfit the time column takes for a trend: 18 %/h over the
+    # first ten minutes of a voyage that goes from port to sea in them
     wf = 1.0 - np.exp(-dt / p.fouling_tau_s)
     other = (amounts[:, 0] > 0) | (amounts[:, 1] > 0)
     y = np.where(valve_open[:, 1] & trusted & ~other, amounts[:, 2], np.nan)
     fin = np.isfinite(y)
     th = (t - state.started_s) / 3600.0
-    xr = np.stack([np.ones(b), np.full(b, th), x.u[:, p.am.roles.steam]], axis=1)
+    load_lag = _ew(state.load_lag, x.u[:, p.am.roles.steam], dt, p.fouling_load_lag_s, heard)
+    xr = np.stack([np.ones(b), np.full(b, th), load_lag], axis=1)
     xx = np.where(
         fin[:, None, None],
         state.ew_xx + wf[:, None, None] * (xr[:, :, None] * xr[:, None, :] - state.ew_xx),
@@ -686,6 +700,7 @@ def step(
         reanchored_s=reanchored,
         residual=residual,
         baseline=baseline,
+        load_lag=load_lag,
         ew_xx=xx,
         ew_xy=xy,
         saturated_since_s=sat_since,

@@ -273,6 +273,30 @@ def _load(tool: str, base: str, endpoint: tuple[str, str, str, Any], conns: int,
     return {"endpoint": label, "path": path, "connections": conns, **json.loads(out)}
 
 
+TICKS = os.sysconf("SC_CLK_TCK")
+
+
+def _cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process so far."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / TICKS
+
+
+def _load_cpu(
+    tool: str, base: str, endpoint: tuple[str, str, str, Any], conns: int, secs: float,
+    pids: dict[str, int],
+) -> dict[str, Any]:  # fmt: skip
+    """``_load``, with the CPU each process of ``pids`` spent per request: its share of a
+    core over the load (the load generator's warm-up included, at the same rate) over
+    the requests per second, in ms (``cpu_ms.twin``, ...)."""
+    c0, w0 = {k: _cpu_s(pid) for k, pid in pids.items()}, time.monotonic()
+    row = _load(tool, base, endpoint, conns, secs)
+    c1, w1 = {k: _cpu_s(pid) for k, pid in pids.items()}, time.monotonic()
+    rps = max(row["rps"], 1e-9)
+    row["cpu_ms"] = {k: 1e3 * (c1[k] - c0[k]) / (w1 - w0) / rps for k in pids}
+    return row
+
+
 def _median(values: list[float]) -> float:
     ordered = sorted(values)
     return ordered[len(ordered) // 2]
@@ -300,8 +324,11 @@ def main() -> None:
         procs.append(Proc(*cli, "sensors", *sensors))
         procs.append(Proc(__file__, "serve", str(port), ep))
         wait_ready(base)
+        pids = {"twin": procs[0].proc.pid, "API": procs[2].proc.pid}
         for _ in range(args.rounds):  # interleaved, so that a busy moment hits them all
-            rounds.append([_load(tool, base, e, args.connections, args.seconds) for e in ENDPOINTS])
+            rounds.append(
+                [_load_cpu(tool, base, e, args.connections, args.seconds, pids) for e in ENDPOINTS]
+            )
         single = _load(tool, base, ENDPOINTS[4], 1, args.seconds)
         import httpx
 
@@ -318,7 +345,10 @@ def main() -> None:
         f"per endpoint (medians), load: {tool}; {os.cpu_count()} cores shared by twin, "
         "sensors, API and load generator"
     )
-    print(f"{'endpoint':<22}{'req/s':>8}{'p50 ms':>9}{'p99 ms':>9}{'errors':>8}{'x hello':>9}")
+    print(
+        f"{'endpoint':<22}{'req/s':>8}{'p50 ms':>9}{'p99 ms':>9}{'errors':>8}{'x hello':>9}"
+        f"{'API CPU':>9}{'twin CPU':>10}  (ms a request)"
+    )
     summary = []
     for i, (label, *_rest) in enumerate(ENDPOINTS):
         runs = [r[i] for r in rounds]
@@ -330,11 +360,13 @@ def main() -> None:
             "p99_ms": _median([x["p99_ms"] for x in runs]),
             "errors": sum(x["errors"] for x in runs),
             "x_hello": ratio,
+            "cpu_ms": {k: _median([x["cpu_ms"][k] for x in runs]) for k in runs[0]["cpu_ms"]},
         }
         summary.append(row)
         print(
             f"{label:<22}{row['rps']:>8.0f}{row['p50_ms']:>9.2f}{row['p99_ms']:>9.2f}"
-            f"{row['errors']:>8d}{ratio:>9.2f}"
+            f"{row['errors']:>8d}{ratio:>9.2f}{row['cpu_ms']['API']:>9.2f}"
+            f"{row['cpu_ms']['twin']:>10.2f}"
         )
     print(
         f"{'distinct, 1 connection':<22}{single['rps']:>8.0f}{single['p50_ms']:>9.2f}"

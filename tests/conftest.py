@@ -18,8 +18,11 @@ from twin_core.scenario import builtin
 # .hypothesis/ and replayed first); CI (.ci/run: HYPOTHESIS_PROFILE=ci) runs the same
 # fixed sequence of examples each time, so a rare counterexample found by chance fails a
 # developer's run, not a submission.
-settings.register_profile("dev", print_blob=True)
-settings.register_profile("ci", derandomize=True, print_blob=True)
+# Both from Hypothesis' defaults: a profile registered without a parent inherits the one
+# loaded at the time, which is Hypothesis' own "ci" (derandomized) wherever CI is set.
+_DEFAULT = settings.get_profile("default")
+settings.register_profile("dev", _DEFAULT, print_blob=True)
+settings.register_profile("ci", _DEFAULT, derandomize=True, deadline=None, print_blob=True)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "dev"))
 
 

@@ -182,21 +182,21 @@ def test_the_balances_of_the_estimated_disturbances() -> None:
     )
 
 
-def test_fouling_is_a_trend_of_the_fuel_balance_not_an_offset_or_a_load_change() -> None:
-    """Three boilers fed the same estimate but for the fuel's effect g_fuel: falling by
-    30 %/h after 15 minutes; a constant 8 % short (a model mismatch); following the
-    steam load up and down. Only the first raises the fouling condition."""
+def _fouling(started_s: float, seconds: int) -> np.ndarray:
+    """The fouling condition (ticks, 3) of three boilers, heard from t = 0 at 1 Hz by
+    detectors started at ``started_s``, fed the same estimate but for the fuel's effect
+    g_fuel: falling by 30 %/h after 15 minutes; a constant 8 % short (a model mismatch);
+    following the steam load up and down."""
     from twin_core.estimation import filter_params
     from twin_core.models import get_model
 
     fp = filter_params(get_model("seed"), batch=3)
     p = dg.diagnostic_params(fp, _specs(), fp_rating())
-    state = dg.initial_state(p, 0.0)
+    state = dg.initial_state(p, started_s)
     n_sig = len(SIGNALS)
     value = np.tile([16.0, 0.0, 0.0, 59.0, 22.0, 15.0, 3.0], (3, 1))
-    worst = np.zeros(3)
-    first = np.full(3, np.inf)
-    for k in range(1800):  # 1 Hz for 30 minutes
+    rows = []
+    for k in range(seconds):
         t = float(k)
         load = 0.15 + 0.1 * np.sin(2 * np.pi * t / 600.0)
         g = np.array([1.0 - 0.3 * max(0.0, t - 900.0) / 3600.0, 0.92, 1.0 - 0.4 * (load - 0.15)])
@@ -216,11 +216,26 @@ def test_fouling_is_a_trend_of_the_fuel_balance_not_an_offset_or_a_load_change()
             np.full((3, 4), np.inf),
         )
         state, out = dg.step(state, x, p)
-        f = np.nan_to_num(out["process.fouling_pct_h"])
-        worst = np.maximum(worst, f)
-        first = np.where((f >= 10.0) & np.isinf(first), t, first)
-    assert first[0] < 1800 and worst[0] > 15.0
+        rows.append(out["process.fouling_pct_h"])
+    return np.array(rows)
+
+
+def test_fouling_is_a_trend_of_the_fuel_balance_not_an_offset_or_a_load_change() -> None:
+    """Of the three boilers of ``_fouling``, only the first raises the condition."""
+    f = np.nan_to_num(_fouling(0.0, 1800))  # 30 minutes
+    worst = f.max(axis=0)
+    first = np.argmax(f[:, 0] >= 10.0)
+    assert f[first, 0] >= 10.0 and first < 1800 and worst[0] > 15.0
     assert worst[1] < 5.0 and worst[2] < 5.0
+
+
+def test_the_fouling_warm_up_runs_from_a_boilers_first_samples() -> None:
+    """Detectors started 1,000 s before the boilers are first heard (a twin restarted
+    mid-voyage, a gateway that joins late) still give each its warm-up."""
+    warm_up = round(dg.DiagnosticParams.fouling_warmup_s)
+    f = _fouling(-1000.0, warm_up + 60)
+    assert np.isnan(f[:warm_up]).all()
+    assert np.isfinite(f[warm_up:]).all()
 
 
 def test_a_voyage_from_port_to_sea_is_no_fouling_and_a_fouling_on_it_is() -> None:

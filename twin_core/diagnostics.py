@@ -159,7 +159,7 @@ class DiagnosticParams:
     # pressure loop's slow closed-loop mode (Ta1·s² + (k + Kp)·s + Ki: 32 s on the nominal
     # set and governors); the fouling regression takes the demand through this lag
     fouling_load_lag_s: float = 30.0
-    fouling_warmup_s: float = 600.0  # from the detectors' start until a slope is believed
+    fouling_warmup_s: float = 600.0  # from a boiler's first samples until a slope is believed
     load_ridge: float = 1e-4
     spike_jump_sigma: float = 5.0
     spike_noise_ratio: float = 2.0  # a signal this noisy has no spikes, only noise
@@ -597,7 +597,9 @@ def step(
     coef = np.linalg.solve(xx / n0[:, None, None] + ridge, (xy / n0[:, None])[:, :, None])[:, :, 0]
     slope = np.where(var_t > (p.fouling_min_span_s / 3600.0) ** 2, coef[:, 1], 0.0)
     sudden = ~(np.nan_to_num(fuel_pct) < p.fouling_max_loss_pct)
-    warm = t - state.started_s >= p.fouling_warmup_s  # the estimate's own convergence is no trend
+    # the estimate's own convergence is no trend: from each boiler's first samples (a
+    # boiler first heard long after the twin started gets its warm-up too)
+    warm = t - first_heard >= p.fouling_warmup_s
     fouling = np.where(trusted & ~sudden & warm, np.maximum(100.0 * slope, 0.0), np.nan)
 
     # -- governors: saturation and stuck valves

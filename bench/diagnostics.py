@@ -38,9 +38,10 @@ from twin_core.onboard import (
     fleet_step,
     initial_fleet_state,
     time_at,
+    true_values,
 )
 from twin_core.plant import outputs
-from twin_core.rating import SIGNALS
+from twin_core.rating import SIGNALS, VARIABLE, to_engineering
 from twin_core.scenario import builtin
 from twin_core.voyage import generate_voyage, steam_schedule
 
@@ -124,24 +125,41 @@ CONFIRM_S = 180.0
 """A predictive alarm is confirmed when the true boiler crosses its limit within this
 long after it was raised: the alarm's 120 s lead, plus a minute for the forecast's error."""
 
+GOV_SAT = {"FUEL_GOV_SAT": "fuel_valve", "FEED_GOV_SAT": "feed_valve"}
+"""The governor-saturation alarms and the governed valve (a key of dg.GOVERNED) each names."""
+
+GOV_SAT_S = 10.0
+"""A governor-saturation alarm says its valve has been saturated this long (its set point on
+``saturated_s``); it is borne out when the true boiler was saturated for at least half of
+that time before it was raised (the rest allows for the sensors' noise at the band's edge)."""
+
 
 @dataclass
 class Run:
-    """Transitions of a batch run, the figures of each boiler, and when the true boiler
+    """Transitions of a batch run, the figures of each boiler, when the true boiler
     was beyond each forecast limit (``beyond[k, i, j]``: at ``t_s0 + k·dt_s``, boiler i,
-    limit ``dg.FORECAST_LIMITS[j]``)."""
+    limit ``dg.FORECAST_LIMITS[j]``) and when its governed valves were truly saturated
+    (``saturated[k, i, j]``: valve ``list(dg.GOVERNED)[j]``, see ``saturated``)."""
 
     t_s: float
     activations: list[list[tuple[float, str]]] = field(default_factory=list)
     transitions: int = 0
     wall_s: float = 0.0
     beyond: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 0), bool))
+    saturated: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 0), bool))
     t_s0: float = 0.0
     dt_s: float = 0.1
 
     def confirmed(self, boiler: int, t_s: float, tag: str) -> bool:
-        """Whether a predictive alarm (PRED_X) raised at ``t_s`` came true: the truth
-        beyond X's limit within CONFIRM_S after it."""
+        """Whether an alarm the truth can judge, raised at ``t_s``, is borne out: a
+        predictive alarm (PRED_X) by the truth beyond X's limit within CONFIRM_S after
+        it; a governor-saturation alarm (GOV_SAT) by its true valve saturated for at
+        least half of the GOV_SAT_S before it."""
+        if tag in GOV_SAT:
+            j = list(dg.GOVERNED).index(GOV_SAT[tag])
+            k1 = min(round((t_s - self.t_s0) / self.dt_s) + 1, self.saturated.shape[0])
+            k0 = max(0, k1 - round(GOV_SAT_S / self.dt_s))
+            return k1 > k0 and bool(self.saturated[k0:k1, boiler, j].mean() >= 0.5)
         name = tag.removeprefix("PRED_")
         if not tag.startswith("PRED_") or name not in dg.FORECAST_LIMITS:
             return False
@@ -189,12 +207,15 @@ def run_batch(
     ticks = round(duration_s / fleet.dt_s)
     run = Run(0.0, [[] for _ in range(batch)], t_s0=fleet.t0_s, dt_s=fleet.dt_s)
     run.beyond = np.zeros((ticks, batch, len(limits)), bool)
+    run.saturated = np.zeros((ticks, batch, len(dg.GOVERNED)), bool)
+    govs = governors(fleet, dp)
     cols = [dg.CONDITIONS.index(n) for n in table.signals]
     state = fs0
     start = time.perf_counter()
     for k in range(ticks):
         t = time_at(fleet, state.step)
         run.beyond[k] = _beyond(fleet, state, limits)  # the truth at t, before the step
+        run.saturated[k] = saturated(fleet, state, govs)
         state, smp = fleet_step(fleet, state, noise, faults)
         value = np.where(smp.emitted, smp.value, np.nan)
         last_seen = np.where(smp.emitted, t, last_seen)
@@ -244,6 +265,70 @@ def _beyond(fleet: Fleet, state: FleetState, limits: Sequence[fc.Limit]) -> np.n
             assert y is not None, f"{lim.variable} is neither a state nor an output"
             v = y[:, model.outputs.index(lim.variable)]
         out[:, j] = v < lim.value if lim.direction == "below" else v > lim.value
+    return out
+
+
+@dataclass(frozen=True)
+class Governor:
+    """A governed valve as the truth judges its saturation, in engineering units: the
+    sensor columns of the valve and of the variable its governor holds, the governor's
+    limits and set point (b,), and the detector's margin and band (b,) around them."""
+
+    valve: int
+    variable: int
+    lo: np.ndarray
+    hi: np.ndarray
+    setpoint: np.ndarray
+    margin: float
+    band: np.ndarray
+
+
+def governors(fleet: Fleet, dp: dg.DiagnosticParams) -> list[Governor | None]:
+    """Per valve of dg.GOVERNED, its governor aboard (None where no governor sets it)."""
+    model, signals, b = fleet.model, fleet.signals, fleet.batch
+    measures = VARIABLE[model.name]
+    zero = {n: np.zeros(b) for n in (*model.states, *model.inputs, *model.outputs)}
+
+    def eng(signal: str, value: np.ndarray) -> np.ndarray:
+        return np.asarray(
+            to_engineering(model, fleet.rating, {**zero, measures[signal]: value})[signal]
+        )
+
+    out: list[Governor | None] = []
+    for valve, held in dg.GOVERNED.items():
+        col = model.inputs.index(measures[valve])
+        if col not in fleet.governed:
+            out.append(None)
+            continue
+        g = fleet.governed.index(col)
+        variable = signals[fleet.governor_signal[g]]
+        band = dp.pressure_band if held == "drum_pressure" else np.full(b, dp.level_band_mm)
+        out.append(
+            Governor(
+                valve=signals.index(valve),
+                variable=fleet.governor_signal[g],
+                lo=eng(valve, fleet.pid.lo[:, g]),
+                hi=eng(valve, fleet.pid.hi[:, g]),
+                setpoint=eng(variable, fleet.pid.setpoint[:, g]),
+                margin=dp.saturation_margin_pct,
+                band=band,
+            )
+        )
+    return out
+
+
+def saturated(fleet: Fleet, state: FleetState, govs: Sequence[Governor | None]) -> np.ndarray:
+    """(b, len(dg.GOVERNED)): the truth of ``saturated_s``: each true governed valve at its
+    governor's limit (within the detector's margin) with the true variable it governs off
+    the governor's set point, beyond the detector's band, the way that valve cannot help."""
+    true = true_values(fleet, state.plant, state.valve)
+    out = np.zeros((fleet.batch, len(govs)), bool)
+    for j, gov in enumerate(govs):
+        if gov is None:
+            continue
+        pos, off = true[:, gov.valve], true[:, gov.variable] - gov.setpoint
+        hi_hit, lo_hit = pos >= gov.hi - gov.margin, pos <= gov.lo + gov.margin
+        out[:, j] = (hi_hit & (off < -gov.band)) | (lo_hit & (off > gov.band))
     return out
 
 
@@ -381,7 +466,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if row.came_true:
             print(
                 f"  not counted, {row.case.name}: {', '.join(row.came_true)}, borne out by the "
-                f"true boiler within {CONFIRM_S:.0f} s"
+                "true boiler"
             )
     print("predictive alarms against the limit alarms they foresee:")
     for row in rows:
@@ -408,7 +493,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     print(f"  false alarms: {total} ({', '.join(tags) or 'none'})")
     if came_true:
-        print(f"  predictive alarms borne out by the true boiler (not counted): {came_true}")
+        print(f"  alarms borne out by the true boiler (not counted): {came_true}")
     print(f"  alarm rate: {per_10:.3f} per 10 minutes per boiler (guideline: ≤ 1)")
     print("\ncost per tick (diagnostics.step, alarms.evaluate):")
     for b, d_ms, a_ms in cost():

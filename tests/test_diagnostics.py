@@ -115,6 +115,42 @@ def test_the_bench_judges_predictive_alarms_against_the_true_boiler(suite: Suite
     assert not run.confirmed(len(TEST_CASES), 10.0, "PRED_LALL")
 
 
+def test_the_bench_judges_governor_saturation_against_the_true_boiler(suite: Suite) -> None:
+    """A flame failure drives the true fuel valve to 100 % while the true pressure falls:
+    its FUEL_GOV_SAT is borne out; before the onset, and on the boiler without fault, no
+    true valve is saturated, and an activation there would not be."""
+    run, names = suite.run, [c.name for c in TEST_CASES]
+    i = names.index("flame_failure fuel 1")
+    fuel = list(dg.GOVERNED).index("fuel_valve")
+    assert not run.saturated[: round(ONSET_S / run.dt_s), i].any()
+    assert not run.saturated[:, -1].any()
+    raised = [t for t, tag in suite.activations[i] if tag == "FUEL_GOV_SAT"]
+    assert raised and run.confirmed(i, raised[0], "FUEL_GOV_SAT")
+    assert run.saturated[:, i, fuel].any()
+    assert not run.confirmed(i, ONSET_S, "FUEL_GOV_SAT")
+    assert not run.confirmed(len(TEST_CASES), raised[0], "FUEL_GOV_SAT")
+
+
+def test_a_boiler_asked_for_more_fuel_than_its_valve_passes_is_truly_saturated() -> None:
+    """A nominal voyage boiler whose true coefficients (within the fleet's ±5 %) need
+    102.4 % fuel at the sea demand it meets at 436 s: its fuel valve sits at 100 % and its
+    true pressure falls below the band, so its FUEL_GOV_SAT is true, and the bench counts
+    it borne out, not false (seeds 104 and 106 of bench/diagnostics.py's 8-boiler voyage,
+    at 1638 s and 1447 s, are such boilers: they need 102.4 % and 106.4 %). An activation
+    while the truth is not saturated, or of the other governor, is not borne out."""
+    run = run_batch(
+        "in_port", 1, 480.0, (), seed=1488, voyage=True, voyage_scale=0.05,
+        forecast_every_s=np.inf,
+    )  # fmt: skip
+    assert [tag for _, tag in run.activations[0]] == ["FUEL_GOV_SAT"]
+    t = run.activations[0][0][0]
+    assert run.confirmed(0, t, "FUEL_GOV_SAT")
+    assert not run.confirmed(0, t, "FEED_GOV_SAT")
+    assert not run.confirmed(0, t - 60.0, "FUEL_GOV_SAT")
+    k = int(np.argmax(run.saturated[:, 0, list(dg.GOVERNED).index("fuel_valve")]))
+    assert 10.0 <= t - (run.t_s0 + k * run.dt_s) <= 30.0  # the alarm follows the truth
+
+
 def test_the_faulty_level_transmitter_is_not_believed_and_left_out(suite: Suite) -> None:
     names = [c.name for c in TEST_CASES]
     for name, faulty in (("bias level_a 40", 0), ("drift level_a 0.5", 0), ("noise level_b 15", 1)):

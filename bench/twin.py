@@ -232,6 +232,7 @@ def latency(
     split = split_cpus() if pin else None
     mine = os.sched_getaffinity(0)
     if template is None:
+        TEMPLATE.unlink(missing_ok=True)  # the floor's template is this run's, or none
         twin = service(
             "twin", "--boilers", str(n), "--listen", ep_twin, "--status-every", "0",
             "--lateness", "0", "--state-every", "0", "--forecast-every", FORECAST_EVERY,

@@ -128,10 +128,11 @@ long after it was raised: the alarm's 120 s lead, plus a minute for the forecast
 GOV_SAT = {"FUEL_GOV_SAT": "fuel_valve", "FEED_GOV_SAT": "feed_valve"}
 """The governor-saturation alarms and the governed valve (a key of dg.GOVERNED) each names."""
 
-GOV_SAT_S = 10.0
-"""A governor-saturation alarm says its valve has been saturated this long (its set point on
-``saturated_s``); it is borne out when the true boiler was saturated for at least half of
-that time before it was raised (the rest allows for the sensors' noise at the band's edge)."""
+GOV_SAT_S = 1.0
+"""A governor-saturation alarm says its valve is saturated: it is borne out when the true
+valve was saturated in this last second before it was raised. (Its detector holds a
+saturation until the variable is 3 σ of its sensor's noise back inside the band, so
+near the band's edge it can start its 10 s on-delay a few seconds before the truth.)"""
 
 
 @dataclass
@@ -153,13 +154,13 @@ class Run:
     def confirmed(self, boiler: int, t_s: float, tag: str) -> bool:
         """Whether an alarm the truth can judge, raised at ``t_s``, is borne out: a
         predictive alarm (PRED_X) by the truth beyond X's limit within CONFIRM_S after
-        it; a governor-saturation alarm (GOV_SAT) by its true valve saturated for at
-        least half of the GOV_SAT_S before it."""
+        it; a governor-saturation alarm (GOV_SAT) by its true valve saturated in the
+        GOV_SAT_S before it."""
         if tag in GOV_SAT:
             j = list(dg.GOVERNED).index(GOV_SAT[tag])
             k1 = min(round((t_s - self.t_s0) / self.dt_s) + 1, self.saturated.shape[0])
             k0 = max(0, k1 - round(GOV_SAT_S / self.dt_s))
-            return k1 > k0 and bool(self.saturated[k0:k1, boiler, j].mean() >= 0.5)
+            return bool(self.saturated[k0:k1, boiler, j].any())
         name = tag.removeprefix("PRED_")
         if not tag.startswith("PRED_") or name not in dg.FORECAST_LIMITS:
             return False

@@ -136,7 +136,7 @@ def test_a_boiler_asked_for_more_fuel_than_its_valve_passes_is_truly_saturated()
     102.4 % fuel at the sea demand it meets at 436 s: its fuel valve sits at 100 % and its
     true pressure falls below the band, so its FUEL_GOV_SAT is true, and the bench counts
     it borne out, not false (seeds 104 and 106 of bench/diagnostics.py's 8-boiler voyage,
-    at 1638 s and 1447 s, are such boilers: they need 102.4 % and 106.4 %). An activation
+    at 1614 s and 1447 s, are such boilers: they need 102.4 % and 106.4 %). An activation
     while the truth is not saturated, or of the other governor, is not borne out."""
     run = run_batch(
         "in_port", 1, 480.0, (), seed=1488, voyage=True, voyage_scale=0.05,
@@ -148,7 +148,9 @@ def test_a_boiler_asked_for_more_fuel_than_its_valve_passes_is_truly_saturated()
     assert not run.confirmed(0, t, "FEED_GOV_SAT")
     assert not run.confirmed(0, t - 60.0, "FUEL_GOV_SAT")
     k = int(np.argmax(run.saturated[:, 0, list(dg.GOVERNED).index("fuel_valve")]))
-    assert 10.0 <= t - (run.t_s0 + k * run.dt_s) <= 30.0  # the alarm follows the truth
+    # the alarm follows the truth within seconds (25 s late while the pressure reading's
+    # noise at the band's edge restarted the detector's timer)
+    assert 0.0 <= t - (run.t_s0 + k * run.dt_s) <= 5.0
 
 
 def test_the_faulty_level_transmitter_is_not_believed_and_left_out(suite: Suite) -> None:

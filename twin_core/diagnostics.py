@@ -168,6 +168,7 @@ class DiagnosticParams:
     motion_base_min: float = 1.8  # … and a loop whose usual motion is below this is quiet
     motion_base_tau_s: float = 300.0
     saturation_margin_pct: float = 1.0
+    saturation_hysteresis_sigma: float = 3.0  # a saturation holds until this far inside
     secured_fuel_pct: float = 1.0
     secured_steam_pct: float = 2.0
     secured_after_s: float = 60.0
@@ -618,12 +619,16 @@ def step(
         lo_hit = pos <= p.lo[j] + p.saturation_margin_pct
         hi_hit = pos >= p.hi[j] - p.saturation_margin_pct
         if held_var == "drum_pressure":
-            low = pressure < p.pressure_setpoint - p.pressure_band
-            high = pressure > p.pressure_setpoint + p.pressure_band
+            off, band = pressure - p.pressure_setpoint, p.pressure_band
         else:
-            low = x.level_est_mm < p.level_setpoint - p.level_band_mm
-            high = x.level_est_mm > p.level_setpoint + p.level_band_mm
-        sat = (hi_hit & low) | (lo_hit & high)
+            off, band = x.level_est_mm - p.level_setpoint, np.full(b, p.level_band_mm)
+        # once seen, a saturation holds until the variable is back inside the band by a
+        # few of its sensor's σ: at the band's edge the reading's noise would restart its
+        # timer (the pressure transmitter's 0.024 bar against a band of 0.48)
+        was = ~np.isnan(state.saturated_since_s[:, k])
+        sigma = p.noise_std[_S["drum_pressure" if held_var == "drum_pressure" else "level_a"]]
+        keep = np.where(was, band - p.saturation_hysteresis_sigma * sigma, band)
+        sat = (hi_hit & (off < -keep)) | (lo_hit & (off > keep))
         sat_since[:, k] = _since(state.saturated_since_s[:, k], sat, t)
         # judged only on a loop that normally moves clearly more than its sensor's noise
         r = ratio[:, j]

@@ -72,9 +72,11 @@ def test_the_twin_follows_the_sensors_publishes_and_answers_queries(tmp_path: Pa
     ep = f"tcp/127.0.0.1:{free_port()}"
     rrd = tmp_path / "twin.rrd"
     common = ("--status-every", "0", "--json-summary")
+    journal = ("--journal", str(tmp_path / "journal.sqlite"))  # not the repository's out/
     with BoilerTwin(
-        "twin", "--boilers", "2", "--listen", ep, "--rrd", str(rrd), "--horizon", "120", *common
-    ) as twin:
+        "twin", "--boilers", "2", "--listen", ep, "--rrd", str(rrd), "--horizon", "120",
+        *journal, *common,
+    ) as twin:  # fmt: skip
         twin.wait_for("twin: ready")
         listener = Listener()
         with zenoh.open(embedded_config(connect=[ep])) as session:
@@ -166,7 +168,8 @@ def test_late_out_of_order_duplicated_missing_and_malformed_samples_are_counted(
 ) -> None:
     ep = f"tcp/127.0.0.1:{free_port()}"
     args = ("--boilers", "1", "--listen", ep, "--lateness", "0.5", "--status-every", "0")
-    with BoilerTwin("twin", *args, "--json-summary") as twin:
+    journal = ("--journal", str(tmp_path / "journal.sqlite"))  # not the repository's out/
+    with BoilerTwin("twin", *args, *journal, "--json-summary") as twin:
         twin.wait_for("twin: ready")
         with zenoh.open(embedded_config(connect=[ep])) as session:
             time.sleep(0.5)  # let the twin's subscriber be known

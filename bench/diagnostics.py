@@ -151,6 +151,13 @@ class Run:
     t_s0: float = 0.0
     dt_s: float = 0.1
 
+    @staticmethod
+    def judges(tag: str) -> bool:
+        """Whether the truth this run records can bear an alarm out (``confirmed``)."""
+        return tag in GOV_SAT or (
+            tag.startswith("PRED_") and tag.removeprefix("PRED_") in dg.FORECAST_LIMITS
+        )
+
     def confirmed(self, boiler: int, t_s: float, tag: str) -> bool:
         """Whether an alarm the truth can judge, raised at ``t_s``, is borne out: a
         predictive alarm (PRED_X) by the truth beyond X's limit within CONFIRM_S after
@@ -351,6 +358,17 @@ class Row:
     came_true: list[str] = field(default_factory=list)
 
 
+def _is_false(run: Run, boiler: int, case: Case, t_s: float, tag: str) -> bool:
+    """Whether an activation after the onset is a false alarm: not what diagnoses the
+    fault, and not borne out by the truth where the truth can judge it (listed as a
+    consequence or not), else not among the case's consequences."""
+    if tag in case.expected:
+        return False
+    if run.judges(tag):
+        return not run.confirmed(boiler, t_s, tag)
+    return tag not in case.consequences
+
+
 def fault_suite(duration_s: float, onset_s: float, seed: int) -> list[Row]:
     """Each case on its own boiler, against its ground truth."""
     sc = builtin("in_port")
@@ -378,9 +396,7 @@ def fault_suite(duration_s: float, onset_s: float, seed: int) -> list[Row]:
         after = [(t, tag) for t, tag in acts if t >= onset_s]
         hits = [t for t, tag in after if tag in c.expected]
         allowed = c.expected | c.consequences
-        false = sorted(
-            {tag for t, tag in after if tag not in allowed and not run.confirmed(i, t, tag)}
-        )
+        false = sorted({tag for t, tag in after if _is_false(run, i, c, t, tag)})
         came_true = sorted(
             {tag for t, tag in after if tag not in allowed and run.confirmed(i, t, tag)}
         )

@@ -13,7 +13,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from bench.diagnostics import CASES, Run, run_batch
+from bench.diagnostics import CASES, Run, _is_false, run_batch
 from services.sensors.service import build
 from services.sensors.settings import SensorSettings, parse_fault_spec
 from tests.twin_truth import fed_scans
@@ -129,6 +129,24 @@ def test_the_bench_judges_governor_saturation_against_the_true_boiler(suite: Sui
     assert run.saturated[:, i, fuel].any()
     assert not run.confirmed(i, ONSET_S, "FUEL_GOV_SAT")
     assert not run.confirmed(len(TEST_CASES), raised[0], "FUEL_GOV_SAT")
+
+
+def test_what_the_truth_can_judge_is_false_unless_borne_out_even_as_a_consequence(
+    suite: Suite,
+) -> None:
+    """The flame failure lists FUEL_GOV_SAT and PAL as consequences: its FUEL_GOV_SAT
+    counts only where the truth bears it out (not before the fault); PAL, which the bench
+    does not judge by the truth, counts by the list, and PT_BIAS, not listed, is false."""
+    run, names = suite.run, [c.name for c in TEST_CASES]
+    i = names.index("flame_failure fuel 1")
+    case = TEST_CASES[i]
+    assert {"FUEL_GOV_SAT", "PAL"} <= case.consequences and "PT_BIAS" not in case.consequences
+    raised = [t for t, tag in suite.activations[i] if tag == "FUEL_GOV_SAT"]
+    assert raised and not _is_false(run, i, case, raised[0], "FUEL_GOV_SAT")
+    assert _is_false(run, i, case, ONSET_S - 10.0, "FUEL_GOV_SAT")
+    assert not _is_false(run, i, case, ONSET_S, "PAL")
+    assert _is_false(run, i, case, raised[0], "PT_BIAS")
+    assert not _is_false(run, i, case, ONSET_S, "FLAME_FAILURE")
 
 
 def test_a_boiler_asked_for_more_fuel_than_its_valve_passes_is_truly_saturated() -> None:

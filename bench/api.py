@@ -273,15 +273,6 @@ def _load(tool: str, base: str, endpoint: tuple[str, str, str, Any], conns: int,
     return {"endpoint": label, "path": path, "connections": conns, **json.loads(out)}
 
 
-TICKS = os.sysconf("SC_CLK_TCK")
-
-
-def _cpu_s(pid: int) -> float:
-    """User + system CPU seconds of a process so far."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / TICKS
-
-
 def _load_cpu(
     tool: str, base: str, endpoint: tuple[str, str, str, Any], conns: int, secs: float,
     pids: dict[str, int],
@@ -289,9 +280,11 @@ def _load_cpu(
     """``_load``, with the CPU each process of ``pids`` spent per request: its share of a
     core over the load (the load generator's warm-up included, at the same rate) over
     the requests per second, in ms (``cpu_ms.twin``, ...)."""
-    c0, w0 = {k: _cpu_s(pid) for k, pid in pids.items()}, time.monotonic()
+    from bench.twin import cpu_s
+
+    c0, w0 = {k: cpu_s(pid) for k, pid in pids.items()}, time.monotonic()
     row = _load(tool, base, endpoint, conns, secs)
-    c1, w1 = {k: _cpu_s(pid) for k, pid in pids.items()}, time.monotonic()
+    c1, w1 = {k: cpu_s(pid) for k, pid in pids.items()}, time.monotonic()
     rps = max(row["rps"], 1e-9)
     row["cpu_ms"] = {k: 1e3 * (c1[k] - c0[k]) / (w1 - w0) / rps for k in pids}
     return row

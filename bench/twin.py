@@ -41,6 +41,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -53,7 +54,7 @@ sys.path.insert(0, str(ROOT))
 import zenoh  # noqa: E402
 
 from services.bus import BoilerId, KeySpace  # noqa: E402
-from services.bus.zenoh_config import JSON, embedded_config  # noqa: E402
+from services.bus.zenoh_config import JSON, declare_json_publisher, embedded_config  # noqa: E402
 from services.sensors.publishing import Wire  # noqa: E402
 from services.sensors.service import build  # noqa: E402
 from services.sensors.settings import SensorSettings  # noqa: E402
@@ -161,19 +162,28 @@ def throughput(n: int, duration_s: float, forecast_every: str) -> dict[str, floa
     }
 
 
+def _answerer(session: zenoh.Session, to_key: Callable[[str], str]) -> Callable[[str], Any]:
+    """The publisher that answers each incoming key, on the key ``to_key`` makes of it
+    (JSON, congestion control BLOCK), declared when that key first comes."""
+    pubs: dict[str, zenoh.Publisher] = {}
+
+    def answer(key: str) -> zenoh.Publisher:
+        pub = pubs.get(key)
+        if pub is None:
+            pub = pubs[key] = declare_json_publisher(session, to_key(key))
+        return pub
+
+    return answer
+
+
 def echo(listen: str) -> None:
     """The ping-pong peer: every message on bench/ping/** comes back on bench/pong/**,
     padded to the size its header asks for (``SENT_AT,SIZE,``: a state document's)."""
     with zenoh.open(embedded_config(listen=[listen])) as session:
-        pubs: dict[str, zenoh.Publisher] = {}
+        answer = _answerer(session, lambda key: "bench/pong/" + key.split("/", 2)[2])
 
         def on_ping(sample: zenoh.Sample) -> None:
-            key = "bench/pong/" + str(sample.key_expr).split("/", 2)[2]
-            pub = pubs.get(key)
-            if pub is None:
-                pub = pubs[key] = session.declare_publisher(
-                    key, encoding=JSON, congestion_control=zenoh.CongestionControl.BLOCK
-                )
+            pub = answer(str(sample.key_expr))
             payload = sample.payload.to_bytes()
             size = int(payload.split(b",", 2)[1])
             pub.put(payload[:size].ljust(size, b" "))
@@ -192,18 +202,13 @@ def floor(listen: str, template: str) -> None:
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     with zenoh.open(embedded_config(listen=[listen])) as session:
-        pubs: dict[str, zenoh.Publisher] = {}
+        answer = _answerer(session, lambda key: KEYS.state(KEYS.parse(key).boiler_id))
 
         def on_batch(sample: zenoh.Sample) -> None:
             readings = fast_readings(sample.payload.to_bytes(), True)
             if readings is None:
                 raise ValueError(f"a batch the twin would not take on {sample.key_expr}")
-            key = str(sample.key_expr).removesuffix("/batch/sensor") + "/twin/state"
-            pub = pubs.get(key)
-            if pub is None:
-                pub = pubs[key] = session.declare_publisher(
-                    key, encoding=JSON, congestion_control=zenoh.CongestionControl.BLOCK
-                )
+            pub = answer(str(sample.key_expr))
             doc["t_s"] = readings[0].t_s
             for r in readings:  # the readings' values, so that no two documents are alike
                 if r.signal in states:

@@ -23,7 +23,7 @@ from typing import Any, Literal
 from api import worker
 from api.errors import ApiError, limit_exceeded
 from api.settings import ApiSettings
-from twin_core.scenario import Scenario
+from twin_core.model.scenario import Scenario
 
 RunState = Literal["queued", "running", "succeeded", "failed", "cancelled"]
 ACTIVE: tuple[RunState, ...] = ("queued", "running")

@@ -1,7 +1,7 @@
 """The REST API's own request and response schemas (pydantic), apart from the bus's.
 
 Live data (twin state, forecasts, alarm events) goes out in the bus's own schemas
-(``services.bus.schemas``) unchanged; scenario documents are ``twin_core.scenario``'s.
+(``services.bus.schemas``) unchanged; scenario documents are ``twin_core.model.scenario``'s.
 What is here is what only the API has: catalogues, run status and results, the
 liveliness view of the fleet, a what-if plan as a client writes it, health. The alarm
 schemas are in api/alarm_schemas.py.

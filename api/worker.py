@@ -3,7 +3,7 @@
 Runs execute in a process pool (``api.runs``), so a long simulation never holds the
 server's interpreter. Each worker shares one array of doubles with the server, two per
 run slot: the run's progress (-1 queued, 0 … 1 running) and a stop flag the server sets
-to cancel it. The progress callback of ``twin_core.simulate`` checks the flag and the
+to cancel it. The progress callback of ``twin_core.model.simulate`` checks the flag and the
 run's wall-time budget, so a run stops at its next progress report.
 
 Outputs, in the run's directory: ``result.json`` (columns of arrays), ``trajectory.csv``
@@ -38,7 +38,7 @@ def init_worker(shared: Any) -> None:
 def warm() -> bool:
     """Import what a run needs (a no-op task that starts a worker ahead of time)."""
     import dashboards.recording  # noqa: F401
-    import twin_core.simulate  # noqa: F401
+    import twin_core.model.simulate  # noqa: F401
 
     return True
 
@@ -50,9 +50,9 @@ def execute(
     or diverging scenario) or RunStoppedError."""
     from dashboards.recording import record_trajectory
     from services.offline import write_csv
-    from twin_core.models import get_model
-    from twin_core.scenario import parse_scenario
-    from twin_core.simulate import simulate
+    from twin_core.model.models import get_model
+    from twin_core.model.scenario import parse_scenario
+    from twin_core.model.simulate import simulate
 
     t0 = time.perf_counter()
     started = time.time()

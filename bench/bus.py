@@ -62,7 +62,7 @@ from services.sensors.publishing import Wire  # noqa: E402
 from services.sensors.service import build  # noqa: E402
 from services.sensors.service import main as run_service  # noqa: E402
 from services.sensors.settings import SensorSettings  # noqa: E402
-from twin_core.onboard import fleet_step  # noqa: E402
+from twin_core.plant.onboard import fleet_step  # noqa: E402
 
 SETTLE_S = 0.5
 """As the service: after connecting, before the first put (stack-notes)."""

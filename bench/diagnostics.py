@@ -1,8 +1,9 @@
 """The fault-injection suite: every fault kind, seeded, against its ground truth.
 
-Offline, no zenoh: twin_core.onboard (plant, governors, sensors, faults) → twin_core.estimation
-(Kalman filter) → twin_core.forecast (every few seconds) → twin_core.diagnostics →
-twin_core.alarms, one boiler per fault in one batch, the fault injected at ``--onset``
+Offline, no zenoh: twin_core.plant.onboard (plant, governors, sensors, faults) →
+twin_core.twin.estimation (Kalman filter) → twin_core.twin.forecast (every few seconds) →
+twin_core.twin.diagnostics → twin_core.twin.alarms, one boiler per fault in one batch, the fault
+injected at ``--onset``
 seconds into a steady run in port. For each fault: whether the right alarm was raised,
 its detection delay after the onset, and the false alarms (activations on that boiler
 that neither diagnose the fault nor follow from what it really did to the boiler). Then
@@ -26,12 +27,11 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from twin_core import alarms as al
-from twin_core import diagnostics as dg
-from twin_core import estimation as est
-from twin_core import forecast as fc
-from twin_core.faults import Fault, make_fault
-from twin_core.onboard import (
+from twin_core.model.rating import SIGNALS, VARIABLE, to_engineering
+from twin_core.model.scenario import builtin
+from twin_core.plant.boiler import outputs
+from twin_core.plant.faults import Fault, make_fault
+from twin_core.plant.onboard import (
     Fleet,
     FleetState,
     build_fleet,
@@ -40,10 +40,11 @@ from twin_core.onboard import (
     time_at,
     true_values,
 )
-from twin_core.plant import outputs
-from twin_core.rating import SIGNALS, VARIABLE, to_engineering
-from twin_core.scenario import builtin
-from twin_core.voyage import generate_voyage, steam_schedule
+from twin_core.plant.voyage import generate_voyage, steam_schedule
+from twin_core.twin import alarms as al
+from twin_core.twin import diagnostics as dg
+from twin_core.twin import estimation as est
+from twin_core.twin import forecast as fc
 
 LEVEL_CONSEQUENCES = {
     "LAL_A",
@@ -116,7 +117,7 @@ CASES: tuple[Case, ...] = (
     _case("actuator_stuck", "fuel", 0.0, "FUEL_VALVE_STUCK", "PAL", "PAH", "PRED_PAL", "PRED_PAH"),
     _case("actuator_bias", "fuel", 0.1, "-"),
 )
-"""Every fault kind of twin_core.fault_kinds at least once; actuator_bias moves the
+"""Every fault kind of twin_core.model.fault_kinds at least once; actuator_bias moves the
 valve its position sensor reads, so the twin (whose inputs are those readings) sees a
 consistent boiler: it is listed to show that, with no alarm expected ("-")."""
 
@@ -418,9 +419,9 @@ def cost(
 ) -> list[tuple[int, float, float]]:
     """Wall time of one diagnostics step and one alarm evaluation per tick [ms], by fleet
     size, on steady inputs (the per-tick cost the twin pays besides its filter)."""
-    from twin_core.models import get_model
-    from twin_core.rating import Rating
-    from twin_core.sensor_models import default_specs
+    from twin_core.model.instruments import default_specs
+    from twin_core.model.models import get_model
+    from twin_core.model.rating import Rating
 
     out = []
     for b in batches:

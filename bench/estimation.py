@@ -39,8 +39,11 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from tests import twin_truth as tt  # noqa: E402
-from twin_core import augmented as aug  # noqa: E402
-from twin_core.estimation import (  # noqa: E402
+from twin_core.model.instruments import default_rating  # noqa: E402
+from twin_core.model.models import MODELS  # noqa: E402
+from twin_core.model.rating import SIGNALS, to_engineering  # noqa: E402
+from twin_core.twin import augmented as aug  # noqa: E402
+from twin_core.twin.estimation import (  # noqa: E402
     FilterParams,
     FilterState,
     Measurements,
@@ -49,10 +52,7 @@ from twin_core.estimation import (  # noqa: E402
     sensor_std,
     step,
 )
-from twin_core.forecast import InputPlan, Limit, default_governors, forecast  # noqa: E402
-from twin_core.models import MODELS  # noqa: E402
-from twin_core.rating import SIGNALS, to_engineering  # noqa: E402
-from twin_core.sensor_models import default_rating  # noqa: E402
+from twin_core.twin.forecast import InputPlan, Limit, default_governors, forecast  # noqa: E402
 
 MODEL_NAMES = ("seed", "bell_astrom")
 SETTLE_S = 30.0

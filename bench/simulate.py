@@ -31,8 +31,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from bench import peers  # noqa: E402
-from twin_core.scenario import Scenario, builtin  # noqa: E402
-from twin_core.simulate import simulate  # noqa: E402
+from twin_core.model.scenario import Scenario, builtin  # noqa: E402
+from twin_core.model.simulate import simulate  # noqa: E402
 
 GRID = np.arange(0.0, 400.0001, 1.0)
 
@@ -118,7 +118,8 @@ def main() -> None:
     warm = best_of(lambda: simulate(paper()), 5)
     cold_code = (
         "import time; t=time.perf_counter();"
-        "from twin_core.scenario import builtin; from twin_core.simulate import simulate;"
+        "from twin_core.model.scenario import builtin;"
+        "from twin_core.model.simulate import simulate;"
         "t1=time.perf_counter(); simulate(builtin('paper')); t2=time.perf_counter();"
         "print(t1-t, t2-t1)"
     )

@@ -60,8 +60,8 @@ from services.sensors.service import build  # noqa: E402
 from services.sensors.settings import SensorSettings  # noqa: E402
 from services.twin.service import fast_readings  # noqa: E402
 from services.twin.settings import TwinSettings  # noqa: E402
-from twin_core.onboard import fleet_step  # noqa: E402
-from twin_core.rating import SIGNALS, UNITS  # noqa: E402
+from twin_core.model.rating import SIGNALS, UNITS  # noqa: E402
+from twin_core.plant.onboard import fleet_step  # noqa: E402
 
 KEYS = KeySpace()
 FORECAST_EVERY = os.environ.get(
@@ -301,7 +301,7 @@ def latency(
             for i in range(n)
         ]
         time.sleep(1.0)
-        # the readings of a simulated fleet (twin_core.onboard, as `boiler-twin sensors`
+        # the readings of a simulated fleet (twin_core.plant.onboard, as `boiler-twin sensors`
         # makes them), so that the twin's filter sees what it would aboard
         setup = build(SensorSettings(boilers=n, seed=1))
         fleet, plant, noise = setup.fleet, setup.state, setup.noise_rng

@@ -5,7 +5,7 @@ from __future__ import annotations
 import rerun.blueprint as rrb
 
 from dashboards.plots import PLOTS
-from twin_core.models import get_model
+from twin_core.model.models import get_model
 
 
 def plot_view(

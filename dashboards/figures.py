@@ -6,7 +6,7 @@ One boiler of the demo's fleet (the seed model, a voyage's steam demand) with a 
 leak of 8 % of rated steam from 300 s: its two level transmitters and the twin's level
 estimate with its 90 % band, the leak the twin estimates against the truth, and the
 moment the STEAM_LEAK alarm is raised. No zenoh here: the samples go straight from
-twin_core.onboard to twin_core.twin.FleetTwin, as they do over the bus.
+twin_core.plant.onboard to twin_core.twin.fleet.FleetTwin, as they do over the bus.
 """
 
 from __future__ import annotations
@@ -20,11 +20,11 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from twin_core.faults import make_fault
-from twin_core.onboard import build_fleet, fleet_step, initial_fleet_state, true_values
-from twin_core.rating import SIGNALS
-from twin_core.scenario import builtin
-from twin_core.twin import FleetTwin, TwinConfig
+from twin_core.model.rating import SIGNALS
+from twin_core.model.scenario import builtin
+from twin_core.plant.faults import make_fault
+from twin_core.plant.onboard import build_fleet, fleet_step, initial_fleet_state, true_values
+from twin_core.twin.fleet import FleetTwin, TwinConfig
 
 BAND_Z = 1.6448536269514722
 ONSET_S, LEAK, DURATION_S = 300.0, 0.08, 600.0

@@ -24,7 +24,7 @@ import numpy as np
 import rerun as rr
 
 from dashboards.blueprints import twin_blueprint
-from twin_core.terms import FloatArray
+from twin_core.model.terms import FloatArray
 
 APP_ID = "boiler_twin"
 TIMELINE = "sensor_time"

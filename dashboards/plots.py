@@ -11,7 +11,7 @@ import numpy as np
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
-from twin_core.simulate import Trajectory
+from twin_core.model.simulate import Trajectory
 
 
 @dataclass(frozen=True)

@@ -13,8 +13,8 @@ import numpy as np
 import rerun as rr
 
 from dashboards.blueprints import scenario_blueprint
-from twin_core.models import get_model
-from twin_core.simulate import Trajectory
+from twin_core.model.models import get_model
+from twin_core.model.simulate import Trajectory
 
 APP_ID = "boiler_twin"
 TIMELINE = "sensor_time"

@@ -1,4 +1,4 @@
-"""A causal-loop diagram of a derived structure (twin_core.structure), as SVG or PNG.
+"""A causal-loop diagram of a derived structure (twin_core.model.structure), as SVG or PNG.
 
 Layout, left to right: inputs (and the rates of inputs that enter through their rate),
 the states' rates of change, the states, the outputs; one row per state. Each rate's
@@ -21,8 +21,8 @@ import networkx as nx
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
-from twin_core.structure import NODE_KINDS, Link, NodeKind, Structure
-from twin_core.terms import rate_name
+from twin_core.model.structure import NODE_KINDS, Link, NodeKind, Structure
+from twin_core.model.terms import rate_name
 
 Position = tuple[float, float]
 

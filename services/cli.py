@@ -13,8 +13,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NoReturn, TypeVar, cast
 
-from twin_core import scenario as scenarios
-from twin_core.models import MODELS, get_model
+from twin_core.model import scenario as scenarios
+from twin_core.model.models import MODELS, get_model
 
 T = TypeVar("T")
 
@@ -48,7 +48,7 @@ def _scenario_run(args: argparse.Namespace) -> int:
 
 
 def _structure(args: argparse.Namespace) -> int:
-    from twin_core import structure
+    from twin_core.model import structure
 
     model = get_model(args.model)
     st = structure.derive(model, governors=args.governors)
@@ -110,7 +110,7 @@ def _add_zenoh_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _add_sensors_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    from twin_core.faults import FAULT_KINDS
+    from twin_core.plant.faults import FAULT_KINDS
 
     se = sub.add_parser(
         "sensors",
@@ -330,7 +330,7 @@ def _inject(args: argparse.Namespace) -> int:
 
 
 def _add_inject_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    from twin_core.faults import FAULT_KINDS
+    from twin_core.plant.faults import FAULT_KINDS
 
     ij = sub.add_parser(
         "inject",

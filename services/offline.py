@@ -11,8 +11,8 @@ from tqdm import tqdm
 
 from dashboards.plots import write_overview, write_plots
 from dashboards.recording import record_trajectory
-from twin_core.scenario import Scenario
-from twin_core.simulate import Trajectory, simulate
+from twin_core.model.scenario import Scenario
+from twin_core.model.simulate import Trajectory, simulate
 
 
 @dataclass(frozen=True)

@@ -12,7 +12,7 @@ import pytest
 from hypothesis import settings
 
 from tests.test_api_support import ApiServer, FakeTwin, api_with_fake_twin
-from twin_core.scenario import builtin
+from twin_core.model.scenario import builtin
 
 # Property tests search at random in `make test` (a counterexample found is kept in
 # .hypothesis/ and replayed first); CI (.ci/run: HYPOTHESIS_PROFILE=ci) runs the same

@@ -14,8 +14,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from services.bus.schemas import ALARM_STATES
-from twin_core import alarms as al
-from twin_core.diagnostics import CONDITIONS
+from twin_core.twin import alarms as al
+from twin_core.twin.diagnostics import CONDITIONS
 
 
 def one_alarm(**kw: Any) -> al.AlarmSet:

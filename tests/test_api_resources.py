@@ -18,9 +18,9 @@ from services.cli import main as cli_main
 from tests.conftest import scenario_doc
 from tests.test_api_support import AUTH, ApiServer, FakeTwin, twin_state
 from tests.test_api_support import wait_for as wait_until
-from twin_core import scenario as catalogue
-from twin_core.scenario import parse_scenario
-from twin_core.simulate import simulate
+from twin_core.model import scenario as catalogue
+from twin_core.model.scenario import parse_scenario
+from twin_core.model.simulate import simulate
 
 
 def short_doc(**changes: Any) -> dict[str, Any]:

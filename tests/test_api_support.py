@@ -54,7 +54,7 @@ from services.bus.zenoh_config import (
     reply_json,
 )
 from services.journal.store import Journal
-from twin_core.alarms import Transition
+from twin_core.twin.alarms import Transition
 
 REPO = Path(__file__).resolve().parents[1]
 KEY = "test-key-0123456789"

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 
 from tests.conftest import scenario_doc
-from twin_core.models import BELL_ASTROM
-from twin_core.scenario import parse_scenario
-from twin_core.simulate import simulate
-from twin_core.terms import evaluate_rates
+from twin_core.model.models import BELL_ASTROM
+from twin_core.model.scenario import parse_scenario
+from twin_core.model.simulate import simulate
+from twin_core.model.terms import evaluate_rates
 
 X0 = np.array([[108.0, 66.65, 427.9]])
 U0 = np.array([[0.340, 0.690, 0.436]])

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 import rerun as rr
 
-from twin_core.scenario import builtin_names
+from twin_core.model.scenario import builtin_names
 
 
 def run_cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:

@@ -1,4 +1,4 @@
-"""Diagnostics on seeded runs of the simulated fleet (twin_core.onboard) with injected
+"""Diagnostics on seeded runs of the simulated fleet (twin_core.plant.onboard) with injected
 faults and their ground truth: each fault kind raises the alarm that names it, and
 nothing else that its effect on the boiler does not explain; no alarm in a nominal
 voyage; the transmitter not believed is the faulty one; the balances tell a leak, a
@@ -17,11 +17,11 @@ from bench.diagnostics import CASES, Run, _is_false, run_batch
 from services.sensors.service import build
 from services.sensors.settings import SensorSettings, parse_fault_spec
 from tests.twin_truth import fed_scans
-from twin_core import diagnostics as dg
-from twin_core.fault_kinds import FAULT_KINDS
-from twin_core.faults import make_fault
-from twin_core.rating import SIGNALS
-from twin_core.twin import FleetTwin, TwinConfig
+from twin_core.model.fault_kinds import FAULT_KINDS
+from twin_core.model.rating import SIGNALS
+from twin_core.plant.faults import make_fault
+from twin_core.twin import diagnostics as dg
+from twin_core.twin.fleet import FleetTwin, TwinConfig
 
 ONSET_S = 40.0
 DURATION_S = 240.0
@@ -205,8 +205,8 @@ def test_a_single_fault_is_explained_as_itself(
 ) -> None:
     """The signature of one fault, at any valve positions, is classified as that fault,
     with its amount."""
-    from twin_core.estimation import filter_params
-    from twin_core.models import get_model
+    from twin_core.model.models import get_model
+    from twin_core.twin.estimation import filter_params
 
     fp = filter_params(get_model("seed"), batch=1)
     p = dg.diagnostic_params(fp, _specs(), fp_rating())
@@ -222,8 +222,8 @@ def test_a_single_fault_is_explained_as_itself(
 def test_the_balances_of_the_estimated_disturbances() -> None:
     """A leak, a feed loss and a fuel loss in the filter's own disturbance states read as
     themselves, in % of rated steam and of the valve's flow."""
-    from twin_core.estimation import filter_params
-    from twin_core.models import get_model
+    from twin_core.model.models import get_model
+    from twin_core.twin.estimation import filter_params
 
     fp = filter_params(get_model("seed"), batch=3)
     p = dg.diagnostic_params(fp, _specs(), fp_rating())
@@ -243,8 +243,8 @@ def _fouling(started_s: float, seconds: int) -> np.ndarray:
     detectors started at ``started_s``, fed the same estimate but for the fuel's effect
     g_fuel: falling by 30 %/h after 15 minutes; a constant 8 % short (a model mismatch);
     following the steam load up and down."""
-    from twin_core.estimation import filter_params
-    from twin_core.models import get_model
+    from twin_core.model.models import get_model
+    from twin_core.twin.estimation import filter_params
 
     fp = filter_params(get_model("seed"), batch=3)
     p = dg.diagnostic_params(fp, _specs(), fp_rating())
@@ -311,13 +311,13 @@ def test_a_voyage_from_port_to_sea_is_no_fouling_and_a_fouling_on_it_is() -> Non
 
 
 def _specs():  # type: ignore[no-untyped-def]
-    from twin_core.sensor_models import default_specs
+    from twin_core.model.instruments import default_specs
 
     return default_specs(fp_rating())
 
 
 def fp_rating():  # type: ignore[no-untyped-def]
-    from twin_core.rating import Rating
+    from twin_core.model.rating import Rating
 
     return Rating()
 
@@ -344,8 +344,8 @@ def test_any_inputs_give_defined_outputs(
 ) -> None:
     """Missing, NaN, out-of-range samples and wild innovations never raise; the outputs
     keep their shapes, are finite or NaN, and never leave both transmitters out."""
-    from twin_core.estimation import filter_params
-    from twin_core.models import get_model
+    from twin_core.model.models import get_model
+    from twin_core.twin.estimation import filter_params
 
     fp = filter_params(get_model("seed"), batch=2)
     p = dg.diagnostic_params(fp, _specs(), fp_rating())

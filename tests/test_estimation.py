@@ -17,8 +17,13 @@ from hypothesis import strategies as st
 from scipy.stats import chi2
 
 from tests import twin_truth as tt
-from twin_core import augmented as aug
-from twin_core.estimation import (
+from twin_core.model.instruments import default_rating, default_specs
+from twin_core.model.jacobians import expm, expm_phi1, output_jacobians, rate_jacobians
+from twin_core.model.models import MODELS, SEED
+from twin_core.model.rating import SIGNALS, VARIABLE, Rating, to_engineering
+from twin_core.model.terms import evaluate_rates
+from twin_core.twin import augmented as aug
+from twin_core.twin.estimation import (
     DEFAULT_SENSOR_STD,
     TUNING,
     FilterParams,
@@ -33,11 +38,6 @@ from twin_core.estimation import (
     update,
     valve_jitter_std,
 )
-from twin_core.jacobians import expm, expm_phi1, output_jacobians, rate_jacobians
-from twin_core.models import MODELS, SEED
-from twin_core.rating import SIGNALS, VARIABLE, Rating, to_engineering
-from twin_core.sensor_models import default_rating, default_specs
-from twin_core.terms import evaluate_rates
 
 MODEL_NAMES = ("seed", "bell_astrom")
 SETTLE_S = 30.0
@@ -538,7 +538,7 @@ def test_governed_valves_jitter_by_gain_times_sensor_noise() -> None:
 
 @pytest.mark.parametrize("name", MODEL_NAMES)
 def test_compiled_updates_equal_the_numpy_reference(name: str) -> None:
-    """twin_core.kernels.scalar_updates against the numpy updates, step by step through
+    """twin_core.twin.kernels.scalar_updates against the numpy updates, step by step through
     a run with every branch: accepted samples, 30σ spikes gated, a biased level
     transmitter held off by the redundancy veto, absent and NaN samples, and a burst
     tube (a 0.3 leak) that makes boilers re-acquire, which the kernel hands back (the

@@ -1,5 +1,5 @@
 """Each fault kind does what it says: sensor faults on the measurements, process faults on
-the plant (through twin_core.onboard, governors acting on measured values)."""
+the plant (through twin_core.plant.onboard, governors acting on measured values)."""
 
 from __future__ import annotations
 
@@ -9,8 +9,11 @@ import numpy as np
 import pytest
 
 from tests.conftest import scenario_doc
-from twin_core.fault_kinds import FAULT_KINDS, PROCESS_FAULT_KINDS, SENSOR_FAULT_KINDS
-from twin_core.faults import (
+from twin_core.model.fault_kinds import FAULT_KINDS, PROCESS_FAULT_KINDS, SENSOR_FAULT_KINDS
+from twin_core.model.instruments import SPIKE_PROBABILITY, default_specs
+from twin_core.model.rating import SIGNALS, Rating
+from twin_core.model.scenario import parse_scenario
+from twin_core.plant.faults import (
     Fault,
     FaultError,
     actuator_inputs,
@@ -18,16 +21,8 @@ from twin_core.faults import (
     make_fault,
     sensor_effects,
 )
-from twin_core.onboard import Fleet, build_fleet, fleet_step, initial_fleet_state
-from twin_core.rating import SIGNALS, Rating
-from twin_core.scenario import parse_scenario
-from twin_core.sensor_models import (
-    SPIKE_PROBABILITY,
-    default_specs,
-    initial_sensor_state,
-    make_bank,
-    sample,
-)
+from twin_core.plant.onboard import Fleet, build_fleet, fleet_step, initial_fleet_state
+from twin_core.plant.sensors import initial_sensor_state, make_bank, sample
 
 BANK = make_bank(default_specs(Rating()))
 DT_S = 0.1

@@ -16,7 +16,10 @@ import numpy as np
 import pytest
 
 from tests import twin_truth as tt
-from twin_core.forecast import (
+from twin_core.model.instruments import default_rating
+from twin_core.model.models import MODELS, SEED
+from twin_core.model.rating import SIGNALS, to_engineering
+from twin_core.twin.forecast import (
     Crossing,
     Governors,
     InputPlan,
@@ -25,9 +28,6 @@ from twin_core.forecast import (
     engineering_bands,
     forecast,
 )
-from twin_core.models import MODELS, SEED
-from twin_core.rating import SIGNALS, to_engineering
-from twin_core.sensor_models import default_rating
 
 MODEL_NAMES = ("seed", "bell_astrom")
 PRESSURE, LEVEL = tt.PRESSURE, tt.LEVEL
@@ -288,7 +288,7 @@ def _stressed(gov: Governors, rng: np.random.Generator) -> Governors:
 
 @pytest.mark.parametrize("case", ["governors", "stressed", "plan", "held", "walk", "no_noise"])
 def test_compiled_forecast_equals_the_numpy_reference(case: str) -> None:
-    """twin_core.kernels.linear_forecast against the numpy loop, every branch: means to
+    """twin_core.twin.kernels.linear_forecast against the numpy loop, every branch: means to
     1e-12, standard deviations to 1e-9 relative (fused multiply-adds and reordered sums
     are the only difference)."""
     s = tt.suite("seed")

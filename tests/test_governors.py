@@ -9,9 +9,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from tests.conftest import scenario_doc
-from twin_core.governors import PIDState, pid_params, pid_step
-from twin_core.scenario import parse_scenario
-from twin_core.simulate import simulate
+from twin_core.model.governors import PIDState, pid_params, pid_step
+from twin_core.model.scenario import parse_scenario
+from twin_core.model.simulate import simulate
 
 finite = st.floats(min_value=-50, max_value=50, allow_nan=False)
 

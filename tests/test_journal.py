@@ -19,7 +19,7 @@ import pytest
 from services.bus.codec import decode_any, encode
 from services.bus.schemas import AlarmList
 from services.journal import Journal, JournalError, to_status
-from twin_core import alarms as al
+from twin_core.twin import alarms as al
 
 ROOT = Path(__file__).resolve().parents[1]
 BOILERS = ("ship1/b1", "ship1/b2", "ship2/b1")
@@ -137,7 +137,7 @@ import numpy as np
 sys.path.insert(0, {root!r})
 from tests.test_journal import BOILERS, table, values
 from services.journal import Journal
-from twin_core import alarms as al
+from twin_core.twin import alarms as al
 tab = table()
 j = Journal({path!r})
 bank = al.restore(tab, j.restored(BOILERS))

@@ -7,8 +7,13 @@ import numpy as np
 import pytest
 
 from tests.conftest import scenario_doc
-from twin_core.models import get_model
-from twin_core.onboard import (
+from twin_core.model.instruments import default_rating, default_specs, with_overrides
+from twin_core.model.models import get_model
+from twin_core.model.rating import SIGNALS
+from twin_core.model.scenario import ScenarioError, builtin, parse_scenario
+from twin_core.model.simulate import simulate
+from twin_core.plant.boiler import initial_state, make_plant, plant_step
+from twin_core.plant.onboard import (
     build_fleet,
     fleet_step,
     initial_fleet_state,
@@ -16,12 +21,7 @@ from twin_core.onboard import (
     time_at,
     true_values,
 )
-from twin_core.plant import initial_state, make_plant, plant_step
-from twin_core.rating import SIGNALS
-from twin_core.scenario import ScenarioError, builtin, parse_scenario
-from twin_core.sensor_models import default_rating, default_specs, with_overrides
-from twin_core.simulate import simulate
-from twin_core.voyage import generate_voyage, steam_schedule
+from twin_core.plant.voyage import generate_voyage, steam_schedule
 
 
 def run(name: str, batch: int, steps: int, seed: int = 0, **kw):  # type: ignore[no-untyped-def]
@@ -36,7 +36,7 @@ def run(name: str, batch: int, steps: int, seed: int = 0, **kw):  # type: ignore
 
 
 def test_a_steam_valve_step_jumps_the_stepped_plant_as_the_simulation_does() -> None:
-    # z is continuous across an input step and x jumps by J·Δu (twin_core/discretize.py)
+    # z is continuous across an input step and x jumps by J·Δu (twin_core/model/discretize.py)
     s = parse_scenario(scenario_doc("load_step_up", dt_s=0.1))
     tr = simulate(s)
     model = get_model(s.model)

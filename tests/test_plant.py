@@ -8,11 +8,11 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from tests.conftest import scenario_doc
-from twin_core.models import BELL_ASTROM, SEED, get_model
-from twin_core.plant import InputFaults, initial_state, make_plant, plant_step
-from twin_core.rating import SIGNALS, VARIABLE, Rating, to_engineering, to_model
-from twin_core.scenario import parse_scenario
-from twin_core.simulate import simulate
+from twin_core.model.models import BELL_ASTROM, SEED, get_model
+from twin_core.model.rating import SIGNALS, VARIABLE, Rating, to_engineering, to_model
+from twin_core.model.scenario import parse_scenario
+from twin_core.model.simulate import simulate
+from twin_core.plant.boiler import InputFaults, initial_state, make_plant, plant_step
 
 
 @pytest.mark.parametrize("name", ["steam_valve_open_loop", "feed_pump_trip"])

@@ -13,7 +13,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from tests.conftest import scenario_doc
-from twin_core.scenario import (
+from twin_core.model.scenario import (
     ScenarioError,
     Table,
     builtin,
@@ -22,7 +22,7 @@ from twin_core.scenario import (
     parse_scenario,
     resolve,
 )
-from twin_core.simulate import SimulationError, simulate
+from twin_core.model.simulate import SimulationError, simulate
 
 REQUIRED = {"paper", "load_step_up", "load_step_down", "feed_pump_trip", "fuel_trip"}
 

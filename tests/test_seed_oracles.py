@@ -9,9 +9,9 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from tests.conftest import scenario_doc
-from twin_core.models import SEED
-from twin_core.scenario import parse_scenario
-from twin_core.simulate import simulate
+from twin_core.model.models import SEED
+from twin_core.model.scenario import parse_scenario
+from twin_core.model.simulate import simulate
 
 P = dict(SEED.param_set().values)
 
@@ -197,7 +197,7 @@ def test_steam_demand_pulse_gives_a_pressure_dip_and_a_short_swell_then_a_fall()
 def test_exact_discretization_matches_a_tight_integration_of_the_coupled_z_form() -> None:
     """Piecewise-constant inputs, so the exact step must agree to integration tolerance.
 
-    z-form derived by hand (not by twin_core.discretize):
+    z-form derived by hand (not by twin_core.model.discretize):
         Ta1·ż1 = μG + a1·μV − a2·μP − k·φK,      φK = z1 − a3·μP/Ta1
         Ta2·ż2 = μV − b1·φK − b3·μP,             φY = z2 − (b2·φK + b4·μP)/Ta2
     The level couples to the pressure through b1 and b2, which the pure lag test misses.

@@ -9,18 +9,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from twin_core.rating import SIGNALS, UNITS, Rating
-from twin_core.sensor_models import (
+from twin_core.model.instruments import (
     RULES,
-    SensorBank,
     SensorSpec,
     default_rating,
     default_specs,
-    initial_sensor_state,
-    make_bank,
-    sample,
     with_overrides,
 )
+from twin_core.model.rating import SIGNALS, UNITS, Rating
+from twin_core.plant.sensors import SensorBank, initial_sensor_state, make_bank, sample
 
 BANK = make_bank(default_specs(Rating()))
 DT_S = 0.1

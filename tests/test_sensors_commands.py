@@ -33,7 +33,7 @@ from services.sensors.commands import FaultIntake
 from services.sensors.inject import cli as inject_cli
 from tests.test_sensors_service import REPO, Collector, Service, client_file
 from tests.zenoh_helpers import Child, wait_until
-from twin_core.rating import SIGNALS
+from twin_core.model.rating import SIGNALS
 
 KEYS = KeySpace()
 B1, B2 = BoilerId("aurora", "b1"), BoilerId("aurora", "b2")

@@ -31,7 +31,7 @@ from services.bus import (
 from services.bus.zenoh_config import JSON, decode_sample, embedded_config, fleet_config, put_json
 from tests.processes import BoilerTwin, free_port
 from tests.zenoh_helpers import Child, wait_until
-from twin_core.rating import SIGNALS
+from twin_core.model.rating import SIGNALS
 
 REPO = Path(__file__).resolve().parents[1]
 KEYS = KeySpace()

@@ -23,8 +23,9 @@ from services.cli import main as cli_main
 from services.sensors.commands import FaultIntake
 from services.sensors.publishing import MemorySink, Wire
 from services.sensors.settings import FaultSpecError, SensorSettings, parse_fault_spec
-from twin_core.rating import SIGNALS, UNITS, Rating
-from twin_core.sensor_models import Samples, default_specs, initial_sensor_state, make_bank, sample
+from twin_core.model.instruments import default_specs
+from twin_core.model.rating import SIGNALS, UNITS, Rating
+from twin_core.plant.sensors import Samples, initial_sensor_state, make_bank, sample
 
 BANK = make_bank(default_specs(Rating()))
 WIRE = Wire(BANK.signals, BANK.units)

@@ -25,7 +25,7 @@ from services.bus import BoilerId, DecodeError, FaultCommand, FaultTruth, KeySpa
 from services.bus.zenoh_config import decode_sample, embedded_config, put_json
 from tests.test_sensors_service import RATE_HZ, Collector, Service, free_port
 from tests.zenoh_helpers import wait_until
-from twin_core.rating import SIGNALS
+from twin_core.model.rating import SIGNALS
 
 KEYS = KeySpace()
 DURATION_S = 60.0

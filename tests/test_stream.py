@@ -6,7 +6,7 @@ import numpy as np
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
-from twin_core.stream import CODES, Sample, StreamAligner, StreamPolicy, Verdict
+from twin_core.twin.stream import CODES, Sample, StreamAligner, StreamPolicy, Verdict
 
 
 def sample(t: float, seq: int, boiler: int = 0, signal: int = 0, value: float = 1.0) -> Sample:

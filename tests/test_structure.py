@@ -15,10 +15,17 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from dashboards.structure_diagram import draw
-from twin_core.models import BELL_ASTROM, SEED, Model
-from twin_core.scenario import builtin, parse_scenario
-from twin_core.structure import Link, Loop, Structure, derive, derive_for_scenario, governors_of
-from twin_core.terms import Equation, ModelDef, Term, descriptor, evaluate_rates, rate_name
+from twin_core.model.models import BELL_ASTROM, SEED, Model
+from twin_core.model.scenario import builtin, parse_scenario
+from twin_core.model.structure import (
+    Link,
+    Loop,
+    Structure,
+    derive,
+    derive_for_scenario,
+    governors_of,
+)
+from twin_core.model.terms import Equation, ModelDef, Term, descriptor, evaluate_rates, rate_name
 
 # Every link of the seed model, read off equations (1) and (2) of model.md:
 #   Ta1 · dφK/dt = μG + a1·μV − a2·μP − a3·dμP/dt − k·φK
@@ -368,7 +375,7 @@ def test_loop_and_link_reject_bad_signs() -> None:
 
 
 def test_the_core_structure_module_does_not_load_matplotlib() -> None:
-    code = "import sys, twin_core.structure; print('matplotlib' in sys.modules)"
+    code = "import sys, twin_core.model.structure; print('matplotlib' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
 

@@ -1,4 +1,4 @@
-"""twin_core.twin: samples in rounds, per-boiler clocks, status, forecasts of a subset."""
+"""twin_core.twin.fleet: samples in rounds, per-boiler clocks, status, forecasts of a subset."""
 
 from __future__ import annotations
 
@@ -10,12 +10,12 @@ import pytest
 from services.sensors.service import build
 from services.sensors.settings import SensorSettings, parse_fault_spec
 from tests.twin_truth import fed_scans
-from twin_core import twin as tw
-from twin_core.alarms import Transition
-from twin_core.onboard import fleet_step, true_values
-from twin_core.rating import SIGNALS
-from twin_core.sensor_models import Samples
-from twin_core.twin import FleetTwin, TwinConfig
+from twin_core.model.rating import SIGNALS
+from twin_core.plant.onboard import fleet_step, true_values
+from twin_core.plant.sensors import Samples
+from twin_core.twin import fleet as tw
+from twin_core.twin.alarms import Transition
+from twin_core.twin.fleet import FleetTwin, TwinConfig
 
 ALL = np.arange(len(SIGNALS))
 VALUES = np.array([16.0, 0.0, 0.0, 50.0, 50.0, 50.0, 10.0])

@@ -20,8 +20,8 @@ from services.sensors.publishing import Wire
 from services.sensors.service import build
 from services.sensors.settings import SensorSettings
 from tests.processes import BoilerTwin, free_port
-from twin_core.onboard import fleet_step
-from twin_core.rating import SIGNALS, UNITS
+from twin_core.model.rating import SIGNALS, UNITS
+from twin_core.plant.onboard import fleet_step
 
 KEYS = KeySpace()
 N = 6

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from services.bus import DecodeError, decode
 from services.bus.schemas import SensorBatch, SensorSample
 from services.twin.service import fast_readings
-from twin_core.rating import SIGNALS, UNITS
+from twin_core.model.rating import SIGNALS, UNITS
 
 scalars = (
     st.none() | st.booleans() | st.integers(-(2**60), 2**60) | st.floats() | st.text(max_size=8)

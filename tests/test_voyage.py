@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from twin_core.voyage import PLAN, generate_voyage, steam_input, steam_schedule
+from twin_core.plant.voyage import PLAN, generate_voyage, steam_input, steam_schedule
 
 
 def voyage(seed: int, duration_s: float = 4 * 3600.0, scale: float = 0.05):  # type: ignore[no-untyped-def]

@@ -2,7 +2,7 @@
 
 Each sample time t_k the sensors read the plant as it is (x after the last step, valves as
 applied over it), with Gaussian noise of the filter's stated σ, at the rates of the sensor
-specifications (twin_core.sensor_models.RULES: 10 Hz pressure and levels, 2 Hz valves and
+specifications (twin_core.model.instruments.RULES: 10 Hz pressure and levels, 2 Hz valves and
 steam flow, a random phase per boiler), with random drops. Then the governors (on the
 true state, as the onboard controller's own instruments) choose the next inputs and the
 plant advances with its input faults.
@@ -23,8 +23,21 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from twin_core import augmented as aug
-from twin_core.estimation import (
+from twin_core.model.governors import PIDParams, PIDState, pid_params, pid_step
+from twin_core.model.instruments import RULES, default_rating
+from twin_core.model.models import MODELS, Model
+from twin_core.model.rating import SIGNALS, VARIABLE, to_engineering
+from twin_core.model.terms import FloatArray
+from twin_core.plant.boiler import (
+    InputFaults,
+    PlantState,
+    initial_state,
+    make_plant,
+    outputs,
+    plant_step,
+)
+from twin_core.twin import augmented as aug
+from twin_core.twin.estimation import (
     TUNING,
     FilterParams,
     FilterState,
@@ -35,27 +48,14 @@ from twin_core.estimation import (
     filter_params,
     step,
 )
-from twin_core.estimation import initial_state as filter_initial
-from twin_core.forecast import default_governors, forecast
-from twin_core.governors import PIDParams, PIDState, pid_params, pid_step
-from twin_core.models import MODELS, Model
-from twin_core.plant import (
-    InputFaults,
-    PlantState,
-    initial_state,
-    make_plant,
-    outputs,
-    plant_step,
-)
-from twin_core.rating import SIGNALS, VARIABLE, to_engineering
-from twin_core.sensor_models import RULES, default_rating
-from twin_core.terms import FloatArray
+from twin_core.twin.estimation import initial_state as filter_initial
+from twin_core.twin.forecast import default_governors, forecast
 
 if TYPE_CHECKING:
     from services.sensors.service import Setup
-    from twin_core.onboard import FleetState
-    from twin_core.sensor_models import Samples
-    from twin_core.twin import FleetTwin, Update
+    from twin_core.plant.onboard import FleetState
+    from twin_core.plant.sensors import Samples
+    from twin_core.twin.fleet import FleetTwin, Update
 
 DT_S = 0.1
 PERIOD_STEPS: dict[str, int] = {s: round(1.0 / (RULES[s].rate_hz * DT_S)) for s in SIGNALS}
@@ -508,10 +508,10 @@ def feed_trip(
 def fed_scans(
     twin: FleetTwin, setup: Setup, steps: int
 ) -> Iterator[tuple[FleetState, Samples, Update]]:
-    """``steps`` scans of the simulated fleet of ``setup`` (twin_core.onboard, as
+    """``steps`` scans of the simulated fleet of ``setup`` (twin_core.plant.onboard, as
     `boiler-twin sensors` makes them), each offered to ``twin`` and advanced in one
     round: per scan, the fleet's state it was read from, its samples, the round."""
-    from twin_core.onboard import fleet_step
+    from twin_core.plant.onboard import fleet_step
 
     state = setup.state
     for _ in range(steps):

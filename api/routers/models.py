@@ -18,8 +18,8 @@ from api.schemas import (
     StructureDoc,
     VariableInfo,
 )
-from twin_core import structure
-from twin_core.models import MODELS, Model
+from twin_core.model import structure
+from twin_core.model.models import MODELS, Model
 
 router = APIRouter(prefix="/models", tags=["models"])
 

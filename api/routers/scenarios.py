@@ -15,8 +15,8 @@ from api.deps import MetricsDep, RunsDep, WriteAccess
 from api.errors import ApiError, responses
 from api.runs import Run
 from api.schemas import RunLinks, RunList, RunResult, RunStatus, ScenarioSummary
-from twin_core import scenario as catalogue
-from twin_core.scenario import Scenario, ScenarioError
+from twin_core.model import scenario as catalogue
+from twin_core.model.scenario import Scenario, ScenarioError
 
 router = APIRouter(prefix="/scenarios", tags=["scenarios"])
 

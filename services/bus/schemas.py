@@ -24,9 +24,9 @@ from typing import Annotated, ClassVar, Final, Literal, Self, get_args
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
 
 from services.bus.keys import validate_chunk
-from twin_core.fault_kinds import PROCESS_FAULT_KINDS as _PROCESS_FAULT_KINDS
-from twin_core.fault_kinds import SENSOR_FAULT_KINDS as _SENSOR_FAULT_KINDS
-from twin_core.fault_kinds import FaultKind
+from twin_core.model.fault_kinds import PROCESS_FAULT_KINDS as _PROCESS_FAULT_KINDS
+from twin_core.model.fault_kinds import SENSOR_FAULT_KINDS as _SENSOR_FAULT_KINDS
+from twin_core.model.fault_kinds import FaultKind
 
 __all__ = [
     "ALARM_ACTIONS",
@@ -120,7 +120,7 @@ ALARM_PRIORITIES: Final[tuple[str, ...]] = get_args(AlarmPriority)
 
 TwinStatus = Literal["initializing", "ok", "degraded", "stale"]
 
-# The fault kinds are the core's (twin_core/fault_kinds.py), the one list of the project:
+# The fault kinds are the core's (twin_core/model/fault_kinds.py), the one list of the project:
 # sensor faults (bias, drift, gain, noise, stuck, spike, dropout, nan) target a signal,
 # process faults (actuator_stuck, actuator_bias, steam_leak, leak, feed_pump,
 # flame_failure, fuel_loss, fouling) an actuator: fuel, feed or steam.

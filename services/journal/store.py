@@ -4,7 +4,7 @@
 transaction and returns the AlarmEvent messages to publish: the caller publishes only
 what ``record`` returned, so nothing reaches the bus that the journal lacks. At restart
 ``Journal.restored(boilers)`` gives each alarm's last state for
-``twin_core.alarms.restore``. The REST layer reads ``history``, ``active`` and
+``twin_core.twin.alarms.restore``. The REST layer reads ``history``, ``active`` and
 ``performance``.
 
 Durability: WAL with ``synchronous=FULL``: each commit syncs the WAL to disk, so a
@@ -42,7 +42,7 @@ from services.bus.schemas import (
     AlarmStale,
     AlarmStatus,
 )
-from twin_core.alarms import MODES, STALE_AFTER_S, Restored, Status, Transition, performance
+from twin_core.twin.alarms import MODES, STALE_AFTER_S, Restored, Status, Transition, performance
 
 SCHEMA_ID: Final = "boiler-twin/journal/1"
 DEFAULT_LIMIT: Final = 100
@@ -423,7 +423,7 @@ class Journal:
         return [e for e in self.current(boiler) if e.event.state != "normal"]
 
     def restored(self, boilers: Sequence[str]) -> list[Restored]:
-        """Each alarm's last state for ``twin_core.alarms.restore``; ``Restored.boiler``
+        """Each alarm's last state for ``twin_core.twin.alarms.restore``; ``Restored.boiler``
         indexes ``boilers`` (alarms of other boilers are left out)."""
         index = {b: i for i, b in enumerate(boilers)}
         out = []

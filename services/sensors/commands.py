@@ -3,7 +3,7 @@
 A command arrives on ``{prefix}/{vessel}/{boiler}/sim/fault`` (a put, or the payload of
 a get, which is answered). It must decode as a ``FaultCommand`` (services.bus.codec,
 strict), name a boiler of this fleet and describe a fault the core can apply
-(twin_core.faults.make_fault: a known signal or actuator, a magnitude that suits the
+(twin_core.plant.faults.make_fault: a known signal or actuator, a magnitude that suits the
 kind). Anything else is rejected with a ``Reason`` that is counted, never raised into
 zenoh's thread. Accepted faults wait in a queue for the loop, which owns the fault set.
 ``FaultIntake.submit`` is the whole path from a key, an encoding and bytes to an
@@ -21,7 +21,7 @@ from services.bus import BoilerId, DecodeError, KeySpace, Reason, RejectCounter,
 from services.bus.keys import KeyExprError, KeyKind
 from services.bus.schemas import FaultCommand
 from services.bus.zenoh_config import check_encoding
-from twin_core.faults import Fault, FaultError, make_fault
+from twin_core.plant.faults import Fault, FaultError, make_fault
 
 
 class FaultIntake:

@@ -28,7 +28,7 @@ import zenoh
 from services.bus import BoilerId, DecodeError, FaultCommand, KeySpace, encode
 from services.bus.zenoh_config import JSON, decode_sample, service_config, wait_for_connection
 from services.sensors.settings import FaultSpecError, parse_fault_spec
-from twin_core.fault_kinds import FIXED_TARGET
+from twin_core.model.fault_kinds import FIXED_TARGET
 
 CONNECT_TIMEOUT_S = 5.0
 

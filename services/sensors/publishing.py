@@ -30,7 +30,7 @@ import zenoh.ext
 
 from services.bus import BoilerId, KeySpace
 from services.bus.zenoh_config import JSON
-from twin_core.sensor_models import Samples
+from twin_core.plant.sensors import Samples
 
 SAMPLE_HEAD = '{"schema":"boiler-twin/sensor-sample/1",'
 BATCH_HEAD = '{"schema":"boiler-twin/sensor-batch/1","samples":['

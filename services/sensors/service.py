@@ -1,6 +1,6 @@
 """``boiler-twin sensors``: a fleet of simulated boilers publishing their sensors on zenoh.
 
-The shell around twin_core.onboard: it builds the fleet from the settings, steps it in
+The shell around twin_core.plant.onboard: it builds the fleet from the settings, steps it in
 sensor time (``speed`` × wall time), publishes the samples due at each step, takes fault
 commands from the bus, publishes the ground truth of every fault, and stops cleanly on
 SIGINT / SIGTERM or after ``duration_s`` of sensor time. ``main(config, settings)`` is
@@ -39,9 +39,10 @@ from services.bus.zenoh_config import (
 from services.sensors.commands import FaultIntake
 from services.sensors.publishing import SampleSink, Wire, ZenohBatchSink, ZenohSampleSink
 from services.sensors.settings import SensorSettings
-from twin_core import scenario as scenarios
-from twin_core.faults import Fault
-from twin_core.onboard import (
+from twin_core.model import scenario as scenarios
+from twin_core.model.scenario import Scenario
+from twin_core.plant.faults import Fault
+from twin_core.plant.onboard import (
     Fleet,
     FleetState,
     build_fleet,
@@ -50,8 +51,7 @@ from twin_core.onboard import (
     scenario_faults,
     time_at,
 )
-from twin_core.scenario import Scenario
-from twin_core.voyage import generate_voyage, steam_schedule
+from twin_core.plant.voyage import generate_voyage, steam_schedule
 
 SETTLE_S = 0.5
 """Wait after the first connection before the first put (stack-notes: sooner, the

@@ -15,8 +15,8 @@ from pydantic import Field, ValidationError
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from services.bus.keys import Prefix, Vessel
-from twin_core.fault_kinds import FAULT_KINDS, NO_MAGNITUDE
-from twin_core.scenario import FaultSpec
+from twin_core.model.fault_kinds import FAULT_KINDS, NO_MAGNITUDE
+from twin_core.model.scenario import FaultSpec
 
 DEFAULT_SCENARIO = "in_port"
 """The scenario when none is given: the seed model at steady state, demand from a voyage."""

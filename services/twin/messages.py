@@ -17,15 +17,15 @@ import orjson
 from services.bus import encode
 from services.bus.schemas import UNITS, AlarmList, Forecast, TwinState
 from services.journal.store import to_status
-from twin_core.alarms import statuses
-from twin_core.estimation import Estimate
-from twin_core.forecast import Forecast as CoreForecast
-from twin_core.forecast import engineering_bands
-from twin_core.models import Model
-from twin_core.rating import SIGNALS, Rating
-from twin_core.rating import UNITS as SIGNAL_UNITS
-from twin_core.terms import FloatArray
-from twin_core.twin import FleetTwin, LimitSpec
+from twin_core.model.models import Model
+from twin_core.model.rating import SIGNALS, Rating
+from twin_core.model.rating import UNITS as SIGNAL_UNITS
+from twin_core.model.terms import FloatArray
+from twin_core.twin.alarms import statuses
+from twin_core.twin.estimation import Estimate
+from twin_core.twin.fleet import FleetTwin, LimitSpec
+from twin_core.twin.forecast import Forecast as CoreForecast
+from twin_core.twin.forecast import engineering_bands
 
 FORECAST_SIGNALS: dict[str, str] = {
     "drum_pressure": "drum_pressure",

@@ -1,6 +1,6 @@
 """``boiler-twin twin``: the twin of a fleet, in step with its sensor streams over zenoh.
 
-The shell around twin_core.twin.FleetTwin. Zenoh's callback threads only queue what
+The shell around twin_core.twin.fleet.FleetTwin. Zenoh's callback threads only queue what
 arrives; one loop drains the queue, decodes, hands the samples to the core as arrays,
 advances the estimates and publishes:
 
@@ -53,11 +53,11 @@ from services.journal.store import Journal, to_event
 from services.sensors.service import stop_on_signals
 from services.twin import messages
 from services.twin.settings import TwinSettings
-from twin_core.alarms import STATES, Transition
-from twin_core.forecast import engineering_bands
-from twin_core.rating import SIGNALS, UNITS
-from twin_core.stream import CODES
-from twin_core.twin import FleetTwin, Plan, TwinConfig
+from twin_core.model.rating import SIGNALS, UNITS
+from twin_core.twin.alarms import STATES, Transition
+from twin_core.twin.fleet import FleetTwin, Plan, TwinConfig
+from twin_core.twin.forecast import engineering_bands
+from twin_core.twin.stream import CODES
 
 BAD_QUALITY = frozenset({"bad", "out_of_range"})
 JSON_TEXT = str(JSON)

@@ -8,7 +8,7 @@ from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from services.bus.keys import Prefix, Vessel
-from twin_core.models import MODELS
+from twin_core.model.models import MODELS
 
 
 class TwinSettings(BaseSettings):

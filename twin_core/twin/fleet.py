@@ -2,12 +2,12 @@
 
 ``FleetTwin`` puts together what the service runs for every boiler it serves:
 
-    offer(sample)            twin_core.stream: time order, duplicates, lateness, gaps
+    offer(sample)            twin_core.twin.stream: time order, duplicates, lateness, gaps
     advance()                released samples → rounds of the Kalman filter
-                             (twin_core.estimation), the boilers in one batched step;
+                             (twin_core.twin.estimation), the boilers in one batched step;
                              then each round's diagnostics and alarms (or, deferred,
                              diagnose_pending() after the states are published)
-    forecast(...)            twin_core.forecast from the current estimates
+    forecast(...)            twin_core.twin.forecast from the current estimates
 
 Samples are grouped into *rounds*: the k-th distinct measurement time of each boiler in a
 release goes into round k, so one filter step (predict to each boiler's own time, take in
@@ -34,18 +34,18 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from twin_core import alarms as al
-from twin_core import diagnostics as dg
-from twin_core import discretize
-from twin_core import estimation as est
-from twin_core.augmented import INPUT_SIGNALS, MEASURED, with_step
-from twin_core.estimation import FilterState, Innovations, Measurements
-from twin_core.forecast import Forecast, InputPlan, Limit, default_governors, forecast
-from twin_core.models import Model, get_model
-from twin_core.rating import SIGNALS, VARIABLE, Rating, to_model
-from twin_core.sensor_models import default_rating, default_specs
-from twin_core.stream import Sample, StreamAligner, StreamPolicy, Verdict
-from twin_core.terms import FloatArray
+from twin_core.model import discretize
+from twin_core.model.instruments import default_rating, default_specs
+from twin_core.model.models import Model, get_model
+from twin_core.model.rating import SIGNALS, VARIABLE, Rating, to_model
+from twin_core.model.terms import FloatArray
+from twin_core.twin import alarms as al
+from twin_core.twin import diagnostics as dg
+from twin_core.twin import estimation as est
+from twin_core.twin.augmented import INPUT_SIGNALS, MEASURED, with_step
+from twin_core.twin.estimation import FilterState, Innovations, Measurements
+from twin_core.twin.forecast import Forecast, InputPlan, Limit, default_governors, forecast
+from twin_core.twin.stream import Sample, StreamAligner, StreamPolicy, Verdict
 
 STATUS = ("initializing", "ok", "degraded", "stale")
 
@@ -105,7 +105,7 @@ class TwinConfig:
     forecast_step_s: float = 5.0
     band: float = 0.9
     limits: tuple[LimitSpec, ...] | None = None  # None: the alarm set's, else defaults
-    alarms: bool = True  # diagnostics and alarms (twin_core.diagnostics, .alarms)
+    alarms: bool = True  # diagnostics and alarms (twin_core.twin.diagnostics, .alarms)
 
     def __post_init__(self) -> None:
         for name in ("dt_s", "horizon_s", "forecast_step_s", "settle_s"):

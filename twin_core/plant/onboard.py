@@ -26,7 +26,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from twin_core.faults import (
+from twin_core.model.governors import PIDParams, PIDState, pid_params, pid_step
+from twin_core.model.instruments import SensorSpec, default_rating, default_specs
+from twin_core.model.models import Model, get_model
+from twin_core.model.rating import VARIABLE, Rating, to_engineering, to_model
+from twin_core.model.scenario import Pid, Scenario, Schedule, Table, evaluate_schedule, measured_of
+from twin_core.model.terms import FloatArray
+from twin_core.plant.boiler import Plant, PlantState, initial_state, make_plant, outputs, plant_step
+from twin_core.plant.faults import (
     Fault,
     actuator_inputs,
     actuator_positions,
@@ -34,23 +41,14 @@ from twin_core.faults import (
     make_fault,
     sensor_effects,
 )
-from twin_core.governors import PIDParams, PIDState, pid_params, pid_step
-from twin_core.models import Model, get_model
-from twin_core.plant import Plant, PlantState, initial_state, make_plant, outputs, plant_step
-from twin_core.rating import VARIABLE, Rating, to_engineering, to_model
-from twin_core.scenario import Pid, Scenario, Schedule, Table, evaluate_schedule, measured_of
-from twin_core.sensor_models import (
+from twin_core.plant.sensors import (
     Samples,
     SensorBank,
-    SensorSpec,
     SensorState,
-    default_rating,
-    default_specs,
     initial_sensor_state,
     make_bank,
     sample,
 )
-from twin_core.terms import FloatArray
 
 DEFAULT_DT_S = 0.1
 DEFAULT_SPREAD = 0.05

@@ -1,9 +1,9 @@
 """The fault kinds: their names, targets and magnitudes (data), checked in one place.
 
-This is the one list of fault kinds of the project: twin_core.faults applies them,
-twin_core.scenario validates scenario faults with it and the bus schema
+This is the one list of fault kinds of the project: twin_core.plant.faults applies them,
+twin_core.model.scenario validates scenario faults with it and the bus schema
 (services/bus/schemas.py) takes ``FaultKind`` from here. What each kind does is in
-twin_core.faults and ``DESCRIPTIONS``.
+twin_core.plant.faults and ``DESCRIPTIONS``.
 """
 
 from __future__ import annotations

@@ -15,8 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from twin_core.models import Model
-from twin_core.terms import FloatArray
+from twin_core.model.models import Model
+from twin_core.model.terms import FloatArray
 
 KG_CM2_TO_BAR = 0.980665
 KG_S_TO_T_H = 3.6

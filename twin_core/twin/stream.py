@@ -29,7 +29,7 @@ from enum import Enum
 
 import numpy as np
 
-from twin_core.terms import FloatArray
+from twin_core.model.terms import FloatArray
 
 
 class Verdict(Enum):

@@ -16,10 +16,10 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from twin_core.fault_kinds import FaultError, FaultKind, canonical_target, check_magnitude
-from twin_core.models import MODELS, get_model
-from twin_core.rating import SIGNALS
-from twin_core.terms import FloatArray
+from twin_core.model.fault_kinds import FaultError, FaultKind, canonical_target, check_magnitude
+from twin_core.model.models import MODELS, get_model
+from twin_core.model.rating import SIGNALS
+from twin_core.model.terms import FloatArray
 
 MAX_STEPS = 20_000_000
 """Upper bound on duration_s / dt_s for one scenario."""
@@ -132,7 +132,7 @@ InputSpec = Annotated[Constant | Step | Pulse | Ramp | Table | Pid, Field(discri
 
 class FaultSpec(_Spec):
     """A fault that the live simulator (``boiler-twin sensors``) injects; the offline run
-    ignores it. Kinds, targets and magnitudes as in twin_core.faults."""
+    ignores it. Kinds, targets and magnitudes as in twin_core.plant.faults."""
 
     fault_id: str | None = Field(
         default=None, min_length=1, max_length=100, pattern=r"^[A-Za-z0-9_.\-]+$"

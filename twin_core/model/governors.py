@@ -21,7 +21,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from twin_core.terms import FloatArray
+from twin_core.model.terms import FloatArray
 
 
 @dataclass(frozen=True)

@@ -4,13 +4,13 @@
     Ta2 · dφY/dt = μV − b1·φK − b2·dφK/dt − b3·μP − b4·dμP/dt        (2) water level
 
 All variables relative (1 = nominal). Linear between valve limits, so it is stepped by
-the exact discretization of twin_core.discretize.
+the exact discretization of twin_core.model.discretize.
 """
 
 from __future__ import annotations
 
-from twin_core.params import ParamSpec
-from twin_core.terms import Equation, ModelDef, term
+from twin_core.model.params import ParamSpec
+from twin_core.model.terms import Equation, ModelDef, term
 
 DEFINITION = ModelDef(
     name="seed",

@@ -2,7 +2,7 @@
 
 The augmented state is ``s = [ξ (n); d_leak; d_p; g_fuel; g_feed]`` per boiler, where ξ is the
 model's state x (nonlinear models) or its input-rate-free coordinates z = x − J·u_eff
-(linear models with input-rate terms, twin_core/discretize.py). The inputs u are the
+(linear models with input-rate terms, twin_core/model/discretize.py). The inputs u are the
 MEASURED valve positions; what the plant really receives is
 
     u_eff = u  with  u_eff[fuel] = g_fuel·u[fuel],  u_eff[feed] = g_feed·u[feed],
@@ -24,7 +24,7 @@ a linear model, ``z' = Ad·z + Bd·[u_eff; d_p]``, and its Jacobians are exact t
                  [0   I                                                              ]
     G = ∂s'/∂u = Bd[:, :m]·diag(g_fuel, g_feed, 1 in their columns)
 
-For a nonlinear model the mean is stepped by RK4 (as twin_core.plant does) and F, G come
+For a nonlinear model the mean is stepped by RK4 (as twin_core.plant.boiler does) and F, G come
 from the analytic Jacobian of the term table: ``[F G; 0 I] = exp([A_s B_s; 0 0]·dt)``,
 computed from the states' block alone (``e^(A·dt)`` and ``∫₀^dt e^(A·τ) dτ``).
 """
@@ -37,11 +37,11 @@ from functools import cached_property
 
 import numpy as np
 
-from twin_core import discretize
-from twin_core.jacobians import expm, expm_phi1, output_jacobians, rate_jacobians
-from twin_core.models import Model
-from twin_core.rating import VARIABLE
-from twin_core.terms import Descriptor, FloatArray, descriptor, evaluate_rates
+from twin_core.model import discretize
+from twin_core.model.jacobians import expm, expm_phi1, output_jacobians, rate_jacobians
+from twin_core.model.models import Model
+from twin_core.model.rating import VARIABLE
+from twin_core.model.terms import Descriptor, FloatArray, descriptor, evaluate_rates
 
 DISTURBANCES: tuple[str, ...] = ("d_leak", "d_p", "g_fuel", "g_feed")
 LEAK, OFFSET, GAIN, FEED_GAIN = range(4)
@@ -226,7 +226,7 @@ def step(
         F[:, :n, n + OFFSET] += Bd[:, :, m]
         G[:, :n, :] = Bd[:, :, :m] @ du
         return s_new, F, G
-    # nonlinear: RK4 substeps with inputs held, as twin_core.plant steps the truth
+    # nonlinear: RK4 substeps with inputs held, as twin_core.plant.boiler steps the truth
     d_p = s[:, n + OFFSET]
     k_sub = max(1, int(np.ceil(float(np.max(dt, initial=0.0)) / am.max_substep_s - 1e-9)))
     h = (dt / k_sub)[:, None]
@@ -312,7 +312,7 @@ def measure(
 
     Steam flow sees the steam valve, not the leak. In the seed model it measures μP; in
     bell_astrom it is the drum's steam outflow (c_v·u2 − r_0)·x1 [kg/s] of the density
-    balance, the formula twin_core/rating.py converts to t/h.
+    balance, the formula twin_core/model/rating.py converts to t/h.
     """
     var = VARIABLE[am.model.name]
     names = tuple(var[sig] for sig in MEASURED)

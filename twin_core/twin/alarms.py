@@ -2,7 +2,7 @@
 
 An alarm definition (``AlarmDef``, data: ``twin_core/data/alarms/{model}.json``) compares one
 named *condition value* (a measured level, a diagnostic score, a forecast's time to a
-limit; see twin_core.diagnostics) with a set point:
+limit; see twin_core.twin.diagnostics) with a set point:
 
     raw active   = v ≷ set point                        (comparison "<", "<=", ">", ">=")
     stays active = v ≷ set point ∓ deadband             (hysteresis: clears only past the band)

@@ -10,7 +10,7 @@ assumption about the future:
 (b) a plan: given valve positions over time for some inputs (a steam-demand profile, say)
     or for all of them (what-if); governors act on the inputs the plan leaves out.
 
-The mean goes through the saturating closed loop (twin_core.governors.pid_step, the
+The mean goes through the saturating closed loop (twin_core.model.governors.pid_step, the
 governor law itself). The covariance goes through the closed loop's linearization along
 the mean, over c = [s; governor integrals; governors' previous outputs]:
 
@@ -44,16 +44,16 @@ from typing import Literal
 
 import numpy as np
 
-from twin_core import augmented as aug
-from twin_core import kernels
-from twin_core.augmented import MEASURED
-from twin_core.estimation import DEFAULT_GOVERNOR_SCENARIO, FilterParams, FilterState
-from twin_core.governors import PIDParams, PIDState, pid_step
-from twin_core.models import Model, get_model
-from twin_core.rating import VARIABLE, Rating, to_engineering
-from twin_core.scenario import Pid, builtin, measured_of
-from twin_core.sensor_models import RULES
-from twin_core.terms import FloatArray
+from twin_core.model.governors import PIDParams, PIDState, pid_step
+from twin_core.model.instruments import RULES
+from twin_core.model.models import Model, get_model
+from twin_core.model.rating import VARIABLE, Rating, to_engineering
+from twin_core.model.scenario import Pid, builtin, measured_of
+from twin_core.model.terms import FloatArray
+from twin_core.twin import augmented as aug
+from twin_core.twin import kernels
+from twin_core.twin.augmented import MEASURED
+from twin_core.twin.estimation import DEFAULT_GOVERNOR_SCENARIO, FilterParams, FilterState
 
 
 @dataclass(frozen=True)
@@ -150,8 +150,8 @@ def bumpless(
 
 def measurement_psd(fp: FilterParams, measured: tuple[str, ...]) -> FloatArray:
     """(b, g) PSD σ²·period of the sensor a governor of each measured variable reads aboard:
-    the first signal of twin_core.rating.SIGNALS that measures it (level_a for the level,
-    as twin_core.onboard picks), its σ in the filter's R and its rate in the specs."""
+    the first signal of twin_core.model.rating.SIGNALS that measures it (level_a for the level,
+    as twin_core.plant.onboard picks), its σ in the filter's R and its rate in the specs."""
     var = VARIABLE[fp.model.name]
     out = np.zeros((fp.batch, len(measured)))
     for j, name in enumerate(measured):
@@ -301,7 +301,7 @@ def forecast(
     disturbance_walk: let the disturbances keep random-walking over the horizon at the
     filter's rates (wider bands) instead of holding them at their estimates.
     engine: "numba" runs a linear model without outputs whose governors measure states
-    (the seed model) in the compiled loop twin_core.kernels.linear_forecast, anything else
+    (the seed model) in the compiled loop twin_core.twin.kernels.linear_forecast, anything else
     in numpy; "numpy" always in numpy (the reference the tests hold the kernel to).
     """
     if not (step_s > 0 and horizon_s >= step_s):
@@ -400,7 +400,7 @@ class _Loop:
         )
 
     def compilable(self) -> bool:
-        """Whether twin_core.kernels.linear_forecast computes this forecast."""
+        """Whether twin_core.twin.kernels.linear_forecast computes this forecast."""
         model = self.am.model
         measured_states = self.gov is None or all(v in model.states for v in self.gov.measured)
         return self.am.cz is not None and not model.outputs and measured_states
@@ -583,7 +583,7 @@ def _keep_unplanned(gov: Governors, planned: set[str], ns: int) -> Governors | N
 def engineering_bands(
     fc: Forecast, model: Model, rating: Rating
 ) -> dict[str, tuple[FloatArray, FloatArray, FloatArray]]:
-    """Every signal as (mean, lower, upper) in engineering units, through twin_core.rating.
+    """Every signal as (mean, lower, upper) in engineering units, through twin_core.model.rating.
 
     The conversion is affine per signal except bell_astrom's steam flow, whose band edges
     combine the edges of x1 and u2 (a bound, not a quantile).

@@ -2,7 +2,7 @@
 
 The structure is never typed in: every link comes from a term, a time constant, an
 integration, an output function or a governor of the model as defined
-(``twin_core.terms``), so a change to an equation changes the diagram with it.
+(``twin_core.model.terms``), so a change to an equation changes the diagram with it.
 
 Links follow the sign convention of system-dynamics causal diagrams: ``+`` if raising
 the cause raises the effect (a rate of change, a state, an output, a valve), ``−``
@@ -35,9 +35,9 @@ from typing import Any, Literal
 import networkx as nx
 import numpy as np
 
-from twin_core.models import Model, get_model
-from twin_core.scenario import Pid, Scenario, measured_of
-from twin_core.terms import Equation, FactorKind, rate_name
+from twin_core.model.models import Model, get_model
+from twin_core.model.scenario import Pid, Scenario, measured_of
+from twin_core.model.terms import Equation, FactorKind, rate_name
 
 NodeKind = Literal["state", "rate", "input", "input_rate", "parameter", "output"]
 Via = Literal[

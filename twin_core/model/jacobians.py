@@ -1,6 +1,6 @@
 """Derivatives for the estimator and the forecaster, and a batched matrix exponential.
 
-The right-hand side of a model is a term table (twin_core/terms.py): sums of signed
+The right-hand side of a model is a term table (twin_core/model/terms.py): sums of signed
 monomials ``c · Π v_i^p_i``, so its Jacobians are analytic,
 
     ∂/∂v_j (c · Π v_i^p_i) = c · p_j · v_j^(p_j − 1) · Π_{i≠j} v_i^p_i,
@@ -19,8 +19,8 @@ from typing import cast
 
 import numpy as np
 
-from twin_core.models import Model
-from twin_core.terms import FactorKind, FloatArray, ModelDef
+from twin_core.model.models import Model
+from twin_core.model.terms import FactorKind, FloatArray, ModelDef
 
 COMPLEX_STEP = 1e-30
 

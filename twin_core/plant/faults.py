@@ -2,7 +2,7 @@
 
 A ``Fault`` names its kind, its target, the boiler (index in the fleet), a start, an
 optional end and a magnitude; it acts on ``start_s ≤ t < end_s`` of sensor time. This
-module applies the kinds listed in twin_core.fault_kinds, the one list of the project
+module applies the kinds listed in twin_core.model.fault_kinds, the one list of the project
 (the bus schema takes ``FaultKind`` from there).
 
 Sensor faults (the target is a signal, magnitude in the signal's unit):
@@ -20,7 +20,7 @@ Sensor faults (the target is a signal, magnitude in the signal's unit):
 Process faults (the target is an actuator: ``fuel``, ``feed`` or ``steam``). The
 actuator faults move the valve itself, so the valve's position sensor sees them; the
 others act on the flow the plant receives, ``u_eff = gain·u_valve + offset``
-(twin_core.plant.InputFaults), which no valve sensor sees:
+(twin_core.plant.boiler.InputFaults), which no valve sensor sees:
 
     actuator_stuck  the valve held at its position at start_s
     actuator_bias   valve position = commanded + magnitude, within [0, 1]
@@ -44,7 +44,7 @@ from typing import Final, cast
 
 import numpy as np
 
-from twin_core.fault_kinds import (
+from twin_core.model.fault_kinds import (
     ACTUATOR_FAULT_KINDS,
     ACTUATORS,
     DESCRIPTIONS,
@@ -59,10 +59,10 @@ from twin_core.fault_kinds import (
     canonical_target,
     check_magnitude,
 )
-from twin_core.plant import InputFaults
-from twin_core.rating import VARIABLE
-from twin_core.sensor_models import SensorBank, SensorEffects
-from twin_core.terms import FloatArray
+from twin_core.model.rating import VARIABLE
+from twin_core.model.terms import FloatArray
+from twin_core.plant.boiler import InputFaults
+from twin_core.plant.sensors import SensorBank, SensorEffects
 
 HOUR_S: Final = 3600.0
 _EPS_S: Final = 1e-9

@@ -7,7 +7,7 @@ its limits) and calls
     state, out = step(state, inputs, params)
 
 ``out.values`` (b, len(CONDITIONS)) are the condition values by the names of
-``CONDITIONS`` (what twin_core.alarms definitions compare); ``out.exclude`` (b, s) are
+``CONDITIONS`` (what twin_core.twin.alarms definitions compare); ``out.exclude`` (b, s) are
 the signals the estimator should leave out from the next tick on (a level transmitter
 not believed); ``out.secured`` (b,) whether each boiler is secured (for suppression by
 design); ``out.believed`` (b,) which level transmitter is believed.
@@ -64,14 +64,14 @@ from typing import Final
 import numpy as np
 from numpy.typing import NDArray
 
-from twin_core import augmented as aug
-from twin_core.alarms import AlarmTable
-from twin_core.estimation import FilterParams, FilterState, Innovations
-from twin_core.forecast import Crossing, Limit
-from twin_core.models import Model
-from twin_core.rating import SIGNALS, VARIABLE, Rating, to_model
-from twin_core.sensor_models import SensorSpec
-from twin_core.terms import FloatArray, evaluate_rates
+from twin_core.model.instruments import SensorSpec
+from twin_core.model.models import Model
+from twin_core.model.rating import SIGNALS, VARIABLE, Rating, to_model
+from twin_core.model.terms import FloatArray, evaluate_rates
+from twin_core.twin import augmented as aug
+from twin_core.twin.alarms import AlarmTable
+from twin_core.twin.estimation import FilterParams, FilterState, Innovations
+from twin_core.twin.forecast import Crossing, Limit
 
 BoolArray = NDArray[np.bool_]
 

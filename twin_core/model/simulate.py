@@ -17,11 +17,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from twin_core import discretize, kernels
-from twin_core.governors import PIDParams, PIDState, pid_params, pid_step
-from twin_core.models import Model, get_model
-from twin_core.scenario import Pid, Scenario, evaluate_schedule, measured_of
-from twin_core.terms import FloatArray, descriptor, evaluate_rates
+from twin_core.model import discretize, kernels
+from twin_core.model.governors import PIDParams, PIDState, pid_params, pid_step
+from twin_core.model.models import Model, get_model
+from twin_core.model.scenario import Pid, Scenario, evaluate_schedule, measured_of
+from twin_core.model.terms import FloatArray, descriptor, evaluate_rates
 
 Progress = Callable[[float], None]
 

@@ -1,6 +1,6 @@
 """A fleet of boilers advanced one step at a time, for services that run in step with time.
 
-Offline runs use twin_core.simulate; the sensor simulator and the twin need the plant as
+Offline runs use twin_core.model.simulate; the sensor simulator and the twin need the plant as
 ``new_state = plant_step(plant, state, u, faults)`` with inputs chosen outside (by
 governors acting on measured values). Process faults act on the inputs the plant really
 receives: ``u_eff = gain·u + offset`` per boiler and input. A steam leak is extra steam
@@ -15,10 +15,10 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from twin_core import discretize
-from twin_core.models import Model
-from twin_core.simulate import rk4_step
-from twin_core.terms import FloatArray, descriptor
+from twin_core.model import discretize
+from twin_core.model.models import Model
+from twin_core.model.simulate import rk4_step
+from twin_core.model.terms import FloatArray, descriptor
 
 
 @dataclass(frozen=True)
@@ -86,7 +86,7 @@ def plant_step(
     """Advance every boiler by ``dt_s`` with inputs ``u`` (b, m) held over the step.
 
     For a linear model the inputs take effect at the start of the step, jumps included
-    (x = z + J·u), exactly as in twin_core.simulate.
+    (x = z + J·u), exactly as in twin_core.model.simulate.
     """
     u_eff = effective_inputs(u, faults)
     if plant.z_map is not None:

@@ -23,9 +23,9 @@ from typing import Final, Literal
 
 import numpy as np
 
-from twin_core.models.bell_astrom import OPERATING_U
-from twin_core.scenario import Table
-from twin_core.terms import FloatArray
+from twin_core.model.models.bell_astrom import OPERATING_U
+from twin_core.model.scenario import Table
+from twin_core.model.terms import FloatArray
 
 LegKind = Literal["port", "manoeuvring", "sea", "load_change"]
 Range = tuple[float, float]

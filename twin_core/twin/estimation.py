@@ -1,6 +1,6 @@
 """State estimation: a Kalman filter over a fleet of boilers, extended for nonlinear models.
 
-The filter estimates the augmented state of twin_core/augmented.py, ``s = [ξ; d_leak;
+The filter estimates the augmented state of twin_core/twin/augmented.py, ``s = [ξ; d_leak;
 d_p; g_fuel; g_feed]``, from the measured valve positions (its inputs) and the measured drum
 pressure, two drum-level transmitters and the steam flow (its measurements). For the
 linear seed model it is a Kalman filter with the exact discretization; for bell_astrom it
@@ -38,21 +38,28 @@ from typing import Literal
 
 import numpy as np
 
-from twin_core import augmented as aug
-from twin_core import kernels
-from twin_core.augmented import DISTURBANCES, INPUT_SIGNALS, LEAK, MEASURED, NEUTRAL, AugmentedModel
-from twin_core.models import Model
-from twin_core.rating import KG_S_TO_T_H, SIGNALS, VARIABLE, Rating, to_model
-from twin_core.scenario import Pid, builtin, measured_of
-from twin_core.sensor_models import default_rating, default_specs
-from twin_core.sensor_models import ranges as instrument_ranges
-from twin_core.terms import FloatArray
+from twin_core.model.instruments import default_rating, default_specs
+from twin_core.model.instruments import ranges as instrument_ranges
+from twin_core.model.models import Model
+from twin_core.model.rating import KG_S_TO_T_H, SIGNALS, VARIABLE, Rating, to_model
+from twin_core.model.scenario import Pid, builtin, measured_of
+from twin_core.model.terms import FloatArray
+from twin_core.twin import augmented as aug
+from twin_core.twin import kernels
+from twin_core.twin.augmented import (
+    DISTURBANCES,
+    INPUT_SIGNALS,
+    LEAK,
+    MEASURED,
+    NEUTRAL,
+    AugmentedModel,
+)
 
 
 def sensor_std(rating: Rating) -> dict[str, float]:
     """Measurement σ of every signal in engineering units, from the sensor specifications.
 
-    twin_core.sensor_models gives each instrument a white noise σ and a quantization step q
+    twin_core.model.instruments gives each instrument a white noise σ and a quantization step q
     for a boiler of this rating; rounding adds an error uniform on ±q/2, so the filter
     takes σ_eff = √(σ² + q²/12).
     """
@@ -66,10 +73,10 @@ MAX_INFLATION = 1e6
 """The largest factor re-acquisition inflates P by along one measurement's direction."""
 
 DEFAULT_RATING = Rating()
-"""The seed model's default rating (twin_core.sensor_models.default_rating)."""
+"""The seed model's default rating (twin_core.model.instruments.default_rating)."""
 
 DEFAULT_SENSOR_STD: Mapping[str, float] = MappingProxyType(sensor_std(DEFAULT_RATING))
-"""Measurement σ in engineering units (twin_core.rating.UNITS) for the default rating:
+"""Measurement σ in engineering units (twin_core.model.rating.UNITS) for the default rating:
 drum pressure 0.024 bar, each level transmitter 4.0 mm, valves 0.20 %, steam flow
 0.125 t/h."""
 
@@ -101,7 +108,7 @@ class Tuning:
         transmitter then stays gated instead of being re-acquired again and again. Off by
         default: on a slow drift the estimate can follow the drifting transmitter while
         both are in their gates, and the veto then locks the healthy one out; telling
-        which transmitter to believe is twin_core.diagnostics' job.
+        which transmitter to believe is twin_core.twin.diagnostics' job.
     leak_nonnegative: project the mean onto d_leak ≥ 0 after each update. Off by default:
         repeated projection of the mean (not of P) ratchets the correlated disturbances
         (g_feed, d_p) away from the truth on a healthy boiler; a reader wanting a
@@ -206,7 +213,7 @@ class FilterParams:
 
 
 def _signal_map(model: Model, rating: Rating) -> tuple[FloatArray, FloatArray]:
-    """Affine map engineering → model units of every signal, through twin_core.rating."""
+    """Affine map engineering → model units of every signal, through twin_core.model.rating."""
     gain, offset = np.empty(len(SIGNALS)), np.empty(len(SIGNALS))
     for k, sig in enumerate(SIGNALS):
         if sig == "steam_flow" and model.name != "seed":
@@ -231,7 +238,7 @@ def filter_params(
     """Filter parameters for ``batch`` boilers; the exact step for ``dt_s`` is cached.
 
     coeffs: per-boiler model coefficients (b,) (default: the nominal set). ratings: one
-    for the fleet or one per boiler (default: twin_core.sensor_models.default_rating of
+    for the fleet or one per boiler (default: twin_core.model.instruments.default_rating of
     the model). sensor_std: σ per signal in engineering units for the whole fleet
     (default: each boiler's from its rating's sensor specifications, ``sensor_std``).
     """
@@ -285,7 +292,7 @@ class FilterState:
     """The estimate of every boiler at its own time.
 
     t_s (b,); s (b, ns) the mean and P (b, ns, ns) its covariance, in the coordinates of
-    twin_core/augmented.py; u (b, m) the held measured inputs; rejecting_since_s (b, k)
+    twin_core/twin/augmented.py; u (b, m) the held measured inputs; rejecting_since_s (b, k)
     when the current unbroken run of gated samples of each MEASURED signal began (NaN:
     none); last_accepted_s (b, k) when each was last accepted (NaN: never; None: not
     tracked, as in a state built before it existed: no transmitter then vetoes another's
@@ -349,7 +356,7 @@ class FilterState:
 
 @dataclass(frozen=True)
 class Measurements:
-    """One batch of samples in model units, by twin_core.rating.SIGNALS: (b, 7) each."""
+    """One batch of samples in model units, by twin_core.model.rating.SIGNALS: (b, 7) each."""
 
     values: FloatArray
     present: np.ndarray
@@ -464,7 +471,7 @@ def update(
     """Sequential scalar updates with the MEASURED signals present in ``meas``, gated.
 
     A value that is not finite counts as absent (``Innovations.present`` False). engine
-    "numba" runs the updates in twin_core.kernels.scalar_updates unless a boiler
+    "numba" runs the updates in twin_core.twin.kernels.scalar_updates unless a boiler
     re-acquires a signal; "numpy" always here (the reference the tests hold it to).
     """
     cols = [SIGNALS.index(sig) for sig in MEASURED]

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-from twin_core.terms import Descriptor, FloatArray
+from twin_core.model.terms import Descriptor, FloatArray
 
 
 @dataclass(frozen=True)

@@ -7,9 +7,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from twin_core.models import bell_astrom, seed
-from twin_core.params import ParamSet, ParamSpec, load_param_set, param_set_names
-from twin_core.terms import FloatArray, ModelDef
+from twin_core.model.models import bell_astrom, seed
+from twin_core.model.params import ParamSet, ParamSpec, load_param_set, param_set_names
+from twin_core.model.terms import FloatArray, ModelDef
 
 
 def _no_outputs(x: FloatArray, u: FloatArray) -> FloatArray:

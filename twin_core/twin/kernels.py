@@ -1,132 +1,16 @@
-"""Compiled inner loops (numba), each held by tests to the numpy code it replaces:
-
-- ``linear_closed_loop``: the closed loop of a linear model, stepped exactly (the fleet
-  simulation, twin_core.simulate);
-- ``linear_forecast``: twin_core.forecast's mean and covariance loop for a linear model
-  without outputs (the seed model);
-- ``scalar_updates``: twin_core.estimation's sequential gated measurement updates.
-
-Arrays are laid out boiler-last (structure of arrays), and every innermost loop runs
-over the boilers of a fleet, ``for i in range(b)`` on a contiguous axis, so LLVM
-vectorizes it (a loop over ``range(i0, i1)`` did not: its indices might be negative);
-time runs in an outer loop, so one call advances a whole fleet over many steps. The
-governor law is the scalar form of twin_core.governors.pid_step. No ``fastmath``
-assumption of finite values: infinite rate limits must stay infinite (the forecast
-allows itself only contraction and reassociation, FAST).
-"""
+"""Compiled inner loops of the twin (numba), each held by tests to the numpy code it
+replaces: ``linear_forecast`` (twin_core.twin.forecast's loop for the seed model) and
+``scalar_updates`` (twin_core.twin.estimation's gated measurement updates). Layout and
+conventions as in twin_core.model.kernels."""
 
 from __future__ import annotations
 
 import numba
 import numpy as np
 
-from twin_core.terms import FloatArray
+from twin_core.model.terms import FloatArray
+from twin_core.twin.augmented import FEED_GAIN, GAIN, LEAK, OFFSET
 
-# rows of the governor parameter and state arrays
-SP, KP, KI, KD, TF, LO, HI, RDN, RUP = range(9)
-INTEG, DERIV, YPREV, UPREV = range(4)
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def linear_closed_loop(
-    Ad: FloatArray,  # (n, n, b)
-    Bd: FloatArray,  # (n, m, b)
-    J: FloatArray,  # (n, m, b), zero in governed columns
-    z: FloatArray,  # (n, b), advanced in place
-    sched: FloatArray,  # (T, m) scheduled input values at each step
-    gov: np.ndarray,  # (m,) bool: governed input
-    meas: np.ndarray,  # (m,) int: state index a governor measures
-    pid: FloatArray,  # (9, m, b): setpoint kp ki kd tf lo hi rate_down rate_up
-    pstate: FloatArray,  # (4, m, b): integral deriv prev_measured prev_output, in place
-    started: bool,  # False before the governors' first sample (no kick, no rate limit)
-    dt: float,
-    n_first: int,
-    n_last: int,  # exclusive
-    n_steps: int,  # z advances only while step < n_steps
-    stride: int,
-    out: FloatArray,  # (T_out, n + m, b): x and u recorded every `stride` steps
-) -> None:
-    n, b = z.shape
-    m = sched.shape[1]
-    x = np.empty((n, b))
-    u = np.empty((m, b))
-    znew = np.empty((n, b))
-    for step in range(n_first, n_last):
-        first = (not started) and step == n_first
-        # x = z + J·u over the scheduled inputs
-        for r in range(n):
-            xr, zr = x[r], z[r]
-            for i in range(b):
-                xr[i] = zr[i]
-            for j in range(m):
-                if not gov[j]:
-                    s, Jrj = sched[step, j], J[r, j]
-                    for i in range(b):
-                        xr[i] += Jrj[i] * s
-        for j in range(m):
-            uj = u[j]
-            if not gov[j]:
-                s = sched[step, j]
-                for i in range(b):
-                    uj[i] = s
-                continue
-            y_a = x[meas[j]]
-            sp, kp, ki, kd, tf = pid[SP, j], pid[KP, j], pid[KI, j], pid[KD, j], pid[TF, j]
-            lo, hi, rdn, rup = pid[LO, j], pid[HI, j], pid[RDN, j], pid[RUP, j]
-            integ_a, deriv_a = pstate[INTEG, j], pstate[DERIV, j]
-            yprev_a, uprev_a = pstate[YPREV, j], pstate[UPREV, j]
-            for i in range(b):
-                y = y_a[i]
-                e = sp[i] - y
-                dy = 0.0 if first else y - yprev_a[i]
-                # D[n] = (tf·D[n−1] − kd·Δy) / (tf + dt)
-                deriv = (tf[i] * deriv_a[i] - kd[i] * dy) / (tf[i] + dt)
-                integ = integ_a[i]
-                v = kp[i] * e + integ + deriv
-                uu = min(max(v, lo[i]), hi[i])
-                if not first:
-                    uu = min(max(uu, uprev_a[i] - rdn[i] * dt), uprev_a[i] + rup[i] * dt)
-                # anti-windup: hold the integral while limited and e pushes further
-                push = ki[i] * e
-                held = v - uu
-                winding = ((push > 0.0) & (held > 0.0)) | ((push < 0.0) & (held < 0.0))
-                integ_a[i] = integ if winding else integ + push * dt
-                deriv_a[i] = deriv
-                yprev_a[i] = y
-                uprev_a[i] = uu
-                uj[i] = uu
-        if stride > 0 and step % stride == 0:
-            k = step // stride
-            for r in range(n):
-                o, xr = out[k, r], x[r]
-                for i in range(b):
-                    o[i] = xr[i]
-            for j in range(m):
-                o, uj = out[k, n + j], u[j]
-                for i in range(b):
-                    o[i] = uj[i]
-        if step < n_steps:
-            # z[n+1] = Ad·z[n] + Bd·u[n]
-            for r in range(n):
-                zn = znew[r]
-                for i in range(b):
-                    zn[i] = 0.0
-                for c in range(n):
-                    a, zc = Ad[r, c], z[c]
-                    for i in range(b):
-                        zn[i] += a[i] * zc[i]
-                for j in range(m):
-                    bj, uj = Bd[r, j], u[j]
-                    for i in range(b):
-                        zn[i] += bj[i] * uj[i]
-            for r in range(n):
-                zr, zn = z[r], znew[r]
-                for i in range(b):
-                    zr[i] = zn[i]
-
-
-# the augmented state's disturbances, after the n model states (twin_core.augmented)
-LEAK, OFFSET, GAIN, FEED_GAIN = range(4)
 FAST = {"contract", "reassoc", "nsz", "arcp"}
 """Floating-point liberties for the forecast: fused multiply-adds and reordered sums (the
 results move by rounding only), never the assumption that no value is infinite or NaN."""
@@ -156,7 +40,7 @@ def linear_forecast(
     mean: FloatArray,  # out (n_steps + 1, n + m, b): states, then inputs
     var: FloatArray,  # out (n_steps + 1, n + m, b)
 ) -> None:
-    """twin_core.forecast.forecast for a linear model without outputs, compiled.
+    """twin_core.twin.forecast.forecast for a linear model without outputs, compiled.
 
     The same closed loop and the same linearization, step for step (tests hold the two
     equal): the mean through the saturating governors, the covariance of
@@ -385,7 +269,7 @@ def linear_forecast(
 def _effective(
     u: FloatArray, s: FloatArray, fac: FloatArray, steam: int, n: int, out: FloatArray
 ) -> None:
-    """u_eff = u·fac with the leak added to the steam valve (twin_core.augmented)."""
+    """u_eff = u·fac with the leak added to the steam valve (twin_core.twin.augmented)."""
     m, b = u.shape
     for j in range(m):
         for i in range(b):
@@ -426,7 +310,7 @@ def _dz_dd(
 def _governor(
     pid: FloatArray, pstate: FloatArray, a: int, i: int, y: float, h: float
 ) -> tuple[float, bool, bool, bool]:
-    """One sample of governor a of boiler i (twin_core.governors.pid_step, in place):
+    """One sample of governor a of boiler i (twin_core.model.governors.pid_step, in place):
     its output, and whether it acts linearly, at a rate limit, or winds (integral held)."""
     sp, kp, ki, kd, tf = pid[0, a, i], pid[1, a, i], pid[2, a, i], pid[3, a, i], pid[4, a, i]
     lo, hi, rdn, rup = pid[5, a, i], pid[6, a, i], pid[7, a, i], pid[8, a, i]
@@ -473,7 +357,7 @@ def scalar_updates(
     nis_out: FloatArray,  # out (k, b)
     accepted: np.ndarray,  # out (k, b) bool
 ) -> bool:
-    """twin_core.estimation.update's sequential scalar updates, compiled: gated, in the
+    """twin_core.twin.estimation.update's sequential scalar updates, compiled: gated, in the
     Joseph form. Returns False, leaving the outputs half-written, as soon as a boiler
     would re-acquire a signal (a run of rejections of reacquire_s): that rare case, with
     its covariance jump, is the numpy update's alone."""

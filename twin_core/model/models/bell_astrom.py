@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from twin_core.params import ParamSpec
-from twin_core.terms import Equation, FloatArray, ModelDef, term
+from twin_core.model.params import ParamSpec
+from twin_core.model.terms import Equation, FloatArray, ModelDef, term
 
 P98 = ("x1", 9.0 / 8.0)
 

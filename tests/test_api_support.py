@@ -54,6 +54,7 @@ from services.bus.zenoh_config import (
     reply_json,
 )
 from services.journal.store import Journal
+from services.twin.publishing import to_event
 from twin_core.twin.alarms import Transition
 
 REPO = Path(__file__).resolve().parents[1]
@@ -190,7 +191,7 @@ def alarm_list(name: str, include_normal: bool = False) -> AlarmList:
 def journal_with_history(path: Path) -> Path:
     """An alarm journal in which b1's drum level went high, was acknowledged and
     returned, five times, and b2's steam pressure went low once."""
-    with Journal(path) as journal:
+    with Journal(path, to_event=to_event) as journal:
         for k in range(5):
             t0 = 100.0 + 60.0 * k
             steps = [

@@ -18,7 +18,8 @@ import pytest
 
 from services.bus.codec import decode_any, encode
 from services.bus.schemas import AlarmList
-from services.journal import Journal, JournalError, to_status
+from services.journal import Journal, JournalError
+from services.twin.publishing import to_event, to_status
 from twin_core.twin import alarms as al
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -64,7 +65,7 @@ def drive(
 
 def test_record_then_read_back_with_filters(tmp_path: Path) -> None:
     tab = table()
-    with Journal(tmp_path / "j.sqlite") as j:
+    with Journal(tmp_path / "j.sqlite", to_event=to_event) as j:
         bank, published = drive(j, tab, al.initial_bank(tab), 0, 40)
         assert j.count() == len(published) > 20
         newest = j.history(limit=5)
@@ -101,7 +102,7 @@ def test_record_then_read_back_with_filters(tmp_path: Path) -> None:
 
 def test_performance_from_the_journal(tmp_path: Path) -> None:
     tab = table()
-    with Journal(tmp_path / "j.sqlite") as j:
+    with Journal(tmp_path / "j.sqlite", to_event=to_event) as j:
         _, published = drive(j, tab, al.initial_bank(tab), 0, 120)
         perf = j.performance()
         activations = [p for p in published if p[2] == "unack"]
@@ -118,7 +119,7 @@ def test_performance_from_the_journal(tmp_path: Path) -> None:
 def test_restore_gives_back_the_states_and_continues_without_a_duplicate(tmp_path: Path) -> None:
     tab = table()
     path = tmp_path / "j.sqlite"
-    with Journal(path) as j:
+    with Journal(path, to_event=to_event) as j:
         bank, _ = drive(j, tab, al.initial_bank(tab), 0, 30)
         bank, tr = al.command(tab, bank, 2, "PAL", "shelve", "c.engineer", 30.0, "known", 600.0)
         j.record(BOILERS[2], tr)
@@ -137,9 +138,10 @@ import numpy as np
 sys.path.insert(0, {root!r})
 from tests.test_journal import BOILERS, table, values
 from services.journal import Journal
+from services.twin.publishing import to_event
 from twin_core.twin import alarms as al
 tab = table()
-j = Journal({path!r})
+j = Journal({path!r}, to_event=to_event)
 bank = al.restore(tab, j.restored(BOILERS))
 k = {k0}
 while True:
@@ -200,7 +202,7 @@ def test_a_writer_killed_with_sigkill_loses_no_published_transition(tmp_path: Pa
 def test_concurrent_readers_while_one_writer_writes(tmp_path: Path) -> None:
     tab = table()
     errors: list[BaseException] = []
-    with Journal(tmp_path / "j.sqlite") as j:
+    with Journal(tmp_path / "j.sqlite", to_event=to_event) as j:
         done = threading.Event()
 
         def read() -> None:
@@ -234,7 +236,7 @@ def test_a_damaged_file_or_row_is_a_clear_error(tmp_path: Path) -> None:
         Journal(junk)
     path = tmp_path / "j.sqlite"
     tab = table()
-    with Journal(path) as j:
+    with Journal(path, to_event=to_event) as j:
         drive(j, tab, al.initial_bank(tab), 0, 10)
     con = sqlite3.connect(path)
     con.execute("UPDATE transitions SET state = 'exploded' WHERE seq = 2")

@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 
 from services.bus import DecodeError, decode
 from services.bus.schemas import SensorBatch, SensorSample
-from services.twin.service import fast_readings
+from services.twin.intake import fast_readings
 from twin_core.model.rating import SIGNALS, UNITS
 
 scalars = (

@@ -13,8 +13,9 @@ import zenoh
 
 from services.bus import BoilerId, KeySpace
 from services.bus.zenoh_config import embedded_config
-from services.twin import service
-from services.twin.service import BELL_PATIENCE, Doorbell, Publisher
+from services.twin import pacing
+from services.twin.pacing import BELL_PATIENCE, Doorbell
+from services.twin.publishing import Publisher
 
 A, B = "fleet/aurora/b1/sensors/batch", "fleet/aurora/b2/sensors/batch"
 
@@ -66,7 +67,7 @@ def test_a_sample_on_its_key_rings_the_bell_and_one_on_another_does_not(
 def test_a_bell_that_rings_stays_and_a_silent_one_moves_to_a_key_that_came(
     session: zenoh.Session, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    monkeypatch.setattr(service, "BELL_MOVE_S", 0.0)
+    monkeypatch.setattr(pacing, "BELL_MOVE_S", 0.0)
     bell = Doorbell(session, A)
     try:
         for _ in range(2 * BELL_PATIENCE):  # rung by every burst: it stays
@@ -114,7 +115,7 @@ def test_a_poll_in_the_middle_of_the_bells_scan_waits_for_it_and_one_of_another_
 def test_a_silent_bell_moves_at_most_once_in_bell_move_s(
     session: zenoh.Session, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    monkeypatch.setattr(service, "BELL_MOVE_S", 3600.0)
+    monkeypatch.setattr(pacing, "BELL_MOVE_S", 3600.0)
     bell = Doorbell(session, A)
     try:
         for _ in range(3 * BELL_PATIENCE):
@@ -146,13 +147,13 @@ def test_the_forecaster_pauses_before_it_makes_each_document_and_sends_it(
 
 def test_the_forecasters_pauses_last_forecaster_yield_s_at_most_in_all_over_a_forecast() -> None:
     quiet = threading.Event()  # the loop busy all along
-    pause = service._Yield(quiet)
+    pause = pacing.Yield(quiet)
     t0 = time.monotonic()
     for _ in range(20):
         pause()
     waited = time.monotonic() - t0
-    assert service.FORECASTER_YIELD_S <= waited < service.FORECASTER_YIELD_S + 1.0
+    assert pacing.FORECASTER_YIELD_S <= waited < pacing.FORECASTER_YIELD_S + 1.0
     quiet.set()
     t0 = time.monotonic()
-    service._Yield(quiet)()  # the loop resting: no wait
-    assert time.monotonic() - t0 < service.FORECASTER_YIELD_S
+    pacing.Yield(quiet)()  # the loop resting: no wait
+    assert time.monotonic() - t0 < pacing.FORECASTER_YIELD_S

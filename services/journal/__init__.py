@@ -1,5 +1,7 @@
 """The alarm journal (SQLite, WAL): written before publishing, restored at restart,
-read by the REST layer. See docs/alarms.md."""
+read by the REST layer. See docs/alarms.md. The conversions of the core's alarm
+transitions and statuses to bus messages are services.twin.publishing's ``to_event``
+and ``to_status``."""
 
 from services.journal.store import (
     DEFAULT_LIMIT,
@@ -7,8 +9,6 @@ from services.journal.store import (
     Entry,
     Journal,
     JournalError,
-    to_event,
-    to_status,
 )
 
 __all__ = [
@@ -17,6 +17,4 @@ __all__ = [
     "Entry",
     "Journal",
     "JournalError",
-    "to_event",
-    "to_status",
 ]

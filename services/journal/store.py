@@ -24,7 +24,7 @@ import math
 import sqlite3
 import threading
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Final
@@ -40,9 +40,8 @@ from services.bus.schemas import (
     AlarmFlood,
     AlarmPerformance,
     AlarmStale,
-    AlarmStatus,
 )
-from twin_core.twin.alarms import MODES, STALE_AFTER_S, Restored, Status, Transition, performance
+from twin_core.twin.alarms import MODES, STALE_AFTER_S, Restored, Transition, performance
 
 SCHEMA_ID: Final = "boiler-twin/journal/1"
 DEFAULT_LIMIT: Final = 100
@@ -122,41 +121,6 @@ class Entry:
         return doc
 
 
-def to_event(tr: Transition) -> AlarmEvent:
-    """The AlarmEvent message of a core transition."""
-    return AlarmEvent(
-        alarm=tr.alarm,
-        state=tr.state,  # type: ignore[arg-type]
-        previous=tr.previous,  # type: ignore[arg-type]
-        priority=tr.priority,  # type: ignore[arg-type]
-        message=tr.message,
-        t_s=tr.t_s,
-        value=_finite(tr.value),
-        limit=_finite(tr.limit),
-        user=tr.user,
-        comment=tr.comment,
-    )
-
-
-def to_status(st: Status) -> AlarmStatus:
-    """The AlarmStatus (an item of an AlarmList) of a core status."""
-    return AlarmStatus(
-        alarm=st.alarm,
-        state=st.state,  # type: ignore[arg-type]
-        priority=st.priority,  # type: ignore[arg-type]
-        kind=st.kind,  # type: ignore[arg-type]
-        message=st.message,
-        since_s=st.since_s,
-        active=st.active,
-        first_out=st.first_out,
-        value=_finite(st.value),
-        limit=_finite(st.limit),
-        acked_by=st.acked_by,
-        comment=st.comment,
-        shelved_until_s=_finite(st.shelved_until_s),
-    )
-
-
 def _finite(x: float | None) -> float | None:
     return x if x is not None and math.isfinite(x) else None
 
@@ -165,11 +129,20 @@ class Journal:
     """An alarm journal in one SQLite file (created if missing)."""
 
     def __init__(
-        self, path: str | Path, *, synchronous: str = "FULL", readonly: bool = False
+        self,
+        path: str | Path,
+        *,
+        synchronous: str = "FULL",
+        readonly: bool = False,
+        to_event: Callable[[Transition], AlarmEvent] | None = None,
     ) -> None:
         """Open (the writer: create) the journal at ``path``. ``readonly``: a reader
-        only (the REST layer), which never writes and needs the file to exist."""
+        only (the REST layer), which never writes and needs the file to exist.
+        ``to_event``: the AlarmEvent of a transition, which a writer needs
+        (``services.twin.publishing.to_event``: the conversion lives with the twin's
+        others, and the journal does not import the twin)."""
         self.path = Path(path)
+        self._to_event = to_event
         if synchronous not in ("FULL", "NORMAL", "EXTRA"):
             raise JournalError(f"journal {self.path}: synchronous must be FULL, NORMAL or EXTRA")
         self._lock = threading.Lock()
@@ -230,6 +203,9 @@ class Journal:
     def _write(self, items: list[tuple[str, Transition]]) -> list[tuple[str, AlarmEvent]]:
         if self._writer is None:
             raise JournalError(f"journal {self.path}: opened read-only")
+        to_event = self._to_event
+        if to_event is None:
+            raise JournalError(f"journal {self.path}: opened without to_event, cannot write")
         if not items:
             return []
         try:  # validate everything before anything is written

@@ -1,0 +1,210 @@
+"""The twin's intake: sensor payloads decoded (a fast msgspec path for what is certainly
+valid, the strict codec for the rest), offered to the core as arrays, and every payload or
+reading that cannot be used counted by its reason."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Annotated, Any, Literal
+
+import msgspec
+import numpy as np
+
+from dashboards.live import TwinRecorder
+from services.bus import BoilerId, DecodeError, decode
+from services.bus.codec import MAX_PAYLOAD_BYTES, RejectCounter
+from services.bus.schemas import QUALITY_FLAGS, QualityFlag, Reading, SensorBatch, SensorSample
+from services.bus.zenoh_config import JSON, check_encoding
+from services.twin.settings import TwinSettings
+from twin_core.model.rating import SIGNALS, UNITS
+from twin_core.twin.fleet import FleetTwin
+from twin_core.twin.stream import CODES
+
+BAD_QUALITY = frozenset({"bad", "out_of_range"})
+"""Quality flags that make a sample unusable (its value is not the process value)."""
+JSON_TEXT = str(JSON)
+MAX_DRAIN = 20_000
+"""Messages taken per drain at most, so that states go out while a backlog is worked off."""
+
+Item = tuple[str, bytes, str]
+"""A received message: its key, its payload and its encoding."""
+
+
+class _Reading(msgspec.Struct, forbid_unknown_fields=True):
+    signal: str
+    value: float
+    unit: str
+    t_s: float
+    seq: Annotated[int, msgspec.Meta(ge=0, le=2**53 - 1)]
+    quality: Annotated[list[QualityFlag], msgspec.Meta(max_length=len(QUALITY_FLAGS))] = []
+
+
+class _Sample(_Reading, forbid_unknown_fields=True):
+    schema: Literal["boiler-twin/sensor-sample/1"] = "boiler-twin/sensor-sample/1"
+
+
+class _Batch(msgspec.Struct, forbid_unknown_fields=True):
+    schema: Literal["boiler-twin/sensor-batch/1"]
+    samples: Annotated[list[_Reading], msgspec.Meta(min_length=1, max_length=10_000)]
+
+
+_DECODE_SAMPLE = msgspec.json.Decoder(_Sample)
+_DECODE_BATCH = msgspec.json.Decoder(_Batch)
+
+
+def fast_readings(payload: bytes, batch: bool) -> Sequence[_Reading] | None:
+    """The readings of a payload that is certainly valid, else None (the codec decides).
+
+    msgspec decodes into typed structs mirroring services/bus/schemas.py (strict types,
+    no unknown fields, no NaN or infinity, which JSON lacks), and a reading passes only
+    with a known signal in its own unit. Anything else, including what is valid but
+    unusual, goes the slow way through services.bus.codec, which names the reason if it
+    is rejected. Like most JSON parsers msgspec keeps the last of duplicated keys, which
+    the codec would reject: the one leniency of this path.
+    """
+    if len(payload) > MAX_PAYLOAD_BYTES:
+        return None
+    try:
+        readings: Sequence[_Reading] = (
+            _DECODE_BATCH.decode(payload).samples if batch else [_DECODE_SAMPLE.decode(payload)]
+        )
+    except (msgspec.DecodeError, msgspec.ValidationError):
+        return None
+    for r in readings:
+        if UNITS.get(r.signal) != r.unit:
+            return None
+    return readings
+
+
+def drain(subs: list[Any]) -> list[Item]:
+    """Everything waiting in the subscribers' FIFOs, up to MAX_DRAIN messages."""
+    items: list[Item] = []
+    for sub in subs:
+        while len(items) < MAX_DRAIN:
+            sample = sub.try_recv()
+            if sample is None:
+                break
+            items.append((str(sample.key_expr), sample.payload.to_bytes(), str(sample.encoding)))
+    return items
+
+
+class Intake:
+    """Turns received payloads into arrays for the core, counting what it cannot use."""
+
+    def __init__(self, settings: TwinSettings, boilers: list[BoilerId]) -> None:
+        self.head = settings.prefix + "/"
+        self.index = {(b.vessel, b.boiler): i for i, b in enumerate(boilers)}
+        self.signal_index = {s: j for j, s in enumerate(SIGNALS)}
+        self.rejects = RejectCounter()
+        self.other: dict[str, int] = {}
+        self.messages = 0
+
+    def _count(self, reason: str) -> None:
+        self.other[reason] = self.other.get(reason, 0) + 1
+
+    def take(
+        self, items: list[Item]
+    ) -> tuple[list[int], list[int], list[float], list[int], list[float]]:
+        """(boiler, signal, t_s, seq, value) lists of every usable reading in ``items``."""
+        b: list[int] = []
+        j: list[int] = []
+        t: list[float] = []
+        q: list[int] = []
+        v: list[float] = []
+        for key, payload, encoding in items:
+            self.messages += 1
+            parts = key[len(self.head) :].split("/") if key.startswith(self.head) else []
+            if len(parts) != 4:
+                self._count("bad_key")
+                continue
+            boiler = self.index.get((parts[0], parts[1]))
+            if boiler is None:
+                self._count("unknown_boiler")
+                continue
+            if encoding != JSON_TEXT:
+                try:
+                    check_encoding(encoding)
+                except DecodeError as err:
+                    self.rejects.record(err)
+                    continue
+            batch = parts[2] == "batch"
+            readings = fast_readings(payload, batch) or self._slow(payload, batch)
+            if readings is None:
+                continue
+            if not batch and readings[0].signal != parts[3]:
+                self._count("key_mismatch")
+                continue
+            for r in readings:
+                sig = self.signal_index.get(r.signal)
+                if sig is None:
+                    self._count("unknown_signal")
+                    continue
+                if r.unit != UNITS[r.signal]:
+                    self._count("unit_mismatch")
+                    continue
+                b.append(boiler)
+                j.append(sig)
+                t.append(r.t_s)
+                q.append(r.seq)
+                bad = r.quality and BAD_QUALITY.intersection(r.quality)
+                v.append(float("nan") if bad else r.value)
+        return b, j, t, q, v
+
+    def _slow(self, payload: bytes, batch: bool) -> Sequence[Reading] | None:
+        try:
+            if batch:
+                return decode(payload, SensorBatch).samples
+            return [decode(payload, SensorSample)]
+        except DecodeError as err:
+            self.rejects.record(err)
+            return None
+
+    def rejected(self) -> dict[str, int]:
+        return {**self.rejects.snapshot(), **self.other}
+
+    def offer(
+        self,
+        twin: FleetTwin,
+        items: list[Item],
+        recorder: TwinRecorder | None,
+        recorded: list[BoilerId],
+    ) -> int:
+        """Offer the usable readings of ``items`` to the twin (and the recording); how
+        many there were."""
+        b, j, t, q, v = self.take(items)
+        if not b:
+            return 0
+        bi = np.asarray(b, dtype=np.int64)
+        ji = np.asarray(j, dtype=np.int64)
+        ti, vi = np.asarray(t), np.asarray(v)
+        codes = twin.offer_many(bi, ji, ti, np.asarray(q, dtype=np.int64), vi)
+        if recorder is not None:
+            record_samples(recorder, recorded, bi, ji, ti, vi, codes)
+        return len(b)
+
+
+def record_samples(
+    recorder: TwinRecorder,
+    recorded: list[BoilerId],
+    b: np.ndarray,
+    j: np.ndarray,
+    t: np.ndarray,
+    v: np.ndarray,
+    codes: np.ndarray,
+) -> None:
+    """Log the offered samples of the recorded boilers: measurements, or their verdict."""
+    keep = b < len(recorded)
+    for bi, ji, ti, vi, ci in zip(
+        b[keep].tolist(),
+        j[keep].tolist(),
+        t[keep].tolist(),
+        v[keep].tolist(),
+        codes[keep].tolist(),
+        strict=True,
+    ):
+        name = str(recorded[bi])
+        verdict = CODES[ci]
+        if verdict.value in ("accepted", "out_of_order"):
+            recorder.measurement(name, SIGNALS[ji], ti, vi)
+        else:
+            recorder.event(name, ti, "WARN", f"{SIGNALS[ji]} sample at {ti:.2f} s: {verdict.value}")

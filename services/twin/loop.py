@@ -1,0 +1,307 @@
+"""The twin's loop: drains the sensor FIFOs, offers the samples to the core, advances the
+estimates and publishes, paced by the doorbell, until it is told to stop.
+
+Zenoh's callback threads only queue what arrives (in zenoh's own FIFOs, without Python);
+this loop, on one thread, does the rest. The forecaster and the what-if batcher run on
+threads of their own; ``lock`` serializes the alarms, which the loop and alarm commands
+both change.
+"""
+
+from __future__ import annotations
+
+import gc
+import sys
+import threading
+import time
+from collections.abc import Callable
+from contextlib import ExitStack
+from typing import Any, TextIO
+
+import numpy as np
+import zenoh
+
+from dashboards.live import TwinRecorder
+from services.bus import BoilerId, KeySpace
+from services.journal.store import Journal
+from services.sensors.service import stop_on_signals
+from services.twin.intake import Intake, Item, drain
+from services.twin.pacing import (
+    BELL_GATHER_S,
+    TOP_UPS,
+    Backoff,
+    Doorbell,
+    Forecaster,
+    Yield,
+)
+from services.twin.publishing import (
+    AlarmPublisher,
+    Publisher,
+    publish_forecasts,
+    publish_states,
+    to_event,
+)
+from services.twin.queries import Queries, WhatIfBatcher
+from services.twin.report import Summary, fleet_clock, log, status_line
+from services.twin.settings import TwinSettings
+from twin_core.twin.fleet import FleetTwin, TwinConfig
+
+FIFO_CAPACITY = 1_000
+"""Messages zenoh holds per boiler and key for the twin before it holds the sender back."""
+
+
+class TwinLoop:
+    """The twin of a fleet over one zenoh session: built from its settings (the core, the
+    intake, the journal and the recording), then ``run``.
+
+    The attributes annotated below without a value are the session's entities, made by
+    ``run`` once the session is open."""
+
+    pub: Publisher
+    alarms: AlarmPublisher
+    queries: Queries
+    forecaster: Forecaster
+    whatifs: WhatIfBatcher
+    bell: Doorbell
+    subs: list[Any]
+    entities: ExitStack
+
+    def __init__(self, settings: TwinSettings, *, stop: threading.Event, out: TextIO) -> None:
+        self.settings, self.stop, self.out = settings, stop, out
+        self.caught: list[str] = []  # the signal that stopped the run, if one did
+        self.keys = KeySpace(settings.prefix)
+        self.boilers = [BoilerId(settings.vessel, n) for n in settings.boiler_names()]
+        self.names = [str(b) for b in self.boilers]
+        self.twin = FleetTwin(
+            len(self.boilers),
+            TwinConfig(
+                model=settings.model,
+                lateness_s=settings.lateness_s,
+                stale_after_s=settings.stale_after_s,
+                max_future_s=settings.max_future_s,
+                horizon_s=settings.horizon_s,
+                forecast_step_s=settings.forecast_step_s,
+            ),
+        )
+        # the forecast's compiled loop is built (or loaded from numba's cache) now, not on
+        # the forecaster thread while samples come in: a first build holds the GIL for seconds
+        self.twin.forecast(np.arange(1))
+        self.intake = Intake(settings, self.boilers)
+        self.summary = Summary(len(self.boilers))
+        self.recorded = self.boilers[: settings.record_boilers]
+        self.recorder = (
+            TwinRecorder(settings.rrd, [str(b) for b in self.recorded], prefix=settings.prefix)
+            if settings.rrd is not None
+            else None
+        )
+        self.journal = self._open_journal()
+        self.lock = threading.Lock()
+        # the forecaster's documents (Python, holding the GIL) wait while the loop takes a
+        # scan in and sends its states: each put of the loop gives the GIL up, and would
+        # wait for it back behind the forecaster
+        self.quiet = threading.Event()
+        self.quiet.set()
+        self.last_state = np.full(len(self.boilers), -np.inf)  # sensor time of each's last
+        self.next_forecast = -np.inf  # fleet clock at which the next forecast is due
+        self.last_sample = self.last_status = 0.0  # wall (monotonic) times
+
+    def _open_journal(self) -> Journal | None:
+        """The journal, with the alarm states it holds restored into the twin."""
+        path = self.settings.journal
+        if path is None:
+            return None
+        journal = Journal(path, to_event=to_event)
+        restored = journal.restored(self.names)
+        self.twin.restore(restored)
+        if restored:
+            log(f"restored {len(restored)} alarm states from {path}", self.out)
+        return journal
+
+    def run(self, config: zenoh.Config, ready: Callable[[str], None] | None = None) -> Summary:
+        """Serve the fleet until stopped; return what was done."""
+        sys.setswitchinterval(0.0005)  # the forecaster thread yields the GIL often
+        started = time.monotonic()
+        self.last_status = self.last_sample = started
+        with zenoh.open(config) as session, stop_on_signals(self.stop, self.caught):
+            self._declare(session)
+            # everything built so far lives as long as the twin: out of the collector's
+            # sight, so that a full collection does not walk it in the middle of a burst
+            gc.collect()
+            gc.freeze()
+            s = self.settings
+            msg = (
+                f"ready: serving {len(self.boilers)} boilers of {s.vessel} "
+                f"({self.twin.model.name}), listening on {self.keys.sensors(vessel=s.vessel)}"
+            )
+            log(msg, self.out)
+            if ready is not None:
+                ready(msg)
+            try:
+                self._serve()
+            finally:
+                self._close()
+        return self._summarize(started)
+
+    def _declare(self, session: zenoh.Session) -> None:
+        """The session's publishers, subscribers, queryables and tokens, and the threads
+        that serve them."""
+        keys, boilers = self.keys, self.boilers
+        self.pub = Publisher(session, keys, boilers)
+        self.alarms = AlarmPublisher(
+            session, keys, boilers, self.journal, self.recorder, self.recorded
+        )
+        self.forecaster = Forecaster(self._forecast, self.out)
+        self.whatifs = WhatIfBatcher(self.twin, self.pub.forecast_keys, self.out)
+        self.entities = ExitStack()  # leaving it undeclares them
+        # samples wait in zenoh's own FIFO (no Python on zenoh's receive thread, no GIL
+        # to contend for); a full FIFO holds the sender back (BLOCK), so nothing is lost.
+        # One pair per boiler, on its own keys: with a wildcard over the boilers, zenoh's
+        # receive path would match every message against every declaration under the
+        # fleet's tree, the twin's own tokens and publishers among them (0.9 of a core at
+        # 1,000 boilers: bench/zenoh_declarations.py); each FIFO keeps its boiler's order
+        self.subs = [
+            self.entities.enter_context(
+                session.declare_subscriber(key, zenoh.handlers.FifoChannel(FIFO_CAPACITY))
+            )
+            for boiler in boilers
+            for key in (keys.sensors(boiler), keys.sensor_batch(boiler))
+        ]
+        # a gateway publishes its scan in the fleet's order, most likely: the bell starts
+        # on the last boiler's batches and learns from there
+        self.bell = Doorbell(session, keys.sensor_batch(boilers[-1]))
+        self.entities.callback(self.bell.close)
+        self.queries = Queries(
+            self.twin, keys, boilers, self.pub, self.whatifs, self.alarms, self.lock, self.out
+        )
+        self.queries.declare(session, self.settings.vessel, self.entities)
+        for boiler in boilers:
+            self.entities.enter_context(session.liveliness().declare_token(keys.alive(boiler)))
+
+    def _forecast(self) -> None:
+        """The forecaster's work: the fleet's forecasts, giving way to the loop."""
+        publish_forecasts(self.twin, self.pub, self.recorder, self.recorded, Yield(self.quiet))
+
+    def _serve(self) -> None:
+        """Rounds until stopped: drain, take in, advance and publish, diagnose."""
+        backoff = Backoff()
+        carry: list[Item] = []
+        while not self.stop.is_set():
+            polled = time.perf_counter()
+            items, carry = carry or self._drain(), []
+            if items:
+                backoff.busy()
+            else:
+                backoff.rest(self.bell, time.perf_counter() - polled)
+            now = time.monotonic()
+            took = bool(items)
+            if took:
+                self._take_scan(items, now)
+            self._round_out()
+            self.quiet.set()
+            # what came while the states went out goes first in the next loop; its round
+            # may be the rest of their scan, diagnosed with them (FleetTwin.advance), so
+            # their diagnostics wait for it rather than delay it
+            carry = self._drain() if took else []
+            if not carry:
+                with self.lock:
+                    self.alarms(self.twin.diagnose_pending())
+            stopped_by = self._between_rounds(now)
+            if stopped_by:
+                self.summary.stopped_by = stopped_by
+                break
+        if carry:  # taken from zenoh: counted and applied before the twin stops
+            self._take_in(carry)
+            self._round_out()
+        with self.lock:
+            self.alarms(self.twin.diagnose_pending())
+        if not self.summary.stopped_by:
+            self.summary.stopped_by = self.caught[0] if self.caught else "stop"
+
+    def _drain(self) -> list[Item]:
+        self.bell.rung.clear()  # a sample that rings it from now on is in a later drain
+        items = drain(self.subs)
+        self.bell.after(items)
+        return items
+
+    def _take_in(self, items: list[Item]) -> None:
+        self.summary.samples += self.intake.offer(self.twin, items, self.recorder, self.recorded)
+
+    def _take_scan(self, items: list[Item], now: float) -> None:
+        """Take ``items`` in, and what comes while they are taken in, into one round."""
+        self.quiet.clear()
+        self.last_sample = now
+        self._take_in(items)
+        # what came while these were taken in joins their round (a scan of the fleet that
+        # zenoh delivers over a millisecond makes one round, not two); a poll that came
+        # before the scan's bell waits for it, once
+        waited = False
+        for _ in range(TOP_UPS):
+            if not waited and self.bell.due():
+                waited = True
+                self.bell.wait(BELL_GATHER_S)
+            items = self._drain()
+            if not items:
+                break
+            self._take_in(items)
+
+    def _round_out(self) -> None:
+        """A round of the filter over what has been taken in, and its states out."""
+        with self.lock:
+            upd = self.twin.advance(defer_diagnostics=True)
+            self.alarms(upd.transitions)
+        if len(upd.boilers):
+            publish_states(
+                self.twin,
+                self.pub,
+                upd.boilers,
+                self.settings.state_every_s,
+                self.last_state,
+                self.recorder,
+                self.recorded,
+            )
+
+    def _between_rounds(self, now: float) -> str:
+        """Ask for a forecast when one is due, and print the status when it is due; why
+        the run stops now ("duration", "idle"), or "" to go on."""
+        s = self.settings
+        clock = fleet_clock(self.twin)
+        if np.isfinite(clock) and clock >= self.next_forecast and self.twin.initialized.any():
+            self.forecaster.request()  # a no-op while the previous one is running
+            self.next_forecast = clock + s.forecast_every_s
+        if s.duration_s is not None and clock >= s.duration_s:
+            return "duration"
+        if s.idle_timeout_s is not None and now - self.last_sample > s.idle_timeout_s:
+            return "idle"
+        if s.status_every_s and now - self.last_status >= s.status_every_s:
+            self.last_status = now
+            log(status_line(self.twin, self.intake, self.names, clock), self.out)
+        return ""
+
+    def _close(self) -> None:
+        self.quiet.set()  # a forecast under way goes on without waiting for the loop
+        self.forecaster.close()
+        self.whatifs.close()
+        self.entities.close()
+        self.pub.close()
+        if self.journal is not None:
+            self.journal.close()
+        if self.recorder is not None:
+            self.recorder.close()
+
+    def _summarize(self, started: float) -> Summary:
+        summary, twin = self.summary, self.twin
+        summary.wall_s = time.monotonic() - started
+        summary.sensor_time_s = max(0.0, fleet_clock(twin))
+        summary.messages = self.intake.messages
+        summary.verdicts = {k: v for k, v in twin.aligner.counts.items() if k != "released"}
+        summary.rejected = self.intake.rejected()
+        summary.missed = int(twin.aligner.missed.sum())
+        summary.unusable = twin.counters.unusable
+        summary.gated = twin.counters.gated
+        summary.states_published = self.pub.states
+        summary.forecasts_published = self.pub.forecasts
+        summary.alarm_events = self.alarms.published
+        summary.excluded = twin.counters.excluded
+        summary.queries = self.queries.count
+        summary.recording = str(self.settings.rrd) if self.settings.rrd is not None else None
+        log(f"stopped by {summary.stopped_by}", self.out)
+        return summary

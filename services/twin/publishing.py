@@ -1,0 +1,354 @@
+"""The twin's outgoing messages: every conversion of the core's results to the bus's
+documents, and the publishers that send them.
+
+States and forecasts are built as JSON straight from the core's arrays: a fleet of a
+thousand boilers publishes ten thousand states a second, and building each through
+pydantic would cost more than the filter. These functions write the documents of
+services/bus/schemas.py (TwinState, Forecast) with orjson from arrays, and the tests
+decode every kind with the strict codec, so the two cannot drift apart. Alarm events and
+statuses, fewer, go through pydantic (``to_event``, ``to_status``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from typing import TYPE_CHECKING
+
+import numpy as np
+import orjson
+import zenoh
+
+from services.bus import BoilerId, KeySpace, encode
+from services.bus.schemas import UNITS, AlarmEvent, AlarmList, AlarmStatus, Forecast, TwinState
+from services.bus.zenoh_config import JSON, declare_json_publisher
+from twin_core.model.models import Model
+from twin_core.model.rating import SIGNALS, Rating
+from twin_core.model.rating import UNITS as SIGNAL_UNITS
+from twin_core.model.terms import FloatArray
+from twin_core.twin.alarms import Status, Transition, statuses
+from twin_core.twin.estimation import Estimate
+from twin_core.twin.fleet import FleetTwin, LimitSpec
+from twin_core.twin.forecast import Forecast as CoreForecast
+from twin_core.twin.forecast import engineering_bands
+
+if TYPE_CHECKING:  # types only: the recording (rerun) and the journal are the caller's
+    from dashboards.live import TwinRecorder
+    from services.journal.store import Journal
+
+FORECAST_SIGNALS: dict[str, str] = {
+    "drum_pressure": "drum_pressure",
+    "level_a": "drum_level",
+    "steam_flow": "steam_flow",
+    "fuel_valve": "fuel_valve",
+    "feed_valve": "feed_valve",
+    "steam_valve": "steam_valve",
+}
+"""Signals a forecast carries (the level once, as ``drum_level``) and their names."""
+
+
+def unit_of(model: Model, name: str) -> str:
+    """The bus unit of a model variable ("1" where the model's unit is not a bus unit)."""
+    unit = model.units.get(name, "1")
+    return unit if unit in UNITS else "1"
+
+
+def state_documents(
+    t_s: FloatArray,
+    model: Model,
+    idx: np.ndarray,
+    e: Estimate,
+    engineering: dict[str, tuple[FloatArray, FloatArray]],
+    status: Sequence[str],
+    ages: FloatArray,
+) -> Iterator[bytes]:
+    """One TwinState JSON document per boiler in ``idx`` (indices into the batch), each
+    made when it is asked for (a publisher sends the first before the last is built)."""
+    names = (*e.names, *engineering)
+    units = [unit_of(model, n) for n in e.names] + [
+        SIGNAL_UNITS["level_a" if k == "drum_level" else k] for k in engineering
+    ]
+    # the model's variables, then the engineering signals, one row per document
+    mean_l = np.column_stack([e.mean[idx], *(m[idx] for m, _ in engineering.values())]).tolist()
+    std_l = np.column_stack([e.std[idx], *(s[idx] for _, s in engineering.values())]).tolist()
+    cov = e.cov[idx]
+    cov = np.ascontiguousarray(0.5 * (cov + cov.transpose(0, 2, 1)))  # rows written by orjson
+    age = ages[idx]
+    with np.errstate(invalid="ignore"):
+        known = (np.isfinite(age) & (age >= 0)).tolist()
+    age_l = age.tolist()
+    times = t_s[idx].tolist()
+    cov_names = list(e.names)
+    for r, i in enumerate(idx.tolist()):
+        m, s = mean_l[r], std_l[r]
+        doc = {
+            "schema": TwinState.SCHEMA,
+            "t_s": times[r],
+            "model": model.name,
+            "states": {
+                n: {"mean": m[k], "std": s[k], "unit": units[k]} for k, n in enumerate(names)
+            },
+            "covariance": {"names": cov_names, "matrix": cov[r]},
+            "status": status[i],
+            "input_age_s": {
+                SIGNALS[j]: a
+                for j, (a, ok) in enumerate(zip(age_l[r], known[r], strict=True))
+                if ok
+            },
+        }
+        yield orjson.dumps(doc, option=orjson.OPT_SERIALIZE_NUMPY)
+
+
+def forecast_documents(
+    fc: CoreForecast,
+    model: Model,
+    rating: Rating,
+    limits: Sequence[LimitSpec],
+    boilers: np.ndarray,
+    bands: dict[str, tuple[FloatArray, FloatArray, FloatArray]] | None = None,
+) -> Iterator[bytes]:
+    """One Forecast JSON document per boiler of ``fc`` (in its batch order: ``boilers``
+    of the fleet), each made when it is asked for; ``limits`` are the engineering-unit
+    limits of its crossings."""
+    spec = {lim.tag: lim for lim in limits}
+    thresholds = {lim.tag: lim.at(boilers).tolist() for lim in limits}
+    if bands is None:
+        bands = engineering_bands(fc, model, rating)
+    lead = fc.lead_s
+    horizon = float(lead[-1])
+    b = fc.mean.shape[1]
+    # rows of (b, T) C-contiguous arrays, which orjson writes as lists without a detour
+    # through Python floats (OPT_SERIALIZE_NUMPY; NaN as null, like a float's)
+    per_signal = {
+        name: tuple(np.ascontiguousarray(a.T, dtype=np.float64) for a in bands[sig])
+        for sig, name in FORECAST_SIGNALS.items()
+        if sig in bands
+    }
+    units = {name: SIGNAL_UNITS[sig] for sig, name in FORECAST_SIGNALS.items()}
+    t0 = fc.t0_s.tolist()
+    times = np.ascontiguousarray(fc.t0_s[:, None] + lead[None, :], dtype=np.float64)
+    for i in range(b):
+        signals = {
+            name: {"unit": units[name], "mean": m[i], "lower": lo[i], "upper": hi[i]}
+            for name, (m, lo, hi) in per_signal.items()
+        }
+        crossings = []
+        for c in fc.crossings:
+            m_s = float(c.mean_s[i])
+            if math.isnan(m_s):
+                continue
+            early, late = float(c.early_s[i]), float(c.late_s[i])
+            lim = spec[c.limit.name]
+            crossings.append(
+                {
+                    "signal": FORECAST_SIGNALS[lim.signal],
+                    "limit": c.limit.name,
+                    "threshold": thresholds[lim.tag][i],
+                    "direction": "falling" if c.limit.direction == "below" else "rising",
+                    "t_s": t0[i] + m_s,
+                    "probability": None,
+                    "earliest_t_s": None if math.isnan(early) else t0[i] + early,
+                    "latest_t_s": None if math.isnan(late) else t0[i] + late,
+                    "text": c.describe(i),
+                }
+            )
+        yield orjson.dumps(
+            {
+                "schema": Forecast.SCHEMA,
+                "issued_t_s": t0[i],
+                "horizon_s": horizon,
+                "t_s": times[i],
+                "coverage": fc.band,
+                "assumption": fc.assumption,
+                "signals": signals,
+                "crossings": crossings,
+            },
+            option=orjson.OPT_SERIALIZE_NUMPY,
+        )
+
+
+def to_event(tr: Transition) -> AlarmEvent:
+    """The AlarmEvent message of a core transition."""
+    return AlarmEvent(
+        alarm=tr.alarm,
+        state=tr.state,  # type: ignore[arg-type]
+        previous=tr.previous,  # type: ignore[arg-type]
+        priority=tr.priority,  # type: ignore[arg-type]
+        message=tr.message,
+        t_s=tr.t_s,
+        value=_finite(tr.value),
+        limit=_finite(tr.limit),
+        user=tr.user,
+        comment=tr.comment,
+    )
+
+
+def to_status(st: Status) -> AlarmStatus:
+    """The AlarmStatus (an item of an AlarmList) of a core status."""
+    return AlarmStatus(
+        alarm=st.alarm,
+        state=st.state,  # type: ignore[arg-type]
+        priority=st.priority,  # type: ignore[arg-type]
+        kind=st.kind,  # type: ignore[arg-type]
+        message=st.message,
+        since_s=st.since_s,
+        active=st.active,
+        first_out=st.first_out,
+        value=_finite(st.value),
+        limit=_finite(st.limit),
+        acked_by=st.acked_by,
+        comment=st.comment,
+        shelved_until_s=_finite(st.shelved_until_s),
+    )
+
+
+def _finite(x: float | None) -> float | None:
+    return x if x is not None and math.isfinite(x) else None
+
+
+def alarm_list(twin: FleetTwin, boiler: int, include_normal: bool = False) -> bytes:
+    """The AlarmList of one boiler: its alarms not in normal (or all), highest first."""
+    t = float(twin.state.t_s[boiler]) if twin.initialized[boiler] else 0.0
+    items = [to_status(st) for st in statuses(twin.table, twin.bank, boiler, include_normal)]
+    return encode(AlarmList(t_s=t, alarms=items))
+
+
+class Publisher:
+    """Per-boiler state and forecast publishers, and the latest documents for queries."""
+
+    def __init__(self, session: zenoh.Session, keys: KeySpace, boilers: list[BoilerId]) -> None:
+        self.state_keys = [keys.state(b) for b in boilers]
+        self.forecast_keys = [keys.forecast(b) for b in boilers]
+        self.state_pubs = [declare_json_publisher(session, k) for k in self.state_keys]
+        self.forecast_pubs = [declare_json_publisher(session, k) for k in self.forecast_keys]
+        self.latest_state: list[bytes | None] = [None] * len(boilers)
+        self.latest_forecast: list[bytes | None] = [None] * len(boilers)
+        self.states = self.forecasts = 0
+
+    def states_out(self, idx: np.ndarray, docs: Iterable[bytes]) -> None:
+        for i, doc in zip(idx.tolist(), docs, strict=True):
+            self.latest_state[i] = doc
+            self.state_pubs[i].put(doc, encoding=JSON)
+        self.states += len(idx)
+
+    def forecasts_out(
+        self, idx: np.ndarray, docs: Iterable[bytes], pause: Callable[[], object] | None = None
+    ) -> None:
+        """``pause``: called before each document is made and sent (the forecaster waits
+        there while the loop takes samples in and sends their states)."""
+        it = iter(docs)
+        for i in idx.tolist():
+            if pause is not None:
+                pause()
+            doc = next(it, None)
+            if doc is None:
+                raise ValueError(f"{len(idx)} boilers and fewer forecast documents")
+            self.latest_forecast[i] = doc
+            self.forecast_pubs[i].put(doc, encoding=JSON)
+        if next(it, None) is not None:
+            raise ValueError(f"{len(idx)} boilers and more forecast documents")
+        self.forecasts += len(idx)
+
+    def close(self) -> None:
+        for p in self.state_pubs + self.forecast_pubs:
+            p.undeclare()  # type: ignore[no-untyped-call]
+
+
+def publish_states(
+    twin: FleetTwin,
+    pub: Publisher,
+    touched: np.ndarray,
+    every_s: float,
+    last_state: np.ndarray,
+    recorder: TwinRecorder | None,
+    recorded: list[BoilerId],
+) -> None:
+    """The states of the ``touched`` boilers whose last was ``every_s`` of sensor time ago
+    or more (``last_state``, updated here), published and recorded."""
+    t = twin.state.t_s
+    due = touched[t[touched] - last_state[touched] >= every_s]
+    due = due[twin.initialized[due]]
+    if not len(due):
+        return
+    last_state[due] = t[due]
+    e = twin.estimate(due)  # row r is boiler due[r]
+    eng = twin.engineering(e, due)
+    status, ages = twin.quality()
+    rows = np.arange(len(due))
+    docs = state_documents(t[due], twin.model, rows, e, eng, [status[i] for i in due], ages[due])
+    pub.states_out(due, docs)
+    if recorder is not None:
+        for r, i in enumerate(due.tolist()):
+            if i >= len(recorded):
+                continue
+            name = str(recorded[i])
+            for sig, (m, s) in eng.items():
+                recorder.estimate(name, sig, float(t[i]), float(m[r]), float(s[r]))
+
+
+def publish_forecasts(
+    twin: FleetTwin,
+    pub: Publisher,
+    recorder: TwinRecorder | None,
+    recorded: list[BoilerId],
+    pause: Callable[[], object] | None = None,
+) -> None:
+    """A forecast of every initialized boiler, its crossings handed to the alarms,
+    published and recorded."""
+    idx = np.flatnonzero(twin.initialized)
+    fc = twin.forecast(idx)
+    twin.set_crossings(fc, idx)
+    bands = engineering_bands(fc, twin.model, twin.rating)
+    docs = forecast_documents(fc, twin.model, twin.rating, twin.limits, idx, bands)
+    pub.forecasts_out(idx, docs, pause)
+    if recorder is None:
+        return
+    for r, i in enumerate(idx.tolist()):
+        if i >= len(recorded):
+            break
+        for sig in ("drum_pressure", "level_a"):
+            m, lo, hi = (a[:, r] for a in bands[sig])
+            name = "drum_level" if sig == "level_a" else sig
+            recorder.forecast(str(recorded[i]), name, float(fc.t0_s[r]), fc.lead_s, m, lo, hi)
+        for c in fc.crossings:
+            if not np.isnan(c.mean_s[r]):
+                recorder.event(str(recorded[i]), float(fc.t0_s[r]), "WARN", c.describe(r))
+
+
+class AlarmPublisher:
+    """Alarm transitions out: journaled (committed) first, then published on their keys
+    and recorded."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        keys: KeySpace,
+        boilers: list[BoilerId],
+        journal: Journal | None,
+        recorder: TwinRecorder | None,
+        recorded: list[BoilerId],
+    ) -> None:
+        self._session, self._keys, self._boilers = session, keys, boilers
+        self._names = [str(b) for b in boilers]
+        self._journal, self._recorder, self._recorded = journal, recorder, recorded
+        self.published = 0
+
+    def __call__(self, trs: Sequence[Transition]) -> list[tuple[str, AlarmEvent]]:
+        """Journal the transitions, then publish them; the (key, event) pairs published."""
+        if not trs:
+            return []
+        if self._journal is not None:
+            pairs = self._journal.record_all(self._names, trs)
+        else:
+            pairs = [(self._names[tr.boiler], to_event(tr)) for tr in trs]
+        outgoing = []
+        for (name, ev), tr in zip(pairs, trs, strict=True):
+            key = self._keys.alarm(self._boilers[tr.boiler], ev.alarm)
+            self._session.put(key, encode(ev), encoding=JSON)
+            outgoing.append((key, ev))
+            if self._recorder is not None and tr.boiler < len(self._recorded):
+                level = "ERROR" if ev.state == "unack" else "INFO"
+                text = f"{ev.alarm} {ev.previous} → {ev.state}: {ev.message}"
+                self._recorder.event(name, ev.t_s, level, text)
+        self.published += len(outgoing)
+        return outgoing

@@ -5,13 +5,15 @@ from __future__ import annotations
 import json
 import sys
 from dataclasses import asdict, dataclass, field
-from typing import TextIO
+from typing import TYPE_CHECKING, TextIO
 
 import numpy as np
 
-from services.twin.intake import Intake
 from twin_core.twin.alarms import STATES
-from twin_core.twin.fleet import FleetTwin
+
+if TYPE_CHECKING:  # types only: pacing logs through this module and needs neither
+    from services.twin.intake import Intake
+    from twin_core.twin.fleet import FleetTwin
 
 
 def log(message: str, out: TextIO = sys.stderr) -> None:

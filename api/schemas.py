@@ -15,6 +15,12 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from services.bus.schemas import PlannedSignal, PlanSeries, WhatIfRequest
+from twin_core.twin.bounds import (
+    MAX_FORECAST_POINTS,
+    MAX_FORECAST_STEP_S,
+    MIN_FORECAST_STEP_S,
+    forecast_span_error,
+)
 
 # -- models -----------------------------------------------------------------------------
 
@@ -337,16 +343,20 @@ class WhatIfPlan(BaseModel):
 
     horizon_s: float = Field(default=600.0, gt=0.0, description="how far ahead [s]")
     step_s: float | None = Field(
-        default=None, gt=0.0, le=60.0, description="forecast step [s]; null: the twin's"
+        default=None,
+        ge=MIN_FORECAST_STEP_S,
+        le=MAX_FORECAST_STEP_S,
+        description="forecast step [s]; null: the twin's. At most "
+        f"{MAX_FORECAST_POINTS} steps over the horizon.",
     )
     inputs: dict[PlannedSignal, PlanSeries] = Field(default_factory=dict)
 
     @model_validator(mode="after")
     def _within_horizon(self) -> WhatIfPlan:
-        if self.step_s is not None and self.step_s > self.horizon_s:
-            raise ValueError(
-                f"step_s = {self.step_s:g} s must not exceed horizon_s = {self.horizon_s:g} s"
-            )
+        # the core's bounds (twin_core.twin.bounds); the message starts with the field
+        err = forecast_span_error(self.horizon_s, self.step_s)
+        if err is not None:
+            raise ValueError(err[1])
         for name, plan in self.inputs.items():
             if plan.times_s[-1] >= self.horizon_s:
                 raise ValueError(

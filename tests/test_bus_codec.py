@@ -178,13 +178,16 @@ fault_truths = st.tuples(fault_fields(), finite, st.booleans()).map(
 plan_series = st.lists(st.floats(0.0, 100.0), min_size=1, max_size=5).map(
     lambda values: PlanSeries(times_s=[10.0 * i for i in range(len(values))], values=values)
 )
-what_ifs = st.builds(
-    WhatIfRequest,
-    horizon_s=st.floats(1.0, 3600.0),
-    step_s=st.none() | st.floats(0.1, 60.0),
-    inputs=st.dictionaries(
-        st.sampled_from(["fuel_valve", "feed_valve", "steam_valve"]), plan_series
-    ),
+# a step within the bounds of twin_core.twin.bounds: at most 3,600 points over the horizon
+what_ifs = st.floats(1.0, 3600.0).flatmap(
+    lambda horizon: st.builds(
+        WhatIfRequest,
+        horizon_s=st.just(horizon),
+        step_s=st.none() | st.floats(max(0.1, horizon / 3600.0), min(60.0, horizon)),
+        inputs=st.dictionaries(
+            st.sampled_from(["fuel_valve", "feed_valve", "steam_valve"]), plan_series
+        ),
+    )
 )
 
 alarm_commands = st.builds(

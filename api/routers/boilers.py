@@ -17,10 +17,17 @@ from api.schemas import BoilerInfo, BoilerList, WhatIfPlan
 from services.bus.codec import encode
 from services.bus.keys import BoilerId
 from services.bus.schemas import Forecast, TwinState
+from twin_core.twin.bounds import (
+    MAX_FORECAST_HORIZON_S,
+    MAX_FORECAST_POINTS,
+    MAX_FORECAST_STEP_S,
+    MIN_FORECAST_STEP_S,
+    forecast_span_error,
+)
 
 router = APIRouter(prefix="/boilers", tags=["boilers"])
 
-BUS_HORIZON_LIMIT_S = 3600.0
+BUS_HORIZON_LIMIT_S = MAX_FORECAST_HORIZON_S
 """The longest horizon the bus schema (WhatIfRequest) carries."""
 
 _LIVE = responses(404, 502, 503, 504)
@@ -106,10 +113,11 @@ async def get_forecast(
     step_s: Annotated[
         float | None,
         Query(
-            gt=0,
-            le=60,
+            ge=MIN_FORECAST_STEP_S,
+            le=MAX_FORECAST_STEP_S,
             allow_inf_nan=False,
-            description="forecast step [s]; default: the twin's",
+            description="forecast step [s]; default: the twin's. At most "
+            f"{MAX_FORECAST_POINTS} steps over the horizon.",
             examples=[5],
         ),
     ] = None,
@@ -123,13 +131,15 @@ async def get_forecast(
             )
         params.append(f"horizon_s={horizon_s!r}")
     if step_s is not None:
-        if horizon_s is not None and step_s > horizon_s:
-            raise ApiError(
-                422,
-                "validation_error",
-                f"query.step_s: {step_s:g} s must not exceed horizon_s = {horizon_s:g} s",
-                field="query.step_s",
-            )
+        # the core's bounds in points (twin_core.twin.bounds), here for a 422 rather than
+        # the twin's refusal; without horizon_s, against the longest horizon a twin has
+        span = MAX_FORECAST_HORIZON_S if horizon_s is None else horizon_s
+        err = forecast_span_error(span, step_s)
+        if err is not None:
+            field, message = err
+            if horizon_s is None:
+                message += f" (horizon_s not given: the twin's, up to {span:g} s)"
+            raise ApiError(422, "validation_error", f"query.{message}", field=f"query.{field}")
         params.append(f"step_s={step_s!r}")
     key = bus.keys.forecast(boiler)
     bus.require_alive(boiler)

@@ -21,12 +21,26 @@ import operator
 from collections.abc import Iterable
 from typing import Annotated, ClassVar, Final, Literal, Self, get_args
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
 
 from services.bus.keys import validate_chunk
 from twin_core.model.fault_kinds import PROCESS_FAULT_KINDS as _PROCESS_FAULT_KINDS
 from twin_core.model.fault_kinds import SENSOR_FAULT_KINDS as _SENSOR_FAULT_KINDS
 from twin_core.model.fault_kinds import FaultKind
+from twin_core.twin.bounds import (
+    MAX_FORECAST_HORIZON_S,
+    MAX_FORECAST_STEP_S,
+    MIN_FORECAST_STEP_S,
+    forecast_span_error,
+)
 
 __all__ = [
     "ALARM_ACTIONS",
@@ -575,9 +589,20 @@ class WhatIfRequest(BusModel):
     schema_id: Literal["boiler-twin/what-if/1"] = Field(
         default="boiler-twin/what-if/1", alias="schema"
     )
-    horizon_s: float = Field(default=600.0, gt=0.0, le=3600.0)
-    step_s: float | None = Field(default=None, gt=0.0, le=60.0)
+    horizon_s: float = Field(default=600.0, gt=0.0, le=MAX_FORECAST_HORIZON_S)
+    step_s: float | None = Field(default=None, ge=MIN_FORECAST_STEP_S, le=MAX_FORECAST_STEP_S)
     inputs: dict[PlannedSignal, PlanSeries] = Field(default_factory=dict)
+
+    @field_validator("step_s")
+    @classmethod
+    def _bounded(cls, step_s: float | None, info: ValidationInfo) -> float | None:
+        # at most MAX_FORECAST_POINTS steps over the horizon (twin_core.twin.bounds)
+        horizon_s = info.data.get("horizon_s")
+        if step_s is not None and horizon_s is not None:
+            err = forecast_span_error(horizon_s, step_s)
+            if err is not None:
+                raise ValueError(err[1])
+        return step_s
 
 
 # -- simulator faults ----------------------------------------------------------------

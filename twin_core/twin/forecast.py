@@ -53,6 +53,7 @@ from twin_core.model.terms import FloatArray
 from twin_core.twin import augmented as aug
 from twin_core.twin import kernels
 from twin_core.twin.augmented import MEASURED
+from twin_core.twin.bounds import check_forecast_span
 from twin_core.twin.estimation import DEFAULT_GOVERNOR_SCENARIO, FilterParams, FilterState
 
 
@@ -304,8 +305,7 @@ def forecast(
     (the seed model) in the compiled loop twin_core.twin.kernels.linear_forecast, anything else
     in numpy; "numpy" always in numpy (the reference the tests hold the kernel to).
     """
-    if not (step_s > 0 and horizon_s >= step_s):
-        raise ValueError(f"need 0 < step_s <= horizon_s, got {step_s}, {horizon_s}")
+    check_forecast_span(horizon_s, step_s)  # bounded in points, before any allocation
     if not 0 < band < 1:
         raise ValueError(f"band must be in (0, 1), got {band}")
     if engine not in ("numba", "numpy"):

@@ -1,9 +1,19 @@
-"""Fail-safe I/O: forecasts bounded in points (core, bus and REST alike)."""
+"""Fail-safe I/O: forecasts bounded in points (core, bus and REST alike), a journal
+that survives a full, read-only or damaged disk, and API workers that die with the API."""
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import json
 import math
+import os
+import sqlite3
+import subprocess
+import sys
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import httpx
@@ -12,10 +22,16 @@ import pytest
 
 from services.bus.codec import DecodeError, decode, encode
 from services.bus.schemas import WhatIfRequest
+from services.journal import Journal, JournalError, to_event
+from services.journal.store import JournalHealth
+from tests import test_journal as tj
 from tests.test_twin_core import feed
+from twin_core.twin import alarms as al
 from twin_core.twin.bounds import MAX_FORECAST_POINTS, MIN_FORECAST_STEP_S, check_forecast_span
 from twin_core.twin.fleet import FleetTwin, TwinConfig
 from twin_core.twin.forecast import forecast
+
+ROOT = Path(__file__).resolve().parents[1]
 
 # -- bounded work -------------------------------------------------------------------------
 
@@ -131,3 +147,280 @@ def test_rest_a_legal_small_step_still_works(api: httpx.Client) -> None:
     assert r.status_code == 200, r.text
     plan = {"horizon_s": 60, "step_s": 0.1}
     assert api.post("/boilers/aurora/b1/forecast/what-if", json=plan).status_code == 200
+
+
+# -- the journal: durable but not fatal -----------------------------------------------------
+
+
+def _rows(path: Path) -> list[tuple[str, str, str, float]]:
+    with Journal(path, readonly=True) as j:
+        return [
+            (e.boiler, e.event.alarm, e.event.state, e.event.t_s)
+            for e in reversed(j.history(limit=10_000))
+        ]
+
+
+def _reference(tmp_path: Path, k1: int) -> list[tuple[str, str, str, float]]:
+    """What ticks 0 … k1 − 1 publish with a healthy disk."""
+    tab = tj.table()
+    with Journal(tmp_path / "reference.sqlite") as j:
+        _, published = tj.drive(j, tab, al.initial_bank(tab), 0, k1)
+    return [tuple(p) for p in published]  # type: ignore[misc]
+
+
+@contextlib.contextmanager
+def small_disk(where: Path, size: str = "8m") -> Iterator[Path]:
+    """A tmpfs of ``size`` mounted at ``where`` (root only; the test is skipped if the
+    sandbox refuses the mount)."""
+    where.mkdir()
+    done = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(where)],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    if done.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {done.stderr.strip()}")
+    try:
+        yield where
+    finally:
+        subprocess.run(["umount", "-l", str(where)], check=False)
+
+
+def fill(disk: Path) -> Path:
+    """Fill the disk to the last byte; the filler file, to delete to make room."""
+    filler = disk / "filler"
+    fd = os.open(filler, os.O_WRONLY | os.O_CREAT)
+    try:
+        while True:
+            os.write(fd, b"\0" * 512)
+    except OSError as exc:
+        assert exc.errno == errno.ENOSPC
+    finally:
+        os.close(fd)
+    return filler
+
+
+def test_a_full_disk_holds_the_transitions_and_writes_them_when_there_is_room(
+    tmp_path: Path,
+) -> None:
+    with small_disk(tmp_path / "disk") as disk:
+        path = disk / "j.sqlite"
+        tab = tj.table()
+        j = Journal(path, retry_every_s=0.0)
+        bank, published = tj.drive(j, tab, al.initial_bank(tab), 0, 10)
+        assert j.health().ok and j.health().written == len(published)
+        filler = fill(disk)
+        k, faulted_at = 10, None
+        while k < 400:  # until the disk refuses a write, then 40 ticks more
+            bank, more = tj.drive(j, tab, bank, k, k + 1)
+            published += more
+            k += 1
+            health = j.health()
+            if faulted_at is None and not health.ok:
+                faulted_at = k
+                assert "database or disk is full" in str(health.last_error), health
+                assert health.since is not None and health.dropped == 0
+            if faulted_at is not None and k >= faulted_at + 40:
+                break
+        assert faulted_at is not None, "the full disk never refused a write"
+        health = j.health()
+        assert not health.ok and health.pending > 0 and health.dropped == 0
+        assert health.written + health.pending == len(published)
+        # every event was returned, so published, as with a healthy disk
+        assert published == tj_published(_reference(tmp_path, k))
+        assert j.flush().pending == health.pending  # still full: still waiting
+        filler.unlink()
+        after = j.flush()
+        assert after.ok and after.pending == 0 and after.since is None
+        assert after.written == len(published) and after.last_error == health.last_error
+        j.close()
+        assert _rows(path) == tj_published(published)
+
+
+def tj_published(rows: list[Any]) -> list[tuple[str, str, str, float]]:
+    return [(str(b), str(a), str(s), float(t)) for b, a, s, t in rows]
+
+
+def test_an_overflowing_buffer_drops_the_oldest_and_counts_them(tmp_path: Path) -> None:
+    with small_disk(tmp_path / "disk") as disk:
+        path = disk / "j.sqlite"
+        tab = tj.table()
+        j = Journal(path, buffer_rows=8, retry_every_s=0.0)
+        bank, published = tj.drive(j, tab, al.initial_bank(tab), 0, 5)
+        written = len(published)
+        filler = fill(disk)
+        k = 5
+        while j.health().ok:  # until the disk refuses a write
+            bank, more = tj.drive(j, tab, bank, k, k + 1)
+            published += more
+            k += 1
+        written = j.health().written
+        bank, more = tj.drive(j, tab, bank, k, k + 60)
+        published += more
+        health = j.health()
+        assert health.pending == 8
+        assert health.dropped == len(published) - written - 8 > 0
+        filler.unlink()
+        assert j.flush().ok
+        j.close()
+        # the journal has what was written before the fault, then the newest 8
+        expected = published[:written] + published[-8:]
+        assert _rows(path) == tj_published(expected)
+
+
+WRITER = """
+import json, os, resource, signal, sys
+sys.path.insert(0, {root!r})
+from tests.test_journal import BOILERS, table, drive
+from services.journal import Journal
+from twin_core.twin import alarms as al
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past the limit fails with EFBIG
+tab = table()
+j = Journal({path!r}, retry_every_s=0.0)
+bank, published = drive(j, tab, al.initial_bank(tab), 0, 10)
+soft, hard = resource.getrlimit(resource.RLIMIT_FSIZE)
+# no file may grow past its size now (the WAL's next frames, the database's pages)
+resource.setrlimit(resource.RLIMIT_FSIZE, (os.path.getsize({path!r}), hard))
+k = 10
+while j.health().ok and k < 2000:
+    bank, more = drive(j, tab, bank, k, k + 1)
+    published += more
+    k += 1
+bank, more = drive(j, tab, bank, k, k + 20)
+published += more
+faulted = j.health()
+resource.setrlimit(resource.RLIMIT_FSIZE, (soft, hard))
+healed = j.flush()
+j.close()
+print(json.dumps(dict(published=published, faulted=faulted.__dict__, healed=healed.__dict__)))
+"""
+
+
+def test_a_file_size_limit_is_a_fault_the_journal_survives(tmp_path: Path) -> None:
+    path = tmp_path / "j.sqlite"
+    script = WRITER.format(root=str(ROOT), path=str(path))
+    done = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, timeout=120, check=False
+    )
+    assert done.returncode == 0, done.stderr
+    out = json.loads(done.stdout)
+    faulted, healed = out["faulted"], out["healed"]
+    assert not faulted["ok"] and faulted["pending"] > 0, faulted
+    assert "write failed" in faulted["last_error"]
+    assert healed["ok"] and healed["written"] == len(out["published"]), healed
+    assert _rows(path) == tj_published(out["published"])
+
+
+def test_a_read_only_journal_is_written_once_it_is_writable_again() -> None:
+    """Permissions bind root only through a user without privileges: the writer runs as
+    nobody when the test runs as root."""
+    with tempfile.TemporaryDirectory() as tmp:  # pytest's tmp_path is closed to nobody
+        home = Path(tmp)
+        script = READ_ONLY.format(root=str(ROOT), path=str(home / "j.sqlite"))
+        if os.getuid() == 0:
+            os.chown(home, 65534, 65534)
+        done = subprocess.run(
+            [sys.executable, "-c", script], capture_output=True, text=True, timeout=120, check=False
+        )
+        assert done.returncode == 0, done.stderr
+        out = json.loads(done.stdout)
+        faulted, healed = out["faulted"], out["healed"]
+        assert not faulted["ok"] and faulted["pending"] == len(out["second"]) > 0, faulted
+        assert "readonly" in faulted["last_error"], faulted
+        assert healed["ok"] and healed["written"] == len(out["second"]), healed
+        assert _rows(home / "j.sqlite") == tj_published(out["first"] + out["second"])
+
+
+READ_ONLY = """
+import glob, json, os, sys
+sys.path.insert(0, {root!r})
+from tests.test_journal import BOILERS, table, drive
+from services.journal import Journal
+from twin_core.twin import alarms as al
+if os.getuid() == 0:
+    os.setgid(65534)
+    os.setuid(65534)
+tab = table()
+with Journal({path!r}) as j:
+    bank, first = drive(j, tab, al.initial_bank(tab), 0, 20)
+os.chmod({path!r}, 0o444)
+j = Journal({path!r}, retry_every_s=0.0)  # reads work: the restart restores its states
+bank = al.restore(tab, j.restored(BOILERS), 20.0)
+bank, second = drive(j, tab, bank, 20, 40)
+faulted = j.health()
+for name in glob.glob({path!r} + "*"):  # SQLite gives its -shm the database's mode
+    os.chmod(name, 0o644)
+healed = j.flush()
+j.close()
+out = dict(first=first, second=second, faulted=faulted.__dict__, healed=healed.__dict__)
+print(json.dumps(out))
+"""
+
+
+def _journal_at(path: Path, k1: int = 10) -> None:
+    tab = tj.table()
+    with Journal(path) as j:
+        tj.drive(j, tab, al.initial_bank(tab), 0, k1)
+
+
+def test_a_file_that_is_not_a_journal_is_refused_at_open_in_one_line(tmp_path: Path) -> None:
+    def refused(path: Path, what: str, readonly: bool = False) -> None:
+        before = path.read_bytes()
+        with pytest.raises(JournalError) as info:
+            Journal(path, readonly=readonly)
+        text = str(info.value)
+        assert "\n" not in text and str(path) in text and what in text, text
+        assert path.read_bytes() == before, "a refused file was changed"
+
+    empty = tmp_path / "empty.sqlite"
+    empty.touch()
+    for ro in (False, True):
+        refused(empty, "an empty file, not a journal", ro)
+    text = tmp_path / "notes.sqlite"
+    text.write_text("minutes of the meeting\n" * 200)
+    for ro in (False, True):
+        refused(text, "not a usable SQLite database (no SQLite header)", ro)
+    foreign = tmp_path / "foreign.sqlite"
+    con = sqlite3.connect(foreign)
+    con.execute("CREATE TABLE cargo (id INTEGER PRIMARY KEY, tonnes REAL)")
+    con.execute("INSERT INTO cargo (tonnes) VALUES (12.5)")
+    con.commit()
+    con.close()
+    for ro in (False, True):
+        refused(foreign, "an SQLite database but not a journal", ro)
+        refused(foreign, "cargo", ro)
+    # damaged pages of a journal: SQLite's quick_check at open
+    damaged = tmp_path / "damaged.sqlite"
+    _journal_at(damaged, 60)
+    data = bytearray(damaged.read_bytes())
+    assert len(data) >= 3 * 4096
+    data[4096 + 100 : 3 * 4096] = b"\xa5" * (2 * 4096 - 100)
+    damaged.write_bytes(bytes(data))
+    refused(damaged, "damaged.sqlite: ")
+    with pytest.raises(JournalError, match=r"damaged|not a usable SQLite database"):
+        Journal(damaged)
+    # a header overwritten
+    data[:16] = b"garbage garbage!"
+    damaged.write_bytes(bytes(data))
+    refused(damaged, "no SQLite header")
+
+
+def test_a_missing_path_is_a_new_journal(tmp_path: Path) -> None:
+    path = tmp_path / "new" / "j.sqlite"
+    with Journal(path) as j:
+        assert j.count() == 0 and j.health() == JournalHealth(True, 0, 0, 0, None, None)
+    with Journal(path) as j:  # and, made, it opens again
+        assert j.count() == 0
+
+
+def test_what_record_returns_is_unchanged_while_writes_succeed(tmp_path: Path) -> None:
+    tab = tj.table()
+    with Journal(tmp_path / "j.sqlite") as j:
+        _, trs = al.evaluate(tab, al.initial_bank(tab), tj.values(0), 0.0)
+        assert trs
+        events = j.record_all(tj.BOILERS, trs)
+        assert events == [(tj.BOILERS[tr.boiler], to_event(tr)) for tr in trs]
+        assert j.health().written == len(trs) and j.count() == len(trs)
+    with pytest.raises(JournalError, match="closed"):
+        j.record_all(tj.BOILERS, trs)

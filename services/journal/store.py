@@ -14,16 +14,28 @@ commits to a power failure, which aboard is the kind of upset that raises alarms
 price is one fsync per commit, paid once per tick that has transitions (the twin
 records a tick's transitions together), not per transition.
 
+Faults: a failed write (disk full, read-only, damaged) is not fatal. The transitions not
+written wait in memory, in order, in a bounded buffer (``buffer_rows``; beyond it the
+oldest are dropped and counted), ``record`` still returns their events (the twin keeps
+publishing its alarms), and the next write, or ``flush()`` on the caller's timer, writes
+them when it can. ``health()`` gives the write path as data (JournalHealth) for the
+twin's JOURNAL_FAULT alarm (docs/alarms.md). A file that is not a journal (empty, not
+SQLite, SQLite without the journal's schema, damaged) is refused at open: JournalError
+with one line naming the file and what is wrong.
+
 Threads: one writer (a lock serializes ``record``) and any number of readers, each
 thread with its own read-only connection; WAL lets them read while it writes.
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
 import sqlite3
+import stat
 import threading
 import time
+from collections import deque
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -47,6 +59,11 @@ from twin_core.twin.alarms import MODES, STALE_AFTER_S, Restored, Status, Transi
 SCHEMA_ID: Final = "boiler-twin/journal/1"
 DEFAULT_LIMIT: Final = 100
 MAX_LIMIT: Final = 10_000
+BUFFER_ROWS: Final = 10_000
+"""Transitions held in memory while writes fail; beyond it the oldest are dropped."""
+RETRY_EVERY_S: Final = 1.0
+"""While writes fail, ``record`` tries again at most this often [s]; ``flush`` always."""
+_SQLITE_HEADER: Final = b"SQLite format 3\x00"
 
 _DDL: Final = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -91,6 +108,26 @@ _ACTIVATION: Final = (
 
 class JournalError(RuntimeError):
     """The journal cannot be opened, read or written; the message says which file and why."""
+
+
+@dataclass(frozen=True)
+class JournalHealth:
+    """The journal's write path, as data (``Journal.health()``).
+
+    ok: nothing is waiting to be written (every transition recorded so far is committed,
+    or was dropped). pending: transitions held in memory, not yet written. dropped:
+    transitions lost since open, the oldest pushed out of a full buffer. written:
+    transitions committed since open. last_error: the last failed write's message (kept
+    after recovery). since: wall-clock time [s since the epoch] of the first failure of
+    the present fault; None while ok.
+    """
+
+    ok: bool
+    pending: int
+    dropped: int
+    written: int
+    last_error: str | None
+    since: float | None
 
 
 @dataclass(frozen=True)
@@ -161,54 +198,149 @@ def _finite(x: float | None) -> float | None:
     return x if x is not None and math.isfinite(x) else None
 
 
+def _line(text: str) -> str:
+    """One line: SQLite's messages (an integrity check's) may span several."""
+    return " ".join(text.split())
+
+
+def _check_file(path: Path) -> bool:
+    """Whether a journal exists at ``path`` (False: none, a new one); JournalError if
+    what is there cannot be one: not a file, empty, or not SQLite."""
+    try:
+        st = path.stat()
+    except FileNotFoundError:
+        return False
+    except OSError as exc:
+        raise JournalError(f"journal {path}: {_line(str(exc))}") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise JournalError(f"journal {path}: not a regular file")
+    if st.st_size == 0:
+        raise JournalError(
+            f"journal {path}: an empty file, not a journal (remove it to start a new one)"
+        )
+    try:
+        with path.open("rb") as f:
+            head = f.read(len(_SQLITE_HEADER))
+    except OSError as exc:
+        raise JournalError(f"journal {path}: {_line(str(exc))}") from None
+    if head != _SQLITE_HEADER:
+        raise JournalError(f"journal {path}: not a usable SQLite database (no SQLite header)")
+    return True
+
+
 class Journal:
     """An alarm journal in one SQLite file (created if missing)."""
 
     def __init__(
-        self, path: str | Path, *, synchronous: str = "FULL", readonly: bool = False
+        self,
+        path: str | Path,
+        *,
+        synchronous: str = "FULL",
+        readonly: bool = False,
+        buffer_rows: int = BUFFER_ROWS,
+        retry_every_s: float = RETRY_EVERY_S,
     ) -> None:
         """Open (the writer: create) the journal at ``path``. ``readonly``: a reader
-        only (the REST layer), which never writes and needs the file to exist."""
+        only (the REST layer), which never writes and needs the file to exist.
+        ``buffer_rows``, ``retry_every_s``: the fault buffer and retry (module docstring)."""
         self.path = Path(path)
         if synchronous not in ("FULL", "NORMAL", "EXTRA"):
             raise JournalError(f"journal {self.path}: synchronous must be FULL, NORMAL or EXTRA")
+        if buffer_rows < 1 or not retry_every_s >= 0:
+            raise JournalError(
+                f"journal {self.path}: buffer_rows must be >= 1 and retry_every_s >= 0"
+            )
         self._lock = threading.Lock()
         self._local = threading.local()
         self.readonly = readonly
+        self._synchronous = synchronous
         self._writer: sqlite3.Connection | None = None
+        self._closed = False
+        self._pending: deque[tuple[str, Transition]] = deque()
+        self._buffer_rows = buffer_rows
+        self._retry_every_s = retry_every_s
+        self._next_try = 0.0  # time.monotonic() of the next retry record() may make
+        self._dropped = 0
+        self._written = 0
+        self._last_error: str | None = None
+        self._since: float | None = None
+        exists = _check_file(self.path)
         if readonly:
-            if not self.path.is_file():
+            if not exists:
                 raise JournalError(f"journal {self.path}: no such file")
-            rows = self._query("SELECT value FROM meta WHERE key = 'schema'")
-            if not rows or rows[0][0] != SCHEMA_ID:
-                found = rows[0][0] if rows else None
+            try:
+                self._check_schema(self._reader())
+            except sqlite3.DatabaseError as exc:
+                self.close()
                 raise JournalError(
-                    f"journal {self.path}: schema {found!r}, this code reads {SCHEMA_ID!r}"
-                )
+                    f"journal {self.path}: not a usable SQLite database ({_line(str(exc))})"
+                ) from None
+            except JournalError:
+                self.close()
+                raise
             return
+        self._writer = self._open_writer(exists, check=True)
+
+    def _open_writer(self, exists: bool, *, check: bool) -> sqlite3.Connection:
+        """The writer's connection: a new journal at a path that did not exist, else the
+        existing one checked (schema, and with ``check`` SQLite's quick_check)."""
+        con: sqlite3.Connection | None = None
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             con = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False)
+            if exists:  # checked before anything is written to it
+                self._check_schema(con)
+                if check:
+                    rows = [str(r[0]) for r in con.execute("PRAGMA quick_check(3)")]
+                    if rows != ["ok"]:
+                        damage = _line("; ".join(rows))
+                        raise JournalError(f"journal {self.path}: damaged ({damage})")
             mode = con.execute("PRAGMA journal_mode=WAL").fetchone()[0]
             if str(mode).lower() != "wal":
                 raise JournalError(f"journal {self.path}: cannot use WAL (journal_mode={mode})")
-            con.execute(f"PRAGMA synchronous={synchronous}")
+            con.execute(f"PRAGMA synchronous={self._synchronous}")
             con.execute("PRAGMA foreign_keys=ON")
-            con.executescript(_DDL)
-            row = con.execute("SELECT value FROM meta WHERE key = 'schema'").fetchone()
-            if row is None:
-                con.execute("INSERT INTO meta (key, value) VALUES ('schema', ?)", (SCHEMA_ID,))
-            elif row[0] != SCHEMA_ID:
-                raise JournalError(
-                    f"journal {self.path}: schema {row[0]!r}, this code reads {SCHEMA_ID!r}"
+            if exists:
+                con.executescript(_DDL)  # what a later version of the schema adds
+            else:  # the tables and the schema row together: no half-made journal
+                con.executescript(
+                    f"BEGIN IMMEDIATE; {_DDL} INSERT INTO meta (key, value)"
+                    f" VALUES ('schema', '{SCHEMA_ID}'); COMMIT;"
                 )
+        except JournalError:
+            if con is not None:
+                con.close()
+            raise
         except sqlite3.DatabaseError as exc:
+            if con is not None:
+                con.close()
             raise JournalError(
-                f"journal {self.path}: not a usable SQLite database ({exc})"
+                f"journal {self.path}: not a usable SQLite database ({_line(str(exc))})"
             ) from None
         except OSError as exc:
-            raise JournalError(f"journal {self.path}: {exc}") from None
-        self._writer = con
+            if con is not None:
+                con.close()
+            raise JournalError(f"journal {self.path}: {_line(str(exc))}") from None
+        return con
+
+    def _check_schema(self, con: sqlite3.Connection) -> None:
+        """JournalError unless the file holds this code's journal schema."""
+        tables = [r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type = 'table'")]
+        rows = (
+            con.execute("SELECT value FROM meta WHERE key = 'schema'").fetchall()
+            if "meta" in tables
+            else []
+        )
+        if not rows:
+            have = ", ".join(sorted(tables)[:5]) or "none"
+            raise JournalError(
+                f"journal {self.path}: an SQLite database but not a journal "
+                f"(no schema row in a meta table; its tables: {have})"
+            )
+        if rows[0][0] != SCHEMA_ID:
+            raise JournalError(
+                f"journal {self.path}: schema {rows[0][0]!r}, this code reads {SCHEMA_ID!r}"
+            )
 
     # -- writing ---------------------------------------------------------------------
 
@@ -216,7 +348,8 @@ class Journal:
         self, boiler: str, transitions: Transition | Iterable[Transition]
     ) -> list[AlarmEvent]:
         """Write the transitions of one boiler ("vessel/boiler") in one transaction and
-        return their AlarmEvents, in order, once committed: publish only those."""
+        return their AlarmEvents, in order, once committed: publish only those. If the
+        write fails they are returned all the same and wait in the buffer (``health``)."""
         trs = [transitions] if isinstance(transitions, Transition) else list(transitions)
         return [ev for _, ev in self._write([(boiler, tr) for tr in trs])]
 
@@ -224,63 +357,127 @@ class Journal:
         self, boilers: Sequence[str], transitions: Iterable[Transition]
     ) -> list[tuple[str, AlarmEvent]]:
         """A whole fleet's tick in one transaction (one sync): ``Transition.boiler``
-        indexes ``boilers``. Returns the (boiler, event) pairs to publish, once committed."""
+        indexes ``boilers``. Returns the (boiler, event) pairs to publish, once committed
+        (or, if the write fails, once held in the buffer)."""
         return self._write([(boilers[tr.boiler], tr) for tr in transitions])
 
+    def flush(self) -> JournalHealth:
+        """Try now to write what waits in the buffer (the caller's timer while
+        ``health().ok`` is false); the health after the attempt."""
+        with self._lock:
+            if self._pending and not self._closed:
+                self._write_pending()
+            return self._health()
+
+    def health(self) -> JournalHealth:
+        """The write path as data: JOURNAL_FAULT while not ``ok`` (docs/alarms.md)."""
+        with self._lock:
+            return self._health()
+
+    def _health(self) -> JournalHealth:
+        return JournalHealth(
+            ok=not self._pending,
+            pending=len(self._pending),
+            dropped=self._dropped,
+            written=self._written,
+            last_error=self._last_error,
+            since=self._since,
+        )
+
     def _write(self, items: list[tuple[str, Transition]]) -> list[tuple[str, AlarmEvent]]:
-        if self._writer is None:
+        if self.readonly:
             raise JournalError(f"journal {self.path}: opened read-only")
+        if self._closed:
+            raise JournalError(f"journal {self.path}: closed")
         if not items:
             return []
         try:  # validate everything before anything is written
             out = [(boiler, to_event(tr)) for boiler, tr in items]
         except ValidationError as exc:
             raise JournalError(f"journal {self.path}: refused a transition ({exc})") from None
-        now = time.time()
         with self._lock:
-            con = self._writer
-            try:
-                con.execute("BEGIN IMMEDIATE")
-                for boiler, tr in items:
-                    cur = con.execute(
-                        "INSERT INTO transitions (boiler, alarm, t_s, state, previous, priority,"
-                        " kind, cause, message, value, limit_value, user, comment, first_out,"
-                        " shelved_until_s, recorded_at) VALUES"
-                        " (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                        (
-                            boiler,
-                            tr.alarm,
-                            tr.t_s,
-                            tr.state,
-                            tr.previous,
-                            tr.priority,
-                            tr.kind,
-                            tr.cause,
-                            tr.message,
-                            _finite(tr.value),
-                            _finite(tr.limit),
-                            tr.user,
-                            tr.comment,
-                            int(tr.first_out),
-                            _finite(tr.shelved_until_s),
-                            now,
-                        ),
-                    )
-                    con.execute(
-                        "INSERT OR REPLACE INTO current (boiler, alarm, seq) VALUES (?, ?, ?)",
-                        (boiler, tr.alarm, cur.lastrowid),
-                    )
-                con.execute("COMMIT")
-            except sqlite3.Error as exc:
-                if con.in_transaction:
-                    con.execute("ROLLBACK")
-                raise JournalError(f"journal {self.path}: write failed ({exc})") from None
+            # behind what waits already: the journal keeps the order of the transitions
+            self._pending.extend(items)
+            if self._since is None or time.monotonic() >= self._next_try:
+                self._write_pending()
+            # what a failed write leaves beyond the buffer: the oldest go, counted
+            while len(self._pending) > self._buffer_rows:
+                self._pending.popleft()
+                self._dropped += 1
         return out
 
+    def _write_pending(self) -> None:
+        """Write the buffer in one transaction; on failure keep it and note why."""
+        items = list(self._pending)
+        try:
+            if self._writer is None:  # dropped after a failure: open it again
+                self._writer = self._open_writer(_check_file(self.path), check=False)
+            self._insert(self._writer, items)
+        except (sqlite3.Error, OSError, JournalError) as exc:
+            if self._since is None:
+                self._since = time.time()
+            text = str(exc).removeprefix(f"journal {self.path}: ")
+            self._last_error = f"journal {self.path}: write failed ({_line(text)})"
+            self._next_try = time.monotonic() + self._retry_every_s
+            # a connection that failed a write starts afresh at the next try
+            if self._writer is not None:
+                with contextlib.suppress(sqlite3.Error):
+                    self._writer.close()
+                self._writer = None
+            return
+        self._pending.clear()
+        self._written += len(items)
+        self._since = None
+
+    def _insert(self, con: sqlite3.Connection, items: list[tuple[str, Transition]]) -> None:
+        now = time.time()
+        try:
+            con.execute("BEGIN IMMEDIATE")
+            for boiler, tr in items:
+                cur = con.execute(
+                    "INSERT INTO transitions (boiler, alarm, t_s, state, previous, priority,"
+                    " kind, cause, message, value, limit_value, user, comment, first_out,"
+                    " shelved_until_s, recorded_at) VALUES"
+                    " (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                    (
+                        boiler,
+                        tr.alarm,
+                        tr.t_s,
+                        tr.state,
+                        tr.previous,
+                        tr.priority,
+                        tr.kind,
+                        tr.cause,
+                        tr.message,
+                        _finite(tr.value),
+                        _finite(tr.limit),
+                        tr.user,
+                        tr.comment,
+                        int(tr.first_out),
+                        _finite(tr.shelved_until_s),
+                        now,
+                    ),
+                )
+                con.execute(
+                    "INSERT OR REPLACE INTO current (boiler, alarm, seq) VALUES (?, ?, ?)",
+                    (boiler, tr.alarm, cur.lastrowid),
+                )
+            con.execute("COMMIT")
+        except sqlite3.Error:
+            if con.in_transaction:
+                with contextlib.suppress(sqlite3.Error):  # dropped and opened again
+                    con.execute("ROLLBACK")
+            raise
+
     def close(self) -> None:
+        """A last try at what waits in the buffer (``flush``), then close."""
         with self._lock:
+            if self._pending and not self._closed:
+                self._write_pending()
+            self._closed = True
             if self._writer is not None:
                 self._writer.close()
+                self._writer = None
         con = getattr(self._local, "con", None)
         if con is not None:
             con.close()

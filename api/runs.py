@@ -4,12 +4,20 @@
 output samples, runs at once), hands it to a worker process (``api.worker``), follows
 its progress through a shared array, and keeps the finished runs' directories until
 they are older than ``run_retention_s`` or more than ``max_kept_runs`` are kept.
+
+Nothing outlives the server: its workers die with it (``api.worker.die_with_parent``),
+and its temporary work directory, ``boiler-twin-api-{pid}-…``, holds a lock file the
+server keeps locked while it lives, so the next server to start removes the directories
+whose lock is free (``sweep_work_dirs``) when the last one was killed before removing
+its own.
 """
 
 from __future__ import annotations
 
 import asyncio
+import fcntl
 import multiprocessing
+import os
 import shutil
 import tempfile
 import time
@@ -18,7 +26,7 @@ from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import IO, Any, Literal
 
 from api import worker
 from api.errors import ApiError, limit_exceeded
@@ -55,11 +63,15 @@ class RunManager:
         self.settings = settings
         self.loop = loop
         self._own_dir = settings.work_dir is None
-        self.root = (
-            Path(tempfile.mkdtemp(prefix="boiler-twin-api-"))
-            if settings.work_dir is None
-            else settings.work_dir
-        )
+        self._lock_file: IO[bytes] | None = None
+        if settings.work_dir is None:
+            # the temporary directories of servers that died without removing theirs go
+            # first; this one's is named for this pid and locked while this process lives
+            sweep_work_dirs(Path(tempfile.gettempdir()))
+            self.root = Path(tempfile.mkdtemp(prefix=f"{WORK_DIR_PREFIX}{os.getpid()}-"))
+            self._lock_file = _hold_lock(self.root / LOCK_NAME)
+        else:
+            self.root = settings.work_dir
         self.root.mkdir(parents=True, exist_ok=True)
         n = settings.max_concurrent_runs
         self._ctx = multiprocessing.get_context("spawn")
@@ -74,7 +86,7 @@ class RunManager:
                 max_workers=self.settings.max_concurrent_runs,
                 mp_context=self._ctx,
                 initializer=worker.init_worker,
-                initargs=(self._shared,),
+                initargs=(self._shared, os.getpid()),  # workers die with this process
             )
         return self._executor
 
@@ -238,7 +250,61 @@ class RunManager:
             self._executor.shutdown(wait=True, cancel_futures=True)
         if self._own_dir:
             shutil.rmtree(self.root, ignore_errors=True)
+        if self._lock_file is not None:
+            self._lock_file.close()
+            self._lock_file = None
 
 
 def _created(run: Run) -> float:
     return run.created_unix_s
+
+
+WORK_DIR_PREFIX = "boiler-twin-api-"
+"""The temporary work directories: ``boiler-twin-api-{pid}-{random}`` in the temp dir."""
+LOCK_NAME = ".lock"
+"""In each: a file its server holds an exclusive flock on while it lives."""
+
+
+def _hold_lock(path: Path) -> IO[bytes]:
+    """Hold an exclusive lock on ``path`` (created) as long as the file stays open."""
+    f = path.open("ab")
+    fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+    return f
+
+
+def sweep_work_dirs(tmp: Path) -> list[Path]:
+    """Remove the work directories in ``tmp`` whose server has died (its lock is free:
+    the kernel drops a flock with its holder, however it ends); the ones removed."""
+    swept = []
+    for d in tmp.glob(f"{WORK_DIR_PREFIX}*"):
+        if not d.is_dir() or d.is_symlink():
+            continue
+        try:
+            with (d / LOCK_NAME).open("rb") as f:
+                fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            continue  # its server lives
+        except OSError:
+            # no lock (yet, or from a version before it): it goes only if the pid in its
+            # name is one and no longer runs
+            pid = _pid_in_name(d.name)
+            if pid is None or _alive(pid):
+                continue
+        shutil.rmtree(d, ignore_errors=True)
+        swept.append(d)
+    return swept
+
+
+def _pid_in_name(name: str) -> int | None:
+    head = name.removeprefix(WORK_DIR_PREFIX).split("-", 1)[0]
+    return int(head) if head.isdigit() else None
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True

@@ -8,10 +8,19 @@ run's wall-time budget, so a run stops at its next progress report.
 
 Outputs, in the run's directory: ``result.json`` (columns of arrays), ``trajectory.csv``
 (services.offline) and ``recording.rrd`` (dashboards.recording).
+
+A worker dies with the server, whatever kills it: on Linux the kernel sends it SIGKILL
+when its parent dies (``prctl(PR_SET_PDEATHSIG)``), and everywhere a thread watches
+``os.getppid()`` and ends the process once the parent has gone.
 """
 
 from __future__ import annotations
 
+import ctypes
+import os
+import signal
+import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -29,10 +38,40 @@ class RunStoppedError(Exception):
     """The run was cancelled or ran out of wall time; the message says which."""
 
 
-def init_worker(shared: Any) -> None:
-    """Pool initializer: keep the shared progress array."""
+PR_SET_PDEATHSIG = 1
+"""prctl(2) option: the signal the kernel sends this process when its parent dies."""
+WATCH_PARENT_S = 0.5
+"""How often the fallback thread checks that the parent lives [s]."""
+
+
+def init_worker(shared: Any, parent_pid: int | None = None) -> None:
+    """Pool initializer: keep the shared progress array; die with ``parent_pid``."""
     global _shared
     _shared = shared
+    if parent_pid is not None:
+        die_with_parent(parent_pid)
+
+
+def die_with_parent(parent_pid: int) -> None:
+    """End this process when ``parent_pid`` (its parent) dies, however it dies."""
+    if sys.platform == "linux":
+        # the kernel's own: SIGKILL when the thread that spawned us ends (the server's
+        # event loop thread, which lives as long as the server)
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+    # the parent may have died before prctl; and the fallback where prctl does not exist
+    if os.getppid() != parent_pid:
+        os._exit(1)
+    threading.Thread(
+        target=_watch_parent, args=(parent_pid,), name="watch-parent", daemon=True
+    ).start()
+
+
+def _watch_parent(parent_pid: int) -> None:
+    # an orphan is adopted by init or a subreaper: its parent pid changes
+    while os.getppid() == parent_pid:
+        time.sleep(WATCH_PARENT_S)
+    os._exit(1)
 
 
 def warm() -> bool:

@@ -8,10 +8,12 @@ import errno
 import json
 import math
 import os
+import signal
 import sqlite3
 import subprocess
 import sys
 import tempfile
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -25,6 +27,8 @@ from services.bus.schemas import WhatIfRequest
 from services.journal import Journal, JournalError, to_event
 from services.journal.store import JournalHealth
 from tests import test_journal as tj
+from tests.conftest import scenario_doc
+from tests.test_api_support import AUTH, KEY, ApiServer
 from tests.test_twin_core import feed
 from twin_core.twin import alarms as al
 from twin_core.twin.bounds import MAX_FORECAST_POINTS, MIN_FORECAST_STEP_S, check_forecast_span
@@ -424,3 +428,63 @@ def test_what_record_returns_is_unchanged_while_writes_succeed(tmp_path: Path) -
         assert j.health().written == len(trs) and j.count() == len(trs)
     with pytest.raises(JournalError, match="closed"):
         j.record_all(tj.BOILERS, trs)
+
+
+# -- no orphans -----------------------------------------------------------------------------
+
+
+def _children(pid: int) -> set[int]:
+    """The pids whose parent is ``pid`` (from /proc)."""
+    out = set()
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        with contextlib.suppress(OSError, IndexError, ValueError):
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+            if int(fields[1]) == pid:
+                out.add(int(stat.parent.name))
+    return out
+
+
+def _running(pid: int) -> bool:
+    """Whether ``pid`` is a live process (a zombie waiting to be reaped is not)."""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return False
+    return state != "Z"
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="reads /proc")
+def test_killing_the_api_kills_its_workers_and_the_next_start_sweeps_its_work_dir(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("TMPDIR", str(tmp_path))  # the API's temporary work directory
+    stale = tmp_path / "boiler-twin-api-999999999-old"  # a pid that cannot run
+    stale.mkdir()
+    with ApiServer(key=KEY, max_run_wall_s=600, max_steps=2_000_000) as first:
+        pid = first.proc.pid
+        # a long run: 2 M steps of the bell_astrom model
+        doc = scenario_doc("steam_valve_step", duration_s=20_000.0, dt_s=0.01, output_dt_s=10.0)
+        r = first.client.post("/scenarios/runs", json=doc, headers=AUTH)
+        assert r.status_code == 202, r.text
+        run = r.json()["run_id"]
+        deadline = time.monotonic() + 60
+        while first.client.get(f"/scenarios/runs/{run}").json()["state"] != "running":
+            assert time.monotonic() < deadline, "the run never started"
+            time.sleep(0.1)
+        workers = _children(pid)
+        assert workers, "no worker process"
+        work = list(tmp_path.glob(f"boiler-twin-api-{pid}-*"))
+        assert len(work) == 1 and (work[0] / run).is_dir() is not None
+        assert not stale.exists(), "the start did not sweep a dead server's directory"
+        os.kill(pid, signal.SIGKILL)
+        first.proc.wait(timeout=10)
+        deadline = time.monotonic() + 5.0
+        while any(_running(w) for w in workers) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        left = [w for w in workers if _running(w)]
+        assert not left, f"workers outlived the API: {left}"
+        assert work[0].is_dir(), "nothing left to sweep: the test proves nothing"
+    with ApiServer(key=KEY) as second:
+        assert not work[0].exists(), "the next start did not sweep the dead API's directory"
+        assert len(list(tmp_path.glob(f"boiler-twin-api-{second.proc.pid}-*"))) == 1
+    assert not list(tmp_path.glob("boiler-twin-api-*")), "a clean stop leaves no directory"

@@ -341,7 +341,7 @@ class WhatIfPlan(BaseModel):
         },
     )
 
-    horizon_s: float = Field(default=600.0, gt=0.0, description="how far ahead [s]")
+    horizon_s: float = Field(default=600.0, ge=MIN_FORECAST_STEP_S, description="how far ahead [s]")
     step_s: float | None = Field(
         default=None,
         ge=MIN_FORECAST_STEP_S,

@@ -66,6 +66,9 @@ def test_the_core_refuses_too_many_points_or_a_step_over_the_horizon(twin: Fleet
     for horizon in (math.nan, math.inf, -5.0, 1e308):
         with pytest.raises(ValueError, match=r"^(horizon_s|step_s): "):
             check_forecast_span(horizon, 1.0)
+    # the fleet clamps its step to a shorter horizon: the horizon has the step's floor
+    with pytest.raises(ValueError, match=r"^horizon_s: must be a finite horizon of at least"):
+        twin.forecast(horizon_s=0.05)
 
 
 def test_a_legal_small_step_still_forecasts(twin: FleetTwin) -> None:
@@ -81,6 +84,7 @@ def test_a_legal_small_step_still_forecasts(twin: FleetTwin) -> None:
         ({"horizon_s": 600.0, "step_s": 0.1}, "step_s"),  # 6000 points
         ({"horizon_s": 10.0, "step_s": 20.0}, "step_s"),
         ({"horizon_s": 7200.0}, "horizon_s"),
+        ({"horizon_s": 0.05}, "horizon_s"),
     ],
 )
 def test_a_zenoh_what_if_out_of_bounds_is_refused_naming_the_field(
@@ -106,6 +110,7 @@ REST_BAD = [
     ({"horizon_s": 10, "step_s": 20}, "query.step_s"),
     ({"horizon_s": 600, "step_s": 0.1}, "query.step_s"),  # 6000 points
     ({"step_s": 0.5}, "query.step_s"),  # against a twin's horizon of up to 3600 s
+    ({"horizon_s": 0.05}, "query.horizon_s"),  # the twin's step clamped to it: too small
 ]
 
 
@@ -115,7 +120,7 @@ def test_rest_forecast_out_of_bounds_is_a_422_naming_the_field(
 ) -> None:
     r = api.get("/boilers/aurora/b1/forecast", params=params)
     assert r.status_code == 422, r.text
-    assert r.json()["field"] == field and "step_s" in r.json()["message"], r.json()
+    assert r.json()["field"] == field and field[6:] in r.json()["message"], r.json()
 
 
 @pytest.mark.parametrize(
@@ -124,6 +129,7 @@ def test_rest_forecast_out_of_bounds_is_a_422_naming_the_field(
         *(({"horizon_s": 60, "step_s": s}, "body.step_s") for s in (0.001, 1e-5, 5e-324, -1, 0)),
         ({"horizon_s": 10, "step_s": 20}, "body.step_s"),
         ({"horizon_s": 600, "step_s": 0.1}, "body.step_s"),
+        ({"horizon_s": 0.05}, "body.horizon_s"),
     ],
 )
 def test_rest_what_if_out_of_bounds_is_a_422_naming_the_field(
@@ -131,7 +137,7 @@ def test_rest_what_if_out_of_bounds_is_a_422_naming_the_field(
 ) -> None:
     r = api.post("/boilers/aurora/b1/forecast/what-if", json=body)
     assert r.status_code == 422, r.text
-    assert r.json()["field"] == field and "step_s" in r.json()["message"], r.json()
+    assert r.json()["field"] == field and field[5:] in r.json()["message"], r.json()
 
 
 def test_rest_non_finite_what_if_steps_are_a_422(api: httpx.Client) -> None:

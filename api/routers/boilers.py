@@ -104,7 +104,7 @@ async def get_forecast(
     horizon_s: Annotated[
         float | None,
         Query(
-            gt=0,
+            ge=MIN_FORECAST_STEP_S,
             allow_inf_nan=False,
             description="how far ahead [s]; default: the twin's",
             examples=[600],

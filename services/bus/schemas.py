@@ -589,7 +589,7 @@ class WhatIfRequest(BusModel):
     schema_id: Literal["boiler-twin/what-if/1"] = Field(
         default="boiler-twin/what-if/1", alias="schema"
     )
-    horizon_s: float = Field(default=600.0, gt=0.0, le=MAX_FORECAST_HORIZON_S)
+    horizon_s: float = Field(default=600.0, ge=MIN_FORECAST_STEP_S, le=MAX_FORECAST_HORIZON_S)
     step_s: float | None = Field(default=None, ge=MIN_FORECAST_STEP_S, le=MAX_FORECAST_STEP_S)
     inputs: dict[PlannedSignal, PlanSeries] = Field(default_factory=dict)
 

@@ -25,8 +25,12 @@ MAX_FORECAST_HORIZON_S: Final = 3_600.0
 def forecast_span_error(horizon_s: float, step_s: float | None) -> tuple[str, str] | None:
     """What is wrong with a forecast of ``horizon_s`` at ``step_s`` (None: the twin's
     step, checked where it is known): (field, message), or None if it is within bounds."""
-    if not (math.isfinite(horizon_s) and horizon_s > 0):
-        return "horizon_s", f"horizon_s: must be a finite number of seconds > 0, got {horizon_s!r}"
+    # a horizon is at least one step (the twin's step is clamped to a shorter horizon)
+    if not (math.isfinite(horizon_s) and horizon_s >= MIN_FORECAST_STEP_S):
+        return "horizon_s", (
+            f"horizon_s: must be a finite horizon of at least {MIN_FORECAST_STEP_S:g} s, "
+            f"got {horizon_s!r}"
+        )
     if step_s is None:
         return None
     if not (math.isfinite(step_s) and step_s >= MIN_FORECAST_STEP_S):

@@ -8,6 +8,7 @@ COPY twin_core ./twin_core
 COPY services ./services
 COPY api ./api
 COPY dashboards ./dashboards
+COPY boiler_twin ./boiler_twin
 RUN pip install . && useradd --create-home twin
 COPY deploy/zenoh-client.json5 /etc/boiler-twin/zenoh-client.json5
 USER twin

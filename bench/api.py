@@ -308,7 +308,7 @@ def main() -> None:
     port = free_port()
     base = f"http://127.0.0.1:{port}"
     quiet = ("--status-every", "0")
-    cli = ("-m", "services.cli")
+    cli = ("-m", "boiler_twin")
     procs = [Proc(*cli, "twin", "--boilers", "2", "--listen", ep, "--horizon", "120", *quiet)]
     rounds: list[list[dict[str, Any]]] = []
     try:

@@ -91,7 +91,7 @@ def service(*args: str, cpus: set[int] | None = None) -> subprocess.Popen[str]:
     """``boiler-twin ARGS`` as a process; on the CPUs ``cpus`` only, if given."""
     env = dict(os.environ, PYTHONPATH=str(ROOT), PYTHONUNBUFFERED="1")
     return subprocess.Popen(
-        [sys.executable, "-m", "services.cli", *args],
+        [sys.executable, "-m", "boiler_twin", *args],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,

@@ -85,7 +85,7 @@ def measure(boilers: int, mode: str, seconds: float = 10.0) -> dict[str, float]:
     assert sub.stdout is not None
     sub.stdout.readline()
     sensors = subprocess.Popen(
-        [sys.executable, "-m", "services.cli", "sensors", "--boilers", str(boilers),
+        [sys.executable, "-m", "boiler_twin", "sensors", "--boilers", str(boilers),
          "--connect", endpoint, "--publish", "batches", "--duration", str(seconds + 8),
          "--status-every", "0"],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=ROOT, env=env,

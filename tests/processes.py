@@ -24,7 +24,7 @@ def free_port() -> int:
 
 
 class BoilerTwin:
-    """``python -m services.cli COMMAND ARGS`` with stdout and stderr read on threads."""
+    """``python -m boiler_twin COMMAND ARGS`` with stdout and stderr read on threads."""
 
     def __init__(self, command: str, *args: str) -> None:
         env = dict(os.environ)
@@ -32,7 +32,7 @@ class BoilerTwin:
         env["PYTHONUNBUFFERED"] = "1"
         self.command = command
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "services.cli", command, *args],
+            [sys.executable, "-m", "boiler_twin", command, *args],
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,

@@ -14,7 +14,7 @@ import httpx
 import numpy as np
 import pytest
 
-from services.cli import main as cli_main
+from boiler_twin.cli import main as cli_main
 from tests.conftest import scenario_doc
 from tests.test_api_support import AUTH, ApiServer, FakeTwin, twin_state
 from tests.test_api_support import wait_for as wait_until

@@ -1,7 +1,7 @@
 """What the API tests share (no tests here): the API as a real process, and a stand-in
 twin on a real zenoh peer session.
 
-``ApiServer`` runs ``python -m services.cli api --port P --connect E`` with its settings
+``ApiServer`` runs ``python -m boiler_twin api --port P --connect E`` with its settings
 in the environment and waits for ``/health``; leaving it sends SIGINT (uvicorn's clean
 stop, which runs the lifespan's shutdown). ``FakeTwin`` is a zenoh peer listening on a
 free loopback port: it declares the liveliness tokens of its boilers and answers
@@ -93,7 +93,7 @@ class ApiServer:
             prefix="api-", suffix=".log", delete=False
         )
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "services.cli", "api", "--port", str(self.port), *args],
+            [sys.executable, "-m", "boiler_twin", "api", "--port", str(self.port), *args],
             stdout=self.log,
             stderr=subprocess.STDOUT,
             cwd=REPO,

@@ -4,20 +4,25 @@ from __future__ import annotations
 
 import csv
 import json
+import os
+import socket
 import subprocess
 import sys
 from collections import defaultdict
+from collections.abc import Iterator
+from importlib.metadata import version
 from pathlib import Path
 
 import pytest
 import rerun as rr
 
+from tests.test_architecture import imported_modules
 from twin_core.model.scenario import builtin_names
 
 
 def run_cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        [sys.executable, "-m", "services.cli", *args],
+        [sys.executable, "-m", "boiler_twin", *args],
         capture_output=True,
         text=True,
         timeout=120,
@@ -133,3 +138,112 @@ def test_usage_errors_are_one_line() -> None:
     res = run_cli("scenario", "run")
     assert res.returncode == 2
     assert len(res.stderr.strip().splitlines()) == 1 and "--out" in res.stderr
+
+
+def one_error_line(res: subprocess.CompletedProcess[str], needle: str) -> None:
+    """Status 2 and one line on stderr containing ``needle``, no traceback."""
+    assert res.returncode == 2, (res.returncode, res.stderr)
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("boiler-twin"), res.stderr
+    assert needle in lines[0] and "Traceback" not in res.stderr
+
+
+def test_version_is_the_installed_distribution_s() -> None:
+    res = run_cli("--version")
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.strip() == f"boiler-twin {version('boiler-twin')}"
+
+
+def test_scenario_list_as_json_is_an_array_of_the_built_ins() -> None:
+    res = run_cli("scenario", "list", "--json")
+    assert res.returncode == 0, res.stderr
+    listed = json.loads(res.stdout)
+    assert [s["name"] for s in listed] == builtin_names()
+    for s in listed:
+        assert s["model"] in ("seed", "bell_astrom") and s["description"]
+        assert s["duration_s"] > 0 and s["dt_s"] > 0
+
+
+@pytest.mark.parametrize("args", [("scenario", "list"), ("structure", "--json")])
+def test_a_reader_that_is_gone_ends_the_command_quietly(args: tuple[str, ...]) -> None:
+    read, write = os.pipe()
+    os.close(read)  # as `| head -1` once it has its line: every write is a broken pipe
+    try:
+        res = subprocess.run(
+            [sys.executable, "-m", "boiler_twin", *args],
+            stdout=write,
+            stderr=subprocess.PIPE,
+            text=True,
+            timeout=120,
+        )
+    finally:
+        os.close(write)
+    assert res.returncode == 0 and res.stderr == ""
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        ((), "a command is required"),
+        (("scenario",), "a command is required: list, run"),
+        (("--bogus",), "unrecognized arguments: --bogus"),
+        (("sensors", "--boilers", "0"), "--boilers:"),
+        (("sensors", "--speed", "fast"), "--speed:"),
+        (("sensors", "--fault", "steam_leak,start=5"), "needs magnitude"),
+        (("sensors", "--connect", "localhost"), "bad zenoh endpoint"),
+        (("twin", "--duration", "0"), "--duration:"),
+        (("twin", "--model", "nope"), "unknown model 'nope'"),
+        (("demo", "--speed", "0"), "--speed:"),
+        (("demo", "--port", "70000"), "--port:"),
+        (("api", "--port", "-1"), "--port:"),
+        (("inject",), "SPEC"),
+        (("inject", "steam_leak,magnitude=0.1"), "name the boiler"),
+        (("structure", "--model", "nope"), "--model:"),
+        (("sensors", "--zenoh-config", "/no/such.json5"), "/no/such.json5"),
+    ],
+)
+def test_bad_flags_and_values_are_one_line_and_status_2(args: tuple[str, ...], needle: str) -> None:
+    one_error_line(run_cli(*args), needle)
+
+
+@pytest.fixture
+def taken_port() -> Iterator[int]:
+    """A loopback port with a listener on it, for as long as the test runs."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        yield int(s.getsockname()[1])
+
+
+def test_a_zenoh_endpoint_that_cannot_be_listened_on_is_one_line(taken_port: int) -> None:
+    ep = f"tcp/127.0.0.1:{taken_port}"
+    res = run_cli("sensors", "--listen", ep, "--duration", "1", "--status-every", "0")
+    one_error_line(res, "zenoh: ")
+    assert "Address already in use" in res.stderr and ".rs:" not in res.stderr
+    one_error_line(run_cli("inject", "steam_leak,magnitude=0.1,boiler=b1", "--listen", ep), ep)
+
+
+def test_a_port_in_use_is_one_line_for_the_api_and_the_demo(taken_port: int) -> None:
+    one_error_line(run_cli("api", "--port", str(taken_port)), f"port {taken_port}")
+    res = run_cli("demo", "--port", str(taken_port), "--duration", "1")
+    one_error_line(res, f"port {taken_port} on 127.0.0.1: already in use")
+
+
+def test_a_journal_that_cannot_be_opened_is_one_line(tmp_path: Path) -> None:
+    (tmp_path / "a_file").write_text("")
+    journal = tmp_path / "a_file" / "journal.sqlite"
+    res = run_cli("twin", "--journal", str(journal), "--idle-timeout", "1")
+    one_error_line(res, f"journal {journal}")
+
+
+def test_services_import_nothing_from_api_and_nothing_imports_the_entry_points() -> None:
+    root = Path(__file__).resolve().parents[1]
+    for package, forbidden in (
+        ("services", {"api", "boiler_twin"}),
+        ("api", {"boiler_twin"}),
+        ("dashboards", {"boiler_twin"}),
+        ("twin_core", {"boiler_twin"}),
+    ):
+        for path in sorted((root / package).rglob("*.py")):
+            bad = imported_modules(path) & forbidden
+            assert not bad, f"{path.relative_to(root)} imports {sorted(bad)}"

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from services.cli import build_parser
+from boiler_twin.cli import commands, parse
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -39,9 +39,7 @@ def compose() -> dict[str, object]:
 
 
 def subcommands() -> set[str]:
-    parser = build_parser()
-    action = next(a for a in parser._actions if a.dest == "command")
-    return set(action.choices)  # type: ignore[arg-type]
+    return set(commands())
 
 
 def test_every_project_service_runs_an_existing_boiler_twin_command(compose: dict) -> None:
@@ -55,7 +53,7 @@ def test_every_project_service_runs_an_existing_boiler_twin_command(compose: dic
         assert command[0] == "boiler-twin", f"{name}: command must start with boiler-twin"
         assert command[1] in known, f"{name}: 'boiler-twin {command[1]}' does not exist"
         # the arguments parse as the real CLI would parse them
-        build_parser().parse_args(command[1:])
+        parse(command[1:])
         assert svc["build"]["dockerfile"] == "Dockerfile"
     assert (ROOT / "Dockerfile").exists()
 

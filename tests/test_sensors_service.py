@@ -55,7 +55,7 @@ def client_file(folder: Path, endpoint: str) -> Path:
 
 
 class Service(BoilerTwin):
-    """``python -m services.cli sensors ARGS`` (no status lines) as a process."""
+    """``python -m boiler_twin sensors ARGS`` (no status lines) as a process."""
 
     def __init__(self, *args: str) -> None:
         super().__init__("sensors", "--status-every", "0", *args)

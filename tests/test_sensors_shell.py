@@ -8,6 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from boiler_twin.cli import main as cli_main
 from services.bus import (
     BoilerId,
     DecodeError,
@@ -19,7 +20,6 @@ from services.bus import (
     decode_any,
 )
 from services.bus.schemas import FaultCommand
-from services.cli import main as cli_main
 from services.sensors.commands import FaultIntake
 from services.sensors.publishing import MemorySink, Wire
 from services.sensors.settings import FaultSpecError, SensorSettings, parse_fault_spec

@@ -4,7 +4,7 @@ The shell around twin_core.plant.onboard: it builds the fleet from the settings,
 sensor time (``speed`` × wall time), publishes the samples due at each step, takes fault
 commands from the bus, publishes the ground truth of every fault, and stops cleanly on
 SIGINT / SIGTERM or after ``duration_s`` of sensor time. ``main(config, settings)`` is
-the typed entry; services/cli.py parses the command line into its arguments.
+the typed entry; boiler_twin/cli.py parses the command line into its arguments.
 
 Keys (services.bus.keys): ``{prefix}/{vessel}/{boiler}/sensor/{signal}`` (SensorSample)
 or ``.../batch/sensor`` (SensorBatch), ``.../sim/fault`` (FaultCommand in: a subscriber

@@ -14,10 +14,10 @@ import socket
 import sys
 import threading
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from boiler_twin.settings import DemoSettings, check_port
 from services.bus.zenoh_config import embedded_config
 from services.sensors.service import main as run_sensors
 from services.sensors.service import stop_on_signals
@@ -25,18 +25,6 @@ from services.sensors.settings import SensorSettings, parse_fault_spec
 from services.twin.service import Summary as TwinSummary
 from services.twin.service import main as run_twin
 from services.twin.settings import TwinSettings
-
-
-@dataclass(frozen=True)
-class DemoSettings:
-    boilers: int = 2
-    duration_s: float | None = 600.0
-    speed: float = 10.0
-    rrd: Path = Path("out/demo/twin.rrd")
-    port: int = 8000
-    seed: int = 0
-    fault: bool = True
-    api: bool = True
 
 
 def _free_port() -> int:
@@ -74,7 +62,10 @@ def _start_api(port: int, endpoint: str, journal: Path) -> tuple[Any, threading.
 
 
 def main(settings: DemoSettings) -> TwinSummary:
-    """Run the demo; the twin's summary when it ends."""
+    """Run the demo; the twin's summary when it ends. OSError, before anything starts,
+    if the API's port is taken."""
+    if settings.api:
+        check_port("127.0.0.1", settings.port)
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
     stop = threading.Event()
     caught: list[str] = []

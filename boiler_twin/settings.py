@@ -24,8 +24,10 @@ class DemoSettings(BaseModel):
     rrd: Path = Field(default=Path("out/demo/twin.rrd"), description="the rerun recording")
     port: int = Field(default=8000, ge=0, le=65535, description="TCP port of the REST API")
     seed: int = Field(default=0, ge=0, description="seeds coefficients, noise and voyage")
-    fault: bool = Field(default=True, description="a steam leak on the last boiler halfway")
-    api: bool = Field(default=True, description="serve the REST API")
+    fault: bool = Field(
+        default=True, description="inject a steam leak on the last boiler halfway (or not)"
+    )
+    api: bool = Field(default=True, description="serve the REST API (or not)")
 
 
 def check_port(host: str, port: int) -> None:

@@ -206,6 +206,21 @@ def test_bad_flags_and_values_are_one_line_and_status_2(args: tuple[str, ...], n
     one_error_line(run_cli(*args), needle)
 
 
+def test_the_environment_fills_what_the_command_line_does_not_give() -> None:
+    env = {**os.environ, "BOILER_TWIN_TWIN_MODEL": "nope", "BOILER_TWIN_SENSORS_BOILERS": "0"}
+    res = subprocess.run(
+        [sys.executable, "-m", "boiler_twin", "twin"], capture_output=True, text=True, env=env
+    )
+    one_error_line(res, "--model: unknown model 'nope'")
+    res = subprocess.run(
+        [sys.executable, "-m", "boiler_twin", "sensors", "--boilers", "0"],
+        capture_output=True,
+        text=True,
+        env={**os.environ, "BOILER_TWIN_SENSORS_BOILERS": "2"},
+    )
+    one_error_line(res, "--boilers:")  # the command line wins
+
+
 @pytest.fixture
 def taken_port() -> Iterator[int]:
     """A loopback port with a listener on it, for as long as the test runs."""

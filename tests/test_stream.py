@@ -6,7 +6,7 @@ import numpy as np
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
-from twin_core.twin.stream import CODES, Sample, StreamAligner, StreamPolicy, Verdict
+from twin_core.twin.stream import CODES, REJECTED, Sample, StreamAligner, StreamPolicy, Verdict
 
 
 def sample(t: float, seq: int, boiler: int = 0, signal: int = 0, value: float = 1.0) -> Sample:
@@ -82,7 +82,7 @@ def test_every_sample_is_accounted_for_and_release_is_in_time_order(
     released += a.flush()
     times = [s.t_s for s in released]
     assert times == sorted(times)
-    rejected = sum(a.counts[k] for k in ("duplicate", "too_late", "future"))
+    rejected = sum(a.counts[v.value] for v in REJECTED)
     assert len(released) + rejected == len(arrivals)
     assert np.all(a.missed >= 0)
 

@@ -1,17 +1,49 @@
 """Putting asynchronous sensor samples in time order, with a defined treatment for each case.
 
-Samples arrive at different rates, late, out of order, duplicated or not at all. The
-twin advances on sensor time, not wall time; each boiler's clock is the newest
-measurement time seen from it. A sample is
+Samples arrive at different rates, late, out of order, duplicated, from a restarted
+gateway, from a second sender, or forged. The twin advances on sensor time, not wall
+time; each boiler's clock is the newest (mapped, see below) measurement time accepted
+from it. Each (boiler, signal) is a *stream*, judged against its own history. A sample is
 
 - **accepted** and applied in time order once its boiler's clock has passed it by the
   lateness window (``release``), even if it arrived out of order;
-- **duplicate**: its (signal, sequence number) was seen already: dropped and counted;
+- **duplicate**: the same (seq, time, value) was seen already: dropped and counted
+  (a sample with a seen ``seq`` but other content is not a duplicate: it is accepted);
 - **too late**: older than what has been applied for its boiler: rejected and counted,
   since applying it would rewrite the past;
-- **future**: more than ``max_future_s`` ahead of the boiler's clock: rejected and counted,
-  so one bad timestamp cannot drag the clock forward;
-- a sequence number that jumps counts the samples **missed** in between.
+- **future**: more than ``max_step_s`` ahead of its stream's recent times, or more than
+  ``max_future_s`` ahead of the boiler's clock: rejected and counted;
+- **seq jump**: its ``seq`` runs further ahead of the stream's recent ones than its rate
+  could produce in the elapsed time plus a margin, or lies a whole duplicate window
+  behind the newest: rejected and counted;
+- **foreign source**: from a source other than the stream's owner: rejected and counted.
+
+Jumps. A stream's *recent* seq and time are the medians of its last 2K+1 accepted
+samples (K = ``reanchor_after``), so K samples, whatever they hold, cannot move them: a
+burst of at most K forged samples cannot make the stream's later genuine samples look
+like jumps, and whatever it gets accepted lies at most ``max_step_s`` ahead of the
+genuine times. A real jump (a clock correction, a gateway restarted without an epoch)
+is a run of rejections that agree with each other: after K of them in a row, the next
+that agrees re-anchors the stream there (accepted, counted as ``reanchor``). A stream
+that keeps jumping is flagged (``jumping``) for the twin to raise a sensor alarm from.
+
+Identity. A sample carries its source's name (interned as a code, ``source_code``) and
+the source's epoch (a boot id chosen at each start). The first source of a stream owns
+it; another source's samples are rejected as ``foreign_source`` until it has sent
+``takeover_after`` samples in a row with none from the owner between (the owner silent
+for that long), when it takes the stream over (counted as ``takeover``). A new epoch
+from the owner is a restarted gateway: a new stream, accepted at once; the old epoch's
+sequence bookkeeping ends there (counted as ``restart``).
+
+Time mapping. A restarted gateway's sensor time may start again from 0 while the twin's
+estimate of the boiler is far ahead. A stream that restarts, is taken over or re-anchors
+at a time that does not continue its boiler's timeline is given an offset so that it
+continues at the boiler's clock; released samples carry mapped times, so that a boiler's
+times never run backwards. A stream that continues (the usual case) has offset 0.
+
+Counters stay bounded by what happened: every sample gets exactly one verdict; a gap
+counted as ``missed`` is at most the duplicate window per accepted sample and is taken
+back when the missing sample arrives.
 
 Between samples each signal holds its last value and ages; past ``stale_after_s`` it is
 marked stale. ``quality`` gives ages and stale flags for the state to carry.
@@ -38,42 +70,102 @@ class Verdict(Enum):
     DUPLICATE = "duplicate"
     TOO_LATE = "too_late"
     FUTURE = "future"
+    SEQ_JUMP = "seq_jump"
+    FOREIGN_SOURCE = "foreign_source"
 
 
-REJECTED = frozenset({Verdict.DUPLICATE, Verdict.TOO_LATE, Verdict.FUTURE})
+REJECTED = frozenset(
+    {Verdict.DUPLICATE, Verdict.TOO_LATE, Verdict.FUTURE, Verdict.SEQ_JUMP, Verdict.FOREIGN_SOURCE}
+)
+JUMPS = frozenset({Verdict.FUTURE, Verdict.SEQ_JUMP})
+"""Rejections that count towards re-anchoring a stream."""
+EVENTS = ("restart", "takeover", "reanchor")
+"""Stream events counted in ``StreamAligner.counts`` beside the verdicts (and "released")."""
+
+SEQ_WINDOW = 64
+"""Sequence numbers remembered per signal behind the newest, for duplicate detection."""
 
 
 @dataclass(frozen=True)
 class StreamPolicy:
-    """How long to wait for late samples, when a signal is stale, what is too far ahead."""
+    """How long to wait for late samples, when a signal is stale, what is too far ahead,
+    and how a stream's jumps, restarts and second sources are treated."""
 
     lateness_s: float = 0.5
     stale_after_s: float = 2.0
     max_future_s: float = 60.0
+    max_step_s: float = 5.0
+    """A sample further ahead of its stream's recent time [s] is a jump (``future``)."""
+    seq_margin: int = 8
+    """Sequence numbers a sample may run ahead of its stream's recent ones, beyond what
+    ``max_rate_hz`` produces in the elapsed time."""
+    max_rate_hz: float = 50.0
+    """The fastest a stream may produce samples [1/s]."""
+    reanchor_after: int = 3
+    """K: a burst of K samples cannot move a stream; after K agreeing jumps, the next
+    agreeing one re-anchors it."""
+    takeover_after: int = 20
+    """Samples in a row from a second source, none from the owner between, to take over."""
+    steady_after: int = 100
+    """Accepted samples in a row after which a stream's past jumps are forgotten."""
 
     def __post_init__(self) -> None:
-        for name in ("lateness_s", "stale_after_s", "max_future_s"):
+        for name in ("lateness_s", "stale_after_s", "max_future_s", "max_step_s", "max_rate_hz"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"stream policy {name} must be a non-negative number, got {v}")
+        if not 1 <= self.reanchor_after <= 15:
+            raise ValueError(
+                f"stream policy reanchor_after must be 1…15, got {self.reanchor_after}"
+            )
+        if not 0 <= self.seq_margin < SEQ_WINDOW:
+            raise ValueError(f"stream policy seq_margin must be 0…{SEQ_WINDOW - 1}")
+        for name in ("takeover_after", "steady_after"):
+            if getattr(self, name) <= self.reanchor_after:
+                raise ValueError(f"stream policy {name} must exceed reanchor_after")
+
+    @property
+    def ring(self) -> int:
+        """Accepted samples a stream's recent seq and time are the medians of (2K+1)."""
+        return 2 * self.reanchor_after + 1
+
+    @property
+    def max_seq_ahead(self) -> int:
+        """Most a sample's seq may run ahead of the recent one, so that the newest stays
+        within the duplicate window of every genuine sample after it."""
+        return SEQ_WINDOW - self.ring - 1
 
 
 @dataclass(frozen=True, order=True)
 class Sample:
-    """One measurement of a boiler's signal, in sensor time."""
+    """One measurement of a boiler's signal, in sensor time; ``source`` is the code of
+    its sender (``StreamAligner.source_code``, 0: unnamed) and ``epoch`` its boot id."""
 
     t_s: float
     boiler: int
     signal: int
     seq: int
     value: float
+    source: int = 0
+    epoch: int = 0
 
 
 CODES: tuple[Verdict, ...] = tuple(Verdict)
 """Verdict of each code ``offer_many`` returns (its index in this tuple)."""
-_ACC, _OOO, _DUP, _LATE, _FUT = (CODES.index(v) for v in Verdict)
-SEQ_WINDOW = 64
-"""Sequence numbers remembered per signal behind the newest, for duplicate detection."""
+_ACC, _OOO, _DUP, _LATE, _FUT, _SEQ, _FOREIGN = (CODES.index(v) for v in Verdict)
+
+# odd 64-bit constants mixing seq, time and value into one word (duplicate detection)
+_MIX = (np.uint64(0x9E3779B97F4A7C15), np.uint64(0xC2B2AE3D27D4EB4F), np.uint64(0x165667B19E3779F9))
+
+
+def _content(q: np.ndarray, t: FloatArray, v: FloatArray) -> np.ndarray:
+    """A 64-bit digest of each sample's (seq, time, value); equal for a resent sample."""
+    h: np.ndarray = (
+        (q.astype(np.uint64) * _MIX[0])
+        ^ (np.ascontiguousarray(t, dtype=np.float64).view(np.uint64) * _MIX[1])
+        ^ (np.ascontiguousarray(v, dtype=np.float64).view(np.uint64) * _MIX[2])
+    )
+    return h
 
 
 @dataclass(frozen=True)
@@ -126,25 +218,71 @@ class StreamAligner:
     """Time ordering and data quality for a fleet's sensor samples.
 
     The bookkeeping is in arrays over (boiler, signal), so a whole batch of samples is
-    judged in a few numpy operations (``offer_many``); ``offer`` takes one. Duplicates are
-    recognised within the last SEQ_WINDOW sequence numbers of a signal; a sequence number
-    further behind than that is taken for a replay and counted as a duplicate too.
+    judged in a few numpy operations (``offer_many``); ``offer`` takes one. Samples of
+    one stream are judged one after the other, as if offered singly; the boilers' clocks
+    move once per pass over a batch's streams, as before.
+
+    Per stream, for the twin to report: ``missed`` (sequence gaps), ``jumps`` (samples
+    rejected as jumps), ``reanchors``, ``restarts``, ``foreign`` (samples of a second
+    source rejected) and ``jumping`` (a stream that keeps jumping).
     """
 
     def __init__(self, n_boilers: int, n_signals: int, policy: StreamPolicy | None = None):
-        self.policy = policy or StreamPolicy()
+        self.policy = p = policy or StreamPolicy()
         self.n_boilers, self.n_signals = n_boilers, n_signals
-        self.clock_s = np.full(n_boilers, -np.inf)  # newest measurement time per boiler
+        shape = (n_boilers, n_signals)
+        self.clock_s = np.full(n_boilers, -np.inf)  # newest (mapped) time per boiler
         self.applied_s = np.full(n_boilers, -np.inf)  # time up to which samples were released
-        self.last_t = np.full((n_boilers, n_signals), -np.inf)
-        self.last_value = np.full((n_boilers, n_signals), np.nan)
-        self.last_seq = np.full((n_boilers, n_signals), -1, dtype=np.int64)
-        # bit k set: sequence number last_seq − k has been seen
-        self._window = np.zeros((n_boilers, n_signals), dtype=np.uint64)
+        self.last_t = np.full(shape, -np.inf)
+        self.last_value = np.full(shape, np.nan)
+        self.last_seq = np.full(shape, -1, dtype=np.int64)
+        # bit k set: sequence number last_seq − k has been seen; its content digest is
+        # kept in slot seq mod SEQ_WINDOW
+        self._window = np.zeros(shape, dtype=np.uint64)
+        self._digest = np.zeros((*shape, SEQ_WINDOW), dtype=np.uint64)
+        # identity: the owning source's code (−1: none yet), its epoch, the time offset
+        self.owner = np.full(shape, -1, dtype=np.int64)
+        self.epoch = np.zeros(shape, dtype=np.int64)
+        self.offset_s = np.zeros(shape)
+        self._sources: dict[str, int] = {"": 0}
+        # the last 2K+1 accepted seqs and (mapped) times, and how many were written
+        self._qring = np.zeros((*shape, p.ring), dtype=np.int64)
+        self._tring = np.zeros((*shape, p.ring))
+        self._qn = np.zeros(shape, dtype=np.int64)
+        self._tn = np.zeros(shape, dtype=np.int64)
+        # the run of agreeing jumps: its last seq and (raw) time, and its length
+        self._cand_q = np.zeros(shape, dtype=np.int64)
+        self._cand_t = np.zeros(shape)
+        self._cand_n = np.zeros(shape, dtype=np.int64)
+        # a second source's run of samples with none from the owner between
+        self._rival = np.full(shape, -1, dtype=np.int64)
+        self._rival_n = np.zeros(shape, dtype=np.int64)
+        self._restarted = np.zeros(shape, dtype=bool)  # started by a restart or takeover
+        self._steady = np.zeros(shape, dtype=np.int64)  # accepted in a row
+        self._unsteady = np.zeros(shape, dtype=np.int64)  # jumps since last steady
         self._pending: list[tuple[FloatArray, np.ndarray, np.ndarray, np.ndarray, FloatArray]] = []
         self._n_pending = 0
         self.counts: Counter[str] = Counter()
-        self.missed = np.zeros((n_boilers, n_signals), dtype=np.int64)
+        self.missed = np.zeros(shape, dtype=np.int64)
+        self.jumps = np.zeros(shape, dtype=np.int64)
+        self.reanchors = np.zeros(shape, dtype=np.int64)
+        self.restarts = np.zeros(shape, dtype=np.int64)
+        self.takeovers = np.zeros(shape, dtype=np.int64)
+        self.foreign = np.zeros(shape, dtype=np.int64)
+
+    def source_code(self, name: str) -> int:
+        """The code of a source's name for ``offer_many`` (interned; "" is 0)."""
+        code = self._sources.get(name)
+        if code is None:
+            code = self._sources[name] = len(self._sources)
+        return code
+
+    @property
+    def jumping(self) -> np.ndarray:
+        """(boilers, signals): streams that jumped more than one re-anchor's worth since
+        they were last steady for ``steady_after`` samples."""
+        flags: np.ndarray = self._unsteady > self.policy.reanchor_after + 1
+        return flags
 
     def offer(self, s: Sample) -> Verdict:
         """Take one arriving sample; returns what was done with it (and counts it)."""
@@ -154,6 +292,8 @@ class StreamAligner:
             np.array([s.t_s]),
             np.array([s.seq]),
             np.array([s.value]),
+            np.array([s.source]),
+            np.array([s.epoch]),
         )
         return CODES[int(code[0])]
 
@@ -164,59 +304,258 @@ class StreamAligner:
         t_s: FloatArray,
         seq: np.ndarray,
         value: FloatArray,
+        source: np.ndarray | int | None = None,
+        epoch: np.ndarray | int | None = None,
     ) -> np.ndarray:
         """Take arriving samples, in arrival order; the verdict code of each (see CODES).
 
-        Samples of the same (boiler, signal) are judged one after the other, as if offered
-        singly; different signals are judged together.
+        ``source`` (codes from ``source_code``) and ``epoch``: per sample or one for all;
+        None: 0, an unnamed source without epochs. Samples of the same (boiler, signal)
+        are judged one after the other, as if offered singly; different signals are
+        judged together.
         """
         boiler = np.asarray(boiler, dtype=np.int64)
         signal = np.asarray(signal, dtype=np.int64)
         t_s = np.asarray(t_s, dtype=np.float64)
         seq = np.asarray(seq, dtype=np.int64)
         value = np.asarray(value, dtype=np.float64)
-        codes = np.empty(len(t_s), dtype=np.int8)
-        todo = np.arange(len(t_s))
+        n = len(t_s)
+        src = np.broadcast_to(np.asarray(0 if source is None else source, dtype=np.int64), n)
+        ep = np.broadcast_to(np.asarray(0 if epoch is None else epoch, dtype=np.int64), n)
+        codes = np.empty(n, dtype=np.int8)
+        mapped = np.empty(n)
+        todo = np.arange(n)
         while len(todo):
             # the first remaining sample of each (boiler, signal) goes in this pass
             flat = boiler[todo] * self.n_signals + signal[todo]
             first = _first_of_each(flat, self.n_boilers * self.n_signals)
             now = todo[first]
-            codes[now] = self._judge(boiler[now], signal[now], t_s[now], seq[now])
+            codes[now], mapped[now] = self._judge(
+                boiler[now], signal[now], t_s[now], seq[now], value[now], src[now], ep[now]
+            )
             mask = np.ones(len(todo), dtype=bool)
             mask[first] = False
             todo = todo[mask]
         # held in arrival order, as if offered singly (a release at one time keeps it)
         take = np.flatnonzero((codes == _ACC) | (codes == _OOO))
         if len(take):
-            self._pending.append((t_s[take], boiler[take], signal[take], seq[take], value[take]))
+            self._pending.append((mapped[take], boiler[take], signal[take], seq[take], value[take]))
             self._n_pending += len(take)
         tally = np.bincount(codes, minlength=len(CODES))
-        for k, n in enumerate(tally.tolist()):
-            if n:
-                self.counts[CODES[k].value] += n
+        for k, count in enumerate(tally.tolist()):
+            if count:
+                self.counts[CODES[k].value] += count
         return codes
 
-    def _judge(self, b: np.ndarray, j: np.ndarray, t: FloatArray, q: np.ndarray) -> np.ndarray:
-        """Verdicts of samples with distinct (boiler, signal), and the bookkeeping."""
+    # -- judging -------------------------------------------------------------------------
+
+    def _anchor(self, b: np.ndarray) -> FloatArray:
+        """Where a stream that does not continue its boiler's timeline is put: the
+        boiler's clock (or what was applied, if later); NaN for a boiler not heard yet."""
+        a: FloatArray = np.fmax(self.clock_s[b], self.applied_s[b])
+        return np.where(np.isfinite(a), a, np.nan)
+
+    def _median(self, ring: np.ndarray, b: np.ndarray, j: np.ndarray) -> np.ndarray:
+        """The middle of each stream's ring (a filled ring: copies until 2K+1 came)."""
+        rows = ring.reshape(-1, self.policy.ring)[b * self.n_signals + j]
+        rows.sort(axis=1)
+        out: np.ndarray = rows[:, self.policy.reanchor_after]
+        return out
+
+    def _allow(self, elapsed_s: FloatArray) -> np.ndarray:
+        """How far a seq may run ahead after ``elapsed_s`` of the stream's time."""
+        p = self.policy
+        rate = np.ceil(p.max_rate_hz * np.clip(elapsed_s, 0.0, p.max_step_s))
+        out: np.ndarray = np.minimum(p.seq_margin + rate, p.max_seq_ahead).astype(np.int64)
+        return out
+
+    def _start(
+        self,
+        b: np.ndarray,
+        j: np.ndarray,
+        t: FloatArray,
+        q: np.ndarray,
+        src: np.ndarray,
+        ep: np.ndarray,
+        fresh: np.ndarray,
+    ) -> None:
+        """A new stream on (b, j): new owner or epoch, sequence bookkeeping from q."""
+        p = self.policy
+        self.owner[b, j], self.epoch[b, j] = src, ep
+        # the time base continues if it lies near the stream's recent time (the
+        # boiler's clock for a stream never heard); else it is mapped onto the clock
+        has_t = self._tn[b, j] > 0
+        ref = np.where(has_t, self._median(self._tring, b, j), self.clock_s[b])
+        keep = ~np.isfinite(ref) | (np.abs(t - ref) <= p.max_step_s) | fresh
+        anchor = self._anchor(b)
+        self.offset_s[b, j] = np.where(keep | np.isnan(anchor), 0.0, anchor - t)
+        self.last_seq[b, j] = q - 1
+        self._window[b, j] = 0
+        self._qn[b, j] = 0
+        self._cand_n[b, j] = 0
+        self._tn[b[fresh], j[fresh]] = 0
+        self._restarted[b, j] = ~fresh
+
+    def _identify(
+        self,
+        b: np.ndarray,
+        j: np.ndarray,
+        t: FloatArray,
+        q: np.ndarray,
+        src: np.ndarray,
+        ep: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Sources and epochs: (foreign, started) flags; starts the new streams."""
+        p = self.policy
+        owner = self.owner[b, j]
+        if np.array_equal(src, owner) and np.array_equal(ep, self.epoch[b, j]):
+            # the usual case: every stream goes on as it was
+            self._rival_n[b, j] = 0
+            none = np.zeros(len(b), dtype=bool)
+            return none, none
+        fresh = owner < 0
+        mine = fresh | (src == owner)
+        # a second source's samples count in a run, broken by any from the owner
+        rival_n = np.where(~mine & (self._rival[b, j] == src), self._rival_n[b, j] + 1, 1)
+        takeover = ~mine & (rival_n >= p.takeover_after)
+        other = ~mine
+        self._rival[b[other], j[other]] = src[other]
+        self._rival_n[b[other], j[other]] = np.where(takeover[other], 0, rival_n[other])
+        self._rival_n[b[mine], j[mine]] = 0
+        restart = mine & ~fresh & (ep != self.epoch[b, j])
+        start = fresh | restart | takeover
+        if start.any():
+            s = start
+            self._start(b[s], j[s], t[s], q[s], src[s], ep[s], fresh[s])
+        for name, flags, per_stream in (
+            ("restart", restart, self.restarts),
+            ("takeover", takeover, self.takeovers),
+        ):
+            if flags.any():
+                per_stream[b[flags], j[flags]] += 1
+                self.counts[name] += int(np.count_nonzero(flags))
+        foreign = ~mine & ~takeover
+        self.foreign[b[foreign], j[foreign]] += 1
+        return foreign, start
+
+    def _judge(
+        self,
+        b: np.ndarray,
+        j: np.ndarray,
+        t: FloatArray,
+        q: np.ndarray,
+        v: FloatArray,
+        src: np.ndarray,
+        ep: np.ndarray,
+    ) -> tuple[np.ndarray, FloatArray]:
+        """Verdicts and mapped times of samples with distinct (boiler, signal), and the
+        bookkeeping."""
+        p = self.policy
+        foreign, start = self._identify(b, j, t, q, src, ep)
+        tm: FloatArray = t + self.offset_s[b, j]
         newest = self.last_seq[b, j]
-        window = self._window[b, j]
         behind = newest - q  # ≥ 0: at or before the newest
-        known = newest >= 0
-        in_window = known & (behind >= 0) & (behind < SEQ_WINDOW)
+        in_window = (behind >= 0) & (behind < SEQ_WINDOW)
         shift = np.clip(behind, 0, SEQ_WINDOW - 1).astype(np.uint64)
-        seen = in_window & ((window >> shift) & np.uint64(1)).astype(bool)
-        dup = seen | (known & (behind >= SEQ_WINDOW))
-        late = ~dup & (t < self.applied_s[b])
+        seen = in_window & ((self._window[b, j] >> shift) & np.uint64(1)).astype(bool)
+        digest = _content(q, t, v)
+        slot = np.mod(q, SEQ_WINDOW)
+        dup = ~foreign & seen & (self._digest[b, j, slot] == digest)
+        judged = ~foreign & ~dup
+        # seq: within what the rate allows ahead of the recent seq, and not a whole
+        # window behind the newest
+        has_q, has_t = self._qn[b, j] > 0, self._tn[b, j] > 0
+        q_mid, t_mid = self._median(self._qring, b, j), self._median(self._tring, b, j)
+        allow = self._allow(np.where(has_t, tm - t_mid, 0.0))
+        seq_jump = judged & ((behind >= SEQ_WINDOW) | (has_q & (q - q_mid > allow)))
+        late = judged & ~seq_jump & (tm < self.applied_s[b])
         clock = self.clock_s[b]
-        future = ~dup & ~late & np.isfinite(clock) & (t > clock + self.policy.max_future_s)
-        ok = ~(dup | late | future)
-        older = ok & known & (behind > 0)
-        codes = np.where(dup, _DUP, np.where(late, _LATE, np.where(future, _FUT, _ACC)))
-        codes = np.where(older, _OOO, codes).astype(np.int8)
-        # newer: shift the window up; older inside the window: set its bit
-        newer = ok & ~older
-        gap = np.where(known, q - newest - 1, 0)
+        ahead = (has_t & ~start & (tm - t_mid > p.max_step_s)) | (
+            np.isfinite(clock) & (tm > clock + p.max_future_s)
+        )
+        future = judged & ~seq_jump & ~late & ahead
+        jump = seq_jump | future
+        # a restarted stream not yet established (fewer than K+1 samples since it
+        # started) starts again at a jump: its first samples may have been a forger's
+        young = jump & self._restarted[b, j] & (self._qn[b, j] <= p.reanchor_after)
+        if young.any():
+            y = young
+            self._start(b[y], j[y], t[y], q[y], src[y], ep[y], np.zeros(len(q[y]), dtype=bool))
+            tm[y] = t[y] + self.offset_s[b[y], j[y]]
+            newest = np.where(y, q - 1, newest)
+            self.restarts[b[y], j[y]] += 1
+            self.counts["restart"] += int(np.count_nonzero(y))
+            seq_jump &= ~y
+            future &= ~y
+            jump &= ~y
+        reanchor = self._run(b, j, t, q, jump)
+        if reanchor.any():
+            tm[reanchor] = self._reanchor(b[reanchor], j[reanchor], t[reanchor], tm[reanchor])
+            newest = np.where(reanchor, q - 1, newest)
+        ok = (judged & ~jump & ~late) | reanchor
+        codes = np.select(
+            [foreign, dup, seq_jump & ~reanchor, late, future & ~reanchor, ok & (q <= newest)],
+            [_FOREIGN, _DUP, _SEQ, _LATE, _FUT, _OOO],
+            _ACC,
+        ).astype(np.int8)
+        self._keep(b[ok], j[ok], tm[ok], q[ok], newest[ok], seen[ok], digest[ok], slot[ok])
+        rejected_jump = jump & ~reanchor
+        self.jumps[b[rejected_jump], j[rejected_jump]] += 1
+        self._steady[b[jump], j[jump]] = 0
+        self._unsteady[b[jump], j[jump]] += 1
+        return codes, tm
+
+    def _run(
+        self, b: np.ndarray, j: np.ndarray, t: FloatArray, q: np.ndarray, jump: np.ndarray
+    ) -> np.ndarray:
+        """Jumps join the stream's run of agreeing jumps; which re-anchor it."""
+        p = self.policy
+        k = self._cand_n[b, j]
+        dt = t - self._cand_t[b, j]
+        dq = q - self._cand_q[b, j]
+        agree = jump & (k > 0) & (dq > 0) & (dq <= self._allow(dt)) & (dt >= 0)
+        agree &= dt <= p.max_step_s
+        run = np.where(agree, k + 1, 1)
+        reanchor = jump & (run > p.reanchor_after)
+        bj, jj = b[jump], j[jump]
+        self._cand_q[bj, jj] = q[jump]
+        self._cand_t[bj, jj] = t[jump]
+        self._cand_n[bj, jj] = np.where(reanchor[jump], 0, run[jump])
+        # any accepted sample of the stream breaks the run (see _keep)
+        return reanchor
+
+    def _reanchor(self, b: np.ndarray, j: np.ndarray, t: FloatArray, tm: FloatArray) -> FloatArray:
+        """Re-anchor streams at their jumps' samples; the samples' mapped times."""
+        p = self.policy
+        # the jump's time is taken as it is unless it is already past or beyond
+        # max_future_s of the clock, when it is mapped onto the clock
+        hi = self.clock_s[b] + p.max_future_s
+        fits = (tm >= self.applied_s[b]) & (~np.isfinite(hi) | (tm <= hi))
+        anchor = self._anchor(b)
+        new: FloatArray = np.where(fits | np.isnan(anchor), tm, anchor)
+        self.offset_s[b, j] += new - tm
+        self._window[b, j] = 0
+        self._qn[b, j] = 0
+        self._tn[b, j] = 0
+        self.reanchors[b, j] += 1
+        self.counts["reanchor"] += len(b)
+        return new
+
+    def _keep(
+        self,
+        b: np.ndarray,
+        j: np.ndarray,
+        tm: FloatArray,
+        q: np.ndarray,
+        newest: np.ndarray,
+        seen: np.ndarray,
+        digest: np.ndarray,
+        slot: np.ndarray,
+    ) -> None:
+        """The bookkeeping of accepted samples (distinct streams)."""
+        p = self.policy
+        newer = q > newest
+        # newer: shift the window up and count the gap as missed
         bo, jo = b[newer], j[newer]
         up = np.clip(q[newer] - newest[newer], 0, SEQ_WINDOW).astype(np.uint64)
         moved = np.where(
@@ -226,13 +565,37 @@ class StreamAligner:
         )
         self._window[bo, jo] = moved | np.uint64(1)
         self.last_seq[bo, jo] = q[newer]
-        self.missed[bo, jo] += np.maximum(gap[newer], 0)
+        self.missed[bo, jo] += np.maximum(q[newer] - newest[newer] - 1, 0)
+        # older, inside the window: set its bit; unseen, it fills a gap counted as missed
+        older = ~newer
         bi, ji = b[older], j[older]
-        self._window[bi, ji] |= np.uint64(1) << shift[older]
-        # it fills a gap counted as missed when the newer one came
-        self.missed[bi, ji] = np.maximum(0, self.missed[bi, ji] - 1)
-        np.maximum.at(self.clock_s, b[ok], t[ok])
-        return codes
+        shift = (newest[older] - q[older]).astype(np.uint64)
+        self._window[bi, ji] |= np.uint64(1) << shift
+        fills = older & ~seen
+        bf, jf = b[fills], j[fills]
+        self.missed[bf, jf] = np.maximum(0, self.missed[bf, jf] - 1)
+        self._digest[b, j, slot] = digest
+        self._push(self._qring, self._qn, b, j, q)
+        self._push(self._tring, self._tn, b, j, tm)
+        self._cand_n[b, j] = 0
+        self._steady[b, j] += 1
+        calm = self._steady[b, j] >= p.steady_after
+        self._unsteady[b[calm], j[calm]] = 0
+        np.maximum.at(self.clock_s, b, tm)
+
+    def _push(
+        self, ring: np.ndarray, count: np.ndarray, b: np.ndarray, j: np.ndarray, x: np.ndarray
+    ) -> None:
+        """Write x into each stream's ring; the first after a reset fills it."""
+        n = count[b, j]
+        flat = ring.reshape(-1, self.policy.ring)  # a view: one index per stream
+        f = b * self.n_signals + j
+        flat[f, n % self.policy.ring] = x
+        first = n == 0
+        flat[f[first]] = x[first][:, None]
+        count[b, j] = n + 1
+
+    # -- releasing -----------------------------------------------------------------------
 
     def release(self, fleet_clock_s: float | None = None) -> list[Sample]:
         """Samples whose clock has passed them by the lateness window, in time order.

@@ -656,3 +656,40 @@ def test_the_examples_in_the_docs_decode() -> None:
             documents = [json.loads(line) for line in block.strip().splitlines()]
         decoded += [decode_any(json.dumps(d).encode()) for d in documents]
     assert {type(m) for m in decoded} == set(SCHEMAS.values())
+
+
+# -- the gateway's identity (issue 13) ---------------------------------------------------
+
+
+def test_a_sample_and_a_batch_carry_their_gateways_source_and_epoch() -> None:
+    sample = SensorSample(
+        signal="drum_level", value=1.5, unit="mm", t_s=2.0, seq=3, source="gw-1", epoch=42
+    )
+    assert json.loads(encode(sample))["source"] == "gw-1"
+    assert decode(encode(sample), SensorSample) == sample
+    batch = SensorBatch.of([sample], source="gw-1", epoch=42)
+    assert decode(encode(batch), SensorBatch).sensor_samples() == [sample]
+    # an older gateway's payload, without them, is as valid as ever: the defaults
+    old = decode(doc(), SensorSample)
+    assert (old.source, old.epoch) == ("", 0)
+    assert b"source" not in encode(old) and b"epoch" not in encode(old)
+
+
+@pytest.mark.parametrize(
+    ("reason", "payload", "field"),
+    [
+        (Reason.INVALID_VALUE, doc(source="gw 1"), "source"),
+        (Reason.INVALID_VALUE, doc(source="x" * 129), "source"),
+        (Reason.WRONG_TYPE, doc(source=7), "source"),
+        (Reason.OUT_OF_RANGE, doc(epoch=-1), "epoch"),
+        (Reason.OUT_OF_RANGE, doc(epoch=2**53), "epoch"),
+        (Reason.WRONG_TYPE, doc(epoch=1.0), "epoch"),
+        (Reason.UNKNOWN_FIELD, doc(boot_id=1), "boot_id"),
+    ],
+)
+def test_a_bad_source_or_epoch_is_rejected_naming_it(
+    reason: Reason, payload: bytes, field: str
+) -> None:
+    with pytest.raises(DecodeError) as err:
+        decode(payload, SensorSample)
+    assert err.value.reason is reason and err.value.field == field

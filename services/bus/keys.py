@@ -8,6 +8,7 @@ name one boiler as ``{vessel}/{boiler}``. Every key has the same five-part shape
 | key                                       | kind     | name          |
 |-------------------------------------------|----------|---------------|
 | ``{prefix}/{v}/{b}/sensor/{signal}``      | sensor   | the signal    |
+| ``{prefix}/{v}/{b}/sensor/alive``         | sensor   | ``alive``     |
 | ``{prefix}/{v}/{b}/batch/sensor``         | batch    | ``sensor``    |
 | ``{prefix}/{v}/{b}/twin/state``           | twin     | ``state``     |
 | ``{prefix}/{v}/{b}/twin/forecast``        | twin     | ``forecast``  |
@@ -15,6 +16,10 @@ name one boiler as ``{vessel}/{boiler}``. Every key has the same five-part shape
 | ``{prefix}/{v}/{b}/alarm/{alarm}``        | alarm    | the alarm tag |
 | ``{prefix}/{v}/{b}/sim/fault``            | sim      | ``fault``     |
 | ``{prefix}/{v}/{b}/sim/truth``            | sim      | ``truth``     |
+
+``sensor/alive`` is a liveliness token, declared by each gateway (the sensors service,
+a real one) for every boiler it feeds; liveliness lives apart from publications, so a
+subscriber to ``sensor/*`` never receives it, and no signal is named ``alive``.
 
 Names (vessel, boiler, signal, alarm, each chunk of the prefix) are single zenoh chunks:
 non-empty, none of ``/ * $ # ?``, no whitespace or control characters, and not starting
@@ -187,6 +192,11 @@ class KeySpace:
         """``{prefix}/{vessel}/{boiler}/sensor/{signal}``: one raw measurement."""
         return self._key(boiler, KeyKind.SENSOR, validate_chunk(signal, "signal"))
 
+    def sensor_alive(self, boiler: BoilerId) -> str:
+        """``{prefix}/{vessel}/{boiler}/sensor/alive``: liveliness token of a gateway
+        feeding that boiler."""
+        return self._key(boiler, KeyKind.SENSOR, "alive")
+
     def sensor_batch(self, boiler: BoilerId) -> str:
         """``{prefix}/{vessel}/{boiler}/batch/sensor``: several samples in one message."""
         return self._key(boiler, KeyKind.BATCH, "sensor")
@@ -249,6 +259,10 @@ class KeySpace:
         ``signal`` narrows to one signal on every boiler selected."""
         name = "*" if signal is None else validate_chunk(signal, "signal")
         return self._selector(KeyKind.SENSOR, name, boiler, vessel)
+
+    def sensor_alives(self, boiler: BoilerId | None = None, *, vessel: str | None = None) -> str:
+        """Gateways' liveliness tokens: ``fleet/*/*/sensor/alive`` or narrower."""
+        return self._selector(KeyKind.SENSOR, "alive", boiler, vessel)
 
     def sensor_batches(self, boiler: BoilerId | None = None, *, vessel: str | None = None) -> str:
         """Sensor batches: ``fleet/*/*/batch/sensor`` or narrower."""

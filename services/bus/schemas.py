@@ -200,39 +200,66 @@ class Reading(_Part):
     )
 
 
+GatewayName = Annotated[str, Field(max_length=128, pattern=r"^[!-~]*$")]
+"""A gateway's name: printable ASCII without spaces, at most 128 characters."""
+
+_SOURCE_DOC = "the sending gateway's name; empty (the default, left out): not given"
+_EPOCH_DOC = "the gateway's boot id, new at each start; 0 (the default, left out): not given"
+
+
+def _unset(value: object) -> bool:
+    return value == "" or value == 0
+
+
 class SensorSample(Reading, BusModel):
     """One raw measurement; key ``{prefix}/{vessel}/{boiler}/sensor/{signal}``.
 
     ``seq`` counts up by one per published sample of that signal, so a gap is a loss.
+    ``source`` and ``epoch`` name the gateway and its start: a new epoch is a restarted
+    gateway, whose ``seq`` and time may start again. Both are optional and left out of
+    the JSON at their defaults, so a gateway that gives neither writes the payloads it
+    always wrote (readers older than these fields reject payloads that carry them).
     """
 
     SCHEMA: ClassVar[str] = "boiler-twin/sensor-sample/1"
     schema_id: Literal["boiler-twin/sensor-sample/1"] = Field(
         default="boiler-twin/sensor-sample/1", alias="schema"
     )
+    source: GatewayName = Field(default="", description=_SOURCE_DOC, exclude_if=_unset)
+    epoch: int = Field(default=0, ge=0, le=_MAX_SAFE_INT, description=_EPOCH_DOC, exclude_if=_unset)
 
     def reading(self) -> Reading:
-        return Reading.model_validate(self.model_dump(exclude={"schema_id"}))
+        return Reading.model_validate(self.model_dump(exclude={"schema_id", "source", "epoch"}))
 
 
 class SensorBatch(BusModel):
     """Several measurements of one boiler in one message (fewer, larger puts);
-    key ``{prefix}/{vessel}/{boiler}/batch/sensor``."""
+    key ``{prefix}/{vessel}/{boiler}/batch/sensor``. ``source`` and ``epoch`` as in
+    SensorSample, for every reading of the batch."""
 
     SCHEMA: ClassVar[str] = "boiler-twin/sensor-batch/1"
     schema_id: Literal["boiler-twin/sensor-batch/1"] = Field(
         default="boiler-twin/sensor-batch/1", alias="schema"
     )
+    source: GatewayName = Field(default="", description=_SOURCE_DOC, exclude_if=_unset)
+    epoch: int = Field(default=0, ge=0, le=_MAX_SAFE_INT, description=_EPOCH_DOC, exclude_if=_unset)
     samples: list[Reading] = Field(min_length=1, max_length=10_000)
 
     @classmethod
-    def of(cls, samples: Iterable[SensorSample | Reading]) -> SensorBatch:
+    def of(
+        cls, samples: Iterable[SensorSample | Reading], *, source: str = "", epoch: int = 0
+    ) -> SensorBatch:
         readings = [s.reading() if isinstance(s, SensorSample) else s for s in samples]
-        return cls(samples=readings)
+        return cls(samples=readings, source=source, epoch=epoch)
 
     def sensor_samples(self) -> list[SensorSample]:
         """The batch as individual SensorSample messages, in order."""
-        return [SensorSample.model_validate(r.model_dump()) for r in self.samples]
+        return [
+            SensorSample.model_validate(
+                {**r.model_dump(), "source": self.source, "epoch": self.epoch}
+            )
+            for r in self.samples
+        ]
 
 
 # -- twin ----------------------------------------------------------------------------

@@ -6,7 +6,8 @@ templates rather than through pydantic, which would cost several times the put i
 for a fleet at full rate; a test decodes them with the strict codec and compares them
 with the models'. A NaN (the ``nan`` fault) cannot travel in JSON and the schema forbids
 it: such a sample goes out with quality ``["bad"]`` and the placeholder value 0.0, as a
-gateway flags a failed input. A clipped value carries ``["out_of_range"]``.
+gateway flags a failed input. A clipped value carries ``["out_of_range"]``. Every
+message carries the gateway's ``source`` and ``epoch`` when it has them (see ``Wire``).
 
 Sinks (``SampleSink``): ``ZenohSampleSink`` puts one message per sample on
 ``{prefix}/{vessel}/{boiler}/sensor/{signal}``, ``ZenohBatchSink`` one ``SensorBatch``
@@ -56,14 +57,23 @@ class Wire:
     work, so it avoids function calls and string slicing per sample.
     """
 
-    def __init__(self, signals: Sequence[str], units: Sequence[str]) -> None:
+    def __init__(
+        self, signals: Sequence[str], units: Sequence[str], *, source: str = "", epoch: int = 0
+    ) -> None:
         self.signals = tuple(signals)
         self.units = tuple(units)
+        self.source, self.epoch = source, epoch
+        # the gateway's identity, as the schema writes it: left out at its defaults
+        identity = (f'"source":{json.dumps(source)},' if source else "") + (
+            f'"epoch":{int(epoch)},' if epoch else ""
+        )
         # json.dumps escapes the names and units exactly as a JSON writer would
         self._head = [
             f'{{"signal":{json.dumps(s)},"value":' for s in self.signals
         ]  # a reading starts here
-        self._sample_head = [SAMPLE_HEAD + h[1:] for h in self._head]  # a SensorSample
+        # a SensorSample
+        self._sample_head = [SAMPLE_HEAD + identity + h[1:] for h in self._head]
+        self._batch_head = BATCH_HEAD.replace('"samples":[', identity + '"samples":[')
         self._unit = [f',"unit":{json.dumps(u)},"t_s":' for u in units]
 
     def reading(self, j: int, value: float, t_s: str, seq: int, quality: str) -> str:
@@ -71,12 +81,12 @@ class Wire:
 
     @staticmethod
     def sample(reading: str) -> str:
-        """A reading as a SensorSample message."""
+        """A reading as a SensorSample message (without the gateway's identity)."""
         return SAMPLE_HEAD + reading[1:]
 
     @staticmethod
     def batch(readings: Sequence[str]) -> str:
-        """Readings of one boiler as a SensorBatch message."""
+        """Readings of one boiler as a SensorBatch message (without the identity)."""
         return BATCH_HEAD + ",".join(readings) + "]}"
 
     @staticmethod
@@ -123,7 +133,7 @@ class Wire:
         cuts = (np.flatnonzero(np.diff(rows)) + 1).tolist()
         starts, ends = [0, *cuts], [*cuts, len(rows)]
         return [
-            (rows[a], BATCH_HEAD + ",".join(texts[a:b]) + "]}")
+            (rows[a], self._batch_head + ",".join(texts[a:b]) + "]}")
             for a, b in zip(starts, ends, strict=True)
         ]
 

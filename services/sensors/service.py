@@ -10,13 +10,20 @@ Keys (services.bus.keys): ``{prefix}/{vessel}/{boiler}/sensor/{signal}`` (Sensor
 or ``.../batch/sensor`` (SensorBatch), ``.../sim/fault`` (FaultCommand in: a subscriber
 for puts, a queryable that answers a get with the accepted command or the reason it was
 rejected), ``.../sim/truth`` (FaultTruth out, whenever a fault's definition or activity
-changes; also a queryable answering with every known fault's truth).
+changes; also a queryable answering with every known fault's truth), and
+``.../sensor/alive``, a liveliness token per boiler fed, undeclared at a clean stop (and
+gone by itself when the process dies), for the twin to tell a dead feed in wall time.
+Every sample carries the gateway's ``source`` (``--source``, default
+``sensors@{host}``) and a new random ``epoch`` at each start, so that the twin takes a
+restarted simulator for a new stream at once.
 """
 
 from __future__ import annotations
 
 import json
+import secrets
 import signal
+import socket
 import sys
 import threading
 import time
@@ -57,6 +64,10 @@ SETTLE_S = 0.5
 """Wait after the first connection before the first put (stack-notes: sooner, the
 first samples miss a subscriber that is not yet known)."""
 CONNECT_TIMEOUT_S = 10.0
+CLOSE_LINGER_S = 1.0
+"""Wait after the last put of a run that reached its duration, before undeclaring and
+closing: closed at once, the session dropped what zenoh still queued for a slow
+subscriber (the last ~0.5 s of a 17-boiler run at speed 20 here)."""
 UNBOUNDED_VOYAGE_S = 7 * 24 * 3600.0
 """Voyage generated for a run without a duration (times voyage_scale); then it holds."""
 
@@ -302,6 +313,164 @@ def _connect_endpoints(config: zenoh.Config) -> list[str]:
     return list(value) if isinstance(value, list) else []
 
 
+@dataclass(frozen=True)
+class Identity:
+    """Who the gateway is: its name and the boot id of this start (53 random bits, so
+    that every JSON reader holds it exactly), carried in every sample."""
+
+    source: str
+    epoch: int
+
+    @classmethod
+    def new(cls, settings: SensorSettings) -> Identity:
+        source = settings.source or f"sensors@{socket.gethostname()}"[:128].replace(" ", "_")
+        return cls(source, secrets.randbits(53) or 1)
+
+
+class _Handlers:
+    """The callbacks of the fault subscriber and of the fault and truth queryables;
+    they run on zenoh's threads. ``now_s`` is the loop's sensor time."""
+
+    def __init__(self, keys: KeySpace, setup: Setup, book: FaultBook, intake: FaultIntake):
+        self.keys, self.setup, self.book, self.intake = keys, setup, book, intake
+        self.now_s = setup.fleet.t0_s
+
+    def command(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        result = self.intake.submit(key, sample.encoding, sample.payload.to_bytes())
+        if isinstance(result, DecodeError):
+            _log(f"rejected fault command on {key}: {result}")
+
+    # each query is finalized on leaving its ``with``: left to the garbage collector, the
+    # querier was seen waiting out its timeout for the end of the replies
+    def command_query(self, query: zenoh.Query) -> None:
+        with query:
+            key = str(query.key_expr)
+            payload = query.payload
+            encoding = query.encoding if payload is not None else None
+            data = None if payload is None else payload.to_bytes()
+            result = self.intake.submit(key, encoding, data)
+            try:
+                if isinstance(result, DecodeError):
+                    _log(f"rejected fault command (get) on {key}: {result}")
+                    body = {"reason": result.reason.value, "field": result.field}
+                    body["message"] = result.message
+                    query.reply_err(json.dumps(body), encoding=JSON)
+                else:
+                    query.reply(key, encode(result), encoding=JSON)
+            except Exception as err:  # zenoh's thread must survive a failed reply
+                _log(f"fault command (get) on {key}: reply failed: {err!r}")
+
+    def truth_query(self, query: zenoh.Query) -> None:
+        with query:
+            try:
+                selector = zenoh.KeyExpr(str(query.key_expr))
+                for boiler, truth in self.book.current(self.now_s):
+                    key = self.keys.truth(self.setup.boilers[boiler])
+                    if selector.intersects(zenoh.KeyExpr(key)):
+                        query.reply(key, encode(truth), encoding=JSON)
+            except Exception as err:
+                _log(f"truth query: internal error {err!r}")
+
+
+def _declare(
+    session: zenoh.Session, settings: SensorSettings, keys: KeySpace, setup: Setup, h: _Handlers
+) -> ExitStack:
+    """The fault subscriber, the queryables and one liveliness token per boiler fed;
+    closing the stack undeclares them (a process that dies loses its tokens by itself)."""
+    entities = ExitStack()
+    fault_sel = keys.faults(vessel=settings.vessel)
+    entities.enter_context(session.declare_subscriber(fault_sel, h.command))
+    entities.enter_context(session.declare_queryable(fault_sel, h.command_query))
+    entities.enter_context(
+        session.declare_queryable(keys.truths(vessel=settings.vessel), h.truth_query)
+    )
+    liveliness = session.liveliness()
+    for boiler in setup.boilers:
+        token = liveliness.declare_token(keys.sensor_alive(boiler))
+        entities.callback(token.undeclare)
+    return entities
+
+
+def _sinks(
+    session: zenoh.Session, settings: SensorSettings, keys: KeySpace, setup: Setup, wire: Wire
+) -> list[SampleSink]:
+    sinks: list[SampleSink] = []
+    if settings.publish in ("samples", "both"):
+        sinks.append(ZenohSampleSink(session, keys, setup.boilers, wire, history=settings.history))
+    if settings.publish in ("batches", "both"):
+        sinks.append(ZenohBatchSink(session, keys, setup.boilers, wire, history=settings.history))
+    return sinks
+
+
+class _Truths:
+    """Publishes fault truths as the book reports them, and logs each."""
+
+    def __init__(self, session: zenoh.Session, keys: KeySpace, setup: Setup, summary: Summary):
+        self.session, self.keys, self.setup, self.summary = session, keys, setup, summary
+
+    def __call__(self, truths: list[tuple[int, FaultTruth]]) -> None:
+        for boiler, truth in truths:
+            put_json(self.session, self.keys.truth(self.setup.boilers[boiler]), truth)
+            self.summary.truths_published += 1
+            state = "active" if truth.active else "inactive"
+            _log(
+                f"truth {self.setup.boilers[boiler]} {truth.fault_id} {truth.kind} "
+                f"{truth.target} {state} at {truth.t_s:g} s"
+            )
+
+
+def _loop(
+    settings: SensorSettings,
+    setup: Setup,
+    sinks: Sequence[SampleSink],
+    truths: _Truths,
+    h: _Handlers,
+    stop: threading.Event,
+    per_signal: np.ndarray,
+) -> None:
+    """Step the fleet and publish until ``stop`` or the duration; fills the summary."""
+    fleet, book, intake, summary = setup.fleet, h.book, h.intake, truths.summary
+    state = setup.state
+    wall0, cpu0 = time.monotonic(), time.process_time()
+    next_status = wall0 + settings.status_every_s
+    steps = (
+        None
+        if settings.duration_s is None
+        else int(np.ceil(settings.duration_s / fleet.dt_s - 1e-9))
+    )
+    while not stop.is_set() and (steps is None or state.step < steps):
+        t_s = time_at(fleet, state.step)
+        h.now_s = t_s
+        new = intake.drain()
+        if new:
+            truths(book.add(new, t_s))
+        state, samples = fleet_step(fleet, state, setup.noise_rng, book.faults)
+        truths(book.changes(t_s))
+        for sink in sinks:
+            summary.messages += sink.publish(samples)
+        per_signal += samples.per_signal()
+        # pace: sensor time runs `speed` times faster than wall time
+        due = wall0 + (time_at(fleet, state.step) - fleet.t0_s) / settings.speed
+        now = time.monotonic()
+        if due > now:
+            if stop.wait(due - now):
+                break
+        else:
+            summary.max_lag_s = max(summary.max_lag_s, now - due)
+        if settings.status_every_s > 0 and now >= next_status:
+            next_status = now + settings.status_every_s
+            _log(
+                f"sensor time {time_at(fleet, state.step):.1f} s, "
+                f"{int(per_signal.sum())} samples, lag {max(0.0, now - due):.3f} s"
+            )
+    summary.sensor_time_s = time_at(fleet, state.step) - fleet.t0_s
+    # the loop's wall time: undeclaring thousands of publishers and closing the
+    # session after it took longer than a second here, and is not publishing
+    summary.wall_s = time.monotonic() - wall0
+    summary.cpu_s = time.process_time() - cpu0
+
+
 def main(
     config: zenoh.Config,
     settings: SensorSettings,
@@ -317,131 +486,35 @@ def main(
     caught: list[str] = []
     keys = KeySpace(settings.prefix)
     fleet = setup.fleet
-    wire = Wire(fleet.bank.signals, fleet.bank.units)
+    identity = Identity.new(settings)
+    wire = Wire(fleet.bank.signals, fleet.bank.units, source=identity.source, epoch=identity.epoch)
     book = FaultBook(setup.boilers)
-    intake = FaultIntake(keys, setup.boilers, fleet.signals)
+    handlers = _Handlers(keys, setup, book, FaultIntake(keys, setup.boilers, fleet.signals))
     summary = Summary(boilers=settings.boilers, speed=settings.speed)
     per_signal = np.zeros(len(fleet.signals), dtype=np.int64)
-    now_s = [fleet.t0_s]  # sensor time of the loop, for the queryables
-
-    def on_command(sample: zenoh.Sample) -> None:
-        key = str(sample.key_expr)
-        result = intake.submit(key, sample.encoding, sample.payload.to_bytes())
-        if isinstance(result, DecodeError):
-            _log(f"rejected fault command on {key}: {result}")
-
-    # each query is finalized on leaving its ``with``: left to the garbage collector, the
-    # querier was seen waiting out its timeout for the end of the replies
-    def on_command_query(query: zenoh.Query) -> None:
-        with query:
-            key = str(query.key_expr)
-            payload = query.payload
-            encoding = query.encoding if payload is not None else None
-            data = None if payload is None else payload.to_bytes()
-            result = intake.submit(key, encoding, data)
-            try:
-                if isinstance(result, DecodeError):
-                    _log(f"rejected fault command (get) on {key}: {result}")
-                    body = {"reason": result.reason.value, "field": result.field}
-                    body["message"] = result.message
-                    query.reply_err(json.dumps(body), encoding=JSON)
-                else:
-                    query.reply(key, encode(result), encoding=JSON)
-            except Exception as err:  # zenoh's thread must survive a failed reply
-                _log(f"fault command (get) on {key}: reply failed: {err!r}")
-
-    def on_truth_query(query: zenoh.Query) -> None:
-        with query:
-            try:
-                selector = zenoh.KeyExpr(str(query.key_expr))
-                for boiler, truth in book.current(now_s[0]):
-                    key = keys.truth(setup.boilers[boiler])
-                    if selector.intersects(zenoh.KeyExpr(key)):
-                        query.reply(key, encode(truth), encoding=JSON)
-            except Exception as err:
-                _log(f"truth query: internal error {err!r}")
-
     wall0 = time.monotonic()
     with stop_on_signals(stop, caught), _open(config, summary.problems) as session:
-        sinks: list[SampleSink] = []
-        if settings.publish in ("samples", "both"):
-            sinks.append(
-                ZenohSampleSink(session, keys, setup.boilers, wire, history=settings.history)
-            )
-        if settings.publish in ("batches", "both"):
-            sinks.append(
-                ZenohBatchSink(session, keys, setup.boilers, wire, history=settings.history)
-            )
-        fault_sel = keys.faults(vessel=settings.vessel)
-        truth_sel = keys.truths(vessel=settings.vessel)
-        entities = ExitStack()  # leaving it undeclares them
-        entities.enter_context(session.declare_subscriber(fault_sel, on_command))
-        entities.enter_context(session.declare_queryable(fault_sel, on_command_query))
-        entities.enter_context(session.declare_queryable(truth_sel, on_truth_query))
-
-        def publish_truths(truths: list[tuple[int, FaultTruth]]) -> None:
-            for boiler, truth in truths:
-                put_json(session, keys.truth(setup.boilers[boiler]), truth)
-                summary.truths_published += 1
-                state = "active" if truth.active else "inactive"
-                _log(
-                    f"truth {setup.boilers[boiler]} {truth.fault_id} {truth.kind} "
-                    f"{truth.target} {state} at {truth.t_s:g} s"
-                )
-
+        sinks = _sinks(session, settings, keys, setup, wire)
+        entities = _declare(session, settings, keys, setup, handlers)
+        truths = _Truths(session, keys, setup, summary)
         try:
             if _connect_endpoints(config):
                 if not wait_for_connection(session, timeout_s=CONNECT_TIMEOUT_S):
                     _log(f"no peer or router after {CONNECT_TIMEOUT_S:g} s; publishing anyway")
                 time.sleep(SETTLE_S)
-            state = setup.state
-            publish_truths(book.add(setup.faults, time_at(fleet, 0)))
+            truths(book.add(setup.faults, time_at(fleet, 0)))
             message = (
                 f"ready: {settings.boilers} boilers of {settings.vessel} "
                 f"({setup.scenario.model}, demand from {settings.demand_source}), "
                 f"publishing {settings.publish} on {keys.sensors(vessel=settings.vessel)} "
-                f"at speed {settings.speed:g}"
+                f"at speed {settings.speed:g} as {identity.source} epoch {identity.epoch}"
             )
             print(f"sensors: {message}", flush=True)
             if ready is not None:
                 ready(message)
-            wall0, cpu0 = time.monotonic(), time.process_time()
-            next_status = wall0 + settings.status_every_s
-            steps = (
-                None
-                if settings.duration_s is None
-                else int(np.ceil(settings.duration_s / fleet.dt_s - 1e-9))
-            )
-            while not stop.is_set() and (steps is None or state.step < steps):
-                t_s = time_at(fleet, state.step)
-                now_s[0] = t_s
-                new = intake.drain()
-                if new:
-                    publish_truths(book.add(new, t_s))
-                state, samples = fleet_step(fleet, state, setup.noise_rng, book.faults)
-                publish_truths(book.changes(t_s))
-                for sink in sinks:
-                    summary.messages += sink.publish(samples)
-                per_signal += samples.per_signal()
-                # pace: sensor time runs `speed` times faster than wall time
-                due = wall0 + (time_at(fleet, state.step) - fleet.t0_s) / settings.speed
-                now = time.monotonic()
-                if due > now:
-                    if stop.wait(due - now):
-                        break
-                else:
-                    summary.max_lag_s = max(summary.max_lag_s, now - due)
-                if settings.status_every_s > 0 and now >= next_status:
-                    next_status = now + settings.status_every_s
-                    _log(
-                        f"sensor time {time_at(fleet, state.step):.1f} s, "
-                        f"{int(per_signal.sum())} samples, lag {max(0.0, now - due):.3f} s"
-                    )
-            summary.sensor_time_s = time_at(fleet, state.step) - fleet.t0_s
-            # the loop's wall time: undeclaring thousands of publishers and closing the
-            # session after it took longer than a second here, and is not publishing
-            summary.wall_s = time.monotonic() - wall0
-            summary.cpu_s = time.process_time() - cpu0
+            _loop(settings, setup, sinks, truths, handlers, stop, per_signal)
+            if not stop.is_set():  # the run ended by itself: let the queues drain
+                time.sleep(CLOSE_LINGER_S)
         finally:
             for sink in sinks:
                 sink.close()
@@ -450,8 +523,8 @@ def main(
     summary.stopped_by = caught[0] if caught else ("stop" if stop.is_set() else "duration")
     summary.samples = {s: int(n) for s, n in zip(fleet.signals, per_signal, strict=True)}
     summary.faults = book.summary()
-    summary.commands_accepted = intake.accepted
-    summary.commands_rejected = intake.rejects.snapshot()
+    summary.commands_accepted = handlers.intake.accepted
+    summary.commands_rejected = handlers.intake.rejects.snapshot()
     return summary
 
 

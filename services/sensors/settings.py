@@ -48,6 +48,12 @@ class SensorSettings(BaseSettings):
     publish: Publish = "samples"
     history: int = Field(default=0, ge=0, le=10_000, description="samples cached per key")
     status_every_s: float = Field(default=30.0, ge=0, description="wall s between status")
+    source: str | None = Field(
+        default=None,
+        max_length=128,
+        pattern=r"^[!-~]+$",
+        description="the gateway's name in every sample; default sensors@{host}",
+    )
 
     @property
     def scenario_name(self) -> str:

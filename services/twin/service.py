@@ -118,11 +118,15 @@ class _Reading(msgspec.Struct, forbid_unknown_fields=True):
 
 class _Sample(_Reading, forbid_unknown_fields=True):
     schema: Literal["boiler-twin/sensor-sample/1"] = "boiler-twin/sensor-sample/1"
+    source: Annotated[str, msgspec.Meta(max_length=128, pattern="^[!-~]*$")] = ""
+    epoch: Annotated[int, msgspec.Meta(ge=0, le=2**53 - 1)] = 0
 
 
 class _Batch(msgspec.Struct, forbid_unknown_fields=True):
     schema: Literal["boiler-twin/sensor-batch/1"]
     samples: Annotated[list[_Reading], msgspec.Meta(min_length=1, max_length=10_000)]
+    source: Annotated[str, msgspec.Meta(max_length=128, pattern="^[!-~]*$")] = ""
+    epoch: Annotated[int, msgspec.Meta(ge=0, le=2**53 - 1)] = 0
 
 
 _DECODE_SAMPLE = msgspec.json.Decoder(_Sample)

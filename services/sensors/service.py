@@ -64,10 +64,11 @@ SETTLE_S = 0.5
 """Wait after the first connection before the first put (stack-notes: sooner, the
 first samples miss a subscriber that is not yet known)."""
 CONNECT_TIMEOUT_S = 10.0
-CLOSE_LINGER_S = 1.0
+CLOSE_LINGER_S = 3.0
 """Wait after the last put of a run that reached its duration, before undeclaring and
-closing: closed at once, the session dropped what zenoh still queued for a slow
-subscriber (the last ~0.5 s of a 17-boiler run at speed 20 here)."""
+closing: closed at once, the session dropped what a slow subscriber had not taken yet
+(the last ~0.7 s of a 17-boiler run at speed 20, to a subscriber decoding with the
+codec: tests/test_sensors_stream.py; 1 s of lingering was not enough there)."""
 UNBOUNDED_VOYAGE_S = 7 * 24 * 3600.0
 """Voyage generated for a run without a duration (times voyage_scale); then it holds."""
 

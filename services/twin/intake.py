@@ -4,7 +4,7 @@ reading that cannot be used counted by its reason."""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Annotated, Any, Literal
 
 import msgspec
@@ -41,19 +41,24 @@ class _Reading(msgspec.Struct, forbid_unknown_fields=True):
 
 class _Sample(_Reading, forbid_unknown_fields=True):
     schema: Literal["boiler-twin/sensor-sample/1"] = "boiler-twin/sensor-sample/1"
+    source: Annotated[str, msgspec.Meta(max_length=128, pattern="^[!-~]*$")] = ""
+    epoch: Annotated[int, msgspec.Meta(ge=0, le=2**53 - 1)] = 0
 
 
 class _Batch(msgspec.Struct, forbid_unknown_fields=True):
     schema: Literal["boiler-twin/sensor-batch/1"]
     samples: Annotated[list[_Reading], msgspec.Meta(min_length=1, max_length=10_000)]
+    source: Annotated[str, msgspec.Meta(max_length=128, pattern="^[!-~]*$")] = ""
+    epoch: Annotated[int, msgspec.Meta(ge=0, le=2**53 - 1)] = 0
 
 
 _DECODE_SAMPLE = msgspec.json.Decoder(_Sample)
 _DECODE_BATCH = msgspec.json.Decoder(_Batch)
 
 
-def fast_readings(payload: bytes, batch: bool) -> Sequence[_Reading] | None:
-    """The readings of a payload that is certainly valid, else None (the codec decides).
+def fast_message(payload: bytes, batch: bool) -> tuple[Sequence[_Reading], str, int] | None:
+    """The readings, source and epoch of a payload that is certainly valid, else None
+    (the codec decides).
 
     msgspec decodes into typed structs mirroring services/bus/schemas.py (strict types,
     no unknown fields, no NaN or infinity, which JSON lacks), and a reading passes only
@@ -65,15 +70,24 @@ def fast_readings(payload: bytes, batch: bool) -> Sequence[_Reading] | None:
     if len(payload) > MAX_PAYLOAD_BYTES:
         return None
     try:
-        readings: Sequence[_Reading] = (
-            _DECODE_BATCH.decode(payload).samples if batch else [_DECODE_SAMPLE.decode(payload)]
-        )
+        msg: _Sample | _Batch = (_DECODE_BATCH if batch else _DECODE_SAMPLE).decode(payload)
     except (msgspec.DecodeError, msgspec.ValidationError):
         return None
+    readings: Sequence[_Reading] = msg.samples if isinstance(msg, _Batch) else [msg]
     for r in readings:
         if UNITS.get(r.signal) != r.unit:
             return None
-    return readings
+    return readings, msg.source, msg.epoch
+
+
+def fast_readings(payload: bytes, batch: bool) -> Sequence[_Reading] | None:
+    """The readings of ``fast_message``, without their source."""
+    got = fast_message(payload, batch)
+    return None if got is None else got[0]
+
+
+Taken = tuple[list[int], list[int], list[float], list[int], list[float], list[int], list[int]]
+"""What ``Intake.take`` finds: boiler, signal, t_s, seq, value, source and epoch lists."""
 
 
 def drain(subs: list[Any]) -> list[Item]:
@@ -102,10 +116,11 @@ class Intake:
     def _count(self, reason: str) -> None:
         self.other[reason] = self.other.get(reason, 0) + 1
 
-    def take(
-        self, items: list[Item]
-    ) -> tuple[list[int], list[int], list[float], list[int], list[float]]:
-        """(boiler, signal, t_s, seq, value) lists of every usable reading in ``items``."""
+    def take(self, items: list[Item], source_code: Callable[[str], int]) -> Taken:
+        """(boiler, signal, t_s, seq, value, source, epoch) lists of every usable reading
+        in ``items``; ``source_code`` interns a gateway's name (the aligner's)."""
+        src: list[int] = []
+        ep: list[int] = []
         b: list[int] = []
         j: list[int] = []
         t: list[float] = []
@@ -128,9 +143,11 @@ class Intake:
                     self.rejects.record(err)
                     continue
             batch = parts[2] == "batch"
-            readings = fast_readings(payload, batch) or self._slow(payload, batch)
-            if readings is None:
+            got = fast_message(payload, batch) or self._slow(payload, batch)
+            if got is None:
                 continue
+            readings, source, epoch = got
+            code = source_code(source)
             if not batch and readings[0].signal != parts[3]:
                 self._count("key_mismatch")
                 continue
@@ -142,19 +159,23 @@ class Intake:
                 if r.unit != UNITS[r.signal]:
                     self._count("unit_mismatch")
                     continue
+                src.append(code)
+                ep.append(epoch)
                 b.append(boiler)
                 j.append(sig)
                 t.append(r.t_s)
                 q.append(r.seq)
                 bad = r.quality and BAD_QUALITY.intersection(r.quality)
                 v.append(float("nan") if bad else r.value)
-        return b, j, t, q, v
+        return b, j, t, q, v, src, ep
 
-    def _slow(self, payload: bytes, batch: bool) -> Sequence[Reading] | None:
+    def _slow(self, payload: bytes, batch: bool) -> tuple[Sequence[Reading], str, int] | None:
         try:
             if batch:
-                return decode(payload, SensorBatch).samples
-            return [decode(payload, SensorSample)]
+                m = decode(payload, SensorBatch)
+                return m.samples, m.source, m.epoch
+            s = decode(payload, SensorSample)
+            return [s], s.source, s.epoch
         except DecodeError as err:
             self.rejects.record(err)
             return None
@@ -171,13 +192,16 @@ class Intake:
     ) -> int:
         """Offer the usable readings of ``items`` to the twin (and the recording); how
         many there were."""
-        b, j, t, q, v = self.take(items)
+        b, j, t, q, v, src, ep = self.take(items, twin.aligner.source_code)
         if not b:
             return 0
         bi = np.asarray(b, dtype=np.int64)
         ji = np.asarray(j, dtype=np.int64)
         ti, vi = np.asarray(t), np.asarray(v)
-        codes = twin.offer_many(bi, ji, ti, np.asarray(q, dtype=np.int64), vi)
+        qi = np.asarray(q, dtype=np.int64)
+        codes = twin.offer_many(
+            bi, ji, ti, qi, vi, np.asarray(src, dtype=np.int64), np.asarray(ep, dtype=np.int64)
+        )
         if recorder is not None:
             record_samples(recorder, recorded, bi, ji, ti, vi, codes)
         return len(b)

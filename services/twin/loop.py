@@ -44,6 +44,7 @@ from services.twin.queries import Queries, WhatIfBatcher
 from services.twin.report import Summary, fleet_clock, log, status_line
 from services.twin.settings import TwinSettings
 from twin_core.twin.fleet import FleetTwin, TwinConfig
+from twin_core.twin.stream import EVENTS
 
 FIFO_CAPACITY = 1_000
 """Messages zenoh holds per boiler and key for the twin before it holds the sender back."""
@@ -292,7 +293,9 @@ class TwinLoop:
         summary.wall_s = time.monotonic() - started
         summary.sensor_time_s = max(0.0, fleet_clock(twin))
         summary.messages = self.intake.messages
-        summary.verdicts = {k: v for k, v in twin.aligner.counts.items() if k != "released"}
+        summary.verdicts = {
+            k: v for k, v in twin.aligner.counts.items() if k != "released" and k not in EVENTS
+        }
         summary.rejected = self.intake.rejected()
         summary.missed = int(twin.aligner.missed.sum())
         summary.unusable = twin.counters.unusable

@@ -260,9 +260,12 @@ class FleetTwin:
         t_s: FloatArray,
         seq: np.ndarray,
         value: FloatArray,
+        source: np.ndarray | None = None,
+        epoch: np.ndarray | None = None,
     ) -> np.ndarray:
-        """Take arriving samples as arrays, in arrival order; verdict codes (stream.CODES)."""
-        return self.aligner.offer_many(boiler, signal, t_s, seq, value)
+        """Take arriving samples as arrays, in arrival order; verdict codes (stream.CODES).
+        ``source`` (codes of ``aligner.source_code``) and ``epoch``: the gateway's."""
+        return self.aligner.offer_many(boiler, signal, t_s, seq, value, source, epoch)
 
     def advance(self, *, defer_diagnostics: bool = False) -> Update:
         """Apply every sample the lateness window releases, in rounds of the filter.

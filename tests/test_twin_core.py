@@ -13,7 +13,7 @@ from tests.twin_truth import fed_scans
 from twin_core.model.rating import SIGNALS
 from twin_core.plant.onboard import fleet_step, true_values
 from twin_core.plant.sensors import Samples
-from twin_core.twin import fleet as tw
+from twin_core.twin import step as ts
 from twin_core.twin.alarms import Transition
 from twin_core.twin.fleet import FleetTwin, TwinConfig
 
@@ -171,7 +171,7 @@ def test_rounds_of_a_few_boilers_step_those_alone_and_change_nothing(
     n, seconds = 6, 60.0
     fast = FleetTwin(n, TwinConfig(lateness_s=0.0))
     got = _staggered_run(fast, seconds, groups=3, defer=True)
-    monkeypatch.setattr(tw, "ROWS_STEPPED_ALONE", 0.0)
+    monkeypatch.setattr(ts, "ROWS_STEPPED_ALONE", 0.0)
     whole = FleetTwin(n, TwinConfig(lateness_s=0.0))
     want = _staggered_run(whole, seconds, groups=3, defer=False)
     np.testing.assert_allclose(fast.state.s, whole.state.s, rtol=1e-10, atol=1e-12)

@@ -1,0 +1,203 @@
+"""twin_core.twin.step: the pure step of the twin, and FleetTwin held to it.
+
+As filterpy tests its KalmanFilter class against its procedural form: on a seeded voyage
+with faults, the holder and the functions, fed the same samples the same way, reach the
+same state (array for array), the same updates and the same alarm transitions.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Iterator, Mapping
+from typing import Any
+
+import numpy as np
+import pytest
+
+from services.sensors.service import build
+from services.sensors.settings import SensorSettings, parse_fault_spec
+from twin_core.plant.onboard import fleet_step
+from twin_core.twin import step as ts
+from twin_core.twin.alarms import AlarmError
+from twin_core.twin.fleet import FleetTwin
+from twin_core.twin.stream import StreamAligner
+
+N = 4
+CONFIG = ts.TwinConfig(lateness_s=0.15, horizon_s=60.0)
+"""A lateness window of one scan and a half: samples wait in the aligner between calls,
+and a release can hold two times of a boiler (two rounds)."""
+
+FAULTS = (
+    "bias:level_b,start=3,magnitude=-300,boiler=b2",
+    "stuck:drum_pressure,start=3,boiler=b3",
+    "nan:level_a,start=6,end=9,boiler=b4",
+)
+
+
+def _leaves(x: object, path: str = "") -> Iterator[tuple[str, object]]:
+    """Every leaf of a state, by path: arrays copied, so a later change to one shows."""
+    if isinstance(x, np.ndarray):
+        yield path, x.copy()
+    elif dataclasses.is_dataclass(x) and not isinstance(x, type):
+        for f in dataclasses.fields(x):
+            yield from _leaves(getattr(x, f.name), f"{path}.{f.name}")
+    elif isinstance(x, StreamAligner):
+        for name, v in sorted(vars(x).items()):
+            yield from _leaves(v, f"{path}.{name}")
+    elif isinstance(x, Mapping):
+        yield f"{path}.keys", sorted(x, key=repr)
+        for k in sorted(x, key=repr):
+            yield from _leaves(x[k], f"{path}[{k!r}]")
+    elif isinstance(x, list | tuple):
+        yield f"{path}.len", len(x)
+        for i, v in enumerate(x):
+            yield from _leaves(v, f"{path}[{i}]")
+    else:
+        yield path, x
+
+
+def assert_same(a: object, b: object) -> None:
+    """a and b alike leaf for leaf: arrays of one dtype and shape, equal (NaN = NaN)."""
+    la, lb = list(_leaves(a)), list(_leaves(b))
+    assert [p for p, _ in la] == [p for p, _ in lb]
+    for (path, x), (_, y) in zip(la, lb, strict=True):
+        if isinstance(x, np.ndarray):
+            assert isinstance(y, np.ndarray) and x.dtype == y.dtype, path
+            assert np.array_equal(x, y, equal_nan=x.dtype.kind in "fc"), path
+        else:
+            assert x == y, path
+
+
+def _drains(seconds: float, seed: int = 4) -> Iterator[tuple[int, ts.Samples]]:
+    """A seeded voyage of N boilers with the FAULTS, scan by scan, each scan cut in
+    drains as a service's queue cuts it: whole, or a few boilers then the rest."""
+    faults = tuple(parse_fault_spec(f) for f in FAULTS)
+    setup = build(SensorSettings(boilers=N, duration_s=seconds, seed=seed, faults=faults))
+    fleet, state, rng = setup.fleet, setup.state, setup.noise_rng
+    for k in range(round(seconds / fleet.dt_s)):
+        state, s = fleet_step(fleet, state, rng, setup.faults)
+        rows, cols = np.nonzero(s.emitted)
+        # cut at 0 (whole), 1 (a round of one boiler: its rows stepped alone) or 3 boilers
+        cut = (0, 1, 3)[k % 3]
+        for part in (rows < cut, rows >= cut) if cut else (rows >= 0,):
+            r, c = rows[part], cols[part]
+            if len(r):
+                yield k, ts.Samples(r, c, np.full(len(r), s.t_s), s.seq[r, c], s.value[r, c])
+
+
+def _lockstep(seconds: float) -> tuple[FleetTwin, ts.TwinState, list[Any]]:
+    """The holder and the functions fed alike, deferring diagnostics as the service does;
+    every few scans a forecast's crossings are taken in, and the first alarm raised is
+    acknowledged. Checked equal after every call; what each call returned."""
+    twin = FleetTwin(N, CONFIG)
+    p = twin.params
+    state = ts.initial_state(p)
+    assert_same(twin.value, state)
+    seen: list[Any] = []
+    acked = False
+    for k, samples in _drains(seconds):
+        # now and then a drain comes twice (duplicates), or two scans before a round
+        for _ in range(2 if k % 30 == 7 else 1):
+            codes = twin.offer_many(
+                samples.boiler, samples.signal, samples.t_s, samples.seq, samples.value
+            )
+            state, pure_codes = ts.offer(state, samples, p)
+            assert np.array_equal(codes, pure_codes)
+        if k % 40 == 19:
+            continue
+        upd = twin.advance(defer_diagnostics=True)
+        state, pure_upd = ts.advance(state, p, defer_diagnostics=True)
+        assert_same(upd, pure_upd)
+        seen.append(upd)
+        if k % 2:
+            trs = twin.diagnose_pending()
+            state, pure_trs = ts.diagnose_pending(state, p)
+            assert trs == pure_trs
+            seen.append(trs)
+        if k % 50 == 49 and twin.initialized.all():
+            fc = twin.forecast()
+            assert_same(fc, ts.forecast(state, p))
+            idx = np.arange(N)
+            twin.set_crossings(fc, idx)
+            state = ts.set_crossings(state, p, fc, idx)
+        raised = [tr for u in seen if isinstance(u, ts.Update) for tr in u.transitions]
+        if not acked and raised:
+            first = raised[0]
+            tr = twin.command(first.boiler, first.alarm, "ack", "op", "seen")
+            state, pure_tr = ts.command(state, p, first.boiler, first.alarm, "ack", "op", "seen")
+            assert tr == pure_tr
+            seen.append(tr)
+            acked = True
+        assert_same(twin.value, state)
+    return twin, state, seen
+
+
+def test_the_holder_and_the_functions_reach_the_same_states_updates_and_alarms() -> None:
+    twin, state, seen = _lockstep(25.0)
+    updates = [u for u in seen if isinstance(u, ts.Update)]
+    alarms = {tr.alarm for u in updates for tr in u.transitions}
+    alarms |= {tr.alarm for trs in seen if isinstance(trs, tuple) for tr in trs}
+    # what the run went through: faults raised alarms, an operator acknowledged one,
+    # rounds of a few boilers and releases of two times, unusable samples
+    assert {"LALL_B", "PT_STUCK"} <= alarms, alarms
+    assert any(getattr(s, "cause", None) == "ack" for s in seen)
+    assert any(u.rounds > 1 for u in updates)
+    assert twin.aligner.counts["duplicate"] > 0
+    assert any(0 < len(u.boilers) <= ts.ROWS_STEPPED_ALONE * N for u in updates)
+    assert state.counters.unusable > 0 and state.counters.diagnosed > 0
+    assert state.aligner.pending > 0  # the lateness window holds samples at the end
+    assert twin.status() == ts.quality(state, twin.params)[0]
+    assert_same(twin.estimate(np.array([2, 0])), ts.estimate(state, twin.params, np.array([2, 0])))
+
+
+@pytest.fixture(scope="module")
+def midway() -> tuple[ts.TwinParams, ts.TwinState, ts.Samples]:
+    """The functions' state after 12 s of the faulty voyage (a round's diagnostics
+    waiting, samples in the lateness window), and the next drain's samples."""
+    p = ts.twin_params(N, CONFIG)
+    state = ts.initial_state(p)
+    drains = _drains(13.0)
+    for k, samples in drains:
+        if k == 120:
+            return p, state, samples
+        state, _ = ts.step(state, samples, p, defer_diagnostics=True)
+    raise AssertionError("the voyage ended early")
+
+
+def test_the_pure_step_leaves_its_state_as_it_was(
+    midway: tuple[ts.TwinParams, ts.TwinState, ts.Samples],
+) -> None:
+    p, state, samples = midway
+    assert state.pending is not None and state.aligner.pending > 0
+    before = list(_leaves(state))
+    one, upd1 = ts.step(state, samples, p)
+    two, upd2 = ts.step(state, samples, p)
+    assert_same(one, two)
+    assert_same(upd1, upd2)
+    assert upd1.samples > 0 and upd1.transitions == upd2.transitions
+    assert_same(before, list(_leaves(state)))
+    # and every other function likewise
+    ts.set_crossings(state, p, ts.forecast(state, p), np.arange(N))
+    ts.diagnose_pending(state, p)
+    ts.quality(state, p)
+    assert_same(before, list(_leaves(state)))
+
+
+def test_an_alarm_command_through_the_functions_equals_the_holders() -> None:
+    twin, state, _ = _lockstep(8.0)
+    p = twin.params
+    raised = np.argwhere(state.bank.published() == 1)  # unack
+    assert len(raised), "the faults raised no alarm yet"
+    b, a = (int(x) for x in raised[0])
+    tag = p.table.defs[a].tag
+    tr = twin.command(b, tag, "shelve", "op", "known fault", 60.0)
+    state, pure_tr = ts.command(state, p, b, tag, "shelve", "op", "known fault", 60.0)
+    assert tr == pure_tr and tr.state == "shelved"
+    assert_same(twin.value, state)
+    # refused alike, and nothing changes
+    with pytest.raises(AlarmError) as held:
+        twin.command(b, tag, "shelve", "op", None, 60.0)
+    with pytest.raises(AlarmError) as pure:
+        ts.command(state, p, b, tag, "shelve", "op", None, 60.0)
+    assert str(held.value) == str(pure.value)
+    assert_same(twin.value, state)

@@ -346,14 +346,15 @@ def _copied(aligner: StreamAligner) -> StreamAligner:
     """A copy of the aligner that shares nothing it changes in place: its arrays copied,
     its lists, dicts and counters one level deep (their items, the held samples' arrays,
     are replaced whole, never changed), anything else unknown deep-copied."""
-    out = copy.copy(aligner)
-    for name, value in vars(out).items():
+    out = object.__new__(type(aligner))
+    for name, value in vars(aligner).items():
         if isinstance(value, np.ndarray):
-            setattr(out, name, value.copy())
+            value = value.copy()
         elif isinstance(value, list | dict | set):
-            setattr(out, name, copy.copy(value))
+            value = copy.copy(value)
         elif not isinstance(value, int | float | str | StreamPolicy | None):
-            setattr(out, name, copy.deepcopy(value))
+            value = copy.deepcopy(value)
+        setattr(out, name, value)
     return out
 
 

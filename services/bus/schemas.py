@@ -454,7 +454,7 @@ class AlarmEvent(BusModel):
 
 AlarmAction = Literal["ack", "shelve", "unshelve", "remove_from_service", "return_to_service"]
 ALARM_ACTIONS: Final[tuple[str, ...]] = get_args(AlarmAction)
-AlarmKind = Literal["process", "predictive", "sensor", "diagnostic"]
+AlarmKind = Literal["process", "predictive", "sensor", "diagnostic", "system"]
 User = Annotated[str, Field(min_length=1, max_length=200)]
 
 

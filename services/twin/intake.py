@@ -16,6 +16,7 @@ from services.bus.codec import MAX_PAYLOAD_BYTES, RejectCounter
 from services.bus.schemas import QUALITY_FLAGS, QualityFlag, Reading, SensorBatch, SensorSample
 from services.bus.zenoh_config import JSON, check_encoding
 from services.twin.settings import TwinSettings
+from services.twin.watchdog import FeedWatch
 from twin_core.model.rating import SIGNALS, UNITS
 from twin_core.twin.fleet import FleetTwin
 from twin_core.twin.stream import CODES
@@ -189,9 +190,11 @@ class Intake:
         items: list[Item],
         recorder: TwinRecorder | None,
         recorded: list[BoilerId],
+        feed: FeedWatch | None = None,
+        now: float = 0.0,
     ) -> int:
-        """Offer the usable readings of ``items`` to the twin (and the recording); how
-        many there were."""
+        """Offer the usable readings of ``items`` to the twin (and the recording, and the
+        feed watch at wall time ``now``); how many there were."""
         b, j, t, q, v, src, ep = self.take(items, twin.aligner.source_code)
         if not b:
             return 0
@@ -202,6 +205,8 @@ class Intake:
         codes = twin.offer_many(
             bi, ji, ti, qi, vi, np.asarray(src, dtype=np.int64), np.asarray(ep, dtype=np.int64)
         )
+        if feed is not None:
+            feed.heard(bi, codes, now)
         if recorder is not None:
             record_samples(recorder, recorded, bi, ji, ti, vi, codes)
         return len(b)

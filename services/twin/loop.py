@@ -43,7 +43,9 @@ from services.twin.publishing import (
 from services.twin.queries import Queries, WhatIfBatcher
 from services.twin.report import Summary, fleet_clock, log, status_line
 from services.twin.settings import TwinSettings
+from services.twin.watchdog import FeedWatch
 from twin_core.twin.fleet import FleetTwin, TwinConfig
+from twin_core.twin.step import COMM_LOSS
 from twin_core.twin.stream import EVENTS
 
 FIFO_CAPACITY = 1_000
@@ -103,7 +105,8 @@ class TwinLoop:
         self.quiet.set()
         self.last_state = np.full(len(self.boilers), -np.inf)  # sensor time of each's last
         self.next_forecast = -np.inf  # fleet clock at which the next forecast is due
-        self.last_sample = self.last_status = 0.0  # wall (monotonic) times
+        self.last_sample = self.last_status = self.last_watch = 0.0  # wall (monotonic) times
+        self.feed = FeedWatch(self.boilers, time.monotonic(), settings.feed_grace_s)
 
     def _open_journal(self) -> Journal | None:
         """The journal, with the alarm states it holds restored into the twin."""
@@ -176,6 +179,8 @@ class TwinLoop:
         self.queries.declare(session, self.settings.vessel, self.entities)
         for boiler in boilers:
             self.entities.enter_context(session.liveliness().declare_token(keys.alive(boiler)))
+        self.feed.declare(session, keys, self.settings.vessel)
+        self.entities.callback(self.feed.close)
 
     def _forecast(self) -> None:
         """The forecaster's work: the fleet's forecasts, giving way to the loop."""
@@ -224,7 +229,9 @@ class TwinLoop:
         return items
 
     def _take_in(self, items: list[Item]) -> None:
-        self.summary.samples += self.intake.offer(self.twin, items, self.recorder, self.recorded)
+        self.summary.samples += self.intake.offer(
+            self.twin, items, self.recorder, self.recorded, self.feed, time.monotonic()
+        )
 
     def _take_scan(self, items: list[Item], now: float) -> None:
         """Take ``items`` in, and what comes while they are taken in, into one round."""
@@ -272,10 +279,33 @@ class TwinLoop:
             return "duration"
         if s.idle_timeout_s is not None and now - self.last_sample > s.idle_timeout_s:
             return "idle"
+        if now - self.last_watch >= s.watch_every_s:
+            self.last_watch = now
+            self._watch(now, clock)
         if s.status_every_s and now - self.last_status >= s.status_every_s:
             self.last_status = now
             log(status_line(self.twin, self.intake, self.names, clock), self.out)
         return ""
+
+    def _watch(self, now: float, clock: float) -> None:
+        """The system alarms on the feed's and the journal's health in wall-clock time;
+        a boiler whose feed is lost or back has its state published again, with its new
+        status (no round would publish it while its gateway is silent)."""
+        journal_fault = False
+        if self.journal is not None:
+            health = self.journal.health()
+            if not health.ok:
+                health = self.journal.flush()  # a retry; its own pace (retry_every_s)
+            journal_fault = not health.ok
+        silent = self.feed.silent_s(now)
+        with self.lock:
+            trs = self.twin.watch(silent, journal_fault, clock if np.isfinite(clock) else 0.0)
+            self.alarms(trs)
+        changed = sorted({tr.boiler for tr in trs if tr.alarm == COMM_LOSS})
+        if changed:
+            idx = np.array(changed, dtype=np.int64)
+            forced = np.full(len(self.boilers), -np.inf)  # published whatever their time
+            publish_states(self.twin, self.pub, idx, 0.0, forced, self.recorder, self.recorded)
 
     def _close(self) -> None:
         self.quiet.set()  # a forecast under way goes on without waiting for the loop

@@ -48,6 +48,12 @@ class TwinSettings(BaseSettings):
     )
     record_boilers: int = Field(default=16, ge=0, description="boilers logged to the recording")
     status_every_s: float = Field(default=30.0, ge=0, description="wall s between status lines")
+    watch_every_s: float = Field(
+        default=0.25, gt=0, le=10, description="wall s between feed and journal watches"
+    )
+    feed_grace_s: float = Field(
+        default=10.0, ge=0, description="wall s after start before a boiler never heard is lost"
+    )
 
     @field_validator("model")
     @classmethod

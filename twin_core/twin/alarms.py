@@ -52,7 +52,7 @@ FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 IntArray = NDArray[np.int8]
 
-Kind = Literal["process", "predictive", "sensor", "diagnostic"]
+Kind = Literal["process", "predictive", "sensor", "diagnostic", "system"]
 Comparison = Literal["<", "<=", ">", ">="]
 Priority = Literal["low", "medium", "high", "critical"]
 PRIORITIES: Final[tuple[str, ...]] = get_args(Priority)

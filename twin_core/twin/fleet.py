@@ -190,6 +190,19 @@ class FleetTwin:
         old = self.value
         self._keep(old, ts.restore(old, self.params, rows))
 
+    def watch(
+        self, silent_s: FloatArray, journal_fault: bool, t_s: float
+    ) -> tuple[al.Transition, ...]:
+        """The system alarms on what the shell sees in wall-clock time (ts.watch)."""
+        old = self.value
+        new, trs = ts.watch(old, self.params, silent_s, journal_fault, t_s)
+        self._keep(old, new)
+        return tuple(trs)
+
+    def comm_lost(self) -> np.ndarray:
+        """(b,) the boilers whose feed is lost (their COMM_LOSS alarm is active)."""
+        return ts.comm_lost(self.value, self.params)
+
     def set_crossings(self, fc: Forecast, boilers: np.ndarray) -> None:
         """Take a forecast's limit crossings for the predictive alarms."""
         old = self.value

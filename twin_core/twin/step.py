@@ -61,6 +61,13 @@ from twin_core.twin.forecast import Forecast, InputPlan, Limit, default_governor
 from twin_core.twin.forecast import forecast as forecast_of
 from twin_core.twin.stream import StreamAligner, StreamPolicy
 
+SYSTEM_CONDITIONS: tuple[str, ...] = ("feed.silent_s", "system.journal_fault")
+"""Conditions the shell tells the twin (``watch``), after the diagnostics' own."""
+CONDITIONS: tuple[str, ...] = (*dg.CONDITIONS, *SYSTEM_CONDITIONS)
+"""Every condition value an alarm may compare: the diagnostics', then the system's."""
+COMM_LOSS = "COMM_LOSS"
+"""The alarm of a lost feed: while active, the boiler is stale and predicts nothing."""
+
 STATUS = ("initializing", "ok", "degraded", "stale")
 
 ROWS_STEPPED_ALONE = 0.5
@@ -232,7 +239,7 @@ class TwinParams:
     dp: dg.DiagnosticParams
     limits: tuple[LimitSpec, ...]  # engineering units, as configured
     model_limits: tuple[Limit, ...]  # the same in model units, per boiler
-    alarm_cols: np.ndarray  # column of each of table.signals in dg.CONDITIONS
+    alarm_cols: np.ndarray  # column of each of table.signals in CONDITIONS
     measured_cols: np.ndarray  # column of each MEASURED signal in SIGNALS
     direct: Mapping[int, int]  # state index → the signal that measures it directly
     inputs: Mapping[int, int]  # input index → its valve signal
@@ -264,7 +271,7 @@ def twin_params(n_boilers: int, config: TwinConfig | None = None) -> TwinParams:
     fp = est.filter_params(
         model, batch=n_boilers, ratings=rating, sensor_std=sensor_std, dt_s=cfg.dt_s
     )
-    table = al.alarm_table(al.builtin_alarm_set(model.name), n_boilers, dg.CONDITIONS)
+    table = al.alarm_table(al.builtin_alarm_set(model.name), n_boilers, CONDITIONS)
     if cfg.limits is not None:
         limits = cfg.limits
     elif cfg.alarms:
@@ -285,7 +292,7 @@ def twin_params(n_boilers: int, config: TwinConfig | None = None) -> TwinParams:
         dp=dg.diagnostic_params(fp, tuple(specs.values()), rating),
         limits=limits,
         model_limits=tuple(_model_limit(model, rating, n_boilers, lim) for lim in limits),
-        alarm_cols=np.array([dg.CONDITIONS.index(c) for c in table.signals], dtype=np.int64),
+        alarm_cols=np.array([CONDITIONS.index(c) for c in table.signals], dtype=np.int64),
         measured_cols=np.array([SIGNALS.index(s) for s in MEASURED], dtype=np.int64),
         # states that one signal measures directly start from it
         direct={
@@ -307,7 +314,10 @@ class TwinState:
     memory; bank: every alarm; exclude (b, signals): sensors diagnosed faulty, left out
     of the estimate; crossing_abs (b, len(dg.FORECAST_LIMITS)): when the last forecast
     crosses each limit (sensor time, NaN: it does not); pending: a round whose
-    diagnostics were deferred; counters.
+    diagnostics were deferred; counters; system: what the shell saw of the feed and
+    the journal at its last ``watch`` (wall-clock facts the samples cannot tell); held and
+    secured: the last judgement's condition values, which a ``watch`` judges again with
+    the new system values.
     """
 
     aligner: StreamAligner
@@ -320,6 +330,9 @@ class TwinState:
     crossing_abs: FloatArray
     pending: Tick | None
     counters: Counters
+    system: FloatArray  # (b, len(SYSTEM_CONDITIONS)) the shell's last watch, NaN: none yet
+    held: FloatArray  # (b, len(CONDITIONS)) the condition values of the last judgement
+    secured: np.ndarray  # (b,) whether each boiler was secured at the last judgement
 
 
 FIELDS = tuple(f.name for f in fields(TwinState))
@@ -341,6 +354,9 @@ def initial_state(params: TwinParams) -> TwinState:
         crossing_abs=np.full((n, len(dg.FORECAST_LIMITS)), np.nan),
         pending=None,
         counters=Counters(),
+        system=np.full((n, len(SYSTEM_CONDITIONS)), np.nan),
+        held=np.full((n, len(CONDITIONS)), np.nan),
+        secured=np.zeros(n, dtype=bool),
     )
 
 
@@ -519,12 +535,47 @@ def _diagnose(
         crossing_s=np.maximum(state.crossing_abs - t, 0.0),
     )
     ds, out = dg.step(state.diagnostics, x, params.dp)
-    values = out.values[:, params.alarm_cols]
     # a boiler not heard from yet is not judged: its alarms stay as they are
-    values = np.where(state.initialized[:, None], values, np.nan)
+    held = np.where(state.initialized[:, None], out.values, np.nan)
+    values = np.concatenate([held, state.system], axis=1)[:, params.alarm_cols]
     bank, trs = al.evaluate(params.table, state.bank, values, t, out.secured)
     counters = replace(state.counters, diagnosed=state.counters.diagnosed + 1)
-    return replace(state, diagnostics=ds, exclude=out.exclude, bank=bank, counters=counters), trs
+    new = replace(
+        state,
+        diagnostics=ds,
+        exclude=out.exclude,
+        bank=bank,
+        counters=counters,
+        held=held,
+        secured=out.secured,
+    )
+    return new, trs
+
+
+def watch(
+    state: TwinState, params: TwinParams, silent_s: FloatArray, journal_fault: bool, t_s: float
+) -> tuple[TwinState, list[al.Transition]]:
+    """The system alarms judged on what the shell sees in wall-clock time: ``silent_s``
+    (b,) the seconds since each boiler's gateway was last heard (inf: its liveliness
+    token is gone), ``journal_fault`` whether alarm transitions are waiting for a disk.
+
+    The samples cannot tell these (a dead gateway stops sensor time with it), so the
+    shell calls this on a wall-clock tick; every other condition is judged again at its
+    last value (``held``), at ``t_s``, the fleet's latest sensor time."""
+    silent = np.asarray(silent_s, dtype=np.float64)
+    system = np.column_stack([silent, np.full(params.n, 1.0 if journal_fault else 0.0)])
+    values = np.concatenate([state.held, system], axis=1)[:, params.alarm_cols]
+    bank, trs = al.evaluate(params.table, state.bank, values, t_s, state.secured)
+    return replace(state, system=system, bank=bank), trs
+
+
+def comm_lost(state: TwinState, params: TwinParams) -> np.ndarray:
+    """(b,) the boilers whose feed is lost (their COMM_LOSS alarm is active)."""
+    tags = params.table.alarms.tags
+    if COMM_LOSS not in tags:
+        return np.zeros(params.n, dtype=bool)
+    lost: np.ndarray = state.bank.active[:, tags.index(COMM_LOSS)]
+    return lost
 
 
 def _initialize(
@@ -586,6 +637,8 @@ def set_crossings(
     if not params.config.alarms:
         return state
     cross = dg.crossing_times(fc.crossings, fc.t0_s, 0.0)
+    # a forecast from a boiler whose feed is lost starts from old data: it predicts nothing
+    cross = np.where(comm_lost(state, params)[boilers, None], np.nan, cross)
     table = state.crossing_abs.copy()
     table[boilers] = cross
     return replace(state, crossing_abs=table)
@@ -616,6 +669,8 @@ def quality(state: TwinState, params: TwinParams) -> tuple[list[str], FloatArray
     settled = filt.t_s - state.since_s >= params.config.settle_s
     code = np.where(m.all(axis=1), 3, np.where(stale.any(axis=1), 2, 1))
     code = np.where(state.initialized & settled, code, 0)
+    # a boiler whose gateway is silent in wall-clock time is stale, whatever its samples say
+    code = np.where(comm_lost(state, params), 3, code)
     return [STATUS[c] for c in code.tolist()], age
 
 

@@ -1,0 +1,101 @@
+"""A dead or restarted gateway, as processes over real zenoh: the twin says so in wall-clock
+time (COMM_LOSS, status stale) and hears a restarted gateway again at once."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import zenoh
+
+from services.bus import KeySpace, decode
+from services.bus.schemas import AlarmEvent, TwinState
+from services.bus.zenoh_config import embedded_config
+from tests.processes import BoilerTwin, free_port
+from tests.test_twin_service import wait_until
+
+KEYS = KeySpace()
+
+
+class Bus:
+    """States and alarm events of the vessel, with the wall time each arrived."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.states: dict[str, list[tuple[float, TwinState]]] = defaultdict(list)
+        self.events: list[tuple[float, str, AlarmEvent]] = []
+
+    def on_state(self, sample: zenoh.Sample) -> None:
+        msg = decode(sample.payload.to_bytes(), TwinState)
+        with self.lock:
+            self.states[str(sample.key_expr).split("/")[2]].append((time.monotonic(), msg))
+
+    def on_alarm(self, sample: zenoh.Sample) -> None:
+        msg = decode(sample.payload.to_bytes(), AlarmEvent)
+        with self.lock:
+            self.events.append((time.monotonic(), str(sample.key_expr).split("/")[2], msg))
+
+    def last_status(self, boiler: str) -> str | None:
+        with self.lock:
+            got = self.states.get(boiler)
+            return got[-1][1].status if got else None
+
+    def comm_loss(self, boiler: str, state: str, after: float) -> float | None:
+        """Wall time of the first COMM_LOSS event of ``boiler`` into ``state`` after ``after``."""
+        with self.lock:
+            for t, b, ev in self.events:
+                if t > after and b == boiler and ev.alarm == "COMM_LOSS" and ev.state == state:
+                    return t
+        return None
+
+    def states_since(self, boiler: str, after: float) -> int:
+        with self.lock:
+            return sum(1 for t, st in self.states.get(boiler, []) if t > after)
+
+
+def sensors(ep: str) -> BoilerTwin:
+    return BoilerTwin(
+        "sensors", "--boilers", "2", "--connect", ep, "--speed", "5", "--status-every", "0"
+    )
+
+
+def test_a_killed_gateway_is_lost_within_2_s_and_a_restarted_one_heard_at_once(
+    tmp_path: Path,
+) -> None:
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    bus = Bus()
+    with (
+        BoilerTwin(
+            "twin", "--boilers", "2", "--listen", ep, "--status-every", "0",
+            "--journal", str(tmp_path / "journal.sqlite"),
+        ) as twin,
+        zenoh.open(embedded_config(connect=[ep])) as session,
+    ):  # fmt: skip
+        twin.wait_for("twin: ready")
+        session.declare_subscriber(KEYS.states(vessel="aurora"), bus.on_state)
+        session.declare_subscriber(KEYS.alarms(vessel="aurora"), bus.on_alarm)
+        gateway = sensors(ep)
+        try:
+            ok = wait_until(lambda: bus.last_status("b1") == "ok", 60.0)
+            assert ok, twin.output()
+            # kill -9: no clean undeclaration, the token goes with the session's link
+            killed = time.monotonic()
+            gateway.kill()
+            assert wait_until(lambda: bus.comm_loss("b1", "unack", killed) is not None, 10.0)
+            lost = bus.comm_loss("b1", "unack", killed)
+            assert lost is not None and lost - killed <= 2.0 + 0.5, (lost - killed, twin.output())
+            assert wait_until(lambda: bus.last_status("b1") == "stale", 5.0), twin.output()
+            assert bus.comm_loss("b2", "unack", killed) is not None
+            # the restarted gateway starts its seq and sensor time from 0: a new epoch
+            restarted = time.monotonic()
+            gateway = sensors(ep)
+            gateway.wait_for("ready", 60.0)
+            assert wait_until(lambda: bus.comm_loss("b1", "rtn_unack", restarted) is not None, 30)
+            assert wait_until(lambda: bus.states_since("b1", restarted) >= 10, 30.0)
+        finally:
+            gateway.kill()
+        twin.stop()
+    summary_lines = [line for line in twin.lines if "duplicate" in line]
+    assert not any("duplicate=1000" in line for line in summary_lines)

@@ -452,3 +452,13 @@ def test_performance_figures() -> None:
     assert (empty.activations, empty.peak_per_10min, empty.floods) == (0, 0, ())
     with pytest.raises(al.AlarmError, match="window"):
         al.performance([], [], 10.0, 0.0)
+
+
+def test_every_action_has_its_handler_and_every_exported_name_resolves() -> None:
+    """The package's parts behind ``al``: each operator action is handled, and every name
+    of ``al.__all__`` is importable from it."""
+    from twin_core.twin.alarms import commands
+
+    assert tuple(commands._ACTIONS) == al.ACTIONS
+    for name in al.__all__:
+        assert getattr(al, name) is not None, name

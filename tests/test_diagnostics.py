@@ -7,6 +7,7 @@ feed loss and a fuel loss apart."""
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -16,11 +17,14 @@ from hypothesis import strategies as st
 from bench.diagnostics import CASES, Run, _is_false, run_batch
 from services.sensors.service import build
 from services.sensors.settings import SensorSettings, parse_fault_spec
+from tests.diagnostics_reference import PATH as REFERENCE
+from tests.diagnostics_reference import Summary
 from tests.twin_truth import fed_scans
 from twin_core.model.fault_kinds import FAULT_KINDS
 from twin_core.model.rating import SIGNALS
 from twin_core.plant.faults import make_fault
 from twin_core.twin import diagnostics as dg
+from twin_core.twin.diagnostics.rates import balances, explain
 from twin_core.twin.fleet import FleetTwin, TwinConfig
 
 ONSET_S = 40.0
@@ -44,30 +48,57 @@ class Suite:
     exclude: np.ndarray
     trusted_share: np.ndarray
     run: Run
+    summary: Summary
 
 
-@pytest.fixture(scope="module")
-def suite() -> Suite:
-    batch = len(TEST_CASES) + 1  # the last boiler has no fault
+def run_suite(on_tick: Callable[[float, dg.Output], None]) -> Run:
+    """The fault suite's run: one boiler per case of TEST_CASES, the last without fault."""
+    batch = len(TEST_CASES) + 1
     faults = [
         make_fault(
             f"f{i}", c.kind, c.target, i, ONSET_S, None, c.magnitude, signals=SIGNALS, batch=batch
         )
         for i, c in enumerate(TEST_CASES)
     ]
+    return run_batch(
+        "in_port", batch, DURATION_S, faults, seed=11, forecast_every_s=np.inf, on_tick=on_tick
+    )
+
+
+@pytest.fixture(scope="module")
+def suite() -> Suite:
+    batch = len(TEST_CASES) + 1  # the last boiler has no fault
     last: dict[str, np.ndarray] = {}
     trusted = np.zeros(batch)
+    summary = Summary()
 
     def tick(t: float, out: dg.Output) -> None:
         last["believed"], last["exclude"] = out.believed, out.exclude
         trusted[:] += out.trusted
+        summary.add(t, out)
 
-    run = run_batch(
-        "in_port", batch, DURATION_S, faults, seed=11, forecast_every_s=np.inf, on_tick=tick
-    )
+    run = run_suite(tick)
     return Suite(
-        run.activations, last["believed"], last["exclude"], trusted / round(DURATION_S / 0.1), run
+        run.activations,
+        last["believed"],
+        last["exclude"],
+        trusted / round(DURATION_S / 0.1),
+        run,
+        summary,
     )
+
+
+def test_the_outputs_are_the_stored_reference(suite: Suite) -> None:
+    """The composed step gives, over the whole fault suite, what the single-function step
+    it was split from gave (tests/diagnostics_reference.py)."""
+    ref = np.load(REFERENCE, allow_pickle=False)
+    got = suite.summary.arrays()
+    assert tuple(ref["conditions"]) == dg.CONDITIONS
+    assert int(ref["ticks"]) == int(got["ticks"])
+    for name in ref.files:
+        if name in ("conditions", "ticks"):
+            continue
+        np.testing.assert_allclose(got[name], ref[name], rtol=1e-9, atol=1e-9, err_msg=name)
 
 
 def test_every_fault_kind_is_covered() -> None:
@@ -212,8 +243,8 @@ def test_a_single_fault_is_explained_as_itself(
     p = dg.diagnostic_params(fp, _specs(), fp_rating())
     s = np.array([[0.0, 0.0, 0.0, 0.0, 1.0, 1.0]])
     u = np.array([[u_fuel, u_feed, u_steam]])
-    _, dirs = dg._balances(p, s, u)
-    out = dg._explain(amount * dirs[:, k], dirs)
+    _, dirs = balances(p, s, u)
+    out = explain(amount * dirs[:, k], dirs)
     expected = np.zeros(3)
     expected[k] = amount
     np.testing.assert_allclose(out[0], expected, rtol=1e-9, atol=1e-12)
@@ -232,9 +263,9 @@ def test_the_balances_of_the_estimated_disturbances() -> None:
     s[1, 5] = 0.6  # g_feed: 40 % of the feed missing
     s[2, 4] = 0.75  # g_fuel: 25 % of the fuel's effect missing
     u = np.tile([0.6, 0.3, 0.4], (3, 1))
-    r, dirs = dg._balances(p, s, u)
+    r, dirs = balances(p, s, u)
     np.testing.assert_allclose(
-        dg._explain(r, dirs), [[0.08, 0, 0], [0, 0.4, 0], [0, 0, 0.25]], atol=1e-9
+        explain(r, dirs), [[0.08, 0, 0], [0, 0.4, 0], [0, 0, 0.25]], atol=1e-9
     )
 
 

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 import pytest
 
@@ -13,6 +11,7 @@ from tests.twin_truth import fed_scans
 from twin_core.model.rating import SIGNALS
 from twin_core.plant.onboard import fleet_step, true_values
 from twin_core.plant.sensors import Samples
+from twin_core.twin import diagnostics as dg
 from twin_core.twin import fleet as tw
 from twin_core.twin.alarms import Transition
 from twin_core.twin.fleet import FleetTwin, TwinConfig
@@ -229,9 +228,9 @@ def test_a_scan_that_comes_in_two_drains_ends_as_if_it_came_whole(split: str) ->
     # the detectors too: each boiler's run on its own clock (on the fleet's, a boiler's
     # samples in a second tick at the same time weighed nothing, and 13 of their fields
     # ended otherwise, a balance statistic by 24)
-    for field in dataclasses.fields(one.ds):
-        a, b = getattr(one.ds, field.name), getattr(two.ds, field.name)
-        assert np.allclose(a, b, rtol=0, atol=1e-9, equal_nan=True), field.name
+    fields_two = dg.state_arrays(two.ds)
+    for name, a in dg.state_arrays(one.ds).items():
+        assert np.allclose(a, fields_two[name], rtol=0, atol=1e-9, equal_nan=True), name
     # every scan split (its first part 1 to 5 of the 6 boilers); joined, one tick a scan
     assert two.counters.rounds == 2 * one.counters.rounds
     ticks = one.counters.rounds if split == "joined" else two.counters.rounds

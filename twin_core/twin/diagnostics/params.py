@@ -1,0 +1,115 @@
+"""The detectors' parameters: one frozen set per fleet, thresholds in engineering units."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from twin_core.model.instruments import SensorSpec
+from twin_core.model.models import Model
+from twin_core.model.rating import SIGNALS, Rating
+from twin_core.model.terms import FloatArray
+from twin_core.twin import augmented as aug
+from twin_core.twin.diagnostics.common import SIG
+from twin_core.twin.estimation import FilterParams
+
+
+@dataclass(frozen=True)
+class DiagnosticParams:
+    """Everything fixed about the detectors of a fleet; thresholds in engineering units.
+
+    noise_std, lo, hi: (s,) of every signal in SIGNALS order (sensor specifications);
+    pressure_setpoint (b,) [bar(g)] and level_setpoint (b,) [mm]: what the governors hold;
+    the model, its per-boiler coefficients (b,) and the filter's augmented model give
+    the balances.
+    """
+
+    model: Model
+    am: aug.AugmentedModel
+    noise_std: FloatArray
+    lo: FloatArray
+    hi: FloatArray
+    pressure_setpoint: FloatArray
+    level_setpoint: FloatArray
+    pressure_band: FloatArray  # (b,) bar: off set point for saturation
+    level_band_mm: float = 30.0
+    rated_steam_t_h: FloatArray = field(default_factory=lambda: np.array([20.0]))
+    level_gain: FloatArray = field(default_factory=lambda: np.array([0.002]))
+    stale_s: float = 2.0
+    frozen_s: float = 10.0
+    noisy_ratio: float = 2.5
+    spike_nis: float = 49.0  # 7 σ
+    step_sigma: float = 10.0
+    step_confirm: int = 10  # samples
+    step_hold_s: float = 120.0
+    settle_s: float = 60.0
+    fouling_max_loss_pct: float = 10.0
+    noise_tau_s: float = 20.0
+    disagree_tau_s: float = 1.0
+    disagree_mm: float = 15.0
+    ref_tau_s: float = 120.0
+    step_onset_s: float = 5.0
+    residual_tau_s: float = 5.0
+    baseline_tau_s: float = 1800.0
+    baseline_band: float = 0.03  # leak-equivalent
+    baseline_init_s: float = 15.0  # from a boiler's first samples until its offset is taken
+    fouling_tau_s: float = 900.0
+    fouling_min_span_s: float = 60.0
+    # the balances follow a change of the steam demand as the operating point does: the
+    # pressure loop's slow closed-loop mode (Ta1·s² + (k + Kp)·s + Ki: 32 s on the nominal
+    # set and governors); the fouling regression takes the demand through this lag
+    fouling_load_lag_s: float = 30.0
+    fouling_warmup_s: float = 600.0  # from a boiler's first samples until a slope is believed
+    load_ridge: float = 1e-4
+    spike_jump_sigma: float = 5.0
+    spike_noise_ratio: float = 2.0  # a signal this noisy has no spikes, only noise
+    motion_tau_s: float = 15.0
+    motion_learn_min: float = 1.6  # a ratio above this is the loop's healthy motion …
+    motion_base_min: float = 1.8  # … and a loop whose usual motion is below this is quiet
+    motion_base_tau_s: float = 300.0
+    saturation_margin_pct: float = 1.0
+    saturation_hysteresis_sigma: float = 3.0  # a saturation holds until this far inside
+    secured_fuel_pct: float = 1.0
+    secured_steam_pct: float = 2.0
+    secured_after_s: float = 60.0
+    min_valve: float = 0.03  # below this fraction open, a valve's deficit is not judged
+
+
+def diagnostic_params(
+    fp: FilterParams,
+    specs: Sequence[SensorSpec],
+    ratings: Rating | Sequence[Rating],
+    *,
+    pressure_setpoint_bar: float | FloatArray | None = None,
+    level_setpoint_mm: float | FloatArray = 0.0,
+    **overrides: float,
+) -> DiagnosticParams:
+    """Detectors for the fleet the filter ``fp`` estimates, with sensors ``specs``.
+
+    The pressure set point defaults to each boiler's nominal working pressure.
+    """
+    b = fp.batch
+    by = {s.signal: s for s in specs}
+    missing = [s for s in SIGNALS if s not in by]
+    if missing:
+        raise ValueError(f"specs: no sensor {missing[0]!r}")
+    per = [ratings] * b if isinstance(ratings, Rating) else list(ratings)
+    if len(per) != b:
+        raise ValueError(f"ratings: {len(per)} given for {b} boilers")
+    p_nom = np.array([r.nominal_pressure_bar_g for r in per])
+    p_sp = p_nom if pressure_setpoint_bar is None else np.broadcast_to(pressure_setpoint_bar, (b,))
+    return DiagnosticParams(
+        model=fp.model,
+        am=fp.am,
+        noise_std=np.array([by[s].noise_std for s in SIGNALS]),
+        lo=np.array([by[s].lo for s in SIGNALS]),
+        hi=np.array([by[s].hi for s in SIGNALS]),
+        pressure_setpoint=np.asarray(p_sp, dtype=np.float64).copy(),
+        level_setpoint=np.broadcast_to(np.asarray(level_setpoint_mm, float), (b,)).copy(),
+        pressure_band=0.03 * p_nom,
+        rated_steam_t_h=np.array([r.rated_steam_t_h for r in per]),
+        level_gain=fp.gain[:, SIG["level_a"]].copy(),
+        **overrides,  # type: ignore[arg-type]
+    )

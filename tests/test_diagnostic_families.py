@@ -1,0 +1,365 @@
+"""Each detector family of twin_core.twin.diagnostics on its own: it fires on its fault,
+stays quiet on nominal data, and leaves its inputs and its state as they were."""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import pytest
+
+from twin_core.model.instruments import default_specs
+from twin_core.model.models import get_model
+from twin_core.model.rating import SIGNALS, Rating
+from twin_core.twin import diagnostics as dg
+from twin_core.twin.diagnostics import balances as bal
+from twin_core.twin.diagnostics import fouling as fo
+from twin_core.twin.diagnostics import governors as gv
+from twin_core.twin.diagnostics import level_pair as lp
+from twin_core.twin.diagnostics import outliers as ol
+from twin_core.twin.diagnostics import secured as se
+from twin_core.twin.diagnostics import sensors as sn
+from twin_core.twin.diagnostics.rates import balances
+from twin_core.twin.estimation import filter_params
+
+B = 2
+DT = 0.1
+N = len(SIGNALS)
+S = {s: k for k, s in enumerate(SIGNALS)}
+CHECK_EVERY = 37
+NOMINAL = np.array([16.0, 0.0, 0.0, 59.0, 22.0, 15.0, 3.0])  # SIGNALS order
+
+
+@pytest.fixture(scope="module")
+def p() -> dg.DiagnosticParams:
+    fp = filter_params(get_model("seed"), batch=B)
+    return dg.diagnostic_params(fp, default_specs(Rating()), Rating())
+
+
+def _same(a: Any, b: Any) -> None:
+    """a and b hold equal arrays, field by field (NaN equal to NaN)."""
+    if dataclasses.is_dataclass(a):
+        for f in dataclasses.fields(a):
+            _same(getattr(a, f.name), getattr(b, f.name))
+    elif isinstance(a, np.ndarray):
+        np.testing.assert_array_equal(a, b)
+    else:
+        assert a == b
+
+
+def _run(
+    step: Callable[[Any, Any, dg.DiagnosticParams], tuple[Any, Any]],
+    state: Any,
+    inputs: list[Any],
+    p: dg.DiagnosticParams,
+) -> tuple[Any, list[Any]]:
+    """Run a family over ``inputs``, checking every CHECK_EVERY ticks that it mutates
+    neither its state nor its inputs."""
+    out = []
+    for k, x in enumerate(inputs):
+        if k % CHECK_EVERY:
+            state, found = step(state, x, p)
+        else:
+            before_s, before_x = copy.deepcopy(state), copy.deepcopy(x)
+            new, found = step(state, x, p)
+            _same(state, before_s)
+            _same(x, before_x)
+            state = new
+        out.append(found)
+    return state, out
+
+
+def _noise(rng: np.random.Generator, p: dg.DiagnosticParams, k: int) -> np.ndarray:
+    return NOMINAL + p.noise_std * rng.standard_normal((k, B, N))
+
+
+# -- sensor checks ----------------------------------------------------------------------
+
+
+def _sensor_inputs(values: np.ndarray, present: np.ndarray | None = None) -> list[Any]:
+    out, age = [], np.zeros((B, N))
+    for k, v in enumerate(values):
+        pr = np.ones((B, N), bool) if present is None else present[k]
+        age = np.where(pr, 0.0, age + DT)
+        out.append(sn.SensorInputs(k * DT, np.where(pr, v, np.nan), pr, age, np.zeros_like(pr)))
+    return out
+
+
+def test_sensor_checks_are_quiet_on_noisy_samples(p: dg.DiagnosticParams) -> None:
+    v = _noise(np.random.default_rng(1), p, 300)
+    _, found = _run(sn.sensor_step, sn.initial_sensor_state(B, 0.0), _sensor_inputs(v), p)
+    last = found[-1]
+    assert not last.stale.any() and not last.at_limit.any()
+    assert (last.bad_s == 0).all() and (last.range_s == 0).all()
+    assert (last.frozen_s < 1.0).all()
+
+
+def test_sensor_checks_find_stuck_bad_out_of_range_and_stale(p: dg.DiagnosticParams) -> None:
+    v = _noise(np.random.default_rng(2), p, 200)
+    v[:, 0, S["level_a"]] = 3.0  # stuck
+    v[:, 0, S["drum_pressure"]] = np.nan  # bad value
+    v[:, 1, S["level_b"]] = 600.0  # beyond the range
+    present = np.ones((200, B, N), bool)
+    present[:, 1, S["steam_flow"]] = False  # dropped out
+    _, found = _run(sn.sensor_step, sn.initial_sensor_state(B, 0.0), _sensor_inputs(v, present), p)
+    last = found[-1]
+    assert last.frozen_s[0, S["level_a"]] >= p.frozen_s
+    assert last.bad_s[0, S["drum_pressure"]] >= 19.0
+    assert last.range_s[1, S["level_b"]] >= 19.0 and last.at_limit[1, S["level_b"]]
+    assert last.stale[1, S["steam_flow"]] and not last.stale[0].any()
+    assert last.frozen_s[1, S["level_a"]] < 1.0 and last.bad_s[1].max() == 0.0
+
+
+# -- outliers, steps, noise -------------------------------------------------------------
+
+
+def _outlier_inputs(
+    p: dg.DiagnosticParams, nu_sigma: np.ndarray, diff_sigma: np.ndarray
+) -> list[Any]:
+    """Innovations of ``nu_sigma`` σ of each signal (its NIS their square), jumps between
+    samples of ``diff_sigma`` σ (ticks, b, s)."""
+    out = []
+    for k in range(nu_sigma.shape[0]):
+        nu = nu_sigma[k] * p.noise_std
+        diff = np.abs(diff_sigma[k]) * p.noise_std
+        good = np.ones((B, N), bool)
+        x = ol.OutlierInputs(k * DT, np.full(B, DT), nu, nu_sigma[k] ** 2, good, diff, ~good)
+        out.append(x)
+    return out
+
+
+def _quiet(rng: np.random.Generator, k: int) -> tuple[np.ndarray, np.ndarray]:
+    # samples of unit noise: innovations of 1 σ, and |Δy| of two of them, √2 σ
+    return rng.standard_normal((k, B, N)), math.sqrt(2.0) * rng.standard_normal((k, B, N))
+
+
+def test_outliers_are_quiet_on_nominal_noise(p: dg.DiagnosticParams) -> None:
+    nu, diff = _quiet(np.random.default_rng(3), 600)
+    _, found = _run(
+        ol.outlier_step, ol.initial_outlier_state(p, B), _outlier_inputs(p, nu, diff), p
+    )
+    last = found[-1]
+    assert (last.spikes == 0).all() and (last.step == 0).all() and not last.noisy.any()
+    assert last.ratio.min() > 0.7 and last.ratio.max() < 1.3
+
+
+def test_outliers_find_a_spike_a_step_and_noise(p: dg.DiagnosticParams) -> None:
+    nu, diff = _quiet(np.random.default_rng(4), 600)
+    ip, ia, ib = S["drum_pressure"], S["level_a"], S["level_b"]
+    nu[300, 0, ip], diff[300, 0, ip], diff[301, 0, ip] = 20.0, 20.0, 20.0  # one spike
+    nu[300:, 1, ia] += 15.0  # a step that stays
+    diff[300, 1, ia] = 15.0
+    nu[:, 0, ib] *= 1.5  # noisy: |Δy| four times the expected
+    diff[:, 0, ib] *= 4.0
+    _, found = _run(
+        ol.outlier_step, ol.initial_outlier_state(p, B), _outlier_inputs(p, nu, diff), p
+    )
+    after_spike, last = found[310], found[-1]
+    assert after_spike.spikes[0, ip] >= 0.9 and after_spike.spikes[1, ip] == 0.0
+    assert last.step[1, ia] == pytest.approx(15.0 * p.noise_std[ia], rel=0.2)
+    assert last.step[0, ia] == 0.0
+    assert last.noisy[0, ib] and not last.noisy[1, ib]
+
+
+# -- the level pair ---------------------------------------------------------------------
+
+
+def _pair_inputs(a: np.ndarray, b: np.ndarray, fault: np.ndarray | None = None) -> list[Any]:
+    out = []
+    for k in range(a.shape[0]):
+        lv = np.stack([a[k], b[k]], axis=1)
+        own = np.zeros((B, 2), bool) if fault is None else fault[k]
+        x = lp.LevelPairInputs(
+            k * DT, np.full(B, DT), np.ones(B, bool), lv, np.ones((B, 2), bool), own, np.zeros(B)
+        )
+        out.append(x)
+    return out
+
+
+def test_the_level_pair_is_quiet_while_both_agree(p: dg.DiagnosticParams) -> None:
+    rng = np.random.default_rng(5)
+    common = 30.0 * np.sin(np.arange(1200) * DT / 20.0)[:, None]  # a real level change
+    a = common + 4.0 * rng.standard_normal((1200, B))
+    b = common + 4.0 * rng.standard_normal((1200, B))
+    _, found = _run(lp.level_pair_step, lp.initial_level_pair_state(B), _pair_inputs(a, b), p)
+    for f in found[100:]:
+        assert not f.blamed.any() and not f.exclude.any() and (f.believed == -1).all()
+        assert (f.bias_mm == 0).all() and (f.drift_mm == 0).all()
+
+
+def test_the_level_pair_blames_the_biased_and_the_drifting_transmitter(
+    p: dg.DiagnosticParams,
+) -> None:
+    rng = np.random.default_rng(6)
+    a = 4.0 * rng.standard_normal((1800, B))
+    b = 4.0 * rng.standard_normal((1800, B))
+    a[600:, 0] += 40.0  # boiler 0: A jumps by 40 mm
+    b[600:, 1] += 0.5 * (np.arange(1200) * DT)  # boiler 1: B drifts 0.5 mm/s
+    _, found = _run(lp.level_pair_step, lp.initial_level_pair_state(B), _pair_inputs(a, b), p)
+    last = found[-1]
+    assert last.bias_mm[0, 0] > p.disagree_mm and last.drift_mm[0].max() == 0.0
+    assert last.drift_mm[1, 1] > p.disagree_mm and last.bias_mm[1].max() == 0.0
+    assert last.exclude.tolist() == [[True, False], [False, True]]
+    assert last.believed.tolist() == [1, 0]
+
+
+def test_the_level_pair_blames_the_transmitter_with_a_fault_of_its_own(
+    p: dg.DiagnosticParams,
+) -> None:
+    a = np.zeros((300, B))
+    b = np.zeros((300, B))
+    b[100:] += 40.0
+    fault = np.zeros((300, B, 2), bool)
+    fault[100:, :, 1] = True  # B is, say, stuck: its own checks found it
+    _, found = _run(
+        lp.level_pair_step, lp.initial_level_pair_state(B), _pair_inputs(a, b, fault), p
+    )
+    last = found[-1]
+    assert (last.believed == 0).all() and last.exclude[:, 1].all()
+    # its own fault explains the disagreement: no bias or drift alarm on top
+    assert (last.bias_mm == 0).all() and (last.drift_mm == 0).all()
+
+
+# -- the balances -----------------------------------------------------------------------
+
+
+def _balance_inputs(p: dg.DiagnosticParams, leak: np.ndarray) -> list[Any]:
+    """The balances of a steam draw no meter sees, ``leak`` (ticks, b) of the steam input."""
+    s = np.tile([0.0, 0.0, 0.0, 0.0, 1.0, 1.0], (B, 1))
+    u = np.tile([0.6, 0.3, 0.4], (B, 1))
+    _, dirs = balances(p, s, u)
+    out = []
+    for k in range(leak.shape[0]):
+        raw = leak[k][:, None] * dirs[:, 0]
+        x = bal.BalanceInputs(
+            k * DT, np.full(B, DT), np.ones(B, bool), raw, dirs, u[:, [1, 0]],
+            np.ones(B, bool), np.full(B, np.nan), np.zeros(B),
+        )  # fmt: skip
+        out.append(x)
+    return out
+
+
+def test_the_balances_are_quiet_without_a_fault_and_judged_after_the_offset(
+    p: dg.DiagnosticParams,
+) -> None:
+    leak = np.full((600, B), 0.01)  # the boiler's own healthy offset
+    _, found = _run(bal.balance_step, bal.initial_balance_state(B), _balance_inputs(p, leak), p)
+    k0 = round(p.baseline_init_s / DT)
+    assert not any(f.trusted.any() for f in found[: k0 - 1])
+    for f in found[k0 + 1 :]:
+        assert f.trusted.all()
+        assert np.abs(f.leak_pct).max() < 0.1
+        assert np.abs(f.feed_pct).max() < 0.1 and np.abs(f.fuel_pct).max() < 0.1
+
+
+def test_the_balances_name_a_steam_leak(p: dg.DiagnosticParams) -> None:
+    leak = np.full((900, B), 0.01)
+    leak[400:, 1] += 0.1  # boiler 1: a 10 % leak
+    _, found = _run(bal.balance_step, bal.initial_balance_state(B), _balance_inputs(p, leak), p)
+    last = found[-1]
+    assert last.leak_pct[1] == pytest.approx(10.0, abs=0.5) and abs(last.leak_pct[0]) < 0.1
+    assert last.feed_pct[1] == 0.0 and last.fuel_pct[1] == 0.0
+
+
+def test_the_balances_are_not_judged_on_faulty_sensors(p: dg.DiagnosticParams) -> None:
+    xs = _balance_inputs(p, np.full((300, B), 0.1))
+    xs = [dataclasses.replace(x, sensors_ok=np.array([True, False])) for x in xs]
+    _, found = _run(bal.balance_step, bal.initial_balance_state(B), xs, p)
+    assert found[-1].trusted.tolist() == [True, False]
+    assert np.isnan(found[-1].leak_pct[1])
+
+
+# -- fouling ----------------------------------------------------------------------------
+
+
+def _fouling_inputs(fuel_deficit: np.ndarray) -> list[Any]:
+    """1 Hz ticks of a fuel deficit (ticks, b), the only fault the balances see."""
+    out = []
+    for k in range(fuel_deficit.shape[0]):
+        amounts = np.zeros((B, 3))
+        amounts[:, 2] = fuel_deficit[k]
+        x = fo.FoulingInputs(
+            float(k), 0.0, np.ones(B), np.ones(B, bool), np.zeros(B), amounts,
+            np.ones(B, bool), np.ones(B, bool), 100.0 * fuel_deficit[k], np.full(B, 0.15),
+        )  # fmt: skip
+        out.append(x)
+    return out
+
+
+def test_fouling_is_a_trend_of_the_fuel_deficit_not_an_offset(p: dg.DiagnosticParams) -> None:
+    t = np.arange(1800.0)
+    deficit = np.stack([0.3 * np.maximum(t - 600.0, 0.0) / 3600.0, np.full(t.size, 0.05)], axis=1)
+    _, found = _run(fo.fouling_step, fo.initial_fouling_state(B), _fouling_inputs(deficit), p)
+    f = np.array(found)
+    warm = round(p.fouling_warmup_s)
+    assert np.isnan(f[: warm - 1]).all()
+    assert f[-1, 0] > 15.0  # 30 %/h
+    assert np.nanmax(f[:, 1]) < 1.0
+
+
+# -- governors --------------------------------------------------------------------------
+
+
+def _governor_inputs(
+    p: dg.DiagnosticParams, fuel_pct: np.ndarray, pressure: np.ndarray, ratio: np.ndarray
+) -> list[Any]:
+    out = []
+    for k in range(fuel_pct.shape[0]):
+        pos = np.stack([fuel_pct[k], np.full(B, 22.0)], axis=1)
+        x = gv.GovernorInputs(
+            k * DT, np.full(B, DT), np.ones(B, bool), pos, ratio[k], np.zeros((B, 2), bool),
+            pressure[k], np.zeros(B),
+        )  # fmt: skip
+        out.append(x)
+    return out
+
+
+def test_governors_are_quiet_inside_their_range(p: dg.DiagnosticParams) -> None:
+    k = 3000
+    xs = _governor_inputs(p, np.full((k, B), 59.0), np.full((k, B), 16.0), np.full((k, B, 2), 2.0))
+    _, found = _run(gv.governor_step, gv.initial_governor_state(B), xs, p)
+    assert all((f.saturated_s == 0).all() for f in found)
+    assert np.allclose(found[-1].motion, 2.0)  # a loop that moves, judged
+
+
+def test_a_governor_at_its_limit_off_set_point_is_saturated(p: dg.DiagnosticParams) -> None:
+    k = 600
+    fuel = np.full((k, B), 59.0)
+    fuel[300:, 0] = 100.0  # boiler 0: the fuel valve wide open …
+    pressure = np.full((k, B), 16.0)
+    pressure[300:, 0] = 15.0  # … and the pressure a bar short
+    xs = _governor_inputs(p, fuel, pressure, np.full((k, B, 2), 2.0))
+    _, found = _run(gv.governor_step, gv.initial_governor_state(B), xs, p)
+    last = found[-1]
+    assert last.saturated_s[0, 0] == pytest.approx((k - 1 - 300) * DT)
+    assert last.saturated_s[1].max() == 0.0 and last.saturated_s[0, 1] == 0.0
+    assert np.isnan(last.motion[0, 0])  # at a limit: its motion is not judged
+
+
+def test_a_valve_that_stops_moving_reads_as_stuck(p: dg.DiagnosticParams) -> None:
+    k = 3000
+    ratio = np.full((k, B, 2), 2.0)
+    ratio[2000:, 1, 1] = 0.5  # boiler 1's feed valve stops: its motion falls to its noise
+    xs = _governor_inputs(p, np.full((k, B), 59.0), np.full((k, B), 16.0), ratio)
+    _, found = _run(gv.governor_step, gv.initial_governor_state(B), xs, p)
+    assert found[-1].motion[1, 1] == 0.5 and found[-1].motion[0, 1] == 2.0
+
+
+# -- secured ----------------------------------------------------------------------------
+
+
+def test_a_boiler_without_fire_and_steam_for_a_minute_is_secured(
+    p: dg.DiagnosticParams,
+) -> None:
+    k = 900
+    fuel = np.tile([59.0, 0.0], (k, 1))
+    steam = np.tile([3.0, 0.1], (k, 1))
+    xs = [se.SecuredInputs(i * DT, fuel[i], steam[i]) for i in range(k)]
+    _, found = _run(se.secured_step, se.initial_secured_state(B), xs, p)
+    first = next(i for i, f in enumerate(found) if f[1])
+    assert first * DT == pytest.approx(p.secured_after_s)
+    assert not any(f[0] for f in found)

@@ -45,6 +45,7 @@ from twin_core.twin import alarms as al
 from twin_core.twin import diagnostics as dg
 from twin_core.twin import estimation as est
 from twin_core.twin import forecast as fc
+from twin_core.twin import step as ts
 
 LEVEL_CONSEQUENCES = {
     "LAL_A",
@@ -203,7 +204,7 @@ def run_batch(
     fs0 = initial_fleet_state(fleet)
     fp = est.filter_params(fleet.model, batch=batch, dt_s=fleet.dt_s, ratings=fleet.rating)
     fs = est.initial_state(fp, fleet.t0_s, fleet.x0, fs0.valve)
-    table = al.alarm_table(al.builtin_alarm_set(fleet.model.name), batch, dg.CONDITIONS)
+    table = al.alarm_table(al.builtin_alarm_set(fleet.model.name), batch, ts.CONDITIONS)
     bank = al.initial_bank(table, fleet.t0_s)
     dp = dg.diagnostic_params(fp, fleet.bank.specs, fleet.rating)
     ds = dg.initial_state(dp, fleet.t0_s)
@@ -218,7 +219,7 @@ def run_batch(
     run.beyond = np.zeros((ticks, batch, len(limits)), bool)
     run.saturated = np.zeros((ticks, batch, len(dg.GOVERNED)), bool)
     govs = governors(fleet, dp)
-    cols = [dg.CONDITIONS.index(n) for n in table.signals]
+    cols = [ts.CONDITIONS.index(n) for n in table.signals]
     state = fs0
     start = time.perf_counter()
     for k in range(ticks):
@@ -252,7 +253,7 @@ def run_batch(
         exclude = out.exclude
         if on_tick is not None:
             on_tick(t, out)
-        bank, trs = al.evaluate(table, bank, out.values[:, cols], t, out.secured)
+        bank, trs = al.evaluate(table, bank, ts.offline_values(out.values)[:, cols], t, out.secured)
         run.transitions += len(trs)
         for tr in trs:
             if tr.is_activation:
@@ -432,9 +433,9 @@ def cost(
         u = np.tile([0.6, 0.22, 0.15], (b, 1))
         n = len(SIGNALS)
         value = np.tile([16.0, 0.0, 0.0, 59.0, 22.0, 15.0, 3.0], (b, 1))
-        table = al.alarm_table(al.builtin_alarm_set("seed"), b, dg.CONDITIONS)
+        table = al.alarm_table(al.builtin_alarm_set("seed"), b, ts.CONDITIONS)
         bank = al.initial_bank(table)
-        cols = [dg.CONDITIONS.index(c) for c in table.signals]
+        cols = [ts.CONDITIONS.index(c) for c in table.signals]
         nan = np.full((b, n), np.nan)
         t0 = time.perf_counter()
         for k in range(ticks):
@@ -445,7 +446,8 @@ def cost(
             state, o = dg.step(state, x, p)
         t1 = time.perf_counter()
         for k in range(ticks):
-            bank, _ = al.evaluate(table, bank, o.values[:, cols], 10.0 + 0.1 * k, o.secured)
+            values = ts.offline_values(o.values)[:, cols]
+            bank, _ = al.evaluate(table, bank, values, 10.0 + 0.1 * k, o.secured)
         t2 = time.perf_counter()
         out.append((b, 1e3 * (t1 - t0) / ticks, 1e3 * (t2 - t1) / ticks))
     return out

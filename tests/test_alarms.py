@@ -16,6 +16,8 @@ from hypothesis import strategies as st
 from services.bus.schemas import ALARM_STATES
 from twin_core.twin import alarms as al
 from twin_core.twin.diagnostics import CONDITIONS
+from twin_core.twin.step import CONDITIONS as ALL_CONDITIONS
+from twin_core.twin.step import SYSTEM_CONDITIONS
 
 
 def one_alarm(**kw: Any) -> al.AlarmSet:
@@ -84,14 +86,17 @@ def states(bank: al.AlarmBank) -> list[list[str]]:
 def test_the_builtin_definitions_load_and_read_only_what_diagnostics_produce(model: str) -> None:
     s = al.builtin_alarm_set(model)
     assert len(s.defs) > 40
-    assert set(s.signals) <= set(CONDITIONS)
+    assert set(s.signals) <= set(CONDITIONS) | set(SYSTEM_CONDITIONS)
+    # the system's (COMM_LOSS, JOURNAL_FAULT) read only what the shell watches
+    system = {d.signal for d in s.defs if d.kind == "system"}
+    assert system == set(SYSTEM_CONDITIONS)
     kinds = {d.kind for d in s.defs}
-    assert kinds == {"process", "predictive", "sensor", "diagnostic"}
+    assert kinds == {"process", "predictive", "sensor", "diagnostic", "system"}
     for tag in ("LAL_A", "LALL_A", "LAL_B", "LALL_B", "LAL_EST", "LALL_EST", "LAH", "LAHH"):
         assert tag in s.tags
     for d in s.defs:
         assert "{" not in d.text(1.0, 2.0)  # every template fills in
-    assert al.alarm_table(s, 3, CONDITIONS).setpoint.shape == (3, len(s.defs))
+    assert al.alarm_table(s, 3, ALL_CONDITIONS).setpoint.shape == (3, len(s.defs))
 
 
 def test_the_schema_states_are_the_cores() -> None:
@@ -452,3 +457,13 @@ def test_performance_figures() -> None:
     assert (empty.activations, empty.peak_per_10min, empty.floods) == (0, 0, ())
     with pytest.raises(al.AlarmError, match="window"):
         al.performance([], [], 10.0, 0.0)
+
+
+def test_every_action_has_its_handler_and_every_exported_name_resolves() -> None:
+    """The package's parts behind ``al``: each operator action is handled, and every name
+    of ``al.__all__`` is importable from it."""
+    from twin_core.twin.alarms import commands
+
+    assert tuple(commands._ACTIONS) == al.ACTIONS
+    for name in al.__all__:
+        assert getattr(al, name) is not None, name

@@ -569,6 +569,13 @@ def watch(
     return replace(state, system=system, bank=bank), trs
 
 
+def offline_values(values: FloatArray) -> FloatArray:
+    """The diagnostics' condition values (b, len(dg.CONDITIONS)) with the system's unknown
+    (NaN), in the order of CONDITIONS: an offline run has no feed or journal to watch."""
+    unknown = np.full((values.shape[0], len(SYSTEM_CONDITIONS)), np.nan)
+    return np.concatenate([values, unknown], axis=1)
+
+
 def comm_lost(state: TwinState, params: TwinParams) -> np.ndarray:
     """(b,) the boilers whose feed is lost (their COMM_LOSS alarm is active)."""
     tags = params.table.alarms.tags

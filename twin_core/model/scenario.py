@@ -17,7 +17,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from twin_core.model.fault_kinds import FaultError, FaultKind, canonical_target, check_magnitude
-from twin_core.model.models import MODELS, get_model
+from twin_core.model.models import MODELS, Model, get_model
 from twin_core.model.rating import SIGNALS
 from twin_core.model.terms import FloatArray
 
@@ -183,73 +183,14 @@ class Scenario(_Spec):
         ids = [f.fault_id for f in self.faults if f.fault_id is not None]
         if len(set(ids)) != len(ids):
             raise ValueError("faults: fault_id must not repeat")
-        if self.dt_s > self.duration_s:
-            raise ValueError(f"dt_s ({self.dt_s}) must not exceed duration_s ({self.duration_s})")
-        if self.duration_s / self.dt_s > MAX_STEPS:
-            raise ValueError(
-                f"duration_s / dt_s = {self.duration_s / self.dt_s:.0f} steps exceeds {MAX_STEPS}"
-            )
-        if whole_steps(self.duration_s, self.dt_s) is None:
-            raise ValueError(
-                f"duration_s ({self.duration_s}) must be a whole number of dt_s ({self.dt_s}) steps"
-            )
-        if self.output_dt_s is not None:
-            stride = whole_steps(self.output_dt_s, self.dt_s)
-            if stride is None or self.output_dt_s > self.duration_s:
-                raise ValueError(
-                    f"output_dt_s ({self.output_dt_s}) must be a whole number of dt_s "
-                    f"({self.dt_s}) steps, at most duration_s"
-                )
-        if self.n_steps // self.output_stride + 1 > MAX_OUTPUT_SAMPLES:
-            raise ValueError(
-                f"output_dt_s: {self.n_steps // self.output_stride + 1} output samples exceed "
-                f"{MAX_OUTPUT_SAMPLES}; sample less often"
-            )
-        if self.param_set not in m.param_set_names():
-            raise ValueError(
-                f"param_set: unknown set {self.param_set!r}; known: {m.param_set_names()}"
-            )
-        m.param_set(self.param_set).with_overrides(self.params, m.param_specs)
-        for name in self.initial:
-            if name not in m.states:
-                raise ValueError(
-                    f"initial.{name}: not a state of {m.name}; states: {list(m.states)}"
-                )
-        for name in self.inputs:
-            if name not in m.inputs:
-                raise ValueError(
-                    f"inputs.{name}: not an input of {m.name}; inputs: {list(m.inputs)}"
-                )
-        for name in m.inputs:
-            if name not in self.inputs:
-                raise ValueError(f"inputs.{name}: missing; every input of {m.name} needs a spec")
+        _check_time_grid(self)
+        _check_names(self, m)
         rates = {f for eq in m.definition.equations for t in eq.terms for f, _ in t.factors}
         for name, spec in self.inputs.items():
             if isinstance(spec, Pid):
-                measured = measured_of(self, name)
-                if measured not in m.states + m.outputs:
-                    raise ValueError(
-                        f"inputs.{name}.measured: {measured!r} is not a state or output of {m.name}"
-                    )
-                if f"d{name}_dt" in rates:
-                    raise ValueError(
-                        f"inputs.{name}: enters through its rate, so it must be scheduled"
-                    )
+                _check_governor(self, m, name, spec, rates)
             else:
-                start = getattr(spec, "start_s", getattr(spec, "at_s", None))
-                if start is not None and start > self.duration_s:
-                    raise ValueError(f"inputs.{name}: starts at {start} s, after duration_s")
-                lo, hi = m.ranges[name]
-                values = schedule_values(spec)
-                if min(values) < lo or max(values) > hi:
-                    raise ValueError(
-                        f"inputs.{name}: values must lie in [{lo:g}, {hi:g}], "
-                        f"got {min(values):g} … {max(values):g}"
-                    )
-            if isinstance(spec, Pid):
-                lo, hi = m.ranges[name]
-                if spec.limits[0] < lo or spec.limits[1] > hi:
-                    raise ValueError(f"inputs.{name}.limits must lie within [{lo:g}, {hi:g}]")
+                _check_schedule(self, m, name, spec)
         for name, value in self.initial.items():
             lo, hi = m.ranges[name]
             if not lo <= value <= hi:
@@ -287,6 +228,79 @@ def measured_of(s: Scenario, input_name: str) -> str:
     spec = s.inputs[input_name]
     assert isinstance(spec, Pid)
     return spec.measured or get_model(s.model).default_measured.get(input_name, "")
+
+
+def _check_time_grid(s: Scenario) -> None:
+    """dt_s and output_dt_s divide duration_s into whole steps, within MAX_STEPS and
+    MAX_OUTPUT_SAMPLES."""
+    if s.dt_s > s.duration_s:
+        raise ValueError(f"dt_s ({s.dt_s}) must not exceed duration_s ({s.duration_s})")
+    if s.duration_s / s.dt_s > MAX_STEPS:
+        raise ValueError(
+            f"duration_s / dt_s = {s.duration_s / s.dt_s:.0f} steps exceeds {MAX_STEPS}"
+        )
+    if whole_steps(s.duration_s, s.dt_s) is None:
+        raise ValueError(
+            f"duration_s ({s.duration_s}) must be a whole number of dt_s ({s.dt_s}) steps"
+        )
+    if s.output_dt_s is not None:
+        stride = whole_steps(s.output_dt_s, s.dt_s)
+        if stride is None or s.output_dt_s > s.duration_s:
+            raise ValueError(
+                f"output_dt_s ({s.output_dt_s}) must be a whole number of dt_s "
+                f"({s.dt_s}) steps, at most duration_s"
+            )
+    if s.n_steps // s.output_stride + 1 > MAX_OUTPUT_SAMPLES:
+        raise ValueError(
+            f"output_dt_s: {s.n_steps // s.output_stride + 1} output samples exceed "
+            f"{MAX_OUTPUT_SAMPLES}; sample less often"
+        )
+
+
+def _check_names(s: Scenario, m: Model) -> None:
+    """The parameter set and overrides, the initial states and the inputs are the model's,
+    and every input has a spec."""
+    if s.param_set not in m.param_set_names():
+        raise ValueError(f"param_set: unknown set {s.param_set!r}; known: {m.param_set_names()}")
+    m.param_set(s.param_set).with_overrides(s.params, m.param_specs)
+    for name in s.initial:
+        if name not in m.states:
+            raise ValueError(f"initial.{name}: not a state of {m.name}; states: {list(m.states)}")
+    for name in s.inputs:
+        if name not in m.inputs:
+            raise ValueError(f"inputs.{name}: not an input of {m.name}; inputs: {list(m.inputs)}")
+    for name in m.inputs:
+        if name not in s.inputs:
+            raise ValueError(f"inputs.{name}: missing; every input of {m.name} needs a spec")
+
+
+def _check_governor(s: Scenario, m: Model, name: str, spec: Pid, rates: set[str]) -> None:
+    """A governed input regulates a state or output, does not enter through its rate
+    (``rates``: the rate factors of the model's terms), and its limits lie in its range."""
+    measured = measured_of(s, name)
+    if measured not in m.states + m.outputs:
+        raise ValueError(
+            f"inputs.{name}.measured: {measured!r} is not a state or output of {m.name}"
+        )
+    if f"d{name}_dt" in rates:
+        raise ValueError(f"inputs.{name}: enters through its rate, so it must be scheduled")
+    lo, hi = m.ranges[name]
+    if spec.limits[0] < lo or spec.limits[1] > hi:
+        raise ValueError(f"inputs.{name}.limits must lie within [{lo:g}, {hi:g}]")
+
+
+def _check_schedule(s: Scenario, m: Model, name: str, spec: Schedule) -> None:
+    """A scheduled input starts within the run and its values lie in the input's range."""
+    start = getattr(spec, "start_s", getattr(spec, "at_s", None))
+    if start is not None and start > s.duration_s:
+        raise ValueError(f"inputs.{name}: starts at {start} s, after duration_s")
+    lo, hi = m.ranges[name]
+    values = schedule_values(spec)
+    if min(values) < lo or max(values) > hi:
+        raise ValueError(
+            f"inputs.{name}: values must lie in [{lo:g}, {hi:g}], "
+            f"got {min(values):g} … {max(values):g}"
+        )
 
 
 class ScenarioError(ValueError):

@@ -1,7 +1,11 @@
 """Compiled inner loops of the twin (numba), each held by tests to the numpy code it
 replaces: ``linear_forecast`` (twin_core.twin.forecast's loop for the seed model) and
 ``scalar_updates`` (twin_core.twin.estimation's gated measurement updates). Layout and
-conventions as in twin_core.model.kernels."""
+conventions as in twin_core.model.kernels.
+
+``linear_forecast`` is one loop over the forecast's steps calling one helper per step of
+the method; the helpers are ``inline="always"``, so numba compiles them into the loop
+as if written there."""
 
 from __future__ import annotations
 
@@ -48,14 +52,12 @@ def linear_forecast(
     disturbances' rows of Φ the identity, so only its first n + 2g rows are formed.
     """
     n, m, b = J.shape[0], J.shape[1], J.shape[2]
-    g, p, nc = gidx.shape[0], plan_idx.shape[0], Pc.shape[0]
-    npg = D = n + 2 * g  # rows of Φ formed; the first disturbance column of c
-    fuel, feed, steam = roles[0], roles[1], roles[2]
+    g, nc = gidx.shape[0], Pc.shape[0]
+    npg = n + 2 * g  # rows of Φ formed
     u = np.empty((m, b))
     fac = np.ones((m, b))  # ∂u_eff/∂u: g_fuel, g_feed, else 1
     ueff = np.empty((m, b))
     x = np.empty((n, b))
-    dx_dd = np.zeros((n, 4, b))  # ∂x/∂d through u_eff (J·∂u_eff/∂d)
     ys = np.empty((g, b))
     M = np.zeros((g, nc, b))  # ∂y/∂c of what each governor measures
     du_dc = np.zeros((g, nc, b))
@@ -69,200 +71,72 @@ def linear_forecast(
     acc = np.empty(b)
     kplan = 0
     for k in range(n_steps + 1):
-        lead = k * h
-        for j in range(m):
-            for i in range(b):
-                u[j, i] = u0[j, i]
-        if p > 0:
-            while kplan + 1 < plan_lead.shape[0] and plan_lead[kplan + 1] <= lead + 1e-9:
-                kplan += 1
-            for q in range(p):
-                for i in range(b):
-                    u[plan_idx[q], i] = plan_val[kplan, q, i]
-        for i in range(b):
-            fac[fuel, i] = s[n + GAIN, i]
-            fac[feed, i] = s[n + FEED_GAIN, i]
+        kplan = _held_and_planned(k * h, u0, plan_lead, plan_idx, plan_val, kplan, u)
+        _input_gains(s, roles, n, fac)
         if g > 0:
             # the governors read the plant driven by their previous outputs
-            for a in range(g):
-                jj = gidx[a]
-                for i in range(b):
-                    prev = pstate[3, a, i]
-                    u[jj, i] = u0[jj, i] if np.isnan(prev) else prev
-            _effective(u, s, fac, steam, n, ueff)
-            for a in range(g):
-                r = gmeas[a]
-                for i in range(b):
-                    y = s[r, i]
-                    for j in range(m):
-                        y += J[r, j, i] * ueff[j, i]
-                    ys[a, i] = y
-                    for c in range(nc):
-                        M[a, c, i] = 0.0
-                    M[a, r, i] = 1.0
-                    M[a, D + LEAK, i] = J[r, steam, i]
-                    M[a, D + GAIN, i] = J[r, fuel, i] * u[fuel, i]
-                    M[a, D + FEED_GAIN, i] = J[r, feed, i] * u[feed, i]
-                    for a2 in range(g):
-                        j2 = gidx[a2]
-                        M[a, n + g + a2, i] = J[r, j2, i] * fac[j2, i]
-            for a in range(g):
-                jj = gidx[a]
-                for i in range(b):
-                    uu, lin, rate, wind = _governor(pid, pstate, a, i, ys[a, i], h)
-                    kp, ki = pid[1, a, i], pid[2, a, i]
-                    wi = 0.0 if wind else ki * h
-                    for c in range(nc):
-                        du_dc[a, c, i] = -kp * M[a, c, i] if lin else 0.0
-                        dI_dc[a, c, i] = -wi * M[a, c, i]
-                    if lin:
-                        du_dc[a, n + a, i] += 1.0
-                    elif rate:
-                        du_dc[a, n + g + a, i] = 1.0
-                    dI_dc[a, n + a, i] += 1.0
-                    du_dn[a, i] = -kp if lin else 0.0
-                    dI_dn[a, i] = -wi
-                    u[jj, i] = uu
-        # the variables x = z + J·u_eff and the valves, with their rows L of ∂/∂c
-        _effective(u, s, fac, steam, n, ueff)
-        for r in range(n):
-            for i in range(b):
-                xr = s[r, i]
-                for j in range(m):
-                    xr += J[r, j, i] * ueff[j, i]
-                x[r, i] = xr
-                mean[k, r, i] = xr
-                dx_dd[r, LEAK, i] = J[r, steam, i]
-                dx_dd[r, OFFSET, i] = 0.0
-                dx_dd[r, GAIN, i] = J[r, fuel, i] * u[fuel, i]
-                dx_dd[r, FEED_GAIN, i] = J[r, feed, i] * u[feed, i]
-                for c in range(nc):
-                    L[r, c, i] = 0.0
-                L[r, r, i] = 1.0
-                for dd in range(4):
-                    L[r, D + dd, i] = dx_dd[r, dd, i]
-            _through_governors(L, r, J, fac, gidx, du_dc)
-        for j in range(m):
-            for i in range(b):
-                mean[k, n + j, i] = u[j, i]
-            for c in range(nc):
-                for i in range(b):
-                    L[n + j, c, i] = 0.0
-            for a in range(g):
-                if gidx[a] == j:
-                    for c in range(nc):
-                        for i in range(b):
-                            L[n + j, c, i] = du_dc[a, c, i]
-        # var = diag(L·P_c·Lᵀ), P_c symmetric: each pair of columns once
-        for r in range(n + m):
-            for i in range(b):
-                acc[i] = 0.0
-            for c1 in range(nc):
-                for i in range(b):
-                    acc[i] += L[r, c1, i] * Pc[c1, c1, i] * L[r, c1, i]
-                for c2 in range(c1 + 1, nc):
-                    for i in range(b):
-                        acc[i] += 2.0 * L[r, c1, i] * Pc[c1, c2, i] * L[r, c2, i]
-            if noisy:
-                for a in range(g):
-                    jj = gidx[a]
-                    for i in range(b):
-                        # ∂(variable r)/∂u_jj: through J·fac for a state, 1 for itself
-                        d = J[r, jj, i] * fac[jj, i] if r < n else (1.0 if r - n == jj else 0.0)
-                        w = d * du_dn[a, i]
-                        acc[i] += w * w * nvar[a, i]
-            for i in range(b):
-                var[k, r, i] = acc[i]
+            _previous_outputs(u0, pstate, gidx, u)
+            _effective(u, s, fac, roles[2], n, ueff)
+            _measured(s, J, u, ueff, fac, roles, gidx, gmeas, ys, M)
+            _governors(pid, pstate, ys, M, gidx, h, n, u, du_dc, dI_dc, du_dn, dI_dn)
+        _effective(u, s, fac, roles[2], n, ueff)
+        _state_rows(k, s, J, u, ueff, fac, roles, gidx, du_dc, x, mean, L)
+        _input_rows(k, u, gidx, du_dc, n, mean, L)
+        _variances(k, L, Pc, J, fac, gidx, noisy, du_dn, nvar, acc, var)
         if k == n_steps:
             break
-        # Φ's rows for x: [Ad | 0 | ∂z'/∂d] + G_gov·∂u/∂c with G = Bd·diag(fac); then
-        # the integrals' and the outputs' rows
-        for r in range(n):
-            for i in range(b):
-                for c in range(n):
-                    Phi[r, c, i] = Ad[r, c, i]
-                for c in range(n, D):
-                    Phi[r, c, i] = 0.0
-                for dd in range(4):
-                    Phi[r, D + dd, i] = _dz_dd(r, dd, Bd, u, fuel, feed, steam, m, i)
-            _through_governors(Phi, r, Bd, fac, gidx, du_dc)
-        for a in range(g):
-            for c in range(nc):
-                for i in range(b):
-                    Phi[n + a, c, i] = dI_dc[a, c, i]
-                    Phi[n + g + a, c, i] = du_dc[a, c, i]
-        # T = Φ_p·P_c; P_pp = T·Φ_pᵀ, P_pd = T_d, P_dd kept
-        for r in range(npg):
-            for c in range(nc):
-                for i in range(b):
-                    T[r, c, i] = 0.0
-                for a in range(nc):
-                    for i in range(b):
-                        T[r, c, i] += Phi[r, a, i] * Pc[a, c, i]
-        for r in range(npg):
-            for c in range(r, npg):
-                for i in range(b):
-                    Pc[r, c, i] = 0.0
-                for a in range(nc):
-                    for i in range(b):
-                        Pc[r, c, i] += T[r, a, i] * Phi[c, a, i]
-                for i in range(b):
-                    Pc[c, r, i] = Pc[r, c, i]
-            for c in range(D, nc):
-                for i in range(b):
-                    Pc[r, c, i] = T[r, c, i]
-                    Pc[c, r, i] = T[r, c, i]
-        # + Q = ½(F·Qc·Fᵀ + Qc)·h over [x; d], F's x rows those of Φ before the governors
-        for r in range(n):
-            for r2 in range(r, n):
-                for i in range(b):
-                    qq = q_s[r] if r == r2 else 0.0
-                    for c in range(n):
-                        qq += Ad[r, c, i] * q_s[c] * Ad[r2, c, i]
-                    for dd in range(4):
-                        qq += (
-                            _dz_dd(r, dd, Bd, u, fuel, feed, steam, m, i)
-                            * q_s[n + dd]
-                            * _dz_dd(r2, dd, Bd, u, fuel, feed, steam, m, i)
-                        )
-                    Pc[r, r2, i] += 0.5 * h * qq
-                    if r2 != r:
-                        Pc[r2, r, i] = Pc[r, r2, i]
-            for dd in range(4):
-                for i in range(b):
-                    qd = 0.5 * h * _dz_dd(r, dd, Bd, u, fuel, feed, steam, m, i) * q_s[n + dd]
-                    Pc[r, D + dd, i] += qd
-                    Pc[D + dd, r, i] += qd
-        for dd in range(4):
-            for i in range(b):
-                Pc[D + dd, D + dd, i] += h * q_s[n + dd]
+        _transition(Ad, Bd, u, fac, roles, gidx, du_dc, dI_dc, Phi)
+        _propagate(Phi, Pc, T)
+        _add_process_noise(Ad, Bd, u, roles, q_s, h, Pc)
         if noisy:
-            # + Γ·diag(σ_n²)·Γᵀ, Γ[:, a] = ∂[x; I; u]'/∂n_a: nonzero on x, I_a and u_a
-            for a in range(g):
-                jj = gidx[a]
-                for i in range(b):
-                    for r in range(n):
-                        gam[r, i] = Bd[r, jj, i] * fac[jj, i] * du_dn[a, i]
-                    gam[n, i] = dI_dn[a, i]
-                    gam[n + 1, i] = du_dn[a, i]
-                for r1 in range(n + 2):
-                    c1 = r1 if r1 < n else (n + a if r1 == n else n + g + a)
-                    for r2 in range(n + 2):
-                        c2 = r2 if r2 < n else (n + a if r2 == n else n + g + a)
-                        for i in range(b):
-                            Pc[c1, c2, i] += gam[r1, i] * nvar[a, i] * gam[r2, i]
-        # z' = Ad·z + Bd·[u_eff; d_p]; the disturbances are held
-        for r in range(n):
+            _add_governor_noise(Bd, fac, gidx, du_dn, dI_dn, nvar, gam, Pc)
+        _advance(Ad, Bd, s, ueff, x)
+
+
+@numba.njit(inline="always", fastmath=FAST)
+def _held_and_planned(
+    lead: float,
+    u0: FloatArray,
+    plan_lead: FloatArray,
+    plan_idx: np.ndarray,
+    plan_val: FloatArray,
+    kplan: int,
+    u: FloatArray,
+) -> int:
+    """u = u0, with the planned inputs set from the plan's last row at or before ``lead``
+    [s] (1e-9 s tolerance); returns that row, from which the next step's search starts."""
+    m, b = u.shape
+    for j in range(m):
+        for i in range(b):
+            u[j, i] = u0[j, i]
+    p = plan_idx.shape[0]
+    if p > 0:
+        while kplan + 1 < plan_lead.shape[0] and plan_lead[kplan + 1] <= lead + 1e-9:
+            kplan += 1
+        for q in range(p):
             for i in range(b):
-                z = Bd[r, m, i] * s[n + OFFSET, i]
-                for c in range(n):
-                    z += Ad[r, c, i] * s[c, i]
-                for j in range(m):
-                    z += Bd[r, j, i] * ueff[j, i]
-                x[r, i] = z
-        for r in range(n):
-            for i in range(b):
-                s[r, i] = x[r, i]
+                u[plan_idx[q], i] = plan_val[kplan, q, i]
+    return kplan
+
+
+@numba.njit(inline="always", fastmath=FAST)
+def _input_gains(s: FloatArray, roles: np.ndarray, n: int, fac: FloatArray) -> None:
+    """fac = ∂u_eff/∂u: the estimated gains g_fuel and g_feed on their valves (1 elsewhere)."""
+    fuel, feed = roles[0], roles[1]
+    for i in range(s.shape[1]):
+        fac[fuel, i] = s[n + GAIN, i]
+        fac[feed, i] = s[n + FEED_GAIN, i]
+
+
+@numba.njit(inline="always", fastmath=FAST)
+def _previous_outputs(u0: FloatArray, pstate: FloatArray, gidx: np.ndarray, u: FloatArray) -> None:
+    """u_a = the governor's previous output (u0 before its first sample) on each governed
+    input."""
+    for a in range(gidx.shape[0]):
+        jj = gidx[a]
+        for i in range(u.shape[1]):
+            prev = pstate[3, a, i]
+            u[jj, i] = u0[jj, i] if np.isnan(prev) else prev
 
 
 @numba.njit(inline="always", fastmath=FAST)
@@ -279,31 +153,79 @@ def _effective(
 
 
 @numba.njit(inline="always", fastmath=FAST)
-def _through_governors(
-    out: FloatArray, r: int, W: FloatArray, fac: FloatArray, gidx: np.ndarray, du_dc: FloatArray
+def _measured(
+    s: FloatArray,
+    J: FloatArray,
+    u: FloatArray,
+    ueff: FloatArray,
+    fac: FloatArray,
+    roles: np.ndarray,
+    gidx: np.ndarray,
+    gmeas: np.ndarray,
+    ys: FloatArray,
+    M: FloatArray,
 ) -> None:
-    """out[r] += Σ_a W[r, gidx[a]]·fac[gidx[a]]·∂u_a/∂c: row r's dependence on c through
-    the governed inputs (W = J for x, Bd for z')."""
-    nc, b = du_dc.shape[1], du_dc.shape[2]
-    for a in range(gidx.shape[0]):
-        jj = gidx[a]
-        for c in range(nc):
-            for i in range(b):
-                out[r, c, i] += W[r, jj, i] * fac[jj, i] * du_dc[a, c, i]
+    """What each governor a measures, y_a = z_r + J_r·u_eff (r = gmeas[a]), and its row of
+    ∂y/∂c, M_a: 1 on x_r, J_r·fac on the previous outputs, J_r·∂u_eff/∂d on d."""
+    n, m, b = J.shape[0], J.shape[1], J.shape[2]
+    g, nc = gidx.shape[0], M.shape[1]
+    D = n + 2 * g
+    fuel, feed, steam = roles[0], roles[1], roles[2]
+    for a in range(g):
+        r = gmeas[a]
+        for i in range(b):
+            y = s[r, i]
+            for j in range(m):
+                y += J[r, j, i] * ueff[j, i]
+            ys[a, i] = y
+            for c in range(nc):
+                M[a, c, i] = 0.0
+            M[a, r, i] = 1.0
+            M[a, D + LEAK, i] = J[r, steam, i]
+            M[a, D + GAIN, i] = J[r, fuel, i] * u[fuel, i]
+            M[a, D + FEED_GAIN, i] = J[r, feed, i] * u[feed, i]
+            for a2 in range(g):
+                j2 = gidx[a2]
+                M[a, n + g + a2, i] = J[r, j2, i] * fac[j2, i]
 
 
 @numba.njit(inline="always", fastmath=FAST)
-def _dz_dd(
-    r: int, dd: int, Bd: FloatArray, u: FloatArray, fuel: int, feed: int, steam: int, m: int, i: int
-) -> float:
-    """∂z'_r/∂d_dd: the disturbances through the inputs they act on."""
-    if dd == LEAK:
-        return Bd[r, steam, i]
-    if dd == OFFSET:
-        return Bd[r, m, i]
-    if dd == GAIN:
-        return Bd[r, fuel, i] * u[fuel, i]
-    return Bd[r, feed, i] * u[feed, i]
+def _governors(
+    pid: FloatArray,
+    pstate: FloatArray,
+    ys: FloatArray,
+    M: FloatArray,
+    gidx: np.ndarray,
+    h: float,
+    n: int,
+    u: FloatArray,
+    du_dc: FloatArray,
+    dI_dc: FloatArray,
+    du_dn: FloatArray,
+    dI_dn: FloatArray,
+) -> None:
+    """One sample of every governor on what it measures: its output into u, and the
+    derivatives of output and integral by c and by the measurement noise n_a. Linear:
+    ∂u/∂c = e_I − kp·M, at a rate limit ∂u/∂c = e_u (the previous output), at a value
+    limit 0; ∂I/∂c = e_I − ki·h·M, or e_I while the integral is held."""
+    g, nc, b = du_dc.shape[0], du_dc.shape[1], du_dc.shape[2]
+    for a in range(g):
+        jj = gidx[a]
+        for i in range(b):
+            uu, lin, rate, wind = _governor(pid, pstate, a, i, ys[a, i], h)
+            kp, ki = pid[1, a, i], pid[2, a, i]
+            wi = 0.0 if wind else ki * h
+            for c in range(nc):
+                du_dc[a, c, i] = -kp * M[a, c, i] if lin else 0.0
+                dI_dc[a, c, i] = -wi * M[a, c, i]
+            if lin:
+                du_dc[a, n + a, i] += 1.0
+            elif rate:
+                du_dc[a, n + g + a, i] = 1.0
+            dI_dc[a, n + a, i] += 1.0
+            du_dn[a, i] = -kp if lin else 0.0
+            dI_dn[a, i] = -wi
+            u[jj, i] = uu
 
 
 @numba.njit(inline="always", fastmath=FAST)
@@ -335,6 +257,288 @@ def _governor(
     pstate[2, a, i] = y
     pstate[3, a, i] = uu
     return uu, lin, rate, wind
+
+
+@numba.njit(inline="always", fastmath=FAST)
+def _state_rows(
+    k: int,
+    s: FloatArray,
+    J: FloatArray,
+    u: FloatArray,
+    ueff: FloatArray,
+    fac: FloatArray,
+    roles: np.ndarray,
+    gidx: np.ndarray,
+    du_dc: FloatArray,
+    x: FloatArray,
+    mean: FloatArray,
+    L: FloatArray,
+) -> None:
+    """The states x = z + J·u_eff into x and mean[k], and their rows of L = ∂x/∂c:
+    1 on x_r, J·∂u_eff/∂d on d, then the governed inputs' part (``_through_governors``)."""
+    n, m, b = J.shape[0], J.shape[1], J.shape[2]
+    nc, D = L.shape[1], n + 2 * gidx.shape[0]
+    fuel, feed, steam = roles[0], roles[1], roles[2]
+    for r in range(n):
+        for i in range(b):
+            xr = s[r, i]
+            for j in range(m):
+                xr += J[r, j, i] * ueff[j, i]
+            x[r, i] = xr
+            mean[k, r, i] = xr
+            for c in range(nc):
+                L[r, c, i] = 0.0
+            L[r, r, i] = 1.0
+            L[r, D + LEAK, i] = J[r, steam, i]
+            L[r, D + OFFSET, i] = 0.0
+            L[r, D + GAIN, i] = J[r, fuel, i] * u[fuel, i]
+            L[r, D + FEED_GAIN, i] = J[r, feed, i] * u[feed, i]
+        _through_governors(L, r, J, fac, gidx, du_dc)
+
+
+@numba.njit(inline="always", fastmath=FAST)
+def _input_rows(
+    k: int,
+    u: FloatArray,
+    gidx: np.ndarray,
+    du_dc: FloatArray,
+    n: int,
+    mean: FloatArray,
+    L: FloatArray,
+) -> None:
+    """The valves into mean[k] after the states, and their rows of L: ∂u_j/∂c of the
+    governor driving input j, 0 for a held or planned input."""
+    m, b = u.shape
+    nc = L.shape[1]
+    for j in range(m):
+        for i in range(b):
+            mean[k, n + j, i] = u[j, i]
+        for c in range(nc):
+            for i in range(b):
+                L[n + j, c, i] = 0.0
+        for a in range(gidx.shape[0]):
+            if gidx[a] == j:
+                for c in range(nc):
+                    for i in range(b):
+                        L[n + j, c, i] = du_dc[a, c, i]
+
+
+@numba.njit(inline="always", fastmath=FAST)
+def _variances(
+    k: int,
+    L: FloatArray,
+    Pc: FloatArray,
+    J: FloatArray,
+    fac: FloatArray,
+    gidx: np.ndarray,
+    noisy: bool,
+    du_dn: FloatArray,
+    nvar: FloatArray,
+    acc: FloatArray,
+    var: FloatArray,
+) -> None:
+    """var[k] = diag(L·P_c·Lᵀ) (P_c symmetric: each pair of columns once), plus, with
+    noisy governors, Σ_a (∂variable/∂n_a)²·σ_a²."""
+    nr, nc, b = L.shape[0], L.shape[1], L.shape[2]
+    n = J.shape[0]
+    for r in range(nr):
+        for i in range(b):
+            acc[i] = 0.0
+        for c1 in range(nc):
+            for i in range(b):
+                acc[i] += L[r, c1, i] * Pc[c1, c1, i] * L[r, c1, i]
+            for c2 in range(c1 + 1, nc):
+                for i in range(b):
+                    acc[i] += 2.0 * L[r, c1, i] * Pc[c1, c2, i] * L[r, c2, i]
+        if noisy:
+            for a in range(gidx.shape[0]):
+                jj = gidx[a]
+                for i in range(b):
+                    # ∂(variable r)/∂u_jj: through J·fac for a state, 1 for itself
+                    d = J[r, jj, i] * fac[jj, i] if r < n else (1.0 if r - n == jj else 0.0)
+                    w = d * du_dn[a, i]
+                    acc[i] += w * w * nvar[a, i]
+        for i in range(b):
+            var[k, r, i] = acc[i]
+
+
+@numba.njit(inline="always", fastmath=FAST)
+def _transition(
+    Ad: FloatArray,
+    Bd: FloatArray,
+    u: FloatArray,
+    fac: FloatArray,
+    roles: np.ndarray,
+    gidx: np.ndarray,
+    du_dc: FloatArray,
+    dI_dc: FloatArray,
+    Phi: FloatArray,
+) -> None:
+    """Φ's rows for x: [Ad | 0 | ∂z'/∂d] + G_gov·∂u/∂c with G = Bd·diag(fac); then the
+    integrals' rows ∂I/∂c and the previous outputs' rows ∂u/∂c."""
+    n, b = Ad.shape[0], Ad.shape[2]
+    g, nc = du_dc.shape[0], du_dc.shape[1]
+    m, D = u.shape[0], n + 2 * g
+    fuel, feed, steam = roles[0], roles[1], roles[2]
+    for r in range(n):
+        for i in range(b):
+            for c in range(n):
+                Phi[r, c, i] = Ad[r, c, i]
+            for c in range(n, D):
+                Phi[r, c, i] = 0.0
+            for dd in range(4):
+                Phi[r, D + dd, i] = _dz_dd(r, dd, Bd, u, fuel, feed, steam, m, i)
+        _through_governors(Phi, r, Bd, fac, gidx, du_dc)
+    for a in range(g):
+        for c in range(nc):
+            for i in range(b):
+                Phi[n + a, c, i] = dI_dc[a, c, i]
+                Phi[n + g + a, c, i] = du_dc[a, c, i]
+
+
+@numba.njit(inline="always", fastmath=FAST)
+def _through_governors(
+    out: FloatArray, r: int, W: FloatArray, fac: FloatArray, gidx: np.ndarray, du_dc: FloatArray
+) -> None:
+    """out[r] += Σ_a W[r, gidx[a]]·fac[gidx[a]]·∂u_a/∂c: row r's dependence on c through
+    the governed inputs (W = J for x, Bd for z')."""
+    nc, b = du_dc.shape[1], du_dc.shape[2]
+    for a in range(gidx.shape[0]):
+        jj = gidx[a]
+        for c in range(nc):
+            for i in range(b):
+                out[r, c, i] += W[r, jj, i] * fac[jj, i] * du_dc[a, c, i]
+
+
+@numba.njit(inline="always", fastmath=FAST)
+def _dz_dd(
+    r: int, dd: int, Bd: FloatArray, u: FloatArray, fuel: int, feed: int, steam: int, m: int, i: int
+) -> float:
+    """∂z'_r/∂d_dd: the disturbances through the inputs they act on."""
+    if dd == LEAK:
+        return Bd[r, steam, i]
+    if dd == OFFSET:
+        return Bd[r, m, i]
+    if dd == GAIN:
+        return Bd[r, fuel, i] * u[fuel, i]
+    return Bd[r, feed, i] * u[feed, i]
+
+
+@numba.njit(inline="always", fastmath=FAST)
+def _propagate(Phi: FloatArray, Pc: FloatArray, T: FloatArray) -> None:
+    """P_c ← Φ·P_c·Φᵀ with Φ's disturbance rows the identity: T = Φ_p·P_c, then
+    P_pp = T·Φ_pᵀ, P_pd = T_d, P_dd kept (p: the first n + 2g rows formed in Φ)."""
+    npg, nc, b = Phi.shape[0], Phi.shape[1], Phi.shape[2]
+    for r in range(npg):
+        for c in range(nc):
+            for i in range(b):
+                T[r, c, i] = 0.0
+            for a in range(nc):
+                for i in range(b):
+                    T[r, c, i] += Phi[r, a, i] * Pc[a, c, i]
+    for r in range(npg):
+        for c in range(r, npg):
+            for i in range(b):
+                Pc[r, c, i] = 0.0
+            for a in range(nc):
+                for i in range(b):
+                    Pc[r, c, i] += T[r, a, i] * Phi[c, a, i]
+            for i in range(b):
+                Pc[c, r, i] = Pc[r, c, i]
+        for c in range(npg, nc):
+            for i in range(b):
+                Pc[r, c, i] = T[r, c, i]
+                Pc[c, r, i] = T[r, c, i]
+
+
+@numba.njit(inline="always", fastmath=FAST)
+def _add_process_noise(
+    Ad: FloatArray,
+    Bd: FloatArray,
+    u: FloatArray,
+    roles: np.ndarray,
+    q_s: FloatArray,
+    h: float,
+    Pc: FloatArray,
+) -> None:
+    """P_c += Q = ½(F·Qc·Fᵀ + Qc)·h over [x; d], F's x rows those of Φ before the
+    governors ([Ad | ∂z'/∂d]), Qc = diag(q_s)."""
+    n, b = Ad.shape[0], Ad.shape[2]
+    m, D = u.shape[0], Pc.shape[0] - 4
+    fuel, feed, steam = roles[0], roles[1], roles[2]
+    for r in range(n):
+        for r2 in range(r, n):
+            for i in range(b):
+                qq = q_s[r] if r == r2 else 0.0
+                for c in range(n):
+                    qq += Ad[r, c, i] * q_s[c] * Ad[r2, c, i]
+                for dd in range(4):
+                    qq += (
+                        _dz_dd(r, dd, Bd, u, fuel, feed, steam, m, i)
+                        * q_s[n + dd]
+                        * _dz_dd(r2, dd, Bd, u, fuel, feed, steam, m, i)
+                    )
+                Pc[r, r2, i] += 0.5 * h * qq
+                if r2 != r:
+                    Pc[r2, r, i] = Pc[r, r2, i]
+        for dd in range(4):
+            for i in range(b):
+                qd = 0.5 * h * _dz_dd(r, dd, Bd, u, fuel, feed, steam, m, i) * q_s[n + dd]
+                Pc[r, D + dd, i] += qd
+                Pc[D + dd, r, i] += qd
+    for dd in range(4):
+        for i in range(b):
+            Pc[D + dd, D + dd, i] += h * q_s[n + dd]
+
+
+@numba.njit(inline="always", fastmath=FAST)
+def _add_governor_noise(
+    Bd: FloatArray,
+    fac: FloatArray,
+    gidx: np.ndarray,
+    du_dn: FloatArray,
+    dI_dn: FloatArray,
+    nvar: FloatArray,
+    gam: FloatArray,
+    Pc: FloatArray,
+) -> None:
+    """P_c += Γ·diag(σ_n²)·Γᵀ, Γ[:, a] = ∂[x; I; u]'/∂n_a: nonzero on x (Bd·fac·∂u/∂n),
+    I_a and u_a only."""
+    n, b = Bd.shape[0], Bd.shape[2]
+    g = gidx.shape[0]
+    for a in range(g):
+        jj = gidx[a]
+        for i in range(b):
+            for r in range(n):
+                gam[r, i] = Bd[r, jj, i] * fac[jj, i] * du_dn[a, i]
+            gam[n, i] = dI_dn[a, i]
+            gam[n + 1, i] = du_dn[a, i]
+        for r1 in range(n + 2):
+            c1 = r1 if r1 < n else (n + a if r1 == n else n + g + a)
+            for r2 in range(n + 2):
+                c2 = r2 if r2 < n else (n + a if r2 == n else n + g + a)
+                for i in range(b):
+                    Pc[c1, c2, i] += gam[r1, i] * nvar[a, i] * gam[r2, i]
+
+
+@numba.njit(inline="always", fastmath=FAST)
+def _advance(
+    Ad: FloatArray, Bd: FloatArray, s: FloatArray, ueff: FloatArray, z: FloatArray
+) -> None:
+    """z' = Ad·z + Bd·[u_eff; d_p] into s's first n rows (z a scratch row block); the
+    disturbances are held."""
+    n, m, b = Ad.shape[0], ueff.shape[0], Ad.shape[2]
+    for r in range(n):
+        for i in range(b):
+            zr = Bd[r, m, i] * s[n + OFFSET, i]
+            for c in range(n):
+                zr += Ad[r, c, i] * s[c, i]
+            for j in range(m):
+                zr += Bd[r, j, i] * ueff[j, i]
+            z[r, i] = zr
+    for r in range(n):
+        for i in range(b):
+            s[r, i] = z[r, i]
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")

@@ -16,7 +16,6 @@ from pathlib import Path
 import pytest
 import rerun as rr
 
-from tests.test_architecture import imported_modules
 from twin_core.model.scenario import builtin_names
 
 
@@ -249,16 +248,3 @@ def test_a_journal_that_cannot_be_opened_is_one_line(tmp_path: Path) -> None:
     journal = tmp_path / "a_file" / "journal.sqlite"
     res = run_cli("twin", "--journal", str(journal), "--idle-timeout", "1")
     one_error_line(res, f"journal {journal}")
-
-
-def test_services_import_nothing_from_api_and_nothing_imports_the_entry_points() -> None:
-    root = Path(__file__).resolve().parents[1]
-    for package, forbidden in (
-        ("services", {"api", "boiler_twin"}),
-        ("api", {"boiler_twin"}),
-        ("dashboards", {"boiler_twin"}),
-        ("twin_core", {"boiler_twin"}),
-    ):
-        for path in sorted((root / package).rglob("*.py")):
-            bad = imported_modules(path) & forbidden
-            assert not bad, f"{path.relative_to(root)} imports {sorted(bad)}"

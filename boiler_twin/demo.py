@@ -86,8 +86,14 @@ def main(settings: DemoSettings) -> TwinSummary:
         status_every_s=0,
     )
     journal = settings.rrd.parent / "journal.sqlite"
+    # the twin stops at the same sensor time as the sensors, before they go quiet (a
+    # gateway that stops sending is, to a twin still running, a lost feed: COMM_LOSS)
     twin = TwinSettings(
-        boilers=settings.boilers, rrd=settings.rrd, journal=journal, status_every_s=10.0
+        boilers=settings.boilers,
+        rrd=settings.rrd,
+        journal=journal,
+        status_every_s=10.0,
+        duration_s=settings.duration_s,
     )
     result: list[TwinSummary] = []
     twin_ready = threading.Event()

@@ -279,6 +279,10 @@ class LiveBus:
         reply = (await self.query(selector, timeout_s=timeout_s, payload=payload, what=what))[0]
         if not reply.ok:
             text = _error_text(reply.payload)
+            if text.startswith("busy:"):
+                raise ApiError(
+                    429, "twin_busy", f"the twin is busy ({text})", headers={"Retry-After": "1"}
+                )
             if refused is not None and "no estimate yet" not in text:
                 raise refused(text)
             if "no estimate yet" in text:

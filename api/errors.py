@@ -243,7 +243,7 @@ _DESCRIPTIONS = {
     "command the twin refuses)",
     413: "The request body exceeds max_body_bytes",
     422: "A field is invalid or a request asks more than a limit allows (named in the body)",
-    429: "Too many runs at once (max_concurrent_runs)",
+    429: "Too many at once: runs beyond max_concurrent_runs, or forecasts beyond the twin's queue",
     502: "The twin answered with something that is not a valid message",
     503: "No twin serves this boiler now, or the zenoh session is down",
     504: "The twin did not answer in time",

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import zenoh
 
-from services.bus import KeySpace, decode
+from services.bus import BoilerId, KeySpace, decode
 from services.bus.schemas import AlarmEvent, TwinState
 from services.bus.zenoh_config import embedded_config
 from tests.processes import BoilerTwin, free_port
@@ -99,3 +99,40 @@ def test_a_killed_gateway_is_lost_within_2_s_and_a_restarted_one_heard_at_once(
         twin.stop()
     summary_lines = [line for line in twin.lines if "duplicate" in line]
     assert not any("duplicate=1000" in line for line in summary_lines)
+
+
+def test_a_forecast_flood_is_refused_busy_and_a_tiny_step_named_and_the_twin_goes_on(
+    tmp_path: Path,
+) -> None:
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    bus = Bus()
+    with (
+        BoilerTwin(
+            "twin", "--boilers", "2", "--listen", ep, "--status-every", "0",
+            "--journal", str(tmp_path / "journal.sqlite"), "--max-waiting-forecasts", "2",
+        ) as twin,
+        zenoh.open(embedded_config(connect=[ep])) as session,
+        sensors(ep) as gateway,
+    ):  # fmt: skip
+        twin.wait_for("twin: ready")
+        session.declare_subscriber(KEYS.states(vessel="aurora"), bus.on_state)
+        assert wait_until(lambda: bus.last_status("b1") == "ok", 60.0), twin.output()
+        b1 = BoilerId("aurora", "b1")
+        # the same bounds as the core and REST, named, before any work
+        (r,) = session.get(KEYS.forecast(b1) + "?step_s=0.001", timeout=10.0)
+        assert r.err is not None and "step_s" in r.err.payload.to_string()
+        # a flood of fresh forecasts: every query answered, those beyond the queue "busy"
+        handlers = [
+            session.get(KEYS.forecast(b1) + f"?horizon_s={600 + k};step_s=0.5", timeout=30.0)
+            for k in range(60)
+        ]
+        replies = [list(h) for h in handlers]
+        assert all(len(rs) == 1 for rs in replies)
+        busy = [rs[0] for rs in replies if rs[0].err is not None]
+        errors = {r.err.payload.to_string() for r in busy}
+        assert busy and all("busy" in e for e in errors), errors
+        assert len(busy) < 60  # some were answered
+        # and the twin goes on: states keep coming
+        flooded = time.monotonic()
+        assert wait_until(lambda: bus.states_since("b1", flooded) >= 10, 30.0), twin.output()
+        gateway.kill()

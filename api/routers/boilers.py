@@ -32,7 +32,7 @@ BUS_HORIZON_LIMIT_S = MAX_FORECAST_HORIZON_S
 
 _LIVE = responses(404, 502, 503, 504)
 _STATE = {**_LIVE, **examples.ok(examples.STATE, "the twin's latest state")}
-_FORECAST = {**_LIVE, **examples.ok(examples.FORECAST, "the forecast")}
+_FORECAST = {**responses(404, 429, 502, 503, 504), **examples.ok(examples.FORECAST, "the forecast")}
 
 
 def _json(raw: bytes) -> Response:

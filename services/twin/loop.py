@@ -154,7 +154,9 @@ class TwinLoop:
             session, keys, boilers, self.journal, self.recorder, self.recorded
         )
         self.forecaster = Forecaster(self._forecast, self.out)
-        self.whatifs = WhatIfBatcher(self.twin, self.pub.forecast_keys, self.out)
+        self.whatifs = WhatIfBatcher(
+            self.twin, self.pub.forecast_keys, self.out, self.settings.max_waiting_forecasts
+        )
         self.entities = ExitStack()  # leaving it undeclares them
         # samples wait in zenoh's own FIFO (no Python on zenoh's receive thread, no GIL
         # to contend for); a full FIFO holds the sender back (BLOCK), so nothing is lost.

@@ -19,7 +19,11 @@ from services.bus.schemas import AlarmCommand, WhatIfRequest
 from services.bus.zenoh_config import JSON, check_encoding
 from services.twin.publishing import AlarmPublisher, Publisher, alarm_list, forecast_documents
 from services.twin.report import log
+from twin_core.twin.bounds import check_forecast_span
 from twin_core.twin.fleet import FleetTwin, Plan
+
+MAX_WAITING = 256
+"""Fresh and what-if forecasts that may wait for the batcher; more are refused ("busy")."""
 
 
 def _param(query: zenoh.Query, name: str) -> float | None:
@@ -53,16 +57,24 @@ class WhatIfBatcher:
     one batched FleetTwin.forecast (one row per boiler and plan), so thirty what-ifs cost
     little more than one. Each query is answered and finalized here."""
 
-    def __init__(self, twin: FleetTwin, keys: list[str], out: TextIO) -> None:
+    def __init__(
+        self, twin: FleetTwin, keys: list[str], out: TextIO, capacity: int = MAX_WAITING
+    ) -> None:
         self._twin, self._keys, self._out = twin, keys, out
+        self.capacity, self.refused = capacity, 0
         self._queue: deque[WhatIf | None] = deque()
         self._wake = threading.Event()
         self._thread = threading.Thread(target=self._run, name="what-if", daemon=True)
         self._thread.start()
 
-    def submit(self, item: WhatIf) -> None:
+    def submit(self, item: WhatIf) -> bool:
+        """Queue ``item``; False (counted in ``refused``) when ``capacity`` wait already."""
+        if len(self._queue) >= self.capacity:
+            self.refused += 1
+            return False
         self._queue.append(item)
         self._wake.set()
+        return True
 
     def close(self) -> None:
         self._queue.append(None)
@@ -194,8 +206,9 @@ class Queries:
                 horizon = horizon or req.horizon_s
                 step = step or req.step_s
                 plan = {str(s): (p.times_s, p.values) for s, p in req.inputs.items()}
-            if horizon is not None and horizon > 3600:
-                raise ValueError(f"parameter horizon_s={horizon:g} exceeds 3600 s")
+            if horizon is not None or step is not None:  # the core's bounds, named at once
+                cfg = self._twin.config
+                check_forecast_span(horizon or cfg.horizon_s, step or cfg.forecast_step_s)
         except (ValueError, DecodeError) as err:
             query.reply_err(json.dumps({"error": str(err)}).encode(), encoding=JSON)
             return False
@@ -211,7 +224,10 @@ class Queries:
             if hits:
                 query.reply_err(b'{"error": "no estimate yet for this boiler"}', encoding=JSON)
             return False
-        self._whatifs.submit(WhatIf(query, ready_hits, horizon, step, plan))
+        if not self._whatifs.submit(WhatIf(query, ready_hits, horizon, step, plan)):
+            busy = {"error": f"busy: {self._whatifs.capacity} forecasts wait already; ask again"}
+            query.reply_err(json.dumps(busy).encode(), encoding=JSON)
+            return False
         return True
 
     def on_alarms(self, query: zenoh.Query) -> None:

@@ -48,6 +48,9 @@ class TwinSettings(BaseSettings):
     )
     record_boilers: int = Field(default=16, ge=0, description="boilers logged to the recording")
     status_every_s: float = Field(default=30.0, ge=0, description="wall s between status lines")
+    max_waiting_forecasts: int = Field(
+        default=256, ge=1, le=100_000, description="fresh and what-if forecasts that may wait"
+    )
     watch_every_s: float = Field(
         default=0.25, gt=0, le=10, description="wall s between feed and journal watches"
     )

@@ -86,14 +86,15 @@ def main(settings: DemoSettings) -> TwinSummary:
         status_every_s=0,
     )
     journal = settings.rrd.parent / "journal.sqlite"
-    # the twin stops at the same sensor time as the sensors, before they go quiet (a
-    # gateway that stops sending is, to a twin still running, a lost feed: COMM_LOSS)
+    # the twin stops by itself a second of sensor time before the sensors' last sample,
+    # before they go quiet (a gateway that stops sending is, to a twin still running, a
+    # lost feed: COMM_LOSS)
     twin = TwinSettings(
         boilers=settings.boilers,
         rrd=settings.rrd,
         journal=journal,
         status_every_s=10.0,
-        duration_s=settings.duration_s,
+        duration_s=max(settings.duration_s - 1.0, 0.5) if settings.duration_s else None,
     )
     result: list[TwinSummary] = []
     twin_ready = threading.Event()

@@ -65,3 +65,47 @@ def test_what_the_fast_path_accepts_the_codec_accepts_identically(
 def test_a_good_sample_takes_the_fast_path() -> None:
     sample = SensorSample(signal="level_a", value=-3.5, unit="mm", t_s=1.0, seq=4)
     assert fast_readings(sample.model_dump_json(by_alias=True).encode(), False) is not None
+
+
+class _Fifo:
+    """A stand-in for a zenoh FIFO handler: ``try_recv`` until empty."""
+
+    def __init__(self, name: str, n: int) -> None:
+        self.left = [(name, k) for k in range(n)]
+
+    def try_recv(self) -> object | None:
+        if not self.left:
+            return None
+        name, k = self.left.pop(0)
+        return type(
+            "S", (), {"key_expr": f"{name}/{k}", "payload": b"", "encoding": "application/json"}
+        )()
+
+
+def test_a_capped_drain_takes_a_fair_share_of_every_fifo_in_order() -> None:
+    from services.twin.intake import drain, drain_limit
+
+    class _Bytes(bytes):
+        def to_bytes(self) -> bytes:
+            return bytes(self)
+
+    fifos = [_Fifo("b1", 100), _Fifo("b2", 100), _Fifo("b3", 3)]
+    for f in fifos:  # payloads with the zenoh method the drain calls
+        f.try_recv = _wrap(f.try_recv, _Bytes)  # type: ignore[method-assign]
+    items = drain(fifos, 60)
+    keys = [k for k, _, _ in items]
+    by = {b: [int(k.split("/")[1]) for k in keys if k.startswith(b)] for b in ("b1", "b2", "b3")}
+    assert len(keys) == 60 and by["b3"] == [0, 1, 2]
+    assert by["b1"] == sorted(by["b1"]) and by["b2"] == sorted(by["b2"])
+    assert abs(len(by["b1"]) - len(by["b2"])) <= 20  # no FIFO starves the next
+    assert drain_limit(2, 7) == 280 and drain_limit(1_000, 7) == 20_000
+
+
+def _wrap(recv, cls):  # type: ignore[no-untyped-def]
+    def inner():  # type: ignore[no-untyped-def]
+        s = recv()
+        if s is not None:
+            s.payload = cls(b"{}")
+        return s
+
+    return inner

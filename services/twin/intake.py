@@ -26,6 +26,16 @@ BAD_QUALITY = frozenset({"bad", "out_of_range"})
 JSON_TEXT = str(JSON)
 MAX_DRAIN = 20_000
 """Messages taken per drain at most, so that states go out while a backlog is worked off."""
+DRAIN_SCANS = 20
+"""A drain takes at most this many scans of the fleet (one message per signal each):
+a small fleet behind its gateway publishes states every few scans, not every 20,000
+messages (seven seconds of two boilers' samples at 20x)."""
+
+
+def drain_limit(n_boilers: int, n_signals: int) -> int:
+    """Messages a drain takes at most for a fleet of ``n_boilers``."""
+    return int(min(MAX_DRAIN, max(DRAIN_SCANS * n_signals * n_boilers, 100)))
+
 
 Item = tuple[str, bytes, str]
 """A received message: its key, its payload and its encoding."""
@@ -91,15 +101,27 @@ Taken = tuple[list[int], list[int], list[float], list[int], list[float], list[in
 """What ``Intake.take`` finds: boiler, signal, t_s, seq, value, source and epoch lists."""
 
 
-def drain(subs: list[Any]) -> list[Item]:
-    """Everything waiting in the subscribers' FIFOs, up to MAX_DRAIN messages."""
+def drain(subs: list[Any], limit: int = MAX_DRAIN) -> list[Item]:
+    """What waits in the subscribers' FIFOs, up to ``limit`` messages, a fair share of
+    each FIFO per pass (a capped drain must not take one boiler's backlog and leave the
+    next boiler's samples to age), each FIFO's messages in their order."""
     items: list[Item] = []
-    for sub in subs:
-        while len(items) < MAX_DRAIN:
-            sample = sub.try_recv()
-            if sample is None:
-                break
-            items.append((str(sample.key_expr), sample.payload.to_bytes(), str(sample.encoding)))
+    share = max(1, limit // max(len(subs), 1))
+    todo = subs
+    while todo and len(items) < limit:
+        full = []  # the FIFOs that gave their whole share: they may hold more
+        for sub in todo:
+            took = 0
+            while took < share and len(items) < limit:
+                sample = sub.try_recv()
+                if sample is None:
+                    break
+                key = str(sample.key_expr)
+                items.append((key, sample.payload.to_bytes(), str(sample.encoding)))
+                took += 1
+            if took == share:
+                full.append(sub)
+        todo = full
     return items
 
 

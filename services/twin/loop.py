@@ -24,7 +24,7 @@ from dashboards.live import TwinRecorder
 from services.bus import BoilerId, KeySpace
 from services.journal.store import Journal
 from services.sensors.service import stop_on_signals
-from services.twin.intake import Intake, Item, drain
+from services.twin.intake import Intake, Item, drain, drain_limit
 from services.twin.pacing import (
     BELL_GATHER_S,
     TOP_UPS,
@@ -44,6 +44,7 @@ from services.twin.queries import Queries, WhatIfBatcher
 from services.twin.report import Summary, fleet_clock, log, status_line
 from services.twin.settings import TwinSettings
 from services.twin.watchdog import FeedWatch
+from twin_core.model.rating import SIGNALS
 from twin_core.twin.fleet import FleetTwin, TwinConfig
 from twin_core.twin.step import COMM_LOSS
 from twin_core.twin.stream import EVENTS
@@ -89,6 +90,7 @@ class TwinLoop:
         # the forecaster thread while samples come in: a first build holds the GIL for seconds
         self.twin.forecast(np.arange(1))
         self.intake = Intake(settings, self.boilers)
+        self.drain_limit = drain_limit(len(self.boilers), len(SIGNALS))
         self.summary = Summary(len(self.boilers))
         self.recorded = self.boilers[: settings.record_boilers]
         self.recorder = (
@@ -226,7 +228,7 @@ class TwinLoop:
 
     def _drain(self) -> list[Item]:
         self.bell.rung.clear()  # a sample that rings it from now on is in a later drain
-        items = drain(self.subs)
+        items = drain(self.subs, self.drain_limit)
         self.bell.after(items)
         return items
 

@@ -6,8 +6,11 @@ boiler, the monotonic wall time of its last accepted sample and whether the gate
 liveliness token (``{prefix}/{vessel}/{boiler}/sensor/alive``) is up, and gives the
 core (``FleetTwin.watch``) the seconds each boiler has been silent: ``inf`` once a token
 seen before is gone (the gateway died or left), else the time since the last sample (a
-gateway that is up but sends nothing, or a link that drops data). A boiler never heard
-from counts from the twin's start plus ``grace_s`` (sensors that start after the twin).
+gateway that is up but sends nothing, or a link that drops data). A token gone counts
+only once the twin has taken in nothing of that boiler for ``TOKEN_GRACE_S``: what a
+gateway sent before it left, still queued for a twin that runs behind, is still heard.
+A boiler never heard from counts from the twin's start plus ``grace_s`` (sensors that
+start after the twin).
 """
 
 from __future__ import annotations
@@ -21,6 +24,9 @@ import zenoh
 from services.bus import BoilerId, KeySpace
 from twin_core.model.terms import FloatArray
 from twin_core.twin.stream import CODES, REJECTED
+
+TOKEN_GRACE_S = 0.5
+"""Wall seconds without a sample after which a vanished token means a lost feed."""
 
 _USABLE = np.array([c not in REJECTED for c in CODES])
 """Verdict codes of samples that count as the gateway heard (not rejected)."""
@@ -64,9 +70,9 @@ class FeedWatch:
 
     def silent_s(self, now: float) -> FloatArray:
         """(b,) seconds each boiler's gateway has been silent (inf: its token is gone)."""
-        with self._lock:
-            gone = self.token_seen & ~self.token_up
         silent: FloatArray = np.maximum(now - self.last_heard, 0.0)
+        with self._lock:
+            gone = self.token_seen & ~self.token_up & (silent > TOKEN_GRACE_S)
         return np.where(gone, np.inf, silent)
 
     def close(self) -> None:

@@ -1,0 +1,49 @@
+"""The twin's per-scan cost on a small fleet, split into offer, advance and diagnose.
+
+One process, one code base: run it under two checkouts (``PYTHONPATH=<checkout>``) in
+the same session to compare them; the machine is noisy, so alternate the runs.
+
+    PYTHONPATH=. .venv/bin/python bench/twin_scan.py [--boilers 2] [--scans 600]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from twin_core.twin.fleet import FleetTwin, TwinConfig
+
+VALUES = np.array([16.0, 0.0, 0.0, 59.0, 22.0, 15.0, 3.0])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--boilers", type=int, default=2)
+    ap.add_argument("--scans", type=int, default=600)
+    args = ap.parse_args()
+    n, warm = args.boilers, args.scans // 3
+    twin = FleetTwin(n, TwinConfig())
+    b = np.repeat(np.arange(n), len(VALUES))
+    j = np.tile(np.arange(len(VALUES)), n)
+    spent = np.zeros(3)
+    for k in range(args.scans):
+        t0 = time.perf_counter()
+        twin.offer_many(b, j, np.full(len(b), 0.1 * k), np.full(len(b), k), VALUES[j])
+        t1 = time.perf_counter()
+        twin.advance(defer_diagnostics=True)
+        t2 = time.perf_counter()
+        twin.diagnose_pending()
+        t3 = time.perf_counter()
+        if k >= warm:
+            spent += (t1 - t0, t2 - t1, t3 - t2)
+    per = spent / (args.scans - warm) * 1e3
+    print(
+        f"{n} boilers, per scan: offer {per[0]:.2f} ms, advance {per[1]:.2f} ms, "
+        f"diagnose {per[2]:.2f} ms, total {per.sum():.2f} ms"
+    )
+
+
+if __name__ == "__main__":
+    main()

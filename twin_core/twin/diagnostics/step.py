@@ -153,6 +153,33 @@ class Output:
         return self.values[:, COLUMN[name]]
 
 
+def _governor_inputs(
+    x: TickInputs,
+    dt: FloatArray,
+    heard: BoolArray,
+    sf: SensorFindings,
+    of: OutlierFindings,
+    own_fault: BoolArray,
+) -> GovernorInputs:
+    """What the governor detectors read: each valve, and whether its governor is blind
+    (a sensor of what it regulates at fault)."""
+    ip = SIG["drum_pressure"]
+    blind = np.stack(
+        [own_fault[:, [SIG[s] for s in MEASURED_BY[v]]].any(axis=1) for v in GOVERNED.values()],
+        axis=1,
+    )
+    return GovernorInputs(
+        t_s=x.t_s,
+        dt_s=dt,
+        heard=heard,
+        position=sf.last[:, _VALVES],
+        ratio=of.ratio[:, _VALVES],
+        blind=blind,
+        pressure_bar=np.where(sf.stale[:, ip], np.nan, sf.last[:, ip]),
+        level_mm=x.level_est_mm,
+    )
+
+
 def step(
     state: DiagnosticState, x: TickInputs, p: DiagnosticParams
 ) -> tuple[DiagnosticState, Output]:
@@ -195,52 +222,21 @@ def step(
     bal, bf = balance_step(
         state.balances,
         BalanceInputs(
-            t_s=t,
-            dt_s=dt,
-            heard=heard,
-            raw=raw,
-            dirs=dirs,
-            valves=x.u[:, [ro.feed, ro.fuel]],
-            sensors_ok=sensors_ok,
-            reanchored_s=lf.reanchored_s,
-            first_heard_s=first_heard,
+            t, dt, heard, raw, dirs, x.u[:, [ro.feed, ro.fuel]], sensors_ok,
+            lf.reanchored_s, first_heard,
         ),
         p,
-    )
+    )  # fmt: skip
     fouling, fouling_pct_h = fouling_step(
         state.fouling,
         FoulingInputs(
-            t_s=t,
-            started_s=state.started_s,
-            dt_s=dt,
-            heard=heard,
-            first_heard_s=first_heard,
-            amounts=bf.amounts,
-            trusted=bf.trusted,
-            fuel_open=bf.valve_open[:, 1],
-            fuel_pct=bf.fuel_pct,
-            steam=x.u[:, ro.steam],
+            t, state.started_s, dt, heard, first_heard, bf.amounts, bf.trusted,
+            bf.valve_open[:, 1], bf.fuel_pct, x.u[:, ro.steam],
         ),
         p,
-    )
-    ip = SIG["drum_pressure"]
-    blind = np.stack(
-        [own_fault[:, [SIG[s] for s in MEASURED_BY[v]]].any(axis=1) for v in GOVERNED.values()],
-        axis=1,
-    )
+    )  # fmt: skip
     governors, gf = governor_step(
-        state.governors,
-        GovernorInputs(
-            t_s=t,
-            dt_s=dt,
-            heard=heard,
-            position=sf.last[:, _VALVES],
-            ratio=of.ratio[:, _VALVES],
-            blind=blind,
-            pressure_bar=np.where(sf.stale[:, ip], np.nan, sf.last[:, ip]),
-            level_mm=x.level_est_mm,
-        ),
-        p,
+        state.governors, _governor_inputs(x, dt, heard, sf, of, own_fault), p
     )
     secured, is_secured = secured_step(
         state.secured,

@@ -23,7 +23,7 @@ from api.bus import LiveBus
 from api.deps import ReadAccess
 from api.errors import install_error_handlers
 from api.metrics import ApiMetrics, MetricsMiddleware
-from api.routers import alarms, boilers, health, models, scenarios
+from api.routers import alarms, boilers, health, models, scenarios, vessels
 from api.routers.health import VERSION
 from api.runs import RunManager
 from api.settings import API_KEY_ENV, API_KEY_HEADER, ApiSettings
@@ -95,7 +95,7 @@ def create_app(settings: ApiSettings | None = None) -> FastAPI:
     # Reads carry the key check only where they are closed, so that the document says
     # exactly which operations need the key.
     reads = [] if cfg.reads_open else [ReadAccess]
-    for router in (models.router, scenarios.router, boilers.router, alarms.router):
+    for router in (models.router, scenarios.router, boilers.router, vessels.router, alarms.router):
         app.include_router(router, dependencies=reads)
     app.include_router(health.router)
     app.add_middleware(BodyLimitMiddleware, max_bytes=cfg.max_body_bytes)

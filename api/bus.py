@@ -75,6 +75,17 @@ class _Seen:
     since_unix_s: float
 
 
+@dataclass(frozen=True)
+class VesselContact:
+    """Whether the API hears a vessel's twins now, and since when (Unix s)."""
+
+    vessel: str
+    in_contact: bool
+    since_unix_s: float
+    boilers_alive: int
+    boilers_known: int
+
+
 class LiveBus:
     """Liveliness of the twins and awaitable queries over one zenoh session."""
 
@@ -142,6 +153,24 @@ class LiveBus:
                 f"no twin serves {boiler} now (its liveliness token is gone)",
                 headers={"Retry-After": "5"},
             )
+
+    def vessels(self) -> list[VesselContact]:
+        """Each vessel a twin has served since the API started: in contact while a twin
+        serves any of its boilers (its liveliness token is there), out of contact since
+        its last token went (the link ashore cut, or its twins stopped)."""
+        with self._lock:
+            seen = list(self._boilers.items())
+        by: dict[str, list[_Seen]] = {}
+        for boiler, s in seen:
+            by.setdefault(boiler.vessel, []).append(s)
+        out = []
+        for vessel, items in sorted(by.items()):
+            alive = [s for s in items if s.alive]
+            since = max(s.since_unix_s for s in (alive or items))
+            if alive:  # in contact since its first token of the current spell
+                since = min(s.since_unix_s for s in alive)
+            out.append(VesselContact(vessel, bool(alive), since, len(alive), len(items)))
+        return out
 
     def counts(self) -> tuple[int, int]:
         """(alive, ever seen) boilers."""

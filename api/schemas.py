@@ -322,6 +322,57 @@ class BoilerList(_Out):
     count: int
 
 
+class VesselInfo(_Out):
+    """Whether the API hears a vessel now: in contact while a twin serves any of its
+    boilers (the twins' liveliness tokens reach the API), out of contact since the last
+    went (the link ashore cut, or the twins stopped). A link cut shows within zenoh's
+    lease (10 s by default) when it goes silent, at once when it closes."""
+
+    model_config = ConfigDict(
+        frozen=True,
+        json_schema_extra={
+            "example": {
+                "vessel": "aurora",
+                "in_contact": False,
+                "since": "2026-12-15T17:00:00Z",
+                "boilers_alive": 0,
+                "boilers_known": 3,
+            }
+        },
+    )
+
+    vessel: str
+    in_contact: bool = Field(description="a twin serves one of its boilers now")
+    since: datetime = Field(description="when the current spell (of contact or not) began")
+    boilers_alive: int = Field(description="boilers a twin serves now")
+    boilers_known: int = Field(description="boilers a twin has served since the API started")
+
+
+class VesselList(_Out):
+    model_config = ConfigDict(
+        frozen=True,
+        json_schema_extra={
+            "example": {
+                "vessels": [
+                    {
+                        "vessel": "aurora",
+                        "in_contact": False,
+                        "since": "2026-12-15T17:00:00Z",
+                        "boilers_alive": 0,
+                        "boilers_known": 3,
+                    }
+                ],
+                "count": 1,
+                "out_of_contact": 1,
+            }
+        },
+    )
+
+    vessels: list[VesselInfo]
+    count: int
+    out_of_contact: int = Field(description="vessels out of contact now")
+
+
 class WhatIfPlan(BaseModel):
     """A what-if: the forecast from the twin's current estimate if these valves follow
     these plans (piecewise constant: ``values[i]`` % from ``times_s[i]`` s ahead, the

@@ -32,7 +32,14 @@ from pydantic_settings import (
 
 from boiler_twin.errors import BAD_INPUT, INTERRUPTED, ExitStatus, UsageError, one_line
 from boiler_twin.offline import ScenarioCommand, StructureCommand
-from boiler_twin.serve import ApiCommand, DemoCommand, InjectCommand, SensorsCommand, TwinCommand
+from boiler_twin.serve import (
+    ApiCommand,
+    DemoCommand,
+    InjectCommand,
+    RecorderCommand,
+    SensorsCommand,
+    TwinCommand,
+)
 
 PROG = "boiler-twin"
 
@@ -48,7 +55,7 @@ def _shortcuts(*models: type[BaseModel]) -> dict[str, str]:
     return short
 
 
-SHORTCUTS = _shortcuts(SensorsCommand, TwinCommand, ApiCommand, DemoCommand)
+SHORTCUTS = _shortcuts(SensorsCommand, TwinCommand, ApiCommand, DemoCommand, RecorderCommand)
 
 
 class BoilerTwin(BaseSettings):
@@ -86,6 +93,9 @@ class BoilerTwin(BaseSettings):
     )
     api: CliSubCommand[ApiCommand] = Field(
         description="the REST API (FastAPI under uvicorn) over the twin and runs"
+    )
+    recorder: CliSubCommand[RecorderCommand] = Field(
+        description="keep the twins' states, forecasts and alarms, recovered across link cuts"
     )
 
     @classmethod

@@ -21,6 +21,7 @@ from boiler_twin.errors import ExitStatus
 from boiler_twin.settings import DemoSettings, check_port
 from services.bus.keys import Prefix, Vessel
 from services.bus.zenoh_config import service_config, validate_endpoint
+from services.recorder.settings import RecorderSettings
 from services.sensors.settings import SensorSettings
 from services.twin.settings import TwinSettings
 from twin_core.model.fault_kinds import FAULT_KINDS
@@ -117,6 +118,21 @@ class TwinCommand(TwinSettings, ZenohFlags):
         from services.twin.service import main, print_summary
 
         summary = main(self.zenoh(), TwinSettings(**given(self, TwinSettings)))
+        print_summary(summary, as_json=self.json_summary)
+
+
+class RecorderCommand(RecorderSettings, ZenohFlags):
+    """Keeps the twins' states, forecasts and alarm events of every vessel (or one) in
+    NDJSON files under --out, recovering what a cut link held back once it heals, and
+    the twins' liveliness (a vessel out of contact). Stops on SIGINT/SIGTERM or after
+    --duration (wall s). Settings also from BOILER_TWIN_RECORDER_*."""
+
+    json_summary: bool = Field(default=False, description="print the summary as JSON")
+
+    def cli_cmd(self) -> None:
+        from services.recorder.service import main, print_summary
+
+        summary = main(self.zenoh(), RecorderSettings(**given(self, RecorderSettings)))
         print_summary(summary, as_json=self.json_summary)
 
 

@@ -115,8 +115,9 @@ class ApiServer:
                 if self.client.get("/health").status_code == 200:
                     return
             time.sleep(0.1)
+        output = self.output()
         self.stop()
-        raise AssertionError(f"the API did not come up; its output:\n{self.output()}")
+        raise AssertionError(f"the API did not come up; its output:\n{output}")
 
     def stop(self) -> int:
         self.client.close()

@@ -151,9 +151,10 @@ class TwinLoop:
         """The session's publishers, subscribers, queryables and tokens, and the threads
         that serve them."""
         keys, boilers = self.keys, self.boilers
-        self.pub = Publisher(session, keys, boilers)
+        s = self.settings
+        self.pub = Publisher(session, keys, boilers, (s.history_states, s.history_forecasts))
         self.alarms = AlarmPublisher(
-            session, keys, boilers, self.journal, self.recorder, self.recorded
+            session, keys, boilers, self.journal, self.recorder, self.recorded, s.history_alarms
         )
         self.forecaster = Forecaster(self._forecast, self.out)
         self.whatifs = WhatIfBatcher(
@@ -317,6 +318,7 @@ class TwinLoop:
         self.whatifs.close()
         self.entities.close()
         self.pub.close()
+        self.alarms.close()
         if self.journal is not None:
             self.journal.close()
         if self.recorder is not None:

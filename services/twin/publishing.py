@@ -13,13 +13,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Iterable, Iterator, Sequence
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import orjson
 import zenoh
 
 from services.bus import BoilerId, KeySpace, encode
+from services.bus.durable import declare_cached_publisher
 from services.bus.schemas import UNITS, AlarmEvent, AlarmList, AlarmStatus, Forecast, TwinState
 from services.bus.zenoh_config import JSON, declare_json_publisher
 from twin_core.model.models import Model
@@ -213,14 +214,32 @@ def alarm_list(twin: FleetTwin, boiler: int, include_normal: bool = False) -> by
     return encode(AlarmList(t_s=t, alarms=items))
 
 
-class Publisher:
-    """Per-boiler state and forecast publishers, and the latest documents for queries."""
+def declare_publisher(session: zenoh.Session, key: str, history: int) -> Any:
+    """A JSON publisher on ``key``: cached (services.bus.durable: subscribers on the far
+    side of a cut link recover the last ``history`` messages), or plain if history is 0."""
+    if history > 0:
+        return declare_cached_publisher(session, key, history=history)
+    return declare_json_publisher(session, key)
 
-    def __init__(self, session: zenoh.Session, keys: KeySpace, boilers: list[BoilerId]) -> None:
+
+class Publisher:
+    """Per-boiler state and forecast publishers, and the latest documents for queries.
+
+    ``history``: the states and the forecasts each boiler's publishers keep for
+    recovering subscribers (0: plain publishers)."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        keys: KeySpace,
+        boilers: list[BoilerId],
+        history: tuple[int, int] = (0, 0),
+    ) -> None:
         self.state_keys = [keys.state(b) for b in boilers]
         self.forecast_keys = [keys.forecast(b) for b in boilers]
-        self.state_pubs = [declare_json_publisher(session, k) for k in self.state_keys]
-        self.forecast_pubs = [declare_json_publisher(session, k) for k in self.forecast_keys]
+        states, forecasts = history
+        self.state_pubs = [declare_publisher(session, k, states) for k in self.state_keys]
+        self.forecast_pubs = [declare_publisher(session, k, forecasts) for k in self.forecast_keys]
         self.latest_state: list[bytes | None] = [None] * len(boilers)
         self.latest_forecast: list[bytes | None] = [None] * len(boilers)
         self.states = self.forecasts = 0
@@ -251,7 +270,7 @@ class Publisher:
 
     def close(self) -> None:
         for p in self.state_pubs + self.forecast_pubs:
-            p.undeclare()  # type: ignore[no-untyped-call]
+            p.undeclare()
 
 
 def publish_states(
@@ -327,10 +346,15 @@ class AlarmPublisher:
         journal: Journal | None,
         recorder: TwinRecorder | None,
         recorded: list[BoilerId],
+        history: int = 0,
     ) -> None:
         self._session, self._keys, self._boilers = session, keys, boilers
         self._names = [str(b) for b in boilers]
         self._journal, self._recorder, self._recorded = journal, recorder, recorded
+        self._history = history
+        # one publisher per alarm key, declared at its first event (a fleet's boilers have
+        # some forty alarms each, most of which never change)
+        self._pubs: dict[str, Any] = {}
         self.published = 0
 
     def __call__(self, trs: Sequence[Transition]) -> list[tuple[str, AlarmEvent]]:
@@ -344,7 +368,10 @@ class AlarmPublisher:
         outgoing = []
         for (name, ev), tr in zip(pairs, trs, strict=True):
             key = self._keys.alarm(self._boilers[tr.boiler], ev.alarm)
-            self._session.put(key, encode(ev), encoding=JSON)
+            pub = self._pubs.get(key)
+            if pub is None:
+                pub = self._pubs[key] = declare_publisher(self._session, key, self._history)
+            pub.put(encode(ev), encoding=JSON)
             outgoing.append((key, ev))
             if self._recorder is not None and tr.boiler < len(self._recorded):
                 level = "ERROR" if ev.state == "unack" else "INFO"
@@ -352,3 +379,8 @@ class AlarmPublisher:
                 self._recorder.event(name, ev.t_s, level, text)
         self.published += len(outgoing)
         return outgoing
+
+    def close(self) -> None:
+        for pub in self._pubs.values():
+            pub.undeclare()
+        self._pubs.clear()

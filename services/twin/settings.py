@@ -57,6 +57,18 @@ class TwinSettings(BaseSettings):
     feed_grace_s: float = Field(
         default=10.0, ge=0, description="wall s after start before a boiler never heard is lost"
     )
+    history_states: int = Field(
+        default=600,
+        ge=0,
+        le=100_000,
+        description="states each boiler's publisher keeps for subscribers cut off (0: none)",
+    )
+    history_forecasts: int = Field(
+        default=10, ge=0, le=10_000, description="forecasts kept likewise per boiler"
+    )
+    history_alarms: int = Field(
+        default=100, ge=0, le=10_000, description="alarm events kept likewise per alarm"
+    )
 
     @field_validator("model")
     @classmethod

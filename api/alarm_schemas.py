@@ -113,7 +113,13 @@ class OperatorNote(BaseModel):
         json_schema_extra={"example": {"user": "c.engineer", "comment": "feed valve checked"}},
     )
 
-    user: str = Field(min_length=1, max_length=200, description="the operator")
+    user: str | None = Field(
+        default=None,
+        min_length=1,
+        max_length=200,
+        description="the operator; recorded as `USER via OWNER` where the API key has an "
+        "owner (key_owner), as the owner alone if left out; required where it has none",
+    )
     comment: str | None = Field(default=None, max_length=2000)
 
 

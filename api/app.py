@@ -28,7 +28,7 @@ from api.routers.health import VERSION
 from api.runs import RunManager
 from api.settings import API_KEY_ENV, API_KEY_HEADER, ApiSettings
 from services.bus.keys import KeySpace
-from services.bus.zenoh_config import service_config
+from services.bus.zenoh_config import announce_if_open, service_config
 
 DESCRIPTION = f"""
 The Boiler Twin's REST API for ship-management software: the model catalogue, offline
@@ -66,6 +66,7 @@ def create_app(settings: ApiSettings | None = None) -> FastAPI:
             connect=cfg.zenoh_connect, listen=cfg.zenoh_listen, config_file=cfg.zenoh_config
         )
         session = zenoh.open(config)
+        announce_if_open(config)
         try:
             app.state.bus = LiveBus(
                 session, KeySpace(cfg.zenoh_prefix), loop, on_query=metrics.on_query

@@ -52,6 +52,12 @@ class ApiSettings(BaseSettings):
         validation_alias=AliasChoices(API_KEY_ENV),
         description=f"the key writes need in {API_KEY_HEADER}; unset: writes are refused",
     )
+    key_owner: str | None = Field(
+        default=None,
+        pattern=r"^[A-Za-z0-9._-]{1,64}$",
+        description="who holds the key (letters, digits, . _ -); set: an operator action is "
+        "recorded under this name (docs/api.md#who-acts)",
+    )
     allow_open_writes: bool = Field(
         default=False,
         description="development only: accept writes without a key when none is configured",

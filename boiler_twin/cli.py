@@ -32,6 +32,7 @@ from pydantic_settings import (
 
 from boiler_twin.errors import BAD_INPUT, INTERRUPTED, ExitStatus, UsageError, one_line
 from boiler_twin.offline import ScenarioCommand, StructureCommand
+from boiler_twin.secure import SecureCommand
 from boiler_twin.serve import ApiCommand, DemoCommand, InjectCommand, SensorsCommand, TwinCommand
 
 PROG = "boiler-twin"
@@ -86,6 +87,9 @@ class BoilerTwin(BaseSettings):
     )
     api: CliSubCommand[ApiCommand] = Field(
         description="the REST API (FastAPI under uvicorn) over the twin and runs"
+    )
+    secure: CliSubCommand[SecureCommand] = Field(
+        description="a secured zenoh bus: router and client configs, certificates"
     )
 
     @classmethod

@@ -10,6 +10,9 @@ Run as a script, this file is the child:
     python tests/zenoh_helpers.py router LISTEN
         a Python zenoh router (standing in for zenohd) that prints ``READY <endpoint>``
         and runs until its standard input closes.
+    python tests/zenoh_helpers.py router-file CONFIG
+        the same, from a zenoh config file (a secured router: boiler-twin secure init);
+        prints ``READY``.
 
 Imported, ``Child`` starts one and reads its output.
 """
@@ -198,12 +201,23 @@ def _router(listen: str) -> int:
     return 0
 
 
+def _router_file(path: str) -> int:
+    import zenoh
+
+    with zenoh.open(zenoh.Config.from_file(path)):
+        print("READY", flush=True)
+        sys.stdin.read()  # until the parent closes our stdin
+    return 0
+
+
 def main(argv: list[str]) -> int:
     role, *args = argv
     if role == "subscribe":
         return _subscribe(args[0], int(args[1]), float(args[2]))
     if role == "router":
         return _router(args[0])
+    if role == "router-file":
+        return _router_file(args[0])
     raise SystemExit(f"unknown role {role!r}")
 
 

@@ -225,6 +225,31 @@ _COMMAND = {
 }
 
 
+def acting_user(owner: str | None, user: str | None) -> str:
+    """Who an alarm command acts for: the key's owner (``key_owner``), naming the body's
+    user where it gives another (``c.engineer via bridge``); the body's user where the
+    key has no owner. ApiError 422 naming ``body.user`` if that leaves no one or is too
+    long for the command (200 characters)."""
+    if owner is None:
+        if user is None:
+            raise ApiError(
+                422,
+                "validation_error",
+                "body.user: required (the API key has no owner, key_owner)",
+                field="body.user",
+            )
+        return user
+    acting = owner if user is None or user == owner else f"{user} via {owner}"
+    if len(acting) > 200:
+        raise ApiError(
+            422,
+            "validation_error",
+            f"body.user: {user!r} via {owner!r} is longer than 200 characters",
+            field="body.user",
+        )
+    return acting
+
+
 async def _command(
     bus: BusDep,
     settings: SettingsDep,
@@ -238,9 +263,10 @@ async def _command(
         validate_chunk(alarm, "alarm")
     except KeyExprError as exc:
         raise ApiError(422, "validation_error", f"path.alarm: {exc}", field="path.alarm") from None
+    user = acting_user(settings.key_owner, note.user)
     try:
         command = AlarmCommand(
-            action=action, alarm=alarm, user=note.user, comment=note.comment, shelve_s=shelve_s
+            action=action, alarm=alarm, user=user, comment=note.comment, shelve_s=shelve_s
         )
     except ValidationError as exc:
         msg = exc.errors()[0]["msg"].removeprefix("Value error, ")

@@ -19,8 +19,10 @@ of every helper here.
 
 from __future__ import annotations
 
+import ipaddress
 import json
 import re
+import sys
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -33,6 +35,8 @@ from services.bus.schemas import BusModel
 
 __all__ = [
     "JSON",
+    "OPEN_BUS_NOTICE",
+    "announce_if_open",
     "bound_endpoints",
     "check_encoding",
     "declare_json_publisher",
@@ -74,6 +78,52 @@ def _endpoints(endpoints: Sequence[str], what: str) -> list[str]:
     return [validate_endpoint(e) for e in endpoints]
 
 
+OPEN_BUS_NOTICE: Final = "zenoh: open bus, no authentication, loopback only"
+"""The line a service writes on stderr, once per process, when its session is open."""
+_noticed = False
+
+
+def announce_if_open(config: zenoh.Config) -> bool:
+    """Say on stderr (once per process) if ``config`` is open: no usrpwd user, so
+    nothing authenticates it. An embedded peer says ``OPEN_BUS_NOTICE``; another open
+    session (a client of a router without credentials) names where it connects. Call it
+    once the session is open, so a session that fails to open leaves only its error
+    line. True if open."""
+    global _noticed
+    if json.loads(config.get_json("transport/auth/usrpwd/user")) is not None:
+        return False
+    if not _noticed:
+        _noticed = True
+        mode = json.loads(config.get_json("mode"))
+        connect = json.loads(config.get_json("connect/endpoints"))
+        if mode == "peer":
+            line = OPEN_BUS_NOTICE
+        else:
+            where = ", ".join(connect) if isinstance(connect, list) else json.dumps(connect)
+            line = f"zenoh: open bus, no authentication, {mode} of {where or 'no endpoint'}"
+        print(line, file=sys.stderr, flush=True)
+    return True
+
+
+def _loopback_only(endpoints: list[str]) -> list[str]:
+    """``endpoints`` if each listens on a loopback address (127.x, ::1, localhost), else
+    ValueError: an open bus, without authentication, must not be reachable from outside
+    (a secured one comes from ``--zenoh-config``, see docs/zenoh.md#security)."""
+    for endpoint in endpoints:
+        host = endpoint.split("/", 1)[1].rsplit(":", 1)[0].strip("[]")
+        try:
+            loopback = host == "localhost" or ipaddress.ip_address(host).is_loopback
+        except ValueError:
+            loopback = False
+        if not loopback:
+            raise ValueError(
+                f"listen endpoint {endpoint!r}: an open bus (no authentication) listens on "
+                "loopback only; give a secured --zenoh-config (boiler-twin secure init) to "
+                "listen elsewhere"
+            )
+    return endpoints
+
+
 def _set(config: zenoh.Config, key: str, value: object) -> None:
     # JSON is valid JSON5, which is what insert_json5 takes.
     config.insert_json5(key, json.dumps(value))
@@ -90,9 +140,10 @@ def embedded_config(
     Give one side ``listen`` (e.g. ``tcp/127.0.0.1:7447``, or port 0 for any free port:
     then ``bound_endpoints`` tells which, given ``admin_space``) and the others
     ``connect`` to it. Gossip scouting stays on, so peers connected to a common peer
-    find each other.
+    find each other. Open: no authentication, so it listens on loopback only (ValueError
+    otherwise); a service says so once its session is open (``announce_if_open``).
     """
-    listen_eps = _endpoints(listen, "listen")
+    listen_eps = _loopback_only(_endpoints(listen, "listen"))
     connect_eps = _endpoints(connect, "connect")
     config = zenoh.Config()
     _set(config, "mode", "peer")

@@ -26,7 +26,13 @@ from typing import TextIO
 import zenoh
 
 from services.bus import BoilerId, DecodeError, FaultCommand, KeySpace, encode
-from services.bus.zenoh_config import JSON, decode_sample, service_config, wait_for_connection
+from services.bus.zenoh_config import (
+    JSON,
+    announce_if_open,
+    decode_sample,
+    service_config,
+    wait_for_connection,
+)
 from services.sensors.settings import FaultSpecError, parse_fault_spec
 from twin_core.model.fault_kinds import FIXED_TARGET
 
@@ -94,6 +100,7 @@ def main(
     """Send every command, print one line per boiler; 0 if all were accepted."""
     ok = True
     with zenoh.open(config) as session:
+        announce_if_open(config)
         wait_for_connection(session, timeout_s=CONNECT_TIMEOUT_S)
         for key, command in targets:
             answer = send(session, key, command, timeout_s=timeout_s)

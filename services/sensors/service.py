@@ -40,6 +40,7 @@ from services.bus import BoilerId, DecodeError, KeySpace, encode
 from services.bus.schemas import FaultTruth
 from services.bus.zenoh_config import (
     JSON,
+    announce_if_open,
     put_json,
     wait_for_connection,
 )
@@ -296,6 +297,7 @@ def _open(config: zenoh.Config, problems: list[str]) -> Iterator[zenoh.Session]:
     control BLOCK) is reported in ``problems`` rather than raised, so the run still
     ends with its summary."""
     session = zenoh.open(config)
+    announce_if_open(config)
     try:
         yield session
     finally:

@@ -22,6 +22,7 @@ import zenoh
 
 from dashboards.live import TwinRecorder
 from services.bus import BoilerId, KeySpace
+from services.bus.zenoh_config import announce_if_open
 from services.journal.store import Journal
 from services.sensors.service import stop_on_signals
 from services.twin.intake import Intake, Item, drain, drain_limit
@@ -128,6 +129,7 @@ class TwinLoop:
         started = time.monotonic()
         self.last_status = self.last_sample = started
         with zenoh.open(config) as session, stop_on_signals(self.stop, self.caught):
+            announce_if_open(config)
             self._declare(session)
             # everything built so far lives as long as the twin: out of the collector's
             # sight, so that a full collection does not walk it in the middle of a burst

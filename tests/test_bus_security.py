@@ -478,3 +478,47 @@ def test_secure_init_on_the_command_line(tmp_path: Path) -> None:
     with BoilerTwin("secure", "init", str(where), "--vessel", "aurora") as again:
         assert again.wait(60.0) == 2
     assert "--force" in again.output() and "Traceback" not in again.output()
+
+
+def test_a_gateway_s_cache_reaches_the_twin_through_the_rules(bus: Bus) -> None:
+    """``sensors --history N``: zenoh.ext's advanced publisher keeps a cache under
+    ``KEY/@adv/...`` that a late advanced subscriber queries; the replies carry the
+    samples' own keys, which the rules let through from the gateway to the twin."""
+    key = KEYS.sensor(UNSERVED, "drum_level")
+    pub = zenoh.ext.declare_advanced_publisher(
+        bus.session("gateway-aurora"),
+        key,
+        cache=zenoh.ext.CacheConfig(10),
+        sample_miss_detection=zenoh.ext.MissDetectionConfig(heartbeat=None, sporadic_heartbeat=0.5),
+        publisher_detection=True,
+    )
+    try:
+        time.sleep(0.3)
+        for i in range(5):
+            pub.put(str(i))
+        got: list[str] = []
+        sub = zenoh.ext.declare_advanced_subscriber(
+            bus.session("twin-aurora"),
+            key,
+            lambda s: got.append(s.payload.to_string()),
+            history=zenoh.ext.HistoryConfig(detect_late_publishers=True),
+        )
+        try:
+            assert wait_for(lambda: len(got) >= 5, timeout_s=10.0), got
+            assert got[:5] == ["0", "1", "2", "3", "4"]
+        finally:
+            sub.undeclare()
+    finally:
+        pub.undeclare()
+
+
+@pytest.mark.parametrize("who", ["engineer", "gateway-aurora", "api"])
+def test_boiler_twin_inject_is_answered_for_the_engineer_only(bus: Bus, who: str) -> None:
+    spec = f"bias:level_a,start=0,magnitude=0,boiler=b1,id=cli-{who}"
+    config = str(bus.fleet.clients[who])
+    with BoilerTwin("inject", spec, "--zenoh-config", config, "--timeout", "3") as inject:
+        status = inject.wait(60.0)
+    if who == "engineer":
+        assert status == 0 and "accepted" in inject.output(), inject.output()
+    else:
+        assert status == 1 and "accepted" not in inject.output(), inject.output()

@@ -149,7 +149,7 @@ def _rules_of(identity: Identity, prefix: str, simulator: bool) -> _Rules:
         r.write(sensors)
         r.token(gateway_tokens)
         r.write(sensors_adv)
-        r.answer(sensors_adv)
+        r.answer(sensors + sensors_adv)  # a cache's replies carry the samples' own keys
         r.token(sensors_adv)
         if simulator:
             r.read(fault)  # fault commands put by an engineer
@@ -157,7 +157,7 @@ def _rules_of(identity: Identity, prefix: str, simulator: bool) -> _Rules:
             r.write(truth)
     elif identity.role == "twin":
         r.read(sensors + sensors_adv)
-        r.ask(sensors_adv)
+        r.ask(sensors + sensors_adv)
         r.watch(gateway_tokens + sensors_adv)
         r.write(twin_out + alarms)
         r.answer(twin_keys)

@@ -25,16 +25,16 @@ class SecureInit(BaseModel):
     directory: CliPositionalArg[Path] = Field(description="where to write (created)")
     vessel: list[Vessel] = Field(description="a vessel of the fleet (repeatable)")
     prefix: Prefix = Field(default="fleet", description="root of every key")
-    listen: list[str] = Field(
-        default_factory=lambda: ["tls/127.0.0.1:7447"],
+    listen: tuple[str, ...] = Field(
+        default=("tls/127.0.0.1:7447",),
         description="the router's TLS endpoint (repeatable)",
     )
-    router: list[str] = Field(
-        default_factory=lambda: ["tls/localhost:7447"],
+    router: tuple[str, ...] = Field(
+        default=("tls/localhost:7447",),
         description="the router endpoint the clients connect to (repeatable)",
     )
-    host: list[str] = Field(
-        default_factory=lambda: ["localhost", "127.0.0.1", "zenohd"],
+    host: tuple[str, ...] = Field(
+        default=("localhost", "127.0.0.1", "zenohd"),
         description="a name or address of the router, in its certificate (repeatable)",
     )
     mount_dir: Path | None = Field(
@@ -43,7 +43,8 @@ class SecureInit(BaseModel):
     )
     simulator: bool = Field(
         default=True,
-        description="gateways are the simulator: they also answer sim/fault and sim/truth",
+        description="the gateways are the simulator, answering sim/fault and sim/truth "
+        "(--no-simulator: real gateways, no rights there)",
     )
     force: bool = Field(default=False, description="replace a fleet already in DIRECTORY")
 

@@ -32,7 +32,7 @@ from services.bus.schemas import (
     TwinState,
     WhatIfRequest,
 )
-from services.bus.security import SecureFleet, generate, identities
+from services.bus.security import SecureFleet, access_control, generate, identities
 from services.bus.zenoh_config import JSON, OPEN_BUS_NOTICE, embedded_config, wait_for_connection
 from tests.processes import BoilerTwin, free_port
 from tests.test_api_support import AUTH, KEY, ApiServer, wait_for
@@ -146,6 +146,26 @@ def test_an_existing_fleet_is_kept_unless_forced(tmp_path: Path) -> None:
         generate(tmp_path / "x", vessels=["aurora"], listen=["tcp/127.0.0.1:7447"])
     with pytest.raises(ValueError, match="names a vessel twice"):
         generate(tmp_path / "x", vessels=["aurora", "aurora"])
+
+
+def _granted(acl: dict, identity: str) -> set[str]:
+    rules = {r["id"]: r for r in acl["rules"]}
+    policy = next(p for p in acl["policies"] if p["subjects"] == [identity])
+    return {k for rule in policy["rules"] for k in rules[rule]["key_exprs"]}
+
+
+@pytest.mark.parametrize("simulator", [True, False])
+def test_the_rules_stay_under_the_prefix_and_the_simulator_s_keys(simulator: bool) -> None:
+    acl = access_control(["aurora", "borealis"], prefix="ship/net", simulator=simulator)
+    assert acl["default_permission"] == "deny" and acl["enabled"] is True
+    for rule in acl["rules"]:
+        assert rule["permission"] == "allow" and len(rule["flows"]) == 1, rule
+        assert all(k.startswith("ship/net/") for k in rule["key_exprs"]), rule
+    gateway = _granted(acl, "gateway-aurora")
+    assert all(k.startswith("ship/net/aurora/") for k in gateway)
+    assert any("/sim/" in k for k in gateway) == simulator
+    assert not any("/sim/" in k for k in _granted(acl, "api") | _granted(acl, "twin-aurora"))
+    assert {"ship/net/*/*/sim/fault"} <= _granted(acl, "engineer")
 
 
 # -- connect --------------------------------------------------------------------------
@@ -522,3 +542,17 @@ def test_boiler_twin_inject_is_answered_for_the_engineer_only(bus: Bus, who: str
         assert status == 0 and "accepted" in inject.output(), inject.output()
     else:
         assert status == 1 and "accepted" not in inject.output(), inject.output()
+
+
+def test_who_an_alarm_command_acts_for() -> None:
+    from api.errors import ApiError
+    from api.routers.alarms import acting_user
+
+    assert acting_user(None, "c.engineer") == "c.engineer"  # no owner: as before
+    assert acting_user("bridge", None) == "bridge"
+    assert acting_user("bridge", "bridge") == "bridge"
+    assert acting_user("bridge", "c.engineer") == "c.engineer via bridge"
+    for owner, user in [(None, None), ("bridge", "x" * 200)]:
+        with pytest.raises(ApiError) as refused:
+            acting_user(owner, user)
+        assert refused.value.status == 422 and refused.value.body.field == "body.user"

@@ -32,6 +32,7 @@ from pydantic_settings import (
 
 from boiler_twin.errors import BAD_INPUT, INTERRUPTED, ExitStatus, UsageError, one_line
 from boiler_twin.offline import ScenarioCommand, StructureCommand
+from boiler_twin.secure import SecureCommand
 from boiler_twin.serve import (
     ApiCommand,
     DemoCommand,
@@ -96,6 +97,9 @@ class BoilerTwin(BaseSettings):
     )
     recorder: CliSubCommand[RecorderCommand] = Field(
         description="keep the twins' states, forecasts and alarms, recovered across link cuts"
+    )
+    secure: CliSubCommand[SecureCommand] = Field(
+        description="a secured zenoh bus: router and client configs, certificates"
     )
 
     @classmethod

@@ -127,6 +127,9 @@ class TwinConfig:
     band: float = 0.9
     limits: tuple[LimitSpec, ...] | None = None  # None: the alarm set's, else defaults
     alarms: bool = True  # diagnostics and alarms (twin_core.twin.diagnostics, .alarms)
+    rating: Rating | None = None  # None: the model's default rating
+    coeffs: tuple[tuple[str, float], ...] = ()  # overrides of the model's nominal set
+    alarm_set: al.AlarmSet | None = None  # None: the model's builtin alarm set
 
     def __post_init__(self) -> None:
         for name in ("dt_s", "horizon_s", "forecast_step_s", "settle_s"):
@@ -265,13 +268,19 @@ def twin_params(n_boilers: int, config: TwinConfig | None = None) -> TwinParams:
         raise ValueError(f"a twin serves at least one boiler, got {n_boilers}")
     cfg = config or TwinConfig()
     model = get_model(cfg.model)
-    rating = default_rating(model.name)
+    rating = cfg.rating or default_rating(model.name)
     specs = {s.signal: s for s in default_specs(rating)}
     sensor_std = est.sensor_std(rating)
     fp = est.filter_params(
-        model, batch=n_boilers, ratings=rating, sensor_std=sensor_std, dt_s=cfg.dt_s
+        model,
+        batch=n_boilers,
+        coeffs={k: np.array(v) for k, v in cfg.coeffs} or None,
+        ratings=rating,
+        sensor_std=sensor_std,
+        dt_s=cfg.dt_s,
     )
-    table = al.alarm_table(al.builtin_alarm_set(model.name), n_boilers, CONDITIONS)
+    alarm_set = cfg.alarm_set or al.builtin_alarm_set(model.name)
+    table = al.alarm_table(alarm_set, n_boilers, CONDITIONS)
     if cfg.limits is not None:
         limits = cfg.limits
     elif cfg.alarms:

@@ -31,6 +31,7 @@ from pydantic_settings import (
 )
 
 from boiler_twin.errors import BAD_INPUT, INTERRUPTED, ExitStatus, UsageError, one_line
+from boiler_twin.manifest_cmd import ManifestCommand
 from boiler_twin.offline import ScenarioCommand, StructureCommand
 from boiler_twin.serve import ApiCommand, DemoCommand, InjectCommand, SensorsCommand, TwinCommand
 
@@ -86,6 +87,9 @@ class BoilerTwin(BaseSettings):
     )
     api: CliSubCommand[ApiCommand] = Field(
         description="the REST API (FastAPI under uvicorn) over the twin and runs"
+    )
+    manifest: CliSubCommand[ManifestCommand] = Field(
+        description="the fleet manifest: write one for --boilers N, check a file"
     )
 
     @classmethod

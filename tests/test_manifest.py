@@ -1,0 +1,178 @@
+"""The fleet manifest (services.manifest): a good file, each kind of bad file named on one
+line (file, vessel, boiler, field), the ``--boilers N`` shorthand written and read back,
+the groups the services run, and ``boiler-twin manifest write | check``."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from boiler_twin.cli import main as cli
+from services.manifest import (
+    ManifestError,
+    load,
+    sensor_groups,
+    shorthand,
+    to_toml,
+    twin_groups,
+)
+from twin_core.model.instruments import default_rating
+from twin_core.twin.step import TwinConfig, twin_params
+
+REPO = Path(__file__).resolve().parents[1]
+FLEET = REPO / "deploy" / "fleet.toml"
+
+GOOD = """
+[[vessels]]
+name = "aurora"
+[[vessels.boilers]]
+name = "aux1"
+[[vessels.boilers]]
+name = "aux2"
+params = {ta1 = 45.0}
+[[vessels.boilers]]
+name = "exhaust_gas"
+model = "bell_astrom"
+rating = {level_span_mm = 400.0}
+"""
+
+
+def write(tmp_path: Path, text: str, name: str = "fleet.toml") -> Path:
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def test_a_good_manifest_and_its_groups(tmp_path: Path) -> None:
+    m = load(write(tmp_path, GOOD))
+    assert m.boiler_ids() == [("aurora", "aux1"), ("aurora", "aux2"), ("aurora", "exhaust_gas")]
+    gas = m.boiler("aurora", "exhaust_gas")
+    assert gas is not None and gas.model == "bell_astrom"
+    rating = gas.full_rating()  # the fields given over the model's preset
+    assert rating.level_span_mm == 400.0
+    assert rating.nominal_pressure_bar_g == default_rating("bell_astrom").nominal_pressure_bar_g
+    groups = twin_groups(m.vessels, tmp_path)
+    assert [(g.model, g.boilers) for g in groups] == [
+        ("seed", ("aux1",)),
+        ("seed", ("aux2",)),  # its own coefficients: a fleet of its own
+        ("bell_astrom", ("exhaust_gas",)),
+    ]
+    assert groups[1].params == (("ta1", 45.0),)
+    assert len(sensor_groups(m.vessels, tmp_path)) == 3
+
+
+def test_a_group_builds_the_core_it_describes(tmp_path: Path) -> None:
+    m = load(write(tmp_path, GOOD))
+    aux2, gas = twin_groups(m.vessels, tmp_path)[1:]
+    p = twin_params(1, TwinConfig(model=gas.model, rating=gas.rating))
+    assert p.model.name == "bell_astrom" and p.rating.level_span_mm == 400.0
+    p2 = twin_params(1, TwinConfig(model="seed", coeffs=aux2.params))
+    nominal = twin_params(1, TwinConfig(model="seed"))
+    assert p2.fp.am.coeffs["ta1"][0] == 45.0 != nominal.fp.am.coeffs["ta1"][0]
+    assert not np.allclose(p2.fp.am.cz.A, nominal.fp.am.cz.A)  # the filter's own dynamics
+
+
+def test_the_example_file_is_valid() -> None:
+    m = load(FLEET)
+    assert {(b.name, b.model) for b in m.vessels[0].boilers} == {
+        ("aux1", "seed"),
+        ("aux2", "seed"),
+        ("exhaust_gas", "bell_astrom"),
+    }
+
+
+@pytest.mark.parametrize(
+    ("text", "named"),
+    [
+        (
+            '[[vessels]]\nname = "aurora"\n[[vessels.boilers]]\nname = "aux1"\n'
+            '[[vessels.boilers]]\nname = "aux1"\n',
+            "vessel aurora: duplicate boiler name 'aux1'",
+        ),
+        (
+            '[[vessels]]\nname = "a"\n[[vessels.boilers]]\nname = "x"\n'
+            '[[vessels]]\nname = "a"\n[[vessels.boilers]]\nname = "y"\n',
+            "duplicate vessel name 'a'",
+        ),
+        (
+            '[[vessels]]\nname = "aurora"\n[[vessels.boilers]]\nname = "aux1"\nmodel = "steam"\n',
+            "vessel aurora, boiler aux1, model: Input should be 'seed' or 'bell_astrom'",
+        ),
+        (
+            '[[vessels]]\nname = "aurora"\n[[vessels.boilers]]\nname = "aux/1"\n',
+            "vessel aurora, boiler aux/1, name: bad boiler 'aux/1'",
+        ),
+        (
+            '[[vessels]]\nname = "au rora"\n[[vessels.boilers]]\nname = "aux1"\n',
+            "vessel au rora, name: bad vessel",
+        ),
+        (
+            '[[vessels]]\nname = "aurora"\n[[vessels.boilers]]\nname = "aux1"\ncolour = "red"\n',
+            "vessel aurora, boiler aux1, colour: Extra inputs are not permitted",
+        ),
+        (
+            '[[vessels]]\nname = "aurora"\n[[vessels.boilers]]\nname = "aux1"\n'
+            "rating = {level_span = 3}\n",
+            "vessel aurora, boiler aux1, rating.level_span: Extra inputs are not permitted",
+        ),
+        (
+            '[[vessels]]\nname = "aurora"\n[[vessels.boilers]]\nname = "aux1"\n'
+            "rating = {level_span_mm = -3}\n",
+            "vessel aurora, boiler aux1, rating.level_span_mm: Input should be greater than 0",
+        ),
+        (
+            '[[vessels]]\nname = "aurora"\n[[vessels.boilers]]\nname = "aux1"\nrating = "big"\n',
+            "vessel aurora, boiler aux1: rating: unknown preset 'big'",
+        ),
+        (
+            '[[vessels]]\nname = "aurora"\n[[vessels.boilers]]\nname = "aux1"\n'
+            "params = {zz = 3.0}\n",
+            "vessel aurora, boiler aux1: params: unknown parameter 'zz'",
+        ),
+        ("vessels = []\n", "vessels: List should have at least 1 item"),
+        ('[[vessels]]\nname = "aurora"\n[[vessels.boilers]]\nname = \n', "not valid toml"),
+    ],
+)
+def test_a_bad_manifest_is_named_on_one_line(tmp_path: Path, text: str, named: str) -> None:
+    path = write(tmp_path, text)
+    with pytest.raises(ManifestError) as err:
+        load(path)
+    message = str(err.value)
+    assert message.startswith(f"manifest {path}: ") and named in message, message
+    assert "\n" not in message
+
+
+def test_json_manifests_and_alarm_files(tmp_path: Path) -> None:
+    doc = {"vessels": [{"name": "v", "boilers": [{"name": "b", "alarms": "mine.json"}]}]}
+    path = write(tmp_path, json.dumps(doc), "fleet.json")
+    with pytest.raises(ManifestError, match=r"vessel v, boiler b, alarms: .*mine.json"):
+        load(path)
+    (tmp_path / "mine.json").write_text('{"model": "seed", "alarms": []}')
+    with pytest.raises(ManifestError, match="vessel v, boiler b, alarms"):
+        load(path)  # an alarm set needs an alarm
+
+
+def test_the_shorthand_round_trips_through_toml(tmp_path: Path) -> None:
+    m = shorthand(3, "sea", "bell_astrom")
+    assert [b.name for b in m.vessels[0].boilers] == ["b1", "b2", "b3"]
+    assert load(write(tmp_path, to_toml(m))) == m
+    edited = load(write(tmp_path, GOOD, "good.toml"))
+    assert load(write(tmp_path, to_toml(edited), "again.toml")) == edited
+
+
+def test_the_cli_writes_and_checks(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "m.toml"
+    assert cli(["manifest", "write", "--boilers", "2", "--vessel", "sea", "--out", str(out)]) == 0
+    assert cli(["manifest", "write", "--boilers", "2", "--out", str(out)]) == 2  # exists
+    assert cli(["manifest", "check", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "sea/b1\tseed" in printed and "sea/b2\tseed" in printed
+    bad = write(tmp_path, GOOD.replace('name = "aux2"', 'name = "aux1"'), "bad.toml")
+    assert cli(["manifest", "check", str(bad)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [
+        f"boiler-twin: error: manifest {bad}: vessel aurora: duplicate boiler name 'aux1'"
+    ]

@@ -69,7 +69,8 @@ class SensorsCommand(SensorSettings, ZenohFlags):
     json_summary: bool = Field(default=False, description="print the summary as JSON")
 
     def cli_cmd(self) -> None:
-        from services.sensors.service import main, print_summary
+        from services.sensors.groups import serve
+        from services.sensors.service import print_summary
         from services.sensors.settings import parse_fault_spec
 
         values = given(self, SensorSettings)
@@ -77,7 +78,7 @@ class SensorsCommand(SensorSettings, ZenohFlags):
             values["faults"] = tuple(parse_fault_spec(spec) for spec in self.fault)
         if self.batch and "publish" not in values:
             values["publish"] = "batches"
-        summary = main(self.zenoh(), SensorSettings(**values))
+        summary = serve(self.zenoh(), SensorSettings(**values))
         print_summary(summary, as_json=self.json_summary)
 
 

@@ -28,7 +28,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
-from contextlib import ExitStack, contextmanager
+from contextlib import ExitStack, contextmanager, nullcontext
 from dataclasses import asdict, dataclass, field
 from types import FrameType
 from typing import Any, TextIO
@@ -43,6 +43,7 @@ from services.bus.zenoh_config import (
     put_json,
     wait_for_connection,
 )
+from services.manifest import Group
 from services.sensors.commands import FaultIntake
 from services.sensors.publishing import SampleSink, Wire, ZenohBatchSink, ZenohSampleSink
 from services.sensors.settings import SensorSettings
@@ -93,9 +94,17 @@ class Setup:
     boilers: tuple[BoilerId, ...]
 
 
-def build(settings: SensorSettings) -> Setup:
-    """The fleet of the settings; ValueError (naming the field or file) if it cannot be."""
+def build(settings: SensorSettings, group: Group | None = None) -> Setup:
+    """The fleet of the settings (``group``: those of a manifest's boilers, with their
+    rating and coefficients); ValueError (naming the field or file) if it cannot be."""
     scenario = scenarios.resolve(settings.scenario_name)
+    if group is not None:
+        if scenario.model != group.model:
+            raise ValueError(
+                f"{group.label}: scenario {scenario.name!r} runs {scenario.model}, "
+                f"not {group.model}"
+            )
+        scenario = scenario.model_copy(update={"params": {**scenario.params, **dict(group.params)}})
     params_seq, noise_seq, voyage_seq = np.random.SeedSequence(settings.seed).spawn(3)
     steam = None
     if settings.demand_source == "voyage":
@@ -111,6 +120,7 @@ def build(settings: SensorSettings) -> Setup:
         spread=settings.spread,
         dt_s=settings.dt_s,
         steam=steam,
+        rating=None if group is None else group.rating,
     )
     # faults from the command line after the scenario's: a known (boiler, id) is replaced
     named = [
@@ -121,7 +131,8 @@ def build(settings: SensorSettings) -> Setup:
         scenario.model_copy(update={"faults": named}), settings.boilers, fleet.signals
     )
     faults = tuple({(f.boiler, f.fault_id): f for f in fleet.faults + extra}.values())
-    boilers = tuple(BoilerId(settings.vessel, name) for name in settings.boiler_names())
+    names = settings.boiler_names() if group is None else group.boilers
+    boilers = tuple(BoilerId(settings.vessel, name) for name in names)
     return Setup(
         scenario,
         fleet,
@@ -375,14 +386,26 @@ class _Handlers:
 
 
 def _declare(
-    session: zenoh.Session, settings: SensorSettings, keys: KeySpace, setup: Setup, h: _Handlers
+    session: zenoh.Session,
+    settings: SensorSettings,
+    keys: KeySpace,
+    setup: Setup,
+    h: _Handlers,
+    own_keys: bool = False,
 ) -> ExitStack:
     """The fault subscriber, the queryables and one liveliness token per boiler fed;
-    closing the stack undeclares them (a process that dies loses its tokens by itself)."""
+    closing the stack undeclares them (a process that dies loses its tokens by itself).
+    ``own_keys``: fault commands on each boiler's own key, not the vessel's wildcard (a
+    manifest's group, beside others of the same vessel that would refuse its boilers)."""
     entities = ExitStack()
-    fault_sel = keys.faults(vessel=settings.vessel)
-    entities.enter_context(session.declare_subscriber(fault_sel, h.command))
-    entities.enter_context(session.declare_queryable(fault_sel, h.command_query))
+    fault_sels = (
+        [keys.fault(b) for b in setup.boilers]
+        if own_keys
+        else [keys.faults(vessel=settings.vessel)]
+    )
+    for fault_sel in fault_sels:
+        entities.enter_context(session.declare_subscriber(fault_sel, h.command))
+        entities.enter_context(session.declare_queryable(fault_sel, h.command_query))
     entities.enter_context(
         session.declare_queryable(keys.truths(vessel=settings.vessel), h.truth_query)
     )
@@ -478,11 +501,14 @@ def main(
     *,
     stop: threading.Event | None = None,
     ready: Callable[[str], None] | None = None,
+    group: Group | None = None,
+    session: zenoh.Session | None = None,
 ) -> Summary:
     """Run the simulator until ``stop`` is set, a signal comes or ``duration_s`` of
     sensor time has passed; return what it did. ``ready`` is told (one line) when the
-    first step is about to be published."""
-    setup = build(settings)
+    first step is about to be published. ``group``: a manifest's boilers
+    (services.sensors.groups), on ``session`` if one is given."""
+    setup = build(settings, group)
     stop = stop or threading.Event()
     caught: list[str] = []
     keys = KeySpace(settings.prefix)
@@ -494,9 +520,11 @@ def main(
     summary = Summary(boilers=settings.boilers, speed=settings.speed)
     per_signal = np.zeros(len(fleet.signals), dtype=np.int64)
     wall0 = time.monotonic()
-    with stop_on_signals(stop, caught), _open(config, summary.problems) as session:
+    shared = session is not None  # with other groups' fleets, on their vessel's keys
+    opened = nullcontext(session) if session is not None else _open(config, summary.problems)
+    with stop_on_signals(stop, caught), opened as session:
         sinks = _sinks(session, settings, keys, setup, wire)
-        entities = _declare(session, settings, keys, setup, handlers)
+        entities = _declare(session, settings, keys, setup, handlers, own_keys=shared)
         truths = _Truths(session, keys, setup, summary)
         try:
             if _connect_endpoints(config):

@@ -9,6 +9,7 @@ pydantic-settings object they may also come from the environment
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Literal
 
 from pydantic import Field, ValidationError
@@ -32,7 +33,13 @@ class SensorSettings(BaseSettings):
     )
 
     boilers: int = Field(default=1, ge=1, le=100_000, description="boilers in the fleet")
-    vessel: Vessel = Field(default="aurora", description="the vessel's name, a key chunk")
+    vessel: Vessel = Field(
+        default="aurora", description="the vessel's name, a key chunk; with --manifest: the one fed"
+    )
+    manifest: Path | None = Field(
+        default=None,
+        description="fleet manifest (TOML/JSON): its boilers, not b1 … bN (docs/manifest.md)",
+    )
     prefix: Prefix = Field(default="fleet", description="root of every key")
     speed: float = Field(default=1.0, gt=0, le=1e6, description="sensor time / wall time")
     seed: int = Field(default=0, ge=0, description="seeds coefficients, noise and voyage")

@@ -14,7 +14,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable
-from contextlib import ExitStack
+from contextlib import ExitStack, nullcontext
 from typing import Any, TextIO
 
 import numpy as np
@@ -23,6 +23,7 @@ import zenoh
 from dashboards.live import TwinRecorder
 from services.bus import BoilerId, KeySpace
 from services.journal.store import Journal
+from services.manifest import Group, group_config
 from services.sensors.service import stop_on_signals
 from services.twin.intake import Intake, Item, drain, drain_limit
 from services.twin.pacing import (
@@ -69,11 +70,23 @@ class TwinLoop:
     subs: list[Any]
     entities: ExitStack
 
-    def __init__(self, settings: TwinSettings, *, stop: threading.Event, out: TextIO) -> None:
+    def __init__(
+        self,
+        settings: TwinSettings,
+        *,
+        stop: threading.Event,
+        out: TextIO,
+        group: Group | None = None,
+        recorder: TwinRecorder | None = None,
+    ) -> None:
+        """``group``: the manifest's boilers this loop serves, with their rating,
+        coefficients and alarm set (services.manifest); ``recorder``: one shared with
+        other groups' loops, which this one does not close."""
         self.settings, self.stop, self.out = settings, stop, out
         self.caught: list[str] = []  # the signal that stopped the run, if one did
         self.keys = KeySpace(settings.prefix)
-        self.boilers = [BoilerId(settings.vessel, n) for n in settings.boiler_names()]
+        names = settings.boiler_names() if group is None else list(group.boilers)
+        self.boilers = [BoilerId(settings.vessel, n) for n in names]
         self.names = [str(b) for b in self.boilers]
         self.twin = FleetTwin(
             len(self.boilers),
@@ -84,6 +97,7 @@ class TwinLoop:
                 max_future_s=settings.max_future_s,
                 horizon_s=settings.horizon_s,
                 forecast_step_s=settings.forecast_step_s,
+                **({} if group is None else group_config(group)),
             ),
         )
         # the forecast's compiled loop is built (or loaded from numba's cache) now, not on
@@ -93,8 +107,11 @@ class TwinLoop:
         self.drain_limit = drain_limit(len(self.boilers), len(SIGNALS))
         self.summary = Summary(len(self.boilers))
         self.recorded = self.boilers[: settings.record_boilers]
+        self.owns_recorder = recorder is None
         self.recorder = (
-            TwinRecorder(settings.rrd, [str(b) for b in self.recorded], prefix=settings.prefix)
+            recorder
+            if recorder is not None
+            else TwinRecorder(settings.rrd, [str(b) for b in self.recorded], prefix=settings.prefix)
             if settings.rrd is not None
             else None
         )
@@ -122,12 +139,19 @@ class TwinLoop:
             log(f"restored {len(restored)} alarm states from {path}", self.out)
         return journal
 
-    def run(self, config: zenoh.Config, ready: Callable[[str], None] | None = None) -> Summary:
-        """Serve the fleet until stopped; return what was done."""
+    def run(
+        self,
+        config: zenoh.Config,
+        ready: Callable[[str], None] | None = None,
+        session: zenoh.Session | None = None,
+    ) -> Summary:
+        """Serve the fleet until stopped; return what was done. ``session``: one open
+        already (shared by the loops of a manifest's groups), else one of ``config``."""
         sys.setswitchinterval(0.0005)  # the forecaster thread yields the GIL often
         started = time.monotonic()
         self.last_status = self.last_sample = started
-        with zenoh.open(config) as session, stop_on_signals(self.stop, self.caught):
+        opened = nullcontext(session) if session is not None else zenoh.open(config)
+        with opened as session, stop_on_signals(self.stop, self.caught):
             self._declare(session)
             # everything built so far lives as long as the twin: out of the collector's
             # sight, so that a full collection does not walk it in the middle of a burst
@@ -319,7 +343,7 @@ class TwinLoop:
         self.pub.close()
         if self.journal is not None:
             self.journal.close()
-        if self.recorder is not None:
+        if self.recorder is not None and self.owns_recorder:
             self.recorder.close()
 
     def _summarize(self, started: float) -> Summary:

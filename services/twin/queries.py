@@ -244,6 +244,8 @@ class Queries:
         AlarmCommand for one boiler, answered with the events it published."""
         twin, boilers = self._twin, self._boilers
         hits = matching(str(query.key_expr), self._alarm_lists)
+        if not hits:  # none of ours: another group's (services.twin.groups), or nobody's
+            return
         payload = query.payload.to_bytes() if query.payload is not None else b""
         if not payload:
             include = query.parameters.get("all") in ("1", "true")

@@ -28,6 +28,7 @@ from typing import TextIO
 
 import zenoh
 
+from services.twin.groups import serve
 from services.twin.intake import fast_readings
 from services.twin.loop import TwinLoop
 from services.twin.report import Summary, print_summary
@@ -44,6 +45,6 @@ def main(
     ready: Callable[[str], None] | None = None,
     out: TextIO = sys.stderr,
 ) -> Summary:
-    """Serve the fleet until stopped; return what was done."""
-    loop = TwinLoop(settings, stop=stop or threading.Event(), out=out)
-    return loop.run(config, ready)
+    """Serve the fleet until stopped (the manifest's groups: services.twin.groups);
+    return what was done."""
+    return serve(config, settings, stop=stop or threading.Event(), ready=ready, out=out)

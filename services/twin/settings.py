@@ -19,7 +19,14 @@ class TwinSettings(BaseSettings):
     )
 
     boilers: int = Field(default=1, ge=1, le=100_000, description="boilers served: b1 … bN")
-    vessel: Vessel = Field(default="aurora", description="the vessel's name, a key chunk")
+    vessel: Vessel = Field(
+        default="aurora",
+        description="the vessel's name, a key chunk; with --manifest: the one served",
+    )
+    manifest: Path | None = Field(
+        default=None,
+        description="fleet manifest (TOML/JSON): its boilers, not b1 … bN (docs/manifest.md)",
+    )
     prefix: Prefix = Field(default="fleet", description="root of every key")
     model: str = Field(default="seed", description="the model the twin runs")
     lateness_s: float = Field(

@@ -22,6 +22,7 @@ from api.body_limit import BodyLimitMiddleware
 from api.bus import LiveBus
 from api.deps import ReadAccess
 from api.errors import install_error_handlers
+from api.fleet import fleet_of
 from api.metrics import ApiMetrics, MetricsMiddleware
 from api.routers import alarms, boilers, health, models, scenarios
 from api.routers.health import VERSION
@@ -89,6 +90,7 @@ def create_app(settings: ApiSettings | None = None) -> FastAPI:
         lifespan=lifespan,
     )
     app.state.settings = cfg
+    app.state.fleet = fleet_of(cfg)  # the manifest's boilers, or None
     app.state.metrics = metrics
     app.state.started = time.monotonic()
     install_error_handlers(app)

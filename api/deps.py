@@ -130,11 +130,15 @@ BoilerPath = Annotated[
 ]
 
 
-async def _boiler_id(vessel: VesselPath, boiler: BoilerPath) -> BoilerId:
+async def _boiler_id(request: Request, vessel: VesselPath, boiler: BoilerPath) -> BoilerId:
     try:
-        return BoilerId(vessel, boiler)
+        bid = BoilerId(vessel, boiler)
     except KeyExprError as exc:
         raise ApiError(422, "validation_error", str(exc), field=f"path.{exc.part}") from None
+    fleet = getattr(request.app.state, "fleet", None)  # api.fleet: the manifest's
+    if fleet is not None:
+        fleet.require(bid)
+    return bid
 
 
 BoilerDep = Annotated[BoilerId, Depends(_boiler_id)]

@@ -297,6 +297,9 @@ class BoilerInfo(_Out):
     boiler: str
     alive: bool = Field(description="a twin serves it now (its liveliness token is there)")
     since: datetime | None = Field(description="when its token last appeared or went")
+    model: str | None = Field(
+        default=None, description="its model, from the fleet manifest (none without one)"
+    )
 
 
 class BoilerList(_Out):

@@ -84,6 +84,11 @@ class ApiSettings(BaseSettings):
     journal: Path | None = Field(
         default=None, description="the twin's alarm journal (SQLite), read for history"
     )
+    manifest: Path | None = Field(
+        default=None,
+        description="fleet manifest (TOML/JSON): the boilers paths may name (docs/manifest.md)",
+    )
+    vessel: str | None = Field(default=None, description="with manifest: this vessel only")
     zenoh_connect: tuple[str, ...] = Field(
         default=(), description="zenoh endpoints to connect to (``--connect``)"
     )

@@ -7,7 +7,7 @@ from __future__ import annotations
 from datetime import UTC, datetime
 from typing import Annotated
 
-from fastapi import APIRouter, Body, Query
+from fastapi import APIRouter, Body, Query, Request
 from fastapi.responses import Response
 
 from api import examples
@@ -39,13 +39,16 @@ def _json(raw: bytes) -> Response:
     return Response(raw, media_type="application/json")
 
 
-def _info(boiler: BoilerId, alive: bool, since_unix_s: float | None) -> BoilerInfo:
+def _info(
+    boiler: BoilerId, alive: bool, since_unix_s: float | None, model: str | None = None
+) -> BoilerInfo:
     return BoilerInfo(
         id=str(boiler),
         vessel=boiler.vessel,
         boiler=boiler.boiler,
         alive=alive,
         since=None if since_unix_s is None else datetime.fromtimestamp(since_unix_s, UTC),
+        model=model,
     )
 
 
@@ -53,9 +56,20 @@ def _horizon_limit(settings: SettingsDep) -> float:
     return min(settings.max_horizon_s, BUS_HORIZON_LIMIT_S)
 
 
-@router.get("", summary="The boilers a twin serves now", responses=responses())
-async def list_boilers(bus: BusDep) -> BoilerList:
-    boilers = [_info(b, True, since) for b, since in bus.alive()]
+@router.get(
+    "",
+    summary="The boilers a twin serves now (with a fleet manifest: its boilers, alive or not)",
+    responses=responses(),
+)
+async def list_boilers(bus: BusDep, request: Request) -> BoilerList:
+    fleet = request.app.state.fleet
+    if fleet is None:
+        boilers = [_info(b, True, since) for b, since in bus.alive()]
+    else:
+        boilers = []
+        for b, model in fleet.models.items():
+            state, since = bus.liveness(b)
+            boilers.append(_info(b, state == "alive", since, model))
     return BoilerList(boilers=boilers, count=len(boilers))
 
 

@@ -21,7 +21,7 @@ import tomllib
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
 
@@ -29,7 +29,9 @@ from services.bus.keys import Vessel, validate_chunk
 from twin_core.model.instruments import default_rating
 from twin_core.model.models import get_model
 from twin_core.model.rating import Rating
-from twin_core.twin.alarms import AlarmSet, builtin_alarm_set, parse_alarm_set
+
+if TYPE_CHECKING:  # read only where a group needs its alarm set: the services start sooner
+    from twin_core.twin.alarms import AlarmSet
 
 __all__ = [
     "BoilerSpec",
@@ -247,6 +249,8 @@ def load(path: str | Path) -> Manifest:
 
 def alarm_set(boiler: BoilerSpec, base: Path, where: str = "alarms") -> AlarmSet:
     """The boiler's alarm set: the model's builtin one, or its file (relative to ``base``)."""
+    from twin_core.twin.alarms import builtin_alarm_set, parse_alarm_set
+
     if boiler.alarms == "builtin":
         return builtin_alarm_set(boiler.model)
     path = Path(boiler.alarms)

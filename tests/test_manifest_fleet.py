@@ -48,7 +48,10 @@ def fleet(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[httpx.Clie
         ):
             sensors.wait_for("sensors: ready: 3 groups", timeout_s=30.0)
             yield api.client, time.monotonic()
-            assert _no_errors(sensors.output()) and _no_errors(twin.output())
+            # SIGINT ends both with status 0 and their summaries (not an abort at exit)
+            assert sensors.stop() == 0 and _no_errors(sensors.output()), sensors.output()
+        assert twin.stop() == 0 and _no_errors(twin.output()), twin.output()
+        assert "3 boilers" in twin.output() and "3 boilers" in sensors.output()
 
 
 def _no_errors(text: str) -> bool:

@@ -9,6 +9,7 @@ thread of its own, stopped together by the signals caught here on the main threa
 from __future__ import annotations
 
 import threading
+import time
 from collections.abc import Callable
 
 import zenoh
@@ -18,6 +19,12 @@ from services.manifest import DEFAULT_SCENARIO, Group, resolve, sensor_groups
 from services.sensors.service import Summary, _open, main, stop_on_signals
 from services.sensors.settings import SensorSettings
 from twin_core.model import scenario as scenarios
+
+CLOSE_SETTLE_S = 1.0
+"""Wait after the shared session closed before the process may exit: zenoh drops the
+groups' Python callbacks on its own threads after the close, and one dropped while the
+interpreter finalizes aborts the process ("FATAL: exception not rethrown": 3 of 6 runs
+of deploy/fleet.toml without it, 0 of 6 with it)."""
 
 
 def groups_of(settings: SensorSettings) -> list[Group]:
@@ -89,6 +96,7 @@ def serve(
     caught: list[str] = []
     with _open(config, problems) as session, stop_on_signals(stop, caught):
         summaries = run_groups([f"sensors-{g.label}" for g in groups], work, stop, all_ready)
+    time.sleep(CLOSE_SETTLE_S)
     done = [s for s in summaries if s is not None]
     summary = merged(
         Summary(stopped_by=""), done, ("sensor_time_s", "wall_s", "max_lag_s", "speed")

@@ -28,14 +28,16 @@ name = "b1"
 )
 BOILERS = ("aux1", "aux2", "exhaust_gas")
 QUIET = ("--status-every", "0")
+Fleet = tuple[httpx.Client, float, str]
+"""The API's client, when the sensors were ready (monotonic s), the sensors' endpoint."""
 
 
 @pytest.fixture(scope="module")
-def fleet(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[httpx.Client, float]]:
+def fleet(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Fleet]:
     tmp = tmp_path_factory.mktemp("manifest")
     manifest = tmp / "fleet.toml"
     manifest.write_text(MANIFEST)
-    ep = f"tcp/127.0.0.1:{free_port()}"
+    ep, sim = (f"tcp/127.0.0.1:{free_port()}" for _ in range(2))  # the twin's, the sensors'
     of_aurora = ("--manifest", str(manifest), "--vessel", "aurora")
     journal = str(tmp / "journal.sqlite")
     with BoilerTwin("twin", *of_aurora, "--listen", ep, "--journal", journal, *QUIET) as twin:
@@ -44,10 +46,12 @@ def fleet(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[httpx.Clie
             ApiServer(
                 "--connect", ep, "--manifest", str(manifest), "--vessel", "aurora", key=KEY
             ) as api,
-            BoilerTwin("sensors", *of_aurora, "--connect", ep, "--speed", "4", *QUIET) as sensors,
+            BoilerTwin(
+                "sensors", *of_aurora, "--connect", ep, "--listen", sim, "--speed", "4", *QUIET
+            ) as sensors,
         ):
             sensors.wait_for("sensors: ready: 3 groups", timeout_s=30.0)
-            yield api.client, time.monotonic()
+            yield api.client, time.monotonic(), sim
             # SIGINT ends both with status 0 and their summaries (not an abort at exit)
             assert sensors.stop() == 0 and _no_errors(sensors.output()), sensors.output()
         assert twin.stop() == 0 and _no_errors(twin.output()), twin.output()
@@ -59,9 +63,9 @@ def _no_errors(text: str) -> bool:
 
 
 def test_every_boiler_is_served_under_its_name_with_its_model(
-    fleet: tuple[httpx.Client, float],
+    fleet: Fleet,
 ) -> None:
-    client, started = fleet
+    client, started, _ = fleet
 
     def served() -> bool:
         return all(client.get(f"/boilers/aurora/{b}/state").status_code == 200 for b in BOILERS)
@@ -87,9 +91,9 @@ def test_every_boiler_is_served_under_its_name_with_its_model(
 
 
 def test_a_boiler_the_manifest_does_not_name_is_a_404_naming_it(
-    fleet: tuple[httpx.Client, float],
+    fleet: Fleet,
 ) -> None:
-    client, _ = fleet
+    client, _, _ = fleet
     for path in ("/boilers/aurora/b1/state", "/boilers/other/b1/state"):  # other: not served
         r = client.get(path)
         assert r.status_code == 404, r.text
@@ -98,8 +102,8 @@ def test_a_boiler_the_manifest_does_not_name_is_a_404_naming_it(
         assert path.split("/")[2] + "/" + path.split("/")[3] in body["message"]
 
 
-def test_forecasts_and_alarms_across_the_groups(fleet: tuple[httpx.Client, float]) -> None:
-    client, _ = fleet
+def test_forecasts_and_alarms_across_the_groups(fleet: Fleet) -> None:
+    client, _, _ = fleet
     assert wait_for(
         lambda: all(
             client.get(f"/boilers/aurora/{b}/forecast").status_code == 200 for b in BOILERS
@@ -115,6 +119,15 @@ def test_forecasts_and_alarms_across_the_groups(fleet: tuple[httpx.Client, float
     boilers = {a["boiler"] for a in listed.json()["alarms"]}
     assert boilers == {f"aurora/{b}" for b in BOILERS}, boilers
     assert listed.json().get("unanswered", []) == []
+
+
+def test_a_fault_is_injected_into_a_boiler_by_its_name(fleet: Fleet) -> None:
+    _, _, ep = fleet
+    spec = "steam_leak,magnitude=0.05,boiler=exhaust_gas,boiler=aux1,id=leak"
+    with BoilerTwin("inject", spec, "--connect", ep) as inject:
+        assert inject.wait(30.0) == 0, inject.output()
+    out = inject.output()
+    assert "aurora/exhaust_gas" in out and "aurora/aux1" in out and "rejected" not in out, out
 
 
 def test_the_example_manifest_is_the_documented_one() -> None:

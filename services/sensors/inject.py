@@ -3,11 +3,12 @@
     python -m services.sensors.inject SPEC [--connect ENDPOINT | --zenoh-config FILE]
 
 ``SPEC`` is the syntax of ``boiler-twin sensors --fault``
-(``KIND[:TARGET][,start=S][,end=S][,magnitude=M][,boiler=bN][,id=ID]``), with one
-difference: ``boiler=`` is required (repeatable), since the simulator's fleet is not
-known here. Times are sensor time; a start already past (the default, 0) means now. For
-each boiler the command goes out as a get on ``{prefix}/{vessel}/{boiler}/sim/fault``
-with a ``FaultCommand`` payload, and the simulator's answer is printed: ``accepted`` (the
+(``KIND[:TARGET][,start=S][,end=S][,magnitude=M][,boiler=bN][,id=ID]``), with two
+differences: ``boiler=`` is required (repeatable), since the simulator's fleet is not
+known here, and it may name a manifest's boiler (``boiler=exhaust_gas``). Times are
+sensor time; a start already past (the default, 0) means now. For each boiler the
+command goes out as a get on ``{prefix}/{vessel}/{boiler}/sim/fault`` with a
+``FaultCommand`` payload, and the simulator's answer is printed: ``accepted`` (the
 fault's ground truth then appears on ``.../sim/truth``) or ``rejected: REASON``. The
 same fault id with ``end=`` ends the fault early.
 
@@ -26,6 +27,7 @@ from typing import TextIO
 import zenoh
 
 from services.bus import BoilerId, DecodeError, FaultCommand, KeySpace, encode
+from services.bus.keys import validate_chunk
 from services.bus.zenoh_config import JSON, decode_sample, service_config, wait_for_connection
 from services.sensors.settings import FaultSpecError, parse_fault_spec
 from twin_core.model.fault_kinds import FIXED_TARGET
@@ -33,10 +35,26 @@ from twin_core.model.fault_kinds import FIXED_TARGET
 CONNECT_TIMEOUT_S = 5.0
 
 
+def _named_boilers(spec: str) -> tuple[str, list[str]]:
+    """The spec without its ``boiler=NAME`` pairs that name a manifest's boiler (not
+    ``bN``, ``N`` or ``all``), and those names, each checked as a key chunk."""
+    kept, names = [], []
+    for part in spec.split(","):
+        key, eq, value = part.strip().partition("=")
+        number = value.removeprefix("b")
+        if key == "boiler" and eq and value != "all" and not number.isdigit():
+            names.append(validate_chunk(value, "boiler"))
+        else:
+            kept.append(part)
+    return ",".join(kept), names
+
+
 def commands(spec: str, vessel: str, keys: KeySpace) -> list[tuple[str, FaultCommand]]:
-    """(key, command) for every boiler the spec names; ValueError naming what is wrong."""
-    fault = parse_fault_spec(spec)
-    if not fault.boilers:
+    """(key, command) for every boiler the spec names (``boiler=b2`` or a manifest's
+    name, ``boiler=exhaust_gas``); ValueError naming what is wrong."""
+    rest, names = _named_boilers(spec)
+    fault = parse_fault_spec(rest)
+    if not fault.boilers and not names:
         raise FaultSpecError(f"fault {spec!r}: name the boiler(s): boiler=b1[,boiler=b2…]")
     command = FaultCommand(
         fault_id=fault.fault_id or f"cli-{fault.kind}",
@@ -46,7 +64,8 @@ def commands(spec: str, vessel: str, keys: KeySpace) -> list[tuple[str, FaultCom
         end_s=fault.end_s,
         magnitude=fault.magnitude,
     )
-    return [(keys.fault(BoilerId(vessel, f"b{n}")), command) for n in fault.boilers]
+    named = [f"b{n}" for n in fault.boilers or ()] + names
+    return [(keys.fault(BoilerId(vessel, name)), command) for name in named]
 
 
 def _default_target(kind: str) -> str:

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 from api.errors import ApiError
 from api.settings import ApiSettings
 from services.bus.keys import BoilerId
-from services.manifest import load
+from services.manifest import resolve
 
 
 @dataclass(frozen=True)
@@ -35,8 +35,7 @@ def fleet_of(settings: ApiSettings) -> Fleet | None:
     """The manifest's fleet (ManifestError naming the file and field), or None."""
     if settings.manifest is None:
         return None
-    manifest = load(settings.manifest)
-    vessels = manifest.vessels if settings.vessel is None else [manifest.vessel(settings.vessel)]
+    vessels, _ = resolve(settings.manifest, settings.vessel, boilers=1, default_vessel="", model="")
     models: dict[BoilerId, str] = {
         BoilerId(v.name, b.name): b.model for v in vessels for b in v.boilers
     }

@@ -170,7 +170,7 @@ class Manifest(_Strict):
             if v.name == name:
                 return v
         have = ", ".join(v.name for v in self.vessels)
-        raise ManifestError(f"manifest: no vessel {name!r}; vessels: {have}")
+        raise ManifestError(f"no vessel {name!r}; vessels: {have}")
 
     def boiler_ids(self) -> list[tuple[str, str]]:
         """(vessel, boiler) of every boiler, in order."""
@@ -374,7 +374,10 @@ def resolve(
     if manifest is None:
         return shorthand(boilers, vessel or default_vessel, model).vessels, Path.cwd()
     doc = load(manifest)
-    chosen = doc.vessels if vessel is None else [doc.vessel(vessel)]
+    try:
+        chosen = doc.vessels if vessel is None else [doc.vessel(vessel)]
+    except ManifestError as err:
+        raise ManifestError(f"manifest {manifest}: --vessel: {err}") from None
     return chosen, manifest.parent
 
 

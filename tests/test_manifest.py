@@ -176,3 +176,17 @@ def test_the_cli_writes_and_checks(tmp_path: Path, capsys: pytest.CaptureFixture
     assert err == [
         f"boiler-twin: error: manifest {bad}: vessel aurora: duplicate boiler name 'aux1'"
     ]
+
+
+@pytest.mark.parametrize("command", ["twin", "sensors", "api"])
+def test_every_service_names_a_bad_manifest_and_exits_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], command: str
+) -> None:
+    assert cli([command, "--manifest", str(FLEET), "--vessel", "nope"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [
+        f"boiler-twin: error: manifest {FLEET}: --vessel: no vessel 'nope'; vessels: aurora"
+    ]
+    bad = write(tmp_path, GOOD.replace('model = "bell_astrom"', 'model = "steam"'))
+    assert cli([command, "--manifest", str(bad)]) == 2
+    assert "vessel aurora, boiler exhaust_gas, model:" in capsys.readouterr().err

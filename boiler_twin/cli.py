@@ -31,6 +31,7 @@ from pydantic_settings import (
 )
 
 from boiler_twin.errors import BAD_INPUT, INTERRUPTED, ExitStatus, UsageError, one_line
+from boiler_twin.manifest_cmd import ManifestCommand
 from boiler_twin.offline import ScenarioCommand, StructureCommand
 from boiler_twin.secure import SecureCommand
 from boiler_twin.serve import (
@@ -100,6 +101,9 @@ class BoilerTwin(BaseSettings):
     )
     secure: CliSubCommand[SecureCommand] = Field(
         description="a secured zenoh bus: router and client configs, certificates"
+    )
+    manifest: CliSubCommand[ManifestCommand] = Field(
+        description="the fleet manifest: write one for --boilers N, check a file"
     )
 
     @classmethod

@@ -23,6 +23,7 @@ import pytest
 import zenoh
 
 from services.bus import BoilerId, KeySpace, SensorSample, decode, encode
+from services.bus.durable import declare_recovering_subscriber
 from services.bus.schemas import (
     AlarmCommand,
     AlarmEvent,
@@ -221,12 +222,21 @@ def test_a_session_without_the_right_credentials_cannot_connect(bus: Bus, case: 
 
 # -- the matrix ------------------------------------------------------------------------
 
-IDENTITIES = ("gateway-aurora", "gateway-borealis", "twin-aurora", "api", "operator", "engineer")
+IDENTITIES = (
+    "gateway-aurora",
+    "gateway-borealis",
+    "twin-aurora",
+    "api",
+    "operator",
+    "engineer",
+    "recorder",
+)
 READ_AND_COMMAND = {"api", "operator", "engineer"}
 ALLOWED: dict[str, set[str]] = {
     "connect": set(IDENTITIES),
     "put sensors": {"gateway-aurora"},
     "get state": READ_AND_COMMAND,
+    "recover states": READ_AND_COMMAND | {"recorder"},
     "what-if": READ_AND_COMMAND,
     "ack": READ_AND_COMMAND,
     "shelve": READ_AND_COMMAND,
@@ -385,6 +395,25 @@ def _what_if(session: zenoh.Session, allowed: bool) -> bool:
     return any(kind == "ok" for kind, _ in replies)
 
 
+def _recover_states(session: zenoh.Session, allowed: bool) -> bool:
+    """A late recovering subscriber (services.bus.durable, as the recorder ashore) gets
+    the twin's last states from its cached publisher: sensor time much older than live
+    samples alone could span since it subscribed (the sensors run at speed 2)."""
+    got: list[float] = []
+    started = time.monotonic()
+    sub = declare_recovering_subscriber(
+        session,
+        KEYS.states(B1),
+        lambda s: got.append(decode(s.payload.to_bytes(), TwinState).t_s),
+    )
+    try:
+        time.sleep(3.0 if allowed else REFUSED_WAIT_S)
+    finally:
+        sub.undeclare()
+    live_span = 2.0 * (time.monotonic() - started)
+    return bool(got) and max(got) - min(got) > live_span + 5.0
+
+
 def _alarm_command(session: zenoh.Session, who: str, action: str, allowed: bool) -> bool:
     """Allowed: a command on an alarm that does not exist, so the twin's refusal (naming
     it) shows it arrived and nothing changes. Refused: the real thing on LALL_B, which
@@ -409,6 +438,8 @@ def _attempt(bus: Bus, who: str, op: str, allowed: bool) -> bool:
         return _put_sensors(bus, who, session, allowed)
     if op == "get state":
         return _get_state(session, allowed)
+    if op == "recover states":
+        return _recover_states(session, allowed)
     if op == "what-if":
         return _what_if(session, allowed)
     if op in ("ack", "shelve"):

@@ -97,7 +97,6 @@ def declare_recovering_subscriber(
         handler,
         history=HistoryConfig(detect_late_publishers=True),
         recovery=RecoveryConfig(periodic_queries=None, heartbeat=True),
-        subscriber_detection=True,
     )
     if on_miss is not None:
         report = on_miss

@@ -71,7 +71,7 @@ class Identity:
     """One user of the secured bus: its name (the usrpwd user) and role."""
 
     name: str
-    role: Literal["gateway", "twin", "reader", "engineer"]
+    role: Literal["gateway", "twin", "reader", "engineer", "recorder"]
     vessel: str | None = None
 
 
@@ -84,6 +84,7 @@ def identities(vessels: Sequence[str]) -> list[Identity]:
     out.append(Identity("api", "reader"))
     out.append(Identity("operator", "reader"))
     out.append(Identity("engineer", "engineer"))
+    out.append(Identity("recorder", "recorder"))  # reads and recovers, commands nothing
     return out
 
 
@@ -142,6 +143,9 @@ def _rules_of(identity: Identity, prefix: str, simulator: bool) -> _Rules:
     twin_out = [f"{prefix}/{v}/*/twin/state", f"{prefix}/{v}/*/twin/forecast"]
     alarms = [f"{prefix}/{v}/*/alarm/*"]
     twin_keys = [f"{prefix}/{v}/*/twin/*"]
+    # the twin's cached publishers (services.bus.durable): their caches, heartbeats and
+    # tokens below each key; a cache's replies carry the messages' own keys
+    twin_adv = [f"{k}/@adv/**" for k in twin_out + alarms]
     twin_tokens = [f"{prefix}/{v}/*/twin/alive"]
     fault, truth = [f"{prefix}/{v}/*/sim/fault"], [f"{prefix}/{v}/*/sim/truth"]
     r = _Rules()
@@ -159,13 +163,20 @@ def _rules_of(identity: Identity, prefix: str, simulator: bool) -> _Rules:
         r.read(sensors + sensors_adv)
         r.ask(sensors + sensors_adv)
         r.watch(gateway_tokens + sensors_adv)
-        r.write(twin_out + alarms)
-        r.answer(twin_keys)
-        r.token(twin_tokens)
+        r.write(twin_out + alarms + twin_adv)
+        r.answer(twin_keys + alarms + twin_adv)
+        r.token(twin_tokens + twin_adv)
+    elif identity.role == "recorder":
+        r.read(twin_out + alarms + twin_adv)
+        # it queries the caches only (no latest state, no what-if, no alarm commands);
+        # the caches' replies carry the messages' own keys
+        r.allow("ingress", ["query"], twin_adv)
+        r.allow("egress", ["reply", "declare_queryable"], twin_out + alarms + twin_adv)
+        r.watch(twin_tokens + twin_adv)
     else:
-        r.read(sensors + twin_out + alarms)
-        r.ask(twin_keys)
-        r.watch(gateway_tokens + twin_tokens)
+        r.read(sensors + twin_out + alarms + twin_adv)
+        r.ask(twin_keys + alarms + twin_adv)
+        r.watch(gateway_tokens + twin_tokens + twin_adv)
         if identity.role == "engineer":
             r.ask(fault + truth)
             r.write(fault)

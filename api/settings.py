@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from pydantic import AliasChoices, Field, SecretStr, field_validator
+from pydantic import AliasChoices, Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from services.bus.keys import KeySpace
@@ -51,6 +51,11 @@ class ApiSettings(BaseSettings):
         default=None,
         validation_alias=AliasChoices(API_KEY_ENV),
         description=f"the key writes need in {API_KEY_HEADER}; unset: writes are refused",
+    )
+    key_file: Path | None = Field(
+        default=None,
+        description="a file holding the key (a compose or Kubernetes secret), read at start "
+        "when the key itself is not given",
     )
     key_owner: str | None = Field(
         default=None,
@@ -136,6 +141,21 @@ class ApiSettings(BaseSettings):
     @classmethod
     def _blank_is_none(cls, v: SecretStr | None) -> SecretStr | None:
         return v if v is not None and v.get_secret_value().strip() else None
+
+    @model_validator(mode="after")
+    def _key_from_file(self) -> ApiSettings:
+        """The key from ``key_file`` when it is not given itself; a file that cannot be
+        read or is empty is an error naming it (not an API that refuses every write)."""
+        if self.api_key is not None or self.key_file is None:
+            return self
+        try:
+            text = self.key_file.read_text().strip()
+        except OSError as exc:
+            raise ValueError(f"key_file {str(self.key_file)!r}: {exc.strerror}") from None
+        if not text:
+            raise ValueError(f"key_file {str(self.key_file)!r} is empty")
+        object.__setattr__(self, "api_key", SecretStr(text))  # frozen: set once, here
+        return self
 
     @property
     def writes_enabled(self) -> bool:

@@ -26,8 +26,9 @@ def free_port() -> int:
 class BoilerTwin:
     """``python -m boiler_twin COMMAND ARGS`` with stdout and stderr read on threads."""
 
-    def __init__(self, command: str, *args: str) -> None:
-        env = dict(os.environ)
+    def __init__(self, command: str, *args: str, env: dict[str, str] | None = None) -> None:
+        """``env``: variables added to this process's environment."""
+        env = {**os.environ, **(env or {})}
         env["PYTHONPATH"] = os.pathsep.join(p for p in (str(REPO), env.get("PYTHONPATH", "")) if p)
         env["PYTHONUNBUFFERED"] = "1"
         self.command = command

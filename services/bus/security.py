@@ -166,6 +166,7 @@ def _rules_of(identity: Identity, prefix: str, simulator: bool) -> _Rules:
         r.write(twin_out + alarms + twin_adv)
         r.answer(twin_keys + alarms + twin_adv)
         r.token(twin_tokens + twin_adv)
+        r.watch(twin_tokens)  # its healthcheck asks for its own tokens (services.bus.probe)
     elif identity.role == "recorder":
         r.read(twin_out + alarms + twin_adv)
         # it queries the caches only (no latest state, no what-if, no alarm commands);

@@ -10,6 +10,7 @@ are configured), metrics, the body-size limit.
 from __future__ import annotations
 
 import asyncio
+import sys
 import time
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
@@ -27,8 +28,9 @@ from api.routers import alarms, boilers, health, models, scenarios
 from api.routers.health import VERSION
 from api.runs import RunManager
 from api.settings import API_KEY_ENV, API_KEY_HEADER, ApiSettings
+from services.bus.hearing import DeafWatch
 from services.bus.keys import KeySpace
-from services.bus.zenoh_config import service_config
+from services.bus.zenoh_config import connect_endpoints, service_config, session_mode
 
 DESCRIPTION = f"""
 The Boiler Twin's REST API for ship-management software: the model catalogue, offline
@@ -54,6 +56,16 @@ TAGS = [
 ]
 
 
+async def _watch_hearing(deaf: DeafWatch, bus: LiveBus) -> None:
+    """Once a second until a twin is heard: the warning (once, on stderr) if none is
+    within ``deaf_after_s``, and the line that one is heard at last."""
+    while not deaf.heard and deaf.after_s > 0:
+        await asyncio.sleep(1.0)
+        line = deaf.check(bus.session, bus.counts()[1] > 0, time.monotonic())
+        if line:
+            print(line, file=sys.stderr, flush=True)
+
+
 def create_app(settings: ApiSettings | None = None) -> FastAPI:
     """The API app; ``settings`` default to the environment's."""
     cfg = settings if settings is not None else ApiSettings()
@@ -63,17 +75,31 @@ def create_app(settings: ApiSettings | None = None) -> FastAPI:
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         loop = asyncio.get_running_loop()
         config = service_config(
-            connect=cfg.zenoh_connect, listen=cfg.zenoh_listen, config_file=cfg.zenoh_config
+            connect=cfg.zenoh_connect,
+            listen=cfg.zenoh_listen,
+            config_file=cfg.zenoh_config,
+            mode=cfg.zenoh_mode,
         )
         session = zenoh.open(config)
         try:
-            app.state.bus = LiveBus(
-                session, KeySpace(cfg.zenoh_prefix), loop, on_query=metrics.on_query
+            keys = KeySpace(cfg.zenoh_prefix)
+            app.state.bus = bus = LiveBus(session, keys, loop, on_query=metrics.on_query)
+            app.state.deaf = deaf = DeafWatch(
+                "api",
+                f"no twin heard (no liveliness token on {keys.alives()})",
+                "no twin serves this prefix: start boiler-twin twin with the same --prefix "
+                "(the API's BOILER_TWIN_API_ZENOH_PREFIX)",
+                session_mode(config),
+                connect_endpoints(config),
+                time.monotonic(),
+                cfg.deaf_after_s,
             )
+            watch = asyncio.create_task(_watch_hearing(deaf, bus))
             app.state.runs = RunManager(cfg, loop)
             try:
                 yield
             finally:
+                watch.cancel()
                 app.state.runs.close()
                 app.state.bus.close()
                 if getattr(app.state, "journal", None) is not None:

@@ -375,8 +375,14 @@ class WhatIfPlan(BaseModel):
 
 class ZenohHealth(_Out):
     zid: str
+    mode: str = Field(description="the session's mode: client, peer or router")
     peers: int
     routers: int
+    warnings: list[str] = Field(
+        default_factory=list,
+        description="the session's deafness warning, if it heard no twin within "
+        "deaf_after_s of start, and the line that it heard one later (docs/zenoh.md)",
+    )
 
 
 class Health(_Out):
@@ -387,7 +393,13 @@ class Health(_Out):
                 "status": "ok",
                 "version": "0.1.0",
                 "uptime_s": 12.5,
-                "zenoh": {"zid": "6f2e0c8d4a1b3c5d", "peers": 1, "routers": 0},
+                "zenoh": {
+                    "zid": "6f2e0c8d4a1b3c5d",
+                    "mode": "client",
+                    "peers": 1,
+                    "routers": 0,
+                    "warnings": [],
+                },
                 "boilers_alive": 2,
                 "runs_active": 0,
             }

@@ -16,8 +16,9 @@ from pathlib import Path
 from pydantic import AliasChoices, Field, SecretStr, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from services.bus.hearing import DEAF_AFTER_S
 from services.bus.keys import KeySpace
-from services.bus.zenoh_config import validate_endpoint
+from services.bus.zenoh_config import Mode, validate_endpoint
 
 API_KEY_ENV = "BOILER_TWIN_API_KEY"
 API_KEY_HEADER = "X-API-Key"
@@ -93,7 +94,18 @@ class ApiSettings(BaseSettings):
     zenoh_config: Path | None = Field(
         default=None, description="a zenoh config file (JSON5, ``--zenoh-config``)"
     )
+    zenoh_mode: Mode | None = Field(
+        default=None,
+        description="zenoh session mode (``--mode``): auto (the default: a client when it "
+        "only connects and a router answers there, else a peer), peer or client; unset "
+        "with a config file: the file's",
+    )
     zenoh_prefix: str = Field(default="fleet", description="root of every zenoh key")
+    deaf_after_s: float = Field(
+        default=DEAF_AFTER_S,
+        ge=0,
+        description="wall s after start before an API that heard no twin warns (0: never)",
+    )
     query_timeout_s: float = Field(
         default=2.0, gt=0, le=60, description="how long the twin has to answer a query [s]"
     )

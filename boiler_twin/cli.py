@@ -4,9 +4,9 @@ model (boiler_twin.offline, boiler_twin.serve).
 
 Flags are the fields in kebab case; a field in seconds also takes its flag without the
 unit (``duration_s``: ``--duration``), and the API's ``zenoh_connect`` / ``zenoh_listen``
-are ``--connect`` / ``--listen`` as in the other services. Exit status 0 on success; on
-bad input one line on stderr naming the flag, file or endpoint at fault and status 2,
-never a traceback; 130 after Ctrl-C.
+/ ``zenoh_mode`` are ``--connect`` / ``--listen`` / ``--mode`` as in the other services.
+Exit status 0 on success; on bad input one line on stderr naming the flag, file or
+endpoint at fault and status 2, never a traceback; 130 after Ctrl-C.
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ PROG = "boiler-twin"
 
 def _shortcuts(*models: type[BaseModel]) -> dict[str, str]:
     """Flag → the shorter flag it also goes by: seconds without their unit."""
-    short = {"zenoh-connect": "connect", "zenoh-listen": "listen"}
+    short = {"zenoh-connect": "connect", "zenoh-listen": "listen", "zenoh-mode": "mode"}
     for model in models:
         for name in model.model_fields:
             flag = name.replace("_", "-")

@@ -20,7 +20,7 @@ from api.settings import ApiSettings
 from boiler_twin.errors import ExitStatus
 from boiler_twin.settings import DemoSettings, check_port
 from services.bus.keys import Prefix, Vessel
-from services.bus.zenoh_config import service_config, validate_endpoint
+from services.bus.zenoh_config import Mode, service_config, validate_endpoint
 from services.sensors.settings import SensorSettings
 from services.twin.settings import TwinSettings
 from twin_core.model.fault_kinds import FAULT_KINDS
@@ -48,10 +48,19 @@ class ZenohFlags(BaseModel):
         default=(), description="zenoh endpoint to listen on (repeatable)"
     )
     zenoh_config: Path | None = Field(default=None, description="a zenoh config file (JSON5)")
+    mode: Mode | None = Field(
+        default=None,
+        description="zenoh session mode: auto (the default: a client when it only "
+        "--connect-s and a router answers there, else a peer), peer or client; with "
+        "--zenoh-config, unset keeps the file's mode",
+    )
 
     def zenoh(self) -> zenoh.Config:
         return service_config(
-            connect=self.connect, listen=self.listen, config_file=self.zenoh_config
+            connect=self.connect,
+            listen=self.listen,
+            config_file=self.zenoh_config,
+            mode=self.mode,
         )
 
 

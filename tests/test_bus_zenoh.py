@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -23,22 +24,27 @@ from services.bus import (
 )
 from services.bus.schemas import Estimate
 from services.bus.zenoh_config import (
+    CLIENT_CONNECT_TIMEOUT_S,
     JSON,
     bound_endpoints,
+    connect_endpoints,
     declare_json_publisher,
     declare_sensor_publisher,
     decode_sample,
     embedded_config,
     fleet_config,
+    probe,
     publish,
     put_json,
     reply_json,
     router_config,
     service_config,
+    session_mode,
     validate_endpoint,
     wait_for_connection,
     wait_for_subscribers,
 )
+from tests.processes import free_port
 from tests.zenoh_helpers import PROBE_SIGNAL, Child, wait_until
 
 KEYS = KeySpace()
@@ -150,14 +156,69 @@ def test_router_and_service_configs(tmp_path: Path) -> None:
     assert get(config, "adminspace/enabled") is True
     with pytest.raises(ValueError, match="listen endpoint"):
         router_config(listen=[])
-    peer = service_config(connect=["tcp/127.0.0.1:7447"])
-    assert get(peer, "mode") == "peer"
-    assert get(peer, "connect/endpoints") == ["tcp/127.0.0.1:7447"]
     path = tmp_path / "zenoh.json5"
     path.write_text('{ mode: "client", connect: { endpoints: ["tcp/127.0.0.1:1"] } }')
     client = service_config(config_file=path, connect=["tcp/127.0.0.1:9"], listen=[])
     assert get(client, "mode") == "client"
     assert get(client, "connect/endpoints") == ["tcp/127.0.0.1:9"]
+
+
+def test_the_mode_auto_is_a_client_of_a_router_else_a_peer(tmp_path: Path) -> None:
+    with zenoh.open(router_config()) as router:
+        (ep,) = bound_endpoints(router)
+        client = service_config(connect=[ep])
+        assert probe([ep]) == "router"
+    assert get(client, "mode") == "client" and session_mode(client) == "client"
+    assert get(client, "connect/endpoints") == [ep] and connect_endpoints(client) == [ep]
+    assert get(client, "listen/endpoints") == []
+    assert get(client, "connect/timeout_ms")["client"] == CLIENT_CONNECT_TIMEOUT_S * 1000
+    with zenoh.open(embedded_config(listen=[LOOPBACK_ANY_PORT], admin_space=True)) as peer:
+        (ep,) = bound_endpoints(peer)
+        assert probe([ep]) == "peer"
+        assert get(service_config(connect=[ep]), "mode") == "peer"  # the embedded layout
+    other = f"tcp/127.0.0.1:{free_port()}"
+    assert probe([other], timeout_s=0.3) is None
+    assert get(service_config(connect=[other]), "mode") == "peer"  # nothing answers (yet)
+    assert get(service_config(connect=[other], mode="client"), "mode") == "client"
+    peer = service_config(connect=[ep], listen=[other])
+    assert get(peer, "mode") == "peer" and get(peer, "listen/endpoints") == [other]
+    assert get(service_config(connect=[ep], mode="peer"), "mode") == "peer"
+    lonely = service_config()
+    assert get(lonely, "mode") == "peer" and get(lonely, "listen/endpoints") == []
+    with pytest.raises(ValueError, match="cannot listen"):
+        service_config(connect=[ep], listen=[other], mode="client")
+    with pytest.raises(ValueError, match="needs a router or peer to connect to"):
+        service_config(mode="client")
+    with pytest.raises(ValueError, match="bad zenoh mode 'router'"):
+        service_config(connect=[ep], mode="router")  # type: ignore[arg-type]
+    # a config file keeps its own mode, unless one is given
+    path = tmp_path / "zenoh.json5"
+    path.write_text('{ mode: "peer", listen: { endpoints: ["tcp/127.0.0.1:0"] } }')
+    assert get(service_config(config_file=path, connect=[ep]), "mode") == "peer"
+    assert get(service_config(config_file=path, connect=[ep], mode="client"), "mode") == "client"
+    assert get(service_config(config_file=path, connect=[ep], mode="auto"), "mode") == "peer"
+    path.write_text('{ mode: "peer" }')
+    assert get(service_config(config_file=path, connect=[ep], mode="auto"), "mode") == "client"
+
+
+def test_a_client_waits_for_its_router_at_open() -> None:
+    """A client whose router comes up within CLIENT_CONNECT_TIMEOUT_S opens once it is
+    up (zenoh's own default for a client would fail at once)."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    routers: list[zenoh.Session] = []
+    later = threading.Timer(
+        1.0, lambda: routers.append(zenoh.open(router_config(listen=[endpoint])))
+    )
+    later.start()
+    started = time.monotonic()
+    try:
+        with zenoh.open(service_config(connect=[endpoint], mode="client")) as session:
+            assert time.monotonic() - started >= 0.9
+            assert session.info.routers_zid()
+    finally:
+        later.join()
+        for router in routers:
+            router.close()
 
 
 def test_bound_endpoints_needs_the_admin_space() -> None:

@@ -23,13 +23,20 @@ except PackageNotFoundError:  # running from a source tree that is not installed
 @router.get("/health", summary="Whether the API is up and connected to the bus")
 async def health(request: Request, bus: BusDep, runs: RunsDep) -> Health:
     info = bus.session.info
+    deaf = request.app.state.deaf
     peers, routers = len(info.peers_zid()), len(info.routers_zid())
     alive, _ = bus.counts()
     return Health(
         status="ok" if peers + routers > 0 else "degraded",
         version=VERSION,
         uptime_s=time.monotonic() - request.app.state.started,
-        zenoh=ZenohHealth(zid=str(info.zid()), peers=peers, routers=routers),
+        zenoh=ZenohHealth(
+            zid=str(info.zid()),
+            mode=deaf.mode,
+            peers=peers,
+            routers=routers,
+            warnings=list(deaf.warnings),
+        ),
         boilers_alive=alive,
         runs_active=runs.active(),
     )

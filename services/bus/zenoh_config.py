@@ -32,19 +32,27 @@ from services.bus.codec import DecodeError, Reason, decode, encode
 from services.bus.schemas import BusModel
 
 __all__ = [
+    "CLIENT_CONNECT_TIMEOUT_S",
     "JSON",
+    "MODES",
+    "PROBE_TIMEOUT_S",
+    "Mode",
     "bound_endpoints",
     "check_encoding",
+    "connect_endpoints",
     "declare_json_publisher",
     "declare_sensor_publisher",
     "decode_sample",
     "embedded_config",
     "fleet_config",
+    "probe",
     "publish",
     "put_json",
     "reply_json",
+    "resolve_mode",
     "router_config",
     "service_config",
+    "session_mode",
     "validate_endpoint",
     "wait_for_connection",
     "wait_for_subscribers",
@@ -170,22 +178,107 @@ def router_config(
     return config
 
 
+Mode = Literal["auto", "peer", "client"]
+"""How a service joins zenoh (``--mode``): ``client`` of a router (or of a peer that
+listens), ``peer``, or ``auto``: a client of a router it only connects to, else a peer."""
+MODES: Final = ("auto", "peer", "client")
+CLIENT_CONNECT_TIMEOUT_S: Final = 10.0
+"""How long a client session made here waits, at open, for a router (or listening peer)
+to answer; then ``zenoh.open`` fails with zenoh's ``Unable to connect … Timeout!``."""
+PROBE_TIMEOUT_S: Final = 2.0
+"""How long ``auto`` waits for something to answer at the ``connect`` endpoints."""
+
+
+def _client_config(connect: Sequence[str], timeout_s: float) -> zenoh.Config:
+    return fleet_config(
+        connect,
+        mode="client",
+        overrides={"connect/timeout_ms": {"client": int(timeout_s * 1000)}},
+    )
+
+
+def probe(connect: Sequence[str], *, timeout_s: float = PROBE_TIMEOUT_S) -> str | None:
+    """What answers at the ``connect`` endpoints: ``router`` or ``peer`` (from a short
+    client session), or None when nothing does within ``timeout_s``."""
+    try:
+        with zenoh.open(_client_config(connect, timeout_s)) as session:
+            return "router" if session.info.routers_zid() else "peer"
+    except zenoh.ZError:
+        return None
+
+
+def resolve_mode(mode: Mode | None, *, connect: Sequence[str], listen: Sequence[str]) -> str:
+    """``peer`` or ``client`` for ``mode`` (None: ``auto``) and the endpoints given:
+    ``auto`` is a client when the service only connects (no ``listen``) and what answers
+    there is a router (``probe``), else a peer (a listening peer answers, or nothing
+    does within PROBE_TIMEOUT_S: the embedded layout, as before ``--mode`` existed).
+    ValueError for a mode not in MODES, a client that would listen or connect nowhere."""
+    mode = mode or "auto"
+    if mode not in MODES:
+        raise ValueError(f"bad zenoh mode {mode!r}: expected one of {', '.join(MODES)}")
+    if mode == "auto":
+        return "client" if connect and not listen and probe(connect) == "router" else "peer"
+    if mode == "client" and listen:
+        raise ValueError("a zenoh client cannot listen: drop --listen or use --mode peer")
+    if mode == "client" and not connect:
+        raise ValueError("a zenoh client needs a router or peer to connect to (--connect)")
+    return mode
+
+
+def _configured(config: zenoh.Config, key: str) -> list[str]:
+    """The endpoints at ``key`` (``listen/endpoints``) a config sets for every mode (a
+    list, not zenoh's per-mode defaults), else []."""
+    try:
+        value = json.loads(config.get_json(key))
+    except (zenoh.ZError, ValueError):
+        return []
+    return [str(e) for e in value] if isinstance(value, list) else []
+
+
 def service_config(
     *,
     connect: Sequence[str] = (),
     listen: Sequence[str] = (),
     config_file: str | Path | None = None,
+    mode: Mode | None = None,
 ) -> zenoh.Config:
     """The config for a service started alone (``--connect``, ``--listen``,
-    ``--zenoh-config`` of the CLI): the config file with the endpoints given as
-    overrides, or else an embedded peer on the endpoints given (a peer may also
-    connect to a router)."""
+    ``--zenoh-config``, ``--mode`` of the CLI).
+
+    Without a file: ``mode`` (None: ``auto``, see ``resolve_mode``: it may open a short
+    session to see what answers) decides: a client of the ``connect`` endpoints
+    (``fleet_config``; it waits up to CLIENT_CONNECT_TIMEOUT_S at open for one to
+    answer), or an embedded peer on the endpoints given. With a file:
+    the file with the endpoints given as overrides, keeping the file's own mode unless
+    ``mode`` is given (``auto`` then resolves from the listen endpoints given or the
+    file's)."""
     if config_file is None:
-        return embedded_config(listen=listen, connect=connect)
+        if resolve_mode(mode, connect=connect, listen=listen) == "peer":
+            return embedded_config(listen=listen, connect=connect)
+        return _client_config(connect, CLIENT_CONNECT_TIMEOUT_S)
     overrides: dict[str, object] = {}
     if listen:
         overrides["listen/endpoints"] = _endpoints(listen, "listen")
-    return fleet_config(connect, config_file=config_file, overrides=overrides)
+    config = fleet_config(connect, config_file=config_file, overrides=overrides)
+    if mode is not None:
+        if mode not in MODES:
+            raise ValueError(f"bad zenoh mode {mode!r}: expected one of {', '.join(MODES)}")
+        listens = list(listen) or _configured(config, "listen/endpoints")
+        _set(config, "mode", ("peer" if listens else "client") if mode == "auto" else mode)
+    return config
+
+
+def connect_endpoints(config: zenoh.Config) -> list[str]:
+    """The endpoints a config connects to (for every mode), else []."""
+    return _configured(config, "connect/endpoints")
+
+
+def session_mode(config: zenoh.Config) -> str:
+    """The mode a config asks for (``peer``, ``client``, ``router``)."""
+    try:
+        return str(json.loads(config.get_json("mode")))
+    except (zenoh.ZError, ValueError):
+        return "peer"  # zenoh's default
 
 
 # -- finding out about a session ------------------------------------------------------

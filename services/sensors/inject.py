@@ -26,7 +26,16 @@ from typing import TextIO
 import zenoh
 
 from services.bus import BoilerId, DecodeError, FaultCommand, KeySpace, encode
-from services.bus.zenoh_config import JSON, decode_sample, service_config, wait_for_connection
+from services.bus.hearing import connections, deaf_line
+from services.bus.zenoh_config import (
+    JSON,
+    MODES,
+    connect_endpoints,
+    decode_sample,
+    service_config,
+    session_mode,
+    wait_for_connection,
+)
 from services.sensors.settings import FaultSpecError, parse_fault_spec
 from twin_core.model.fault_kinds import FIXED_TARGET
 
@@ -92,13 +101,28 @@ def main(
     out: TextIO = sys.stdout,
 ) -> int:
     """Send every command, print one line per boiler; 0 if all were accepted."""
-    ok = True
+    ok, unanswered = True, []
     with zenoh.open(config) as session:
         wait_for_connection(session, timeout_s=CONNECT_TIMEOUT_S)
         for key, command in targets:
             answer = send(session, key, command, timeout_s=timeout_s)
             ok &= answer == "accepted"
+            if answer == "no answer":
+                unanswered.append(key)
             print(f"{key}: {command.kind} {command.target} {command.fault_id}: {answer}", file=out)
+        if unanswered:
+            routers, peers = connections(session)
+            line = deaf_line(
+                "inject",
+                f"no simulator answered on {', '.join(unanswered)} in {timeout_s:g} s",
+                mode=session_mode(config),
+                routers=routers,
+                peers=peers,
+                endpoints=connect_endpoints(config),
+                remedy="no simulator serves those boilers: is boiler-twin sensors running, "
+                "with the same --prefix and --vessel and these boilers?",
+            )
+            print(line, file=sys.stderr, flush=True)
     return 0 if ok else 1
 
 
@@ -114,6 +138,11 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--connect", action="append", metavar="ENDPOINT", help="zenoh endpoint")
     p.add_argument("--listen", action="append", metavar="ENDPOINT", help="zenoh endpoint")
     p.add_argument("--zenoh-config", metavar="FILE", help="a zenoh config file (JSON5)")
+    p.add_argument(
+        "--mode",
+        choices=MODES,
+        help="zenoh session mode (default auto: a client when it only connects to a router)",
+    )
     return p.parse_args(argv)
 
 
@@ -122,7 +151,10 @@ def cli(argv: Sequence[str] | None = None) -> int:
     try:
         targets = commands(args.spec, args.vessel, KeySpace(args.prefix))
         config = service_config(
-            connect=args.connect or (), listen=args.listen or (), config_file=args.zenoh_config
+            connect=args.connect or (),
+            listen=args.listen or (),
+            config_file=args.zenoh_config,
+            mode=args.mode,
         )
     except ValueError as err:  # FaultSpecError, KeyExprError, a bad endpoint or file
         print(f"inject: error: {err}", file=sys.stderr)

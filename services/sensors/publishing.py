@@ -22,7 +22,7 @@ receive the same samples either way.
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from typing import Any, Protocol
 
 import numpy as np
@@ -145,7 +145,16 @@ class SampleSink(Protocol):
         """Send the samples emitted; return the number of messages sent."""
         ...
 
+    def matched(self) -> bool:
+        """Whether a subscriber matches any of the sink's publishers."""
+        ...
+
     def close(self) -> None: ...
+
+
+def _matched(pubs: Iterable[Any]) -> bool:
+    # an advanced publisher has no matching status of its own: it counts as matched
+    return any(not hasattr(p, "matching_status") or p.matching_status.matching for p in pubs)
 
 
 def _declare(
@@ -192,6 +201,9 @@ class ZenohSampleSink:
             pubs[i][j].put(text)
         return len(messages)
 
+    def matched(self) -> bool:
+        return _matched(pub for row in self._pubs for pub in row)
+
     def close(self) -> None:
         for row in self._pubs:
             for pub in row:
@@ -221,6 +233,9 @@ class ZenohBatchSink:
             pubs[i].put(text)
         return len(messages)
 
+    def matched(self) -> bool:
+        return _matched(self._pubs)
+
     def close(self) -> None:
         for pub in self._pubs:
             pub.undeclare()
@@ -243,6 +258,9 @@ class MemorySink:
         batches = self.wire.batch_messages(samples)
         self.payloads.extend(batches)
         return len(batches)
+
+    def matched(self) -> bool:
+        return True
 
     def close(self) -> None:
         pass

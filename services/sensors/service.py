@@ -37,10 +37,13 @@ import numpy as np
 import zenoh
 
 from services.bus import BoilerId, DecodeError, KeySpace, encode
+from services.bus.hearing import DeafWatch
 from services.bus.schemas import FaultTruth
 from services.bus.zenoh_config import (
     JSON,
+    connect_endpoints,
     put_json,
+    session_mode,
     wait_for_connection,
 )
 from services.sensors.commands import FaultIntake
@@ -306,14 +309,6 @@ def _open(config: zenoh.Config, problems: list[str]) -> Iterator[zenoh.Session]:
             _log(f"closing the zenoh session: {err}")
 
 
-def _connect_endpoints(config: zenoh.Config) -> list[str]:
-    try:
-        value = json.loads(config.get_json("connect/endpoints"))
-    except (zenoh.ZError, ValueError):
-        return []
-    return list(value) if isinstance(value, list) else []
-
-
 @dataclass(frozen=True)
 class Identity:
     """Who the gateway is: its name and the boot id of this start (53 random bits, so
@@ -404,6 +399,43 @@ def _sinks(
     return sinks
 
 
+class _Hearing:
+    """Whether any subscriber matches the sinks' publishers, looked at once a second
+    until one does; the warning (once) when none did within ``deaf_after_s``."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        config: zenoh.Config,
+        settings: SensorSettings,
+        keys: KeySpace,
+        sinks: Sequence[SampleSink],
+        summary: Summary,
+    ) -> None:
+        self.session, self.sinks, self.summary = session, sinks, summary
+        self.next_look = 0.0
+        self.watch = DeafWatch(
+            "sensors",
+            f"no subscriber matches the publishers on {keys.sensors(vessel=settings.vessel)}",
+            "no twin or other subscriber listens there: start boiler-twin twin with the "
+            "same --prefix and --vessel",
+            session_mode(config),
+            connect_endpoints(config),
+            time.monotonic(),
+            settings.deaf_after_s,
+        )
+
+    def __call__(self, now: float) -> None:
+        if self.watch.heard or now < self.next_look:
+            return
+        self.next_look = now + 1.0
+        heard = any(sink.matched() for sink in self.sinks)
+        warning = self.watch.check(self.session, heard, now)
+        if warning:
+            print(warning, file=sys.stderr, flush=True)
+            self.summary.problems.append(warning)
+
+
 class _Truths:
     """Publishes fault truths as the book reports them, and logs each."""
 
@@ -429,6 +461,7 @@ def _loop(
     h: _Handlers,
     stop: threading.Event,
     per_signal: np.ndarray,
+    hearing: _Hearing,
 ) -> None:
     """Step the fleet and publish until ``stop`` or the duration; fills the summary."""
     fleet, book, intake, summary = setup.fleet, h.book, h.intake, truths.summary
@@ -459,6 +492,7 @@ def _loop(
                 break
         else:
             summary.max_lag_s = max(summary.max_lag_s, now - due)
+        hearing(now)
         if settings.status_every_s > 0 and now >= next_status:
             next_status = now + settings.status_every_s
             _log(
@@ -499,7 +533,7 @@ def main(
         entities = _declare(session, settings, keys, setup, handlers)
         truths = _Truths(session, keys, setup, summary)
         try:
-            if _connect_endpoints(config):
+            if connect_endpoints(config):
                 if not wait_for_connection(session, timeout_s=CONNECT_TIMEOUT_S):
                     _log(f"no peer or router after {CONNECT_TIMEOUT_S:g} s; publishing anyway")
                 time.sleep(SETTLE_S)
@@ -513,7 +547,8 @@ def main(
             print(f"sensors: {message}", flush=True)
             if ready is not None:
                 ready(message)
-            _loop(settings, setup, sinks, truths, handlers, stop, per_signal)
+            hearing = _Hearing(session, config, settings, keys, sinks, summary)
+            _loop(settings, setup, sinks, truths, handlers, stop, per_signal, hearing)
             if not stop.is_set():  # the run ended by itself: let the queues drain
                 time.sleep(CLOSE_LINGER_S)
         finally:

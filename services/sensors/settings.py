@@ -14,6 +14,7 @@ from typing import Literal
 from pydantic import Field, ValidationError
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from services.bus.hearing import DEAF_AFTER_S
 from services.bus.keys import Prefix, Vessel
 from twin_core.model.fault_kinds import FAULT_KINDS, NO_MAGNITUDE
 from twin_core.model.scenario import FaultSpec
@@ -48,6 +49,11 @@ class SensorSettings(BaseSettings):
     publish: Publish = "samples"
     history: int = Field(default=0, ge=0, le=10_000, description="samples cached per key")
     status_every_s: float = Field(default=30.0, ge=0, description="wall s between status")
+    deaf_after_s: float = Field(
+        default=DEAF_AFTER_S,
+        ge=0,
+        description="wall s after start before sensors no subscriber matches warn (0: never)",
+    )
     source: str | None = Field(
         default=None,
         max_length=128,

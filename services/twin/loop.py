@@ -22,6 +22,8 @@ import zenoh
 
 from dashboards.live import TwinRecorder
 from services.bus import BoilerId, KeySpace
+from services.bus.hearing import DeafWatch
+from services.bus.zenoh_config import connect_endpoints, session_mode
 from services.journal.store import Journal
 from services.sensors.service import stop_on_signals
 from services.twin.intake import Intake, Item, drain, drain_limit
@@ -68,6 +70,8 @@ class TwinLoop:
     bell: Doorbell
     subs: list[Any]
     entities: ExitStack
+    session: zenoh.Session
+    deaf: DeafWatch
 
     def __init__(self, settings: TwinSettings, *, stop: threading.Event, out: TextIO) -> None:
         self.settings, self.stop, self.out = settings, stop, out
@@ -128,6 +132,18 @@ class TwinLoop:
         started = time.monotonic()
         self.last_status = self.last_sample = started
         with zenoh.open(config) as session, stop_on_signals(self.stop, self.caught):
+            self.session = session
+            gateways = self.keys.sensor_alives(vessel=self.settings.vessel)
+            self.deaf = DeafWatch(
+                "twin",
+                f"no gateway heard (no sensor sample, no liveliness token on {gateways})",
+                "no gateway publishes there: start boiler-twin sensors with the same "
+                "--prefix and --vessel",
+                session_mode(config),
+                connect_endpoints(config),
+                started,
+                self.settings.deaf_after_s,
+            )
             self._declare(session)
             # everything built so far lives as long as the twin: out of the collector's
             # sight, so that a full collection does not walk it in the middle of a burst
@@ -302,6 +318,10 @@ class TwinLoop:
                 health = self.journal.flush()  # a retry; its own pace (retry_every_s)
             journal_fault = not health.ok
         silent = self.feed.silent_s(now)
+        heard = self.intake.messages > 0 or bool(self.feed.token_seen.any())
+        warning = self.deaf.check(self.session, heard, now)
+        if warning:
+            print(warning, file=self.out, flush=True)
         with self.lock:
             trs = self.twin.watch(silent, journal_fault, clock if np.isfinite(clock) else 0.0)
             self.alarms(trs)
@@ -340,5 +360,6 @@ class TwinLoop:
         summary.excluded = twin.counters.excluded
         summary.queries = self.queries.count
         summary.recording = str(self.settings.rrd) if self.settings.rrd is not None else None
+        summary.warnings = list(self.deaf.warnings)
         log(f"stopped by {summary.stopped_by}", self.out)
         return summary

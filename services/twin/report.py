@@ -41,6 +41,7 @@ class Summary:
     queries: int = 0
     stopped_by: str = ""
     recording: str | None = None
+    warnings: list[str] = field(default_factory=list)
 
     def to_text(self) -> str:
         lines = [
@@ -56,6 +57,7 @@ class Summary:
         ]
         if self.recording:
             lines.append(f"  recording: {self.recording}")
+        lines += [f"  {w}" for w in self.warnings]
         return "\n".join(lines)
 
 

@@ -7,6 +7,7 @@ from pathlib import Path
 from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from services.bus.hearing import DEAF_AFTER_S
 from services.bus.keys import Prefix, Vessel
 from twin_core.model.models import MODELS
 
@@ -53,6 +54,11 @@ class TwinSettings(BaseSettings):
     )
     watch_every_s: float = Field(
         default=0.25, gt=0, le=10, description="wall s between feed and journal watches"
+    )
+    deaf_after_s: float = Field(
+        default=DEAF_AFTER_S,
+        ge=0,
+        description="wall s after start before a twin that heard no gateway warns (0: never)",
     )
     feed_grace_s: float = Field(
         default=10.0, ge=0, description="wall s after start before a boiler never heard is lost"

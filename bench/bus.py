@@ -2,10 +2,14 @@
 
     .venv/bin/python bench/bus.py                 # 1,000 boilers, about 2 minutes on 2 cores
     .venv/bin/python bench/bus.py --boilers 100 --steps 30 --paced-s 5   # a smoke run
+    .venv/bin/python bench/bus.py --router        # also every row through a zenoh router
 
 A subscriber runs in a second process (an embedded peer listening on 127.0.0.1, as a
 twin would) and counts every sample it receives by boiler and signal, checking that each
-signal's sequence numbers follow on without a gap. This process publishes to it, in turn:
+signal's sequence numbers follow on without a gap. With ``--router``, every row is also
+measured through a Python router process (``services.bus.router``, standing in for
+zenohd), the subscriber and the publishers its clients (``--connect`` alone, the
+services' default mode), in the same run. This process publishes to it, in turn:
 
 * **bare zenoh**: a tight loop of ``Publisher.put`` over payloads built beforehand by the
   sensors service's own wire code (``services.sensors.publishing.Wire``) from a simulated
@@ -52,10 +56,12 @@ import numpy as np  # noqa: E402
 import zenoh  # noqa: E402
 
 from services.bus import KeySpace  # noqa: E402
+from services.bus.router import RouterProcess  # noqa: E402
 from services.bus.zenoh_config import (  # noqa: E402
     JSON,
     bound_endpoints,
     embedded_config,
+    fleet_config,
     wait_for_connection,
 )
 from services.sensors.publishing import Wire  # noqa: E402
@@ -122,15 +128,21 @@ class Tally:
             }
 
 
-def subscriber() -> int:
-    """Listen on loopback, subscribe to every sensor key and batch; answer RESET and
-    REPORT on stdin until it closes."""
+def subscriber(router: str | None) -> int:
+    """Listen on loopback (or be a client of ``router``), subscribe to every sensor key
+    and batch; answer RESET and REPORT on stdin until it closes."""
     tally = Tally()
     keys = KeySpace()
-    with zenoh.open(embedded_config(listen=["tcp/127.0.0.1:0"], admin_space=True)) as session:
+    config = (
+        embedded_config(listen=["tcp/127.0.0.1:0"], admin_space=True)
+        if router is None
+        else fleet_config([router])
+    )
+    with zenoh.open(config) as session:
         session.declare_subscriber(keys.sensors(), tally.on_sample)
         session.declare_subscriber(keys.sensor_batches(), tally.on_sample)
-        print(f"READY {bound_endpoints(session)[0]}", flush=True)
+        endpoint = bound_endpoints(session)[0] if router is None else router
+        print(f"READY {endpoint}", flush=True)
         for line in sys.stdin:
             if line.strip() == "RESET":
                 with tally.lock:
@@ -144,10 +156,12 @@ def subscriber() -> int:
 class Subscriber:
     """The subscriber process, driven over its stdin and stdout."""
 
-    def __init__(self) -> None:
+    def __init__(self, router: str | None = None) -> None:
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        self.router = router
+        via = [] if router is None else ["--connect", router]
         self.proc = subprocess.Popen(
-            [sys.executable, __file__, "--role", "subscriber"],
+            [sys.executable, __file__, "--role", "subscriber", *via],
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             text=True,
@@ -188,6 +202,17 @@ class Subscriber:
         self.proc.stdin.close()
         self.proc.wait(timeout=10)
 
+    def config(self) -> zenoh.Config:
+        """A publisher's session: a peer connecting to the subscriber, or a client of
+        the router."""
+        if self.router is None:
+            return embedded_config(connect=[self.endpoint])
+        return fleet_config([self.router])
+
+    @property
+    def via(self) -> str:
+        return "embedded" if self.router is None else "router"
+
 
 # -- the publishers -------------------------------------------------------------------
 
@@ -196,6 +221,7 @@ class Subscriber:
 class Row:
     path: str
     kind: str  # "samples" or "batches"
+    via: str  # "embedded" or "router"
     samples: int
     messages: int
     wall_s: float
@@ -258,12 +284,12 @@ def payloads(settings: SensorSettings, steps: int) -> tuple[list[list[tuple[str,
     return out, wire
 
 
-def bare(endpoint: str, settings: SensorSettings, steps: list[list[tuple[str, str]]]) -> Row:
+def bare(sub: Subscriber, settings: SensorSettings, steps: list[list[tuple[str, str]]]) -> Row:
     """Put the payloads as fast as zenoh takes them, from declared publishers."""
     keys = {k for step in steps for k, _ in step}
     flat = [(k, p) for step in steps for k, p in step]
     n_samples = sum(p.count('"seq":') for _, p in flat)
-    with zenoh.open(embedded_config(connect=[endpoint])) as session:
+    with zenoh.open(sub.config()) as session:
         wait_for_connection(session, timeout_s=10.0)
         pubs = {
             k: session.declare_publisher(
@@ -279,22 +305,22 @@ def bare(endpoint: str, settings: SensorSettings, steps: list[list[tuple[str, st
         wall, cpu = time.perf_counter() - t0, cpu_s() - c0
         for pub in pubs.values():
             pub.undeclare()  # type: ignore[no-untyped-call]
-    return Row("bare zenoh", settings.publish, n_samples, len(flat), wall, cpu, {})
+    return Row("bare zenoh", settings.publish, sub.via, n_samples, len(flat), wall, cpu, {})
 
 
-def service(endpoint: str, settings: SensorSettings) -> Row:
+def service(sub: Subscriber, settings: SensorSettings) -> Row:
     """The sensors service's main loop, as ``boiler-twin sensors`` runs it; its own
     summary tells the loop's wall and CPU time (building the fleet, connecting and
     closing the session aside, as for the bare loop)."""
     with contextlib.redirect_stdout(io.StringIO()):  # its "ready" line
-        summary = run_service(embedded_config(connect=[endpoint]), settings)
+        summary = run_service(sub.config(), settings)
     n = sum(summary.samples.values())
     note = ""
     if settings.speed < 1e5:
         note = f"{summary.achieved_speed:.3f} | {summary.max_lag_s * 1e3:.0f} ms"
     path = "service" if settings.speed >= 1e5 else "service, paced (speed 1)"
-    return Row(path, settings.publish, n, summary.messages, summary.wall_s, summary.cpu_s, {},
-               note)  # fmt: skip
+    return Row(path, settings.publish, sub.via, n, summary.messages, summary.wall_s,
+               summary.cpu_s, {}, note)  # fmt: skip
 
 
 def measure(sub: Subscriber, run: Callable[[], Row]) -> Row:
@@ -317,19 +343,20 @@ def table(rows: list[Row], boilers: int) -> str:
     """Unpaced rows with their ratios to bare zenoh, then the paced rows."""
     full_rate = 38.0 * boilers
     lines = [
-        "| path | messages of | samples | messages | published samples/s "
+        "| path | via | messages of | samples | messages | published samples/s "
         "| received samples/s | received vs bare | publisher CPU per sample "
         "| samples/s per core | per core vs bare | × full rate per core | lost | gaps |",
-        "|" + "---|" * 13,
+        "|" + "---|" * 14,
     ]
-    bare_rows = {r.kind: r for r in rows if r.path == "bare zenoh"}
+    bare_rows = {(r.kind, r.via): r for r in rows if r.path == "bare zenoh"}
     for r in rows:
         if r.path.startswith("service, paced"):
             continue
-        base = bare_rows[r.kind]
+        base = bare_rows[r.kind, r.via]
         per_core = r.samples / r.cpu_s
         lines.append(
-            f"| {r.path} | {r.kind} | {r.samples:,} | {r.messages:,} | {si(r.published_per_s)} "
+            f"| {r.path} | {r.via} | {r.kind} | {r.samples:,} | {r.messages:,} "
+            f"| {si(r.published_per_s)} "
             f"| {si(r.received_per_s)} | {r.received_per_s / base.received_per_s:.2f} "
             f"| {r.cpu_s / r.samples * 1e6:.2f} µs | {si(per_core)} "
             f"| {per_core / (base.samples / base.cpu_s):.2f} | {per_core / full_rate:.1f} "
@@ -340,15 +367,16 @@ def table(rows: list[Row], boilers: int) -> str:
         f"Paced: every sensor of {boilers:,} boilers at its full rate ({si(full_rate)} "
         "samples/s) in real time.",
         "",
-        "| path | messages of | samples | messages | received samples/s | achieved speed "
-        "| max lag | publisher CPU | lost | gaps |",
-        "|" + "---|" * 10,
+        "| path | via | messages of | samples | messages | received samples/s "
+        "| achieved speed | max lag | publisher CPU | lost | gaps |",
+        "|" + "---|" * 11,
     ]
     for r in rows:
         if not r.path.startswith("service, paced"):
             continue
         lines.append(
-            f"| {r.path} | {r.kind} | {r.samples:,} | {r.messages:,} | {si(r.received_per_s)} "
+            f"| {r.path} | {r.via} | {r.kind} | {r.samples:,} | {r.messages:,} "
+            f"| {si(r.received_per_s)} "
             f"| {r.note} | {r.cpu_s / r.wall_s:.0%} of a core | {r.lost} "
             f"| {r.received['gaps']} |"
         )
@@ -362,31 +390,40 @@ def main() -> int:
     ap.add_argument("--steps", type=int, default=60, help="plant steps (0.1 s) per unpaced run")
     ap.add_argument("--paced-s", type=float, default=10.0, help="sensor s of the paced runs")
     ap.add_argument("--repeat", type=int, default=3, help="unpaced runs, the best kept")
+    ap.add_argument("--router", action="store_true", help="also every row through a router")
+    ap.add_argument("--connect", help=argparse.SUPPRESS)  # the subscriber's router
     args = ap.parse_args()
     if args.role == "subscriber":
-        return subscriber()
+        return subscriber(args.connect)
 
     load = os.getloadavg()[0]
     print(f"bus benchmark: {args.boilers} boilers, {os.cpu_count()} cores, load {load:.1f}")
-    sub = Subscriber()
+    router = RouterProcess() if args.router else None
+    subs = [Subscriber()] + ([Subscriber(router.endpoint)] if router is not None else [])
     rows: list[Row] = []
     try:
         for kind in ("samples", "batches"):
             unpaced = settings_for(args.boilers, 1e6, args.steps * 0.1, kind)
             steps, _ = payloads(unpaced, args.steps)
-            tries = [measure(sub, partial(bare, sub.endpoint, unpaced, steps))]
-            tries += [measure(sub, partial(bare, sub.endpoint, unpaced, steps))
-                      for _ in range(args.repeat - 1)]  # fmt: skip
-            rows.append(max(tries, key=lambda r: r.received_per_s))
+            # embedded and router rows alternate, so that both see the same machine load
+            for sub in subs:
+                tries = [measure(sub, partial(bare, sub, unpaced, steps))
+                         for _ in range(args.repeat)]  # fmt: skip
+                rows.append(max(tries, key=lambda r: r.received_per_s))
             del steps
-            tries = [measure(sub, partial(service, sub.endpoint, unpaced))
-                     for _ in range(args.repeat)]  # fmt: skip
-            rows.append(max(tries, key=lambda r: r.received_per_s))
+            for sub in subs:
+                tries = [measure(sub, partial(service, sub, unpaced))
+                         for _ in range(args.repeat)]  # fmt: skip
+                rows.append(max(tries, key=lambda r: r.received_per_s))
             paced = settings_for(args.boilers, 1.0, args.paced_s, kind)
-            rows.append(measure(sub, partial(service, sub.endpoint, paced)))
+            for sub in subs:
+                rows.append(measure(sub, partial(service, sub, paced)))
             print(f"  {kind}: done", file=sys.stderr, flush=True)
     finally:
-        sub.close()
+        for sub in subs:
+            sub.close()
+        if router is not None:
+            router.close()
     print(table(rows, args.boilers))
     lost = sum(r.lost for r in rows) + sum(int(r.received["gaps"]) for r in rows)
     print(f"samples lost or missing over all runs: {lost}")

@@ -2,6 +2,12 @@
 
     .venv/bin/python bench/twin.py            # about 3 minutes on 2 cores
     .venv/bin/python bench/twin.py --quick    # smaller fleets, shorter runs
+    .venv/bin/python bench/twin.py --quick --router   # each row also through a router
+
+With ``--router``, every row is measured twice in the same run, alternating: embedded
+(the twin listens, the others connect to it as peers) and through a Python zenoh router
+process (``services.bus.router``, standing in for zenohd) that every process joins with
+``--connect`` alone, i.e. as its client (the services' default mode).
 
 1. Throughput. ``boiler-twin twin`` and ``boiler-twin sensors --publish batches`` run as
    two processes over zenoh on loopback, at full sensor rates (10 Hz pressure and
@@ -54,7 +60,13 @@ sys.path.insert(0, str(ROOT))
 import zenoh  # noqa: E402
 
 from services.bus import BoilerId, KeySpace  # noqa: E402
-from services.bus.zenoh_config import JSON, declare_json_publisher, embedded_config  # noqa: E402
+from services.bus.router import RouterProcess  # noqa: E402
+from services.bus.zenoh_config import (  # noqa: E402
+    JSON,
+    declare_json_publisher,
+    embedded_config,
+    fleet_config,
+)
 from services.sensors.publishing import Wire  # noqa: E402
 from services.sensors.service import build  # noqa: E402
 from services.sensors.settings import SensorSettings  # noqa: E402
@@ -129,16 +141,31 @@ def json_summary(proc: subprocess.Popen[str], timeout_s: float) -> dict[str, Any
     return summary
 
 
-def throughput(n: int, duration_s: float, forecast_every: str) -> dict[str, float]:
-    """The twin's CPU share of one core serving n boilers at speed 1, and its losses."""
+ROUTER_PREFIX = "router:"
+"""An endpoint argument of the echo and the floor meaning: join this router as a client."""
+
+
+def serving_config(endpoint: str) -> zenoh.Config:
+    """A listening peer on ``endpoint``, or a client of the router of ``router:EP``."""
+    if endpoint.startswith(ROUTER_PREFIX):
+        return fleet_config([endpoint.removeprefix(ROUTER_PREFIX)])
+    return embedded_config(listen=[endpoint])
+
+
+def throughput(
+    n: int, duration_s: float, forecast_every: str, router: str | None = None
+) -> dict[str, float]:
+    """The twin's CPU share of one core serving n boilers at speed 1, and its losses;
+    through ``router`` if given (the twin and the sensors its clients)."""
     ep = f"tcp/127.0.0.1:{free_port()}"
+    joins = ("--listen", ep) if router is None else ("--connect", router)
     twin = service(
-        "twin", "--boilers", str(n), "--listen", ep, "--status-every", "0", "--json-summary",
+        "twin", "--boilers", str(n), *joins, "--status-every", "0", "--json-summary",
         "--lateness", "0.2", "--forecast-every", forecast_every,
     )  # fmt: skip
     wait_line(twin, "twin: ready")
     sensors = service(
-        "sensors", "--boilers", str(n), "--connect", ep, "--publish", "batches",
+        "sensors", "--boilers", str(n), "--connect", router or ep, "--publish", "batches",
         "--duration", str(duration_s + 5.0), "--status-every", "0", "--json-summary",
     )  # fmt: skip
     wait_line(sensors, "sensors: ready", stream="stdout")
@@ -179,7 +206,7 @@ def _answerer(session: zenoh.Session, to_key: Callable[[str], str]) -> Callable[
 def echo(listen: str) -> None:
     """The ping-pong peer: every message on bench/ping/** comes back on bench/pong/**,
     padded to the size its header asks for (``SENT_AT,SIZE,``: a state document's)."""
-    with zenoh.open(embedded_config(listen=[listen])) as session:
+    with zenoh.open(serving_config(listen)) as session:
         answer = _answerer(session, lambda key: "bench/pong/" + key.split("/", 2)[2])
 
         def on_ping(sample: zenoh.Sample) -> None:
@@ -201,7 +228,7 @@ def floor(listen: str, template: str) -> None:
     states = doc["states"]
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
-    with zenoh.open(embedded_config(listen=[listen])) as session:
+    with zenoh.open(serving_config(listen)) as session:
         answer = _answerer(session, lambda key: KEYS.state(KEYS.parse(key).boiler_id))
 
         def on_batch(sample: zenoh.Sample) -> None:
@@ -222,7 +249,11 @@ def floor(listen: str, template: str) -> None:
 
 
 def latency(
-    n: int, seconds: float, pin: bool = False, template: Path | None = None
+    n: int,
+    seconds: float,
+    pin: bool = False,
+    template: Path | None = None,
+    router: str | None = None,
 ) -> dict[str, np.ndarray]:
     """Per-sample latency to the state [s], and the bare ping-pong round trips [s].
 
@@ -231,15 +262,19 @@ def latency(
     both paths carry the same traffic through the same CPUs at the same moments.
     pin: the twin on a CPU of its own, this process and the echo on the others (the
     twin's work then no longer delays the bare round trip's processes).
+    router: every process a client of that router instead (both paths through it).
     """
     ep_twin = f"tcp/127.0.0.1:{free_port()}"
     ep_echo = f"tcp/127.0.0.1:{free_port()}"
+    if router is not None:  # the twin, the floor and the echo join the router
+        ep_twin = ep_echo = ROUTER_PREFIX + router
     split = split_cpus() if pin else None
     mine = os.sched_getaffinity(0)
     if template is None:
         TEMPLATE.unlink(missing_ok=True)  # the floor's template is this run's, or none
+        joins = ("--listen", ep_twin) if router is None else ("--connect", router)
         twin = service(
-            "twin", "--boilers", str(n), "--listen", ep_twin, "--status-every", "0",
+            "twin", "--boilers", str(n), *joins, "--status-every", "0",
             "--lateness", "0", "--state-every", "0", "--forecast-every", FORECAST_EVERY,
             "--json-summary",
             cpus=split[0] if split else None,
@@ -282,7 +317,9 @@ def latency(
     def on_pong(sample: zenoh.Sample) -> None:
         pongs.append((time.perf_counter(), sample.payload.to_bytes()))
 
-    config = embedded_config(connect=[ep_twin, ep_echo])
+    config = (
+        embedded_config(connect=[ep_twin, ep_echo]) if router is None else fleet_config([router])
+    )
     with zenoh.open(config) as session:
         session.declare_subscriber(KEYS.states(vessel="aurora"), on_state)
         session.declare_subscriber("bench/pong/**", on_pong)
@@ -361,6 +398,7 @@ def main() -> int:
     ap.add_argument("--only", choices=("throughput", "latency"), help="run one part only")
     ap.add_argument("--echo", metavar="ENDPOINT", help=argparse.SUPPRESS)
     ap.add_argument("--floor", nargs=2, metavar=("ENDPOINT", "TEMPLATE"), help=argparse.SUPPRESS)
+    ap.add_argument("--router", action="store_true", help="each row also through a router")
     args = ap.parse_args()
     if args.echo:
         echo(args.echo)
@@ -368,68 +406,89 @@ def main() -> int:
     if args.floor:
         floor(*args.floor)
         return 0
-    if args.only != "latency":
-        throughput_table(args.quick)
-    if args.only != "throughput":
-        latency_table(args.quick)
+    router = RouterProcess() if args.router else None
+    vias: list[str | None] = [None] + ([router.endpoint] if router is not None else [])
+    try:
+        if args.only != "latency":
+            throughput_table(args.quick, vias)
+        if args.only != "throughput":
+            latency_table(args.quick, vias)
+    finally:
+        if router is not None:
+            router.close()
     return 0
 
 
-def throughput_table(quick: bool) -> None:
+def via_name(router: str | None) -> str:
+    return "embedded" if router is None else "router"
+
+
+def throughput_table(quick: bool, vias: list[str | None]) -> None:
     fleets = (100,) if quick else (100, 1000)
     duration = 15.0 if quick else 30.0
     print(f"## Throughput: twin process, sensors at full rates, speed 1, {duration:g} s\n")
     print("Forecasts (600 s ahead, 5 s step, every boiler) every 1 s, and every 10 s.\n")
     print(
-        "| boilers | forecast every s | twin CPU share of one core | boilers per core "
+        "| boilers | forecast every s | via | twin CPU share of one core | boilers per core "
         "| samples in / sent "
         "| missed | rejected | sensors' max lag s |"
     )
-    print("|---:|---:|---:|---:|---:|---:|---:|---:|")
-    for n, every in ((n, every) for n in fleets for every in ("1", "10")):
-        r = throughput(n, duration, every)
+    print("|---:|---:|---|---:|---:|---:|---:|---:|---:|")
+    for n, every, via in ((n, e, v) for n in fleets for e in ("1", "10") for v in vias):
+        r = throughput(n, duration, every, via)
         per_core = n / r["cpu_share"]
         print(
-            f"| {n:,} | {every} | {r['cpu_share']:.2f} | {per_core:,.0f} | "
+            f"| {n:,} | {every} | {via_name(via)} | {r['cpu_share']:.2f} | {per_core:,.0f} | "
             f"{r['samples_in']:,.0f} / {r['samples_sent']:,.0f} | {r['missed']:.0f} | "
             f"{r['rejected']:.0f} | {r['sensor_lag_s']:.2f} |",
             flush=True,
         )
 
 
-def latency_table(quick: bool) -> None:
+def latency_table(quick: bool, vias: list[str | None]) -> None:
     n, seconds = 100, (10.0 if quick else 20.0)
     print(
         f"\n## Latency: {n} boilers, a scan every 0.1 s, alternately to the twin and to the "
         f"echo, for {2 * seconds:g} s; lateness 0\n"
     )
-    print("| CPUs | path | samples | p50 ms | p99 ms |")
-    print("|---|---|---:|---:|---:|")
-    added: dict[tuple[str, str], float] = {}
-    forecasts: dict[str, str] = {}
+    print("| CPUs | via | path | samples | p50 ms | p99 ms |")
+    print("|---|---|---|---:|---:|---:|")
+    added: dict[tuple[str, str, str], float] = {}
+    forecasts: dict[tuple[str, str], str] = {}
     for pin in (False, True) if split_cpus() else (False,):
         cpus = "the twin on its own" if pin else "shared"
         for who, template in (("twin", None), ("floor", TEMPLATE)):
-            lat = latency(n, seconds, pin, template)
-            path = (
-                "sample → twin → state (round trip)"
-                if template is None
-                else "sample → floor (decode, document, put) → state"
-            )
-            for name, key in ((path, "state"), ("bare zenoh ping-pong", "ping")):
-                v = lat[key] * 1e3
-                p50, p99 = np.percentile(v, 50), np.percentile(v, 99)
-                print(f"| {cpus} | {name} | {len(v):,} | {p50:.2f} | {p99:.2f} |", flush=True)
-            added[who, cpus] = np.percentile(lat["state"], 99) - np.percentile(lat["ping"], 99)
-            if template is None:
-                done, due = lat["forecasts"]
-                forecasts[cpus] = f"{done:.0f} of the fleet's forecasts out, {due:.0f} due"
+            for via in vias:
+                lat = latency(n, seconds, pin, template, via)
+                path = (
+                    "sample → twin → state (round trip)"
+                    if template is None
+                    else "sample → floor (decode, document, put) → state"
+                )
+                name_via = via_name(via)
+                for name, key in ((path, "state"), ("bare zenoh ping-pong", "ping")):
+                    v = lat[key] * 1e3
+                    p50, p99 = np.percentile(v, 50), np.percentile(v, 99)
+                    print(
+                        f"| {cpus} | {name_via} | {name} | {len(v):,} | {p50:.2f} | {p99:.2f} |",
+                        flush=True,
+                    )
+                state_p99, ping_p99 = (
+                    np.percentile(lat["state"], 99),
+                    np.percentile(lat["ping"], 99),
+                )
+                added[who, cpus, name_via] = state_p99 - ping_p99
+                if template is None:
+                    done, due = lat["forecasts"]
+                    forecasts[cpus, name_via] = (
+                        f"{done:.0f} of the fleet's forecasts out, {due:.0f} due"
+                    )
     print()
-    for cpus, text in forecasts.items():
-        print(f"forecasts ({cpus} CPUs): {text}")
-    for (who, cpus), a in added.items():
+    for (cpus, name_via), text in forecasts.items():
+        print(f"forecasts ({cpus} CPUs, {name_via}): {text}")
+    for (who, cpus, name_via), a in added.items():
         aim = " (aim: within 2 ms)" if who == "twin" else " (no filter: the floor)"
-        print(f"added p99 latency of the {who} ({cpus} CPUs): {a * 1e3:.2f} ms{aim}")
+        print(f"added p99 latency of the {who} ({cpus} CPUs, {name_via}): {a * 1e3:.2f} ms{aim}")
 
 
 if __name__ == "__main__":

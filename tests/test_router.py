@@ -145,7 +145,8 @@ def test_peers_through_a_router_are_deaf_and_every_service_says_so(
         assert "inject: warning: no simulator answered" in inject.output()
         assert cause in inject.output()
 
-        assert twin.stop() == 0
-        assert sensors.stop() == 0
+        # on a loaded machine a deaf peer's close was once seen to take over 20 s
+        assert twin.stop(timeout_s=60.0) == 0
+        assert sensors.stop(timeout_s=60.0) == 0
         assert twin.output().count("twin: warning:") == 2  # the line, and in the summary
         assert "problem: sensors: warning: no subscriber matches" in sensors.output()

@@ -198,7 +198,11 @@ def run_link_cut(tmp_path: Path, cut_s: float, *, silent: bool = False) -> dict[
             for key, docs in v.items():
                 want = [_ident(kind, d) for d in docs]
                 got = [_ident(kind, d) for d in s.get(key, [])]
-                assert len(got) == len(set(got)), f"{key}: duplicates ashore"
+                twice = sorted({g for g in got if got.count(g) > 1})
+                aboard_twice = sorted({w for w in want if want.count(w) > 1})
+                assert not twice, (
+                    f"{key}: duplicates ashore {twice[:5]} (aboard {aboard_twice[:5]})"
+                )
                 # ashore, every document aboard, in the same order (shore may hold
                 # more from before the vessel's recorder started: the caches' history)
                 assert got[len(got) - len(want) :] == want, f"{key}: ashore differs"

@@ -17,8 +17,10 @@ The record, one directory (``--out``):
   twin's liveliness token.
 
 A message that is not JSON, or not ``application/json``, is counted by its reason and not
-written. Lines wait in memory while the disk refuses them (full, read-only) and are
-written when it takes them again; past ``max_buffered`` the oldest are dropped, counted.
+written; so is a publisher's message that came twice (by its source's sequence number:
+a history query can race the live message when a publisher is found). Lines wait in
+memory while the disk refuses them (full, read-only) and are written when it takes them
+again; past ``max_buffered`` the oldest are dropped, counted.
 """
 
 from __future__ import annotations
@@ -85,6 +87,25 @@ def print_summary(summary: Summary, *, as_json: bool = False, out: TextIO = sys.
     print(json.dumps(asdict(summary)) if as_json else summary.to_text(), file=out, flush=True)
 
 
+class _Window:
+    """The last ``size`` sequence numbers seen of one publisher."""
+
+    def __init__(self, size: int = 4096) -> None:
+        self._order: deque[int] = deque()
+        self._set: set[int] = set()
+        self._size = size
+
+    def add(self, sn: int) -> bool:
+        """False if ``sn`` was seen already; else remember it."""
+        if sn in self._set:
+            return False
+        self._set.add(sn)
+        self._order.append(sn)
+        if len(self._order) > self._size:
+            self._set.discard(self._order.popleft())
+        return True
+
+
 class Recorder:
     """The subscribers, the lines waiting for the disk, and the writer that takes them."""
 
@@ -98,10 +119,24 @@ class Recorder:
         self._rejected: Counter[str] = Counter()
         self._missed: Counter[str] = Counter()
         self._files: dict[Path, Any] = {}
+        self._seen: dict[str, _Window] = {}
 
     # -- on zenoh's threads -------------------------------------------------------------
 
+    def _once(self, sample: zenoh.Sample) -> bool:
+        """Whether this sample is new: a publisher's sample that came twice (a history
+        query racing the live sample when a publisher is found) is counted, not kept."""
+        info = sample.source_info
+        if info is None:
+            return True
+        with self._lock:
+            seen = self._seen.setdefault(str(info.source_id), _Window())
+            return seen.add(int(info.source_sn))
+
     def _take(self, kind: Kind, sample: zenoh.Sample) -> None:
+        if not self._once(sample):
+            self._reject("duplicate")
+            return
         key = str(sample.key_expr)
         try:
             parsed = self.keys.parse(key)

@@ -33,14 +33,14 @@ time has passed, ``degraded`` while a measured signal is stale, ``stale`` when e
 measured signal is.
 
 The stream aligner (twin_core.twin.stream.StreamAligner) keeps its bookkeeping inside
-itself; the state holds one as a value, and ``offer``/``advance`` change a copy of it.
+itself; the state holds one as a value, and ``offer``/``advance`` take the new one its
+``offered``/``released`` return (which copy only the arrays they change).
 
 No clock and no I/O: time is the samples' own, as everywhere in the core.
 """
 
 from __future__ import annotations
 
-import copy
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields, replace
@@ -360,30 +360,15 @@ def initial_state(params: TwinParams) -> TwinState:
     )
 
 
-def _copied(aligner: StreamAligner) -> StreamAligner:
-    """A copy of the aligner that shares nothing it changes in place: its arrays copied,
-    its lists, dicts and counters one level deep (their items, the held samples' arrays,
-    are replaced whole, never changed), anything else unknown deep-copied."""
-    out = object.__new__(type(aligner))
-    for name, value in vars(aligner).items():
-        if isinstance(value, np.ndarray):
-            value = value.copy()
-        elif isinstance(value, list | dict | set):
-            value = copy.copy(value)
-        elif not isinstance(value, int | float | str | StreamPolicy | None):
-            value = copy.deepcopy(value)
-        setattr(out, name, value)
-    return out
-
-
 # -- samples in ----------------------------------------------------------------------------
 
 
 def offer(state: TwinState, samples: Samples, params: TwinParams) -> tuple[TwinState, np.ndarray]:
     """Take arriving samples, in arrival order; their verdict codes (stream.CODES)."""
-    aligner = _copied(state.aligner)
     s = samples
-    codes = aligner.offer_many(s.boiler, s.signal, s.t_s, s.seq, s.value, s.source, s.epoch)
+    aligner, codes = state.aligner.offered(
+        s.boiler, s.signal, s.t_s, s.seq, s.value, s.source, s.epoch
+    )
     return replace(state, aligner=aligner), codes
 
 
@@ -408,8 +393,7 @@ def advance(
     fleet), is diagnosed together with it, as the one round both would have been had
     their samples come in one drain.
     """
-    aligner = _copied(state.aligner)
-    rel = aligner.release_arrays()
+    aligner, rel = state.aligner.released()
     state = replace(state, aligner=aligner)
     t, b, j, v = rel.t_s, rel.boiler, rel.signal, rel.value
     pending = state.pending

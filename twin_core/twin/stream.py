@@ -214,61 +214,96 @@ def _last_of_each(keys: np.ndarray, n_keys: int) -> np.ndarray:
     return out
 
 
+# columns of a stream's integer bookkeeping (StreamAligner._ints); the last 2K+1 accepted
+# seqs follow them from _C_QRING
+(
+    _C_LAST_SEQ,  # the newest seq seen (−1: none)
+    _C_OWNER,  # the owning source's code (−1: none yet)
+    _C_EPOCH,  # the owner's epoch
+    _C_QN,  # accepted seqs written to the ring since it was reset
+    _C_TN,  # accepted times written to the ring since it was reset
+    _C_CAND_Q,  # the run of agreeing jumps: its last seq
+    _C_CAND_N,  # … and its length
+    _C_RIVAL,  # a second source's run of samples with none from the owner between
+    _C_RIVAL_N,  # … and its length
+    _C_RESTARTED,  # 1: started by a restart or takeover
+    _C_STEADY,  # accepted in a row
+    _C_UNSTEADY,  # jumps since last steady
+    _C_MISSED,
+    _C_JUMPS,
+    _C_REANCHORS,
+    _C_RESTARTS,
+    _C_TAKEOVERS,
+    _C_FOREIGN,
+    _C_QRING,
+) = range(19)
+_C_INITIAL_INTS = {_C_LAST_SEQ: -1, _C_OWNER: -1, _C_RIVAL: -1}
+# columns of a stream's float bookkeeping (StreamAligner._floats); the last 2K+1 accepted
+# (mapped) times follow them from _C_TRING
+_C_OFFSET, _C_CAND_T, _C_TRING = range(3)  # the time offset; the jump run's last (raw) time
+
+
+class _Column:
+    """A per-stream column of a StreamAligner's bookkeeping, read as (boilers, signals)."""
+
+    def __init__(self, block: str, col: int) -> None:
+        self.block, self.col = block, col
+
+    def __get__(self, aligner: StreamAligner, owner: type | None = None) -> np.ndarray:
+        return aligner._column(self.block, self.col)
+
+
 class StreamAligner:
     """Time ordering and data quality for a fleet's sensor samples.
 
-    The bookkeeping is in arrays over (boiler, signal), so a whole batch of samples is
-    judged in a few numpy operations (``offer_many``); ``offer`` takes one. Samples of
-    one stream are judged one after the other, as if offered singly; the boilers' clocks
-    move once per pass over a batch's streams, as before.
+    The bookkeeping is in arrays with a row per (boiler, signal) stream, a column per
+    item, so a whole batch of samples is judged in a few numpy operations
+    (``offer_many``): the batch's rows are gathered once, judged column by column and
+    written back once. ``offer`` takes one. Samples of one stream are judged one after
+    the other, as if offered singly; the boilers' clocks move once per pass over a
+    batch's streams, as before.
 
-    Per stream, for the twin to report: ``missed`` (sequence gaps), ``jumps`` (samples
-    rejected as jumps), ``reanchors``, ``restarts``, ``foreign`` (samples of a second
-    source rejected) and ``jumping`` (a stream that keeps jumping).
+    Per stream (arrays (boilers, signals)), for the twin to report: ``missed`` (sequence
+    gaps), ``jumps`` (samples rejected as jumps), ``reanchors``, ``restarts``,
+    ``takeovers``, ``foreign`` (samples of a second source rejected) and ``jumping`` (a
+    stream that keeps jumping).
+
+    As a value: ``offered`` and ``released`` return a new aligner and leave this one as
+    it was, copying only the arrays they change (offering does not change what was
+    released, releasing does not change the streams' bookkeeping).
     """
+
+    last_seq = _Column("_ints", _C_LAST_SEQ)
+    owner = _Column("_ints", _C_OWNER)  # the owning source's code (−1: none yet)
+    epoch = _Column("_ints", _C_EPOCH)
+    offset_s = _Column("_floats", _C_OFFSET)  # 0: the stream's times continue its boiler's
+    missed = _Column("_ints", _C_MISSED)
+    jumps = _Column("_ints", _C_JUMPS)
+    reanchors = _Column("_ints", _C_REANCHORS)
+    restarts = _Column("_ints", _C_RESTARTS)
+    takeovers = _Column("_ints", _C_TAKEOVERS)
+    foreign = _Column("_ints", _C_FOREIGN)
 
     def __init__(self, n_boilers: int, n_signals: int, policy: StreamPolicy | None = None):
         self.policy = p = policy or StreamPolicy()
         self.n_boilers, self.n_signals = n_boilers, n_signals
-        shape = (n_boilers, n_signals)
+        streams = n_boilers * n_signals
         self.clock_s = np.full(n_boilers, -np.inf)  # newest (mapped) time per boiler
         self.applied_s = np.full(n_boilers, -np.inf)  # time up to which samples were released
-        self.last_t = np.full(shape, -np.inf)
-        self.last_value = np.full(shape, np.nan)
-        self.last_seq = np.full(shape, -1, dtype=np.int64)
+        self.last_t = np.full((n_boilers, n_signals), -np.inf)
+        self.last_value = np.full((n_boilers, n_signals), np.nan)
+        self._ints = np.zeros((streams, _C_QRING + p.ring), dtype=np.int64)
+        for col, v in _C_INITIAL_INTS.items():
+            self._ints[:, col] = v
+        self._floats = np.zeros((streams, _C_TRING + p.ring))
         # bit k set: sequence number last_seq − k has been seen; its content digest is
         # kept in slot seq mod SEQ_WINDOW
-        self._window = np.zeros(shape, dtype=np.uint64)
-        self._digest = np.zeros((*shape, SEQ_WINDOW), dtype=np.uint64)
-        # identity: the owning source's code (−1: none yet), its epoch, the time offset
-        self.owner = np.full(shape, -1, dtype=np.int64)
-        self.epoch = np.zeros(shape, dtype=np.int64)
-        self.offset_s = np.zeros(shape)
+        self._window = np.zeros(streams, dtype=np.uint64)
+        self._digest = np.zeros((streams, SEQ_WINDOW), dtype=np.uint64)
         self._sources: dict[str, int] = {"": 0}
-        # the last 2K+1 accepted seqs and (mapped) times, and how many were written
-        self._qring = np.zeros((*shape, p.ring), dtype=np.int64)
-        self._tring = np.zeros((*shape, p.ring))
-        self._qn = np.zeros(shape, dtype=np.int64)
-        self._tn = np.zeros(shape, dtype=np.int64)
-        # the run of agreeing jumps: its last seq and (raw) time, and its length
-        self._cand_q = np.zeros(shape, dtype=np.int64)
-        self._cand_t = np.zeros(shape)
-        self._cand_n = np.zeros(shape, dtype=np.int64)
-        # a second source's run of samples with none from the owner between
-        self._rival = np.full(shape, -1, dtype=np.int64)
-        self._rival_n = np.zeros(shape, dtype=np.int64)
-        self._restarted = np.zeros(shape, dtype=bool)  # started by a restart or takeover
-        self._steady = np.zeros(shape, dtype=np.int64)  # accepted in a row
-        self._unsteady = np.zeros(shape, dtype=np.int64)  # jumps since last steady
         self._pending: list[tuple[FloatArray, np.ndarray, np.ndarray, np.ndarray, FloatArray]] = []
         self._n_pending = 0
         self.counts: Counter[str] = Counter()
-        self.missed = np.zeros(shape, dtype=np.int64)
-        self.jumps = np.zeros(shape, dtype=np.int64)
-        self.reanchors = np.zeros(shape, dtype=np.int64)
-        self.restarts = np.zeros(shape, dtype=np.int64)
-        self.takeovers = np.zeros(shape, dtype=np.int64)
-        self.foreign = np.zeros(shape, dtype=np.int64)
 
     def source_code(self, name: str) -> int:
         """The code of a source's name for ``offer_many`` (interned; "" is 0)."""
@@ -277,12 +312,55 @@ class StreamAligner:
             code = self._sources[name] = len(self._sources)
         return code
 
+    # -- per stream, (boilers, signals) ------------------------------------------------------
+
+    def _column(self, block: str, col: int) -> np.ndarray:
+        """One column of the bookkeeping as (boilers, signals), read-only."""
+        out: np.ndarray = getattr(self, block)[:, col].reshape(self.n_boilers, self.n_signals)
+        out.flags.writeable = False
+        return out
+
     @property
     def jumping(self) -> np.ndarray:
         """(boilers, signals): streams that jumped more than one re-anchor's worth since
         they were last steady for ``steady_after`` samples."""
-        flags: np.ndarray = self._unsteady > self.policy.reanchor_after + 1
+        flags: np.ndarray = self._column("_ints", _C_UNSTEADY) > self.policy.reanchor_after + 1
         return flags
+
+    # -- as a value ------------------------------------------------------------------------
+
+    def _clone(self, changed: tuple[str, ...]) -> StreamAligner:
+        """A copy sharing every array but ``changed`` (copied), with its own list of held
+        samples (whose arrays are replaced whole, never changed), counts and sources."""
+        out = object.__new__(StreamAligner)
+        out.__dict__.update(self.__dict__)
+        for name in changed:
+            setattr(out, name, getattr(self, name).copy())
+        out._pending = list(self._pending)
+        out.counts = Counter(self.counts)
+        out._sources = dict(self._sources)
+        return out
+
+    def offered(
+        self,
+        boiler: np.ndarray,
+        signal: np.ndarray,
+        t_s: FloatArray,
+        seq: np.ndarray,
+        value: FloatArray,
+        source: np.ndarray | int | None = None,
+        epoch: np.ndarray | int | None = None,
+    ) -> tuple[StreamAligner, np.ndarray]:
+        """``offer_many`` on a new aligner; this one stays as it was."""
+        new = self._clone(("_ints", "_floats", "_window", "_digest", "clock_s"))
+        return new, new.offer_many(boiler, signal, t_s, seq, value, source, epoch)
+
+    def released(self, fleet_clock_s: float | None = None) -> tuple[StreamAligner, Released]:
+        """``release_arrays`` on a new aligner; this one stays as it was."""
+        new = self._clone(("applied_s", "last_t", "last_value"))
+        return new, new.release_arrays(fleet_clock_s)
+
+    # -- offering --------------------------------------------------------------------------
 
     def offer(self, s: Sample) -> Verdict:
         """Take one arriving sample; returns what was done with it (and counts it)."""
@@ -320,19 +398,28 @@ class StreamAligner:
         seq = np.asarray(seq, dtype=np.int64)
         value = np.asarray(value, dtype=np.float64)
         n = len(t_s)
-        src = np.broadcast_to(np.asarray(0 if source is None else source, dtype=np.int64), n)
-        ep = np.broadcast_to(np.asarray(0 if epoch is None else epoch, dtype=np.int64), n)
+        src, ep = _per_sample(source, n), _per_sample(epoch, n)
+        flat = boiler * self.n_signals + signal
+        streams = self.n_boilers * self.n_signals
+        if n and (flat.min() < 0 or flat.max() >= streams):
+            raise IndexError(
+                f"offered samples: a boiler or signal outside {self.n_boilers}×{self.n_signals}"
+            )
         codes = np.empty(n, dtype=np.int8)
         mapped = np.empty(n)
         todo = np.arange(n)
+        if n and np.bincount(flat).max() == 1:  # the usual batch: one sample per stream
+            codes[:], mapped[:] = self._judge(flat, boiler, t_s, seq, value, src, ep)
+            todo = todo[:0]
         while len(todo):
             # the first remaining sample of each (boiler, signal) goes in this pass
-            flat = boiler[todo] * self.n_signals + signal[todo]
-            first = _first_of_each(flat, self.n_boilers * self.n_signals)
-            now = todo[first]
+            first = _first_of_each(flat[todo], streams)
+            now = todo[first] if len(first) < len(todo) else todo
             codes[now], mapped[now] = self._judge(
-                boiler[now], signal[now], t_s[now], seq[now], value[now], src[now], ep[now]
+                flat[now], boiler[now], t_s[now], seq[now], value[now], src[now], ep[now]
             )
+            if len(first) == len(todo):
+                break
             mask = np.ones(len(todo), dtype=bool)
             mask[first] = False
             todo = todo[mask]
@@ -347,7 +434,7 @@ class StreamAligner:
                 self.counts[CODES[k].value] += count
         return codes
 
-    # -- judging -------------------------------------------------------------------------
+    # -- judging: on the rows of a pass's streams (distinct), gathered ----------------------
 
     def _anchor(self, b: np.ndarray) -> FloatArray:
         """Where a stream that does not continue its boiler's timeline is put: the
@@ -355,51 +442,49 @@ class StreamAligner:
         a: FloatArray = np.fmax(self.clock_s[b], self.applied_s[b])
         return np.where(np.isfinite(a), a, np.nan)
 
-    def _median(self, ring: np.ndarray, b: np.ndarray, j: np.ndarray) -> np.ndarray:
-        """The middle of each stream's ring (a filled ring: copies until 2K+1 came)."""
-        rows = ring.reshape(-1, self.policy.ring)[b * self.n_signals + j]
-        rows.sort(axis=1)
-        out: np.ndarray = rows[:, self.policy.reanchor_after]
+    def _median(self, ring: np.ndarray) -> np.ndarray:
+        """The middle of each row of a ring (a filled ring: copies until 2K+1 came)."""
+        out: np.ndarray = np.sort(ring, axis=1)[:, self.policy.reanchor_after]
         return out
 
     def _allow(self, elapsed_s: FloatArray) -> np.ndarray:
         """How far a seq may run ahead after ``elapsed_s`` of the stream's time."""
         p = self.policy
-        rate = np.ceil(p.max_rate_hz * np.clip(elapsed_s, 0.0, p.max_step_s))
+        rate = np.ceil(p.max_rate_hz * np.minimum(np.maximum(elapsed_s, 0.0), p.max_step_s))
         out: np.ndarray = np.minimum(p.seq_margin + rate, p.max_seq_ahead).astype(np.int64)
         return out
 
     def _start(
         self,
-        b: np.ndarray,
-        j: np.ndarray,
+        r: _Rows,
+        s: np.ndarray,
         t: FloatArray,
         q: np.ndarray,
         src: np.ndarray,
         ep: np.ndarray,
         fresh: np.ndarray,
     ) -> None:
-        """A new stream on (b, j): new owner or epoch, sequence bookkeeping from q."""
+        """New streams on the rows ``s``: new owner or epoch, sequence bookkeeping from q."""
         p = self.policy
-        self.owner[b, j], self.epoch[b, j] = src, ep
+        ints, floats, b = r.ints, r.floats, r.b[s]
+        ints[s, _C_OWNER], ints[s, _C_EPOCH] = src[s], ep[s]
         # the time base continues if it lies near the stream's recent time (the
         # boiler's clock for a stream never heard); else it is mapped onto the clock
-        has_t = self._tn[b, j] > 0
-        ref = np.where(has_t, self._median(self._tring, b, j), self.clock_s[b])
-        keep = ~np.isfinite(ref) | (np.abs(t - ref) <= p.max_step_s) | fresh
+        has_t = ints[s, _C_TN] > 0
+        ref = np.where(has_t, self._median(floats[s, _C_TRING:]), self.clock_s[b])
+        keep = ~np.isfinite(ref) | (np.abs(t[s] - ref) <= p.max_step_s) | fresh[s]
         anchor = self._anchor(b)
-        self.offset_s[b, j] = np.where(keep | np.isnan(anchor), 0.0, anchor - t)
-        self.last_seq[b, j] = q - 1
-        self._window[b, j] = 0
-        self._qn[b, j] = 0
-        self._cand_n[b, j] = 0
-        self._tn[b[fresh], j[fresh]] = 0
-        self._restarted[b, j] = ~fresh
+        floats[s, _C_OFFSET] = np.where(keep | np.isnan(anchor), 0.0, anchor - t[s])
+        ints[s, _C_LAST_SEQ] = q[s] - 1
+        r.window[s] = 0
+        ints[s, _C_QN] = 0
+        ints[s, _C_CAND_N] = 0
+        ints[s & fresh, _C_TN] = 0
+        ints[s, _C_RESTARTED] = ~fresh[s]
 
     def _identify(
         self,
-        b: np.ndarray,
-        j: np.ndarray,
+        r: _Rows,
         t: FloatArray,
         q: np.ndarray,
         src: np.ndarray,
@@ -407,65 +492,66 @@ class StreamAligner:
     ) -> tuple[np.ndarray, np.ndarray]:
         """Sources and epochs: (foreign, started) flags; starts the new streams."""
         p = self.policy
-        owner = self.owner[b, j]
-        if np.array_equal(src, owner) and np.array_equal(ep, self.epoch[b, j]):
+        ints = r.ints
+        owner, epoch = ints[:, _C_OWNER].copy(), ints[:, _C_EPOCH].copy()
+        if np.array_equal(src, owner) and np.array_equal(ep, epoch):
             # the usual case: every stream goes on as it was
-            self._rival_n[b, j] = 0
-            none = np.zeros(len(b), dtype=bool)
+            ints[:, _C_RIVAL_N] = 0
+            none = np.zeros(len(q), dtype=bool)
             return none, none
         fresh = owner < 0
         mine = fresh | (src == owner)
         # a second source's samples count in a run, broken by any from the owner
-        rival_n = np.where(~mine & (self._rival[b, j] == src), self._rival_n[b, j] + 1, 1)
+        rival_n = np.where(~mine & (ints[:, _C_RIVAL] == src), ints[:, _C_RIVAL_N] + 1, 1)
         takeover = ~mine & (rival_n >= p.takeover_after)
         other = ~mine
-        self._rival[b[other], j[other]] = src[other]
-        self._rival_n[b[other], j[other]] = np.where(takeover[other], 0, rival_n[other])
-        self._rival_n[b[mine], j[mine]] = 0
-        restart = mine & ~fresh & (ep != self.epoch[b, j])
+        ints[other, _C_RIVAL] = src[other]
+        ints[:, _C_RIVAL_N] = np.where(other & ~takeover, rival_n, 0)
+        restart = mine & ~fresh & (ep != epoch)
         start = fresh | restart | takeover
         if start.any():
-            s = start
-            self._start(b[s], j[s], t[s], q[s], src[s], ep[s], fresh[s])
-        for name, flags, per_stream in (
-            ("restart", restart, self.restarts),
-            ("takeover", takeover, self.takeovers),
+            self._start(r, start, t, q, src, ep, fresh)
+        for name, flags, col in (
+            ("restart", restart, _C_RESTARTS),
+            ("takeover", takeover, _C_TAKEOVERS),
         ):
             if flags.any():
-                per_stream[b[flags], j[flags]] += 1
+                ints[flags, col] += 1
                 self.counts[name] += int(np.count_nonzero(flags))
         foreign = ~mine & ~takeover
-        self.foreign[b[foreign], j[foreign]] += 1
+        ints[foreign, _C_FOREIGN] += 1
         return foreign, start
 
     def _judge(
         self,
+        f: np.ndarray,
         b: np.ndarray,
-        j: np.ndarray,
         t: FloatArray,
         q: np.ndarray,
         v: FloatArray,
         src: np.ndarray,
         ep: np.ndarray,
     ) -> tuple[np.ndarray, FloatArray]:
-        """Verdicts and mapped times of samples with distinct (boiler, signal), and the
+        """Verdicts and mapped times of samples of distinct streams ``f`` (rows), and the
         bookkeeping."""
         p = self.policy
-        foreign, start = self._identify(b, j, t, q, src, ep)
-        tm: FloatArray = t + self.offset_s[b, j]
-        newest = self.last_seq[b, j]
+        r = _Rows(f, b, self._ints[f], self._floats[f], self._window[f])
+        ints, floats = r.ints, r.floats
+        foreign, start = self._identify(r, t, q, src, ep)
+        tm: FloatArray = t + floats[:, _C_OFFSET]
+        newest = ints[:, _C_LAST_SEQ].copy()
         behind = newest - q  # ≥ 0: at or before the newest
         in_window = (behind >= 0) & (behind < SEQ_WINDOW)
-        shift = np.clip(behind, 0, SEQ_WINDOW - 1).astype(np.uint64)
-        seen = in_window & ((self._window[b, j] >> shift) & np.uint64(1)).astype(bool)
+        shift = np.minimum(np.maximum(behind, 0), SEQ_WINDOW - 1).astype(np.uint64)
+        seen = in_window & ((r.window >> shift) & np.uint64(1)).astype(bool)
         digest = _content(q, t, v)
         slot = np.mod(q, SEQ_WINDOW)
-        dup = ~foreign & seen & (self._digest[b, j, slot] == digest)
+        dup = ~foreign & seen & (self._digest[f, slot] == digest)
         judged = ~foreign & ~dup
         # seq: within what the rate allows ahead of the recent seq, and not a whole
         # window behind the newest
-        has_q, has_t = self._qn[b, j] > 0, self._tn[b, j] > 0
-        q_mid, t_mid = self._median(self._qring, b, j), self._median(self._tring, b, j)
+        has_q, has_t = ints[:, _C_QN] > 0, ints[:, _C_TN] > 0
+        q_mid, t_mid = self._median(ints[:, _C_QRING:]), self._median(floats[:, _C_TRING:])
         allow = self._allow(np.where(has_t, tm - t_mid, 0.0))
         seq_jump = judged & ((behind >= SEQ_WINDOW) | (has_q & (q - q_mid > allow)))
         late = judged & ~seq_jump & (tm < self.applied_s[b])
@@ -475,76 +561,85 @@ class StreamAligner:
         )
         future = judged & ~seq_jump & ~late & ahead
         jump = seq_jump | future
-        # a restarted stream not yet established (fewer than K+1 samples since it
-        # started) starts again at a jump: its first samples may have been a forger's
-        young = jump & self._restarted[b, j] & (self._qn[b, j] <= p.reanchor_after)
-        if young.any():
-            y = young
-            self._start(b[y], j[y], t[y], q[y], src[y], ep[y], np.zeros(len(q[y]), dtype=bool))
-            tm[y] = t[y] + self.offset_s[b[y], j[y]]
-            newest = np.where(y, q - 1, newest)
-            self.restarts[b[y], j[y]] += 1
-            self.counts["restart"] += int(np.count_nonzero(y))
-            seq_jump &= ~y
-            future &= ~y
-            jump &= ~y
-        reanchor = self._run(b, j, t, q, jump)
-        if reanchor.any():
-            tm[reanchor] = self._reanchor(b[reanchor], j[reanchor], t[reanchor], tm[reanchor])
-            newest = np.where(reanchor, q - 1, newest)
+        reanchor = jump  # all False when nothing jumped
+        if jump.any():
+            # a restarted stream not yet established (fewer than K+1 samples since it
+            # started) starts again at a jump: its first samples may have been a forger's
+            young = jump & (ints[:, _C_RESTARTED] != 0) & (ints[:, _C_QN] <= p.reanchor_after)
+            if young.any():
+                y = young
+                self._start(r, y, t, q, src, ep, np.zeros(len(q), dtype=bool))
+                tm[y] = t[y] + floats[y, _C_OFFSET]
+                newest = np.where(y, q - 1, newest)
+                ints[y, _C_RESTARTS] += 1
+                self.counts["restart"] += int(np.count_nonzero(y))
+                seq_jump &= ~y
+                future &= ~y
+                jump &= ~y
+            reanchor = self._run(r, t, q, jump)
+            if reanchor.any():
+                tm[reanchor] = self._reanchor(r, reanchor, tm)
+                newest = np.where(reanchor, q - 1, newest)
         ok = (judged & ~jump & ~late) | reanchor
-        codes = np.select(
-            [foreign, dup, seq_jump & ~reanchor, late, future & ~reanchor, ok & (q <= newest)],
-            [_FOREIGN, _DUP, _SEQ, _LATE, _FUT, _OOO],
-            _ACC,
-        ).astype(np.int8)
-        self._keep(b[ok], j[ok], tm[ok], q[ok], newest[ok], seen[ok], digest[ok], slot[ok])
-        rejected_jump = jump & ~reanchor
-        self.jumps[b[rejected_jump], j[rejected_jump]] += 1
-        self._steady[b[jump], j[jump]] = 0
-        self._unsteady[b[jump], j[jump]] += 1
+        codes = np.where(ok & (q <= newest), _OOO, _ACC).astype(np.int8)
+        if not ok.all():  # the first that holds of foreign, dup, seq jump, late, future
+            for flags, code in (
+                (future & ~reanchor, _FUT),
+                (late, _LATE),
+                (seq_jump & ~reanchor, _SEQ),
+                (dup, _DUP),
+                (foreign, _FOREIGN),
+            ):
+                codes[flags] = code
+        if ok.any():
+            self._keep(r, ok, tm, q, newest, seen, digest, slot)
+        if jump.any():
+            ints[jump & ~reanchor, _C_JUMPS] += 1
+            ints[jump, _C_STEADY] = 0
+            ints[jump, _C_UNSTEADY] += 1
+        self._ints[f], self._floats[f], self._window[f] = ints, floats, r.window
         return codes, tm
 
-    def _run(
-        self, b: np.ndarray, j: np.ndarray, t: FloatArray, q: np.ndarray, jump: np.ndarray
-    ) -> np.ndarray:
+    def _run(self, r: _Rows, t: FloatArray, q: np.ndarray, jump: np.ndarray) -> np.ndarray:
         """Jumps join the stream's run of agreeing jumps; which re-anchor it."""
         p = self.policy
-        k = self._cand_n[b, j]
-        dt = t - self._cand_t[b, j]
-        dq = q - self._cand_q[b, j]
+        ints, floats = r.ints, r.floats
+        k = ints[:, _C_CAND_N]
+        dt = t - floats[:, _C_CAND_T]
+        dq = q - ints[:, _C_CAND_Q]
         agree = jump & (k > 0) & (dq > 0) & (dq <= self._allow(dt)) & (dt >= 0)
         agree &= dt <= p.max_step_s
         run = np.where(agree, k + 1, 1)
         reanchor = jump & (run > p.reanchor_after)
-        bj, jj = b[jump], j[jump]
-        self._cand_q[bj, jj] = q[jump]
-        self._cand_t[bj, jj] = t[jump]
-        self._cand_n[bj, jj] = np.where(reanchor[jump], 0, run[jump])
+        ints[jump, _C_CAND_Q] = q[jump]
+        floats[jump, _C_CAND_T] = t[jump]
+        ints[jump, _C_CAND_N] = np.where(reanchor[jump], 0, run[jump])
         # any accepted sample of the stream breaks the run (see _keep)
         return reanchor
 
-    def _reanchor(self, b: np.ndarray, j: np.ndarray, t: FloatArray, tm: FloatArray) -> FloatArray:
-        """Re-anchor streams at their jumps' samples; the samples' mapped times."""
+    def _reanchor(self, r: _Rows, s: np.ndarray, tm: FloatArray) -> FloatArray:
+        """Re-anchor the streams of rows ``s`` at their jumps' samples; the samples'
+        mapped times."""
         p = self.policy
+        b, tms = r.b[s], tm[s]
         # the jump's time is taken as it is unless it is already past or beyond
         # max_future_s of the clock, when it is mapped onto the clock
         hi = self.clock_s[b] + p.max_future_s
-        fits = (tm >= self.applied_s[b]) & (~np.isfinite(hi) | (tm <= hi))
+        fits = (tms >= self.applied_s[b]) & (~np.isfinite(hi) | (tms <= hi))
         anchor = self._anchor(b)
-        new: FloatArray = np.where(fits | np.isnan(anchor), tm, anchor)
-        self.offset_s[b, j] += new - tm
-        self._window[b, j] = 0
-        self._qn[b, j] = 0
-        self._tn[b, j] = 0
-        self.reanchors[b, j] += 1
+        new: FloatArray = np.where(fits | np.isnan(anchor), tms, anchor)
+        r.floats[s, _C_OFFSET] += new - tms
+        r.window[s] = 0
+        r.ints[s, _C_QN] = 0
+        r.ints[s, _C_TN] = 0
+        r.ints[s, _C_REANCHORS] += 1
         self.counts["reanchor"] += len(b)
         return new
 
     def _keep(
         self,
-        b: np.ndarray,
-        j: np.ndarray,
+        r: _Rows,
+        ok: np.ndarray,
         tm: FloatArray,
         q: np.ndarray,
         newest: np.ndarray,
@@ -552,48 +647,42 @@ class StreamAligner:
         digest: np.ndarray,
         slot: np.ndarray,
     ) -> None:
-        """The bookkeeping of accepted samples (distinct streams)."""
+        """The bookkeeping of the accepted samples, rows ``ok``."""
         p = self.policy
-        newer = q > newest
+        ints, floats, window = r.ints, r.floats, r.window
+        newer = ok & (q > newest)
+        older = ok & ~newer
         # newer: shift the window up and count the gap as missed
-        bo, jo = b[newer], j[newer]
-        up = np.clip(q[newer] - newest[newer], 0, SEQ_WINDOW).astype(np.uint64)
-        moved = np.where(
-            up >= SEQ_WINDOW,
-            np.uint64(0),
-            self._window[bo, jo] << np.minimum(up, np.uint64(SEQ_WINDOW - 1)),
-        )
-        self._window[bo, jo] = moved | np.uint64(1)
-        self.last_seq[bo, jo] = q[newer]
-        self.missed[bo, jo] += np.maximum(q[newer] - newest[newer] - 1, 0)
+        if newer.any():
+            n = _rows(newer)
+            up = np.minimum(np.maximum(q[n] - newest[n], 0), SEQ_WINDOW).astype(np.uint64)
+            moved = np.where(
+                up >= SEQ_WINDOW,
+                np.uint64(0),
+                window[n] << np.minimum(up, np.uint64(SEQ_WINDOW - 1)),
+            )
+            window[n] = moved | np.uint64(1)
+            ints[n, _C_LAST_SEQ] = q[n]
+            ints[n, _C_MISSED] += np.maximum(q[n] - newest[n] - 1, 0)
         # older, inside the window: set its bit; unseen, it fills a gap counted as missed
-        older = ~newer
-        bi, ji = b[older], j[older]
-        shift = (newest[older] - q[older]).astype(np.uint64)
-        self._window[bi, ji] |= np.uint64(1) << shift
-        fills = older & ~seen
-        bf, jf = b[fills], j[fills]
-        self.missed[bf, jf] = np.maximum(0, self.missed[bf, jf] - 1)
-        self._digest[b, j, slot] = digest
-        self._push(self._qring, self._qn, b, j, q)
-        self._push(self._tring, self._tn, b, j, tm)
-        self._cand_n[b, j] = 0
-        self._steady[b, j] += 1
-        calm = self._steady[b, j] >= p.steady_after
-        self._unsteady[b[calm], j[calm]] = 0
-        np.maximum.at(self.clock_s, b, tm)
-
-    def _push(
-        self, ring: np.ndarray, count: np.ndarray, b: np.ndarray, j: np.ndarray, x: np.ndarray
-    ) -> None:
-        """Write x into each stream's ring; the first after a reset fills it."""
-        n = count[b, j]
-        flat = ring.reshape(-1, self.policy.ring)  # a view: one index per stream
-        f = b * self.n_signals + j
-        flat[f, n % self.policy.ring] = x
-        first = n == 0
-        flat[f[first]] = x[first][:, None]
-        count[b, j] = n + 1
+        if older.any():
+            shift = (newest[older] - q[older]).astype(np.uint64)
+            window[older] |= np.uint64(1) << shift
+            fills = older & ~seen
+            ints[fills, _C_MISSED] = np.maximum(0, ints[fills, _C_MISSED] - 1)
+        k = _rows(ok)
+        self._digest[r.f[k], slot[k]] = digest[k]
+        rows = np.flatnonzero(ok)
+        _push(ints, _C_QRING, ints[k, _C_QN], rows, q[k])
+        _push(floats, _C_TRING, ints[k, _C_TN], rows, tm[k])
+        ints[k, _C_QN] += 1
+        ints[k, _C_TN] += 1
+        ints[k, _C_CAND_N] = 0
+        ints[k, _C_STEADY] += 1
+        calm = ok & (ints[:, _C_STEADY] >= p.steady_after)
+        if calm.any():
+            ints[calm, _C_UNSTEADY] = 0
+        np.maximum.at(self.clock_s, r.b[k], tm[k])
 
     # -- releasing -----------------------------------------------------------------------
 
@@ -626,10 +715,13 @@ class StreamAligner:
             return Released(np.zeros(0), empty, empty, empty, np.zeros(0))
         t, b, j, q, v = (np.concatenate(parts) for parts in zip(*self._pending, strict=True))
         due = t <= horizon[b]
-        keep = ~due
-        self._pending = [(t[keep], b[keep], j[keep], q[keep], v[keep])] if keep.any() else []
-        self._n_pending = int(np.count_nonzero(keep))
-        t, b, j, q, v = t[due], b[due], j[due], q[due], v[due]
+        if due.all():
+            self._pending, self._n_pending = [], 0
+        else:
+            keep = ~due
+            self._pending = [(t[keep], b[keep], j[keep], q[keep], v[keep])] if keep.any() else []
+            self._n_pending = int(np.count_nonzero(keep))
+            t, b, j, q, v = t[due], b[due], j[due], q[due], v[due]
         if len(t) and t.min() != t.max():  # one time (the usual release): arrival order
             order = np.lexsort((q, j, b, t))
             t, b, j, q, v = t[order], b[order], j[order], q[order], v[order]
@@ -653,3 +745,38 @@ class StreamAligner:
     @property
     def pending(self) -> int:
         return self._n_pending
+
+
+@dataclass
+class _Rows:
+    """The bookkeeping rows of a pass's streams (distinct), gathered: judged in place,
+    then written back."""
+
+    f: np.ndarray  # the streams' rows (boiler · n_signals + signal)
+    b: np.ndarray  # their boilers
+    ints: np.ndarray
+    floats: np.ndarray
+    window: np.ndarray
+
+
+def _rows(mask: np.ndarray) -> np.ndarray | slice:
+    """The rows a mask selects: all of them as a slice (cheaper to index with)."""
+    return slice(None) if mask.all() else mask
+
+
+def _per_sample(x: np.ndarray | int | None, n: int) -> np.ndarray:
+    """A source or epoch per sample, from one per sample, one for all, or None (0)."""
+    if x is None:
+        return np.zeros(n, dtype=np.int64)
+    out: np.ndarray = np.asarray(x, dtype=np.int64)
+    return out if out.shape == (n,) else np.broadcast_to(out, n)
+
+
+def _push(block: np.ndarray, col: int, count: np.ndarray, rows: np.ndarray, x: np.ndarray) -> None:
+    """Write x into the ring at ``block[rows, col:]`` (``count`` written before); the
+    first after a reset fills it."""
+    ring = block.shape[1] - col
+    block[rows, col + count % ring] = x
+    first = count == 0
+    if first.any():
+        block[rows[first], col:] = x[first][:, None]

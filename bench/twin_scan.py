@@ -1,7 +1,8 @@
 """The twin's per-scan cost on a small fleet, split into offer, advance and diagnose.
 
 One process, one code base: run it under two checkouts (``PYTHONPATH=<checkout>``) in
-the same session to compare them; the machine is noisy, so alternate the runs.
+the same session to compare them; the machine is noisy, so alternate the runs. Wall time
+per part, and the process's CPU time per scan (the steadier figure on a shared machine).
 
     PYTHONPATH=. .venv/bin/python bench/twin_scan.py [--boilers 2] [--scans 600]
 """
@@ -27,21 +28,23 @@ def main() -> None:
     twin = FleetTwin(n, TwinConfig())
     b = np.repeat(np.arange(n), len(VALUES))
     j = np.tile(np.arange(len(VALUES)), n)
-    spent = np.zeros(3)
+    spent, cpu = np.zeros(3), np.zeros(3)
     for k in range(args.scans):
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         twin.offer_many(b, j, np.full(len(b), 0.1 * k), np.full(len(b), k), VALUES[j])
-        t1 = time.perf_counter()
+        c1, t1 = time.process_time(), time.perf_counter()
         twin.advance(defer_diagnostics=True)
-        t2 = time.perf_counter()
+        c2, t2 = time.process_time(), time.perf_counter()
         twin.diagnose_pending()
-        t3 = time.perf_counter()
+        c3, t3 = time.process_time(), time.perf_counter()
         if k >= warm:
             spent += (t1 - t0, t2 - t1, t3 - t2)
-    per = spent / (args.scans - warm) * 1e3
+            cpu += (c1 - c0, c2 - c1, c3 - c2)
+    per, per_cpu = (x / (args.scans - warm) * 1e3 for x in (spent, cpu))
     print(
         f"{n} boilers, per scan: offer {per[0]:.2f} ms, advance {per[1]:.2f} ms, "
-        f"diagnose {per[2]:.2f} ms, total {per.sum():.2f} ms"
+        f"diagnose {per[2]:.2f} ms, total {per.sum():.2f} ms; CPU: offer {per_cpu[0]:.2f}, "
+        f"advance {per_cpu[1]:.2f}, diagnose {per_cpu[2]:.2f}, total {per_cpu.sum():.2f} ms"
     )
 
 

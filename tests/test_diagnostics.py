@@ -438,5 +438,7 @@ def test_a_steam_leak_is_named_a_steam_leak_on_every_boiler_of_a_fleet() -> None
         for tr in upd.transitions:
             if tr.state == "unack" and tr.alarm in ("STEAM_LEAK", "FEED_LOSS", "FUEL_LOSS"):
                 first.setdefault(tr.boiler, (tr.alarm, float(s.t_s)))
+        if len(first) == n:
+            break  # every boiler's first process fault is known: later scans cannot change it
     assert {i: a for i, (a, _) in first.items()} == dict.fromkeys(range(n), "STEAM_LEAK")
     assert all(onset < t < onset + 60.0 for _, t in first.values())

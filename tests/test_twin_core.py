@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pytest
 
@@ -179,10 +181,13 @@ def test_rounds_of_a_few_boilers_step_those_alone_and_change_nothing(
     assert got == want and len(got) >= 2, got
 
 
+@functools.cache
 def _run_split(split: str) -> tuple[list[tuple[object, ...]], FleetTwin]:
     """A faulty fleet's scans fed as the service does (rounds deferred, diagnosed after the
     states): each scan whole ("no"), or in two drains with no diagnosis between them
-    ("joined") or with one ("apart": its first part's diagnostics ran before the rest came)."""
+    ("joined") or with one ("apart": its first part's diagnostics ran before the rest came).
+    Seeded, so each split runs once a session (cached): both split tests compare against
+    the one whole run ("no"), and only read what it returns."""
     n, seconds = 6, 120.0
     faults = [
         parse_fault_spec("bias:level_b,start=20,magnitude=-300,boiler=b2"),

@@ -663,7 +663,11 @@ class StreamAligner:
             )
             window[n] = moved | np.uint64(1)
             ints[n, _C_LAST_SEQ] = q[n]
-            ints[n, _C_MISSED] += np.maximum(q[n] - newest[n] - 1, 0)
+            # a stream's first accepted sample since it started counts no gap: its seq was
+            # not judged against recent ones (a restart whose own sample was rejected
+            # would count the whole way from that sample's seq)
+            judged_seq = ints[n, _C_QN] > 0
+            ints[n, _C_MISSED] += np.where(judged_seq, np.maximum(q[n] - newest[n] - 1, 0), 0)
         # older, inside the window: set its bit; unseen, it fills a gap counted as missed
         if older.any():
             shift = (newest[older] - q[older]).astype(np.uint64)

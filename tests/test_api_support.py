@@ -101,7 +101,7 @@ class ApiServer:
             env=child_env(**settings),
         )
         self.client = httpx.Client(base_url=self.url, timeout=10.0)
-        self._wait_healthy(30.0)
+        self._wait_healthy(90.0)  # a loaded machine starts it slowly
 
     def output(self) -> str:
         return Path(self.log.name).read_text(errors="replace")

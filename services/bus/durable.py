@@ -38,13 +38,14 @@ from zenoh.ext import (
     declare_advanced_subscriber,
 )
 
-from services.bus.zenoh_config import JSON
+from services.bus.zenoh_config import JSON, declare_json_publisher
 
 __all__ = [
     "HEARTBEAT_S",
     "AdvancedPublisher",
     "AdvancedSubscriber",
     "declare_cached_publisher",
+    "declare_publisher",
     "declare_recovering_subscriber",
 ]
 
@@ -76,6 +77,16 @@ def declare_cached_publisher(
         sample_miss_detection=MissDetectionConfig(heartbeat=None, sporadic_heartbeat=HEARTBEAT_S),
         publisher_detection=True,
     )
+
+
+def declare_publisher(
+    session: zenoh.Session, key: str, history: int
+) -> zenoh.Publisher | AdvancedPublisher:
+    """A JSON publisher on ``key`` (congestion control BLOCK): cached, so recovering
+    subscribers get its last ``history`` messages, or plain if history is 0."""
+    if history > 0:
+        return declare_cached_publisher(session, key, history=history)
+    return declare_json_publisher(session, key)
 
 
 def declare_recovering_subscriber(

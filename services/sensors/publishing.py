@@ -27,16 +27,14 @@ from typing import Any, Protocol
 
 import numpy as np
 import zenoh
-import zenoh.ext
 
 from services.bus import BoilerId, KeySpace
-from services.bus.zenoh_config import JSON
+from services.bus.durable import declare_publisher
 from twin_core.plant.sensors import Samples
 
 SAMPLE_HEAD = '{"schema":"boiler-twin/sensor-sample/1",'
 BATCH_HEAD = '{"schema":"boiler-twin/sensor-batch/1","samples":['
 NAN_PLACEHOLDER = 0.0
-HEARTBEAT_S = 1.0
 
 
 QUALITY = ("[]", '["out_of_range"]', '["bad"]')
@@ -157,26 +155,6 @@ def _matched(pubs: Iterable[Any]) -> bool:
     return any(not hasattr(p, "matching_status") or p.matching_status.matching for p in pubs)
 
 
-def _declare(
-    session: zenoh.Session, key: str, history: int
-) -> zenoh.Publisher | zenoh.ext.AdvancedPublisher:
-    if history <= 0:
-        return session.declare_publisher(
-            key, encoding=JSON, congestion_control=zenoh.CongestionControl.BLOCK
-        )
-    return zenoh.ext.declare_advanced_publisher(
-        session,
-        key,
-        encoding=JSON,
-        congestion_control=zenoh.CongestionControl.BLOCK,
-        cache=zenoh.ext.CacheConfig(history),
-        sample_miss_detection=zenoh.ext.MissDetectionConfig(
-            heartbeat=None, sporadic_heartbeat=HEARTBEAT_S
-        ),
-        publisher_detection=True,
-    )
-
-
 class ZenohSampleSink:
     """One publisher per boiler and signal; one message per sample."""
 
@@ -191,7 +169,8 @@ class ZenohSampleSink:
     ) -> None:
         self.wire = wire
         self._pubs: list[list[Any]] = [
-            [_declare(session, keys.sensor(b, s), history) for s in wire.signals] for b in boilers
+            [declare_publisher(session, keys.sensor(b, s), history) for s in wire.signals]
+            for b in boilers
         ]
 
     def publish(self, samples: Samples) -> int:
@@ -224,7 +203,9 @@ class ZenohBatchSink:
         history: int = 0,
     ) -> None:
         self.wire = wire
-        self._pubs: list[Any] = [_declare(session, keys.sensor_batch(b), history) for b in boilers]
+        self._pubs: list[Any] = [
+            declare_publisher(session, keys.sensor_batch(b), history) for b in boilers
+        ]
 
     def publish(self, samples: Samples) -> int:
         messages = self.wire.batch_messages(samples)

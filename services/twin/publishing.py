@@ -20,9 +20,9 @@ import orjson
 import zenoh
 
 from services.bus import BoilerId, KeySpace, encode
-from services.bus.durable import declare_cached_publisher
+from services.bus.durable import declare_publisher
 from services.bus.schemas import UNITS, AlarmEvent, AlarmList, AlarmStatus, Forecast, TwinState
-from services.bus.zenoh_config import JSON, declare_json_publisher
+from services.bus.zenoh_config import JSON
 from twin_core.model.models import Model
 from twin_core.model.rating import SIGNALS, Rating
 from twin_core.model.rating import UNITS as SIGNAL_UNITS
@@ -214,14 +214,6 @@ def alarm_list(twin: FleetTwin, boiler: int, include_normal: bool = False) -> by
     return encode(AlarmList(t_s=t, alarms=items))
 
 
-def declare_publisher(session: zenoh.Session, key: str, history: int) -> Any:
-    """A JSON publisher on ``key``: cached (services.bus.durable: subscribers on the far
-    side of a cut link recover the last ``history`` messages), or plain if history is 0."""
-    if history > 0:
-        return declare_cached_publisher(session, key, history=history)
-    return declare_json_publisher(session, key)
-
-
 class Publisher:
     """Per-boiler state and forecast publishers, and the latest documents for queries.
 
@@ -270,7 +262,7 @@ class Publisher:
 
     def close(self) -> None:
         for p in self.state_pubs + self.forecast_pubs:
-            p.undeclare()
+            p.undeclare()  # type: ignore[no-untyped-call]  # untyped for plain publishers
 
 
 def publish_states(

@@ -27,6 +27,7 @@ from twin_core.twin import estimation as est
 from twin_core.twin import step as ts
 from twin_core.twin.estimation import FilterState
 from twin_core.twin.forecast import Forecast
+from twin_core.twin.resume import Learned, Restart
 from twin_core.twin.step import (
     STATUS,
     Counters,
@@ -189,6 +190,21 @@ class FleetTwin:
         """Alarm states from a journal (the last transition of each alarm)."""
         old = self.value
         self._keep(old, ts.restore(old, self.params, rows))
+
+    def learned(self) -> Learned:
+        """What the twin has learned of each boiler, for a snapshot (``ts.learned_of``)."""
+        return ts.learned_of(self.value)
+
+    def arm(self, learned: Learned | None, max_gap_s: float, warmup_s: float) -> None:
+        """A restarted twin: resume each boiler from ``learned`` at its first samples
+        where it fits, else start it afresh with a warm-up (twin_core.twin.resume)."""
+        old = self.value
+        self._keep(old, ts.arm(old, learned, max_gap_s, warmup_s))
+
+    @property
+    def restart(self) -> Restart:
+        """How each boiler started after a restart (twin_core.twin.resume.Restart)."""
+        return self._fields["restart"]
 
     def watch(
         self, silent_s: FloatArray, journal_fault: bool, t_s: float

@@ -59,6 +59,7 @@ from twin_core.twin.augmented import INPUT_SIGNALS, MEASURED, with_step
 from twin_core.twin.estimation import FilterState, Innovations, Measurements
 from twin_core.twin.forecast import Forecast, InputPlan, Limit, default_governors
 from twin_core.twin.forecast import forecast as forecast_of
+from twin_core.twin.resume import Learned, Restart, merge_rows
 from twin_core.twin.stream import StreamAligner, StreamPolicy
 
 SYSTEM_CONDITIONS: tuple[str, ...] = ("feed.silent_s", "system.journal_fault")
@@ -317,7 +318,8 @@ class TwinState:
     diagnostics were deferred; counters; system: what the shell saw of the feed and
     the journal at its last ``watch`` (wall-clock facts the samples cannot tell); held and
     secured: the last judgement's condition values, which a ``watch`` judges again with
-    the new system values.
+    the new system values; restart: what a restarted twin resumes from
+    (twin_core.twin.resume).
     """
 
     aligner: StreamAligner
@@ -333,6 +335,7 @@ class TwinState:
     system: FloatArray  # (b, len(SYSTEM_CONDITIONS)) the shell's last watch, NaN: none yet
     held: FloatArray  # (b, len(CONDITIONS)) the condition values of the last judgement
     secured: np.ndarray  # (b,) whether each boiler was secured at the last judgement
+    restart: Restart
 
 
 FIELDS = tuple(f.name for f in fields(TwinState))
@@ -357,6 +360,7 @@ def initial_state(params: TwinParams) -> TwinState:
         system=np.full((n, len(SYSTEM_CONDITIONS)), np.nan),
         held=np.full((n, len(CONDITIONS)), np.nan),
         secured=np.zeros(n, dtype=bool),
+        restart=Restart.none(n, len(SIGNALS)),
     )
 
 
@@ -466,15 +470,15 @@ def _round(
     values[b, j] = v
     arrived = np.zeros((n, len(SIGNALS)), dtype=bool)
     arrived[b, j] = True
-    # a sensor the diagnostics found faulty does not update the estimate
-    present = np.isfinite(values) & ~state.exclude
     times = state.filter.t_s.copy()
     times[b] = t
     fresh = np.zeros(n, dtype=bool)
     fresh[b] = True
     fresh &= ~state.initialized
     if fresh.any():
-        state = _initialize(state, params, fresh, times, values, present)
+        state = _start(state, params, fresh, times, values, b, j)
+    # a sensor the diagnostics found faulty does not update the estimate
+    present = np.isfinite(values) & ~state.exclude
     rows = np.unique(b)
     if len(rows) <= ROWS_STEPPED_ALONE * n:
         # only the boilers with samples: the others would stay where they are anyway
@@ -498,7 +502,7 @@ def _round(
     if not params.config.alarms:
         return state, inn, []
     at = float(t.max())
-    age = np.maximum(at - state.aligner.last_t, 0.0)
+    age = np.maximum(at - _last_heard(state), 0.0)
     tick = Tick(at, values, arrived, inn, filt, age)
     if not diagnose:
         pending = tick if state.pending is None else state.pending.merged(tick)
@@ -535,8 +539,11 @@ def _diagnose(
         crossing_s=np.maximum(state.crossing_abs - t, 0.0),
     )
     ds, out = dg.step(state.diagnostics, x, params.dp)
-    # a boiler not heard from yet is not judged: its alarms stay as they are
-    held = np.where(state.initialized[:, None], out.values, np.nan)
+    # a boiler not heard from yet is not judged: its alarms stay as they are; nor one
+    # warming up after a fresh start at a restart, but for its transmitters' readings
+    judged = state.initialized & (tick.state.t_s >= state.restart.judge_from_s)
+    held = np.where(judged[:, None], out.values, np.where(_DIRECT, out.values, np.nan))
+    held = np.where(state.initialized[:, None], held, np.nan)
     values = np.concatenate([held, state.system], axis=1)[:, params.alarm_cols]
     bank, trs = al.evaluate(params.table, state.bank, values, t, out.secured)
     counters = replace(state.counters, diagnosed=state.counters.diagnosed + 1)
@@ -583,6 +590,58 @@ def comm_lost(state: TwinState, params: TwinParams) -> np.ndarray:
         return np.zeros(params.n, dtype=bool)
     lost: np.ndarray = state.bank.active[:, tags.index(COMM_LOSS)]
     return lost
+
+
+_DIRECT = np.isin(np.array(dg.CONDITIONS), ("level_a", "level_b", "drum_pressure"))
+"""The condition values that are a transmitter's own reading: judged in a warm-up too."""
+
+
+def _last_heard(state: TwinState) -> FloatArray:
+    """(b, signals) the sensor time of each signal's last sample, the samples before a
+    restart moved on by the twin's downtime (twin_core.twin.resume)."""
+    out: FloatArray = np.fmax(state.aligner.last_t, state.restart.heard_s)
+    return out
+
+
+def _start(
+    state: TwinState,
+    params: TwinParams,
+    fresh: np.ndarray,
+    times: FloatArray,
+    values: FloatArray,
+    b: np.ndarray,
+    j: np.ndarray,
+) -> TwinState:
+    """The ``fresh`` boilers started at their first samples (b, j) at ``times``: resumed
+    from a snapshot after a restart where it fits (twin_core.twin.resume), else
+    initialized from the samples."""
+    al = state.aligner
+    n = params.n
+    # each boiler's stream: the one all of its samples here come from (−1: they disagree)
+    owner, epoch = np.full(n, -1, dtype=np.int64), np.full(n, -1, dtype=np.int64)
+    owner[b], epoch[b] = al.owner[b, j], al.epoch[b, j]
+    split = np.zeros(n, dtype=bool)
+    split[b] = (al.owner[b, j] != owner[b]) | (al.epoch[b, j] != epoch[b])
+    owner[split] = -1
+    lr = state.restart.learned
+    restart, resume = state.restart.start(fresh, times, owner, epoch)
+    if not restart.waiting.any():  # every boiler started: the snapshot is done with
+        restart = replace(restart, learned=None)
+    state = replace(state, restart=restart)
+    if lr is not None and resume.any():
+        state = replace(
+            state,
+            filter=merge_rows(resume, lr.filter, state.filter),
+            diagnostics=merge_rows(resume, lr.diagnostics, state.diagnostics),
+            exclude=merge_rows(resume, lr.exclude, state.exclude),
+            initialized=state.initialized | resume,
+            since_s=merge_rows(resume, lr.since_s, state.since_s),
+        )
+    init = fresh & ~resume
+    if init.any():
+        present = np.isfinite(values) & ~state.exclude
+        state = _initialize(state, params, init, times, values, present)
+    return state
 
 
 def _initialize(
@@ -637,6 +696,32 @@ def restore(state: TwinState, params: TwinParams, rows: Sequence[al.Restored]) -
     return replace(state, bank=al.restore(params.table, rows, 0.0))
 
 
+def learned_of(state: TwinState) -> Learned:
+    """What the twin has learned of each boiler, for a snapshot (twin_core.twin.resume);
+    a boiler still waiting after a restart keeps what its snapshot held."""
+    al = state.aligner
+    latest = np.argmax(al.last_t, axis=1)  # each boiler's stream: its latest sample's
+    rows = np.arange(len(latest))
+    now = Learned(
+        filter=state.filter,
+        diagnostics=state.diagnostics,
+        exclude=state.exclude,
+        initialized=state.initialized,
+        since_s=state.since_s,
+        last_t=_last_heard(state),
+        source=al.owner[rows, latest].copy(),
+        epoch=al.epoch[rows, latest].copy(),
+    )
+    r = state.restart
+    return now if r.learned is None else merge_rows(r.waiting, r.learned, now)
+
+
+def arm(state: TwinState, learned: Learned | None, max_gap_s: float, warmup_s: float) -> TwinState:
+    """A restarted twin: each boiler, at its first samples, resumed from ``learned`` (a
+    snapshot's, None: none) or started afresh with a warm-up (twin_core.twin.resume)."""
+    return replace(state, restart=state.restart.armed(learned, max_gap_s, warmup_s))
+
+
 def set_crossings(
     state: TwinState, params: TwinParams, fc: Forecast, boilers: np.ndarray
 ) -> TwinState:
@@ -671,7 +756,8 @@ def quality(state: TwinState, params: TwinParams) -> tuple[list[str], FloatArray
     """Each boiler's status, from its samples' ages and how long it has been watched, and
     the sensor-time age (b, signals) of each signal's last applied sample."""
     filt = state.filter
-    age, stale = state.aligner.quality(filt.t_s)
+    age = filt.t_s[:, None] - _last_heard(state)
+    stale = ~(age <= params.policy.stale_after_s)  # never seen: infinite age, stale
     m = stale[:, params.measured_cols]
     settled = filt.t_s - state.since_s >= params.config.settle_s
     code = np.where(m.all(axis=1), 3, np.where(stale.any(axis=1), 2, 1))

@@ -214,9 +214,11 @@ def step(
         ),
         p,
     )
-    # the balances rest on the pressure and on both level transmitters agreeing
+    # the balances rest on the pressure and on both level transmitters agreeing (neither
+    # blamed, nor apart with neither to blame)
     fa, fb = own_fault[:, _PAIR[0]], own_fault[:, _PAIR[1]]
-    sensors_ok = ~own_fault[:, SIG["drum_pressure"]] & ~fa & ~fb & ~lf.blamed
+    apart = lf.blamed | (lf.disagree_mm > 0)
+    sensors_ok = ~own_fault[:, SIG["drum_pressure"]] & ~fa & ~fb & ~apart
     raw, dirs = balances(p, x.s, x.u)
     ro = p.am.roles
     bal, bf = balance_step(

@@ -7,7 +7,8 @@ service makes it: the alarm states of the journal restored (each alarm's last tr
 so far, as ``Journal.restored`` gives them) and, with ``resume``, armed with the
 snapshot of what the running twin had learned, taken through its arrays as the journal
 stores it (``resume.to_arrays`` / ``from_arrays``); then it misses ``gap_s`` of samples
-(the twin down) and is fed the same samples as the running one for ``window_s``.
+(the twin down) and is fed the same samples as the running one for ``window_s``, the
+first scan cut to its pressure sample (a first drain that holds part of a scan).
 
 A *false alarm* is an alarm the restarted twin raises (an activation) in its window that
 the unrestarted run does not raise in the same window; a *forgotten* one is active in the
@@ -76,6 +77,7 @@ class Restarted:
     false_alarms: set[tuple[int, str]] = field(default_factory=set)
     forgotten: set[tuple[int, str]] = field(default_factory=set)
     active_at_restart: set[tuple[int, str]] = field(default_factory=set)
+    started: bool = False
 
 
 def run(
@@ -124,7 +126,10 @@ def run(
         for r in live:
             if r.at_s + r.gap_s <= t < r.at_s + r.gap_s + window_s:
                 epoch = np.full(len(rows), 1 if new_epoch else 0)
-                r.twin.offer_many(*args, None, epoch)
+                # the first drain after the restart holds part of a scan: the pressure only
+                take = cols == 0 if not r.started else np.ones(len(rows), dtype=bool)
+                r.started = True
+                r.twin.offer_many(*(a[take] for a in args), None, epoch[take])
                 r.transitions += [(t, tr) for tr in r.twin.advance().transitions]
                 final[r.at_s] = active(twin)
     for r in live:

@@ -22,7 +22,8 @@ warm-up. At a boiler's first samples after the restart (``start``):
   same source and epoch) and the first one lies within ``max_gap_s`` of sensor time after
   the snapshot's time of that boiler: its rows are the snapshot's (``merge_rows``), the
   filter predicts over the gap and the detectors' clocks go on; the twin's own downtime
-  does not age a signal (each signal's last sample time moves on by the gap);
+  does not age a signal nor count as a frozen one (each signal's last sample time, and
+  its last change, move on by the gap);
 - **started afresh** otherwise (a restarted gateway, a snapshot too old, missing or
   refused): initialized from its samples as at a first start, with a warm-up of
   ``warmup_s`` sensor seconds during which its detectors learn but do not judge (their

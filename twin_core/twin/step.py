@@ -629,10 +629,16 @@ def _start(
         restart = replace(restart, learned=None)
     state = replace(state, restart=restart)
     if lr is not None and resume.any():
+        # the twin's downtime is no evidence of a sensor frozen: its last change moves on
+        # by the gap, as its last sample does (Restart.start)
+        gap = np.where(resume, times - lr.filter.t_s, 0.0)[:, None]
+        sensors = lr.diagnostics.sensors
+        sensors = replace(sensors, changed_at_s=sensors.changed_at_s + gap)
+        learned = replace(lr.diagnostics, sensors=sensors)
         state = replace(
             state,
             filter=merge_rows(resume, lr.filter, state.filter),
-            diagnostics=merge_rows(resume, lr.diagnostics, state.diagnostics),
+            diagnostics=merge_rows(resume, learned, state.diagnostics),
             exclude=merge_rows(resume, lr.exclude, state.exclude),
             initialized=state.initialized | resume,
             since_s=merge_rows(resume, lr.since_s, state.since_s),

@@ -4,7 +4,9 @@
 transaction and returns the AlarmEvent messages to publish: the caller publishes only
 what ``record`` returned, so nothing reaches the bus that the journal lacks. At restart
 ``Journal.restored(boilers)`` gives each alarm's last state for
-``twin_core.twin.alarms.restore``. The REST layer reads ``history``, ``active`` and
+``twin_core.twin.alarms.restore``, and ``snapshot()`` the latest snapshot of what the
+twin had learned (``save_snapshot``: one row, replaced every few seconds;
+twin_core.twin.resume). The REST layer reads ``history``, ``active`` and
 ``performance``.
 
 Durability: WAL with ``synchronous=FULL``: each commit syncs the WAL to disk, so a
@@ -93,6 +95,13 @@ CREATE TABLE IF NOT EXISTS current (
     seq INTEGER NOT NULL REFERENCES transitions (seq),
     PRIMARY KEY (boiler, alarm)
 );
+CREATE TABLE IF NOT EXISTS snapshot (
+    id INTEGER PRIMARY KEY CHECK (id = 1),
+    fingerprint TEXT NOT NULL,
+    t_s REAL NOT NULL,
+    wall_s REAL NOT NULL,
+    body BLOB NOT NULL
+);
 """
 _COLUMNS: Final = (
     "seq, boiler, alarm, t_s, state, previous, priority, kind, cause, message, value, "
@@ -127,6 +136,18 @@ class JournalHealth:
     written: int
     last_error: str | None
     since: float | None
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """The latest snapshot of what the twin had learned (one row): the fingerprint of
+    the fleet's configuration it belongs to, the fleet's sensor time and the wall-clock
+    time [s since the epoch] it was taken at, and its body (the twin's arrays, an npz)."""
+
+    fingerprint: str
+    t_s: float
+    wall_s: float
+    body: bytes
 
 
 @dataclass(frozen=True)
@@ -224,6 +245,8 @@ class Journal:
         self.readonly = readonly
         self._synchronous = synchronous
         self._writer: sqlite3.Connection | None = None
+        self._snap_lock = threading.Lock()
+        self._snap_con: sqlite3.Connection | None = None  # save_snapshot's own
         self._closed = False
         self._pending: deque[tuple[str, Transition]] = deque()
         self._buffer_rows = buffer_rows
@@ -441,6 +464,44 @@ class Journal:
                     con.execute("ROLLBACK")
             raise
 
+    def save_snapshot(self, fingerprint: str, t_s: float, body: bytes) -> str | None:
+        """Replace the snapshot (``Snapshot``) with this one, taken now; never raises:
+        a write that fails (disk full, read-only, damaged) gives its one-line reason, and
+        the next save tries again (the transitions' buffer and alarm are not involved: a
+        snapshot not written is only an older one kept). Any thread: it has a connection
+        of its own, with ``synchronous=NORMAL`` (no sync per snapshot: a power loss may
+        cost the last one, which an older one replaces), so that the transitions'
+        commits wait for it only as long as SQLite's write lock is held."""
+        if self.readonly or self._closed:
+            return f"journal {self.path}: {'opened read-only' if self.readonly else 'closed'}"
+        with self._snap_lock:
+            try:
+                con = self._snap_con
+                if con is None:
+                    con = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False)
+                    con.execute("PRAGMA synchronous=NORMAL")
+                    self._snap_con = con
+                con.execute(
+                    "INSERT OR REPLACE INTO snapshot (id, fingerprint, t_s, wall_s, body)"
+                    " VALUES (1, ?, ?, ?, ?)",
+                    (fingerprint, float(t_s), time.time(), sqlite3.Binary(body)),
+                )
+            except (sqlite3.Error, OSError) as exc:
+                if self._snap_con is not None:
+                    with contextlib.suppress(sqlite3.Error):
+                        self._snap_con.close()
+                    self._snap_con = None
+                return f"journal {self.path}: snapshot not written ({_line(str(exc))})"
+        return None
+
+    def snapshot(self) -> Snapshot | None:
+        """The latest snapshot, or None if none was written."""
+        rows = self._query("SELECT fingerprint, t_s, wall_s, body FROM snapshot WHERE id = 1")
+        if not rows:
+            return None
+        fp, t_s, wall_s, body = rows[0]
+        return Snapshot(str(fp), float(t_s), float(wall_s), bytes(body))
+
     def close(self) -> None:
         """A last try at what waits in the buffer (``flush``), then close."""
         with self._lock:
@@ -450,6 +511,10 @@ class Journal:
             if self._writer is not None:
                 self._writer.close()
                 self._writer = None
+        with self._snap_lock:
+            if self._snap_con is not None:
+                self._snap_con.close()
+                self._snap_con = None
         con = getattr(self._local, "con", None)
         if con is not None:
             con.close()

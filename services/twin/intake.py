@@ -135,6 +135,7 @@ class Intake:
         self.rejects = RejectCounter()
         self.other: dict[str, int] = {}
         self.messages = 0
+        self.source_names: dict[int, str] = {0: ""}  # the aligner's codes, for snapshots
 
     def _count(self, reason: str) -> None:
         self.other[reason] = self.other.get(reason, 0) + 1
@@ -171,6 +172,7 @@ class Intake:
                 continue
             readings, source, epoch = got
             code = source_code(source)
+            self.source_names[code] = source
             if not batch and readings[0].signal != parts[3]:
                 self._count("key_mismatch")
                 continue

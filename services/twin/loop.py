@@ -43,6 +43,7 @@ from services.twin.publishing import (
 from services.twin.queries import Queries, WhatIfBatcher
 from services.twin.report import Summary, fleet_clock, log, status_line
 from services.twin.settings import TwinSettings
+from services.twin.snapshots import Snapshots
 from services.twin.watchdog import FeedWatch
 from twin_core.model.rating import SIGNALS
 from twin_core.twin.fleet import FleetTwin, TwinConfig
@@ -98,6 +99,8 @@ class TwinLoop:
             if settings.rrd is not None
             else None
         )
+        self.snapshots: Snapshots | None = None
+        self.restarting = False  # boilers wait to resume after a restart (``_restarted``)
         self.journal = self._open_journal()
         self.lock = threading.Lock()
         # the forecaster's documents (Python, holding the GIL) wait while the loop takes a
@@ -120,6 +123,10 @@ class TwinLoop:
         self.twin.restore(restored)
         if restored:
             log(f"restored {len(restored)} alarm states from {path}", self.out)
+        s = self.settings
+        self.snapshots = Snapshots(self.twin, journal, self.names, s.snapshot_every_s, self.out)
+        self.snapshots.arm(len(restored), s.resume_max_gap_s, s.restart_warmup_s)
+        self.restarting = bool(self.twin.restart.waiting.any())
         return journal
 
     def run(self, config: zenoh.Config, ready: Callable[[str], None] | None = None) -> Summary:
@@ -223,6 +230,8 @@ class TwinLoop:
             self._round_out()
         with self.lock:
             self.alarms(self.twin.diagnose_pending())
+        if self.snapshots is not None:  # a clean stop: what the twin knows last
+            self.snapshots.close(self.intake.source_names, fleet_clock(self.twin))
         if not self.summary.stopped_by:
             self.summary.stopped_by = self.caught[0] if self.caught else "stop"
 
@@ -286,10 +295,23 @@ class TwinLoop:
         if now - self.last_watch >= s.watch_every_s:
             self.last_watch = now
             self._watch(now, clock)
+        if self.snapshots is not None and self.snapshots.due(now):
+            self.snapshots.save(self.intake.source_names, clock, now)
+            self._restarted()
         if s.status_every_s and now - self.last_status >= s.status_every_s:
             self.last_status = now
             log(status_line(self.twin, self.intake, self.names, clock), self.out)
         return ""
+
+    def _restarted(self) -> None:
+        """Once every boiler has started after a restart, one line saying how."""
+        r = self.twin.restart
+        if not self.restarting or r.waiting.any():
+            return
+        self.restarting = False
+        resumed, fresh = int(r.resumed.sum()), int(r.fresh.sum())
+        warm = self.settings.restart_warmup_s
+        log(f"restart: {resumed} boilers resumed, {fresh} afresh (warm-up {warm:g} s)", self.out)
 
     def _watch(self, now: float, clock: float) -> None:
         """The system alarms on the feed's and the journal's health in wall-clock time;
@@ -317,6 +339,8 @@ class TwinLoop:
         self.whatifs.close()
         self.entities.close()
         self.pub.close()
+        if self.snapshots is not None:
+            self.snapshots.close()  # the writer thread (after a clean stop: done already)
         if self.journal is not None:
             self.journal.close()
         if self.recorder is not None:

@@ -54,6 +54,15 @@ class TwinSettings(BaseSettings):
     watch_every_s: float = Field(
         default=0.25, gt=0, le=10, description="wall s between feed and journal watches"
     )
+    snapshot_every_s: float = Field(
+        default=5.0, gt=0, le=3600, description="wall s between snapshots of what the twin learned"
+    )
+    resume_max_gap_s: float = Field(
+        default=600.0, ge=0, description="sensor s after a snapshot a boiler may resume from it"
+    )
+    restart_warmup_s: float = Field(
+        default=60.0, ge=0, description="sensor s a boiler started afresh at a restart warms up"
+    )
     feed_grace_s: float = Field(
         default=10.0, ge=0, description="wall s after start before a boiler never heard is lost"
     )

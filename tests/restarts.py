@@ -37,7 +37,7 @@ FAULTS = (
 """One fault per boiler: a level transmitter's bias, a steam leak, a failing feed pump,
 a loss of fuel (twin_core.model.fault_kinds)."""
 CONFIG = TwinConfig(lateness_s=0.0)
-MAX_GAP_S = 600.0
+MAX_GAP_S = 120.0
 WARMUP_S = 60.0
 
 

@@ -58,7 +58,7 @@ class TwinSettings(BaseSettings):
         default=5.0, gt=0, le=3600, description="wall s between snapshots of what the twin learned"
     )
     resume_max_gap_s: float = Field(
-        default=600.0, ge=0, description="sensor s after a snapshot a boiler may resume from it"
+        default=120.0, ge=0, description="sensor s after a snapshot a boiler may resume from it"
     )
     restart_warmup_s: float = Field(
         default=60.0, ge=0, description="sensor s a boiler started afresh at a restart warms up"

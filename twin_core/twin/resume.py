@@ -21,9 +21,10 @@ warm-up. At a boiler's first samples after the restart (``start``):
 - **resumed** when the snapshot holds it, its samples come from the same stream (the
   same source and epoch) and the first one lies within ``max_gap_s`` of sensor time after
   the snapshot's time of that boiler: its rows are the snapshot's (``merge_rows``), the
-  filter predicts over the gap and the detectors' clocks go on; the twin's own downtime
-  does not age a signal nor count as a frozen one (each signal's last sample time, and
-  its last change, move on by the gap);
+  filter's states start again from the samples with the snapshot's disturbance
+  estimates (twin_core.twin.step._initialize), and the detectors' clocks go on; the
+  twin's own downtime does not age a signal nor count as a frozen one (each signal's
+  last sample time, and its last change, move on by the gap);
 - **started afresh** otherwise (a restarted gateway, a snapshot too old, missing or
   refused): initialized from its samples as at a first start, with a warm-up of
   ``warmup_s`` sensor seconds during which its detectors learn but do not judge (their

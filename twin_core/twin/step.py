@@ -643,6 +643,8 @@ def _start(
             initialized=state.initialized | resume,
             since_s=merge_rows(resume, lr.since_s, state.since_s),
         )
+        present = np.isfinite(values) & ~state.exclude
+        state = _initialize(state, params, resume, times, values, present, resumed=True)
     init = fresh & ~resume
     if init.any():
         present = np.isfinite(values) & ~state.exclude
@@ -657,8 +659,15 @@ def _initialize(
     times: FloatArray,
     values: FloatArray,
     present: np.ndarray,
+    *,
+    resumed: bool = False,
 ) -> TwinState:
-    """The ``fresh`` boilers started at their first samples (see the module docstring)."""
+    """The ``fresh`` boilers started at their first samples (see the module docstring).
+    ``resumed``: boilers resumed from a snapshot, whose filter state is the snapshot's:
+    their states start from the samples all the same (the filter's prediction over the
+    twin's downtime, with the valves held while the plant's governors acted, may be far
+    off: 350 mm of level over 38 s in a process test), their disturbance estimates and
+    the disturbances' covariance are kept, and so is their start."""
     fp, model = params.fp, params.model
     model_values = fp.gain * values + fp.offset
     x = np.tile([model.default_initial[s] for s in model.states], (params.n, 1))
@@ -667,6 +676,12 @@ def _initialize(
     u = state.filter.u.copy()
     for i, col in params.inputs.items():
         u[:, i] = np.where(present[:, col], model_values[:, col], u[:, i])
+    if resumed:
+        n = fp.am.n
+        P0 = np.tile(np.diag(np.square(fp.tuning.prior_std)), (params.n, 1, 1))
+        P0[:, n:, n:] = state.filter.P[:, n:, n:]
+        init = est.initial_state(fp, times, x, u, disturbances=state.filter.s[:, n:], P0=P0)
+        return replace(state, filter=FilterState.where(fresh, init, state.filter))
     init = est.initial_state(fp, times, x, u)
     return replace(
         state,

@@ -121,6 +121,14 @@ def test_a_forecast_flood_is_refused_busy_and_a_tiny_step_named_and_the_twin_goe
         # the same bounds as the core and REST, named, before any work
         (r,) = session.get(KEYS.forecast(b1) + "?step_s=0.001", timeout=10.0)
         assert r.err is not None and "step_s" in r.err.payload.to_string()
+        # a horizon beyond REST's and the bus schema's ceiling is the horizon's fault
+        for params, field in (
+            ("horizon_s=1e9", "horizon_s"),
+            ("step_s=61;horizon_s=600", "step_s"),
+        ):
+            (r,) = session.get(KEYS.forecast(b1) + "?" + params, timeout=10.0)
+            assert r.err is not None, params
+            assert r.err.payload.to_string().startswith(f'{{"error": "{field}: must be at most')
         # a flood of fresh forecasts: every query answered, those beyond the queue "busy"
         handlers = [
             session.get(KEYS.forecast(b1) + f"?horizon_s={600 + k};step_s=0.5", timeout=30.0)

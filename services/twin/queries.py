@@ -19,7 +19,7 @@ from services.bus.schemas import AlarmCommand, WhatIfRequest
 from services.bus.zenoh_config import JSON, check_encoding
 from services.twin.publishing import AlarmPublisher, Publisher, alarm_list, forecast_documents
 from services.twin.report import log
-from twin_core.twin.bounds import check_forecast_span
+from twin_core.twin.bounds import MAX_FORECAST_HORIZON_S, MAX_FORECAST_STEP_S, check_forecast_span
 from twin_core.twin.fleet import FleetTwin, Plan
 
 MAX_WAITING = 256
@@ -37,6 +37,11 @@ def _param(query: zenoh.Query, name: str) -> float | None:
         raise ValueError(f"parameter {name}={text!r} is not a number") from None
     if not (value > 0 and np.isfinite(value)):
         raise ValueError(f"parameter {name}={text!r} must be a positive number")
+    # the same ceilings as a WhatIfRequest's and REST's (a horizon of 1e9 s is the
+    # horizon's fault, not the step's)
+    most = {"horizon_s": MAX_FORECAST_HORIZON_S, "step_s": MAX_FORECAST_STEP_S}.get(name)
+    if most is not None and value > most:
+        raise ValueError(f"{name}: must be at most {most:g} s, got {value:g}")
     return value
 
 

@@ -42,6 +42,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/zenoh_declarations.py
 	$(BIN)/python bench/zenoh_put.py
 	$(BIN)/python bench/api.py
+	$(BIN)/python bench/chaos.py
 
 bench-quick: $(STAMP)
 	$(BIN)/python bench/simulate.py --quick
@@ -50,6 +51,7 @@ bench-quick: $(STAMP)
 	$(BIN)/python bench/diagnostics.py --duration 300 --nominal-hours 0.05 --boilers 2
 	$(BIN)/python bench/twin.py --quick
 	$(BIN)/python bench/api.py --rounds 1 --seconds 2
+	$(BIN)/python bench/chaos.py --quick
 
 clean:
 	rm -rf out .pytest_cache .mypy_cache .ruff_cache

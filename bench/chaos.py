@@ -370,7 +370,7 @@ def bounds(rig: Rig, api: ApiServer) -> list[Row]:
             err = replies[0].err if replies else None
             text = err.payload.to_string() if err is not None else "no error reply"
             answers.append(f"{what}: {text[:60]!r}")
-            good &= err is not None and name in text
+            good &= err is not None and f"{name}:" in text  # the field at fault, first
         took = time.monotonic() - started
         alive = rig.wait_state(time.monotonic(), "ok", 10.0) is not None
         rows.append(

@@ -89,7 +89,10 @@ def test_the_builtin_definitions_load_and_read_only_what_diagnostics_produce(mod
     assert set(s.signals) <= set(CONDITIONS) | set(SYSTEM_CONDITIONS)
     # the system's (COMM_LOSS, JOURNAL_FAULT) read only what the shell watches
     system = {d.signal for d in s.defs if d.kind == "system"}
-    assert system == set(SYSTEM_CONDITIONS)
+    assert system <= set(SYSTEM_CONDITIONS)
+    # and every condition outside the diagnostics is read (FEED_JUMPS, a sensor alarm,
+    # reads the aligner's count of jumping streams)
+    assert {d.signal for d in s.defs if d.signal in SYSTEM_CONDITIONS} == set(SYSTEM_CONDITIONS)
     kinds = {d.kind for d in s.defs}
     assert kinds == {"process", "predictive", "sensor", "diagnostic", "system"}
     for tag in ("LAL_A", "LALL_A", "LAL_B", "LALL_B", "LAL_EST", "LALL_EST", "LAH", "LAHH"):

@@ -221,3 +221,31 @@ def test_a_batch_of_hostile_samples_is_judged_as_offered_singly() -> None:
     )
     assert singly == [CODES[c] for c in codes]
     assert one.counts == many.counts
+
+
+def test_a_boiler_whose_stream_keeps_jumping_raises_feed_jumps_and_it_clears() -> None:
+    """The twin raises FEED_JUMPS (a sensor alarm, high) while one of a boiler's streams
+    keeps jumping: its gateway re-numbered three times, 20 samples apart. Steady again,
+    the alarm returns to normal."""
+    from twin_core.model.rating import SIGNALS
+    from twin_core.twin.fleet import FleetTwin
+
+    twin = FleetTwin(1)
+    p = SIGNALS.index("drum_pressure")
+    raised: list[tuple[str, str]] = []
+    t, seq = 0.0, 0
+    for jump in range(4):
+        for _ in range(20):
+            twin.offer(0, p, t, seq, 16.0)
+            raised += [(tr.alarm, tr.state) for tr in twin.advance().transitions]
+            t, seq = t + 0.1, seq + 1
+        if jump < 3:
+            seq += 1_000_000  # re-numbered
+    assert twin.aligner.jumping[0, p]
+    assert ("FEED_JUMPS", "unack") in raised, raised
+    for _ in range(POLICY.steady_after + 5):
+        twin.offer(0, p, t, seq, 16.0)
+        raised += [(tr.alarm, tr.state) for tr in twin.advance().transitions]
+        t, seq = t + 0.1, seq + 1
+    assert not twin.aligner.jumping[0, p]
+    assert any(a == "FEED_JUMPS" and s in ("rtn_unack", "normal") for a, s in raised), raised

@@ -62,7 +62,11 @@ from twin_core.twin.forecast import forecast as forecast_of
 from twin_core.twin.resume import Learned, Restart, merge_rows
 from twin_core.twin.stream import StreamAligner, StreamPolicy
 
-SYSTEM_CONDITIONS: tuple[str, ...] = ("feed.silent_s", "system.journal_fault")
+SYSTEM_CONDITIONS: tuple[str, ...] = (
+    "feed.silent_s",
+    "system.journal_fault",
+    "feed.jumping_streams",
+)
 """Conditions the shell tells the twin (``watch``), after the diagnostics' own."""
 CONDITIONS: tuple[str, ...] = (*dg.CONDITIONS, *SYSTEM_CONDITIONS)
 """Every condition value an alarm may compare: the diagnostics', then the system's."""
@@ -537,7 +541,8 @@ def _diagnose(
     judged = state.initialized & (tick.state.t_s >= state.restart.judge_from_s)
     held = np.where(judged[:, None], out.values, np.where(_DIRECT, out.values, np.nan))
     held = np.where(state.initialized[:, None], held, np.nan)
-    values = np.concatenate([held, state.system], axis=1)[:, params.alarm_cols]
+    system = _with_jumps(state, state.system)
+    values = np.concatenate([held, system], axis=1)[:, params.alarm_cols]
     bank, trs = al.evaluate(params.table, state.bank, values, t, out.secured)
     counters = replace(state.counters, diagnosed=state.counters.diagnosed + 1)
     new = replace(
@@ -563,10 +568,22 @@ def watch(
     shell calls this on a wall-clock tick; every other condition is judged again at its
     last value (``held``), at ``t_s``, the fleet's latest sensor time."""
     silent = np.asarray(silent_s, dtype=np.float64)
-    system = np.column_stack([silent, np.full(params.n, 1.0 if journal_fault else 0.0)])
+    journal = np.full(params.n, 1.0 if journal_fault else 0.0)
+    system = _with_jumps(state, np.column_stack([silent, journal, np.full(params.n, np.nan)]))
     values = np.concatenate([state.held, system], axis=1)[:, params.alarm_cols]
     bank, trs = al.evaluate(params.table, state.bank, values, t_s, state.secured)
     return replace(state, system=system, bank=bank), trs
+
+
+def _with_jumps(state: TwinState, system: FloatArray) -> FloatArray:
+    """``system`` with each heard boiler's count of streams that keep jumping (the
+    aligner's ``jumping``: seq or time corrected again and again) in its column."""
+    out = system.copy()
+    jumping = state.aligner.jumping.sum(axis=1).astype(np.float64)
+    out[:, SYSTEM_CONDITIONS.index("feed.jumping_streams")] = np.where(
+        state.initialized, jumping, np.nan
+    )
+    return out
 
 
 def offline_values(values: FloatArray) -> FloatArray:

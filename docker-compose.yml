@@ -4,7 +4,7 @@
 #   boiler-twin secure init deploy/secure/fleet --vessel aurora \
 #       --listen tls/0.0.0.0:7447 --router tls/zenohd:7447 \
 #       --host zenohd --host localhost --mount-dir /run/secrets/zenoh
-#   sudo chown -R 10001 deploy/secure/fleet      # the image's user reads its secrets
+#   chown -R 10001 deploy/secure/fleet     # as root: the image's user reads its secrets
 #   printf '%s' "$(openssl rand -hex 24)" > deploy/secure/fleet/api-key.txt
 #   docker compose up -d
 #

@@ -72,6 +72,16 @@ async def _watch_hearing(deaf: DeafWatch, bus: LiveBus) -> None:
             print(line, file=sys.stderr, flush=True)
 
 
+def zenoh_config(cfg: ApiSettings) -> zenoh.Config:
+    """The API's zenoh session, from its settings."""
+    return service_config(
+        connect=cfg.zenoh_connect,
+        listen=cfg.zenoh_listen,
+        config_file=cfg.zenoh_config,
+        mode=cfg.zenoh_mode,
+    )
+
+
 def create_app(settings: ApiSettings | None = None) -> FastAPI:
     """The API app; ``settings`` default to the environment's."""
     cfg = settings if settings is not None else ApiSettings()
@@ -80,12 +90,7 @@ def create_app(settings: ApiSettings | None = None) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         loop = asyncio.get_running_loop()
-        config = service_config(
-            connect=cfg.zenoh_connect,
-            listen=cfg.zenoh_listen,
-            config_file=cfg.zenoh_config,
-            mode=cfg.zenoh_mode,
-        )
+        config = zenoh_config(cfg)
         session = zenoh.open(config)
         announce_if_open(config)
         try:

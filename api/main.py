@@ -3,13 +3,19 @@
 from __future__ import annotations
 
 import uvicorn
+import zenoh
 
-from api.app import create_app
+from api.app import create_app, zenoh_config
 from api.settings import ApiSettings
 
 
 def run(settings: ApiSettings) -> None:
-    """Serve the API until SIGINT / SIGTERM (uvicorn's handlers stop it cleanly)."""
+    """Serve the API until SIGINT / SIGTERM (uvicorn's handlers stop it cleanly).
+
+    A zenoh session that cannot open (no router there, credentials or CA refused) is a
+    zenoh.ZError here, before the server starts: the command's one line, not a
+    traceback from the server's start-up."""
+    zenoh.open(zenoh_config(settings)).close()  # type: ignore[no-untyped-call]
     app = create_app(settings)
     uvicorn.run(
         app,

@@ -69,7 +69,13 @@ def one_line(err: BaseException) -> str | None:
     if isinstance(err, CliError | JournalError | ValueError):
         return flatten(str(err))
     if isinstance(err, zenoh.ZError):
-        return f"zenoh: {flatten(str(err))}"
+        text = f"zenoh: {flatten(str(err))}"
+        if "Unable to connect" in text:
+            text += (
+                " (is a router or peer up there? for a secured bus: the user and password"
+                " of the --zenoh-config, and its CA, must be the fleet's; docs/zenoh.md)"
+            )
+        return text
     if isinstance(err, OSError):
         where = f"{err.filename}: " if err.filename else ""
         return flatten(f"{where}{err.strerror or err}")

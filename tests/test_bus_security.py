@@ -464,6 +464,16 @@ def test_the_security_matrix(bus: Bus, who: str, op: str) -> None:
 # -- the REST key's owner --------------------------------------------------------------
 
 
+def test_the_fleet_wide_alarm_list_reaches_the_twin_through_the_rules(bus: Bus) -> None:
+    """``GET /alarms`` asks ``fleet/*/*/twin/alarms``, wider than the twin's vessel: the
+    rules let it through, and LALL_B of b2 (transmitter B reads 300 mm low) is listed."""
+    got = bus.api.client.get("/alarms", headers=AUTH)
+    assert got.status_code == 200, got.text
+    body = got.json()
+    assert not body.get("unanswered"), body
+    assert any(a["alarm"] == "LALL_B" for a in body["alarms"]), body
+
+
 def test_rest_actions_are_recorded_under_the_key_owner(bus: Bus) -> None:
     client = bus.api.client
     b2 = {"boiler": "aurora/b2"}

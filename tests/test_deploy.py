@@ -128,10 +128,10 @@ def test_the_compose_services_run_here_and_states_reach_the_api(
     vessel has its state at the API, and the twin's healthcheck passes."""
     import httpx
 
+    from services.bus.router import RouterProcess
     from services.bus.security import generate
     from tests.processes import BoilerTwin, free_port
     from tests.test_api_support import wait_for
-    from tests.zenoh_helpers import Child
 
     endpoint = f"tls/127.0.0.1:{free_port()}"
     fleet = tmp_path / "fleet"
@@ -156,8 +156,8 @@ def test_the_compose_services_run_here_and_states_reach_the_api(
         return out
 
     env = {k: _local(str(v), places) for k, v in services["api"].get("environment", {}).items()}
-    with Child("router-file", str(fleet / "router.json5")) as router:
-        router.expect("READY", 20.0)
+    # the router as deploy/secure/README.md runs one here, from the generated config
+    with RouterProcess("--config", str(fleet / "router.json5")):
         procs = [BoilerTwin(services[n]["command"][1], *args_of(n), env=env) for n in PRODUCT]
         try:
             procs[1].wait_for("twin: ready", 180.0)

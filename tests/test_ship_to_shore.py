@@ -12,8 +12,6 @@ the API said meanwhile that the vessel was out of contact.
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 import time
 from collections import defaultdict
 from pathlib import Path
@@ -21,47 +19,14 @@ from typing import Any
 
 import httpx
 
+from services.bus.router import RouterProcess
 from tests.link import Link
-from tests.processes import REPO, BoilerTwin
+from tests.processes import BoilerTwin
 from tests.test_api_support import ApiServer
 from tests.zenoh_helpers import wait_until
 
 CUT_S = 10.0
 """Wall seconds the link stays cut (bench/shore.py cuts it for 60)."""
-
-
-class Router:
-    """``python -m services.bus.router`` as a child process; ``endpoint`` where it listens."""
-
-    def __init__(self, *connect: str) -> None:
-        args = [a for ep in connect for a in ("--connect", ep)]
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "services.bus.router", "--stdin", *args],
-            stdin=subprocess.PIPE,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-            cwd=REPO,
-        )
-        assert self.proc.stdout is not None
-        line = self.proc.stdout.readline()
-        assert line.startswith("READY "), line + (
-            self.proc.stderr.read() if self.proc.stderr else ""
-        )
-        self.endpoint = next(ep for ep in line.split()[1:] if ep.startswith("tcp/"))
-
-    @property
-    def port(self) -> int:
-        return int(self.endpoint.rsplit(":", 1)[1])
-
-    def stop(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
 
 
 def client_config(path: Path, endpoint: str) -> Path:
@@ -94,9 +59,9 @@ def _ident(kind: str, doc: dict[str, Any]) -> tuple[Any, ...]:
 def run_link_cut(tmp_path: Path, cut_s: float, *, silent: bool = False) -> dict[str, float]:
     """The voyage of the module docstring with the link cut (or, ``silent``, gone quiet)
     for ``cut_s`` wall seconds; asserts what must hold and returns the figures."""
-    vessel = Router()
-    link = Link(vessel.port)
-    shore = Router(link.endpoint)
+    vessel = RouterProcess()
+    link = Link(int(vessel.endpoint.rsplit(":", 1)[1]))
+    shore = RouterProcess("--connect", link.endpoint)
     aboard = client_config(tmp_path / "aboard.json5", vessel.endpoint)
     ashore = client_config(tmp_path / "ashore.json5", shore.endpoint)
     rec = ("--status-every", "0", "--json-summary", "--flush-every", "0.2")
@@ -230,9 +195,9 @@ def run_link_cut(tmp_path: Path, cut_s: float, *, silent: bool = False) -> dict[
             p.kill()
         if api is not None:
             api.stop()
-        shore.stop()
+        shore.close()
         link.close()
-        vessel.stop()
+        vessel.close()
 
 
 def test_a_cut_link_loses_nothing_ashore_and_the_api_says_the_vessel_is_out_of_contact(

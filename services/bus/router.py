@@ -1,6 +1,6 @@
 """A Python zenoh router standing in for ``zenohd`` (tests, demos, a quick fleet):
 
-    python -m services.bus.router [--listen ENDPOINT]... [--connect ENDPOINT]...
+    python -m services.bus.router [--listen ENDPOINT]... [--connect ENDPOINT]... [--config FILE]
 
 It opens ``zenoh_config.router_config`` (default ``tcp/127.0.0.1:0``: loopback, any
 free port), prints ``READY <endpoint> ...`` (the endpoints it listens on, port 0
@@ -13,6 +13,7 @@ Exit status 2 with one line on stderr for a bad endpoint or one that cannot be b
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import signal
 import subprocess
@@ -41,17 +42,44 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument(
         "--connect", action="append", metavar="ENDPOINT", help="another router (repeatable)"
     )
+    p.add_argument(
+        "--config",
+        metavar="FILE",
+        help="a zenoh router config file (JSON5), e.g. the router.json5 of boiler-twin "
+        "secure init (TLS, passwords, access control); --listen/--connect override its own",
+    )
     p.add_argument("--stdin", action="store_true", help="also stop when stdin closes")
     return p.parse_args(argv)
+
+
+def _config(args: argparse.Namespace) -> zenoh.Config:
+    if args.config is None:
+        return router_config(listen=args.listen or ("tcp/127.0.0.1:0",), connect=args.connect or ())
+    try:
+        config = zenoh.Config.from_file(args.config)
+    except zenoh.ZError as err:
+        raise ValueError(f"zenoh config file {args.config!r}: {err}") from None
+    config.insert_json5("mode", '"router"')
+    for flag, key in (("listen", "listen/endpoints"), ("connect", "connect/endpoints")):
+        if getattr(args, flag):
+            config.insert_json5(key, json.dumps(getattr(args, flag)))
+    return config
+
+
+def _endpoints(session: zenoh.Session, config: zenoh.Config) -> list[str]:
+    """Where the router listens: from its admin space (port 0 resolved) if it has one on,
+    else as its config says."""
+    try:
+        return bound_endpoints(session, timeout_s=1.0)
+    except RuntimeError:
+        return [str(e) for e in json.loads(config.get_json("listen/endpoints"))]
 
 
 def cli(argv: Sequence[str] | None = None) -> int:
     args = parse_args(argv)
     stop = threading.Event()
     try:
-        config = router_config(
-            listen=args.listen or ("tcp/127.0.0.1:0",), connect=args.connect or ()
-        )
+        config = _config(args)
         session = zenoh.open(config)
     except (ValueError, zenoh.ZError) as err:
         print(f"router: error: {err}", file=sys.stderr)
@@ -66,7 +94,7 @@ def cli(argv: Sequence[str] | None = None) -> int:
 
         threading.Thread(target=until_stdin_closes, daemon=True).start()
     try:
-        print(f"READY {' '.join(bound_endpoints(session))}", flush=True)
+        print(f"READY {' '.join(_endpoints(session, config))}", flush=True)
         while not stop.wait(0.2):  # a wait without a timeout let no signal handler run
             pass
     finally:

@@ -167,6 +167,9 @@ def _rules_of(identity: Identity, prefix: str, simulator: bool) -> _Rules:
         r.answer(twin_keys + alarms + twin_adv)
         r.token(twin_tokens + twin_adv)
         r.watch(twin_tokens)  # its healthcheck asks for its own tokens (services.bus.probe)
+        # a fleet-wide query (the API's alarm list, fleet/*/*/twin/alarms) is wider than
+        # its vessel's keys: let it reach the twin, which answers for its own boilers only
+        r.allow("egress", ["query"], [f"{prefix}/*/*/twin/*"])
     elif identity.role == "recorder":
         r.read(twin_out + alarms + twin_adv)
         # it queries the caches only (no latest state, no what-if, no alarm commands);

@@ -28,9 +28,11 @@ not update the estimate.
 
 A boiler is initialized at its first released samples: each state that a signal measures
 directly starts from that measurement, the others from the model's default, with the
-tuning's prior covariance; its status is ``initializing`` until ``settle_s`` of sensor
-time has passed, ``degraded`` while a measured signal is stale, ``stale`` when every
-measured signal is.
+tuning's prior covariance (started again at the first usable sample of a valve or a
+directly measured signal its first samples lacked: ``_complete_start``); a signal not
+heard since is as old as the boiler's start. Its status is ``initializing`` until
+``settle_s`` of sensor time has passed, ``degraded`` while a measured signal is stale,
+``stale`` when every measured signal is.
 
 The stream aligner (twin_core.twin.stream.StreamAligner) keeps its bookkeeping inside
 itself; the state holds one as a value, and ``offer``/``advance`` take the new one its
@@ -470,6 +472,7 @@ def _round(
     fresh &= ~state.initialized
     if fresh.any():
         state = _start(state, params, fresh, times, values, b, j)
+    state = _complete_start(state, params, fresh, times, values)
     # a sensor the diagnostics found faulty does not update the estimate
     present = np.isfinite(values) & ~state.exclude
     rows = np.unique(b)
@@ -495,7 +498,8 @@ def _round(
     if not params.config.alarms:
         return state, inn, []
     at = float(t.max())
-    age = np.maximum(at - _last_heard(state), 0.0)
+    # a signal not heard since its boiler started is as old as the boiler's start
+    age = np.maximum(at - np.fmax(_last_heard(state), state.since_s[:, None]), 0.0)
     tick = Tick(at, values, arrived, inn, filt, age)
     if not diagnose:
         pending = tick if state.pending is None else state.pending.merged(tick)
@@ -643,6 +647,35 @@ def _start(
         present = np.isfinite(values) & ~state.exclude
         state = _initialize(state, params, init, times, values, present)
     return state
+
+
+def _complete_start(
+    state: TwinState, params: TwinParams, fresh: np.ndarray, times: FloatArray, values: FloatArray
+) -> TwinState:
+    """Boilers started from samples that lacked a signal the start takes (a valve, or a
+    transmitter measuring a state directly), started again at the first usable sample
+    of it. A twin started in mid-voyage may first hear a boiler on a scan of its fast
+    signals only (the valves come every fifth scan), or on part of a scan: the valve
+    positions or the state began at the model's defaults, far off, and the filter,
+    wrong for the scans until the late sample, reads as a step of the pressure
+    (PT_BIAS on every boiler at a cold start). Only within ``settle_s`` of the boiler's
+    start, which stays where it was (a valve bad for an hour and then repaired does not
+    throw away what the filter learned); a boiler resumed from a snapshot, or one that
+    has had a usable sample of each, is left as it is. The diagnostics tell which
+    signals have had one: without them (``alarms`` off) nothing is started again."""
+    if not params.config.alarms:
+        return state
+    never = np.isnan(state.diagnostics.sensors.last)  # no usable sample diagnosed yet
+    late = np.zeros(params.n, dtype=bool)
+    for col in (*params.direct.values(), *params.inputs.values()):
+        late |= never[:, col] & np.isfinite(values[:, col])
+    late &= state.initialized & ~fresh & ~state.restart.resumed
+    late &= times - state.since_s < params.config.settle_s
+    if not late.any():
+        return state
+    present = np.isfinite(values) & ~state.exclude
+    since = state.since_s
+    return replace(_initialize(state, params, late, times, values, present), since_s=since)
 
 
 def _initialize(

@@ -190,10 +190,15 @@ def step(
     # its next samples weigh for all the time since its last
     heard: BoolArray = np.asarray(x.present.any(axis=1))
     dt = np.where(heard, np.maximum(t - state.heard_s, 0.0), 0.0)  # (b,)
-    first_heard = np.where(heard & np.isnan(state.first_heard_s), t, state.first_heard_s)
-
+    first = heard & np.isnan(state.first_heard_s)
+    first_heard = np.where(first, t, state.first_heard_s)
+    # a boiler's sensors start at its first samples: a signal not in them has not been
+    # unchanged since the detectors' start (a twin started in mid-voyage: STUCK at once)
+    start = np.where(first[:, None], t, state.sensors.changed_at_s)
     sensors, sf = sensor_step(
-        state.sensors, SensorInputs(t, x.value, x.present, x.age_s, x.out_of_range), p
+        dataclasses.replace(state.sensors, changed_at_s=start),
+        SensorInputs(t, x.value, x.present, x.age_s, x.out_of_range),
+        p,
     )
     outliers, of = outlier_step(
         state.outliers, OutlierInputs(t, dt, x.nu, x.nis, sf.good, sf.diff, sf.at_limit), p

@@ -484,6 +484,7 @@ def test_augmented_step_jacobian_matches_differences(name: str) -> None:
         np.testing.assert_allclose(G[:, :, j], num, rtol=rtol, atol=1e-6)
 
 
+@pytest.mark.timeout(300)  # 25 random examples took over 120 s once at load 10
 @settings(max_examples=25, deadline=None)
 @given(
     data=st.data(),

@@ -62,9 +62,13 @@ def declare_cached_publisher(
     history: int,
     congestion_control: zenoh.CongestionControl = zenoh.CongestionControl.BLOCK,
     priority: zenoh.Priority = zenoh.Priority.DATA,
+    sporadic: bool = True,
 ) -> AdvancedPublisher:
     """A JSON publisher on ``key`` whose last ``history`` messages (≥ 1) recovering
-    subscribers may ask for, with sequence numbers and a heartbeat."""
+    subscribers may ask for, with sequence numbers and a heartbeat: ``sporadic`` (sent only
+    when the number changed, for keys published all the time: the next message tells a
+    miss too) or every HEARTBEAT_S (for rare events: the heartbeat after a cut heals is
+    what tells a subscriber it missed the last one)."""
     if history < 1:
         raise ValueError(f"a cached publisher keeps at least 1 message, got history={history}")
     return declare_advanced_publisher(
@@ -74,7 +78,11 @@ def declare_cached_publisher(
         congestion_control=congestion_control,
         priority=priority,
         cache=CacheConfig(max_samples=history),
-        sample_miss_detection=MissDetectionConfig(heartbeat=None, sporadic_heartbeat=HEARTBEAT_S),
+        sample_miss_detection=(
+            MissDetectionConfig(heartbeat=None, sporadic_heartbeat=HEARTBEAT_S)
+            if sporadic
+            else MissDetectionConfig(heartbeat=HEARTBEAT_S, sporadic_heartbeat=None)
+        ),
         publisher_detection=True,
     )
 

@@ -202,7 +202,14 @@ class TwinLoop:
         s = self.settings
         self.pub = Publisher(session, keys, boilers, (s.history_states, s.history_forecasts))
         self.alarms = AlarmPublisher(
-            session, keys, boilers, self.journal, self.recorder, self.recorded, s.history_alarms
+            session,
+            keys,
+            boilers,
+            self.journal,
+            self.recorder,
+            self.recorded,
+            s.history_alarms,
+            self.twin.table.alarms.tags,
         )
         self.forecaster = Forecaster(self._forecast, self.out)
         self.whatifs = WhatIfBatcher(

@@ -20,7 +20,7 @@ import orjson
 import zenoh
 
 from services.bus import BoilerId, KeySpace, encode
-from services.bus.durable import declare_publisher
+from services.bus.durable import declare_cached_publisher, declare_publisher
 from services.bus.schemas import UNITS, AlarmEvent, AlarmList, AlarmStatus, Forecast, TwinState
 from services.bus.zenoh_config import JSON
 from twin_core.model.models import Model
@@ -326,6 +326,11 @@ def publish_forecasts(
                 recorder.event(str(recorded[i]), float(fc.t0_s[r]), "WARN", c.describe(r))
 
 
+EAGER_ALARM_BOILERS = 16
+"""A twin of at most this many boilers declares every alarm key's cached publisher at
+start; a larger one declares each at its first event."""
+
+
 class AlarmPublisher:
     """Alarm transitions out: journaled (committed) first, then published on their keys
     and recorded."""
@@ -339,6 +344,7 @@ class AlarmPublisher:
         recorder: TwinRecorder | None,
         recorded: list[BoilerId],
         history: int = 0,
+        alarm_tags: Sequence[str] = (),
     ) -> None:
         self._session, self._keys, self._boilers = session, keys, boilers
         self._names = [str(b) for b in boilers]
@@ -347,6 +353,14 @@ class AlarmPublisher:
         # one publisher per alarm key, declared at its first event (a fleet's boilers have
         # some forty alarms each, most of which never change)
         self._pubs: dict[str, Any] = {}
+        if history > 0 and len(boilers) <= EAGER_ALARM_BOILERS:
+            # a vessel's twin declares every alarm key's publisher now: a subscriber ashore
+            # knows them all before any cut, and their heartbeat after one tells it what it
+            # missed (a publisher first declared during a cut is found only by zenoh's
+            # late-publisher detection, which missed one in about five runs here)
+            for b in boilers:
+                for tag in alarm_tags:
+                    self._publisher(self._keys.alarm(b, tag))
         self.published = 0
 
     def __call__(self, trs: Sequence[Transition]) -> list[tuple[str, AlarmEvent]]:
@@ -360,10 +374,7 @@ class AlarmPublisher:
         outgoing = []
         for (name, ev), tr in zip(pairs, trs, strict=True):
             key = self._keys.alarm(self._boilers[tr.boiler], ev.alarm)
-            pub = self._pubs.get(key)
-            if pub is None:
-                pub = self._pubs[key] = declare_publisher(self._session, key, self._history)
-            pub.put(encode(ev), encoding=JSON)
+            self._publisher(key).put(encode(ev), encoding=JSON)
             outgoing.append((key, ev))
             if self._recorder is not None and tr.boiler < len(self._recorded):
                 level = "ERROR" if ev.state == "unack" else "INFO"
@@ -371,6 +382,18 @@ class AlarmPublisher:
                 self._recorder.event(name, ev.t_s, level, text)
         self.published += len(outgoing)
         return outgoing
+
+    def _publisher(self, key: str) -> Any:
+        pub = self._pubs.get(key)
+        if pub is None:
+            if self._history > 0:  # rare events: a heartbeat every period, not sporadic
+                pub = declare_cached_publisher(
+                    self._session, key, history=self._history, sporadic=False
+                )
+            else:
+                pub = declare_publisher(self._session, key, 0)
+            self._pubs[key] = pub
+        return pub
 
     def close(self) -> None:
         for pub in self._pubs.values():

@@ -331,14 +331,19 @@ def hostile(rig: Rig, name: str, expected: str, make: Callable[[SensorSample, in
         after = [st for t, st in rig.bus.states.get("b1", []) if t > start]
     statuses = {st.status for st in after}
     age = max((max(st.input_age_s.values(), default=0.0) for st in after[-20:]), default=99.0)
-    false = [a for a in rig.raised(start, "b1") if "COMM_LOSS" not in a]
+    raised = rig.raised(start, "b1")
+    # a burst of seq jumps is someone on the boiler's keys: FEED_JUMPS is what it raises
+    want = ["FEED_JUMPS"] if "seq jump" in name else []
+    false = [a for a in raised if "COMM_LOSS" not in a and not any(w in a for w in want)]
     genuine = rig.samples.total() - heard0
-    ok = bool(after) and statuses == {"ok"} and not false and age < 1.0
+    told = all(any(w in a for a in raised) for w in want)
+    ok = bool(after) and statuses == {"ok"} and not false and told and age < 1.0
     return Row(
         name,
         expected,
         f"{sent} forged sent; {genuine} genuine heard meanwhile, {len(after)} states after, "
-        f"status {sorted(statuses)}, input age ≤ {age:.2f} s; raised: {', '.join(false) or 'none'}",
+        f"status {sorted(statuses)}, input age ≤ {age:.2f} s; "
+        f"raised: {', '.join(raised) or 'none'}",
         "see the verdicts row",
         "-",
         "0 s (never blinded)" if ok else "never",
@@ -585,7 +590,7 @@ def verdicts(rig: Rig) -> Row:
 HOSTILE: list[tuple[str, str, Callable[[SensorSample, int], SensorSample], int]] = [
     (
         "hostile seq jump (7 x seq 2**53-1, forged as the gateway)",
-        "SEQ_JUMP, rejected; genuine samples accepted",
+        "SEQ_JUMP, rejected; genuine samples accepted; FEED_JUMPS raised, nothing else",
         lambda s, k: s.model_copy(update={"seq": 2**53 - 1 - k, "value": -300.0}),
         7,
     ),

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from collections import defaultdict
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -125,28 +126,18 @@ def _arc_peak(ln: Link, pos: dict[str, Position], centre: float) -> Position:
     return ((x1 + x2) / 2 + 0.5 * rad * (y2 - y1), (y1 + y2) / 2 - 0.5 * rad * (x2 - x1))
 
 
-def draw(structure: Structure, path: Path | str) -> Path:
-    """Write the diagram to ``path``; the suffix (.svg or .png) picks the format."""
-    path = Path(path)
-    if path.suffix.lower() not in (".svg", ".png"):
-        raise ValueError(f"{path}: the diagram is written as .svg or .png")
-    g = structure.graph()
-    pos = layout(structure)
-    node_ys = [y for _, y in pos.values()]
-    centre = (max(node_ys) + min(node_ys)) / 2
+def _limits(structure: Structure, pos: dict[str, Position], centre: float) -> tuple[float, ...]:
+    """(x_lo, x_hi, y_lo, y_hi): the nodes and every arc's peak, with a margin."""
     extent = list(pos.values()) + [_arc_peak(ln, pos, centre) for ln in structure.links]
     x_lo, x_hi = min(x for x, _ in extent) - 1.2, max(x for x, _ in extent) + 1.2
     y_lo, y_hi = min(y for _, y in extent) - 0.6, max(y for _, y in extent) + 0.6
+    return x_lo, x_hi, y_lo, y_hi
 
-    # Equal aspect (arc3 bends in display space), so the figure takes the data's shape.
-    loop_lines = [lp.to_text() for lp in structure.loops] or ["no feedback loop"]
-    width_in = 13.0
-    diagram_in = width_in * (y_hi - y_lo) / (x_hi - x_lo)
-    notes_in = max(1.5, 0.19 * (len(loop_lines) + 1) + 0.3)
-    fig = plt.figure(figsize=(width_in, diagram_in + notes_in + 0.5))
-    grid = fig.add_gridspec(2, 1, height_ratios=[diagram_in, notes_in], hspace=0.02)
-    ax, notes = fig.add_subplot(grid[0]), fig.add_subplot(grid[1])
 
+def _draw_links(
+    ax: Any, g: Any, structure: Structure, pos: dict[str, Position], centre: float
+) -> None:
+    """Each link an arc coloured by its sign, with its sign on it."""
     for ln in structure.links:
         connection = f"arc3,rad={_bend(ln, pos, centre)}"
         faint = ln.via in ("term", "time_constant") and structure.nodes[ln.source] == "parameter"
@@ -178,6 +169,10 @@ def draw(structure: Structure, path: Path | str) -> Path:
             rotate=False,
             bbox={"boxstyle": "circle,pad=0.1", "fc": "white", "ec": "none", "alpha": 0.9},
         )
+
+
+def _draw_nodes(ax: Any, g: Any, structure: Structure, pos: dict[str, Position]) -> None:
+    """Each variable a box coloured by its kind (states square)."""
     for kind in NODE_KINDS:
         names = [n for n, k in structure.nodes.items() if k == kind]
         nx.draw_networkx_labels(
@@ -194,17 +189,10 @@ def draw(structure: Structure, path: Path | str) -> Path:
                 "lw": 1.4 if kind == "state" else 0.8,
             },
         )
-    closed = ", ".join(f"{u} \u2190 {m}" for u, m in structure.governors.items())
-    ax.set_title(
-        f"Causal structure of {structure.model}: "
-        + (f"governors closed ({closed})" if closed else "plant alone"),
-        fontsize=13,
-    )
-    ax.set_xlim(x_lo, x_hi)
-    ax.set_ylim(y_lo, y_hi)
-    ax.set_aspect("equal")
-    ax.set_axis_off()
 
+
+def _draw_notes(notes: Any, structure: Structure, loop_lines: list[str]) -> None:
+    """The legend and the list of feedback loops below the diagram."""
     handles: list[Patch | Line2D] = [
         Patch(fc=KIND_COLOURS[k], ec="#555555", label=KIND_LABELS[k])
         for k in NODE_KINDS
@@ -229,6 +217,40 @@ def draw(structure: Structure, path: Path | str) -> Path:
         family="monospace",
     )
     notes.set_axis_off()
+
+
+def draw(structure: Structure, path: Path | str) -> Path:
+    """Write the diagram to ``path``; the suffix (.svg or .png) picks the format."""
+    path = Path(path)
+    if path.suffix.lower() not in (".svg", ".png"):
+        raise ValueError(f"{path}: the diagram is written as .svg or .png")
+    g = structure.graph()
+    pos = layout(structure)
+    node_ys = [y for _, y in pos.values()]
+    centre = (max(node_ys) + min(node_ys)) / 2
+    x_lo, x_hi, y_lo, y_hi = _limits(structure, pos, centre)
+
+    # Equal aspect (arc3 bends in display space), so the figure takes the data's shape.
+    loop_lines = [lp.to_text() for lp in structure.loops] or ["no feedback loop"]
+    width_in = 13.0
+    diagram_in = width_in * (y_hi - y_lo) / (x_hi - x_lo)
+    notes_in = max(1.5, 0.19 * (len(loop_lines) + 1) + 0.3)
+    fig = plt.figure(figsize=(width_in, diagram_in + notes_in + 0.5))
+    grid = fig.add_gridspec(2, 1, height_ratios=[diagram_in, notes_in], hspace=0.02)
+    ax, notes = fig.add_subplot(grid[0]), fig.add_subplot(grid[1])
+    _draw_links(ax, g, structure, pos, centre)
+    _draw_nodes(ax, g, structure, pos)
+    closed = ", ".join(f"{u} \u2190 {m}" for u, m in structure.governors.items())
+    ax.set_title(
+        f"Causal structure of {structure.model}: "
+        + (f"governors closed ({closed})" if closed else "plant alone"),
+        fontsize=13,
+    )
+    ax.set_xlim(x_lo, x_hi)
+    ax.set_ylim(y_lo, y_hi)
+    ax.set_aspect("equal")
+    ax.set_axis_off()
+    _draw_notes(notes, structure, loop_lines)
     path.parent.mkdir(parents=True, exist_ok=True)
     with matplotlib.rc_context({"svg.fonttype": "none"}):  # SVG text stays text
         fig.savefig(path, dpi=110, bbox_inches="tight")

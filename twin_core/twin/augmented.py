@@ -194,11 +194,18 @@ def _discrete(am: AugmentedModel, dt: FloatArray) -> tuple[FloatArray, FloatArra
     return Ad, Bd
 
 
+def _in_domain(
+    am: AugmentedModel, x: FloatArray, u_eff: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """x within the states' declared ranges and u_eff ≥ 0 (a flow), where the rates and
+    their Jacobians are evaluated: an RK4 stage that overshoots, or a mean part-way through
+    a wild re-acquisition, must not take x1^(9/8) of a negative x1 or u^(p − 1) of u < 0."""
+    return np.clip(x, *am.state_bounds), np.maximum(u_eff, 0.0)
+
+
 def _rates(am: AugmentedModel, x: FloatArray, u_eff: FloatArray, d_p: FloatArray) -> FloatArray:
-    """The state's rates, evaluated within the states' declared ranges: an RK4 stage that
-    overshoots (after a wild re-acquisition, say) must not take x1^(9/8) of a negative x1."""
-    lo, hi = am.state_bounds
-    f = evaluate_rates(am.model.definition, np.clip(x, lo, hi), u_eff, am.coeffs)
+    """The state's rates, evaluated in the model's domain (_in_domain)."""
+    f = evaluate_rates(am.model.definition, *_in_domain(am, x, u_eff), am.coeffs)
     f[:, am.roles.pressure] += d_p
     return f
 
@@ -240,7 +247,7 @@ def step(
     s_new[:, :n] = np.clip(x, *am.state_bounds)
     # [F G; 0 I] = exp([A C; 0 0]·dt) with A = ∂f/∂x (n, n) and C = ∂f/∂[d; u] at the
     # start: F_x = e^(A·dt) and [F_d G] = W·C with W = ∫₀^dt e^(A·τ) dτ = dt·φ₁(A·dt)
-    dfdx, dfdu = rate_jacobians(am.model.definition, s[:, :n], u_eff, am.coeffs)
+    dfdx, dfdu = rate_jacobians(am.model.definition, *_in_domain(am, s[:, :n], u_eff), am.coeffs)
     C = np.zeros((b, n, ns - n + m))
     C[:, :, : ns - n] = dfdu @ ds[:, :, n:]
     C[:, r.pressure, OFFSET] += 1.0

@@ -48,6 +48,8 @@ from twin_core.twin import augmented as aug
 from twin_core.twin import kernels
 from twin_core.twin.augmented import (
     DISTURBANCES,
+    FEED_GAIN,
+    GAIN,
     INPUT_SIGNALS,
     LEAK,
     MEASURED,
@@ -531,6 +533,10 @@ def _finish(
         # a nonlinear model's mean stays within its declared state ranges (x1 < 0 would
         # make the next step's x1^(9/8) NaN): an update that overshoots stops at the bound
         s[:, : am.n] = np.clip(s[:, : am.n], *am.state_bounds)
+        # and its flow gains stay ≥ 0: a negative g_fuel would feed the model a negative
+        # fuel flow, whose power (a Jacobian's v^(p − 1)) is NaN at the next step
+        gains = [am.n + GAIN, am.n + FEED_GAIN]
+        s[:, gains] = np.maximum(s[:, gains], 0.0)
     if fp.tuning.leak_nonnegative:
         s = _project_leak(am, s, P)
     since, last = np.ascontiguousarray(since), np.ascontiguousarray(last)

@@ -21,6 +21,7 @@ from twin_core.model.models import MODELS, SEED
 from twin_core.model.rating import SIGNALS, to_engineering
 from twin_core.twin.forecast import (
     Crossing,
+    Forecast,
     Governors,
     InputPlan,
     Limit,
@@ -286,11 +287,13 @@ def _stressed(gov: Governors, rng: np.random.Generator) -> Governors:
     )
 
 
-@pytest.mark.parametrize("case", ["governors", "stressed", "plan", "held", "walk", "no_noise"])
+@pytest.mark.parametrize(
+    "case", ["governors", "stressed", "plan", "held", "walk", "no_noise", "coarse"]
+)
 def test_compiled_forecast_equals_the_numpy_reference(case: str) -> None:
     """twin_core.twin.kernels.linear_forecast against the numpy loop, every branch: means to
     1e-12, standard deviations to 1e-9 relative (fused multiply-adds and reordered sums
-    are the only difference)."""
+    are the only difference); "coarse" reports every 5th governor step only."""
     s = tt.suite("seed")
     st = s.filtered.states[1500]
     rng = np.random.default_rng(3)
@@ -310,7 +313,8 @@ def test_compiled_forecast_equals_the_numpy_reference(case: str) -> None:
     elif case == "no_noise":
         assert gov is not None
         gov = dataclasses.replace(gov, noise_psd=None)
-    kw = dict(horizon_s=120.0, step_s=1.0, plan=plan, disturbance_walk=walk)
+    kw = dict(horizon_s=120.0, step_s=5.0 if case == "coarse" else 1.0, plan=plan)
+    kw["disturbance_walk"] = walk
     ref = forecast(st, s.fp, gov, engine="numpy", **kw)  # type: ignore[arg-type]
     out = forecast(st, s.fp, gov, engine="numba", **kw)  # type: ignore[arg-type]
     assert out.assumption == ref.assumption and out.names == ref.names
@@ -332,3 +336,61 @@ def test_compiled_forecast_is_used_for_the_seed_model_only() -> None:
     np.testing.assert_array_equal(a.mean, b.mean)
     with pytest.raises(ValueError, match="unknown engine 'jax'"):
         forecast(st, s.fp, None, horizon_s=10.0, engine="jax")  # type: ignore[arg-type]
+
+
+def _at_common_times(a: Forecast, b: Forecast) -> tuple[np.ndarray, np.ndarray]:
+    """The rows of a and b at the lead times both report (to 1e-9 s)."""
+    ia, ib = np.nonzero(np.abs(a.lead_s[:, None] - b.lead_s[None, :]) <= 1e-9)
+    assert len(ia) >= 2
+    return ia, ib
+
+
+@pytest.mark.parametrize("name", MODEL_NAMES)
+@pytest.mark.parametrize("planned", [False, True])
+def test_a_forecast_does_not_depend_on_its_output_step(name: str, planned: bool) -> None:
+    """The same forecast asked at output steps 1, 5, 20 and 60 s (and 0.5 and 2.5 s, between
+    the governors' samples) agrees wherever its times coincide: means and bands to 1e-9,
+    with and without a plan (a what-if closing the feed valve at 30 s and the steam valve
+    stepped at 90 s), on a state just after a demand step (the governors busy)."""
+    s = tt.suite(name)
+    st = s.filtered.states[round(110 / tt.DT_S)]
+    model = MODELS[name]
+    plan = None
+    if planned:
+        r = s.fp.am.roles
+        plan = InputPlan(
+            np.array([0.0, 30.0, 90.0]),
+            {
+                model.inputs[r.feed]: np.array([st.u[0, r.feed], 0.0, 0.0]),
+                model.inputs[r.steam]: np.array([st.u[0, r.steam]] * 2 + [0.9 * st.u[0, r.steam]]),
+            },
+        )
+    gov = default_governors(st, s.fp)
+    runs = {
+        step: forecast(st, s.fp, gov, horizon_s=240.0, step_s=step, plan=plan)
+        for step in (1.0, 5.0, 20.0, 60.0, 0.5, 2.5)
+    }
+    ref = runs[1.0]
+    for step, fc in runs.items():
+        ia, ib = _at_common_times(ref, fc)
+        scale = np.maximum(np.abs(ref.mean[ia]), 1.0)
+        np.testing.assert_allclose(fc.mean[ib], ref.mean[ia], rtol=0, atol=1e-9 * scale.max())
+        np.testing.assert_allclose(fc.std[ib], ref.std[ia], rtol=1e-9, atol=1e-12)
+        assert fc.lead_s[-1] == pytest.approx(240.0), step
+    ia, ib = _at_common_times(runs[0.5], runs[2.5])  # between samples too: 2.5, 7.5, ...
+    assert np.any(np.abs(runs[2.5].lead_s[ib] % 1.0 - 0.5) < 1e-9)
+    np.testing.assert_allclose(runs[2.5].mean[ib], runs[0.5].mean[ia], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(runs[2.5].std[ib], runs[0.5].std[ia], rtol=1e-9, atol=1e-12)
+
+
+def test_a_time_between_governor_samples_lies_between_its_neighbours() -> None:
+    """At 0.5 s past a sample the plant has moved part of the way to the next sample: on a
+    level falling after the feed stops, the value lies between those at the two samples."""
+    _, f, fp, t0 = tt.feed_trip("seed")
+    st = f.states[round(t0 / tt.DT_S)]
+    plan = InputPlan(np.array([0.0]), {MODELS["seed"].inputs[fp.am.roles.feed]: np.zeros(1)})
+    fc = forecast(st, fp, default_governors(st, fp), horizon_s=20.0, step_s=0.5, plan=plan)
+    level = fc[LEVEL["seed"]][0]
+    mid, lo, hi = level[1:-1:2], level[0:-2:2], level[2::2]
+    assert np.all((mid - lo) * (hi - mid) >= 0)
+    assert np.count_nonzero((mid != lo) & (mid != hi)) >= 0.8 * mid.size

@@ -201,3 +201,33 @@ def test_an_alarm_command_through_the_functions_equals_the_holders() -> None:
         ts.command(state, p, b, tag, "shelve", "op", None, 60.0)
     assert str(held.value) == str(pure.value)
     assert_same(twin.value, state)
+
+
+def test_the_api_docs_what_if_answers_alike_at_steps_2_and_20(
+    midway: tuple[ts.TwinParams, ts.TwinState, ts.Samples],
+) -> None:
+    """docs/api.md's what-if (the steam valve at 40 % now, 80 % from 30 s, 60 s ahead) at
+    output steps 2 and 20 s: the same values where their times coincide (before the
+    forecast had its own step the level at step 20 swung 2 → −83 → 103 → −165 mm); and a
+    feed trip's limit crossings alike at both steps, sought at every governor sample."""
+    p, state, _ = midway
+    plan = {"steam_valve": ((0.0, 30.0), (40.0, 80.0))}
+    idx = np.arange(N)
+    fine = ts.forecast(state, p, idx, horizon_s=60.0, step_s=2.0, plan=plan)
+    coarse = ts.forecast(state, p, idx, horizon_s=60.0, step_s=20.0, plan=plan)
+    np.testing.assert_allclose(coarse.lead_s, [0.0, 20.0, 40.0, 60.0])
+    np.testing.assert_allclose(coarse.mean, fine.mean[::10], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(coarse.std, fine.std[::10], rtol=1e-9, atol=1e-12)
+    # and a what-if that crosses limits: the feed valve closed now
+    trip = {"feed_valve": ((0.0,), (0.0,))}
+    fine = ts.forecast(state, p, idx, horizon_s=60.0, step_s=2.0, plan=trip)
+    coarse = ts.forecast(state, p, idx, horizon_s=60.0, step_s=20.0, plan=trip)
+    assert len(coarse.crossings) == len(fine.crossings) > 0
+    crossed = 0
+    for a, b in zip(coarse.crossings, fine.crossings, strict=True):
+        assert a.limit.name == b.limit.name
+        for f in ("mean_s", "early_s", "late_s"):
+            np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=a.limit.name)
+        # found between the reported times too: not only at 0, 20, 40, 60 s
+        crossed += int(np.count_nonzero(~np.isnan(a.mean_s) & (a.mean_s % 20.0 > 0.5)))
+    assert crossed > 0

@@ -36,7 +36,12 @@ class TwinSettings(BaseSettings):
     stale_after_s: float = Field(default=2.0, gt=0, description="a signal older is stale")
     max_future_s: float = Field(default=60.0, gt=0, description="a sample further ahead is bad")
     horizon_s: float = Field(default=600.0, gt=0, le=3600, description="forecast horizon")
-    forecast_step_s: float = Field(default=5.0, gt=0, le=60, description="forecast step")
+    forecast_step_s: float = Field(
+        default=5.0,
+        gt=0,
+        le=60,
+        description="step of the published forecasts' times (their governors act every 1 s)",
+    )
     forecast_every_s: float = Field(
         default=1.0, gt=0, description="sensor-time seconds between published forecasts"
     )

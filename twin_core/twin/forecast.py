@@ -1,8 +1,8 @@
 """Forecasts of pressure, level and valves with uncertainty bands, from the estimate.
 
 From the filter's estimate (mean s, covariance P) the forecast runs the closed loop ahead
-on a coarse step (1 s by default: the plant step is exact for any dt), under one stated
-assumption about the future:
+at the governors' own step (GOVERNOR_STEP_S, 1 s; the plant step is exact for any dt),
+whatever step the forecast is reported at, under one stated assumption about the future:
 
 (a) governors: the steam valve stays where it is, the leak and the other disturbances
     keep their estimated values, and the PI governors (given gains, given integral
@@ -281,6 +281,12 @@ CHUNK = 64
 """Boilers the compiled forecast takes through the horizon at a time: its working set,
 about 2.5 kB a boiler for the seed model, then stays in the cache."""
 
+GOVERNOR_STEP_S = 1.0
+"""The step [s] at which the forecast samples its governors and steps the plant,
+whatever step its output is asked at (the output step only chooses the times reported).
+Aboard the governors sample every 0.1 s (twin_core.plant.onboard); bench/forecast_step.py
+measures what the coarser 1 s costs against it."""
+
 
 def forecast(
     est: FilterState,
@@ -293,48 +299,62 @@ def forecast(
     limits: Sequence[Limit] = (),
     band: float = 0.90,
     disturbance_walk: bool = False,
+    governor_step_s: float = GOVERNOR_STEP_S,
     engine: Literal["numba", "numpy"] = "numba",
 ) -> Forecast:
     """Forecast every boiler from its estimate; see the module docstring for the maths.
 
     governors: who acts on the inputs no plan fixes (default_governors(est, fp) for the
     onboard governors started bumpless; None: every unplanned input held where it is).
+    step_s: the step of the reported times 0, step_s, 2·step_s, … (within the horizon).
+    The closed loop runs at ``governor_step_s`` whatever step_s is, so forecasts asked at
+    different steps agree where their times coincide; a time between two governor samples
+    is the plant advanced from the earlier one with its valves held (exact for the plant).
+    A plan's change takes effect at the first governor sample at or after it.
     disturbance_walk: let the disturbances keep random-walking over the horizon at the
     filter's rates (wider bands) instead of holding them at their estimates.
     engine: "numba" runs a linear model without outputs whose governors measure states
-    (the seed model) in the compiled loop twin_core.twin.kernels.linear_forecast, anything else
-    in numpy; "numpy" always in numpy (the reference the tests hold the kernel to).
+    (the seed model), reported on the governors' sampling grid, in the compiled loop
+    twin_core.twin.kernels.linear_forecast, anything else in numpy; "numpy" always in
+    numpy (the reference the tests hold the kernel to).
     """
     check_forecast_span(horizon_s, step_s)  # bounded in points, before any allocation
     if not 0 < band < 1:
         raise ValueError(f"band must be in (0, 1), got {band}")
+    if not (np.isfinite(governor_step_s) and governor_step_s > 0):
+        raise ValueError(f"governor_step_s must be a positive step, got {governor_step_s!r}")
     if engine not in ("numba", "numpy"):
         raise ValueError(f"unknown engine {engine!r}; known: numba, numpy")
-    am, model = aug.with_step(fp.am, step_s), fp.model
+    am, model = aug.with_step(fp.am, governor_step_s), fp.model
     ns = am.ns
     planned = set(plan.values) if plan is not None else set()
     unknown = sorted(planned - set(model.inputs))
     if unknown:
         raise ValueError(f"plan: {unknown[0]!r} is not an input of {model.name}")
     gov = _keep_unplanned(governors, planned, ns) if governors is not None else None
-    loop = _Loop.setup(est, fp, am, gov, horizon_s, step_s, plan, disturbance_walk)
+    fine = bool(limits)  # a limit's crossing is sought at every governor sample
+    loop = _Loop.setup(est, fp, am, gov, horizon_s, step_s, plan, disturbance_walk, fine)
     run = _run_compiled if engine == "numba" and loop.compilable() else _run_numpy
     mean, var = run(loop)
     assumption = "plan" if plan is not None else "governors"
     if plan is not None and gov is not None:
         assumption = "plan+governors"
-    fc = Forecast(
+    every = Forecast(
         model.name,
         assumption,
         est.t_s.copy(),
-        loop.lead,
+        loop.times,
         loop.names,
         mean,
         np.sqrt(np.maximum(var, 0.0)),
         band,
         (),
     )
-    return replace(fc, crossings=tuple(crossing(fc, lim) for lim in limits))
+    crossings = tuple(crossing(every, lim) for lim in limits)
+    rows = loop.out_rows
+    return replace(
+        every, lead_s=every.lead_s[rows], mean=mean[rows], std=every.std[rows], crossings=crossings
+    )
 
 
 @dataclass(frozen=True)
@@ -342,16 +362,22 @@ class _Loop:
     """What both forms of the forecast loop start from.
 
     c is ordered [x; integrals; previous outputs; disturbances]: the disturbances' rows of
-    Φ are the identity, so only the first n + 2g rows of P_c need propagating.
+    Φ are the identity, so only the first n + 2g rows of P_c need propagating. The loop
+    takes n_steps steps of h (the governors' step) and computes the variables at ``times``:
+    record[k] is the row of step k's time (-1: none), between[k] the (row, time past step k)
+    of the times after step k and before step k + 1; out_rows are the reported times' rows.
     """
 
     est: FilterState
     am: aug.AugmentedModel
     gov: Governors | None
     plan: InputPlan | None
-    step_s: float
+    h: float
     n_steps: int
-    lead: FloatArray
+    times: FloatArray
+    out_rows: np.ndarray
+    record: np.ndarray  # (n_steps + 1,) int
+    between: Mapping[int, tuple[tuple[int, float], ...]]
     names: tuple[str, ...]
     gidx: list[int]
     Pc: FloatArray  # (b, nc, nc) at lead 0
@@ -368,11 +394,14 @@ class _Loop:
         step_s: float,
         plan: InputPlan | None,
         disturbance_walk: bool,
+        fine: bool,
     ) -> _Loop:
         model, ns, n = fp.model, am.ns, am.n
         g = len(gov.inputs) if gov is not None else 0
-        n_steps = round(horizon_s / step_s)
-        lead: FloatArray = np.arange(n_steps + 1, dtype=np.float64) * np.float64(step_s)
+        h = float(am.dt_s)
+        lead: FloatArray = np.arange(round(horizon_s / step_s) + 1, dtype=np.float64) * step_s
+        times, out_rows = _times(lead, h, fine)
+        record, between = _output_grid(times, h)
         orig = [*range(n), *range(ns, ns + 2 * g), *range(n, ns)]  # c index → [s; I; u]
         P0 = np.zeros((fp.batch, ns + 2 * g, ns + 2 * g))
         if gov is not None and gov.cov is not None:
@@ -382,16 +411,19 @@ class _Loop:
         q_s = fp.q_s.copy()
         if not disturbance_walk:
             q_s[n:] = 0.0  # the disturbances keep their estimated values (and uncertainty)
-        # held over a forecast step, white noise of PSD q has variance q/step_s
-        nvar = None if gov is None or gov.noise_psd is None else gov.noise_psd / step_s
+        # held over a governor's step, white noise of PSD q has variance q/h
+        nvar = None if gov is None or gov.noise_psd is None else gov.noise_psd / h
         return _Loop(
             est,
             am,
             gov,
             plan,
-            float(step_s),
-            n_steps,
-            lead,
+            h,
+            len(record) - 1,
+            times,
+            out_rows,
+            record,
+            between,
             model.states + model.outputs + model.inputs,
             [model.inputs.index(nm) for nm in gov.inputs] if gov is not None else [],
             P0[:, orig][:, :, orig],
@@ -403,7 +435,39 @@ class _Loop:
         """Whether twin_core.twin.kernels.linear_forecast computes this forecast."""
         model = self.am.model
         measured_states = self.gov is None or all(v in model.states for v in self.gov.measured)
-        return self.am.cz is not None and not model.outputs and measured_states
+        on_grid = not self.between
+        return self.am.cz is not None and not model.outputs and measured_states and on_grid
+
+
+def _times(lead: FloatArray, h: float, fine: bool) -> tuple[FloatArray, np.ndarray]:
+    """The times the loop computes: the reported ``lead`` times, with (``fine``) every
+    governor sample k·h within them; and the rows of the reported ones among them."""
+    if not fine:
+        return lead, np.arange(len(lead))
+    grid = np.arange(int(np.floor(lead[-1] / h + 1e-9)) + 1, dtype=np.float64) * h
+    # a reported time within 1e-9·h of a sample is that sample
+    near = np.abs(lead / h - np.round(lead / h)) <= 1e-9
+    times = np.union1d(grid, lead[~near])
+    rows = np.searchsorted(times, np.where(near, np.round(lead / h) * h, lead))
+    return times, rows
+
+
+def _output_grid(
+    lead: FloatArray, h: float
+) -> tuple[np.ndarray, dict[int, tuple[tuple[int, float], ...]]]:
+    """Where each output time falls on the governors' grid k·h: record[k] = the output row
+    at k·h (-1: none), and between[k] = (row, time past k·h) of those inside (k·h, k·h + h).
+    A time within 1e-9·h of a grid point is that grid point."""
+    pos = lead / h
+    k = np.floor(pos + 1e-9).astype(np.int64)
+    rem = (pos - k) * h
+    on = np.abs(rem) <= 1e-9 * h
+    record = np.full(int(k[-1]) + 1, -1, dtype=np.int64)
+    record[k[on]] = np.flatnonzero(on)
+    between: dict[int, list[tuple[int, float]]] = {}
+    for row in np.flatnonzero(~on):
+        between.setdefault(int(k[row]), []).append((int(row), float(rem[row])))
+    return record, {key: tuple(v) for key, v in between.items()}
 
 
 def _run_compiled(loop: _Loop) -> tuple[FloatArray, FloatArray]:
@@ -446,110 +510,199 @@ def _run_compiled(loop: _Loop) -> tuple[FloatArray, FloatArray]:
     roles = np.array([am.roles.fuel, am.roles.feed, am.roles.steam], dtype=np.int64)
     gidx = np.array(loop.gidx, dtype=np.int64)
     q_s = np.ascontiguousarray(loop.q_s, dtype=np.float64)
-    k = len(loop.names)
-    mean = np.empty((loop.n_steps + 1, b, k))
+    k, t_out = len(loop.names), len(loop.times)
+    mean = np.empty((t_out, b, k))
     var = np.empty_like(mean)
     for i0 in range(0, b, CHUNK):
         i1 = min(i0 + CHUNK, b)
         Ad, Bd, J, s, u, Pc, pid_c, pst, nvar, pv = (
             np.ascontiguousarray(np.moveaxis(a[i0:i1], 0, -1)) for a in rows
         )
-        mc = np.empty((loop.n_steps + 1, k, i1 - i0))
+        mc = np.empty((t_out, k, i1 - i0))
         vc = np.empty_like(mc)
         kernels.linear_forecast(
             Ad, Bd, J, s, u, Pc, roles, gidx, gmeas, pid_c, pst, loop.nvar is not None, nvar,
             q_s, lead_p, pidx, pv,
-            loop.step_s, loop.n_steps, mc, vc,
+            loop.h, loop.record, mc, vc,
         )  # fmt: skip
         mean[:, i0:i1] = mc.transpose(0, 2, 1)
         var[:, i0:i1] = vc.transpose(0, 2, 1)
     return mean, var
 
 
+@dataclass
+class _Sample:
+    """One governor sample of the numpy loop: the valves and how they depend on c and on
+    the governors' sensor noise n."""
+
+    u: FloatArray  # (b, m)
+    du_dc: FloatArray  # (b, g, nc)
+    di_dc: FloatArray  # (b, g, nc): ∂I'/∂c
+    du_dn: FloatArray  # (b, g)
+    di_dn: FloatArray  # (b, g): ∂I'/∂n
+    gs: PIDState | None  # the governors' states after it
+
+
+def _sample(loop: _Loop, s: FloatArray, gs: PIDState | None, lead: float) -> _Sample:
+    """The valves at one step: held, planned, or the governors' outputs on the state s,
+    with the linearization of the governor law (see the module docstring)."""
+    am, gov, est, plan, h, gidx = loop.am, loop.gov, loop.est, loop.plan, loop.h, loop.gidx
+    model, b, n, g = am.model, am.batch, am.n, len(gidx)
+    nc = am.ns + 2 * g
+    X, GI, GU, D = slice(0, n), slice(n, n + g), slice(n + g, n + 2 * g), slice(n + 2 * g, nc)
+    u = est.u.copy()
+    if plan is not None:
+        for nm, val in plan.at(lead, b).items():
+            u[:, model.inputs.index(nm)] = val
+    zero = np.zeros((b, g))
+    if gov is None or gs is None:
+        return _Sample(u, np.zeros((b, g, nc)), np.zeros((b, g, nc)), zero, zero, gs)
+    prev = np.where(np.isnan(gs.prev_output), est.u[:, gidx], gs.prev_output)
+    u[:, gidx] = prev
+    y, dy_ds, dy_du = aug.observe(am, s, u, gov.measured)
+    M = np.zeros((b, g, nc))
+    M[:, :, X], M[:, :, D], M[:, :, GU] = dy_ds[:, :, :n], dy_ds[:, :, n:], dy_du[:, :, gidx]
+    eye_I, eye_u = np.zeros((g, nc)), np.zeros((g, nc))
+    eye_I[:, GI], eye_u[:, GU] = np.eye(g), np.eye(g)
+    p = gov.params
+    gs_new, u_gov = pid_step(gs, y, p, h)
+    e = p.setpoint - y
+    v = p.kp * e + gs.integral + gs_new.deriv
+    lim = np.clip(v, p.lo, p.hi)
+    rate = ~np.isnan(gs.prev_measured) & (u_gov != lim)
+    linear = ~rate & (lim == v)
+    winding = (u_gov != v) & (np.sign(p.ki * e) == np.sign(v - u_gov))
+    du_dc = np.where(linear[:, :, None], eye_I - p.kp[:, :, None] * M, 0.0)
+    du_dc = np.where(rate[:, :, None], eye_u, du_dc)
+    dI_dc = eye_I - np.where(winding, 0.0, p.ki * h)[:, :, None] * M
+    # the sensor noise n the governors act on: ∂u/∂n = −kp (linear), ∂I'/∂n = −ki·h
+    du_dn = np.where(linear, -p.kp, 0.0)
+    dI_dn = np.where(winding, 0.0, -p.ki * h)
+    u[:, gidx] = u_gov
+    return _Sample(u, du_dc, dI_dc, du_dn, dI_dn, gs_new)
+
+
+def _observed(
+    loop: _Loop,
+    s: FloatArray,
+    smp: _Sample,
+    Pc: FloatArray,
+    ds_dc: FloatArray,
+    ds_dn: FloatArray | None,
+) -> tuple[FloatArray, FloatArray]:
+    """The reported variables (b, k) at state s under the sample's valves and their
+    variance: L·P_c·Lᵀ with L = ∂v/∂c of the sample's step (ds_dc = ∂s/∂c), plus the
+    governors' sensor noise (ds_dn = ∂s/∂n; None: s does not depend on this sample's)."""
+    am, gidx = loop.am, loop.gidx
+    v, d_s, d_u = aug.observe(am, s, smp.u, loop.names)
+    L = d_s @ ds_dc
+    if gidx:
+        L += d_u[:, :, gidx] @ smp.du_dc
+    var = np.einsum("bki,bij,bkj->bk", L, Pc, L)
+    if gidx and loop.nvar is not None:
+        dv_dn = d_u[:, :, gidx] * smp.du_dn[:, None, :]
+        if ds_dn is not None:
+            dv_dn = dv_dn + d_s @ ds_dn
+        var += np.einsum("bkg,bg->bk", dv_dn**2, loop.nvar)
+    return v, var
+
+
+def _s_of_c(am: aug.AugmentedModel, g: int, F: FloatArray | None) -> FloatArray:
+    """∂s/∂c (b, ns, nc) of the state s = [x; d] in c = [x; I; u; d], before the valves'
+    part: the identity on x and d (F None), or F's blocks for s advanced by a step."""
+    b, n, ns = am.batch, am.n, am.ns
+    out = np.zeros((b, ns, ns + 2 * g))
+    if F is None:
+        out[:, :n, :n] = np.eye(n)
+    else:
+        out[:, :n, :n], out[:, :n, n + 2 * g :] = F[:, :n, :n], F[:, :n, n:]
+    out[:, n:, n + 2 * g :] = np.eye(ns - n)
+    return out
+
+
+def _between(
+    loop: _Loop, s: FloatArray, smp: _Sample, Pc: FloatArray, r: float
+) -> tuple[FloatArray, FloatArray]:
+    """Mean and variance (b, k) at time r past a governor sample (0 < r < h): the plant
+    advanced by r with the sample's valves held, P_c propagated with it, the loop not fed."""
+    am, gidx = loop.am, loop.gidx
+    dt = np.full(am.batch, r)
+    s_r, F, G = aug.step(aug.with_step(am, r), s, smp.u, dt)
+    ds_dc = _s_of_c(am, len(gidx), F)
+    ds_dn = None
+    if gidx:
+        ds_dc += G[:, :, gidx] @ smp.du_dc
+        ds_dn = G[:, :, gidx] * smp.du_dn[:, None, :]
+    v, var = _observed(loop, s_r, smp, Pc, ds_dc, ds_dn)
+    Q = aug.process_noise(F, G, dt, loop.q_s, None)
+    d_s = aug.observe(am, s_r, smp.u, loop.names)[1]
+    return v, var + np.einsum("bki,bij,bkj->bk", d_s, Q, d_s)
+
+
 def _run_numpy(loop: _Loop) -> tuple[FloatArray, FloatArray]:
     """Mean and variance (T+1, b, k) from the loop in numpy, for any model."""
-    am, gov, est, plan, step_s = loop.am, loop.gov, loop.est, loop.plan, loop.step_s
-    model, b, n, names, gidx = am.model, am.batch, am.n, loop.names, loop.gidx
-    g = len(gidx)
-    nc = am.ns + 2 * g
-    X, GI, GU = slice(0, n), slice(n, n + g), slice(n + g, n + 2 * g)
-    D, npg = slice(n + 2 * g, nc), n + 2 * g
-    h = np.full(b, step_s)
-    mean = np.empty((loop.n_steps + 1, b, len(names)))
+    am, gov, est, h = loop.am, loop.gov, loop.est, loop.h
+    b, g = am.batch, len(loop.gidx)
+    mean = np.empty((len(loop.times), b, len(loop.names)))
     var = np.empty_like(mean)
     Pc = loop.Pc.copy()
-    eye_I = np.zeros((g, nc))
-    eye_I[:, GI] = np.eye(g)
-    eye_u = np.zeros((g, nc))
-    eye_u[:, GU] = np.eye(g)
-    s, gs, nvar = est.s.copy(), gov.state if gov is not None else None, loop.nvar
-    du_dn = dI_dn = np.zeros((b, g))
-    L = np.zeros((b, len(names), nc))
-    M = np.zeros((b, g, nc))
-    Phi = np.zeros((b, npg, nc))  # the rows of Φ for [x; I; u]
+    s, gs = est.s.copy(), gov.state if gov is not None else None
+    at_sample = _s_of_c(am, g, None)
     for k in range(loop.n_steps + 1):
-        u = est.u.copy()
-        if plan is not None:
-            for nm, val in plan.at(float(loop.lead[k]), b).items():
-                u[:, model.inputs.index(nm)] = val
-        du_dc = np.zeros((b, g, nc))
-        if gov is not None and gs is not None:
-            prev = np.where(np.isnan(gs.prev_output), est.u[:, gidx], gs.prev_output)
-            u[:, gidx] = prev
-            y, dy_ds, dy_du = aug.observe(am, s, u, gov.measured)
-            M[:, :, X], M[:, :, D] = dy_ds[:, :, :n], dy_ds[:, :, n:]
-            M[:, :, GU] = dy_du[:, :, gidx]
-            p = gov.params
-            gs_new, u_gov = pid_step(gs, y, p, step_s)
-            e = p.setpoint - y
-            v = p.kp * e + gs.integral + gs_new.deriv
-            lim = np.clip(v, p.lo, p.hi)
-            rate = ~np.isnan(gs.prev_measured) & (u_gov != lim)
-            linear = ~rate & (lim == v)
-            winding = (u_gov != v) & (np.sign(p.ki * e) == np.sign(v - u_gov))
-            du_dc = np.where(linear[:, :, None], eye_I - p.kp[:, :, None] * M, 0.0)
-            du_dc = np.where(rate[:, :, None], eye_u, du_dc)
-            dI_dc = eye_I - np.where(winding, 0.0, p.ki * step_s)[:, :, None] * M
-            # the sensor noise n the governors act on: ∂u/∂n = −kp (linear), ∂I'/∂n = −ki·h
-            du_dn = np.where(linear, -p.kp, 0.0)
-            dI_dn = np.where(winding, 0.0, -p.ki * step_s)
-            u[:, gidx] = u_gov
-        v_rec, d_s, d_u = aug.observe(am, s, u, names)
-        L[:, :, X], L[:, :, n:npg], L[:, :, D] = d_s[:, :, :n], 0.0, d_s[:, :, n:]
-        if g:
-            L += d_u[:, :, gidx] @ du_dc
-        mean[k] = v_rec
-        var[k] = np.einsum("bki,bki->bk", L @ Pc, L)
-        if nvar is not None:
-            var[k] += np.einsum("bkg,bg->bk", (d_u[:, :, gidx] * du_dn[:, None, :]) ** 2, nvar)
+        smp = _sample(loop, s, gs, k * h)
+        row = int(loop.record[k])
+        if row >= 0:
+            mean[row], var[row] = _observed(loop, s, smp, Pc, at_sample, None)
+        for row_r, r in loop.between.get(k, ()):
+            mean[row_r], var[row_r] = _between(loop, s, smp, Pc, r)
         if k == loop.n_steps:
             break
-        s, F, G = aug.step(am, s, u, h)
-        Phi[:, X, X], Phi[:, X, D] = F[:, :n, :n], F[:, :n, n:]
-        Phi[:, X, n:npg] = 0.0
-        if g:
-            Phi[:, X, :] += G[:, :n, gidx] @ du_dc
-            Phi[:, GI, :] = dI_dc
-            Phi[:, GU, :] = du_dc
-            gs = gs_new
-        Qs = aug.process_noise(F, G, h, loop.q_s, None)
-        # P_c = Φ·P_c·Φᵀ + Q, by blocks: T = Φ_p·P_c; P_pp = T·Φ_pᵀ, P_pd = T_d, P_dd kept
-        T = Phi @ Pc
-        Pc[:, :npg, :npg] = T @ Phi.transpose(0, 2, 1)
-        Pc[:, :npg, D] = T[:, :, D]
-        Pc[:, D, :npg] = T[:, :, D].transpose(0, 2, 1)
-        Pc[:, X, X] += Qs[:, :n, :n]
-        Pc[:, X, D] += Qs[:, :n, n:]
-        Pc[:, D, X] += Qs[:, n:, :n]
-        Pc[:, D, D] += Qs[:, n:, n:]
-        if nvar is not None:
-            # P_pp += Γ·diag(σ_n²)·Γᵀ, Γ = ∂[x; I; u]'/∂n
-            Gam = np.zeros((b, npg, g))
-            Gam[:, X] = G[:, :n, gidx] * du_dn[:, None, :]
-            Gam[:, GI] = np.einsum("bg,gh->bgh", dI_dn, np.eye(g))
-            Gam[:, GU] = np.einsum("bg,gh->bgh", du_dn, np.eye(g))
-            Pc[:, :npg, :npg] += (Gam * nvar[:, None, :]) @ Gam.transpose(0, 2, 1)
+        s, Pc = _advance(loop, s, smp, Pc)
+        gs = smp.gs
     return mean, var
+
+
+def _advance(
+    loop: _Loop, s: FloatArray, smp: _Sample, Pc: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """One governor step: the state and P_c = Φ·P_c·Φᵀ + Q, by blocks (T = Φ_p·P_c;
+    P_pp = T·Φ_pᵀ, P_pd = T_d, P_dd kept), with the governors' noise through Γ."""
+    am, gidx = loop.am, loop.gidx
+    b, n, g = am.batch, am.n, len(gidx)
+    nc = am.ns + 2 * g
+    X, GI, GU, D, npg = (
+        slice(0, n),
+        slice(n, n + g),
+        slice(n + g, n + 2 * g),
+        slice(n + 2 * g, nc),
+        n + 2 * g,
+    )
+    dt = np.full(b, loop.h)
+    s, F, G = aug.step(am, s, smp.u, dt)
+    Phi = np.zeros((b, npg, nc))  # the rows of Φ for [x; I; u]
+    Phi[:, X, X], Phi[:, X, D] = F[:, :n, :n], F[:, :n, n:]
+    if g:
+        Phi[:, X, :] += G[:, :n, gidx] @ smp.du_dc
+        Phi[:, GI, :] = smp.di_dc
+        Phi[:, GU, :] = smp.du_dc
+    Qs = aug.process_noise(F, G, dt, loop.q_s, None)
+    T = Phi @ Pc
+    Pc = Pc.copy()
+    Pc[:, :npg, :npg] = T @ Phi.transpose(0, 2, 1)
+    Pc[:, :npg, D] = T[:, :, D]
+    Pc[:, D, :npg] = T[:, :, D].transpose(0, 2, 1)
+    Pc[:, X, X] += Qs[:, :n, :n]
+    Pc[:, X, D] += Qs[:, :n, n:]
+    Pc[:, D, X] += Qs[:, n:, :n]
+    Pc[:, D, D] += Qs[:, n:, n:]
+    if g and loop.nvar is not None:
+        # P_pp += Γ·diag(σ_n²)·Γᵀ, Γ = ∂[x; I; u]'/∂n
+        Gam = np.zeros((b, npg, g))
+        Gam[:, X] = G[:, :n, gidx] * smp.du_dn[:, None, :]
+        Gam[:, GI] = np.einsum("bg,gh->bgh", smp.di_dn, np.eye(g))
+        Gam[:, GU] = np.einsum("bg,gh->bgh", smp.du_dn, np.eye(g))
+        Pc[:, :npg, :npg] += (Gam * loop.nvar[:, None, :]) @ Gam.transpose(0, 2, 1)
+    return s, Pc
 
 
 def _keep_unplanned(gov: Governors, planned: set[str], ns: int) -> Governors | None:

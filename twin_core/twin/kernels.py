@@ -40,16 +40,17 @@ def linear_forecast(
     plan_idx: np.ndarray,  # (p,) int: the planned inputs
     plan_val: FloatArray,  # (Tp, p, b)
     h: float,
-    n_steps: int,
-    mean: FloatArray,  # out (n_steps + 1, n + m, b): states, then inputs
-    var: FloatArray,  # out (n_steps + 1, n + m, b)
+    record: np.ndarray,  # (n_steps + 1,) int: the output row of each step's time, or -1
+    mean: FloatArray,  # out (rows, n + m, b): states, then inputs
+    var: FloatArray,  # out (rows, n + m, b)
 ) -> None:
     """twin_core.twin.forecast.forecast for a linear model without outputs, compiled.
 
     The same closed loop and the same linearization, step for step (tests hold the two
     equal): the mean through the saturating governors, the covariance of
     c = [x; integrals; previous outputs; disturbances] through Φ·P_c·Φᵀ + Q, with the
-    disturbances' rows of Φ the identity, so only its first n + 2g rows are formed.
+    disturbances' rows of Φ the identity, so only its first n + 2g rows are formed. The
+    loop steps at the governors' step h; only the steps ``record`` names are written out.
     """
     n, m, b = J.shape[0], J.shape[1], J.shape[2]
     g, nc = gidx.shape[0], Pc.shape[0]
@@ -70,7 +71,9 @@ def linear_forecast(
     gam = np.zeros((npg, b))
     acc = np.empty(b)
     kplan = 0
+    n_steps = record.shape[0] - 1
     for k in range(n_steps + 1):
+        row = record[k]
         kplan = _held_and_planned(k * h, u0, plan_lead, plan_idx, plan_val, kplan, u)
         _input_gains(s, roles, n, fac)
         if g > 0:
@@ -80,9 +83,11 @@ def linear_forecast(
             _measured(s, J, u, ueff, fac, roles, gidx, gmeas, ys, M)
             _governors(pid, pstate, ys, M, gidx, h, n, u, du_dc, dI_dc, du_dn, dI_dn)
         _effective(u, s, fac, roles[2], n, ueff)
-        _state_rows(k, s, J, u, ueff, fac, roles, gidx, du_dc, x, mean, L)
-        _input_rows(k, u, gidx, du_dc, n, mean, L)
-        _variances(k, L, Pc, J, fac, gidx, noisy, du_dn, nvar, acc, var)
+        _states(s, J, ueff, x)
+        if row >= 0:
+            _state_rows(row, x, J, u, roles, gidx, du_dc, fac, mean, L)
+            _input_rows(row, u, gidx, du_dc, n, mean, L)
+            _variances(row, L, Pc, J, fac, gidx, noisy, du_dn, nvar, acc, var)
         if k == n_steps:
             break
         _transition(Ad, Bd, u, fac, roles, gidx, du_dc, dI_dc, Phi)
@@ -260,32 +265,38 @@ def _governor(
 
 
 @numba.njit(inline="always", fastmath=FAST)
-def _state_rows(
-    k: int,
-    s: FloatArray,
-    J: FloatArray,
-    u: FloatArray,
-    ueff: FloatArray,
-    fac: FloatArray,
-    roles: np.ndarray,
-    gidx: np.ndarray,
-    du_dc: FloatArray,
-    x: FloatArray,
-    mean: FloatArray,
-    L: FloatArray,
-) -> None:
-    """The states x = z + J·u_eff into x and mean[k], and their rows of L = ∂x/∂c:
-    1 on x_r, J·∂u_eff/∂d on d, then the governed inputs' part (``_through_governors``)."""
+def _states(s: FloatArray, J: FloatArray, ueff: FloatArray, x: FloatArray) -> None:
+    """The states x = z + J·u_eff."""
     n, m, b = J.shape[0], J.shape[1], J.shape[2]
-    nc, D = L.shape[1], n + 2 * gidx.shape[0]
-    fuel, feed, steam = roles[0], roles[1], roles[2]
     for r in range(n):
         for i in range(b):
             xr = s[r, i]
             for j in range(m):
                 xr += J[r, j, i] * ueff[j, i]
             x[r, i] = xr
-            mean[k, r, i] = xr
+
+
+@numba.njit(inline="always", fastmath=FAST)
+def _state_rows(
+    k: int,
+    x: FloatArray,
+    J: FloatArray,
+    u: FloatArray,
+    roles: np.ndarray,
+    gidx: np.ndarray,
+    du_dc: FloatArray,
+    fac: FloatArray,
+    mean: FloatArray,
+    L: FloatArray,
+) -> None:
+    """The states x into mean[k], and their rows of L = ∂x/∂c: 1 on x_r, J·∂u_eff/∂d
+    on d, then the governed inputs' part (``_through_governors``)."""
+    n, b = J.shape[0], J.shape[2]
+    nc, D = L.shape[1], n + 2 * gidx.shape[0]
+    fuel, feed, steam = roles[0], roles[1], roles[2]
+    for r in range(n):
+        for i in range(b):
+            mean[k, r, i] = x[r, i]
             for c in range(nc):
                 L[r, c, i] = 0.0
             L[r, r, i] = 1.0

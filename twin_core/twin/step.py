@@ -59,7 +59,7 @@ from twin_core.twin import diagnostics as dg
 from twin_core.twin import estimation as est
 from twin_core.twin.augmented import INPUT_SIGNALS, MEASURED, with_step
 from twin_core.twin.estimation import FilterState, Innovations, Measurements
-from twin_core.twin.forecast import Forecast, InputPlan, Limit, default_governors
+from twin_core.twin.forecast import GOVERNOR_STEP_S, Forecast, InputPlan, Limit, default_governors
 from twin_core.twin.forecast import forecast as forecast_of
 from twin_core.twin.resume import Learned, Restart, merge_rows
 from twin_core.twin.stream import StreamAligner, StreamPolicy
@@ -243,7 +243,7 @@ class TwinParams:
     rating: Rating
     sensor_std: Mapping[str, float]  # noise and quantization, engineering units
     fp: est.FilterParams
-    fp_forecast: est.FilterParams  # fp discretized at the forecast's default step
+    fp_forecast: est.FilterParams  # fp discretized at the forecast's governor step
     policy: StreamPolicy
     table: al.AlarmTable
     dp: dg.DiagnosticParams
@@ -302,7 +302,7 @@ def twin_params(n_boilers: int, config: TwinConfig | None = None) -> TwinParams:
         rating=rating,
         sensor_std=sensor_std,
         fp=fp,
-        fp_forecast=replace(fp, am=with_step(fp.am, cfg.forecast_step_s)),
+        fp_forecast=replace(fp, am=with_step(fp.am, GOVERNOR_STEP_S)),
         policy=StreamPolicy(cfg.lateness_s, cfg.stale_after_s, cfg.max_future_s),
         table=table,
         dp=dg.diagnostic_params(fp, tuple(specs.values()), rating),
@@ -878,8 +878,7 @@ def forecast(
     horizon = cfg.horizon_s if horizon_s is None else horizon_s
     every_s = min(cfg.forecast_step_s if step_s is None else step_s, horizon)
     idx = np.arange(params.n) if boilers is None else np.asarray(boilers, dtype=np.int64)
-    base = params.fp_forecast if every_s == params.fp_forecast.am.dt_s else params.fp
-    fp = _subset_params(base, idx)
+    fp = _subset_params(params.fp_forecast, idx)
     st = state.filter.rows(idx)
     rows = list(plans) if plans is not None else [plan] * len(idx) if plan else []
     if rows and len(rows) != len(idx):

@@ -401,6 +401,18 @@ class Forecast(BusModel):
         default="governors",
         description="the future assumed: governors acting on the current demand, or a plan",
     )
+    demand_std_1min_pct: float | None = Field(
+        default=None,
+        ge=0.0,
+        description=(
+            "what the bands assume of the steam demand: the 1σ change of the steam valve over"
+            " one minute [% of travel], a random walk learned from the boiler; null: held"
+            " (or set by the plan)"
+        ),
+    )
+    governor_step_s: float = Field(
+        default=1.0, gt=0.0, description="the step the forecast's governors and plant run at [s]"
+    )
     signals: dict[Name, Band] = Field(min_length=1, max_length=64)
     crossings: list[LimitCrossing] = Field(default_factory=list, max_length=1000)
 

@@ -127,6 +127,8 @@ def forecast_documents(
     }
     units = {name: SIGNAL_UNITS[sig] for sig, name in FORECAST_SIGNALS.items()}
     t0 = fc.t0_s.tolist()
+    # the demand's 1σ move over a minute, % of the steam valve's travel (None: held)
+    walk = [None] * b if fc.demand_psd is None else (100.0 * np.sqrt(60.0 * fc.demand_psd)).tolist()
     times = np.ascontiguousarray(fc.t0_s[:, None] + lead[None, :], dtype=np.float64)
     for i in range(b):
         signals = {
@@ -161,6 +163,8 @@ def forecast_documents(
                 "t_s": times[i],
                 "coverage": fc.band,
                 "assumption": fc.assumption,
+                "demand_std_1min_pct": walk[i],
+                "governor_step_s": fc.governor_step_s,
                 "signals": signals,
                 "crossings": crossings,
             },

@@ -347,15 +347,18 @@ def process_noise(
     """Discrete process noise over a step, (b, ns, ns).
 
     Qd = ½(F·Qc·Fᵀ + Qc)·dt        (trapezoid, second order in dt) for the white noise of
-                                   PSD q_s (ns,) on the augmented state's rates, and
+                                   PSD q_s (ns,) or per boiler (b, ns) on the augmented
+                                   state's rates, and
        + G·diag(q_u/dt)·Gᵀ          for white input noise of PSD q_u (b, m): held over a
                                    step, its average has variance q_u/dt.
     """
+    q = np.broadcast_to(q_s, (F.shape[0], F.shape[1]))
     # Qc is diagonal: F·Qc·Fᵀ = (F·√q_s)·(F·√q_s)ᵀ over the states it is nonzero on
-    nz = np.flatnonzero(q_s)
-    Fq = F[:, :, nz] * np.sqrt(q_s[nz])
+    nz = np.flatnonzero(q.any(axis=0))
+    Fq = F[:, :, nz] * np.sqrt(q[:, None, nz])
     FQF = Fq @ Fq.transpose(0, 2, 1)
-    Q = 0.5 * (FQF + np.diag(q_s)) * dt[:, None, None]
+    Qc = q[:, :, None] * np.eye(q.shape[1])
+    Q = 0.5 * (FQF + Qc) * dt[:, None, None]
     if q_u is not None:
         w = np.where(dt > 0, 1.0 / np.where(dt > 0, dt, 1.0), 0.0)
         Q = Q + (G * (q_u * w[:, None])[:, None, :]) @ G.transpose(0, 2, 1)

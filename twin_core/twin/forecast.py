@@ -233,6 +233,10 @@ class Forecast:
     std: FloatArray
     band: float
     crossings: tuple[Crossing, ...]
+    # what the bands assume of the steam demand: the PSD (b,) [valve fraction²/s] of its
+    # random walk (twin_core.twin.demand), None: held (or planned); and the closed loop's step
+    demand_psd: FloatArray | None = None
+    governor_step_s: float = 1.0
 
     def __getitem__(self, name: str) -> tuple[FloatArray, FloatArray]:
         """(mean, std) of one variable, each (T+1, b)."""
@@ -299,6 +303,7 @@ def forecast(
     limits: Sequence[Limit] = (),
     band: float = 0.90,
     disturbance_walk: bool = False,
+    demand_psd: FloatArray | None = None,
     governor_step_s: float = GOVERNOR_STEP_S,
     engine: Literal["numba", "numpy"] = "numba",
 ) -> Forecast:
@@ -313,6 +318,10 @@ def forecast(
     A plan's change takes effect at the first governor sample at or after it.
     disturbance_walk: let the disturbances keep random-walking over the horizon at the
     filter's rates (wider bands) instead of holding them at their estimates.
+    demand_psd: (b,) PSD [valve fraction²/s] of the steam demand's movement over the
+    horizon, a random walk on the effective steam valve (through d_leak, which adds to
+    it) that widens the bands, not the mean (twin_core.twin.demand learns it from each
+    boiler's steam valve); not where a plan sets the steam valve. None: the demand holds.
     engine: "numba" runs a linear model without outputs whose governors measure states
     (the seed model), reported on the governors' sampling grid, in the compiled loop
     twin_core.twin.kernels.linear_forecast, anything else in numpy; "numpy" always in
@@ -333,7 +342,14 @@ def forecast(
         raise ValueError(f"plan: {unknown[0]!r} is not an input of {model.name}")
     gov = _keep_unplanned(governors, planned, ns) if governors is not None else None
     fine = bool(limits)  # a limit's crossing is sought at every governor sample
-    loop = _Loop.setup(est, fp, am, gov, horizon_s, step_s, plan, disturbance_walk, fine)
+    q_s = np.tile(fp.q_s, (fp.batch, 1))
+    if not disturbance_walk:
+        q_s[:, am.n :] = 0.0  # the disturbances keep their estimated values (and uncertainty)
+    walk = None
+    if demand_psd is not None and model.inputs[am.roles.steam] not in planned:
+        walk = np.broadcast_to(np.asarray(demand_psd, dtype=np.float64), fp.batch).copy()
+        q_s[:, am.n + aug.LEAK] += walk
+    loop = _Loop.setup(est, fp, am, gov, horizon_s, step_s, plan, q_s, fine)
     run = _run_compiled if engine == "numba" and loop.compilable() else _run_numpy
     mean, var = run(loop)
     assumption = "plan" if plan is not None else "governors"
@@ -349,6 +365,8 @@ def forecast(
         np.sqrt(np.maximum(var, 0.0)),
         band,
         (),
+        walk,
+        float(governor_step_s),
     )
     crossings = tuple(crossing(every, lim) for lim in limits)
     rows = loop.out_rows
@@ -381,7 +399,7 @@ class _Loop:
     names: tuple[str, ...]
     gidx: list[int]
     Pc: FloatArray  # (b, nc, nc) at lead 0
-    q_s: FloatArray  # (ns,)
+    q_s: FloatArray  # (b, ns)
     nvar: FloatArray | None  # (b, g) variance of the governors' sensor noise over a step
 
     @staticmethod
@@ -393,7 +411,7 @@ class _Loop:
         horizon_s: float,
         step_s: float,
         plan: InputPlan | None,
-        disturbance_walk: bool,
+        q_s: FloatArray,
         fine: bool,
     ) -> _Loop:
         model, ns, n = fp.model, am.ns, am.n
@@ -408,9 +426,6 @@ class _Loop:
             P0[:] = gov.cov
         else:
             P0[:, :ns, :ns] = est.P
-        q_s = fp.q_s.copy()
-        if not disturbance_walk:
-            q_s[n:] = 0.0  # the disturbances keep their estimated values (and uncertainty)
         # held over a governor's step, white noise of PSD q has variance q/h
         nvar = None if gov is None or gov.noise_psd is None else gov.noise_psd / h
         return _Loop(
@@ -506,16 +521,16 @@ def _run_compiled(loop: _Loop) -> tuple[FloatArray, FloatArray]:
         pstate,
         loop.nvar if loop.nvar is not None else np.zeros((b, g)),
         pval,
+        loop.q_s,
     )
     roles = np.array([am.roles.fuel, am.roles.feed, am.roles.steam], dtype=np.int64)
     gidx = np.array(loop.gidx, dtype=np.int64)
-    q_s = np.ascontiguousarray(loop.q_s, dtype=np.float64)
     k, t_out = len(loop.names), len(loop.times)
     mean = np.empty((t_out, b, k))
     var = np.empty_like(mean)
     for i0 in range(0, b, CHUNK):
         i1 = min(i0 + CHUNK, b)
-        Ad, Bd, J, s, u, Pc, pid_c, pst, nvar, pv = (
+        Ad, Bd, J, s, u, Pc, pid_c, pst, nvar, pv, q_s = (
             np.ascontiguousarray(np.moveaxis(a[i0:i1], 0, -1)) for a in rows
         )
         mc = np.empty((t_out, k, i1 - i0))

@@ -35,7 +35,7 @@ def linear_forecast(
     pstate: FloatArray,  # (4, g, b): integral deriv prev_measured prev_output, in place
     noisy: bool,  # governors act on measurements with sensor noise of variance nvar
     nvar: FloatArray,  # (g, b)
-    q_s: FloatArray,  # (n + 4,) white-noise PSD on the augmented state's rates
+    q_s: FloatArray,  # (n + 4, b) white-noise PSD on the augmented state's rates
     plan_lead: FloatArray,  # (Tp,) ascending lead times from which plan_val holds
     plan_idx: np.ndarray,  # (p,) int: the planned inputs
     plan_val: FloatArray,  # (Tp, p, b)
@@ -473,20 +473,20 @@ def _add_process_noise(
     Pc: FloatArray,
 ) -> None:
     """P_c += Q = ½(F·Qc·Fᵀ + Qc)·h over [x; d], F's x rows those of Φ before the
-    governors ([Ad | ∂z'/∂d]), Qc = diag(q_s)."""
+    governors ([Ad | ∂z'/∂d]), Qc = diag(q_s[:, i]) for boiler i."""
     n, b = Ad.shape[0], Ad.shape[2]
     m, D = u.shape[0], Pc.shape[0] - 4
     fuel, feed, steam = roles[0], roles[1], roles[2]
     for r in range(n):
         for r2 in range(r, n):
             for i in range(b):
-                qq = q_s[r] if r == r2 else 0.0
+                qq = q_s[r, i] if r == r2 else 0.0
                 for c in range(n):
-                    qq += Ad[r, c, i] * q_s[c] * Ad[r2, c, i]
+                    qq += Ad[r, c, i] * q_s[c, i] * Ad[r2, c, i]
                 for dd in range(4):
                     qq += (
                         _dz_dd(r, dd, Bd, u, fuel, feed, steam, m, i)
-                        * q_s[n + dd]
+                        * q_s[n + dd, i]
                         * _dz_dd(r2, dd, Bd, u, fuel, feed, steam, m, i)
                     )
                 Pc[r, r2, i] += 0.5 * h * qq
@@ -494,12 +494,12 @@ def _add_process_noise(
                     Pc[r2, r, i] = Pc[r, r2, i]
         for dd in range(4):
             for i in range(b):
-                qd = 0.5 * h * _dz_dd(r, dd, Bd, u, fuel, feed, steam, m, i) * q_s[n + dd]
+                qd = 0.5 * h * _dz_dd(r, dd, Bd, u, fuel, feed, steam, m, i) * q_s[n + dd, i]
                 Pc[r, D + dd, i] += qd
                 Pc[D + dd, r, i] += qd
     for dd in range(4):
         for i in range(b):
-            Pc[D + dd, D + dd, i] += h * q_s[n + dd]
+            Pc[D + dd, D + dd, i] += h * q_s[n + dd, i]
 
 
 @numba.njit(inline="always", fastmath=FAST)

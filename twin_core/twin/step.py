@@ -58,6 +58,9 @@ from twin_core.twin import alarms as al
 from twin_core.twin import diagnostics as dg
 from twin_core.twin import estimation as est
 from twin_core.twin.augmented import INPUT_SIGNALS, MEASURED, with_step
+from twin_core.twin.demand import DemandParams, DemandState
+from twin_core.twin.demand import observe as observe_demand
+from twin_core.twin.demand import psd as demand_psd
 from twin_core.twin.estimation import FilterState, Innovations, Measurements
 from twin_core.twin.forecast import GOVERNOR_STEP_S, Forecast, InputPlan, Limit, default_governors
 from twin_core.twin.forecast import forecast as forecast_of
@@ -137,6 +140,10 @@ class TwinConfig:
     rating: Rating | None = None  # None: the model's default rating
     coeffs: tuple[tuple[str, float], ...] = ()  # overrides of the model's nominal set
     alarm_set: al.AlarmSet | None = None  # None: the model's builtin alarm set
+    # the forecast's bands carry the steam demand's movement, learned per boiler
+    # (twin_core.twin.demand); False: the demand holds over the horizon
+    forecast_demand: bool = True
+    demand: DemandParams = field(default_factory=DemandParams)
 
     def __post_init__(self) -> None:
         for name in ("dt_s", "horizon_s", "forecast_step_s", "settle_s"):
@@ -334,7 +341,8 @@ class TwinState:
     the journal at its last ``watch`` (wall-clock facts the samples cannot tell); held and
     secured: the last judgement's condition values, which a ``watch`` judges again with
     the new system values; restart: what a restarted twin resumes from
-    (twin_core.twin.resume).
+    (twin_core.twin.resume); demand: how each boiler's steam demand has moved
+    (twin_core.twin.demand), for the forecast's bands.
     """
 
     aligner: StreamAligner
@@ -351,6 +359,7 @@ class TwinState:
     held: FloatArray  # (b, len(CONDITIONS)) the condition values of the last judgement
     secured: np.ndarray  # (b,) whether each boiler was secured at the last judgement
     restart: Restart
+    demand: DemandState
 
 
 FIELDS = tuple(f.name for f in fields(TwinState))
@@ -376,6 +385,7 @@ def initial_state(params: TwinParams) -> TwinState:
         held=np.full((n, len(CONDITIONS)), np.nan),
         secured=np.zeros(n, dtype=bool),
         restart=Restart.none(n, len(SIGNALS)),
+        demand=DemandState.empty(n),
     )
 
 
@@ -498,7 +508,16 @@ def _round(
         gated=c.gated + int(np.count_nonzero(inn.present & ~inn.accepted)),
         excluded=c.excluded + int(np.count_nonzero(np.isfinite(values) & state.exclude)),
     )
-    state = replace(state, filter=filt, counters=counters)
+    steam = params.fp.am.roles.steam
+    demand = observe_demand(
+        state.demand,
+        params.config.demand,
+        rows,
+        times[rows],
+        filt.u[rows, steam],
+        params.fp.input_var[rows, steam],
+    )
+    state = replace(state, filter=filt, counters=counters, demand=demand)
     if not params.config.alarms:
         return state, inn, []
     at = float(t.max())
@@ -894,6 +913,7 @@ def forecast(
         plan=input_plan,
         limits=limits,
         band=cfg.band,
+        demand_psd=demand_psd(state.demand.rows(idx), cfg.demand) if cfg.forecast_demand else None,
     )
 
 

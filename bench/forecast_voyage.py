@@ -1,0 +1,156 @@
+"""Forecast skill and band coverage on voyages, over every issue time, per model.
+
+    .venv/bin/python bench/forecast_voyage.py            # both models, about 10 min
+    .venv/bin/python bench/forecast_voyage.py --quick    # shorter voyages
+
+The simulator's fleets (services.sensors.service.build: boilers ±5 % off the model, the
+voyage demand of twin_core.plant.voyage, sensor noise) run through the twin's pure step
+(twin_core.twin.step) as the service runs it. Every ``--every`` seconds of sensor time,
+after a warm-up, the twin forecasts every boiler 60 s ahead, twice from the same state:
+with the demand held (``forecast_demand=False``, the forecast before issue 15) and with the
+demand's movement learned per boiler (twin_core.twin.demand). Against the truth 60 s
+later (noise-free pressure and level transmitter A, engineering units):
+
+- skill: RMS error of the mean against persistence's (the published estimate held),
+  over all issue times and where the demand changed within the horizon;
+- coverage: the share of outcomes inside the 90 % band, all and demand-changed.
+
+Seeds 901-903 (seed) and 911-912 (bell_astrom) are used nowhere else: held out. Nothing
+here asserts; it prints a table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from services.sensors.service import build  # noqa: E402
+from services.sensors.settings import SensorSettings  # noqa: E402
+from twin_core.plant.onboard import fleet_step, true_values  # noqa: E402
+from twin_core.twin import step as ts  # noqa: E402
+from twin_core.twin.forecast import engineering_bands  # noqa: E402
+
+LEAD_S = 60.0
+SIGS = ("drum_pressure", "level_a")
+SCENARIO = {"seed": None, "bell_astrom": "steam_valve_step"}
+SEEDS = {"seed": (901, 902, 903), "bell_astrom": (911, 912)}
+
+
+def _voyage(model: str, seed: int, boilers: int, hours: float, every_s: float) -> dict[str, list]:
+    settings = SensorSettings(
+        boilers=boilers,
+        duration_s=hours * 3600.0,
+        seed=seed,
+        scenario=SCENARIO[model],
+        demand="voyage",
+        voyage_scale=0.25,
+    )
+    setup = build(settings)
+    fleet, fs, rng = setup.fleet, setup.state, setup.noise_rng
+    config = ts.TwinConfig(model=model, horizon_s=LEAD_S, forecast_step_s=LEAD_S, alarms=False)
+    held_cfg = dataclasses.replace(config, forecast_demand=False)
+    p, p_held = ts.twin_params(boilers, config), ts.twin_params(boilers, held_cfg)
+    state = ts.initial_state(p)
+    steps = round(hours * 3600.0 / fleet.dt_s)
+    lead_k, every_k, warm_k = (
+        round(LEAD_S / fleet.dt_s),
+        round(every_s / fleet.dt_s),
+        round(600 / fleet.dt_s),
+    )
+    cols = [fleet.bank.signals.index(s) for s in SIGS]
+    steam_col = fleet.bank.signals.index("steam_valve")
+    truth, valve = np.empty((steps, boilers, len(SIGS))), np.empty((steps, boilers))
+    issued: list[tuple[int, dict[str, tuple], dict[str, tuple], np.ndarray]] = []
+    for k in range(steps):
+        fs, s = fleet_step(fleet, fs, rng, setup.faults)
+        true = true_values(fleet, fs.plant, fs.valve)
+        truth[k], valve[k] = true[:, cols], true[:, steam_col]
+        rows, c = np.nonzero(s.emitted)
+        samples = ts.Samples(rows, c, np.full(len(rows), s.t_s), s.seq[rows, c], s.value[rows, c])
+        state, _ = ts.step(state, samples, p)
+        if k >= warm_k and k % every_k == 0 and k + lead_k < steps:
+            out = []
+            for params in (p_held, p):
+                fc = ts.forecast(state, params)
+                eb = engineering_bands(fc, params.model, params.rating)
+                out.append({sg: tuple(a[-1] for a in eb[sg]) for sg in SIGS})
+            issued.append((k, out[0], out[1], _published(state, p)))
+    return {"truth": truth, "valve": valve, "issued": issued, "lead_k": lead_k}
+
+
+def _published(state: ts.TwinState, p: ts.TwinParams) -> np.ndarray:
+    """The published estimate now (b, len(SIGS)): persistence's forecast."""
+    fc = ts.forecast(state, p, horizon_s=0.1, step_s=0.1)
+    eb = engineering_bands(fc, p.model, p.rating)
+    return np.stack([eb[s][0][0] for s in SIGS], axis=1)
+
+
+def report(model: str, boilers: int, hours: float, every_s: float) -> None:
+    rows: dict[str, list[np.ndarray]] = {}
+    t0 = time.perf_counter()
+    for seed in SEEDS[model]:
+        v = _voyage(model, seed, boilers, hours, every_s)
+        for k, held, moving, now in v["issued"]:
+            later = v["truth"][k + v["lead_k"]]
+            changed = np.abs(v["valve"][k + v["lead_k"]] - v["valve"][k]) > 0.01
+            for j, sg in enumerate(SIGS):
+                for name, fc in (("held", held), ("demand", moving)):
+                    mean, lo, hi = fc[sg]
+                    rows.setdefault(f"{sg}:{name}:err", []).append(mean - later[:, j])
+                    rows.setdefault(f"{sg}:{name}:in", []).append(
+                        (later[:, j] >= lo) & (later[:, j] <= hi)
+                    )
+                rows.setdefault(f"{sg}:persist", []).append(now[:, j] - later[:, j])
+                rows.setdefault(f"{sg}:changed", []).append(changed)
+    cat = {key: np.concatenate(v) for key, v in rows.items()}
+    n = cat["drum_pressure:changed"].size
+    print(
+        f"\n{model}: {len(SEEDS[model])} voyages × {boilers} boilers × {hours:g} h, a forecast "
+        f"every {every_s:g} s ({n} outcomes, {time.perf_counter() - t0:.0f} s)"
+    )
+    print(
+        f"{'signal':<14} {'demand':<7} {'RMS/persist all':>16} {'changed':>8} "
+        f"{'90% band holds all':>19} {'changed':>8}"
+    )
+    for sg in SIGS:
+        ch = cat[f"{sg}:changed"]
+        pers = cat[f"{sg}:persist"]
+        for name in ("held", "demand"):
+            err, inside = cat[f"{sg}:{name}:err"], cat[f"{sg}:{name}:in"]
+            cells = [_skill(err, pers, np.ones_like(ch)), _skill(err, pers, ch)]
+            cells += [float(np.mean(inside)), float(np.mean(inside[ch])) if ch.any() else np.nan]
+            print(
+                f"{sg:<14} {name:<7} {cells[0]:>16.2f} {cells[1]:>8.2f} "
+                f"{cells[2]:>19.2f} {cells[3]:>8.2f}"
+            )
+        print(f"{'':<14} demand changed within the horizon in {float(np.mean(ch)):.2f} of issues")
+
+
+def _skill(err: np.ndarray, pers: np.ndarray, m: np.ndarray) -> float:
+    """RMS error over the outcomes m, against persistence's."""
+    if not m.any():
+        return float("nan")
+    return float(np.sqrt(np.mean(err[m] ** 2)) / np.sqrt(np.mean(pers[m] ** 2)))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="1-hour voyages, 4 boilers")
+    ap.add_argument("--every", type=float, default=30.0, help="seconds between forecasts")
+    ap.add_argument("--model", choices=("seed", "bell_astrom"), default=None)
+    args = ap.parse_args()
+    hours, boilers = (1.0, 4) if args.quick else (2.0, 8)
+    for model in (args.model,) if args.model else ("seed", "bell_astrom"):
+        report(model, boilers, hours, args.every)
+
+
+if __name__ == "__main__":
+    main()

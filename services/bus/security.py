@@ -134,6 +134,13 @@ class _Rules:
         self.allow("egress", ["declare_liveliness_subscriber", "liveliness_query"], keys)
 
 
+def _fleet_wide(keys: Sequence[str], prefix: str, vessel: str) -> list[str]:
+    """``keys`` of one vessel (``P/V/…``) widened to every vessel (``P/*/…``): what a
+    vessel's service must be told of (another's subscription or query as wide as the
+    fleet's), never what it may put."""
+    return [f"{prefix}/*/{k.removeprefix(f'{prefix}/{vessel}/')}" for k in keys]
+
+
 def _rules_of(identity: Identity, prefix: str, simulator: bool) -> _Rules:
     v = identity.vessel or "*"
     sensors = [f"{prefix}/{v}/*/sensor/*", f"{prefix}/{v}/*/batch/sensor"]
@@ -167,9 +174,16 @@ def _rules_of(identity: Identity, prefix: str, simulator: bool) -> _Rules:
         r.answer(twin_keys + alarms + twin_adv)
         r.token(twin_tokens + twin_adv)
         r.watch(twin_tokens)  # its healthcheck asks for its own tokens (services.bus.probe)
-        # a fleet-wide query (the API's alarm list, fleet/*/*/twin/alarms) is wider than
-        # its vessel's keys: let it reach the twin, which answers for its own boilers only
-        r.allow("egress", ["query"], [f"{prefix}/*/*/twin/*"])
+        # a fleet-wide query (the API's alarm list, fleet/*/*/twin/alarms; a recorder's
+        # of every vessel's caches) is wider than its vessel's keys: let it reach the
+        # twin, which answers for its own boilers only
+        r.allow("egress", ["query"], _fleet_wide(twin_keys + alarms + twin_adv, prefix, v))
+        # a fleet-wide subscription (a recorder of every vessel, the shore router's) too:
+        # a zenoh publisher sends only where it knows of a subscriber, so a twin not told
+        # of one wider than its keys would never send it a state
+        r.allow(
+            "egress", ["declare_subscriber"], _fleet_wide(twin_out + alarms + twin_adv, prefix, v)
+        )
     elif identity.role == "recorder":
         r.read(twin_out + alarms + twin_adv)
         # it queries the caches only (no latest state, no what-if, no alarm commands);

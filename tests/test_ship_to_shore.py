@@ -14,6 +14,8 @@ from __future__ import annotations
 import json
 import time
 from collections import defaultdict
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -40,6 +42,41 @@ def client_config(path: Path, endpoint: str) -> Path:
     return path
 
 
+@dataclass
+class Topology:
+    """The two routers, the link between them, and the zenoh config file of each
+    service: ``aboard`` (``twin``, ``sensors``, ``recorder``) and ``ashore``
+    (``recorder``, ``api``). ``close`` stops the routers and the link."""
+
+    vessel: RouterProcess
+    shore: RouterProcess
+    link: Link
+    aboard: dict[str, Path]
+    ashore: dict[str, Path]
+
+    def close(self) -> None:
+        self.shore.close()
+        self.link.close()
+        self.vessel.close()
+
+
+def open_topology(tmp_path: Path) -> Topology:
+    """The open topology: Python routers on loopback, no security, plain client configs."""
+    vessel = RouterProcess()
+    link = Link(int(vessel.endpoint.rsplit(":", 1)[1]))
+    shore = RouterProcess("--connect", link.endpoint)
+    aboard = client_config(tmp_path / "aboard.json5", vessel.endpoint)
+    ashore = client_config(tmp_path / "ashore.json5", shore.endpoint)
+    roles = ("twin", "sensors", "recorder")
+    return Topology(
+        vessel,
+        shore,
+        link,
+        dict.fromkeys(roles, aboard),
+        dict.fromkeys(("recorder", "api"), ashore),
+    )
+
+
 def record(directory: Path, kind: str) -> dict[str, list[dict[str, Any]]]:
     """The documents of one kind in a recorder's directory, per key, in the order received."""
     out: dict[str, list[dict[str, Any]]] = defaultdict(list)
@@ -56,26 +93,42 @@ def _ident(kind: str, doc: dict[str, Any]) -> tuple[Any, ...]:
     return (doc["t_s"],)
 
 
-def run_link_cut(tmp_path: Path, cut_s: float, *, silent: bool = False) -> dict[str, float]:
+def run_link_cut(
+    tmp_path: Path,
+    cut_s: float,
+    *,
+    silent: bool = False,
+    topology: Topology | None = None,
+    in_contact: Callable[[Topology], None] | None = None,
+) -> dict[str, float]:
     """The voyage of the module docstring with the link cut (or, ``silent``, gone quiet)
-    for ``cut_s`` wall seconds; asserts what must hold and returns the figures."""
-    vessel = RouterProcess()
-    link = Link(int(vessel.endpoint.rsplit(":", 1)[1]))
-    shore = RouterProcess("--connect", link.endpoint)
-    aboard = client_config(tmp_path / "aboard.json5", vessel.endpoint)
-    ashore = client_config(tmp_path / "ashore.json5", shore.endpoint)
+    for ``cut_s`` wall seconds; asserts what must hold and returns the figures.
+    ``topology``: the routers and configs to run it on (default ``open_topology``; closed
+    at the end); ``in_contact``: called once states reach shore, before the cut."""
+    top = topology if topology is not None else open_topology(tmp_path)
+    link = top.link
     rec = ("--status-every", "0", "--json-summary", "--flush-every", "0.2")
     procs: list[BoilerTwin] = []
     api: ApiServer | None = None
     try:
         procs.append(
             BoilerTwin(
-                "recorder", "--zenoh-config", str(aboard), "--out", str(tmp_path / "v"), *rec
+                "recorder",
+                "--zenoh-config",
+                str(top.aboard["recorder"]),
+                "--out",
+                str(tmp_path / "v"),
+                *rec,
             )
         )
         procs.append(
             BoilerTwin(
-                "recorder", "--zenoh-config", str(ashore), "--out", str(tmp_path / "s"), *rec
+                "recorder",
+                "--zenoh-config",
+                str(top.ashore["recorder"]),
+                "--out",
+                str(tmp_path / "s"),
+                *rec,
             )
         )
         twin = BoilerTwin(
@@ -83,7 +136,7 @@ def run_link_cut(tmp_path: Path, cut_s: float, *, silent: bool = False) -> dict[
             "--boilers",
             "2",
             "--zenoh-config",
-            str(aboard),
+            str(top.aboard["twin"]),
             "--state-every",
             "0.5",
             "--journal",
@@ -92,7 +145,7 @@ def run_link_cut(tmp_path: Path, cut_s: float, *, silent: bool = False) -> dict[
             "0",
         )
         procs.append(twin)
-        api = ApiServer("--zenoh-config", str(ashore))
+        api = ApiServer("--zenoh-config", str(top.ashore["api"]))
         for p in procs:
             p.wait_for("ready", 60.0)
         sensors = BoilerTwin(
@@ -100,7 +153,7 @@ def run_link_cut(tmp_path: Path, cut_s: float, *, silent: bool = False) -> dict[
             "--boilers",
             "2",
             "--zenoh-config",
-            str(aboard),
+            str(top.aboard["sensors"]),
             "--speed",
             "4",
             "--status-every",
@@ -120,6 +173,8 @@ def run_link_cut(tmp_path: Path, cut_s: float, *, silent: bool = False) -> dict[
 
         assert wait_until(lambda: shore_time() >= 28.0, 60.0), twin.output()
         assert contact() is True
+        if in_contact is not None:
+            in_contact(top)
         if silent:
             link.silence()
         else:
@@ -195,9 +250,7 @@ def run_link_cut(tmp_path: Path, cut_s: float, *, silent: bool = False) -> dict[
             p.kill()
         if api is not None:
             api.stop()
-        shore.close()
-        link.close()
-        vessel.close()
+        top.close()
 
 
 def test_a_cut_link_loses_nothing_ashore_and_the_api_says_the_vessel_is_out_of_contact(

@@ -99,12 +99,14 @@ def run_link_cut(
     *,
     silent: bool = False,
     topology: Topology | None = None,
-    in_contact: Callable[[Topology], None] | None = None,
+    after_heal: Callable[[Topology], None] | None = None,
 ) -> dict[str, float]:
     """The voyage of the module docstring with the link cut (or, ``silent``, gone quiet)
     for ``cut_s`` wall seconds; asserts what must hold and returns the figures.
     ``topology``: the routers and configs to run it on (default ``open_topology``; closed
-    at the end); ``in_contact``: called once states reach shore, before the cut."""
+    at the end); ``after_heal``: called once shore caught up after the link healed, the
+    services still running (not before the cut: the wall time it takes would move the
+    cut past the sensor dropout)."""
     top = topology if topology is not None else open_topology(tmp_path)
     link = top.link
     rec = ("--status-every", "0", "--json-summary", "--flush-every", "0.2")
@@ -173,8 +175,6 @@ def run_link_cut(
 
         assert wait_until(lambda: shore_time() >= 28.0, 60.0), twin.output()
         assert contact() is True
-        if in_contact is not None:
-            in_contact(top)
         if silent:
             link.silence()
         else:
@@ -205,6 +205,8 @@ def run_link_cut(
         assert wait_until(caught_up, 30.0), "shore did not catch up after the link healed"
         catch_up_s = time.monotonic() - healed
         assert wait_until(lambda: contact() is True, 15.0), "the API did not see the link heal"
+        if after_heal is not None:
+            after_heal(top)
         sensors.stop()
         twin.stop()
         time.sleep(2.0)  # the last heartbeats and recoveries
@@ -218,7 +220,11 @@ def run_link_cut(
             for key, docs in v.items():
                 want = [_ident(kind, d) for d in docs]
                 got = [_ident(kind, d) for d in s.get(key, [])]
-                twice = sorted({g for g in got if got.count(g) > 1})
+                # a document ashore more often than aboard: the twin itself publishes
+                # a state twice at one time when a feed's COMM_LOSS changes (the state
+                # published again, whatever its time, with its new quality: the
+                # sensors' stop at the end), which shore must hold as often, not less
+                twice = sorted({g for g in got if got.count(g) > max(1, want.count(g))})
                 aboard_twice = sorted({w for w in want if want.count(w) > 1})
                 assert not twice, (
                     f"{key}: duplicates ashore {twice[:5]} (aboard {aboard_twice[:5]})"

@@ -100,6 +100,27 @@ def secure(where: Path) -> Secured:
     return Secured(fleet, fleet.shore, link, vessel, f"tls/127.0.0.1:{link_port}", shore)
 
 
+def topology_of(s: Secured) -> Topology:
+    """The routers of ``s`` started, and each service's generated client config: the
+    twin, the gateway and a recorder aboard, a recorder and the API ashore."""
+    vessel, shore = s.routers()
+    clients, ashore = s.fleet.clients, s.shore.clients
+    aboard = {"twin": "twin-aurora", "sensors": "gateway-aurora", "recorder": "recorder"}
+    return Topology(
+        vessel,
+        shore,
+        s.link,
+        {role: clients[name] for role, name in aboard.items()},
+        {"recorder": ashore["recorder"], "api": ashore["api"]},
+    )
+
+
+def secured_topology(where: Path) -> Topology:
+    """A secured fleet generated in ``where`` and its routers started (bench/shore.py
+    --secured)."""
+    return topology_of(secure(where / "fleet"))
+
+
 def _session(config: Path, *, connect: str | None = None) -> zenoh.Session:
     c = zenoh.Config.from_file(str(config))
     if connect is not None:
@@ -152,19 +173,8 @@ def test_a_cut_secured_link_loses_nothing_and_an_operator_ashore_lists_the_vesse
     tmp_path: Path,
 ) -> None:
     s = secure(tmp_path / "fleet")
-    vessel, shore = s.routers()
+    topology = topology_of(s)
     clients, ashore = s.fleet.clients, s.shore.clients
-    topology = Topology(
-        vessel,
-        shore,
-        s.link,
-        {
-            "twin": clients["twin-aurora"],
-            "sensors": clients["gateway-aurora"],
-            "recorder": clients["recorder"],
-        },
-        {"recorder": ashore["recorder"], "api": ashore["api"]},
-    )
 
     def operator_ashore(_: Topology) -> None:
         with _session(ashore["operator"]) as operator:
@@ -177,7 +187,7 @@ def test_a_cut_secured_link_loses_nothing_and_an_operator_ashore_lists_the_vesse
         with pytest.raises(zenoh.ZError, match="Unable to connect"):
             _session(clients["gateway-aurora"], connect=s.shore_endpoint)
 
-    figures = run_link_cut(tmp_path, CUT_S, topology=topology, in_contact=operator_ashore)
+    figures = run_link_cut(tmp_path, CUT_S, topology=topology, after_heal=operator_ashore)
     print("\n" + ", ".join(f"{k} {v:.2f}" for k, v in figures.items()))
 
 

@@ -14,6 +14,8 @@ from __future__ import annotations
 import json
 import time
 from collections import defaultdict
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -40,6 +42,41 @@ def client_config(path: Path, endpoint: str) -> Path:
     return path
 
 
+@dataclass
+class Topology:
+    """The two routers, the link between them, and the zenoh config file of each
+    service: ``aboard`` (``twin``, ``sensors``, ``recorder``) and ``ashore``
+    (``recorder``, ``api``). ``close`` stops the routers and the link."""
+
+    vessel: RouterProcess
+    shore: RouterProcess
+    link: Link
+    aboard: dict[str, Path]
+    ashore: dict[str, Path]
+
+    def close(self) -> None:
+        self.shore.close()
+        self.link.close()
+        self.vessel.close()
+
+
+def open_topology(tmp_path: Path) -> Topology:
+    """The open topology: Python routers on loopback, no security, plain client configs."""
+    vessel = RouterProcess()
+    link = Link(int(vessel.endpoint.rsplit(":", 1)[1]))
+    shore = RouterProcess("--connect", link.endpoint)
+    aboard = client_config(tmp_path / "aboard.json5", vessel.endpoint)
+    ashore = client_config(tmp_path / "ashore.json5", shore.endpoint)
+    roles = ("twin", "sensors", "recorder")
+    return Topology(
+        vessel,
+        shore,
+        link,
+        dict.fromkeys(roles, aboard),
+        dict.fromkeys(("recorder", "api"), ashore),
+    )
+
+
 def record(directory: Path, kind: str) -> dict[str, list[dict[str, Any]]]:
     """The documents of one kind in a recorder's directory, per key, in the order received."""
     out: dict[str, list[dict[str, Any]]] = defaultdict(list)
@@ -56,26 +93,44 @@ def _ident(kind: str, doc: dict[str, Any]) -> tuple[Any, ...]:
     return (doc["t_s"],)
 
 
-def run_link_cut(tmp_path: Path, cut_s: float, *, silent: bool = False) -> dict[str, float]:
+def run_link_cut(
+    tmp_path: Path,
+    cut_s: float,
+    *,
+    silent: bool = False,
+    topology: Topology | None = None,
+    after_heal: Callable[[Topology], None] | None = None,
+) -> dict[str, float]:
     """The voyage of the module docstring with the link cut (or, ``silent``, gone quiet)
-    for ``cut_s`` wall seconds; asserts what must hold and returns the figures."""
-    vessel = RouterProcess()
-    link = Link(int(vessel.endpoint.rsplit(":", 1)[1]))
-    shore = RouterProcess("--connect", link.endpoint)
-    aboard = client_config(tmp_path / "aboard.json5", vessel.endpoint)
-    ashore = client_config(tmp_path / "ashore.json5", shore.endpoint)
+    for ``cut_s`` wall seconds; asserts what must hold and returns the figures.
+    ``topology``: the routers and configs to run it on (default ``open_topology``; closed
+    at the end); ``after_heal``: called once shore caught up after the link healed, the
+    services still running (not before the cut: the wall time it takes would move the
+    cut past the sensor dropout)."""
+    top = topology if topology is not None else open_topology(tmp_path)
+    link = top.link
     rec = ("--status-every", "0", "--json-summary", "--flush-every", "0.2")
     procs: list[BoilerTwin] = []
     api: ApiServer | None = None
     try:
         procs.append(
             BoilerTwin(
-                "recorder", "--zenoh-config", str(aboard), "--out", str(tmp_path / "v"), *rec
+                "recorder",
+                "--zenoh-config",
+                str(top.aboard["recorder"]),
+                "--out",
+                str(tmp_path / "v"),
+                *rec,
             )
         )
         procs.append(
             BoilerTwin(
-                "recorder", "--zenoh-config", str(ashore), "--out", str(tmp_path / "s"), *rec
+                "recorder",
+                "--zenoh-config",
+                str(top.ashore["recorder"]),
+                "--out",
+                str(tmp_path / "s"),
+                *rec,
             )
         )
         twin = BoilerTwin(
@@ -83,7 +138,7 @@ def run_link_cut(tmp_path: Path, cut_s: float, *, silent: bool = False) -> dict[
             "--boilers",
             "2",
             "--zenoh-config",
-            str(aboard),
+            str(top.aboard["twin"]),
             "--state-every",
             "0.5",
             "--journal",
@@ -92,7 +147,7 @@ def run_link_cut(tmp_path: Path, cut_s: float, *, silent: bool = False) -> dict[
             "0",
         )
         procs.append(twin)
-        api = ApiServer("--zenoh-config", str(ashore))
+        api = ApiServer("--zenoh-config", str(top.ashore["api"]))
         for p in procs:
             p.wait_for("ready", 60.0)
         sensors = BoilerTwin(
@@ -100,7 +155,7 @@ def run_link_cut(tmp_path: Path, cut_s: float, *, silent: bool = False) -> dict[
             "--boilers",
             "2",
             "--zenoh-config",
-            str(aboard),
+            str(top.aboard["sensors"]),
             "--speed",
             "4",
             "--status-every",
@@ -150,6 +205,8 @@ def run_link_cut(tmp_path: Path, cut_s: float, *, silent: bool = False) -> dict[
         assert wait_until(caught_up, 30.0), "shore did not catch up after the link healed"
         catch_up_s = time.monotonic() - healed
         assert wait_until(lambda: contact() is True, 15.0), "the API did not see the link heal"
+        if after_heal is not None:
+            after_heal(top)
         sensors.stop()
         twin.stop()
         time.sleep(2.0)  # the last heartbeats and recoveries
@@ -163,7 +220,11 @@ def run_link_cut(tmp_path: Path, cut_s: float, *, silent: bool = False) -> dict[
             for key, docs in v.items():
                 want = [_ident(kind, d) for d in docs]
                 got = [_ident(kind, d) for d in s.get(key, [])]
-                twice = sorted({g for g in got if got.count(g) > 1})
+                # a document ashore more often than aboard: the twin itself publishes
+                # a state twice at one time when a feed's COMM_LOSS changes (the state
+                # published again, whatever its time, with its new quality: the
+                # sensors' stop at the end), which shore must hold as often, not less
+                twice = sorted({g for g in got if got.count(g) > max(1, want.count(g))})
                 aboard_twice = sorted({w for w in want if want.count(w) > 1})
                 assert not twice, (
                     f"{key}: duplicates ashore {twice[:5]} (aboard {aboard_twice[:5]})"
@@ -195,9 +256,7 @@ def run_link_cut(tmp_path: Path, cut_s: float, *, silent: bool = False) -> dict[
             p.kill()
         if api is not None:
             api.stop()
-        shore.close()
-        link.close()
-        vessel.close()
+        top.close()
 
 
 def test_a_cut_link_loses_nothing_ashore_and_the_api_says_the_vessel_is_out_of_contact(

@@ -613,7 +613,7 @@ def _observed(
     L = d_s @ ds_dc
     if gidx:
         L += d_u[:, :, gidx] @ smp.du_dc
-    var = np.einsum("bki,bij,bkj->bk", L, Pc, L)
+    var = np.einsum("bki,bki->bk", L @ Pc, L)
     if gidx and loop.nvar is not None:
         dv_dn = d_u[:, :, gidx] * smp.du_dn[:, None, :]
         if ds_dn is not None:
@@ -651,7 +651,7 @@ def _between(
     v, var = _observed(loop, s_r, smp, Pc, ds_dc, ds_dn)
     Q = aug.process_noise(F, G, dt, loop.q_s, None)
     d_s = aug.observe(am, s_r, smp.u, loop.names)[1]
-    return v, var + np.einsum("bki,bij,bkj->bk", d_s, Q, d_s)
+    return v, var + np.einsum("bki,bki->bk", d_s @ Q, d_s)
 
 
 def _run_numpy(loop: _Loop) -> tuple[FloatArray, FloatArray]:

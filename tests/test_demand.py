@@ -104,3 +104,38 @@ def test_the_compiled_forecast_carries_the_demand_as_numpy_does() -> None:
     out = forecast(st, s.fp, dataclasses.replace(gov), engine="numba", **kw)  # type: ignore[arg-type]
     np.testing.assert_allclose(out.mean, ref.mean, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(out.std, ref.std, rtol=1e-9, atol=1e-15)
+
+
+def test_a_twin_started_cold_learns_no_demand_from_its_placeholder_valve() -> None:
+    """The twin's pure step on a boiler in port (the steam valve steady at 15 %): before
+    its first valve sample (heard 12 s late here) the filter holds the model's placeholder
+    (50 %); the demand
+    learns from valve samples only, so 2 minutes in its PSD is near the prior, not the
+    jump 50 % → 15 % (which read as 48 %/min in a newcomer's run)."""
+    from services.sensors.service import build
+    from services.sensors.settings import SensorSettings
+    from twin_core.model.rating import SIGNALS
+    from twin_core.plant.onboard import fleet_step
+    from twin_core.twin import step as ts
+
+    setup = build(SensorSettings(boilers=2, duration_s=130.0, seed=3, scenario="in_port"))
+    fleet, fs, rng = setup.fleet, setup.state, setup.noise_rng
+    p = ts.twin_params(2, ts.TwinConfig(alarms=False))
+    state = ts.initial_state(p)
+    for _ in range(round(120.0 / fleet.dt_s)):
+        fs, s = fleet_step(fleet, fs, rng, setup.faults)
+        emitted = s.emitted.copy()
+        if s.t_s < 12.0:  # the valves heard late: the filter holds its placeholder till then
+            emitted[:, [SIGNALS.index(v) for v in ("fuel_valve", "feed_valve", "steam_valve")]] = (
+                False
+            )
+        r, c = np.nonzero(emitted)
+        state, _ = ts.step(
+            state, ts.Samples(r, c, np.full(len(r), s.t_s), s.seq[r, c], s.value[r, c]), p
+        )
+    q = psd(state.demand, p.config.demand)
+    assert np.all(state.demand.weight_s > 60.0)  # it has learned, from samples
+    assert np.all(q < 1.5 * p.config.demand.prior_psd), q
+    fc = ts.forecast(state, p)
+    assert fc.demand_psd is not None
+    np.testing.assert_allclose(fc.demand_psd, q)

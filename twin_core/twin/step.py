@@ -508,14 +508,17 @@ def _round(
         gated=c.gated + int(np.count_nonzero(inn.present & ~inn.accepted)),
         excluded=c.excluded + int(np.count_nonzero(np.isfinite(values) & state.exclude)),
     )
+    # the demand learns from steam-valve samples only: a boiler's held valve before its
+    # first sample is the model's placeholder, and a jump from it is no demand
     steam = params.fp.am.roles.steam
+    sampled = rows[present[rows, SIGNALS.index("steam_valve")]]
     demand = observe_demand(
         state.demand,
         params.config.demand,
-        rows,
-        times[rows],
-        filt.u[rows, steam],
-        params.fp.input_var[rows, steam],
+        sampled,
+        times[sampled],
+        filt.u[sampled, steam],
+        params.fp.input_var[sampled, steam],
     )
     state = replace(state, filter=filt, counters=counters, demand=demand)
     if not params.config.alarms:

@@ -33,7 +33,7 @@ from services.bus.schemas import (
     TwinState,
     WhatIfRequest,
 )
-from services.bus.security import SecureFleet, access_control, generate, identities
+from services.bus.security import SecureFleet, Shore, access_control, generate, identities
 from services.bus.zenoh_config import JSON, OPEN_BUS_NOTICE, embedded_config, wait_for_connection
 from tests.processes import BoilerTwin, free_port
 from tests.test_api_support import AUTH, KEY, ApiServer, wait_for
@@ -147,6 +147,11 @@ def test_an_existing_fleet_is_kept_unless_forced(tmp_path: Path) -> None:
         generate(tmp_path / "x", vessels=["aurora"], listen=["tcp/127.0.0.1:7447"])
     with pytest.raises(ValueError, match="names a vessel twice"):
         generate(tmp_path / "x", vessels=["aurora", "aurora"])
+    # a client dialling a host the certificate does not name would fail only at connect
+    with pytest.raises(ValueError, match=r"'vessel.example'.*add it to --host"):
+        generate(tmp_path / "y", vessels=["aurora"], routers=["tls/vessel.example:7447"])
+    with pytest.raises(ValueError, match=r"shore routers.*'ashore'.*--shore-host"):
+        generate(tmp_path / "y", vessels=["aurora"], shore=Shore(routers=["tls/ashore:7449"]))
 
 
 def _granted(acl: dict, identity: str) -> set[str]:

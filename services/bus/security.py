@@ -492,6 +492,18 @@ def _check_hosts(hosts: Sequence[str], what: str) -> list[str]:
     return list(hosts)
 
 
+def _check_dialled(endpoints: Sequence[str], hosts: Sequence[str], what: str, flag: str) -> None:
+    """Every host a session will dial is in the certificate it will check (else TLS
+    fails at connect time with zenoh's bare "Unable to connect"): ValueError naming it."""
+    for endpoint in endpoints:
+        host = endpoint.removeprefix("tls/").split("#", 1)[0].rsplit(":", 1)[0].strip("[]")
+        if host not in hosts:
+            raise ValueError(
+                f"{what}: {endpoint!r} dials {host!r}, which the router's certificate does not "
+                f"name ({flag}: {', '.join(hosts)}); add it to {flag}"
+            )
+
+
 def _mutual(endpoint: str) -> str:
     """``endpoint`` with mutual TLS on (zenoh's per-endpoint config, after ``#``): the
     link's listener asks the connecting router for its certificate, and the shore
@@ -687,6 +699,10 @@ def generate(
         simulator=simulator,
         shore=shore,
     )
+    _check_dialled(plan.routers, plan.hosts, "routers", "--host")
+    if shore is not None:
+        _check_dialled(shore.link, plan.hosts, "shore link", "--host")
+        _check_dialled(shore.routers, shore.hosts, "shore routers", "--shore-host")
     if (out / "router.json5").exists() and not force:
         raise ValueError(f"{out} already holds a secured fleet (router.json5): use --force")
     out.mkdir(parents=True, exist_ok=True)

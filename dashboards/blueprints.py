@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import rerun.blueprint as rrb
 
-from dashboards.plots import PLOTS
+from dashboards.plot_specs import PLOTS
 from twin_core.model.models import get_model
 
 

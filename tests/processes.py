@@ -15,6 +15,10 @@ from types import TracebackType
 from typing import Any, Self
 
 REPO = Path(__file__).resolve().parents[1]
+START_S = 120.0
+"""How long a twin is given to say it is ready: the first to start in a fresh clone compiles
+numba's kernels into the empty cache, which took over 30 s at a load of 3 on 2 cores
+(tests/test_api_live.py's module fixture failed so); later starts load them in about 1 s."""
 
 
 def free_port() -> int:

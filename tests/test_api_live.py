@@ -12,7 +12,7 @@ import httpx
 import numpy as np
 import pytest
 
-from tests.processes import BoilerTwin, free_port
+from tests.processes import START_S, BoilerTwin, free_port
 from tests.test_api_support import AUTH, KEY, ApiServer, wait_for
 
 QUIET = ("--status-every", "0")
@@ -28,7 +28,7 @@ def fleet(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[httpx.Clie
     journal = str(tmp_path_factory.mktemp("journal") / "journal.sqlite")
     twin_args = ("--boilers", "2", "--listen", ep, "--horizon", "120", "--journal", journal)
     with BoilerTwin("twin", *twin_args, *QUIET) as twin:
-        twin.wait_for("twin: ready")
+        twin.wait_for("twin: ready", START_S)
         sensors = ("--boilers", "2", "--connect", ep, "--speed", "10", "--duration", "900")
         with (
             BoilerTwin("sensors", *sensors, "--fault", LEVEL_B_LOW_ON_B2, *QUIET),

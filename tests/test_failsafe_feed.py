@@ -13,7 +13,7 @@ import zenoh
 from services.bus import BoilerId, KeySpace, decode
 from services.bus.schemas import AlarmEvent, TwinState
 from services.bus.zenoh_config import embedded_config
-from tests.processes import BoilerTwin, free_port
+from tests.processes import START_S, BoilerTwin, free_port
 from tests.test_twin_service import wait_until
 
 KEYS = KeySpace()
@@ -73,7 +73,7 @@ def test_a_killed_gateway_is_lost_within_2_s_and_a_restarted_one_heard_at_once(
         ) as twin,
         zenoh.open(embedded_config(connect=[ep])) as session,
     ):  # fmt: skip
-        twin.wait_for("twin: ready")
+        twin.wait_for("twin: ready", START_S)
         session.declare_subscriber(KEYS.states(vessel="aurora"), bus.on_state)
         session.declare_subscriber(KEYS.alarms(vessel="aurora"), bus.on_alarm)
         gateway = sensors(ep)
@@ -114,7 +114,7 @@ def test_a_forecast_flood_is_refused_busy_and_a_tiny_step_named_and_the_twin_goe
         zenoh.open(embedded_config(connect=[ep])) as session,
         sensors(ep) as gateway,
     ):  # fmt: skip
-        twin.wait_for("twin: ready")
+        twin.wait_for("twin: ready", START_S)
         session.declare_subscriber(KEYS.states(vessel="aurora"), bus.on_state)
         assert wait_until(lambda: bus.last_status("b1") == "ok", 60.0), twin.output()
         b1 = BoilerId("aurora", "b1")

@@ -18,7 +18,7 @@ import zenoh
 from services.bus import KeySpace
 from services.bus.router import RouterProcess
 from services.bus.zenoh_config import fleet_config
-from tests.processes import BoilerTwin
+from tests.processes import START_S, BoilerTwin
 from tests.test_api_support import ApiServer, wait_for
 
 QUIET = ("--status-every", "0")
@@ -71,7 +71,7 @@ def test_every_service_works_through_a_router(router: str, tmp_path: Path) -> No
             BoilerTwin("sensors", *fleet, "--speed", "5", *QUIET) as sensors,
             ApiServer("--connect", router, deaf_after_s=40) as api,
         ):
-            twin.wait_for("twin: ready")
+            twin.wait_for("twin: ready", START_S)
             sensors.wait_for("sensors: ready")
             ready = time.monotonic()
             heard = wait_for(lambda: listener.seen() == names, timeout_s=STATES_WITHIN_S)

@@ -19,7 +19,7 @@ from services.bus.zenoh_config import JSON, embedded_config
 from services.sensors.publishing import Wire
 from services.sensors.service import build
 from services.sensors.settings import SensorSettings
-from tests.processes import BoilerTwin, free_port
+from tests.processes import START_S, BoilerTwin, free_port
 from twin_core.model.rating import SIGNALS, UNITS
 from twin_core.plant.onboard import fleet_step
 
@@ -62,7 +62,7 @@ def test_two_gateways_out_of_phase_get_a_state_for_every_scan_of_every_boiler(
         "twin", "--boilers", str(N), "--listen", ep, "--lateness", "0", "--state-every", "0",
         "--status-every", "0", "--journal", str(tmp_path / "journal.sqlite"), "--json-summary",
     ) as twin:  # fmt: skip
-        twin.wait_for("twin: ready")
+        twin.wait_for("twin: ready", START_S)
         gateways = [zenoh.open(embedded_config(connect=[ep])) for _ in GATEWAYS]
         listener = zenoh.open(embedded_config(connect=[ep]))
         try:

@@ -26,7 +26,7 @@ from services.bus.schemas import (
 )
 from services.bus.zenoh_config import JSON, embedded_config
 from services.journal.store import Journal
-from tests.processes import BoilerTwin, free_port
+from tests.processes import START_S, BoilerTwin, free_port
 from tests.test_live_recording import read_back
 
 KEYS = KeySpace()
@@ -77,7 +77,7 @@ def test_the_twin_follows_the_sensors_publishes_and_answers_queries(tmp_path: Pa
         "twin", "--boilers", "2", "--listen", ep, "--rrd", str(rrd), "--horizon", "120",
         *journal, *common,
     ) as twin:  # fmt: skip
-        twin.wait_for("twin: ready")
+        twin.wait_for("twin: ready", START_S)
         listener = Listener()
         with zenoh.open(embedded_config(connect=[ep])) as session:
             session.declare_subscriber(KEYS.states(vessel="aurora"), listener.on_state)
@@ -170,7 +170,7 @@ def test_late_out_of_order_duplicated_missing_and_malformed_samples_are_counted(
     args = ("--boilers", "1", "--listen", ep, "--lateness", "0.5", "--status-every", "0")
     journal = ("--journal", str(tmp_path / "journal.sqlite"))  # not the repository's out/
     with BoilerTwin("twin", *args, *journal, "--json-summary") as twin:
-        twin.wait_for("twin: ready")
+        twin.wait_for("twin: ready", START_S)
         with zenoh.open(embedded_config(connect=[ep])) as session:
             time.sleep(0.5)  # let the twin's subscriber be known
             key = KEYS.sensor(B1, "drum_pressure")
@@ -252,7 +252,7 @@ def test_alarms_are_raised_journaled_published_acknowledged_and_survive_a_sigkil
     b2 = BoilerId("aurora", "b2")
     twin = BoilerTwin("twin", *twin_args)
     try:
-        twin.wait_for("twin: ready")
+        twin.wait_for("twin: ready", START_S)
         with zenoh.open(embedded_config(connect=[ep])) as session:
             session.declare_subscriber(KEYS.alarms(vessel="aurora"), on_alarm)
             with BoilerTwin(
@@ -294,7 +294,7 @@ def test_alarms_are_raised_journaled_published_acknowledged_and_survive_a_sigkil
             # would begin to judge the leak afresh), it knows the alarm is active and
             # acknowledged
             twin = BoilerTwin("twin", *twin_args)
-            twin.wait_for("twin: ready")
+            twin.wait_for("twin: ready", START_S)
             assert "restored" in twin.output()
         with zenoh.open(embedded_config(connect=[ep])) as again:
             time.sleep(0.5)  # let the new session learn of the twin's queryables

@@ -43,8 +43,10 @@ def assert_error(r: httpx.Response, status: int, field: str | None = None, **ext
     return dict(body)
 
 
-def wait_run(api: httpx.Client, run_id: str, timeout_s: float = 30.0) -> list[dict[str, Any]]:
-    """Poll a run until it is finished; every status seen."""
+def wait_run(api: httpx.Client, run_id: str, timeout_s: float = 120.0) -> list[dict[str, Any]]:
+    """Poll a run until it is finished; every status seen. The deadline is for a run that
+    never ends, not a speed limit: under a load of 5 a run's worker took 17 s to start and a
+    6000-step run was 44 % done after 30 s."""
     seen: list[dict[str, Any]] = []
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:

@@ -180,6 +180,7 @@ def test_what_the_truth_can_judge_is_false_unless_borne_out_even_as_a_consequenc
     assert not _is_false(run, i, case, ONSET_S, "FLAME_FAILURE")
 
 
+@pytest.mark.timeout(300)  # 40 s at a load of 3, 90 s at 5
 def test_a_boiler_asked_for_more_fuel_than_its_valve_passes_is_truly_saturated() -> None:
     """A nominal voyage boiler whose true coefficients (within the fleet's ±5 %) need
     102.4 % fuel at the sea demand it meets at 436 s: its fuel valve sits at 100 % and its
@@ -325,6 +326,7 @@ def test_the_fouling_warm_up_runs_from_a_boilers_first_samples() -> None:
     assert np.isfinite(f[warm_up:]).all()
 
 
+@pytest.mark.timeout(300)  # 95 s at a load of 3, over the default 120 s at 5
 def test_a_voyage_from_port_to_sea_is_no_fouling_and_a_fouling_on_it_is() -> None:
     """The seed-102 voyage fleet (port, manoeuvring, sea within its first ten minutes),
     fouling of 30 %/h from 120 s on boilers 2–5: FOULING on those four, none on the

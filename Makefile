@@ -7,6 +7,11 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 ARGS ?=
 DEMO ?= --duration 600 --speed 20
+# pytest's workers (pytest-xdist), each given whole test files (their module fixtures start
+# a fleet of processes once). 0 (one process) until test_demo holds under 2: with 2 it failed
+# 2 runs of 2 (no STEAM_LEAK journaled) at a load of 3-5; the suite took 22.8 min against 27.3.
+# `make pytest WORKERS=2` to try it.
+WORKERS ?= 0
 
 .PHONY: run test lint typecheck pytest bench bench-quick clean
 
@@ -27,7 +32,7 @@ typecheck: $(STAMP)
 	$(BIN)/mypy
 
 pytest: $(STAMP)
-	$(BIN)/pytest
+	$(BIN)/pytest -n $(WORKERS) --dist loadfile
 
 test: lint typecheck pytest
 

@@ -363,3 +363,44 @@ def test_a_boiler_without_fire_and_steam_for_a_minute_is_secured(
     first = next(i for i, f in enumerate(found) if f[1])
     assert first * DT == pytest.approx(p.secured_after_s)
     assert not any(f[0] for f in found)
+
+
+def _isolation_run(
+    p: dg.DiagnosticParams, shares: list[list[float]], dt_s: float = 1.0
+) -> list[float]:
+    """The hypothesis isolated (NaN: none) each second for a sequence of unexplained
+    shares (leak, feed, fuel) of one boiler's balances."""
+    state = bal.initial_balance_state(1)
+    dev = np.array([[0.1, 0.05]])  # a deficit large enough to be scored
+    out = []
+    for k, sh in enumerate(shares):
+        cand, since, least, isolated, _ = bal._isolate(
+            state, np.array([sh]), dev, np.array([True]), k * dt_s, p
+        )
+        state = dataclasses.replace(
+            state, candidate=cand, candidate_since_s=since, candidate_min=least
+        )
+        out.append(float(isolated[0]))
+    return out
+
+
+def test_a_steady_leak_is_isolated_after_the_hold_and_kept(p: dg.DiagnosticParams) -> None:
+    """A leak leaving 0.10-0.14 of the balances unexplained (as a 10 % leak does): named
+    after isolation_hold_s, and kept through a wobble up to the release share."""
+    rng = np.random.default_rng(3)
+    shares = [[0.1 + 0.04 * rng.random(), 0.7, 0.9] for _ in range(60)]
+    shares += [[0.45, 0.7, 0.9]] * 5 + [[0.12, 0.7, 0.9]] * 5  # a wobble, within release
+    got = _isolation_run(p, shares)
+    hold = round(p.isolation_hold_s)
+    assert all(math.isnan(v) for v in got[:hold]) and all(v == 0.0 for v in got[hold:])
+
+
+def test_a_signature_turning_away_from_a_leak_is_never_named_one(p: dg.DiagnosticParams) -> None:
+    """A fuel loss's balances (measured in the fault suite, seed 31): a leak's fit best at
+    first, 0.04 unexplained and worsening 0.01/s, until fuel explains them better: never
+    isolated as a leak, isolated as fuel once fuel's fit holds."""
+    leak = [min(0.04 + 0.01 * k, 1.0) for k in range(120)]
+    fuel = [max(0.95 - 0.012 * k, 0.03) for k in range(120)]
+    got = _isolation_run(p, [[a, 0.9, f] for a, f in zip(leak, fuel, strict=True)])
+    assert 0.0 not in got
+    assert got[-1] == 2.0

@@ -10,6 +10,16 @@ is smoothed, less the boiler's own healthy offset (model mismatch: taken
 ``baseline_init_s`` after the boiler's first samples, once the estimate has settled, then
 learned while the value stays within ``baseline_band`` of it); until it is taken the
 balances are not judged.
+
+A leak or a feed loss is *isolated* before it is named: each single-fault hypothesis is
+scored by the share of the balances it leaves unexplained (``rates.hypotheses``), and the
+leak's and the feed loss's condition values are reported only for a hypothesis that has
+been the best, explaining all but ``isolation_share`` of them, for ``isolation_hold_s``
+(then kept while it explains all but ``isolation_release``); otherwise they read 0. The
+fuel deficit is reported at once (a flame failure must not wait). A fault whose
+signature changes as the boiler responds (a fuel loss's first half-minute looks like a
+leak) is not named a leak until it has shown which it is. ``isolated`` and ``share``
+(the best's and the runner-up's unexplained shares) say what was decided and how clearly.
 """
 
 from __future__ import annotations
@@ -19,9 +29,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from twin_core.model.terms import FloatArray
-from twin_core.twin.diagnostics.common import BoolArray, ew
+from twin_core.twin.diagnostics.common import BoolArray, ew, since
 from twin_core.twin.diagnostics.params import DiagnosticParams
-from twin_core.twin.diagnostics.rates import explain
+from twin_core.twin.diagnostics.rates import hypotheses
 
 
 @dataclass(frozen=True)
@@ -30,6 +40,9 @@ class BalanceState:
 
     residual: FloatArray  # smoothed balances
     baseline: FloatArray  # their learned healthy offsets
+    candidate: FloatArray  # (b,) the hypothesis best explaining them (0-2; NaN: none)
+    candidate_since_s: FloatArray  # (b,) since when it has (NaN: none)
+    candidate_min: FloatArray  # (b,) the least share it has left unexplained since
 
 
 @dataclass(frozen=True)
@@ -61,6 +74,8 @@ class BalanceFindings:
     amounts: FloatArray
     trusted: BoolArray
     valve_open: BoolArray
+    isolated: FloatArray  # (b,) the hypothesis named (0 leak, 1 feed, 2 fuel; NaN: none)
+    share: FloatArray  # (b, 2) the unexplained share of the best and the runner-up
     leak_pct: FloatArray
     feed_pct: FloatArray
     fuel_pct: FloatArray
@@ -68,7 +83,9 @@ class BalanceFindings:
 
 def initial_balance_state(b: int) -> BalanceState:
     """No balances yet, no healthy offset taken."""
-    return BalanceState(np.full((b, 2), np.nan), np.full((b, 2), np.nan))
+    nan = np.full((b, 2), np.nan)
+    none = np.full(b, np.nan)
+    return BalanceState(nan, nan.copy(), none, none.copy(), none.copy())
 
 
 def balance_step(
@@ -89,14 +106,58 @@ def balance_step(
     dev = residual - base0
     near = np.linalg.norm(dev, axis=1) < p.baseline_band
     baseline = ew(base0, residual, dt2, p.baseline_tau_s, (near & ok & heard)[:, None])
-    amounts = explain(dev, x.dirs)  # (b, 3): leak, feed, fuel as fractions
+    amounts, share = hypotheses(dev, x.dirs)  # (b, 3): leak, feed, fuel as fractions
     trusted = x.sensors_ok & settled & ok & np.isfinite(base0).all(axis=1)
     valve_open = x.valves >= p.min_valve
-    return BalanceState(residual, baseline), BalanceFindings(
+    cand, cand_since, cand_min, isolated, ranked = _isolate(state, share, dev, trusted, t, p)
+    named = np.arange(3)[None, :] == isolated[:, None]  # NaN matches no column
+    shown = np.where(named, amounts, 0.0)
+    new_state = BalanceState(residual, baseline, cand, cand_since, cand_min)
+    return new_state, BalanceFindings(
         amounts=amounts,
         trusted=trusted,
         valve_open=valve_open,
-        leak_pct=np.where(trusted, 100.0 * amounts[:, 0], np.nan),
-        feed_pct=np.where(trusted & valve_open[:, 0], 100.0 * amounts[:, 1], np.nan),
+        isolated=isolated,
+        share=ranked,
+        leak_pct=np.where(trusted, 100.0 * shown[:, 0], np.nan),
+        feed_pct=np.where(trusted & valve_open[:, 0], 100.0 * shown[:, 1], np.nan),
+        # a fuel deficit at once, isolated or not: FLAME_FAILURE (critical) reads it, and the
+        # fouling trend; it is never the best explanation of a leak's or a feed loss's balances
         fuel_pct=np.where(trusted & valve_open[:, 1], 100.0 * amounts[:, 2], np.nan),
     )
+
+
+def _isolate(
+    state: BalanceState,
+    share: FloatArray,
+    dev: FloatArray,
+    trusted: BoolArray,
+    t: float,
+    p: DiagnosticParams,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+    """The candidate hypothesis, since when and its least unexplained share since, the one
+    isolated, and the best's and runner-up's unexplained shares (b, 2).
+
+    A candidate is isolated once it has been the best for isolation_hold_s, leaving at most
+    isolation_share unexplained and its fit not worsening by more than isolation_drift
+    from its best (a signature turning away from it, as a fuel loss's does from a leak's,
+    starts its clock again); an isolated one holds while it leaves at most
+    isolation_release unexplained."""
+    scored = trusted & (np.linalg.norm(dev, axis=1) >= p.isolation_min) & np.isfinite(share).all(1)
+    s = np.where(scored[:, None], share, np.inf)
+    best = np.argmin(s, axis=1)
+    sb = np.take_along_axis(s, best[:, None], axis=1)[:, 0]
+    ranked = np.sort(np.where(scored[:, None], share, np.nan), axis=1)[:, :2]
+    same = best == state.candidate  # False where there was none
+    held = same & (t - state.candidate_since_s >= p.isolation_hold_s)
+    was_isolated = held
+    least = np.where(same, np.fmin(state.candidate_min, sb), sb)
+    with np.errstate(invalid="ignore"):  # inf − inf where a boiler is not scored
+        steady = was_isolated | (sb - least <= p.isolation_drift)
+    good = scored & (sb <= np.where(was_isolated, p.isolation_release, p.isolation_share))
+    keep = same & steady
+    cand = np.where(good, best.astype(np.float64), np.nan)
+    cand_since = since(np.where(keep, state.candidate_since_s, np.nan), good, t)
+    cand_min = np.where(good, np.where(keep, least, sb), np.nan)
+    isolated = np.where(good & (t - cand_since >= p.isolation_hold_s), cand, np.nan)
+    return cand, cand_since, cand_min, isolated, ranked

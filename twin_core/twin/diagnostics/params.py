@@ -55,6 +55,18 @@ class DiagnosticParams:
     baseline_tau_s: float = 1800.0
     baseline_band: float = 0.03  # leak-equivalent
     baseline_init_s: float = 15.0  # from a boiler's first samples until its offset is taken
+    # fault isolation (twin_core.twin.diagnostics.balances): a leak or a feed loss is named
+    # once its hypothesis has explained the balances best, leaving at most isolation_share
+    # unexplained, for isolation_hold_s, without its fit worsening by isolation_drift (a
+    # 15 % fuel loss's first half-minute reads as a leak, 0.04 unexplained by one and rising
+    # 0.01/s, then 0.5-0.9 as the fuel deficit shows; a 10 % leak leaves 0.10-0.14
+    # throughout); it stays named until it leaves isolation_release. The hold is
+    # STEAM_LEAK's and FEED_LOSS's persistence: their on-delays are 0 (twin_core/data/alarms)
+    isolation_share: float = 0.25
+    isolation_release: float = 0.5
+    isolation_hold_s: float = 20.0
+    isolation_drift: float = 0.08
+    isolation_min: float = 0.01  # leak-equivalent: balances smaller than this are not scored
     fouling_tau_s: float = 900.0
     fouling_min_span_s: float = 60.0
     # the balances follow a change of the steam demand as the operating point does: the

@@ -83,9 +83,19 @@ def balances(p: DiagnosticParams, s: FloatArray, u: FloatArray) -> tuple[FloatAr
 def explain(r: FloatArray, dirs: FloatArray) -> FloatArray:
     """The single fault (leak, feed, fuel) that best explains r (b, 2): its amount ≥ 0 by
     least squares along its signature (b, 3, 2), the others 0 (the sparsest explanation)."""
+    return hypotheses(r, dirs)[0]
+
+
+def hypotheses(r: FloatArray, dirs: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Each single fault (leak, feed, fuel) scored against r (b, 2): the amounts (b, 3) of
+    the best (the others 0), and the share of |r| each leaves unexplained (b, 3), 1 for
+    one that cannot explain r at all (a negative amount), NaN where r is 0 or not finite."""
     dd = np.einsum("bkr,bkr->bk", dirs, dirs)
     c = np.maximum(np.einsum("bkr,br->bk", dirs, r) / np.maximum(dd, 1e-300), 0.0)
     resid = np.linalg.norm(r[:, None, :] - c[:, :, None] * dirs, axis=2)
     best = np.argmin(np.where(np.isfinite(resid), resid, np.inf), axis=1)
     out: FloatArray = np.where(np.arange(3)[None, :] == best[:, None], c, 0.0)
-    return np.where(np.isfinite(out), out, 0.0)
+    norm = np.linalg.norm(r, axis=1)[:, None]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        share: FloatArray = np.where(norm > 0, resid / norm, np.nan)
+    return np.where(np.isfinite(out), out, 0.0), share

@@ -130,9 +130,12 @@ def test_a_twin_started_cold_learns_no_demand_from_its_placeholder_valve() -> No
                 False
             )
         r, c = np.nonzero(emitted)
+        if 2.0 < s.t_s < 12.0:  # started, but no forecast from the placeholder valves
+            assert state.initialized.all() and not ts.forecastable(state).any()
         state, _ = ts.step(
             state, ts.Samples(r, c, np.full(len(r), s.t_s), s.seq[r, c], s.value[r, c]), p
         )
+    assert ts.forecastable(state).all()
     q = psd(state.demand, p.config.demand)
     assert np.all(state.demand.weight_s > 60.0)  # it has learned, from samples
     assert np.all(q < 1.5 * p.config.demand.prior_psd), q

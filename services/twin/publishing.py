@@ -308,9 +308,11 @@ def publish_forecasts(
     recorded: list[BoilerId],
     pause: Callable[[], object] | None = None,
 ) -> None:
-    """A forecast of every initialized boiler, its crossings handed to the alarms,
-    published and recorded."""
-    idx = np.flatnonzero(twin.initialized)
+    """A forecast of every boiler started with its valves heard, its crossings handed
+    to the alarms, published and recorded."""
+    idx = np.flatnonzero(twin.forecastable)
+    if not len(idx):
+        return
     fc = twin.forecast(idx)
     twin.set_crossings(fc, idx)
     bands = engineering_bands(fc, twin.model, twin.rating)

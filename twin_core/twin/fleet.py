@@ -101,6 +101,11 @@ class FleetTwin:
         return self._fields["initialized"]
 
     @property
+    def forecastable(self) -> np.ndarray:
+        """(b,) started and every valve heard (twin_core.twin.step.forecastable)."""
+        return ts.forecastable(self.value)
+
+    @property
     def since_s(self) -> FloatArray:
         return self._fields["since_s"]
 

@@ -632,6 +632,18 @@ _DIRECT = np.isin(np.array(dg.CONDITIONS), ("level_a", "level_b", "drum_pressure
 """The condition values that are a transmitter's own reading: judged in a warm-up too."""
 
 
+_VALVES = np.array([SIGNALS.index(s) for s in INPUT_SIGNALS])
+
+
+def forecastable(state: TwinState) -> np.ndarray:
+    """(b,) the boilers whose forecast means something: started, and every valve heard
+    (before a valve's first sample the filter holds the model's placeholder, 50 %, and a
+    forecast from it would be the placeholder's future, its crossings false)."""
+    heard = np.isfinite(_last_heard(state)[:, _VALVES]).all(axis=1)
+    out: np.ndarray = state.initialized & heard
+    return out
+
+
 def _last_heard(state: TwinState) -> FloatArray:
     """(b, signals) the sensor time of each signal's last sample, the samples before a
     restart moved on by the twin's downtime (twin_core.twin.resume)."""

@@ -88,9 +88,8 @@ def _voyage(model: str, seed: int, boilers: int, hours: float, every_s: float) -
 
 def _published(state: ts.TwinState, p: ts.TwinParams) -> np.ndarray:
     """The published estimate now (b, len(SIGS)): persistence's forecast."""
-    fc = ts.forecast(state, p, horizon_s=0.1, step_s=0.1)
-    eb = engineering_bands(fc, p.model, p.rating)
-    return np.stack([eb[s][0][0] for s in SIGS], axis=1)
+    eng = ts.engineering(p, ts.estimate(state, p))
+    return np.stack([eng["drum_level" if s == "level_a" else s][0] for s in SIGS], axis=1)
 
 
 def report(model: str, boilers: int, hours: float, every_s: float) -> None:

@@ -220,6 +220,13 @@ class Crossing:
         return f"{head}, {pct} band {lo:.0f}–{tail}"
 
 
+GOVERNOR_STEP_S = 1.0
+"""The step [s] at which the forecast samples its governors and steps the plant,
+whatever step its output is asked at (the output step only chooses the times reported).
+Aboard the governors sample every 0.1 s (twin_core.plant.onboard); bench/forecast_step.py
+measures what the coarser 1 s costs against it."""
+
+
 @dataclass(frozen=True)
 class Forecast:
     """Mean and std (T+1, b, k) of the model's variables at lead times lead_s (T+1,)."""
@@ -236,7 +243,7 @@ class Forecast:
     # what the bands assume of the steam demand: the PSD (b,) [valve fraction²/s] of its
     # random walk (twin_core.twin.demand), None: held (or planned); and the closed loop's step
     demand_psd: FloatArray | None = None
-    governor_step_s: float = 1.0
+    governor_step_s: float = GOVERNOR_STEP_S
 
     def __getitem__(self, name: str) -> tuple[FloatArray, FloatArray]:
         """(mean, std) of one variable, each (T+1, b)."""
@@ -284,12 +291,6 @@ def crossing(fc: Forecast, limit: Limit) -> Crossing:
 CHUNK = 64
 """Boilers the compiled forecast takes through the horizon at a time: its working set,
 about 2.5 kB a boiler for the seed model, then stays in the cache."""
-
-GOVERNOR_STEP_S = 1.0
-"""The step [s] at which the forecast samples its governors and steps the plant,
-whatever step its output is asked at (the output step only chooses the times reported).
-Aboard the governors sample every 0.1 s (twin_core.plant.onboard); bench/forecast_step.py
-measures what the coarser 1 s costs against it."""
 
 
 def forecast(
@@ -603,11 +604,13 @@ def _observed(
     smp: _Sample,
     Pc: FloatArray,
     ds_dc: FloatArray,
-    ds_dn: FloatArray | None,
+    ds_dn: FloatArray | None = None,
+    Q: FloatArray | None = None,
 ) -> tuple[FloatArray, FloatArray]:
     """The reported variables (b, k) at state s under the sample's valves and their
     variance: L·P_c·Lᵀ with L = ∂v/∂c of the sample's step (ds_dc = ∂s/∂c), plus the
-    governors' sensor noise (ds_dn = ∂s/∂n; None: s does not depend on this sample's)."""
+    governors' sensor noise (ds_dn = ∂s/∂n; None: s does not depend on this sample's),
+    plus the process noise Q (b, ns, ns) s took on since the sample (None: none)."""
     am, gidx = loop.am, loop.gidx
     v, d_s, d_u = aug.observe(am, s, smp.u, loop.names)
     L = d_s @ ds_dc
@@ -619,6 +622,8 @@ def _observed(
         if ds_dn is not None:
             dv_dn = dv_dn + d_s @ ds_dn
         var += np.einsum("bkg,bg->bk", dv_dn**2, loop.nvar)
+    if Q is not None:
+        var += np.einsum("bki,bki->bk", d_s @ Q, d_s)
     return v, var
 
 
@@ -636,22 +641,21 @@ def _s_of_c(am: aug.AugmentedModel, g: int, F: FloatArray | None) -> FloatArray:
 
 
 def _between(
-    loop: _Loop, s: FloatArray, smp: _Sample, Pc: FloatArray, r: float
+    loop: _Loop, am_r: aug.AugmentedModel, s: FloatArray, smp: _Sample, Pc: FloatArray, r: float
 ) -> tuple[FloatArray, FloatArray]:
-    """Mean and variance (b, k) at time r past a governor sample (0 < r < h): the plant
-    advanced by r with the sample's valves held, P_c propagated with it, the loop not fed."""
-    am, gidx = loop.am, loop.gidx
-    dt = np.full(am.batch, r)
-    s_r, F, G = aug.step(aug.with_step(am, r), s, smp.u, dt)
-    ds_dc = _s_of_c(am, len(gidx), F)
+    """Mean and variance (b, k) at time r past a governor sample (0 < r < h; am_r the
+    model with its step cached for r): the plant advanced by r with the sample's valves
+    held, P_c propagated with it, the loop not fed."""
+    gidx = loop.gidx
+    dt = np.full(am_r.batch, r)
+    s_r, F, G = aug.step(am_r, s, smp.u, dt)
+    ds_dc = _s_of_c(am_r, len(gidx), F)
     ds_dn = None
     if gidx:
         ds_dc += G[:, :, gidx] @ smp.du_dc
         ds_dn = G[:, :, gidx] * smp.du_dn[:, None, :]
-    v, var = _observed(loop, s_r, smp, Pc, ds_dc, ds_dn)
     Q = aug.process_noise(F, G, dt, loop.q_s, None)
-    d_s = aug.observe(am, s_r, smp.u, loop.names)[1]
-    return v, var + np.einsum("bki,bki->bk", d_s @ Q, d_s)
+    return _observed(loop, s_r, smp, Pc, ds_dc, ds_dn, Q)
 
 
 def _run_numpy(loop: _Loop) -> tuple[FloatArray, FloatArray]:
@@ -663,13 +667,15 @@ def _run_numpy(loop: _Loop) -> tuple[FloatArray, FloatArray]:
     Pc = loop.Pc.copy()
     s, gs = est.s.copy(), gov.state if gov is not None else None
     at_sample = _s_of_c(am, g, None)
+    # the model with its step cached for each time past a sample an output falls at
+    partial = {r: aug.with_step(am, r) for rs in loop.between.values() for _, r in rs}
     for k in range(loop.n_steps + 1):
         smp = _sample(loop, s, gs, k * h)
         row = int(loop.record[k])
         if row >= 0:
-            mean[row], var[row] = _observed(loop, s, smp, Pc, at_sample, None)
+            mean[row], var[row] = _observed(loop, s, smp, Pc, at_sample)
         for row_r, r in loop.between.get(k, ()):
-            mean[row_r], var[row_r] = _between(loop, s, smp, Pc, r)
+            mean[row_r], var[row_r] = _between(loop, partial[r], s, smp, Pc, r)
         if k == loop.n_steps:
             break
         s, Pc = _advance(loop, s, smp, Pc)
@@ -701,8 +707,7 @@ def _advance(
         Phi[:, GI, :] = smp.di_dc
         Phi[:, GU, :] = smp.du_dc
     Qs = aug.process_noise(F, G, dt, loop.q_s, None)
-    T = Phi @ Pc
-    Pc = Pc.copy()
+    T = Phi @ Pc  # P_c is the loop's own copy: updated in place
     Pc[:, :npg, :npg] = T @ Phi.transpose(0, 2, 1)
     Pc[:, :npg, D] = T[:, :, D]
     Pc[:, D, :npg] = T[:, :, D].transpose(0, 2, 1)

@@ -511,7 +511,7 @@ def _round(
     # the demand learns from steam-valve samples only: a boiler's held valve before its
     # first sample is the model's placeholder, and a jump from it is no demand
     steam = params.fp.am.roles.steam
-    sampled = rows[present[rows, SIGNALS.index("steam_valve")]]
+    sampled = rows[present[rows, params.inputs[steam]]]
     demand = observe_demand(
         state.demand,
         params.config.demand,

@@ -229,7 +229,7 @@ def run_batch(
         state, smp = fleet_step(fleet, state, noise, faults)
         value = np.where(smp.emitted, smp.value, np.nan)
         last_seen = np.where(smp.emitted, t, last_seen)
-        use = smp.emitted & np.isfinite(smp.value) & ~exclude
+        use = smp.emitted & dg.measurable(dp, smp.value) & ~exclude
         meas = est.Measurements.from_engineering(fp, np.where(use, smp.value, 0.0), use)
         fs, inn = est.step(fs, meas, fp, t)
         if t >= next_fc - 1e-9:
@@ -442,6 +442,7 @@ def cost(
             x = dg.TickInputs(
                 0.1 * k, value + 0.01 * (k % 3), np.ones((b, n), bool), np.zeros((b, n)),
                 np.zeros((b, n), bool), nan, nan, nan, s, u, np.zeros(b), np.full((b, 4), np.inf),
+                np.full(b, 16.0), np.full(b, 0.01), np.full(b, 2.0),
             )  # fmt: skip
             state, o = dg.step(state, x, p)
         t1 = time.perf_counter()

@@ -115,6 +115,9 @@ def test_the_schema_states_are_the_cores() -> None:
         ({"colour": "red"}, "colour"),
         ({"message": "{nope}"}, "alarms.0"),
         ({"tag": "has space"}, "tag"),
+        ({"message": "{why}", "evidence": {"because": "x"}}, "alarms.0"),
+        ({"evidence": {"value": "x"}}, "alarms.0"),
+        ({"evidence": {"not a name": "x"}}, "alarms.0"),
     ],
 )
 def test_a_bad_definition_is_an_error_naming_its_field(change: dict[str, Any], field: str) -> None:
@@ -131,6 +134,30 @@ def test_duplicate_tags_and_unknown_family_set_points_are_refused() -> None:
     fam = {"for_each": {"a": "A"}, "setpoints": {"b": 1.0}, "alarm": {}}
     with pytest.raises(al.AlarmError, match="not in for_each"):
         al.parse_alarm_set({"model": "m", "alarms": [], "families": [fam]})
+
+
+def test_a_message_shows_its_evidence_at_the_change_and_in_lists() -> None:
+    """An alarm's message shows the other condition values its ``evidence`` names, as they
+    were at the evaluation: in the transition, in a list of states, and "?" unknown."""
+    s = one_alarm(
+        message="low level {value:.0f} mm, feed {feed:.0f} %, steam {steam:.1f}",
+        evidence={"feed": "feed_pct", "steam": "steam_t_h"},
+    )
+    assert s.signals == ("level", "feed_pct", "steam_t_h")
+    table = al.alarm_table(s, 2, ("steam_t_h", "level", "feed_pct"))
+    bank = al.initial_bank(table)
+    bank, trs = step(table, bank, [[12.5, -120.0, 40.0], [float("nan"), -50.0, 3.0]], 1.0)
+    assert [(t.boiler, t.message) for t in trs] == [(0, "low level -120 mm, feed 40 %, steam 12.5")]
+    bank, trs = step(table, bank, [[12.5, -90.0, 41.0], [float("nan"), -130.0, 3.0]], 2.0)
+    by = {t.boiler: t.message for t in trs}
+    assert by == {
+        0: "low level -90 mm, feed 41 %, steam 12.5",
+        1: "low level -130 mm, feed 3 %, steam ?",
+    }
+    assert al.statuses(table, bank, 1)[0].message == by[1]
+    # an alarm set whose messages show a value the table lacks is refused, naming it
+    with pytest.raises(al.AlarmError, match="steam_t_h"):
+        al.alarm_table(s, 1, ("level", "feed_pct"))
 
 
 def test_limits_are_overridable_per_boiler() -> None:

@@ -168,14 +168,19 @@ def test_outliers_find_a_spike_a_step_and_noise(p: dg.DiagnosticParams) -> None:
 # -- the level pair ---------------------------------------------------------------------
 
 
-def _pair_inputs(a: np.ndarray, b: np.ndarray, fault: np.ndarray | None = None) -> list[Any]:
+def _pair_inputs(
+    a: np.ndarray, b: np.ndarray, fault: np.ndarray | None = None, at_range: bool = False
+) -> list[Any]:
+    """Level-pair inputs; ``fault`` (ticks, b, 2) own faults, which are readings at a range
+    end if ``at_range``."""
     out = []
     for k in range(a.shape[0]):
         lv = np.stack([a[k], b[k]], axis=1)
         own = np.zeros((B, 2), bool) if fault is None else fault[k]
         x = lp.LevelPairInputs(
-            k * DT, np.full(B, DT), np.ones(B, bool), lv, np.ones((B, 2), bool), own, np.zeros(B)
-        )
+            k * DT, np.full(B, DT), np.ones(B, bool), lv, np.ones((B, 2), bool), own,
+            own & at_range, np.zeros(B),
+        )  # fmt: skip
         out.append(x)
     return out
 
@@ -222,6 +227,31 @@ def test_the_level_pair_blames_the_transmitter_with_a_fault_of_its_own(
     assert (last.believed == 0).all() and last.exclude[:, 1].all()
     # its own fault explains the disagreement: no bias or drift alarm on top
     assert (last.bias_mm == 0).all() and (last.drift_mm == 0).all()
+
+
+def test_a_transmitter_at_its_range_end_does_not_take_the_blame_over(
+    p: dg.DiagnosticParams,
+) -> None:
+    """A drifts and is blamed; the feed governor on A drains the drum until B, healthy,
+    reads at its range end: A stays blamed, B gets no bias or drift alarm."""
+    n = 1800
+    a = 0.5 * np.arange(n)[:, None] * DT * np.ones(B)  # A drifts up 0.5 mm/s
+    b = np.zeros((n, B))
+    fault = np.zeros((n, B, 2), bool)
+    fault[1200:, :, 1] = True  # from here B reads at its range end
+    for at_range, blamed in ((True, 0), (False, 1)):
+        _, found = _run(
+            lp.level_pair_step,
+            lp.initial_level_pair_state(B),
+            _pair_inputs(a, b, fault, at_range=at_range),
+            p,
+        )
+        assert (found[1199].believed == 1).all() and (found[1199].drift_mm[:, 0] > 20).all()
+        last = found[-1]
+        # at its range end B is no evidence: A stays blamed; a fault of B's own (stuck,
+        # say) takes the blame over
+        assert (last.blamed).all() and last.exclude[:, blamed].all(), at_range
+        assert (last.bias_mm[:, 1] == 0).all() and (last.drift_mm[:, 1] == 0).all()
 
 
 # -- the balances -----------------------------------------------------------------------
@@ -305,14 +335,20 @@ def test_fouling_is_a_trend_of_the_fuel_deficit_not_an_offset(p: dg.DiagnosticPa
 
 
 def _governor_inputs(
-    p: dg.DiagnosticParams, fuel_pct: np.ndarray, pressure: np.ndarray, ratio: np.ndarray
+    p: dg.DiagnosticParams,
+    fuel_pct: np.ndarray,
+    pressure: np.ndarray,
+    ratio: np.ndarray,
+    std_bar: float = 0.01,
 ) -> list[Any]:
+    """Governor inputs: the fuel valve and the estimated pressure (its σ ``std_bar``) per
+    tick, the feed valve in range at the level's set point."""
     out = []
     for k in range(fuel_pct.shape[0]):
         pos = np.stack([fuel_pct[k], np.full(B, 22.0)], axis=1)
         x = gv.GovernorInputs(
             k * DT, np.full(B, DT), np.ones(B, bool), pos, ratio[k], np.zeros((B, 2), bool),
-            pressure[k], np.zeros(B),
+            pressure[k], np.zeros(B), np.full(B, std_bar), np.full(B, 2.0),
         )  # fmt: skip
         out.append(x)
     return out
@@ -338,6 +374,28 @@ def test_a_governor_at_its_limit_off_set_point_is_saturated(p: dg.DiagnosticPara
     assert last.saturated_s[0, 0] == pytest.approx((k - 1 - 300) * DT)
     assert last.saturated_s[1].max() == 0.0 and last.saturated_s[0, 1] == 0.0
     assert np.isnan(last.motion[0, 0])  # at a limit: its motion is not judged
+
+
+def test_a_saturation_is_seen_with_confidence_and_holds_through_the_band_edge(
+    p: dg.DiagnosticParams,
+) -> None:
+    """The fuel valve wide open throughout; the estimated pressure below its band by less
+    than its σ's confidence (not seen), by more (seen), then back to just inside the band
+    (held: no chatter at the edge), then well inside (cleared)."""
+    std, sigma = 0.02, float(p.noise_std[SIGNALS.index("drum_pressure")])
+    edge = p.pressure_setpoint[0] - p.pressure_band[0]
+    z, h = p.saturation_confidence, p.saturation_hysteresis_sigma
+    legs = [edge - 0.5 * z * std, edge - 2 * z * std, edge + 0.5 * h * sigma, edge + 2 * h * sigma]
+    pressure = np.repeat(np.array(legs), 300)[:, None] * np.ones(B)
+    xs = _governor_inputs(
+        p, np.full((1200, B), 100.0), pressure, np.full((1200, B, 2), 2.0), std_bar=std
+    )
+    _, found = _run(gv.governor_step, gv.initial_governor_state(B), xs, p)
+    sat = np.array([f.saturated_s[0, 0] for f in found])
+    assert (sat[:300] == 0).all()
+    assert (sat[301:900] > 0).all() and sat[899] == pytest.approx(599 * DT)
+    assert (sat[900:] == 0).all()
+    assert found[500].error[0, 0] == pytest.approx(legs[1] - p.pressure_setpoint[0])
 
 
 def test_a_valve_that_stops_moving_reads_as_stuck(p: dg.DiagnosticParams) -> None:
@@ -371,11 +429,10 @@ def _isolation_run(
     """The hypothesis isolated (NaN: none) each second for a sequence of unexplained
     shares (leak, feed, fuel) of one boiler's balances."""
     state = bal.initial_balance_state(1)
-    dev = np.array([[0.1, 0.05]])  # a deficit large enough to be scored
     out = []
-    for k, sh in enumerate(shares):
+    for k, sh in enumerate(shares):  # a boiler whose balances are scored
         cand, since, least, isolated, _ = bal._isolate(
-            state, np.array([sh]), dev, np.array([True]), k * dt_s, p
+            state, np.array([sh]), np.array([True]), k * dt_s, p
         )
         state = dataclasses.replace(
             state, candidate=cand, candidate_since_s=since, candidate_min=least

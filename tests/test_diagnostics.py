@@ -198,9 +198,11 @@ def test_a_boiler_asked_for_more_fuel_than_its_valve_passes_is_truly_saturated()
     assert not run.confirmed(0, t, "FEED_GOV_SAT")
     assert not run.confirmed(0, t - 60.0, "FUEL_GOV_SAT")
     k = int(np.argmax(run.saturated[:, 0, list(dg.GOVERNED).index("fuel_valve")]))
-    # the alarm follows the truth within seconds (25 s late while the pressure reading's
-    # noise at the band's edge restarted the detector's timer)
-    assert 0.0 <= t - (run.t_s0 + k * run.dt_s) <= 5.0
+    # the alarm says the valve has been at its limit with the pressure out of band for its
+    # set point (10 s): it follows the truth by that and a few seconds for the estimate to
+    # be beyond the band with confidence (13 s here; 25 s while the detector read the
+    # noisy pressure reading, whose noise at the band's edge restarted its timer)
+    assert 5.0 <= t - (run.t_s0 + k * run.dt_s) <= 15.0
 
 
 def test_the_faulty_level_transmitter_is_not_believed_and_left_out(suite: Suite) -> None:
@@ -302,6 +304,9 @@ def _fouling(started_s: float, seconds: int) -> np.ndarray:
             u,
             np.zeros(3),
             np.full((3, 4), np.inf),
+            np.full(3, 16.0),
+            np.full(3, 0.01),
+            np.full(3, 2.0),
         )
         state, out = dg.step(state, x, p)
         rows.append(out["process.fouling_pct_h"])
@@ -398,6 +403,7 @@ def test_any_inputs_give_defined_outputs(
         x = dg.TickInputs(
             t, np.where(pr, v, np.nan), pr, ages, np.zeros((2, n), bool),
             np.sqrt(nis), np.ones((2, n)), nis, s, u, np.zeros(2), np.full((2, 4), np.inf),
+            np.full(2, 16.0), np.full(2, 0.01), np.full(2, 2.0),
         )  # fmt: skip
         state, out = dg.step(state, x, p)
         assert out.values.shape == (2, len(dg.CONDITIONS))

@@ -21,8 +21,11 @@ from twin_core.model.rating import SIGNALS, UNITS
 from twin_core.twin.fleet import FleetTwin
 from twin_core.twin.stream import CODES
 
-BAD_QUALITY = frozenset({"bad", "out_of_range"})
-"""Quality flags that make a sample unusable (its value is not the process value)."""
+BAD_QUALITY = frozenset({"bad"})
+"""Quality flags that make a sample's value unusable (NaN to the twin). A clipped sample
+(``out_of_range``) keeps its value: the diagnostics read it at the range end (the RANGE
+alarm) and the estimate leaves it out, as it does any transmitter reading at or beyond its
+range end (twin_core.twin.diagnostics.measurable)."""
 JSON_TEXT = str(JSON)
 MAX_DRAIN = 20_000
 """Messages taken per drain at most, so that states go out while a backlog is worked off."""

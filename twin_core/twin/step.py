@@ -488,7 +488,8 @@ def _round(
         state = _start(state, params, fresh, times, values, b, j)
     state = _complete_start(state, params, fresh, times, values)
     # a sensor the diagnostics found faulty does not update the estimate
-    present = np.isfinite(values) & ~state.exclude
+    usable = dg.measurable(params.dp, values)
+    present = usable & ~state.exclude
     rows = np.unique(b)
     if len(rows) <= ROWS_STEPPED_ALONE * n:
         # only the boilers with samples: the others would stay where they are anyway
@@ -503,10 +504,10 @@ def _round(
     c = state.counters
     counters = replace(
         c,
-        unusable=c.unusable + int(np.count_nonzero(~np.isfinite(v))),
+        unusable=c.unusable + int(np.count_nonzero(arrived & ~usable)),
         applied=c.applied + int(np.count_nonzero(inn.present)),
         gated=c.gated + int(np.count_nonzero(inn.present & ~inn.accepted)),
-        excluded=c.excluded + int(np.count_nonzero(np.isfinite(values) & state.exclude)),
+        excluded=c.excluded + int(np.count_nonzero(usable & state.exclude)),
     )
     # the demand learns from steam-valve samples only: a boiler's held valve before its
     # first sample is the model's placeholder, and a jump from it is no demand
@@ -691,11 +692,11 @@ def _start(
             initialized=state.initialized | resume,
             since_s=merge_rows(resume, lr.since_s, state.since_s),
         )
-        present = np.isfinite(values) & ~state.exclude
+        present = dg.measurable(params.dp, values) & ~state.exclude
         state = _initialize(state, params, resume, times, values, present, resumed=True)
     init = fresh & ~resume
     if init.any():
-        present = np.isfinite(values) & ~state.exclude
+        present = dg.measurable(params.dp, values) & ~state.exclude
         state = _initialize(state, params, init, times, values, present)
     return state
 
@@ -724,7 +725,7 @@ def _complete_start(
     late &= times - state.since_s < params.config.settle_s
     if not late.any():
         return state
-    present = np.isfinite(values) & ~state.exclude
+    present = dg.measurable(params.dp, values) & ~state.exclude
     since = state.since_s
     return replace(_initialize(state, params, late, times, values, present), since_s=since)
 

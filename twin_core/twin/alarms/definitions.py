@@ -10,6 +10,7 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from importlib import resources
+from types import MappingProxyType
 from typing import Final, Literal, get_args
 
 import numpy as np
@@ -40,11 +41,29 @@ class AlarmError(ValueError):
 # -- definitions (data) -----------------------------------------------------------------
 
 
+class _Unknown:
+    """Formats as "?" under any format spec (a value that is not known)."""
+
+    def __format__(self, spec: str) -> str:
+        return "?"
+
+
+_UNKNOWN: Final = _Unknown()
+_NONE: Final[Mapping[str, float]] = MappingProxyType({})
+
+
+def _known(x: float | None) -> object:
+    return x if x is not None and math.isfinite(x) else _UNKNOWN
+
+
 class AlarmDef(BaseModel):
     """One alarm: what it compares, its set point and its behaviour, and its message.
 
     ``message`` may use ``{value}`` and ``{limit}`` (format specs allowed, e.g.
-    ``{value:.0f}``): the condition value at the change and the set point.
+    ``{value:.0f}``): the condition value at the change and the set point; and each name
+    of ``evidence``, which maps a placeholder to another condition value shown with it
+    (``{"feed": "process.feed_loss_fit_pct"}``: the message says why, with the figures
+    the alarm was weighed against).
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -60,6 +79,10 @@ class AlarmDef(BaseModel):
     on_delay_s: float = Field(default=0.0, ge=0.0)
     off_delay_s: float = Field(default=0.0, ge=0.0)
     message: str = Field(min_length=1, max_length=500)
+    evidence: dict[str, str] = Field(
+        default_factory=dict,
+        description="placeholder of the message → the condition value it shows",
+    )
     suppress_when_secured: bool = False
     max_shelve_s: float = Field(default=DEFAULT_MAX_SHELVE_S, gt=0.0)
 
@@ -68,27 +91,22 @@ class AlarmDef(BaseModel):
         for name in ("setpoint", "deadband", "on_delay_s", "off_delay_s", "max_shelve_s"):
             if not math.isfinite(getattr(self, name)):
                 raise ValueError(f"{name} must be finite")
+        for name in self.evidence:
+            if not name.isidentifier() or name in ("value", "limit"):
+                raise ValueError(f"evidence placeholder {name!r}: not a name, or value/limit")
         try:
-            self.message.format(value=0.0, limit=0.0)
+            self.message.format(value=0.0, limit=0.0, **dict.fromkeys(self.evidence, 0.0))
         except (KeyError, IndexError, ValueError) as exc:
-            raise ValueError(f"message template: {exc!r} (use only {{value}}, {{limit}})") from None
+            names = ", ".join(f"{{{n}}}" for n in ("value", "limit", *self.evidence))
+            raise ValueError(f"message template: {exc!r} (use only {names})") from None
         return self
 
-    def text(self, value: float | None, limit: float | None) -> str:
-        """The message with the value and limit filled in ("?" where unknown)."""
-        v: object = value if value is not None and math.isfinite(value) else _UNKNOWN
-        lim: object = limit if limit is not None and math.isfinite(limit) else _UNKNOWN
-        return self.message.format(value=v, limit=lim)
-
-
-class _Unknown:
-    """Formats as "?" under any format spec (a value that is not known)."""
-
-    def __format__(self, spec: str) -> str:
-        return "?"
-
-
-_UNKNOWN: Final = _Unknown()
+    def text(
+        self, value: float | None, limit: float | None, evidence: Mapping[str, float] = _NONE
+    ) -> str:
+        """The message with the value, limit and evidence filled in ("?" where unknown)."""
+        shown = {n: _known(evidence.get(n)) for n in self.evidence}
+        return self.message.format(value=_known(value), limit=_known(limit), **shown)
 
 
 class _Expand(BaseModel):
@@ -140,8 +158,10 @@ class AlarmSet:
 
     @property
     def signals(self) -> tuple[str, ...]:
-        """The condition values the set reads, each once, in first-use order."""
-        return tuple(dict.fromkeys(d.signal for d in self.defs))
+        """The condition values the set reads, each once, in first-use order: those the
+        alarms compare, then those their messages show."""
+        shown = (s for d in self.defs for s in d.evidence.values())
+        return tuple(dict.fromkeys([*(d.signal for d in self.defs), *shown]))
 
 
 def _fill(value: object, sig: str, tag: str) -> object:
@@ -214,6 +234,8 @@ class AlarmTable:
     deadband: FloatArray
     on_delay_s: FloatArray
     off_delay_s: FloatArray
+    evidence_column: NDArray[np.intp]  # (e,) the columns the messages show
+    evidence: tuple[tuple[tuple[str, int], ...], ...]  # (a,) placeholder, index in those
 
     @property
     def batch(self) -> int:
@@ -239,10 +261,11 @@ def alarm_table(
     if batch < 1:
         raise AlarmError("batch", f"need at least one boiler, got {batch}")
     names = tuple(signals) if signals is not None else alarms.signals
-    missing = [d.signal for d in alarms.defs if d.signal not in names]
+    missing = [s for s in alarms.signals if s not in names]
     if missing:
         raise AlarmError("signal", f"no condition value {missing[0]!r} among {list(names)}")
     defs = alarms.defs
+    shown = list(dict.fromkeys(s for d in defs for s in d.evidence.values()))
     per = {f: np.tile([float(getattr(d, f)) for d in defs], (batch, 1)) for f in _OVERRIDABLE}
     for boiler, by_tag in (overrides or {}).items():
         if not (isinstance(boiler, int) and 0 <= boiler < batch):
@@ -268,4 +291,6 @@ def alarm_table(
         deadband=per["deadband"],
         on_delay_s=per["on_delay_s"],
         off_delay_s=per["off_delay_s"],
+        evidence_column=np.array([names.index(s) for s in shown], dtype=np.intp),
+        evidence=tuple(tuple((k, shown.index(s)) for k, s in d.evidence.items()) for d in defs),
     )

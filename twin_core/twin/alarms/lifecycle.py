@@ -52,8 +52,9 @@ class AlarmBank:
     (NaN: it does not); shelved_until_s (NaN: not shelved); out_of_service; suppressed
     (by design, at the last evaluation); since_s: time of the last published change;
     first_out; value: the condition value at the last evaluation; last_active_s: when the
-    boiler's latest activation happened (b,), for first-out. ``operators`` holds the last
-    operator action per (boiler, alarm).
+    boiler's latest activation happened (b,), for first-out; evidence (b, e): the condition
+    values the messages show (``AlarmTable.evidence_column``) at the last evaluation.
+    ``operators`` holds the last operator action per (boiler, alarm).
     """
 
     state: IntArray
@@ -66,6 +67,7 @@ class AlarmBank:
     first_out: BoolArray
     value: FloatArray
     last_activation_s: FloatArray
+    evidence: FloatArray
     operators: Mapping[tuple[int, int], Operator] = field(
         default_factory=lambda: MappingProxyType({})
     )
@@ -98,6 +100,7 @@ def initial_bank(table: AlarmTable, t_s: float = 0.0) -> AlarmBank:
         first_out=f.copy(),
         value=nan.copy(),
         last_activation_s=np.full(table.batch, -np.inf),
+        evidence=np.full((table.batch, len(table.evidence_column)), np.nan),
     )
 
 
@@ -136,6 +139,12 @@ def finite_or_none(x: float) -> float | None:
     return float(x) if math.isfinite(x) else None
 
 
+def evidence_of(table: AlarmTable, bank: AlarmBank, boiler: int, alarm: int) -> dict[str, float]:
+    """The evidence one alarm's message shows, by placeholder, at the last evaluation."""
+    row = bank.evidence[boiler]
+    return {name: float(row[k]) for name, k in table.evidence[alarm]}
+
+
 def transitions(
     table: AlarmTable,
     old: AlarmBank,
@@ -151,6 +160,7 @@ def transitions(
     for i, j in changed:
         d = table.defs[j]
         value, limit = finite_or_none(float(new.value[i, j])), float(table.setpoint[i, j])
+        shown = evidence_of(table, new, int(i), int(j))
         cause = CAUSES[int(causes[i, j])]
         until = new.shelved_until_s[i, j]
         out.append(
@@ -161,7 +171,7 @@ def transitions(
                 previous=STATES[int(before[i, j])],
                 priority=d.priority,
                 kind=d.kind,
-                message=d.text(value, limit),
+                message=d.text(value, limit, shown),
                 t_s=float(t_s),
                 cause=cause,
                 value=value,
@@ -261,6 +271,7 @@ def evaluate(
         first_out=first_out,
         value=values[:, table.column].astype(np.float64),
         last_activation_s=last_act,
+        evidence=values[:, table.evidence_column].astype(np.float64),
     )
     changed = new.published() != bank.published()
     new = replace(new, since_s=np.where(changed, t, bank.since_s))

@@ -13,6 +13,7 @@ from twin_core.twin.alarms.lifecycle import (
     STATES,
     AlarmBank,
     Operator,
+    evidence_of,
     finite_or_none,
     initial_bank,
 )
@@ -57,7 +58,7 @@ def statuses(
                 state=STATES[int(pub[j])],
                 priority=d.priority,
                 kind=d.kind,
-                message=d.text(value, limit),
+                message=d.text(value, limit, evidence_of(table, bank, boiler, j)),
                 since_s=float(bank.since_s[boiler, j]),
                 active=bool(bank.active[boiler, j]),
                 first_out=bool(bank.first_out[boiler, j]),

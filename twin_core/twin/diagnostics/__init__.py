@@ -49,6 +49,7 @@ from twin_core.twin.diagnostics.inputs import (
     tick_inputs,
 )
 from twin_core.twin.diagnostics.params import DiagnosticParams, diagnostic_params
+from twin_core.twin.diagnostics.sensors import measurable
 from twin_core.twin.diagnostics.step import (
     DiagnosticState,
     Output,
@@ -80,6 +81,7 @@ __all__ = [
     "diagnostic_params",
     "forecast_limits",
     "initial_state",
+    "measurable",
     "select",
     "state_arrays",
     "step",

@@ -76,6 +76,7 @@ class BalanceFindings:
     valve_open: BoolArray
     isolated: FloatArray  # (b,) the hypothesis named (0 leak, 1 feed, 2 fuel; NaN: none)
     share: FloatArray  # (b, 2) the unexplained share of the best and the runner-up
+    fit_pct: FloatArray  # (b, 3) leak, feed, fuel: % of the departure each explains (NaN: none)
     leak_pct: FloatArray
     feed_pct: FloatArray
     fuel_pct: FloatArray
@@ -109,7 +110,8 @@ def balance_step(
     amounts, share = hypotheses(dev, x.dirs)  # (b, 3): leak, feed, fuel as fractions
     trusted = x.sensors_ok & settled & ok & np.isfinite(base0).all(axis=1)
     valve_open = x.valves >= p.min_valve
-    cand, cand_since, cand_min, isolated, ranked = _isolate(state, share, dev, trusted, t, p)
+    scored = trusted & (np.linalg.norm(dev, axis=1) >= p.isolation_min) & np.isfinite(share).all(1)
+    cand, cand_since, cand_min, isolated, ranked = _isolate(state, share, scored, t, p)
     named = np.arange(3)[None, :] == isolated[:, None]  # NaN matches no column
     shown = np.where(named, amounts, 0.0)
     new_state = BalanceState(residual, baseline, cand, cand_since, cand_min)
@@ -119,6 +121,7 @@ def balance_step(
         valve_open=valve_open,
         isolated=isolated,
         share=ranked,
+        fit_pct=np.where(scored[:, None], 100.0 * (1.0 - share), np.nan),
         leak_pct=np.where(trusted, 100.0 * shown[:, 0], np.nan),
         feed_pct=np.where(trusted & valve_open[:, 0], 100.0 * shown[:, 1], np.nan),
         # a fuel deficit at once, isolated or not: FLAME_FAILURE (critical) reads it, and the
@@ -130,8 +133,7 @@ def balance_step(
 def _isolate(
     state: BalanceState,
     share: FloatArray,
-    dev: FloatArray,
-    trusted: BoolArray,
+    scored: BoolArray,
     t: float,
     p: DiagnosticParams,
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
@@ -142,8 +144,8 @@ def _isolate(
     isolation_share unexplained and its fit not worsening by more than isolation_drift
     from its best (a signature turning away from it, as a fuel loss's does from a leak's,
     starts its clock again); an isolated one holds while it leaves at most
-    isolation_release unexplained."""
-    scored = trusted & (np.linalg.norm(dev, axis=1) >= p.isolation_min) & np.isfinite(share).all(1)
+    isolation_release unexplained. ``scored``: the boilers whose balances are judged and
+    depart enough from their healthy offset to be scored."""
     s = np.where(scored[:, None], share, np.inf)
     best = np.argmin(s, axis=1)
     sb = np.take_along_axis(s, best[:, None], axis=1)[:, 0]

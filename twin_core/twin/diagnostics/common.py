@@ -26,6 +26,8 @@ FORECAST_LIMITS: Final = ("LALL", "LAHH", "PAH", "PAL")
 LIMIT_ALARM: Final = {"LALL": "LALL_EST", "LAHH": "LAHH", "PAH": "PAH", "PAL": "PAL"}
 """The process alarm whose set point each forecast limit takes."""
 
+HYPOTHESES: Final = ("leak", "feed_loss", "fuel_loss")
+"""The single process faults the balances weigh against each other (rates.hypotheses)."""
 PER_SIGNAL: Final = ("age_s", "bad_s", "range_s", "frozen_s")
 PER_FAST: Final = ("spikes_per_min", "noise_ratio", "step")
 
@@ -39,7 +41,8 @@ def _names() -> tuple[str, ...]:
     out += ["level.disagree_mm"]
     out += ["process.leak_pct", "process.feed_loss_pct", "process.fuel_loss_pct"]
     out += ["process.fouling_pct_h"]
-    out += [f"{v}.{m}" for v in GOVERNED for m in ("saturated_s", "motion")]
+    out += [f"process.{h}_fit_pct" for h in HYPOTHESES]
+    out += [f"{v}.{m}" for v in GOVERNED for m in ("saturated_s", "motion", "error")]
     return tuple(out)
 
 

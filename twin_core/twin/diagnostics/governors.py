@@ -1,9 +1,14 @@
 """Governor checks: a saturated governor, a stuck valve.
 
 A governed valve is *saturated* while it sits at a limit and its variable is off set
-point the way the valve cannot help; it is *stuck* when it moves no more than its
-sensor's noise (motion = mean |Δu| over 2σ/√π) although its governor acts on a noisy
-measurement.
+point, beyond its band, the way the valve cannot help: the question asked of the true
+boiler, answered from the estimate (not the latest reading, whose noise at the band's
+edge would raise it while the truth is inside), once the estimate is beyond the band by
+``saturation_confidence`` of its σ; it then holds until the estimate is back inside the
+band by ``saturation_hysteresis_sigma`` of the sensor's σ, so it does not chatter. The
+distance from set point (``error``) is the alarm's evidence. A valve is *stuck* when it
+moves no more than its sensor's noise (motion = mean |Δu| over 2σ/√π) although its
+governor acts on a noisy measurement.
 """
 
 from __future__ import annotations
@@ -29,8 +34,9 @@ class GovernorState:
 class GovernorInputs:
     """Per boiler (b,) or per governed valve (b, 2), in GOVERNED order: position [% open,
     its last sample], ratio (its motion ratio), blind (the measurement its governor holds
-    has a sensor fault); pressure_bar (b,): the latest drum pressure (NaN: stale);
-    level_mm (b,): the estimated level; dt_s, heard (b,): each boiler's clock."""
+    has a sensor fault); pressure_bar, level_mm (b,): the estimated drum pressure (NaN:
+    its transmitter stale) and level, pressure_std_bar, level_std_mm (b,) their σ; dt_s,
+    heard (b,): each boiler's clock."""
 
     t_s: float
     dt_s: FloatArray
@@ -40,15 +46,19 @@ class GovernorInputs:
     blind: BoolArray
     pressure_bar: FloatArray
     level_mm: FloatArray
+    pressure_std_bar: FloatArray
+    level_std_mm: FloatArray
 
 
 @dataclass(frozen=True)
 class GovernorFindings:
-    """(b, 2): how long each governed valve has been saturated [s] (0: not), and its
-    motion ratio where it is judged (NaN: at a limit, blind, or a quiet loop)."""
+    """(b, 2): how long each governed valve has been saturated [s] (0: not), its motion
+    ratio where it is judged (NaN: at a limit, blind, or a quiet loop), and the estimated
+    distance of the variable it governs from its set point (bar, mm)."""
 
     saturated_s: FloatArray
     motion: FloatArray
+    error: FloatArray
 
 
 def initial_governor_state(b: int) -> GovernorState:
@@ -63,6 +73,7 @@ def governor_step(
     b = dt.shape[0]
     sat_since = state.saturated_since_s.copy()
     motion = np.empty((b, 2))
+    error = np.empty((b, 2))
     motion_base = state.motion_base.copy()
     for k, (valve, held_var) in enumerate(GOVERNED.items()):
         j = SIG[valve]
@@ -71,14 +82,18 @@ def governor_step(
         hi_hit = pos >= p.hi[j] - p.saturation_margin_pct
         if held_var == "drum_pressure":
             off, band = x.pressure_bar - p.pressure_setpoint, p.pressure_band
+            std = x.pressure_std_bar
         else:
             off, band = x.level_mm - p.level_setpoint, np.full(b, p.level_band_mm)
-        # once seen, a saturation holds until the variable is back inside the band by a
-        # few of its sensor's σ: at the band's edge the reading's noise would restart its
-        # timer (the pressure transmitter's 0.024 bar against a band of 0.48)
+            std = x.level_std_mm
+        error[:, k] = off
         was = ~np.isnan(state.saturated_since_s[:, k])
         sigma = p.noise_std[SIG["drum_pressure" if held_var == "drum_pressure" else "level_a"]]
-        keep = np.where(was, band - p.saturation_hysteresis_sigma * sigma, band)
+        keep = np.where(
+            was,
+            band - p.saturation_hysteresis_sigma * sigma,
+            band + p.saturation_confidence * std,
+        )
         sat = (hi_hit & (off < -keep)) | (lo_hit & (off > keep))
         sat_since[:, k] = since(state.saturated_since_s[:, k], sat, t)
         # judged only on a loop that normally moves clearly more than its sensor's noise
@@ -89,4 +104,4 @@ def governor_step(
         judged = ~np.isnan(motion_base[:, k]) & (motion_base[:, k] >= p.motion_base_min)
         motion[:, k] = np.where(lo_hit | hi_hit | blind | ~judged, np.nan, r)
     saturated_s = np.where(np.isnan(sat_since), 0.0, t - sat_since)
-    return GovernorState(sat_since, motion_base), GovernorFindings(saturated_s, motion)
+    return GovernorState(sat_since, motion_base), GovernorFindings(saturated_s, motion, error)

@@ -32,6 +32,8 @@ class TickInputs:
     level_est_mm (b,): the estimated drum level; crossing_s (b, len(FORECAST_LIMITS)):
         seconds from t_s to the latest forecast's crossing of each limit (inf: none
         within its horizon; NaN: no forecast).
+    pressure_est_bar, pressure_std_bar, level_std_mm (b,): the estimated drum pressure
+        and the standard deviations of the two estimates.
     """
 
     t_s: float
@@ -46,6 +48,9 @@ class TickInputs:
     u: FloatArray
     level_est_mm: FloatArray
     crossing_s: FloatArray
+    pressure_est_bar: FloatArray
+    pressure_std_bar: FloatArray
+    level_std_mm: FloatArray
 
 
 def tick_inputs(
@@ -72,14 +77,18 @@ def tick_inputs(
         S[:, j] = innovations.S[:, k] / g**2
         nis[:, j] = innovations.nis[:, k]
     var = VARIABLE[fp.model.name]
-    v, _, _ = aug.observe(fp.am, state.s, state.u, (var["level_a"],))
-    ia = SIG["level_a"]
-    level = (v[:, 0] - fp.offset[:, ia]) / fp.gain[:, ia]  # model = gain·mm + offset
+    v, d_s, _ = aug.observe(fp.am, state.s, state.u, (var["level_a"], var["drum_pressure"]))
+    std = np.sqrt(np.maximum(np.einsum("bki,bij,bkj->bk", d_s, state.P, d_s), 0.0))
+    ia, ip = SIG["level_a"], SIG["drum_pressure"]
+    # model = gain·engineering + offset
+    level = (v[:, 0] - fp.offset[:, ia]) / fp.gain[:, ia]
+    pressure = (v[:, 1] - fp.offset[:, ip]) / fp.gain[:, ip]
     cross = np.full((b, len(FORECAST_LIMITS)), np.nan) if crossing_s is None else crossing_s
     oor = np.zeros((b, len(SIGNALS)), dtype=bool) if out_of_range is None else out_of_range
     return TickInputs(
-        float(t_s), value, present, age_s, oor, nu, S, nis, state.s, state.u, level, cross
-    )
+        float(t_s), value, present, age_s, oor, nu, S, nis, state.s, state.u, level, cross,
+        pressure, std[:, 1] / np.abs(fp.gain[:, ip]), std[:, 0] / np.abs(fp.gain[:, ia]),
+    )  # fmt: skip
 
 
 def forecast_limits(

@@ -4,8 +4,12 @@
 transmitter not believed is the one with a sensor fault of its own (stuck, noisy, bad,
 out of range), else the one that moved away from its own recent history (|fast − slow
 mean|, the slow mean over ref_tau_s) in a way the model's own level did not: a real level
-change moves both. It is *biased* if |δ| rose from a third of the threshold within
-``step_onset_s``, else *drifting*. Where neither can be blamed, ``disagree_mm``.
+change moves both. A fault of its own found later takes the blame over, but for a reading
+at its range end: the level may truly be past it (the feed governor on a drifting
+transmitter drains the drum until the healthy one reads at its range end), and that is no
+evidence for the transmitter first blamed. It is *biased* if |δ| rose from a third of the
+threshold within ``step_onset_s``, else *drifting*. Where neither can be blamed,
+``disagree_mm``.
 """
 
 from __future__ import annotations
@@ -36,8 +40,9 @@ class LevelPairState:
 
 @dataclass(frozen=True)
 class LevelPairInputs:
-    """level_mm, good, own_fault (b, 2): A's and B's samples, whether each is a finite one
-    that arrived, and whether each has a sensor fault of its own; dt_s (b,), heard (b,):
+    """level_mm, good, own_fault, at_range (b, 2): A's and B's samples, whether each is a
+    finite one that arrived, whether each has a sensor fault of its own, and whether that
+    fault is its reading at a range end; dt_s (b,), heard (b,):
     each boiler's time since its last samples and whether it has samples now;
     model_rate_mm_s (b,): the drum level's rate the model predicts at the estimate."""
 
@@ -47,6 +52,7 @@ class LevelPairInputs:
     level_mm: FloatArray
     good: BoolArray
     own_fault: BoolArray
+    at_range: BoolArray
     model_rate_mm_s: FloatArray
 
 
@@ -105,8 +111,9 @@ def level_pair_step(
     apart = mag >= p.disagree_mm
     fresh = apart & (state.blame < 0)
     blame = np.where(fresh, pick, state.blame)
-    # a fault of its own, found later, takes the blame over
-    blame = np.where(apart & fa & ~fb, 0, np.where(apart & fb & ~fa, 1, blame))
+    # a fault of its own, found later, takes the blame over (not a reading at its range end)
+    ta, tb = fa & ~x.at_range[:, 0], fb & ~x.at_range[:, 1]
+    blame = np.where(apart & ta & ~fb, 0, np.where(apart & tb & ~fa, 1, blame))
     blame = np.where(mag < p.disagree_mm / 2.0, -1, blame).astype(np.int8)
     biased = np.where(fresh, (t - onset) <= p.step_onset_s, state.biased)
     reanchored = np.where(blame != state.blame, t, state.reanchored_s)

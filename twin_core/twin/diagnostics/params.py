@@ -82,7 +82,11 @@ class DiagnosticParams:
     motion_base_min: float = 1.8  # … and a loop whose usual motion is below this is quiet
     motion_base_tau_s: float = 300.0
     saturation_margin_pct: float = 1.0
-    saturation_hysteresis_sigma: float = 3.0  # a saturation holds until this far inside
+    # a saturation is seen once the estimate is beyond the band by saturation_confidence of
+    # its own σ (the truth is then out of band, not only the reading), and holds until
+    # the estimate is back inside by saturation_hysteresis_sigma of the sensor's σ
+    saturation_confidence: float = 1.645  # one-sided 95 %
+    saturation_hysteresis_sigma: float = 3.0
     secured_fuel_pct: float = 1.0
     secured_steam_pct: float = 2.0
     secured_after_s: float = 60.0

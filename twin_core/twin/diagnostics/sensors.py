@@ -6,6 +6,10 @@ Per signal, in engineering units:
     bad_s     how long its samples have been NaN                      → bad value
     range_s   how long it has read at or beyond its instrument range  → out of range
     frozen_s  how long the same value has repeated while samples come → stuck
+
+A transmitter's reading at or beyond its range end is not the process value (the gateway
+clips it: the process is somewhere past it), so it does not update the estimate
+(``measurable``); a valve at a range end is fully open or closed, and is.
 """
 
 from __future__ import annotations
@@ -16,7 +20,7 @@ import numpy as np
 
 from twin_core.model.rating import SIGNALS
 from twin_core.model.terms import FloatArray
-from twin_core.twin.diagnostics.common import BoolArray, since
+from twin_core.twin.diagnostics.common import IS_VALVE, BoolArray, since
 from twin_core.twin.diagnostics.params import DiagnosticParams
 
 
@@ -55,6 +59,15 @@ class SensorFindings:
     frozen_s: FloatArray
     bad_s: FloatArray
     range_s: FloatArray
+
+
+def measurable(p: DiagnosticParams, value: FloatArray) -> BoolArray:
+    """Which readings (b, s) in SIGNALS order are process values the estimate may take:
+    finite, and for a transmitter strictly inside its instrument range."""
+    with np.errstate(invalid="ignore"):
+        inside = IS_VALVE | ((value > p.lo) & (value < p.hi))
+    out: BoolArray = np.isfinite(value) & inside
+    return out
 
 
 def initial_sensor_state(b: int, t_s: float) -> SensorState:

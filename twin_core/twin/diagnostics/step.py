@@ -32,6 +32,7 @@ from twin_core.twin.diagnostics.common import (
     FAST,
     FORECAST_LIMITS,
     GOVERNED,
+    HYPOTHESES,
     LEVEL_PAIR,
     PER_FAST,
     PER_SIGNAL,
@@ -175,8 +176,10 @@ def _governor_inputs(
         position=sf.last[:, _VALVES],
         ratio=of.ratio[:, _VALVES],
         blind=blind,
-        pressure_bar=np.where(sf.stale[:, ip], np.nan, sf.last[:, ip]),
+        pressure_bar=np.where(sf.stale[:, ip], np.nan, x.pressure_est_bar),
         level_mm=x.level_est_mm,
+        pressure_std_bar=x.pressure_std_bar,
+        level_std_mm=x.level_std_mm,
     )
 
 
@@ -215,6 +218,7 @@ def step(
             level_mm=x.value[:, _PAIR],
             good=sf.good[:, _PAIR],
             own_fault=own_fault[:, _PAIR],
+            at_range=sf.range_s[:, _PAIR] >= 1.0,
             model_rate_mm_s=level_rate_mm(p, x.s, x.u),
         ),
         p,
@@ -274,7 +278,8 @@ _COLS: Final = {
     **{m: [COLUMN[f"{s}.{m}"] for s in SIGNALS] for m in PER_SIGNAL},
     **{m: [COLUMN[f"{s}.{m}"] for s in FAST] for m in PER_FAST},
     **{m: [COLUMN[f"{s}.{m}"] for s in LEVEL_PAIR] for m in ("bias_mm", "drift_mm")},
-    **{m: [COLUMN[f"{v}.{m}"] for v in GOVERNED] for m in ("saturated_s", "motion")},
+    **{m: [COLUMN[f"{v}.{m}"] for v in GOVERNED] for m in ("saturated_s", "motion", "error")},
+    "fit": [COLUMN[f"process.{h}_fit_pct"] for h in HYPOTHESES],
     "forecast": [COLUMN[f"forecast.{n}_s"] for n in FORECAST_LIMITS],
 }
 """The columns of each kind of condition value, in the order its family gives them."""
@@ -314,6 +319,8 @@ def _values(
     v[:, COLUMN["process.fouling_pct_h"]] = fouling_pct_h
     v[:, _COLS["saturated_s"]] = gf.saturated_s
     v[:, _COLS["motion"]] = gf.motion
+    v[:, _COLS["error"]] = gf.error
+    v[:, _COLS["fit"]] = bf.fit_pct
     return v
 
 

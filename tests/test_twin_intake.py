@@ -3,14 +3,16 @@
 from __future__ import annotations
 
 import json
+import math
 from typing import Any
 
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from services.bus import DecodeError, decode
+from services.bus import BoilerId, DecodeError, KeySpace, decode
 from services.bus.schemas import SensorBatch, SensorSample
-from services.twin.intake import fast_readings
+from services.twin.intake import Intake, fast_readings
+from services.twin.settings import TwinSettings
 from twin_core.model.rating import SIGNALS, UNITS
 
 scalars = (
@@ -109,3 +111,21 @@ def _wrap(recv, cls):  # type: ignore[no-untyped-def]
         return s
 
     return inner
+
+
+def test_a_clipped_sample_keeps_its_value_and_a_bad_one_is_nan() -> None:
+    """A sample flagged out_of_range (clipped at the instrument's range) keeps its value,
+    which the diagnostics read at the range end and the estimate leaves out; one flagged
+    bad has no value the twin may use."""
+    settings = TwinSettings()
+    boiler = BoilerId("aurora", "b1")
+    intake = Intake(settings, [boiler])
+    key = KeySpace(settings.prefix).sensor(boiler, "level_b")
+    items = [
+        (key, SensorSample(signal="level_b", value=v, unit="mm", t_s=t, seq=k, quality=q)
+         .model_dump_json(by_alias=True).encode(), "application/json")
+        for k, (t, v, q) in enumerate([(1.0, -500.0, ["out_of_range"]), (1.1, 3.0, ["bad"])])
+    ]  # fmt: skip
+    b, j, t, seq, v, _, _ = intake.take(items, lambda source: 0)
+    assert (b, j, t, seq) == ([0, 0], [SIGNALS.index("level_b")] * 2, [1.0, 1.1], [0, 1])
+    assert v[0] == -500.0 and math.isnan(v[1])

@@ -231,3 +231,24 @@ def test_the_api_docs_what_if_answers_alike_at_steps_2_and_20(
         # found between the reported times too: not only at 0, 20, 40, 60 s
         crossed += int(np.count_nonzero(~np.isnan(a.mean_s) & (a.mean_s % 20.0 > 0.5)))
     assert crossed > 0
+
+
+def test_a_transmitter_at_its_range_end_is_named_by_range_and_left_out() -> None:
+    """Level transmitter B biased by +700 mm reads +500 mm, its range end, clipped: the
+    twin raises LT_B_RANGE (not BAD: the value is there), the estimate does not take the
+    reading (the level stays with A, near its set point), and counts it unusable."""
+    fault = parse_fault_spec("bias:level_b,start=3,magnitude=700,boiler=b1")
+    setup = build(SensorSettings(boilers=1, duration_s=40.0, seed=9, faults=(fault,)))
+    fleet, state, rng = setup.fleet, setup.state, setup.noise_rng
+    twin = FleetTwin(1, CONFIG)
+    raised = []
+    for _ in range(round(30.0 / fleet.dt_s)):
+        state, s = fleet_step(fleet, state, rng, setup.faults)
+        rows, cols = np.nonzero(s.emitted)
+        n = len(rows)
+        twin.offer_many(rows, cols, np.full(n, s.t_s), s.seq[rows, cols], s.value[rows, cols])
+        raised += [tr.alarm for tr in twin.advance().transitions if tr.is_activation]
+    assert "LT_B_RANGE" in raised and "LT_B_BAD" not in raised
+    level_mean, _ = twin.engineering(twin.estimate())["drum_level"]
+    assert abs(float(level_mean[0])) < 30.0
+    assert twin.value.counters.unusable > 0

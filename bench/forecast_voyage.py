@@ -8,8 +8,11 @@ voyage demand of twin_core.plant.voyage, sensor noise) run through the twin's pu
 (twin_core.twin.step) as the service runs it. Every ``--every`` seconds of sensor time,
 after a warm-up, the twin forecasts every boiler 60 s ahead, twice from the same state:
 with the demand held (``forecast_demand=False``, the forecast before issue 15) and with the
-demand's movement learned per boiler (twin_core.twin.demand). Against the truth 60 s
-later (noise-free pressure and level transmitter A, engineering units):
+demand's movement learned per boiler (twin_core.twin.demand); and a third time with the
+steam valve's schedule over the horizon given as a plan (``plan``: the voyage plan a
+forecast takes when one is known; here the simulator's own schedule, a perfect plan, so
+the upper bound of what a plan gives). Against the truth 60 s later (noise-free pressure
+and level transmitter A, engineering units):
 
 - skill: RMS error of the mean against persistence's (the published estimate held),
   over all issue times and where the demand changed within the horizon;
@@ -34,7 +37,13 @@ sys.path.insert(0, str(ROOT))
 
 from services.sensors.service import build  # noqa: E402
 from services.sensors.settings import SensorSettings  # noqa: E402
-from twin_core.plant.onboard import fleet_step, true_values  # noqa: E402
+from twin_core.plant.onboard import (  # noqa: E402
+    Fleet,
+    FleetState,
+    fleet_step,
+    scheduled_inputs,
+    true_values,
+)
 from twin_core.twin import step as ts  # noqa: E402
 from twin_core.twin.forecast import engineering_bands  # noqa: E402
 
@@ -68,7 +77,8 @@ def _voyage(model: str, seed: int, boilers: int, hours: float, every_s: float) -
     cols = [fleet.bank.signals.index(s) for s in SIGS]
     steam_col = fleet.bank.signals.index("steam_valve")
     truth, valve = np.empty((steps, boilers, len(SIGS))), np.empty((steps, boilers))
-    issued: list[tuple[int, dict[str, tuple], dict[str, tuple], np.ndarray]] = []
+    issued: list[tuple[int, dict[str, tuple], dict[str, tuple], dict[str, tuple], np.ndarray]] = []
+    plan_s = np.arange(0.0, LEAD_S + 0.5, 1.0)
     for k in range(steps):
         fs, s = fleet_step(fleet, fs, rng, setup.faults)
         true = true_values(fleet, fs.plant, fs.valve)
@@ -77,13 +87,24 @@ def _voyage(model: str, seed: int, boilers: int, hours: float, every_s: float) -
         samples = ts.Samples(rows, c, np.full(len(rows), s.t_s), s.seq[rows, c], s.value[rows, c])
         state, _ = ts.step(state, samples, p)
         if k >= warm_k and k % every_k == 0 and k + lead_k < steps:
+            ahead = _schedule(fleet, fs, s.t_s + plan_s, steam_col)  # (len(plan_s), b)
+            plans = [
+                {"steam_valve": (plan_s.tolist(), ahead[:, i].tolist())} for i in range(boilers)
+            ]
             out = []
-            for params in (p_held, p):
-                fc = ts.forecast(state, params)
+            for params, plan in ((p_held, None), (p, None), (p, plans)):
+                fc = ts.forecast(state, params, np.arange(boilers), plans=plan)
                 eb = engineering_bands(fc, params.model, params.rating)
                 out.append({sg: tuple(a[-1] for a in eb[sg]) for sg in SIGS})
-            issued.append((k, out[0], out[1], _published(state, p)))
+            issued.append((k, out[0], out[1], out[2], _published(state, p)))
     return {"truth": truth, "valve": valve, "issued": issued, "lead_k": lead_k}
+
+
+def _schedule(fleet: Fleet, fs: FleetState, times_s: np.ndarray, col: int) -> np.ndarray:
+    """The steam valve's scheduled position [%] at ``times_s`` (t, b): the voyage plan."""
+    return np.stack(
+        [true_values(fleet, fs.plant, scheduled_inputs(fleet, float(t)))[:, col] for t in times_s]
+    )
 
 
 def _published(state: ts.TwinState, p: ts.TwinParams) -> np.ndarray:
@@ -97,11 +118,11 @@ def report(model: str, boilers: int, hours: float, every_s: float) -> None:
     t0 = time.perf_counter()
     for seed in SEEDS[model]:
         v = _voyage(model, seed, boilers, hours, every_s)
-        for k, held, moving, now in v["issued"]:
+        for k, held, moving, planned, now in v["issued"]:
             later = v["truth"][k + v["lead_k"]]
             changed = np.abs(v["valve"][k + v["lead_k"]] - v["valve"][k]) > 0.01
             for j, sg in enumerate(SIGS):
-                for name, fc in (("held", held), ("demand", moving)):
+                for name, fc in (("held", held), ("demand", moving), ("plan", planned)):
                     mean, lo, hi = fc[sg]
                     rows.setdefault(f"{sg}:{name}:err", []).append(mean - later[:, j])
                     rows.setdefault(f"{sg}:{name}:in", []).append(
@@ -122,7 +143,7 @@ def report(model: str, boilers: int, hours: float, every_s: float) -> None:
     for sg in SIGS:
         ch = cat[f"{sg}:changed"]
         pers = cat[f"{sg}:persist"]
-        for name in ("held", "demand"):
+        for name in ("held", "demand", "plan"):
             err, inside = cat[f"{sg}:{name}:err"], cat[f"{sg}:{name}:in"]
             cells = [_skill(err, pers, np.ones_like(ch)), _skill(err, pers, ch)]
             cells += [float(np.mean(inside)), float(np.mean(inside[ch])) if ch.any() else np.nan]

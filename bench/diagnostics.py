@@ -89,6 +89,9 @@ CASES: tuple[Case, ...] = (
     _case("drift", "level_a", 0.5, "LT_A_DRIFT", *LEVEL_CONSEQUENCES),
     _case("gain", "drum_pressure", 1.05, "PT_BIAS", "PAL", "PRED_PAL"),
     _case("bias", "drum_pressure", 0.5, "PT_BIAS"),
+    # a pressure transmitter drifting holds the true pressure off the reading: no alarm
+    # names it yet (docs/alarms.md, "unexplained"); listed so the table shows the gap
+    _case("drift", "drum_pressure", 0.005, "PT_DRIFT"),
     _case("noise", "level_b", 15.0, "LT_B_NOISY"),
     _case("stuck", "level_a", 0.0, "LT_A_STUCK", *LEVEL_CONSEQUENCES, "FEED_GOV_SAT", "LT_B_RANGE"),
     _case("spike", "drum_pressure", 1.0, "PT_SPIKE"),

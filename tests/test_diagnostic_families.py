@@ -295,6 +295,29 @@ def test_the_balances_name_a_steam_leak(p: dg.DiagnosticParams) -> None:
     assert last.feed_pct[1] == 0.0 and last.fuel_pct[1] == 0.0
 
 
+def test_a_departure_no_process_fault_explains_is_unexplained_and_shows_the_fits(
+    p: dg.DiagnosticParams,
+) -> None:
+    """Boiler 0: a 10 % leak, explained (its fit high, nothing unexplained); boiler 1: a
+    fuel *surplus* of the same size (a pressure transmitter reading high holds the fuel
+    valve below what the model needs), which no loss explains: unexplained, sized."""
+    s = np.tile([0.0, 0.0, 0.0, 0.0, 1.0, 1.0], (B, 1))
+    u = np.tile([0.6, 0.3, 0.4], (B, 1))
+    _, dirs = balances(p, s, u)
+    xs = _balance_inputs(p, np.full((900, B), 0.01))
+    for k in range(400, 900):
+        extra = np.stack([0.1 * dirs[0, 0], -0.1 * dirs[1, 2]])
+        xs[k] = dataclasses.replace(xs[k], raw=xs[k].raw + extra)
+    _, found = _run(bal.balance_step, bal.initial_balance_state(B), xs, p)
+    last = found[-1]
+    assert last.fit_pct[0, 0] > 75.0 and last.fit_pct[0, 0] == last.fit_pct[0].max()
+    assert last.unexplained_pct[0] == 0.0 and last.leak_pct[0] == pytest.approx(10.0, abs=0.5)
+    size = 100 * 0.1 * np.linalg.norm(dirs[1, 2]) / np.sqrt(2.0)
+    assert last.unexplained_pct[1] == pytest.approx(size, rel=0.05)
+    assert (last.fit_pct[1] < 75.0).all() and last.fuel_pct[1] == 0.0
+    assert all(np.isnan(f.unexplained_pct).all() for f in found[:10])  # not yet judged
+
+
 def test_the_balances_are_not_judged_on_faulty_sensors(p: dg.DiagnosticParams) -> None:
     xs = _balance_inputs(p, np.full((300, B), 0.1))
     xs = [dataclasses.replace(x, sensors_ok=np.array([True, False])) for x in xs]

@@ -30,8 +30,15 @@ from twin_core.twin.fleet import FleetTwin, TwinConfig
 ONSET_S = 40.0
 DURATION_S = 240.0
 # one case per fault kind (and the out-of-range bias) but fouling, which needs the estimate
-# settled for 10 minutes: bench/diagnostics.py shows it, and a synthetic test below
-_SKIP = {("bias", "drum_pressure"), ("feed_pump", "feed", 1.0), ("actuator_stuck", "fuel")}
+# settled for 10 minutes: bench/diagnostics.py shows it, and a synthetic test below; and
+# the pressure transmitter's drift, found by the balances after minutes (256 s at
+# 0.005 bar/s): bench/diagnostics.py, and tests/test_diagnostic_families.py's unexplained
+_SKIP = {
+    ("bias", "drum_pressure"),
+    ("drift", "drum_pressure"),
+    ("feed_pump", "feed", 1.0),
+    ("actuator_stuck", "fuel"),
+}
 TEST_CASES = tuple(
     c
     for c in CASES

@@ -77,6 +77,7 @@ class BalanceFindings:
     isolated: FloatArray  # (b,) the hypothesis named (0 leak, 1 feed, 2 fuel; NaN: none)
     share: FloatArray  # (b, 2) the unexplained share of the best and the runner-up
     fit_pct: FloatArray  # (b, 3) leak, feed, fuel: % of the departure each explains (NaN: none)
+    unexplained_pct: FloatArray  # (b,) a departure none explains by half, % (0: none; NaN)
     leak_pct: FloatArray
     feed_pct: FloatArray
     fuel_pct: FloatArray
@@ -113,6 +114,9 @@ def balance_step(
     scored = trusted & (np.linalg.norm(dev, axis=1) >= p.isolation_min) & np.isfinite(share).all(1)
     cand, cand_since, cand_min, isolated, ranked = _isolate(state, share, scored, t, p)
     named = np.arange(3)[None, :] == isolated[:, None]  # NaN matches no column
+    with np.errstate(invalid="ignore"):  # NaN: not scored
+        unexplained = scored & (ranked[:, 0] > p.isolation_share)
+    size = 100.0 * np.linalg.norm(dev, axis=1) / np.sqrt(2.0)  # a leak α reads (α, α)
     shown = np.where(named, amounts, 0.0)
     new_state = BalanceState(residual, baseline, cand, cand_since, cand_min)
     return new_state, BalanceFindings(
@@ -122,6 +126,7 @@ def balance_step(
         isolated=isolated,
         share=ranked,
         fit_pct=np.where(scored[:, None], 100.0 * (1.0 - share), np.nan),
+        unexplained_pct=np.where(trusted, np.where(unexplained, size, 0.0), np.nan),
         leak_pct=np.where(trusted, 100.0 * shown[:, 0], np.nan),
         feed_pct=np.where(trusted & valve_open[:, 0], 100.0 * shown[:, 1], np.nan),
         # a fuel deficit at once, isolated or not: FLAME_FAILURE (critical) reads it, and the

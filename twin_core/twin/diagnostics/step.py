@@ -321,6 +321,7 @@ def _values(
     v[:, _COLS["motion"]] = gf.motion
     v[:, _COLS["error"]] = gf.error
     v[:, _COLS["fit"]] = bf.fit_pct
+    v[:, COLUMN["process.unexplained_pct"]] = bf.unexplained_pct
     return v
 
 

@@ -22,6 +22,7 @@ from services.bus.zenoh_config import embedded_config
 from services.sensors.service import main as run_sensors
 from services.sensors.service import stop_on_signals
 from services.sensors.settings import SensorSettings, parse_fault_spec
+from services.store.writer import new_run_id
 from services.twin.service import Summary as TwinSummary
 from services.twin.service import main as run_twin
 from services.twin.settings import TwinSettings
@@ -77,7 +78,11 @@ def main(settings: DemoSettings) -> TwinSummary:
                 f"steam_leak,start={start:g},magnitude=0.08,boiler=b{settings.boilers}"
             ),
         )
+    store = settings.store or settings.rrd.parent / "store"
+    run_id = new_run_id()  # the twin's and the simulator's rows are one run's
     sensors = SensorSettings(
+        store=store,
+        run_id=run_id,
         boilers=settings.boilers,
         speed=settings.speed,
         seed=settings.seed,
@@ -90,6 +95,8 @@ def main(settings: DemoSettings) -> TwinSummary:
     # before they go quiet (a gateway that stops sending is, to a twin still running, a
     # lost feed: COMM_LOSS)
     twin = TwinSettings(
+        store=store,
+        run_id=run_id,
         boilers=settings.boilers,
         rrd=settings.rrd,
         journal=journal,
@@ -144,4 +151,5 @@ def main(settings: DemoSettings) -> TwinSummary:
     summary = result[0] if result else TwinSummary(settings.boilers, stopped_by="error")
     _say(f"recording: {settings.rrd}  (open it with: .venv/bin/rerun {settings.rrd})")
     _say(f"alarm journal: {journal}")
+    _say(f"voyage store: {store} (run {run_id}; docs/store.md)")
     return summary

@@ -22,6 +22,10 @@ class DemoSettings(BaseModel):
     )
     speed: float = Field(default=10.0, gt=0, le=1e6, description="sensor time / wall time")
     rrd: Path = Field(default=Path("out/demo/twin.rrd"), description="the rerun recording")
+    store: Path | None = Field(
+        default=None,
+        description="the voyage store (docs/store.md); default: store/ beside the recording",
+    )
     port: int = Field(default=8000, ge=0, le=65535, description="TCP port of the REST API")
     seed: int = Field(default=0, ge=0, description="seeds coefficients, noise and voyage")
     fault: bool = Field(

@@ -18,6 +18,7 @@ from services.groups import merged, run_groups
 from services.manifest import DEFAULT_SCENARIO, Group, resolve, sensor_groups
 from services.sensors.service import Summary, _open, main, stop_on_signals
 from services.sensors.settings import SensorSettings
+from services.store.writer import new_run_id
 from twin_core.model import scenario as scenarios
 
 CLOSE_SETTLE_S = 1.0
@@ -68,6 +69,8 @@ def serve(
 ) -> Summary:
     """Simulate every group until stopped or the duration; the summary of them all."""
     stop = stop or threading.Event()
+    if settings.store is not None and settings.run_id is None:  # the groups' one run
+        settings = settings.model_copy(update={"run_id": new_run_id()})
     if settings.manifest is None:  # the shorthand: b1 … bN exactly as before
         return main(config, settings, stop=stop, ready=ready)
     groups = groups_of(settings)

@@ -51,6 +51,8 @@ from services.manifest import Group
 from services.sensors.commands import FaultIntake
 from services.sensors.publishing import SampleSink, Wire, ZenohBatchSink, ZenohSampleSink
 from services.sensors.settings import SensorSettings
+from services.store.truths import TruthStore
+from services.store.writer import RunInfo, new_run_id
 from twin_core.model import scenario as scenarios
 from twin_core.model.scenario import Scenario
 from twin_core.plant.faults import Fault
@@ -462,12 +464,23 @@ class _Hearing:
 
 
 class _Truths:
-    """Publishes fault truths as the book reports them, and logs each."""
+    """Publishes fault truths as the book reports them, keeps them in the store (if
+    any), and logs each."""
 
-    def __init__(self, session: zenoh.Session, keys: KeySpace, setup: Setup, summary: Summary):
+    def __init__(
+        self,
+        session: zenoh.Session,
+        keys: KeySpace,
+        setup: Setup,
+        summary: Summary,
+        store: TruthStore | None = None,
+    ):
         self.session, self.keys, self.setup, self.summary = session, keys, setup, summary
+        self.store = store
 
     def __call__(self, truths: list[tuple[int, FaultTruth]]) -> None:
+        if self.store is not None:
+            self.store(truths)
         for boiler, truth in truths:
             put_json(self.session, self.keys.truth(self.setup.boilers[boiler]), truth)
             self.summary.truths_published += 1
@@ -476,6 +489,20 @@ class _Truths:
                 f"truth {self.setup.boilers[boiler]} {truth.fault_id} {truth.kind} "
                 f"{truth.target} {state} at {truth.t_s:g} s"
             )
+
+
+def _truth_store(settings: SensorSettings, setup: Setup) -> TruthStore | None:
+    """The store of the fault truths (``--store``), or None."""
+    if settings.store is None:
+        return None
+    run = RunInfo(
+        run=settings.run_id or new_run_id(),
+        role="sensors",
+        model=setup.scenario.model,
+        settings=settings.model_dump(mode="json"),
+        params={"scenario": setup.scenario.model_dump(mode="json")},
+    )
+    return TruthStore(settings.store, run, setup.boilers)
 
 
 def _loop(
@@ -561,7 +588,7 @@ def main(
     with stop_on_signals(stop, caught), opened as session:
         sinks = _sinks(session, settings, keys, setup, wire)
         entities = _declare(session, settings, keys, setup, handlers, own_keys=shared)
-        truths = _Truths(session, keys, setup, summary)
+        truths = _Truths(session, keys, setup, summary, _truth_store(settings, setup))
         try:
             if connect_endpoints(config):
                 if not wait_for_connection(session, timeout_s=CONNECT_TIMEOUT_S):
@@ -585,6 +612,8 @@ def main(
             for sink in sinks:
                 sink.close()
             entities.close()
+            if truths.store is not None:
+                summary.problems += truths.store.close()
     summary.wall_s = summary.wall_s or time.monotonic() - wall0
     summary.stopped_by = caught[0] if caught else ("stop" if stop.is_set() else "duration")
     summary.samples = {s: int(n) for s, n in zip(fleet.signals, per_signal, strict=True)}

@@ -67,6 +67,14 @@ class SensorSettings(BaseSettings):
         pattern=r"^[!-~]+$",
         description="the gateway's name in every sample; default sensors@{host}",
     )
+    store: Path | None = Field(
+        default=None, description="keep the fault truths in this voyage store (docs/store.md)"
+    )
+    run_id: str | None = Field(
+        default=None,
+        pattern=r"^[A-Za-z0-9_.-]{1,64}$",
+        description="the run's id in the store (default: a new one, its UTC start)",
+    )
 
     @property
     def scenario_name(self) -> str:

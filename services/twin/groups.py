@@ -19,6 +19,7 @@ from dashboards.live import TwinRecorder
 from services.groups import merged, run_groups
 from services.manifest import Group, resolve, twin_groups
 from services.sensors.service import stop_on_signals
+from services.store.writer import new_run_id
 from services.twin.loop import TwinLoop
 from services.twin.report import Summary, log
 from services.twin.settings import TwinSettings
@@ -48,6 +49,8 @@ def serve(
 ) -> Summary:
     """Serve every group until stopped; the summary of them all."""
     groups = groups_of(settings)
+    if settings.store is not None and settings.run_id is None:  # the groups' one run
+        settings = settings.model_copy(update={"run_id": new_run_id()})
 
     def own(g: Group) -> TwinSettings:
         return settings.model_copy(update={"vessel": g.vessel, "model": g.model})

@@ -15,6 +15,7 @@ from services.bus import BoilerId, DecodeError, decode
 from services.bus.codec import MAX_PAYLOAD_BYTES, RejectCounter
 from services.bus.schemas import QUALITY_FLAGS, QualityFlag, Reading, SensorBatch, SensorSample
 from services.bus.zenoh_config import JSON, check_encoding
+from services.store.twin import TwinStore
 from services.twin.settings import TwinSettings
 from services.twin.watchdog import FeedWatch
 from twin_core.model.rating import SIGNALS, UNITS
@@ -216,9 +217,10 @@ class Intake:
         recorded: list[BoilerId],
         feed: FeedWatch | None = None,
         now: float = 0.0,
+        store: TwinStore | None = None,
     ) -> int:
-        """Offer the usable readings of ``items`` to the twin (and the recording, and the
-        feed watch at wall time ``now``); how many there were."""
+        """Offer the usable readings of ``items`` to the twin (and the recording, the
+        store, and the feed watch at wall time ``now``); how many there were."""
         b, j, t, q, v, src, ep = self.take(items, twin.aligner.source_code)
         if not b:
             return 0
@@ -226,9 +228,10 @@ class Intake:
         ji = np.asarray(j, dtype=np.int64)
         ti, vi = np.asarray(t), np.asarray(v)
         qi = np.asarray(q, dtype=np.int64)
-        codes = twin.offer_many(
-            bi, ji, ti, qi, vi, np.asarray(src, dtype=np.int64), np.asarray(ep, dtype=np.int64)
-        )
+        srci, epi = np.asarray(src, dtype=np.int64), np.asarray(ep, dtype=np.int64)
+        codes = twin.offer_many(bi, ji, ti, qi, vi, srci, epi)
+        if store is not None:
+            store.samples((bi, ji, ti, qi, vi, srci, epi), codes, self.source_names)
         if feed is not None:
             feed.heard(bi, codes, now)
         if recorder is not None:

@@ -47,6 +47,7 @@ from services.twin.queries import Queries, WhatIfBatcher
 from services.twin.report import Summary, fleet_clock, log, status_line
 from services.twin.settings import TwinSettings
 from services.twin.snapshots import Snapshots
+from services.twin.storage import open_twin_store
 from services.twin.watchdog import FeedWatch
 from twin_core.model.rating import SIGNALS
 from twin_core.twin.fleet import FleetTwin, TwinConfig
@@ -123,6 +124,7 @@ class TwinLoop:
         self.snapshots: Snapshots | None = None
         self.restarting = False  # boilers wait to resume after a restart (``_restarted``)
         self.journal = self._open_journal()
+        self.store = open_twin_store(settings, self.twin, self.boilers, group, self.out)
         self.lock = threading.Lock()
         # the forecaster's documents (Python, holding the GIL) wait while the loop takes a
         # scan in and sends its states: each put of the loop gives the GIL up, and would
@@ -210,6 +212,7 @@ class TwinLoop:
             self.recorded,
             s.history_alarms,
             self.twin.table.alarms.tags,
+            self.store,
         )
         self.forecaster = Forecaster(self._forecast, self.out)
         self.whatifs = WhatIfBatcher(
@@ -244,7 +247,8 @@ class TwinLoop:
 
     def _forecast(self) -> None:
         """The forecaster's work: the fleet's forecasts, giving way to the loop."""
-        publish_forecasts(self.twin, self.pub, self.recorder, self.recorded, Yield(self.quiet))
+        pause = Yield(self.quiet)
+        publish_forecasts(self.twin, self.pub, self.recorder, self.recorded, pause, self.store)
 
     def _serve(self) -> None:
         """Rounds until stopped: drain, take in, advance and publish, diagnose."""
@@ -292,7 +296,7 @@ class TwinLoop:
 
     def _take_in(self, items: list[Item]) -> None:
         self.summary.samples += self.intake.offer(
-            self.twin, items, self.recorder, self.recorded, self.feed, time.monotonic()
+            self.twin, items, self.recorder, self.recorded, self.feed, time.monotonic(), self.store
         )
 
     def _take_scan(self, items: list[Item], now: float) -> None:
@@ -318,6 +322,8 @@ class TwinLoop:
         with self.lock:
             upd = self.twin.advance(defer_diagnostics=True)
             self.alarms(upd.transitions)
+            if self.store is not None:
+                self.store.advanced()
         if len(upd.boilers):
             publish_states(
                 self.twin,
@@ -327,6 +333,7 @@ class TwinLoop:
                 self.last_state,
                 self.recorder,
                 self.recorded,
+                self.store,
             )
 
     def _between_rounds(self, now: float) -> str:
@@ -384,7 +391,9 @@ class TwinLoop:
         if changed:
             idx = np.array(changed, dtype=np.int64)
             forced = np.full(len(self.boilers), -np.inf)  # published whatever their time
-            publish_states(self.twin, self.pub, idx, 0.0, forced, self.recorder, self.recorded)
+            publish_states(
+                self.twin, self.pub, idx, 0.0, forced, self.recorder, self.recorded, self.store
+            )
 
     def _close(self) -> None:
         self.quiet.set()  # a forecast under way goes on without waiting for the loop
@@ -397,6 +406,8 @@ class TwinLoop:
             self.snapshots.close()  # the writer thread (after a clean stop: done already)
         if self.journal is not None:
             self.journal.close()
+        if self.store is not None:
+            self.summary.warnings += self.store.close()
         if self.recorder is not None and self.owns_recorder:
             self.recorder.close()
 
@@ -418,6 +429,6 @@ class TwinLoop:
         summary.excluded = twin.counters.excluded
         summary.queries = self.queries.count
         summary.recording = str(self.settings.rrd) if self.settings.rrd is not None else None
-        summary.warnings = list(self.deaf.warnings)
+        summary.warnings = [*self.deaf.warnings, *summary.warnings]  # the store's too
         log(f"stopped by {summary.stopped_by}", self.out)
         return summary

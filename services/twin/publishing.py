@@ -36,6 +36,7 @@ from twin_core.twin.forecast import engineering_bands
 if TYPE_CHECKING:  # types only: the recording (rerun) and the journal are the caller's
     from dashboards.live import TwinRecorder
     from services.journal.store import Journal
+    from services.store.twin import TwinStore
 
 FORECAST_SIGNALS: dict[str, str] = {
     "drum_pressure": "drum_pressure",
@@ -111,8 +112,7 @@ def forecast_documents(
     """One Forecast JSON document per boiler of ``fc`` (in its batch order: ``boilers``
     of the fleet), each made when it is asked for; ``limits`` are the engineering-unit
     limits of its crossings."""
-    spec = {lim.tag: lim for lim in limits}
-    thresholds = {lim.tag: lim.at(boilers).tolist() for lim in limits}
+    crossings = Crossings(fc, limits, boilers)
     if bands is None:
         bands = engineering_bands(fc, model, rating)
     lead = fc.lead_s
@@ -135,26 +135,6 @@ def forecast_documents(
             name: {"unit": units[name], "mean": m[i], "lower": lo[i], "upper": hi[i]}
             for name, (m, lo, hi) in per_signal.items()
         }
-        crossings = []
-        for c in fc.crossings:
-            m_s = float(c.mean_s[i])
-            if math.isnan(m_s):
-                continue
-            early, late = float(c.early_s[i]), float(c.late_s[i])
-            lim = spec[c.limit.name]
-            crossings.append(
-                {
-                    "signal": FORECAST_SIGNALS[lim.signal],
-                    "limit": c.limit.name,
-                    "threshold": thresholds[lim.tag][i],
-                    "direction": "falling" if c.limit.direction == "below" else "rising",
-                    "t_s": t0[i] + m_s,
-                    "probability": None,
-                    "earliest_t_s": None if math.isnan(early) else t0[i] + early,
-                    "latest_t_s": None if math.isnan(late) else t0[i] + late,
-                    "text": c.describe(i),
-                }
-            )
         yield orjson.dumps(
             {
                 "schema": Forecast.SCHEMA,
@@ -166,10 +146,45 @@ def forecast_documents(
                 "demand_std_1min_pct": walk[i],
                 "governor_step_s": fc.governor_step_s,
                 "signals": signals,
-                "crossings": crossings,
+                "crossings": crossings[i],
             },
             option=orjson.OPT_SERIALIZE_NUMPY,
         )
+
+
+class Crossings:
+    """The predicted crossings of a forecast's boilers as the Forecast document's
+    ``crossings`` items, made per boiler when asked (``crossings[i]``, ``i`` in the
+    forecast's batch order; ``boilers``: their indices in the fleet)."""
+
+    def __init__(self, fc: CoreForecast, limits: Sequence[LimitSpec], boilers: np.ndarray):
+        self.fc = fc
+        self.spec = {lim.tag: lim for lim in limits}
+        self.thresholds = {lim.tag: lim.at(boilers).tolist() for lim in limits}
+        self.t0 = fc.t0_s.tolist()
+
+    def __getitem__(self, i: int) -> list[dict[str, Any]]:
+        t0, out = self.t0[i], []
+        for c in self.fc.crossings:
+            m_s = float(c.mean_s[i])
+            if math.isnan(m_s):
+                continue
+            early, late = float(c.early_s[i]), float(c.late_s[i])
+            lim = self.spec[c.limit.name]
+            out.append(
+                {
+                    "signal": FORECAST_SIGNALS[lim.signal],
+                    "limit": c.limit.name,
+                    "threshold": self.thresholds[lim.tag][i],
+                    "direction": "falling" if c.limit.direction == "below" else "rising",
+                    "t_s": t0 + m_s,
+                    "probability": None,
+                    "earliest_t_s": None if math.isnan(early) else t0 + early,
+                    "latest_t_s": None if math.isnan(late) else t0 + late,
+                    "text": c.describe(i),
+                }
+            )
+        return out
 
 
 def to_event(tr: Transition) -> AlarmEvent:
@@ -277,9 +292,10 @@ def publish_states(
     last_state: np.ndarray,
     recorder: TwinRecorder | None,
     recorded: list[BoilerId],
+    store: TwinStore | None = None,
 ) -> None:
     """The states of the ``touched`` boilers whose last was ``every_s`` of sensor time ago
-    or more (``last_state``, updated here), published and recorded."""
+    or more (``last_state``, updated here), published, stored and recorded."""
     t = twin.state.t_s
     due = touched[t[touched] - last_state[touched] >= every_s]
     due = due[twin.initialized[due]]
@@ -292,6 +308,8 @@ def publish_states(
     rows = np.arange(len(due))
     docs = state_documents(t[due], twin.model, rows, e, eng, [status[i] for i in due], ages[due])
     pub.states_out(due, docs)
+    if store is not None:
+        store.states(t[due], due, twin.model.name, e, eng, [status[i] for i in due])
     if recorder is not None:
         for r, i in enumerate(due.tolist()):
             if i >= len(recorded):
@@ -307,9 +325,10 @@ def publish_forecasts(
     recorder: TwinRecorder | None,
     recorded: list[BoilerId],
     pause: Callable[[], object] | None = None,
+    store: TwinStore | None = None,
 ) -> None:
     """A forecast of every boiler started with its valves heard, its crossings handed
-    to the alarms, published and recorded."""
+    to the alarms, published, stored and recorded."""
     idx = np.flatnonzero(twin.forecastable)
     if not len(idx):
         return
@@ -318,6 +337,8 @@ def publish_forecasts(
     bands = engineering_bands(fc, twin.model, twin.rating)
     docs = forecast_documents(fc, twin.model, twin.rating, twin.limits, idx, bands)
     pub.forecasts_out(idx, docs, pause)
+    if store is not None:
+        store.forecasts(fc, bands, FORECAST_SIGNALS, idx, Crossings(fc, twin.limits, idx))
     if recorder is None:
         return
     for r, i in enumerate(idx.tolist()):
@@ -351,8 +372,10 @@ class AlarmPublisher:
         recorded: list[BoilerId],
         history: int = 0,
         alarm_tags: Sequence[str] = (),
+        store: TwinStore | None = None,
     ) -> None:
         self._session, self._keys, self._boilers = session, keys, boilers
+        self._store = store
         self._names = [str(b) for b in boilers]
         self._journal, self._recorder, self._recorded = journal, recorder, recorded
         self._history = history
@@ -386,6 +409,8 @@ class AlarmPublisher:
                 level = "ERROR" if ev.state == "unack" else "INFO"
                 text = f"{ev.alarm} {ev.previous} → {ev.state}: {ev.message}"
                 self._recorder.event(name, ev.t_s, level, text)
+        if self._store is not None:
+            self._store.alarms([tr.boiler for tr in trs], [ev for _, ev in pairs])
         self.published += len(outgoing)
         return outgoing
 

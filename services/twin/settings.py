@@ -55,6 +55,16 @@ class TwinSettings(BaseSettings):
         default=None, gt=0, description="stop when no sample came for this long (wall s)"
     )
     rrd: Path | None = Field(default=None, description="write the rerun recording here")
+    store: Path | None = Field(
+        default=None,
+        description="keep samples, states, forecasts and alarms in this voyage store "
+        "(Parquet per vessel, boiler and day; docs/store.md)",
+    )
+    run_id: str | None = Field(
+        default=None,
+        pattern=r"^[A-Za-z0-9_.-]{1,64}$",
+        description="the run's id in the store (default: a new one, its UTC start)",
+    )
     journal: Path | None = Field(
         default=Path("out/twin/journal.sqlite"),
         description="the alarm journal (SQLite, WAL); None: alarms are not journaled",

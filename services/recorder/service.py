@@ -14,7 +14,9 @@ The record, one directory (``--out``):
   message in the order received, ``{"key": …, "received_unix_s": …, "doc": …}``, where
   ``doc`` is the message as the twin published it (the bus schemas, docs/zenoh.md);
 - ``contact.ndjson``: ``{"vessel", "boiler", "alive", "at_unix_s"}`` at each change of a
-  twin's liveliness token.
+  twin's liveliness token;
+- with ``--store DIR``, the same states, forecasts and alarm events in a voyage store
+  too (services/store/bus.py, docs/store.md): the fleet's store, ashore.
 
 A message that is not JSON, or not ``application/json``, is counted by its reason and not
 written; so is a publisher's message that came twice (by its source's sequence number:
@@ -45,6 +47,8 @@ from services.bus.keys import KeyExprError, KeySpace
 from services.bus.zenoh_config import check_encoding
 from services.recorder.settings import Kind, RecorderSettings
 from services.sensors.service import stop_on_signals
+from services.store.bus import BusStore
+from services.store.writer import RunInfo, new_run_id
 
 __all__ = ["Recorder", "Summary", "main", "print_summary"]
 
@@ -120,6 +124,16 @@ class Recorder:
         self._missed: Counter[str] = Counter()
         self._files: dict[Path, Any] = {}
         self._seen: dict[str, _Window] = {}
+        self.store = (
+            None
+            if settings.store is None
+            else BusStore(
+                settings.store,
+                RunInfo(
+                    run=new_run_id(), role="recorder", settings=settings.model_dump(mode="json")
+                ),
+            )
+        )
 
     # -- on zenoh's threads -------------------------------------------------------------
 
@@ -142,7 +156,7 @@ class Recorder:
             parsed = self.keys.parse(key)
             check_encoding(sample.encoding)
             payload = sample.payload.to_bytes()
-            orjson.loads(payload)  # a document, or counted
+            doc = orjson.loads(payload)  # a document, or counted
         except KeyExprError:
             self._reject("bad_key")
             return
@@ -152,9 +166,12 @@ class Recorder:
         except orjson.JSONDecodeError:
             self._reject("not_json")
             return
-        head = orjson.dumps({"key": key, "received_unix_s": round(time.time(), 6)})
+        now = time.time()
+        head = orjson.dumps({"key": key, "received_unix_s": round(now, 6)})
         line = head[:-1] + b',"doc":' + payload + b"}\n"
         self._push(self.settings.out / parsed.vessel / f"{kind}.ndjson", line, kind)
+        if self.store is not None:
+            self.store.take(kind, parsed.vessel, parsed.boiler, doc, now)
 
     def _taker(self, kind: Kind) -> Callable[[zenoh.Sample], None]:
         return lambda sample: self._take(kind, sample)
@@ -197,6 +214,8 @@ class Recorder:
 
     def flush(self) -> None:
         """Write every waiting line; on a refusal keep them (and the rest) for the next."""
+        if self.store is not None:
+            self.store.flush()
         with self._lock:
             batch = list(self._lines)
         if not batch:
@@ -276,6 +295,8 @@ class Recorder:
                     log(self._status(), self.out)
         self.flush()
         self._close_files()
+        if self.store is not None:
+            self.summary.problems += self.store.close()
         if caught:
             self.summary.stopped_by = caught[0]
         return self._summarize(started)

@@ -33,6 +33,11 @@ class RecorderSettings(BaseSettings):
         default=100_000, ge=1, description="lines held while the disk refuses them"
     )
     status_every_s: float = Field(default=30.0, ge=0, description="wall s between status")
+    store: Path | None = Field(
+        default=None,
+        description="also keep them in this voyage store (Parquet per vessel, boiler and "
+        "day; docs/store.md)",
+    )
 
     @field_validator("kinds")
     @classmethod

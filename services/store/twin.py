@@ -138,9 +138,8 @@ class TwinStore:
 
         names = [signals[s] for s in sigs]
         lead = np.broadcast_to(fc.lead_s, (n, len(fc.lead_s)))
-        walk = (
-            np.full(b, np.nan) if fc.demand_psd is None else 100.0 * np.sqrt(60.0 * fc.demand_psd)
-        )
+        # the demand's 1σ move over a minute [% of travel]; null where held, as on the bus
+        walk = np.full(b, np.nan) if fc.demand_psd is None else 100 * np.sqrt(60 * fc.demand_psd)
         text: list[str | None] = [None] * n
         hit = np.zeros(b, dtype=bool)
         for c in fc.crossings:
@@ -162,7 +161,7 @@ class TwinStore:
                     "horizon_s": np.full(n, float(fc.lead_s[-1])),
                     "coverage": np.full(n, fc.band),
                     "assumption": [fc.assumption] * n,
-                    "demand_std_1min_pct": np.repeat(walk, k),
+                    "demand_std_1min_pct": pa.array(np.repeat(walk, k), from_pandas=True),
                     "governor_step_s": np.full(n, fc.governor_step_s),
                     "lead_s": lists(np.ascontiguousarray(lead)),
                     "mean": curves(0),

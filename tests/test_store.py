@@ -12,6 +12,7 @@ import contextlib
 import errno
 import os
 import subprocess
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -352,3 +353,31 @@ def test_rows_beyond_the_bound_are_dropped_oldest_first_and_counted(tmp_path: Pa
         assert w.close().ok
         got = VoyageStore(disk / "store").samples_in_order("aurora", "b1")
         assert got.column("arrival").to_pylist() == list(range(400, 600))  # the newest
+
+
+def test_files_are_compacted_as_they_accumulate_and_a_day_over_into_one(tmp_path: Path) -> None:
+    w = _writer(tmp_path)
+    store = TwinStore(w, BOILERS)
+    day = tmp_path / "samples" / "vessel=aurora" / "boiler=b1"
+    for k in range(25):  # 25 flushes: the first 20 merged into one
+        _samples(store, 14, t0=10.0 * k)
+        w.flush()
+    files = list(day.glob("date=*/*.parquet"))
+    assert len(files) == 1 + 5
+    # rows of a day that is over (taken in yesterday, by the wall clock) are one file
+    yesterday = time.time() - 86_400.0
+    for k in range(3):
+        b = np.zeros(7, dtype=np.int64)
+        taken = (b, np.arange(7), np.full(7, 1e3 + k), np.arange(7), np.ones(7), b, b + 1)
+        store.samples(taken, b, {0: "gw"}, wall_s=yesterday)
+        w.flush()
+    days = sorted(day.glob("date=*"))
+    assert len(days) == 2 and len(list(days[0].glob("*.parquet"))) == 1
+    assert w.close().ok
+    assert [len(list(d.glob("*.parquet"))) for d in days] == [1, 1]
+    # the compacted day is sorted by signal; arrival still gives the order taken in
+    one = pq.read_table(next(days[1].glob("*.parquet")))
+    signals = one.column("signal").to_pylist()
+    assert signals == sorted(signals, key=SIGNALS.index) or signals == sorted(signals)
+    got = VoyageStore(tmp_path).samples_in_order("aurora", "b1")
+    assert got.column("arrival").to_pylist() == list(range(25 * 14 + 21))

@@ -52,9 +52,15 @@ class TwinStore:
     fleet's order. The counters give each sample its place: ``arrival`` (in the loop's
     order), ``batch`` (each offer) and ``round`` (each advance of the filter)."""
 
-    def __init__(self, writer: StoreWriter, boilers: Sequence[BoilerId]) -> None:
+    def __init__(
+        self, writer: StoreWriter, boilers: Sequence[BoilerId], forecast_every_s: float = 0.0
+    ) -> None:
+        """``forecast_every_s``: sensor-time seconds between the forecasts of a boiler that
+        are kept (0: every one issued)."""
         self.writer = writer
         self.parts = np.array([writer.partition(b.vessel, b.boiler) for b in boilers])
+        self.forecast_every_s = forecast_every_s
+        self.last_forecast = np.full(len(boilers), -np.inf)
         self.arrival = self.batch = self.round = 0
         self._lock = threading.Lock()  # forecasts come from the forecaster's thread
 
@@ -124,52 +130,48 @@ class TwinStore:
         idx: np.ndarray,
         crossings: Any,
     ) -> None:
-        """A forecast of the boilers ``idx``: one row per boiler and signal (``signals``:
-        core signal → published name), its curves as lists over the lead time;
+        """A forecast of the boilers ``idx``, of those whose last kept forecast is
+        ``forecast_every_s`` old or more: one row per boiler and signal (``signals``: core
+        signal → published name), its curves as lists over the lead time;
         ``crossings[r]``: the crossings of its r-th boiler as published."""
+        with self._lock:
+            keep = np.flatnonzero(fc.t0_s - self.last_forecast[idx] >= self.forecast_every_s)
+            if not len(keep):
+                return
+            self.last_forecast[idx[keep]] = fc.t0_s[keep]
         sigs = [s for s in signals if s in bands]
-        b, k = len(idx), len(sigs)
+        b, k = len(keep), len(sigs)
         n = b * k
 
         def curves(which: int) -> pa.ListArray:
             # (T+1, b) per signal → rows boiler-major, signal-minor, each (T+1,)
-            stacked = np.stack([bands[s][which].T for s in sigs], axis=1)
+            stacked = np.stack([bands[s][which][:, keep].T for s in sigs], axis=1)
             return lists(np.ascontiguousarray(stacked.reshape(n, -1)))
 
         names = [signals[s] for s in sigs]
         lead = np.broadcast_to(fc.lead_s, (n, len(fc.lead_s)))
         # the demand's 1σ move over a minute [% of travel]; null where held, as on the bus
-        walk = np.full(b, np.nan) if fc.demand_psd is None else 100 * np.sqrt(60 * fc.demand_psd)
-        text: list[str | None] = [None] * n
-        hit = np.zeros(b, dtype=bool)
-        for c in fc.crossings:
-            hit |= ~np.isnan(c.mean_s)
-        for r in np.flatnonzero(hit).tolist():
-            per_signal: dict[int, list[dict[str, Any]]] = {}
-            for item in crossings[r]:
-                per_signal.setdefault(r * k + names.index(item["signal"]), []).append(item)
-            for row, items in per_signal.items():
-                text[row] = orjson.dumps(items).decode()
-        with self._lock:
-            self.writer.append(
-                "forecasts",
-                np.repeat(self.parts[idx], k),
-                {
-                    "issued_t_s": np.repeat(fc.t0_s, k),
-                    "signal": names * b,
-                    "unit": [SIGNAL_UNITS[s] for s in sigs] * b,
-                    "horizon_s": np.full(n, float(fc.lead_s[-1])),
-                    "coverage": np.full(n, fc.band),
-                    "assumption": [fc.assumption] * n,
-                    "demand_std_1min_pct": pa.array(np.repeat(walk, k), from_pandas=True),
-                    "governor_step_s": np.full(n, fc.governor_step_s),
-                    "lead_s": lists(np.ascontiguousarray(lead)),
-                    "mean": curves(0),
-                    "lower": curves(1),
-                    "upper": curves(2),
-                    "crossings": text,
-                },
-            )
+        psd = fc.demand_psd
+        walk = np.full(b, np.nan) if psd is None else 100 * np.sqrt(60 * psd[keep])
+        self.writer.append(
+            "forecasts",
+            np.repeat(self.parts[idx[keep]], k),
+            {
+                "issued_t_s": np.repeat(fc.t0_s[keep], k),
+                "signal": names * b,
+                "unit": [SIGNAL_UNITS[s] for s in sigs] * b,
+                "horizon_s": np.full(n, float(fc.lead_s[-1])),
+                "coverage": np.full(n, fc.band),
+                "assumption": [fc.assumption] * n,
+                "demand_std_1min_pct": pa.array(np.repeat(walk, k), from_pandas=True),
+                "governor_step_s": np.full(n, fc.governor_step_s),
+                "lead_s": lists(np.ascontiguousarray(lead)),
+                "mean": curves(0),
+                "lower": curves(1),
+                "upper": curves(2),
+                "crossings": _crossing_text(fc, keep, names, crossings),
+            },
+        )
 
     def close(self) -> list[str]:
         """Write what waits and close the writer; what went wrong, in lines for a summary."""
@@ -180,6 +182,22 @@ class TwinStore:
         if events:
             rows = alarm_columns([ev.model_dump() for ev in events])
             self.writer.append("alarms", self.parts[np.asarray(boilers)], rows)
+
+
+def _crossing_text(fc: Forecast, keep: np.ndarray, names: list[str], crossings: Any) -> list[Any]:
+    """Per row (boiler ``keep[r]``, signal ``names[i]``) the JSON of its crossings, or None."""
+    k = len(names)
+    text: list[str | None] = [None] * (len(keep) * k)
+    hit = np.zeros(len(keep), dtype=bool)
+    for c in fc.crossings:
+        hit |= ~np.isnan(c.mean_s[keep])
+    for r in np.flatnonzero(hit).tolist():
+        per_signal: dict[int, list[dict[str, Any]]] = {}
+        for item in crossings[int(keep[r])]:
+            per_signal.setdefault(r * k + names.index(item["signal"]), []).append(item)
+        for row, items in per_signal.items():
+            text[row] = orjson.dumps(items).decode()
+    return text
 
 
 ALARM_FIELDS = ("t_s", "alarm", "state", "previous", "priority", "message", "value", "limit")

@@ -14,9 +14,13 @@ past ``max_rows`` the oldest are dropped, counted. A chunk that does not fit its
 (a column unknown to the kind, lengths that disagree, a value of the wrong type) is
 counted as malformed and left out; nothing here raises into the caller.
 
-At ``close`` the files this writer put in each partition are compacted into one, so a
-day of a boiler is a few files, not one per flush (a crash between the compacted
-file's rename and the removal of its parts leaves those rows twice, never none).
+Files are compacted as they accumulate, so that a day of a boiler is a few files, not
+one per flush: ``FANOUT[0]`` flush files of a partition are merged into one, that many
+of those into one again, and a day that is over (and every partition at ``close``) into
+a single file. A compacted day's samples are sorted by signal (their ``arrival`` keeps
+the order they came in), so that a query of one signal skips the others' row groups.
+A crash between a compacted file's rename and the removal of its parts leaves those
+rows twice, never none.
 """
 
 from __future__ import annotations
@@ -39,12 +43,19 @@ from typing import Any, TextIO
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from services.store.schemas import FIXED, KINDS, RUNS, SCHEMA_KEY, schema_id, schema_of
 
-FLUSH_EVERY_S = 10.0
-FLUSH_ROWS = 200_000
+FLUSH_EVERY_S = 60.0
+"""Wall s between the writer's flushes: each writes a file per partition, and a small
+Parquet file costs some 3 ms of CPU however few its rows (bench/store.py), so a fleet's
+store wants them rare; a thousand boilers hold some 400 MB of rows for a minute."""
+FLUSH_ROWS = 1_000_000
+FANOUT = (20, 12)
+"""Files of one level in a partition merged into one of the next: 20 flushes (20 min at
+the default 60 s), then 12 of those (4 h); a day has at most some 6 + 11 + 19 files."""
 MAX_ROWS = 5_000_000
 """Rows held in memory while the disk refuses them; beyond it the oldest are dropped."""
 COMPRESSION = "zstd"
@@ -152,7 +163,7 @@ class StoreWriter:
     ) -> None:
         self.root, self.run, self.out = Path(root), run, out
         self.writer_id = f"{run.role}{secrets.token_hex(2)}"
-        self.flush_rows, self.max_rows, self.compact_at_close = flush_rows, max_rows, compact
+        self.flush_rows, self.max_rows, self.compacts = flush_rows, max_rows, compact
         self._parts: list[tuple[str, str]] = []
         self._part_index: dict[tuple[str, str], int] = {}
         self._chunks: list[_Chunk] = []
@@ -162,7 +173,8 @@ class StoreWriter:
         self._write_lock = threading.Lock()  # one flush at a time
         self._counts = {"written": 0, "dropped": 0, "malformed": 0, "write_errors": 0}
         self._rows: dict[str, int] = dict.fromkeys(KINDS, 0)
-        self._files: dict[Path, list[Path]] = {}  # partition directory → this writer's files
+        # partition directory → this writer's files there, each with its level of compaction
+        self._files: dict[Path, list[tuple[int, Path]]] = {}
         self._seq = 0
         self._last_error: str | None = None
         self._closed = False
@@ -243,6 +255,8 @@ class StoreWriter:
                 if not self._write_group(group):
                     break
                 self._pending.popleft()
+            if self.compacts and not self._pending:
+                self._compact(before=datetime.now(UTC).date().isoformat())
         return self.health()
 
     def _groups(self, chunks: list[_Chunk]) -> list[_Group]:
@@ -313,7 +327,9 @@ class StoreWriter:
         directory = self._directory(group)
         path = directory / group.name
         if self._write_file(group.table, path, group.kind):
-            self._files.setdefault(directory, []).append(path)
+            self._files.setdefault(directory, []).append((0, path))
+            if self.compacts:
+                self._tier(directory)
             self._counts["written"] += group.table.num_rows
             self._rows[group.kind] += group.table.num_rows
             return True
@@ -371,7 +387,7 @@ class StoreWriter:
         return StoreHealth(
             ok=pending == 0,
             pending=pending,
-            files=sum(len(v) for v in self._files.values()),
+            files=sum(len(v) for v in list(self._files.values())),
             last_error=self._last_error,
             **counts,
         )
@@ -384,35 +400,60 @@ class StoreWriter:
         if self._thread is not None:
             self._thread.join(60.0)
         health = self.flush()
-        if self.compact_at_close and health.ok:
+        if self.compacts and health.ok:
             self._compact()
         self._write_run(ended=time.time())
         return self.health()
 
-    def _compact(self) -> None:
-        for directory, files in self._files.items():
+    def _tier(self, directory: Path) -> None:
+        """Merge a partition's files of one level once ``FANOUT`` of them are there."""
+        for level, fanout in enumerate(FANOUT):
+            files = self._files[directory]
+            same = [f for lv, f in files if lv == level]
+            if len(same) < fanout:
+                return
+            merged = compact(same, directory)
+            if merged is None:
+                return
+            self._files[directory] = [(lv, f) for lv, f in files if f not in same] + [
+                (level + 1, merged)
+            ]
+
+    def _compact(self, before: str | None = None) -> None:
+        """Merge each partition's files into one (``before``: of the days before it)."""
+        for directory, files in list(self._files.items()):
+            if before is not None and directory.name >= f"date={before}":
+                continue
             if len(files) > 1:
-                self._files[directory] = compact(files, directory)
+                merged = compact([f for _, f in files], directory)
+                if merged is not None:
+                    self._files[directory] = [(len(FANOUT), merged)]
 
 
-def compact(files: Sequence[Path], directory: Path) -> list[Path]:
-    """Files of one partition merged into one (in their order), under the first's name;
-    the files there are afterwards (the originals if the disk refused)."""
+def compact(files: Sequence[Path], directory: Path) -> Path | None:
+    """Files of one partition merged into one under the first's name (None, the files
+    left as they are, if the disk refuses); samples sorted by signal, then arrival."""
     first = files[0]
     tmp = directory / f".{first.name}.tmp"
     try:
         tables = [pq.read_table(f) for f in files]
         table = pa.concat_tables(tables, promote_options="default")
+        if directory.parent.parent.parent.name == "samples":
+            keys = pa.table(
+                {"s": table.column("signal").cast(pa.string()), "a": table.column("arrival")}
+            )
+            order = pc.sort_indices(keys, sort_keys=[("s", "ascending"), ("a", "ascending")])
+            table = table.take(order)
         write_parquet(table.replace_schema_metadata(tables[0].schema.metadata), tmp)
         os.replace(tmp, first)
-    except OSError:
+    except (OSError, pa.ArrowException):
         with contextlib.suppress(OSError):
             tmp.unlink()
-        return list(files)
+        return None
     for f in files[1:]:
         with contextlib.suppress(OSError):
             f.unlink()
-    return [first]
+    return first
 
 
 def write_parquet(table: pa.Table, path: Path) -> None:
@@ -420,10 +461,12 @@ def write_parquet(table: pa.Table, path: Path) -> None:
     mantissa bytes compress apart: about half the size of plain zstd for sensor values),
     everything else dictionary-encoded, as are ``wall_s`` (one value per drain)."""
     floats = [f.name for f in table.schema if pa.types.is_floating(f.type) and f.name != "wall_s"]
-    floats += [
+    floats += [  # a forecast's curves (its lead times repeat: a dictionary)
         f.name
         for f in table.schema
-        if pa.types.is_list(f.type) and pa.types.is_floating(f.type.value_type)
+        if pa.types.is_list(f.type)
+        and pa.types.is_floating(f.type.value_type)
+        and f.name != "lead_s"
     ]
     pq.write_table(
         table,

@@ -60,6 +60,11 @@ class TwinSettings(BaseSettings):
         description="keep samples, states, forecasts and alarms in this voyage store "
         "(Parquet per vessel, boiler and day; docs/store.md)",
     )
+    store_forecast_every_s: float = Field(
+        default=10.0,
+        ge=0,
+        description="sensor-time s between a boiler's forecasts kept in the store (0: all)",
+    )
     run_id: str | None = Field(
         default=None,
         pattern=r"^[A-Za-z0-9_.-]{1,64}$",

@@ -63,4 +63,5 @@ def open_twin_store(
         manifest=manifest_of(settings),
         params=params_of(twin, group),
     )
-    return TwinStore(StoreWriter(settings.store, run, out=out), boilers)
+    writer = StoreWriter(settings.store, run, out=out)
+    return TwinStore(writer, boilers, settings.store_forecast_every_s)

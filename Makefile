@@ -48,6 +48,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/zenoh_put.py
 	$(BIN)/python bench/api.py
 	$(BIN)/python bench/chaos.py
+	$(BIN)/python bench/store.py
 
 bench-quick: $(STAMP)
 	$(BIN)/python bench/simulate.py --quick
@@ -57,6 +58,7 @@ bench-quick: $(STAMP)
 	$(BIN)/python bench/twin.py --quick
 	$(BIN)/python bench/api.py --rounds 1 --seconds 2
 	$(BIN)/python bench/chaos.py --quick
+	$(BIN)/python bench/store.py --quick
 
 clean:
 	rm -rf out .pytest_cache .mypy_cache .ruff_cache

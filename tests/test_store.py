@@ -34,7 +34,8 @@ from services.twin.publishing import (
     forecast_documents,
     state_documents,
 )
-from tests.processes import BoilerTwin
+from tests.processes import BoilerTwin, free_port
+from tests.test_manifest import GOOD
 from twin_core.model.rating import SIGNALS
 from twin_core.twin.fleet import FleetTwin, TwinConfig
 from twin_core.twin.forecast import engineering_bands
@@ -381,3 +382,50 @@ def test_files_are_compacted_as_they_accumulate_and_a_day_over_into_one(tmp_path
     assert signals == sorted(signals, key=SIGNALS.index) or signals == sorted(signals)
     got = VoyageStore(tmp_path).samples_in_order("aurora", "b1")
     assert got.column("arrival").to_pylist() == list(range(25 * 14 + 21))
+
+
+def test_a_fleets_store_ashore_holds_what_its_twin_kept_aboard(tmp_path: Path) -> None:
+    """``twin``, ``sensors`` and ``recorder --store`` as processes over zenoh, on a
+    manifest of three groups (two models): the twin's groups write one run; the recorder
+    ashore keeps every state and alarm transition the twin kept, and its forecasts."""
+    manifest = tmp_path / "fleet.toml"
+    manifest.write_text(GOOD)
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    aboard, ashore = tmp_path / "aboard", tmp_path / "ashore"
+    of_aurora = ("--manifest", str(manifest), "--vessel", "aurora", "--status-every", "0")
+    twin_args = ("--listen", ep, "--journal", str(tmp_path / "j.sqlite"), "--store", str(aboard))
+    with BoilerTwin("twin", *of_aurora, *twin_args) as twin:
+        twin.wait_for("twin: ready: serving 3 boilers in 3 groups", timeout_s=90.0)
+        rec_args = ("--connect", ep, "--out", str(tmp_path / "rec"), "--store", str(ashore))
+        with BoilerTwin("recorder", *rec_args, "--status-every", "0") as recorder:
+            recorder.wait_for("recorder: ready", timeout_s=30.0)
+            sensor_args = ("--connect", ep, "--speed", "10", "--duration", "60")
+            with BoilerTwin("sensors", *of_aurora, *sensor_args, "--store", str(aboard)) as sim:
+                assert sim.wait(120.0) == 0, sim.output()
+            time.sleep(2.0)  # the last states reach the recorder
+            assert twin.stop() == 0, twin.output()
+            time.sleep(1.0)
+            assert recorder.stop() == 0, recorder.output()
+    a, b = VoyageStore(aboard), VoyageStore(ashore)
+    runs = a.query("SELECT run, role FROM runs ORDER BY role").to_pylist()
+    assert [r["role"] for r in runs] == ["sensors"] * 3 + ["twin"] * 3  # a writer per group
+    for role in ("sensors", "twin"):  # the groups' one run
+        assert len({r["run"] for r in runs if r["role"] == role}) == 1
+    states = "SELECT boiler, t_s, model, drum_pressure, drum_pressure_std FROM states"
+    kept = {tuple(r.values()) for r in a.query(states).to_pylist()}
+    got = {tuple(r.values()) for r in b.query(states).to_pylist()}
+    assert len(kept) > 5 and kept <= got, sorted(kept - got)[:5]
+    models = {
+        r["boiler"]: r["model"] for r in b.query("SELECT boiler, model FROM states").to_pylist()
+    }
+    assert models == {"aux1": "seed", "aux2": "seed", "exhaust_gas": "bell_astrom"}
+    alarms = "SELECT boiler, alarm, state, t_s FROM alarms ORDER BY boiler, t_s, alarm, state"
+    assert a.query(alarms).to_pylist() == b.query(alarms).to_pylist()
+    fc = "SELECT boiler, issued_t_s, signal, mean FROM forecasts"
+    kept_fc = {
+        (r["boiler"], r["issued_t_s"], r["signal"]): r["mean"] for r in a.query(fc).to_pylist()
+    }
+    got_fc = {
+        (r["boiler"], r["issued_t_s"], r["signal"]): r["mean"] for r in b.query(fc).to_pylist()
+    }
+    assert kept_fc and all(got_fc.get(k) == v for k, v in kept_fc.items())

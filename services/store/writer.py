@@ -341,9 +341,8 @@ class StoreWriter:
         tmp = path.with_name(f".{path.name}.tmp")
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
-            write_parquet(
-                table.replace_schema_metadata({SCHEMA_KEY: schema_id(kind).encode()}), tmp
-            )
+            meta = {SCHEMA_KEY: schema_id(kind).encode()}
+            write_parquet(table.replace_schema_metadata(meta), tmp, split=kind != "samples")
             os.replace(tmp, path)
             return True
         except OSError as err:
@@ -438,13 +437,15 @@ def compact(files: Sequence[Path], directory: Path) -> Path | None:
     try:
         tables = [pq.read_table(f) for f in files]
         table = pa.concat_tables(tables, promote_options="default")
-        if directory.parent.parent.parent.name == "samples":
+        kind = directory.parent.parent.parent.name
+        if kind == "samples":
             keys = pa.table(
                 {"s": table.column("signal").cast(pa.string()), "a": table.column("arrival")}
             )
             order = pc.sort_indices(keys, sort_keys=[("s", "ascending"), ("a", "ascending")])
             table = table.take(order)
-        write_parquet(table.replace_schema_metadata(tables[0].schema.metadata), tmp)
+        meta = tables[0].schema.metadata
+        write_parquet(table.replace_schema_metadata(meta), tmp, split=kind != "samples")
         os.replace(tmp, first)
     except (OSError, pa.ArrowException):
         with contextlib.suppress(OSError):
@@ -456,24 +457,27 @@ def compact(files: Sequence[Path], directory: Path) -> Path | None:
     return first
 
 
-def write_parquet(table: pa.Table, path: Path) -> None:
-    """One Parquet file: zstd; floats split by byte stream (their exponents and leading
-    mantissa bytes compress apart: about half the size of plain zstd for sensor values),
-    everything else dictionary-encoded, as are ``wall_s`` (one value per drain)."""
-    floats = [f.name for f in table.schema if pa.types.is_floating(f.type) and f.name != "wall_s"]
-    floats += [  # a forecast's curves (its lead times repeat: a dictionary)
-        f.name
-        for f in table.schema
-        if pa.types.is_list(f.type)
-        and pa.types.is_floating(f.type.value_type)
-        and f.name != "lead_s"
-    ]
+def write_parquet(table: pa.Table, path: Path, split: bool = True) -> None:
+    """One Parquet file, zstd. ``split``: floats split by byte stream (their exponents
+    and leading mantissa bytes compress apart: states and forecasts some 30 % smaller
+    than plain zstd), everything else dictionary-encoded, as is ``wall_s`` (one value per
+    drain) and a forecast's ``lead_s`` (the same at every issue). Samples are not split:
+    their quantized values take a dictionary better, and DuckDB reads them faster so."""
+    floats: list[str] = []
+    if split:
+        floats = [f.name for f in table.schema if pa.types.is_floating(f.type)]
+        floats += [
+            f.name
+            for f in table.schema
+            if pa.types.is_list(f.type) and pa.types.is_floating(f.type.value_type)
+        ]
+        floats = [n for n in floats if n not in ("wall_s", "lead_s")]
     pq.write_table(
         table,
         path,
         compression=COMPRESSION,
         use_dictionary=[f.name for f in table.schema if f.name not in floats],
-        use_byte_stream_split=floats,
+        use_byte_stream_split=floats or False,
     )
 
 

@@ -1,8 +1,8 @@
 """Voyage store benchmark: bytes per boiler-hour, CPU per sample at 1,000 boilers, and a
 day of one boiler queried at 1-minute resolution.
 
-    .venv/bin/python bench/store.py            # about 3 minutes on 2 cores
-    .venv/bin/python bench/store.py --quick    # smaller
+    .venv/bin/python bench/store.py            # about 17 minutes at a load of 10 on 2 cores
+    .venv/bin/python bench/store.py --quick    # 200 boilers, about 5 minutes
 
 1. Content. The simulator's fleet (services.sensors.service.build: a voyage's demand,
    sensor noise and quantization) runs through the twin as the service runs it

@@ -143,21 +143,24 @@ def test_a_demo_run_keeps_its_samples_states_forecasts_alarms_and_faults(tmp_pat
 # -- the same rows from arrays and from the bus's documents --------------------------
 
 
-def _warm_twin() -> FleetTwin:
+def _warm_twin(level_mm: float = 0.0) -> FleetTwin:
     twin = FleetTwin(2, TwinConfig(model="seed"))
     n = 600
     b = np.repeat([0, 1], n // 2)
     j = np.tile(np.arange(n // 2) % len(SIGNALS), 2)
     t = np.tile(np.arange(n // 2) * 0.1, 2)
-    nominal = {"drum_pressure": 16.0, "steam_flow": 8.0}
+    nominal = {"drum_pressure": 16.0, "steam_flow": 8.0, "level_a": level_mm, "level_b": level_mm}
     v = np.array([nominal.get(SIGNALS[k], 50.0 if "valve" in SIGNALS[k] else 0.0) for k in j])
     twin.offer_many(b, j, t, np.tile(np.arange(n // 2), 2), v)
     twin.advance()
     return twin
 
 
-def test_the_twins_rows_and_the_recorders_rows_are_the_same(tmp_path: Path) -> None:
-    twin = _warm_twin()
+@pytest.mark.parametrize("level_mm", [0.0, 250.0])  # at 250 mm, LAHH is forecast crossed
+def test_the_twins_rows_and_the_recorders_rows_are_the_same(
+    tmp_path: Path, level_mm: float
+) -> None:
+    twin = _warm_twin(level_mm)
     idx = np.arange(2)
     e = twin.estimate(idx)
     eng = twin.engineering(e, idx)
@@ -186,6 +189,8 @@ def test_the_twins_rows_and_the_recorders_rows_are_the_same(tmp_path: Path) -> N
     fcs = "SELECT * EXCLUDE (run, wall_s, date) FROM forecasts ORDER BY boiler, signal"
     left, right = a.query(fcs).to_pylist(), b.query(fcs).to_pylist()
     assert len(left) == 12
+    crossed = [x["signal"] for x in left if x["crossings"] is not None]
+    assert crossed == ([] if level_mm == 0.0 else ["drum_level", "drum_level"])
     for x, y in zip(left, right, strict=True):
         lead_x, lead_y = x.pop("lead_s"), y.pop("lead_s")
         np.testing.assert_allclose(lead_x, lead_y, atol=1e-9)  # the bus's are t_s − issued

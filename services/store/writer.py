@@ -51,7 +51,8 @@ from services.store.schemas import FIXED, KINDS, RUNS, SCHEMA_KEY, schema_id, sc
 FLUSH_EVERY_S = 60.0
 """Wall s between the writer's flushes: each writes a file per partition, and a small
 Parquet file costs some 3 ms of CPU however few its rows (bench/store.py), so a fleet's
-store wants them rare; a thousand boilers hold some 400 MB of rows for a minute."""
+store wants them rare; a thousand boilers' minute is some 400 MB of arrays (an
+estimate: 2.3 M samples, 0.6 M states, 6,000 forecasts kept every 10 s)."""
 FLUSH_ROWS = 1_000_000
 FANOUT = (20, 12)
 """Files of one level in a partition merged into one of the next: 20 flushes (20 min at

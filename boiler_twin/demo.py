@@ -62,6 +62,10 @@ def _start_api(port: int, endpoint: str, journal: Path) -> tuple[Any, threading.
     return server, thread
 
 
+CATCH_UP_S = 120.0
+"""How long the demo waits, after the sensors' last sample, for the twin to take in the rest."""
+
+
 def main(settings: DemoSettings) -> TwinSummary:
     """Run the demo; the twin's summary when it ends. OSError, before anything starts,
     if the API's port is taken."""
@@ -143,9 +147,20 @@ def main(settings: DemoSettings) -> TwinSummary:
         )
         while threads[1].is_alive() and not stop.is_set():
             threads[1].join(0.2)
-        time.sleep(0.5)  # the last samples reach the twin
+        # the twin ends by itself at its duration, once it has taken in what the sensors
+        # sent: on a loaded machine it is behind them, and stopping it with them dropped
+        # the rest of the run (a leak injected half-way never alarmed); wait, not forever
+        deadline = time.monotonic() + CATCH_UP_S
+        while threads[0].is_alive() and not stop.is_set() and time.monotonic() < deadline:
+            threads[0].join(0.2)
+        behind = threads[0].is_alive() and not stop.is_set()
         stop.set()
         threads[0].join(30.0)
+        if behind:
+            _say(
+                f"the twin had not caught up with the sensors {CATCH_UP_S:g} s after they "
+                "ended: stopped behind them (its summary says how far it got)"
+            )
         if server is not None:
             server.should_exit = True
     summary = result[0] if result else TwinSummary(settings.boilers, stopped_by="error")

@@ -23,44 +23,89 @@ def scenario_blueprint(model_name: str, root: str) -> rrb.Blueprint:
     return rrb.Blueprint(rrb.Grid(*views), collapse_panels=True)
 
 
+def _series(root: str, title: str, *paths: str) -> rrb.TimeSeriesView:
+    return rrb.TimeSeriesView(name=title, origin=root, contents=[f"{root}/{p}" for p in paths])
+
+
 def boiler_views(prefix: str, boiler: str) -> rrb.Vertical:
-    """Pressure and level with measurement, estimate and band; valves; forecasts; events."""
+    """One boiler's tab: pressure and level (both transmitters, estimate, band,
+    forecasts), valves and steam flow, the hidden disturbances and the diagnoses, the
+    alarms (states, counts, log) and the events."""
     root = f"{prefix}/{boiler}"
-
-    def series(title: str, *paths: str) -> rrb.TimeSeriesView:
-        return rrb.TimeSeriesView(
-            name=f"{boiler}: {title}", origin=root, contents=[f"{root}/{p}" for p in paths]
-        )
-
-    pressure = series(
-        "drum pressure [bar(g)]",
+    pressure = _series(
+        root,
+        f"{boiler}: drum pressure [bar(g)]: sensor, estimate, 90 % band, forecasts",
         "sensor/drum_pressure",
         "twin/state/drum_pressure/**",
-        "twin/forecast/drum_pressure/ahead_60s",
+        "twin/forecast/drum_pressure/**",
     )
-    level = series(
-        "drum level [mm]",
+    level = _series(
+        root,
+        f"{boiler}: drum level [mm]: transmitters A and B, estimate, 90 % band, forecasts",
         "sensor/level_a",
         "sensor/level_b",
-        "twin/state/level_a/**",
-        "twin/forecast/level_a/ahead_60s",
+        "twin/state/drum_level/**",
+        "twin/forecast/drum_level/**",
     )
-    sensors = ("fuel_valve", "feed_valve", "steam_valve", "steam_flow")
-    valves = series("valves [%] and steam flow [t/h]", *(f"sensor/{n}" for n in sensors))
-    forecast = rrb.Horizontal(
-        rrb.Spatial2DView(
-            name=f"{boiler}: pressure forecast", origin=f"{root}/twin/forecast/drum_pressure"
+    valves = _series(
+        root,
+        f"{boiler}: valves [%] and steam flow [t/h]",
+        *(f"sensor/{n}" for n in ("fuel_valve", "feed_valve", "steam_valve", "steam_flow")),
+    )
+    hidden = rrb.Horizontal(
+        _series(root, f"{boiler}: hidden disturbances (filter, 90 % band)", "twin/disturbance/**"),
+        _series(root, f"{boiler}: diagnosis (process condition values)", "twin/diagnosis/**"),
+        name=f"{boiler}: disturbances and diagnosis",
+    )
+    alarms = rrb.Horizontal(
+        rrb.StateTimelineView(name=f"{boiler}: alarm states", origin=f"{root}/twin/alarms"),
+        _series(
+            root,
+            f"{boiler}: alarm states (3 unack, 2 acked, 1 rtn_unack, 0 normal, <0 out) and counts",
+            "twin/alarms/**",
         ),
-        rrb.Spatial2DView(name=f"{boiler}: level forecast", origin=f"{root}/twin/forecast/level_a"),
+        rrb.TextLogView(name=f"{boiler}: alarm log", origin=f"{root}/twin/alarms"),
+        rrb.TextLogView(
+            name=f"{boiler}: events (data quality, crossings)", origin=f"{root}/events"
+        ),
+        name=f"{boiler}: alarms and events",
     )
-    events = rrb.TextLogView(name=f"{boiler}: events", origin=f"{root}/events")
-    return rrb.Vertical(pressure, level, valves, forecast, events, row_shares=[3, 3, 2, 2, 2])
+    return rrb.Vertical(
+        pressure, level, valves, hidden, alarms, row_shares=[3, 3, 2, 2, 2], name=boiler
+    )
+
+
+def fleet_views(prefix: str, boilers: list[str]) -> rrb.Vertical:
+    """The fleet's tab: one row per boiler (status, the alarms needing attention), each
+    boiler's status over time, and its count of active alarms."""
+    return rrb.Vertical(
+        rrb.TextDocumentView(
+            name="fleet: status and alarms of each boiler", origin=f"{prefix}/overview"
+        ),
+        rrb.StateTimelineView(
+            name="fleet: status of each boiler",
+            origin=prefix,
+            contents=[f"{prefix}/{b}/twin/status" for b in boilers],
+        ),
+        rrb.TimeSeriesView(
+            name="fleet: active alarms of each boiler",
+            origin=prefix,
+            contents=[f"{prefix}/{b}/twin/alarms/active" for b in boilers],
+        ),
+        row_shares=[2, 2, 2],
+        name="fleet",
+    )
 
 
 def twin_blueprint(prefix: str, boilers: list[str]) -> rrb.Blueprint:
-    """One tab per boiler (the first few of the fleet)."""
+    """The fleet's tab, then one tab per boiler (the first few of the fleet)."""
     if not boilers:
-        return rrb.Blueprint(rrb.TextLogView(origin=prefix), collapse_panels=True)
+        return rrb.Blueprint(rrb.TextLogView(origin=prefix, name="events"), collapse_panels=True)
     return rrb.Blueprint(
-        rrb.Tabs(*[boiler_views(prefix, b) for b in boilers]), collapse_panels=True
+        rrb.Tabs(
+            fleet_views(prefix, boilers),
+            *[boiler_views(prefix, b) for b in boilers],
+            name="boiler twin",
+        ),
+        collapse_panels=True,
     )

@@ -154,7 +154,7 @@ def test_the_twin_follows_the_sensors_publishes_and_answers_queries(tmp_path: Pa
         f"{root}/sensor/drum_pressure",
         f"{root}/twin/state/drum_pressure/mean",
         f"{root}/twin/state/drum_level/upper",
-        f"{root}/twin/forecast/drum_level",
+        f"{root}/twin/forecast/drum_level/curve/mean",
     ):
         assert rows.get(entity, 0) > 0, sorted(rows)
 

@@ -15,7 +15,7 @@ from typing import TextIO
 
 import zenoh
 
-from dashboards.live import TwinRecorder
+from dashboards.live import RunInfo, TwinRecorder
 from services.groups import merged, run_groups
 from services.manifest import Group, resolve, twin_groups
 from services.sensors.service import stop_on_signals
@@ -56,8 +56,15 @@ def serve(
         g = groups[0]
         return TwinLoop(own(g), stop=stop, out=out, group=g).run(config, ready)
     names = [f"{g.vessel}/{b}" for g in groups for b in g.boilers]
+    run = RunInfo(
+        ", ".join(sorted({g.model for g in groups})),
+        ", ".join(sorted({g.vessel for g in groups})),
+        tuple(names),
+    )
     recorder = (
-        TwinRecorder(settings.rrd, names[: settings.record_boilers], prefix=settings.prefix)
+        TwinRecorder(
+            settings.rrd, names[: settings.record_boilers], prefix=settings.prefix, run=run
+        )
         if settings.rrd is not None
         else None
     )

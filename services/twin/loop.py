@@ -20,7 +20,7 @@ from typing import Any, TextIO
 import numpy as np
 import zenoh
 
-from dashboards.live import TwinRecorder
+from dashboards.live import RunInfo, TwinRecorder
 from services.bus import BoilerId, KeySpace
 from services.bus.hearing import DeafWatch
 from services.bus.zenoh_config import announce_if_open, connect_endpoints, session_mode
@@ -116,7 +116,12 @@ class TwinLoop:
         self.recorder = (
             recorder
             if recorder is not None
-            else TwinRecorder(settings.rrd, [str(b) for b in self.recorded], prefix=settings.prefix)
+            else TwinRecorder(
+                settings.rrd,
+                [str(b) for b in self.recorded],
+                prefix=settings.prefix,
+                run=RunInfo(self.twin.model.name, settings.vessel, tuple(self.names)),
+            )
             if settings.rrd is not None
             else None
         )

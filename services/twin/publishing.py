@@ -290,15 +290,11 @@ def publish_states(
     eng = twin.engineering(e, due)
     status, ages = twin.quality()
     rows = np.arange(len(due))
-    docs = state_documents(t[due], twin.model, rows, e, eng, [status[i] for i in due], ages[due])
+    due_status = [status[i] for i in due]
+    docs = state_documents(t[due], twin.model, rows, e, eng, due_status, ages[due])
     pub.states_out(due, docs)
     if recorder is not None:
-        for r, i in enumerate(due.tolist()):
-            if i >= len(recorded):
-                continue
-            name = str(recorded[i])
-            for sig, (m, s) in eng.items():
-                recorder.estimate(name, sig, float(t[i]), float(m[r]), float(s[r]))
+        recorder.states(recorded, twin, due, e, eng, due_status)
 
 
 def publish_forecasts(
@@ -329,7 +325,7 @@ def publish_forecasts(
             recorder.forecast(str(recorded[i]), name, float(fc.t0_s[r]), fc.lead_s, m, lo, hi)
         for c in fc.crossings:
             if not np.isnan(c.mean_s[r]):
-                recorder.event(str(recorded[i]), float(fc.t0_s[r]), "WARN", c.describe(r))
+                recorder.crossing(str(recorded[i]), float(fc.t0_s[r]), c.describe(r))
 
 
 EAGER_ALARM_BOILERS = 16
@@ -383,9 +379,9 @@ class AlarmPublisher:
             self._publisher(key).put(encode(ev), encoding=JSON)
             outgoing.append((key, ev))
             if self._recorder is not None and tr.boiler < len(self._recorded):
-                level = "ERROR" if ev.state == "unack" else "INFO"
-                text = f"{ev.alarm} {ev.previous} → {ev.state}: {ev.message}"
-                self._recorder.event(name, ev.t_s, level, text)
+                self._recorder.alarm(
+                    name, ev.t_s, ev.alarm, ev.state, ev.previous, ev.priority, ev.message
+                )
         self.published += len(outgoing)
         return outgoing
 

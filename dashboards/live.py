@@ -35,6 +35,7 @@ from __future__ import annotations
 import subprocess
 import sys
 import threading
+import time
 import uuid
 from collections import defaultdict
 from collections.abc import Mapping, Sequence
@@ -59,6 +60,12 @@ APP_ID = "boiler_twin"
 TIMELINE = "sensor_time"
 BAND_Z = 1.6448536269514722  # two-sided 90 %
 FLUSH_POINTS = 2000
+FLUSH_PER_ENTITY = 100
+FLUSH_EVERY_S = 5.0
+"""Buffered points go out once there are FLUSH_POINTS, and either FLUSH_PER_ENTITY per
+entity or FLUSH_EVERY_S of wall time since the last flush: a send_columns call costs
+about 0.1 ms whatever its length, and a twin recording 16 boilers has some 1,600 series
+(flushing every 2,000 points took a third of a core)."""
 CURVE_S = 120.0
 """Seconds between the forecasts drawn whole, and how far ahead each is drawn."""
 AHEAD_S = 60.0
@@ -153,6 +160,7 @@ class TwinRecorder:
         self.rec = rr.RecordingStream(APP_ID, recording_id=rid)
         self.path = path
         self.compact = compact
+        self.compaction: Compaction | None = None  # what ``close`` did to the file
         blueprint = twin_blueprint(prefix, boilers[:blueprint_boilers])
         if path is not None:
             path.parent.mkdir(parents=True, exist_ok=True)
@@ -164,6 +172,8 @@ class TwinRecorder:
         self._series: dict[str, tuple[list[float], list[float]]] = defaultdict(lambda: ([], []))
         self._lock = threading.RLock()  # the twin logs from its loop and its forecaster
         self._pending = 0
+        self._flush_at = FLUSH_POINTS
+        self._flushed = time.monotonic()
         self._last_t = -np.inf
         self._next_curve: dict[str, float] = {}
         self._status: dict[str, str] = {}
@@ -228,8 +238,15 @@ class TwinRecorder:
             self._pending += 1
             if t_s > self._last_t:
                 self._last_t = t_s
-            if self._pending >= FLUSH_POINTS:
-                self.flush()
+            if self._pending >= self._flush_at:
+                self._flush_if_due()
+
+    def _flush_if_due(self) -> None:
+        full = self._pending >= FLUSH_PER_ENTITY * len(self._series)
+        if full or time.monotonic() - self._flushed >= FLUSH_EVERY_S:
+            self._flush()
+        else:
+            self._flush_at = self._pending + 256  # look at the clock again 256 points on
 
     def _add_band(self, path: str, t_s: float, mean: float, std: float) -> None:
         self._add(f"{path}/mean", t_s, mean)
@@ -261,6 +278,7 @@ class TwinRecorder:
             return
         series = boiler_series(twin, e, engineering, rows)
         t = twin.state.t_s[rows]
+        tags = twin.table.alarms.tags
         with self._lock:
             for r in keep.tolist():
                 i = int(rows[r])
@@ -271,7 +289,7 @@ class TwinRecorder:
                         self._add_band(f"{root}/{path}", t_r, float(m[r]), float(s[r]))
                     else:
                         self._add(f"{root}/{path}", t_r, float(m[r]))
-                self._boiler_status(str(recorded[i]), t_r, status[r], active_alarms(twin, i))
+                self._boiler_status(str(recorded[i]), t_r, status[r], active_alarms(twin, i, tags))
 
     def _boiler_status(
         self, boiler: str, t_s: float, status: str, attention: tuple[str, ...]
@@ -403,6 +421,8 @@ class TwinRecorder:
             times.clear()
             values.clear()
         self._pending = 0
+        self._flush_at = FLUSH_POINTS
+        self._flushed = time.monotonic()
 
     def close(self) -> None:
         """The last buffered points, each alarm's series carried to the end of the run,
@@ -417,20 +437,43 @@ class TwinRecorder:
             self.rec.flush()
             self.rec.disconnect()
         if self.path is not None and self.compact:
-            compact(self.path)
+            self.compaction = compact(self.path)
 
 
-def compact(path: Path) -> bool:
+@dataclass(frozen=True)
+class Compaction:
+    """What compacting a recording did: its chunks and bytes before and after."""
+
+    chunks: tuple[int, int]
+    bytes: tuple[int, int]
+    seconds: float
+
+    def __str__(self) -> str:
+        (c0, c1), (b0, b1) = self.chunks, self.bytes
+        sizes = f"{b0 / 1e6:.2f} → {b1 / 1e6:.2f} MB"
+        return f"compacted: {c0} → {c1} chunks, {sizes} in {self.seconds:.1f} s"
+
+
+def chunk_count(path: Path) -> int:
+    """The chunks of a recording as written (its manifest; none re-collected)."""
+    return len(rr.chunk.RrdReader(str(path)).store())
+
+
+def compact(path: Path) -> Compaction | None:
     """Rewrite a closed recording with rerun's own compaction (``rerun rrd optimize``),
-    in place; False (the file as it was) if rerun could not."""
+    in place; None (the file as it was) if rerun could not."""
     tmp = path.with_name(path.name + ".compacting")
+    started = time.monotonic()
     done = subprocess.run(
-        [sys.executable, "-m", "rerun", "rrd", "optimize", str(path), "-o", str(tmp)],
+        [sys.executable, "-m", "rerun_cli", "rrd", "optimize", str(path), "-o", str(tmp)],
         capture_output=True,
         check=False,
     )
     if done.returncode != 0 or not tmp.exists():
         tmp.unlink(missing_ok=True)
-        return False
+        return None
+    before = (chunk_count(path), path.stat().st_size)
+    after = (chunk_count(tmp), tmp.stat().st_size)
     tmp.replace(path)
-    return True
+    seconds = time.monotonic() - started
+    return Compaction((before[0], after[0]), (before[1], after[1]), seconds)

@@ -12,7 +12,7 @@ Pure: arrays in, arrays out, nothing of rerun; dashboards/live.py logs what it r
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -149,11 +149,11 @@ def boiler_series(
     return out
 
 
-def active_alarms(twin: FleetTwin, row: int) -> tuple[str, ...]:
-    """The tags of one boiler's alarms that need attention (any state but normal),
-    highest priority first."""
-    state = twin.bank.state[row]
-    tags = twin.table.alarms.tags
-    ks = np.flatnonzero(state != al.NORMAL)
+def active_alarms(twin: FleetTwin, row: int, tags: Sequence[str]) -> tuple[str, ...]:
+    """The tags (``tags``: the table's) of one boiler's alarms that need attention (any
+    state but normal), highest priority first."""
+    ks = np.flatnonzero(twin.bank.state[row] != al.NORMAL)
+    if not len(ks):
+        return ()
     order = sorted(ks.tolist(), key=lambda k: (-int(twin.table.priority[k]), k))
     return tuple(tags[k] for k in order)

@@ -145,7 +145,7 @@ def test_closing_compacts_the_file_and_keeps_every_row(tmp_path: Path) -> None:
     # a file rerun cannot read is left as it was
     junk = tmp_path / "junk.rrd"
     junk.write_bytes(b"not a recording")
-    assert not compact(junk) and junk.read_bytes() == b"not a recording"
+    assert compact(junk) is None and junk.read_bytes() == b"not a recording"
     assert not list(tmp_path.glob("*.compacting"))
 
 

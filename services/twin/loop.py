@@ -423,6 +423,8 @@ class TwinLoop:
         summary.excluded = twin.counters.excluded
         summary.queries = self.queries.count
         summary.recording = str(self.settings.rrd) if self.settings.rrd is not None else None
+        if self.recorder is not None and self.recorder.compaction is not None:
+            summary.compaction = str(self.recorder.compaction)
         summary.warnings = list(self.deaf.warnings)
         log(f"stopped by {summary.stopped_by}", self.out)
         return summary

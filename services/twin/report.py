@@ -41,6 +41,7 @@ class Summary:
     queries: int = 0
     stopped_by: str = ""
     recording: str | None = None
+    compaction: str | None = None  # what closing did to the recording's file
     warnings: list[str] = field(default_factory=list)
 
     def to_text(self) -> str:
@@ -57,6 +58,8 @@ class Summary:
         ]
         if self.recording:
             lines.append(f"  recording: {self.recording}")
+        if self.compaction:
+            lines.append(f"  recording {self.compaction}")
         lines += [f"  {w}" for w in self.warnings]
         return "\n".join(lines)
 

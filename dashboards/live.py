@@ -49,7 +49,7 @@ import numpy as np
 import rerun as rr
 
 from dashboards.blueprints import twin_blueprint
-from dashboards.twin_series import ESTIMATES, SERIES, active_alarms, boiler_series
+from dashboards.twin_series import ESTIMATES, SERIES, active_alarms, derived_series
 from twin_core.model.terms import FloatArray
 
 if TYPE_CHECKING:
@@ -69,6 +69,10 @@ about 0.1 ms whatever its length, and a twin recording 16 boilers has some 1,600
 CURVE_S = 120.0
 """Seconds between the forecasts drawn whole, and how far ahead each is drawn."""
 AHEAD_S = 60.0
+SLOW_EVERY_S = 1.0
+"""Sensor seconds between two points of a boiler's slow series (disturbances, diagnoses,
+alarm counts, status): the estimates are recorded at every state (10 a second), these
+move over tens of seconds, and at every state they were three quarters of the file."""
 STEP_S = 1e-3
 """How long before a transition an alarm's series holds its previous state."""
 
@@ -176,6 +180,7 @@ class TwinRecorder:
         self._flushed = time.monotonic()
         self._last_t = -np.inf
         self._next_curve: dict[str, float] = {}
+        self._next_slow: dict[str, float] = {}
         self._status: dict[str, str] = {}
         self._attention: dict[str, tuple[str, ...]] = {}
         self._alarms: dict[tuple[str, str], str] = {}  # (boiler, tag) → state, once seen
@@ -272,24 +277,35 @@ class TwinRecorder:
     ) -> None:
         """The published states of the boilers ``rows`` (row r of ``e``, ``engineering``
         and ``status`` is boiler rows[r]) that are recorded (``recorded``: their names, by
-        index): estimates, disturbances, diagnoses, alarm counts and status."""
-        keep = np.flatnonzero(rows < len(recorded))
-        if not len(keep):
+        index): estimates at each, disturbances, diagnoses, alarm counts and status
+        every ``SLOW_EVERY_S`` of a boiler's sensor time."""
+        keep = np.flatnonzero(rows < len(recorded)).tolist()
+        if not keep:
             return
-        series = boiler_series(twin, e, engineering, rows)
-        t = twin.state.t_s[rows]
+        t = twin.state.t_s[rows].tolist()
+        names = [str(recorded[int(rows[r])]) for r in keep]
+        slow = [t[r] >= self._next_slow.get(n, -np.inf) for r, n in zip(keep, names, strict=True)]
+        estimates = {f"twin/state/{sig}": ms for sig, ms in engineering.items()}
+        derived = derived_series(twin, e, rows) if any(slow) else {}
         tags = twin.table.alarms.tags
         with self._lock:
-            for r in keep.tolist():
-                i = int(rows[r])
-                root = self._root(str(recorded[i]))
-                t_r = float(t[r])
-                for path, (m, s) in series.items():
-                    if path in BANDED:
-                        self._add_band(f"{root}/{path}", t_r, float(m[r]), float(s[r]))
-                    else:
-                        self._add(f"{root}/{path}", t_r, float(m[r]))
-                self._boiler_status(str(recorded[i]), t_r, status[r], active_alarms(twin, i, tags))
+            for r, name, due in zip(keep, names, slow, strict=True):
+                root = self._root(name)
+                self._row(root, t[r], r, estimates)
+                if due:
+                    self._next_slow[name] = t[r] + SLOW_EVERY_S
+                    self._row(root, t[r], r, derived)
+                    attention = active_alarms(twin, int(rows[r]), tags)
+                    self._boiler_status(name, t[r], status[r], attention)
+
+    def _row(
+        self, root: str, t_s: float, r: int, series: Mapping[str, tuple[FloatArray, FloatArray]]
+    ) -> None:
+        for path, (m, s) in series.items():
+            if path in BANDED:
+                self._add_band(f"{root}/{path}", t_s, float(m[r]), float(s[r]))
+            else:
+                self._add(f"{root}/{path}", t_s, float(m[r]))
 
     def _boiler_status(
         self, boiler: str, t_s: float, status: str, attention: tuple[str, ...]

@@ -85,7 +85,8 @@ ALARM_COUNTS: Mapping[str, Series] = {
 """How many of a boiler's alarms need attention."""
 
 SERIES: Mapping[str, Series] = {**ESTIMATES, **DISTURBANCES, **DIAGNOSES, **ALARM_COUNTS}
-"""Every series ``boiler_series`` gives, by path under the boiler's root."""
+"""Every series recorded from a boiler's state, by path under its root: the estimates
+(``FleetTwin.engineering``) and what ``derived_series`` gives."""
 
 _CONDITION = {
     "twin/diagnosis/leak_pct": "process.leak_pct",
@@ -134,16 +135,13 @@ def alarm_counts(twin: FleetTwin, rows: np.ndarray) -> dict[str, tuple[FloatArra
     return {"twin/alarms/active": (active, nan), "twin/alarms/unack": (unack, nan)}
 
 
-def boiler_series(
-    twin: FleetTwin,
-    e: Estimate,
-    engineering: Mapping[str, tuple[FloatArray, FloatArray]],
-    rows: np.ndarray,
+def derived_series(
+    twin: FleetTwin, e: Estimate, rows: np.ndarray
 ) -> dict[str, tuple[FloatArray, FloatArray]]:
-    """Every series of ``SERIES`` for the boilers ``rows`` (row r of ``e`` and of
-    ``engineering`` is boiler rows[r])."""
-    out = {f"twin/state/{sig}": ms for sig, ms in engineering.items()}
-    out.update(disturbances(twin, e, rows))
+    """The series of ``SERIES`` but the estimates (the disturbances, diagnoses and alarm
+    counts, which move slowly) for the boilers ``rows`` (row r of ``e`` is boiler
+    rows[r])."""
+    out = disturbances(twin, e, rows)
     out.update(diagnoses(twin, rows))
     out.update(alarm_counts(twin, rows))
     return out

@@ -107,5 +107,8 @@ def twin_blueprint(prefix: str, boilers: list[str]) -> rrb.Blueprint:
             *[boiler_views(prefix, b) for b in boilers],
             name="boiler twin",
         ),
+        # the cursor at the latest sensor time: the fleet's rows as they are now (live),
+        # or as the run ended (a file); the time panel scrubs back
+        rrb.TimePanel(timeline="sensor_time", play_state="following"),
         collapse_panels=True,
     )

@@ -17,7 +17,6 @@
 from __future__ import annotations
 
 import argparse
-import os
 import subprocess
 import sys
 import tempfile
@@ -29,20 +28,7 @@ import rerun as rr
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from bench.twin import cpu_s, free_port, json_summary, wait_line  # noqa: E402
-
-
-def service(root: Path, *args: str) -> subprocess.Popen[str]:
-    """``boiler-twin ARGS`` of the checkout ``root`` as a process."""
-    env = dict(os.environ, PYTHONPATH=str(root), PYTHONUNBUFFERED="1")
-    return subprocess.Popen(
-        [sys.executable, "-m", "boiler_twin", *args],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        cwd=root,
-        env=env,
-    )
+from bench.twin import cpu_s, free_port, json_summary, service, wait_line  # noqa: E402
 
 
 def run(root: Path, n: int, seconds: float, rrd: Path | None) -> dict[str, float]:
@@ -51,13 +37,13 @@ def run(root: Path, n: int, seconds: float, rrd: Path | None) -> dict[str, float
     journal = Path(tempfile.mkdtemp(prefix="bench-rec-")) / "journal.sqlite"
     record = ("--rrd", str(rrd)) if rrd is not None else ()
     twin = service(
-        root, "twin", "--boilers", str(n), "--listen", ep, "--status-every", "0",
-        "--json-summary", "--lateness", "0.2", "--journal", str(journal), *record,
+        "twin", "--boilers", str(n), "--listen", ep, "--status-every", "0",
+        "--json-summary", "--lateness", "0.2", "--journal", str(journal), *record, root=root,
     )  # fmt: skip
     wait_line(twin, "twin: ready", 120.0)
     sensors = service(
-        root, "sensors", "--boilers", str(n), "--connect", ep, "--publish", "batches",
-        "--duration", str(seconds + 5.0), "--status-every", "0", "--json-summary",
+        "sensors", "--boilers", str(n), "--connect", ep, "--publish", "batches",
+        "--duration", str(seconds + 5.0), "--status-every", "0", "--json-summary", root=root,
     )  # fmt: skip
     wait_line(sensors, "sensors: ready", stream="stdout")
     time.sleep(5.0)  # warm up

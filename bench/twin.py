@@ -99,15 +99,16 @@ def cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / TICKS
 
 
-def service(*args: str, cpus: set[int] | None = None) -> subprocess.Popen[str]:
-    """``boiler-twin ARGS`` as a process; on the CPUs ``cpus`` only, if given."""
-    env = dict(os.environ, PYTHONPATH=str(ROOT), PYTHONUNBUFFERED="1")
+def service(*args: str, cpus: set[int] | None = None, root: Path = ROOT) -> subprocess.Popen[str]:
+    """``boiler-twin ARGS`` of the checkout ``root`` as a process; on the CPUs ``cpus``
+    only, if given."""
+    env = dict(os.environ, PYTHONPATH=str(root), PYTHONUNBUFFERED="1")
     return subprocess.Popen(
         [sys.executable, "-m", "boiler_twin", *args],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
-        cwd=ROOT,
+        cwd=root,
         env=env,
         preexec_fn=None if cpus is None else lambda: os.sched_setaffinity(0, cpus),
     )

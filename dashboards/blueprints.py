@@ -23,8 +23,22 @@ def scenario_blueprint(model_name: str, root: str) -> rrb.Blueprint:
     return rrb.Blueprint(rrb.Grid(*views), collapse_panels=True)
 
 
+def _whole_run() -> rrb.TimeAxis:
+    """A time axis over the whole run (the viewer's default follows the last minute)."""
+    every = rrb.TimeRangeBoundary.infinite()
+    return rrb.TimeAxis(view_range=rrb.TimeRange(every, every))
+
+
 def _series(root: str, title: str, *paths: str) -> rrb.TimeSeriesView:
-    return rrb.TimeSeriesView(name=title, origin=root, contents=[f"{root}/{p}" for p in paths])
+    return rrb.TimeSeriesView(
+        name=title, origin=root, contents=[f"{root}/{p}" for p in paths], axis_x=_whole_run()
+    )
+
+
+def _lanes(name: str, origin: str, contents: str | list[str] = "$origin/**") -> rrb.View:
+    return rrb.StateTimelineView(
+        name=name, origin=origin, contents=contents, time_view=_whole_run()
+    )
 
 
 def boiler_views(prefix: str, boiler: str) -> rrb.Vertical:
@@ -58,7 +72,7 @@ def boiler_views(prefix: str, boiler: str) -> rrb.Vertical:
         name=f"{boiler}: disturbances and diagnosis",
     )
     alarms = rrb.Horizontal(
-        rrb.StateTimelineView(name=f"{boiler}: alarm states", origin=f"{root}/twin/alarms"),
+        _lanes(f"{boiler}: alarm states", f"{root}/twin/alarms"),
         _series(
             root,
             f"{boiler}: alarm states (3 unack, 2 acked, 1 rtn_unack, 0 normal, <0 out) and counts",
@@ -82,15 +96,16 @@ def fleet_views(prefix: str, boilers: list[str]) -> rrb.Vertical:
         rrb.TextDocumentView(
             name="fleet: status and alarms of each boiler", origin=f"{prefix}/overview"
         ),
-        rrb.StateTimelineView(
-            name="fleet: status of each boiler",
-            origin=prefix,
-            contents=[f"{prefix}/{b}/twin/status" for b in boilers],
+        _lanes(
+            "fleet: status of each boiler",
+            prefix,
+            [f"{prefix}/{b}/twin/status" for b in boilers],
         ),
         rrb.TimeSeriesView(
             name="fleet: active alarms of each boiler",
             origin=prefix,
             contents=[f"{prefix}/{b}/twin/alarms/active" for b in boilers],
+            axis_x=_whole_run(),
         ),
         row_shares=[2, 2, 2],
         name="fleet",

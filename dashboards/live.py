@@ -109,6 +109,14 @@ BANDED = frozenset(p for p, s in SERIES.items() if p in ESTIMATES or "disturbanc
 GREY = [150, 150, 150]
 
 
+def _steps(name: str) -> rr.SeriesLines:
+    """The style of a series of states or counts: held until the next point, and the
+    highest of a pixel's points shown (an average would draw an alarm half raised)."""
+    return rr.SeriesLines(
+        names=name, widths=1.5, interpolation_mode="StepAfter", aggregation_policy="Max"
+    )
+
+
 def software_version() -> str:
     """The installed boiler-twin distribution's version ("unknown" from a bare tree)."""
     try:
@@ -223,7 +231,7 @@ class TwinRecorder:
         for count in ("active", "unack"):
             self.rec.log(
                 f"{root}/twin/alarms/{count}",
-                rr.SeriesLines(names=f"{boiler}: {count}", widths=1.5),
+                _steps(f"{boiler}: {count}"),
                 static=True,
             )
         self.rec.log(
@@ -400,7 +408,7 @@ class TwinRecorder:
         entity = f"{self._root(boiler)}/twin/alarms/state/{tag}"
         with self._lock:
             if (boiler, tag) not in self._alarms:
-                self.rec.log(entity, rr.SeriesLines(names=tag, widths=1.5), static=True)
+                self.rec.log(entity, _steps(tag), static=True)
                 self.rec.log(
                     entity,
                     rr.StateConfiguration(

@@ -181,7 +181,7 @@ def shot(rrd: Path, png: Path, size: str, wait_s: float, click: tuple[int, int] 
                     page.call(
                         "Input.dispatchMouseEvent", type=kind, x=x, y=y, button="left", clickCount=1
                     )
-                time.sleep(wait_s / 4)
+                time.sleep(max(20.0, wait_s / 2))  # the software renderer is slow
             data = page.call("Page.captureScreenshot", format="png")["data"]
             png.parent.mkdir(parents=True, exist_ok=True)
             png.write_bytes(base64.b64decode(str(data)))

@@ -15,7 +15,7 @@ from typing import TextIO
 
 import zenoh
 
-from dashboards.live import TwinRecorder
+from dashboards.live import RunInfo, TwinRecorder
 from services.groups import merged, run_groups
 from services.manifest import Group, resolve, twin_groups
 from services.sensors.service import stop_on_signals
@@ -49,7 +49,7 @@ def serve(
 ) -> Summary:
     """Serve every group until stopped; the summary of them all."""
     groups = groups_of(settings)
-    if settings.store is not None and settings.run_id is None:  # the groups' one run
+    if settings.run_id is None:  # the groups' one run: their store's and recording's
         settings = settings.model_copy(update={"run_id": new_run_id()})
 
     def own(g: Group) -> TwinSettings:
@@ -59,8 +59,16 @@ def serve(
         g = groups[0]
         return TwinLoop(own(g), stop=stop, out=out, group=g).run(config, ready)
     names = [f"{g.vessel}/{b}" for g in groups for b in g.boilers]
+    run = RunInfo(
+        ", ".join(sorted({g.model for g in groups})),
+        ", ".join(sorted({g.vessel for g in groups})),
+        tuple(names),
+        run_id=str(settings.run_id),
+    )
     recorder = (
-        TwinRecorder(settings.rrd, names[: settings.record_boilers], prefix=settings.prefix)
+        TwinRecorder(
+            settings.rrd, names[: settings.record_boilers], prefix=settings.prefix, run=run
+        )
         if settings.rrd is not None
         else None
     )
@@ -89,4 +97,6 @@ def serve(
     done = [s for s in summaries if s is not None]
     summary = merged(Summary(boilers=0), done, ("sensor_time_s", "wall_s"))
     summary.stopped_by = caught[0] if caught else summary.stopped_by
+    if recorder is not None and recorder.compaction is not None:
+        summary.compaction = str(recorder.compaction)
     return summary

@@ -20,13 +20,14 @@ from typing import Any, TextIO
 import numpy as np
 import zenoh
 
-from dashboards.live import TwinRecorder
+from dashboards.live import RunInfo, TwinRecorder
 from services.bus import BoilerId, KeySpace
 from services.bus.hearing import DeafWatch
 from services.bus.zenoh_config import announce_if_open, connect_endpoints, session_mode
 from services.journal.store import Journal
 from services.manifest import Group, group_config
 from services.sensors.service import stop_on_signals
+from services.store import new_run_id
 from services.twin.intake import Intake, Item, drain, drain_limit
 from services.twin.pacing import (
     BELL_GATHER_S,
@@ -117,7 +118,17 @@ class TwinLoop:
         self.recorder = (
             recorder
             if recorder is not None
-            else TwinRecorder(settings.rrd, [str(b) for b in self.recorded], prefix=settings.prefix)
+            else TwinRecorder(
+                settings.rrd,
+                [str(b) for b in self.recorded],
+                prefix=settings.prefix,
+                run=RunInfo(
+                    self.twin.model.name,
+                    settings.vessel,
+                    tuple(self.names),
+                    run_id=settings.run_id or new_run_id(),
+                ),
+            )
             if settings.rrd is not None
             else None
         )
@@ -429,6 +440,8 @@ class TwinLoop:
         summary.excluded = twin.counters.excluded
         summary.queries = self.queries.count
         summary.recording = str(self.settings.rrd) if self.settings.rrd is not None else None
+        if self.recorder is not None and self.recorder.compaction is not None:
+            summary.compaction = str(self.recorder.compaction)
         summary.warnings = [*self.deaf.warnings, *summary.warnings]  # the store's too
         log(f"stopped by {summary.stopped_by}", self.out)
         return summary

@@ -40,7 +40,7 @@ from twin_core.plant.onboard import (
     time_at,
     true_values,
 )
-from twin_core.plant.voyage import generate_voyage, steam_schedule
+from twin_core.plant.voyage import VoyageProfile, generate_voyage, steam_schedule
 from twin_core.twin import alarms as al
 from twin_core.twin import diagnostics as dg
 from twin_core.twin import estimation as est
@@ -182,6 +182,13 @@ class Run:
         return bool(self.beyond[k0:k1, boiler, j].any())
 
 
+def voyage_profile(seed: int, duration_s: float, scale: float = 0.1) -> VoyageProfile:
+    """The steam demand ``run_batch(..., seed=seed, voyage=True)`` gives its fleet, so a
+    caller can place a fault onset on it (its own generator, ``seed + 7``, apart from the
+    fleet's and the sensors' noise)."""
+    return generate_voyage(np.random.default_rng(seed + 7), duration_s, scale=scale)
+
+
 def run_batch(
     scenario: str,
     batch: int,
@@ -201,8 +208,7 @@ def run_batch(
     sc = builtin(scenario)
     steam = None
     if voyage:
-        profile = generate_voyage(np.random.default_rng(seed + 7), duration_s, scale=voyage_scale)
-        steam = steam_schedule(profile, sc.model)
+        steam = steam_schedule(voyage_profile(seed, duration_s, voyage_scale), sc.model)
     fleet = build_fleet(sc, batch, rng, steam=steam)
     fs0 = initial_fleet_state(fleet)
     fp = est.filter_params(fleet.model, batch=batch, dt_s=fleet.dt_s, ratings=fleet.rating)
@@ -374,11 +380,9 @@ def _is_false(run: Run, boiler: int, case: Case, t_s: float, tag: str) -> bool:
     return tag not in case.consequences
 
 
-def fault_suite(duration_s: float, onset_s: float, seed: int) -> list[Row]:
-    """Each case on its own boiler, against its ground truth."""
-    sc = builtin("in_port")
-    signals = SIGNALS
-    faults = [
+def suite_faults(cases: Sequence[Case], onset_s: float) -> list[Fault]:
+    """Case i's fault on boiler i of a batch of ``len(cases)``, from ``onset_s`` on."""
+    return [
         make_fault(
             f"f{i}",
             c.kind,
@@ -387,35 +391,51 @@ def fault_suite(duration_s: float, onset_s: float, seed: int) -> list[Row]:
             onset_s,
             None,
             c.magnitude,
-            signals=signals,
-            batch=len(CASES),
+            signals=SIGNALS,
+            batch=len(cases),
         )
-        for i, c in enumerate(CASES)
+        for i, c in enumerate(cases)
     ]
-    del sc
-    run = run_batch("in_port", len(CASES), duration_s, faults, seed=seed)
-    rows = []
-    for i, c in enumerate(CASES):
-        acts = run.activations[i]
-        before = [tag for t, tag in acts if t < onset_s]
-        after = [(t, tag) for t, tag in acts if t >= onset_s]
-        hits = [t for t, tag in after if tag in c.expected]
-        allowed = c.expected | c.consequences
-        false = sorted({tag for t, tag in after if _is_false(run, i, c, t, tag)})
-        came_true = sorted(
-            {tag for t, tag in after if tag not in allowed and run.confirmed(i, t, tag)}
-        )
-        first: dict[str, float] = {}
-        for t, tag in after:
-            first.setdefault(tag, t)
-        leads = [
-            (pred, first[limit] - first[pred])
-            for pred, limit in PREDICTED.items()
-            if pred in first and limit in first
-        ]
-        delay = (hits[0] - onset_s) if hits else float("nan")
-        rows.append(Row(c, bool(hits), delay, false, before, leads, came_true))
-    return rows
+
+
+def judge(run: Run, boiler: int, case: Case, onset_s: float) -> Row:
+    """One boiler's result against its case's fault, injected at ``onset_s``."""
+    acts = run.activations[boiler]
+    before = [tag for t, tag in acts if t < onset_s]
+    after = [(t, tag) for t, tag in acts if t >= onset_s]
+    hits = [t for t, tag in after if tag in case.expected]
+    allowed = case.expected | case.consequences
+    false = sorted({tag for t, tag in after if _is_false(run, boiler, case, t, tag)})
+    came_true = sorted(
+        {tag for t, tag in after if tag not in allowed and run.confirmed(boiler, t, tag)}
+    )
+    first: dict[str, float] = {}
+    for t, tag in after:
+        first.setdefault(tag, t)
+    leads = [
+        (pred, first[limit] - first[pred])
+        for pred, limit in PREDICTED.items()
+        if pred in first and limit in first
+    ]
+    delay = (hits[0] - onset_s) if hits else float("nan")
+    return Row(case, bool(hits), delay, false, before, leads, came_true)
+
+
+def fault_suite(duration_s: float, onset_s: float, seed: int) -> list[Row]:
+    """Each case on its own boiler, against its ground truth."""
+    run = run_batch("in_port", len(CASES), duration_s, suite_faults(CASES, onset_s), seed=seed)
+    return [judge(run, i, c, onset_s) for i, c in enumerate(CASES)]
+
+
+def not_borne_out(run: Run) -> list[tuple[int, float, str]]:
+    """(boiler, t_s, tag) of every activation of a run without faults that the truth does
+    not bear out: its false alarms."""
+    return [
+        (i, t, tag)
+        for i, acts in enumerate(run.activations)
+        for t, tag in acts
+        if not run.confirmed(i, t, tag)
+    ]
 
 
 def cost(
@@ -501,15 +521,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     t1 = time.perf_counter()
     dur = args.nominal_hours * 3600.0
     nom = run_batch("in_port", args.boilers, dur, (), seed=args.seed + 100, voyage=True)
+    false_nom = not_borne_out(nom)
     came_true = [
         (i, tag) for i, a in enumerate(nom.activations) for t, tag in a if nom.confirmed(i, t, tag)
     ]
-    total = sum(len(a) for a in nom.activations) - len(came_true)
+    total = len(false_nom)
     hours = args.boilers * args.nominal_hours
     per_10 = total / (hours * 6.0)
-    tags = sorted(
-        {tag for i, a in enumerate(nom.activations) for t, tag in a if not nom.confirmed(i, t, tag)}
-    )
+    tags = sorted({tag for _, _, tag in false_nom})
     print(
         f"\nnominal voyage: {args.boilers} boilers × {args.nominal_hours:g} h "
         f"(seed {args.seed + 100}, port / manoeuvring / sea at 0.1 time scale), "

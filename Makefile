@@ -36,13 +36,15 @@ pytest: $(STAMP)
 
 test: lint typecheck pytest
 
-# every benchmark at full size, about 20 minutes on 2 cores (bench/README.md has the figures);
+# every benchmark at full size, about an hour on 2 cores (bench/README.md has the figures;
+# bench/fault_table.py alone about 35 minutes);
 # bench-quick: each one small, for a smoke run of a few minutes
 bench: $(STAMP)
 	$(BIN)/python bench/simulate.py
 	$(BIN)/python bench/bus.py
 	$(BIN)/python bench/estimation.py
 	$(BIN)/python bench/diagnostics.py
+	$(BIN)/python bench/fault_table.py
 	$(BIN)/python bench/twin.py
 	$(BIN)/python bench/zenoh_declarations.py
 	$(BIN)/python bench/zenoh_put.py
@@ -55,6 +57,7 @@ bench-quick: $(STAMP)
 	$(BIN)/python bench/bus.py --boilers 100 --steps 30 --paced-s 5 --repeat 1
 	$(BIN)/python bench/estimation.py --quick
 	$(BIN)/python bench/diagnostics.py --duration 300 --nominal-hours 0.05 --boilers 2
+	$(BIN)/python bench/fault_table.py --quick
 	$(BIN)/python bench/twin.py --quick
 	$(BIN)/python bench/api.py --rounds 1 --seconds 2
 	$(BIN)/python bench/chaos.py --quick

@@ -380,8 +380,8 @@ def _is_false(run: Run, boiler: int, case: Case, t_s: float, tag: str) -> bool:
     return tag not in case.consequences
 
 
-def suite_faults(cases: Sequence[Case], onset_s: float) -> list[Fault]:
-    """Case i's fault on boiler i of a batch of ``len(cases)``, from ``onset_s`` on."""
+def suite_faults(cases: Sequence[Case], onsets_s: Sequence[float]) -> list[Fault]:
+    """Case i's fault on boiler i of a batch of ``len(cases)``, from ``onsets_s[i]`` on."""
     return [
         make_fault(
             f"f{i}",
@@ -394,7 +394,7 @@ def suite_faults(cases: Sequence[Case], onset_s: float) -> list[Fault]:
             signals=SIGNALS,
             batch=len(cases),
         )
-        for i, c in enumerate(cases)
+        for i, (c, onset_s) in enumerate(zip(cases, onsets_s, strict=True))
     ]
 
 
@@ -423,7 +423,9 @@ def judge(run: Run, boiler: int, case: Case, onset_s: float) -> Row:
 
 def fault_suite(duration_s: float, onset_s: float, seed: int) -> list[Row]:
     """Each case on its own boiler, against its ground truth."""
-    run = run_batch("in_port", len(CASES), duration_s, suite_faults(CASES, onset_s), seed=seed)
+    run = run_batch(
+        "in_port", len(CASES), duration_s, suite_faults(CASES, [onset_s] * len(CASES)), seed=seed
+    )
     return [judge(run, i, c, onset_s) for i, c in enumerate(CASES)]
 
 

@@ -246,36 +246,49 @@ def outcome(run: Run, boiler: int, case: Case, seed: int, onset: Onset) -> Outco
     )
 
 
+def _onsets(
+    kind: str, seed: int, port_s: Sequence[float], after_s: float
+) -> tuple[list[Onset], float]:
+    """The onsets of a run of ``kind`` (port: each of ``port_s``, in one batch; ramp:
+    one) and the run's duration."""
+    if kind == "ramp":
+        duration = RAMP_WINDOW_S[1] + after_s
+        t_s, words = ramp_onset(seed, duration)
+        print(f"  ramp onset, {words}", file=sys.stderr)
+        return [Onset("ramp", t_s)], duration
+    return [Onset("port", t) for t in port_s], max(port_s) + after_s
+
+
 def fault_runs(
-    vs: Sequence[Variant], seeds: Sequence[int], onsets: Sequence[str], after_s: float
+    vs: Sequence[Variant],
+    seeds: Sequence[int],
+    kinds: Sequence[str],
+    after_s: float,
+    port_s: Sequence[float] = PORT_ONSETS_S,
 ) -> tuple[list[list[Outcome]], float]:
-    """Per variant, its outcomes over seeds × onsets; and the wall time of the runs."""
+    """Per variant, its outcomes over seeds × onsets; and the wall time of the runs. One
+    run_batch per seed and onset kind: every variant at every onset of that kind is a
+    boiler of it."""
     cases = [v.case for v in vs]
     out: list[list[Outcome]] = [[] for _ in vs]
     wall = 0.0
     for seed in seeds:
-        for kind in onsets:
-            if kind == "ramp":
-                duration = RAMP_WINDOW_S[1] + after_s
-                t_s, words = ramp_onset(seed, duration)
-                onset = Onset("ramp", t_s)
-                print(f"  ramp onset, {words}", file=sys.stderr)
-            else:
-                onset = Onset("port", float(kind.removeprefix("port")))
-                duration = onset.t_s + after_s
+        for kind in kinds:
+            onsets, duration = _onsets(kind, seed, port_s, after_s)
             run = run_batch(
                 "in_port",
-                len(cases),
+                len(cases) * len(onsets),
                 duration,
-                suite_faults(cases, onset.t_s),
+                suite_faults(cases * len(onsets), [o.t_s for o in onsets for _ in cases]),
                 seed=seed,
-                voyage=onset.kind == "ramp",
+                voyage=kind == "ramp",
                 voyage_scale=VOYAGE_SCALE,
             )
             wall += run.wall_s
-            print(f"  seed {seed}, {onset.label}: {run.wall_s:.0f} s wall", file=sys.stderr)
-            for i, c in enumerate(cases):
-                out[i].append(outcome(run, i, c, seed, onset))
+            print(f"  seed {seed}, {kind}: {run.wall_s:.0f} s wall", file=sys.stderr)
+            for k, onset in enumerate(onsets):
+                for i, c in enumerate(cases):
+                    out[i].append(outcome(run, k * len(cases) + i, c, seed, onset))
     return out, wall
 
 
@@ -393,16 +406,23 @@ def nominal_lines(nom: Nominal) -> list[str]:
 
 
 def print_faults(
-    seeds: Sequence[int], onsets: Sequence[str], after_s: float, factors: Sequence[float]
+    seeds: Sequence[int],
+    port_s: Sequence[float],
+    ramp: bool,
+    after_s: float,
+    factors: Sequence[float],
 ) -> None:
     """Run the fault runs and print their table and the runs worth a look."""
     vs, skipped = variants(factors=factors)
+    kinds = ["port", "ramp"] if ramp else ["port"]
     t0 = time.perf_counter()
-    outcomes, wall = fault_runs(vs, seeds, onsets, after_s)
+    outcomes, wall = fault_runs(vs, seeds, kinds, after_s, port_s)
+    where = [f"port {t:g} s" for t in port_s] + (["a ramp of the demand"] if ramp else [])
     print(
-        f"fault table: seeds {', '.join(map(str, seeds))}; onsets {', '.join(onsets)}; "
-        f"{after_s:g} s after each onset; {len(vs)} variants as boilers of each run "
-        f"({wall:.0f} s wall in the runs, {time.perf_counter() - t0:.0f} s in all)\n"
+        f"fault table: seeds {', '.join(map(str, seeds))}; onsets {', '.join(where)}; "
+        f"{len(vs)} variants as boilers of each run, each run on for {after_s:g} s or more "
+        f"after its onset ({wall:.0f} s wall in the runs, {time.perf_counter() - t0:.0f} s "
+        "in all)\n"
     )
     print("\n".join(table(vs, outcomes)))
     once = ", ".join(v.base.name for v in vs if v.factor is None)
@@ -418,19 +438,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     ap.add_argument("--seeds", type=int, nargs="+", default=[11, 12, 13], help="fault runs")
     ap.add_argument("--after", type=float, default=900.0, help="seconds run after the onset")
-    ap.add_argument("--nominal-seeds", type=int, nargs="+", default=[211, 212])
+    ap.add_argument("--nominal-seeds", type=int, nargs="+", default=[211])
     ap.add_argument("--nominal-hours", type=float, default=1.0, help="per nominal voyage")
-    ap.add_argument("--boilers", type=int, default=50, help="boilers per nominal voyage")
+    ap.add_argument("--boilers", type=int, default=100, help="boilers per nominal voyage")
     ap.add_argument("--only", choices=("faults", "nominal"), help="run one part only")
     ap.add_argument("--quick", action="store_true", help="a smoke run of under a minute")
     args = ap.parse_args(argv)
-    onsets = ["port120", "port400", "ramp"]
+    port_s: Sequence[float] = PORT_ONSETS_S
     factors: Sequence[float] = FACTORS
+    ramp = True
     if args.quick:  # 1× only, one onset, one seed, a short nominal voyage
-        args.seeds, args.after, onsets, factors = [11], 150.0, ["port120"], (1.0,)
+        args.seeds, args.after, port_s, factors, ramp = [11], 150.0, (120.0,), (1.0,), False
         args.nominal_seeds, args.nominal_hours, args.boilers = [211], 0.02, 2
     if args.only != "nominal":
-        print_faults(args.seeds, onsets, args.after, factors)
+        print_faults(args.seeds, port_s, ramp, args.after, factors)
     if args.only != "faults":
         nom = nominal(args.nominal_seeds, args.boilers, args.nominal_hours)
         print(

@@ -13,12 +13,13 @@ a gain), on held-out seeds, with the fault injected at three onsets per seed:
                 and moves the demand by RAMP_MIN_LOAD or more (on seeds 11-15 the ramp
                 into the first sea leg: a load change, with the demand moving on after)
 
-One ``run_batch`` per (seed, onset) holds every case × magnitude as its own boiler, and
-each run goes on for ``--after`` seconds past its onset. A magnitude that has no sense
-(stuck, dropout, nan, actuator_stuck: NO_MAGNITUDE) is run once (as 1×), and one that
-the kind cannot take (a fraction over 1: feed_pump 1 and flame_failure 1 at 2×) is left
-out; both are printed. Where a magnitude changes what the right diagnosis is, the
-variant names it (``RENAMED``).
+One ``run_batch`` per seed and onset kind holds every case × magnitude (× both port
+onsets) as its own boiler; a run goes on for ``--after`` seconds or more past its onsets
+(the port run to 400 s + ``--after``, so its 120 s boilers are watched 280 s longer).
+A magnitude that has no sense (stuck, dropout, nan, actuator_stuck: NO_MAGNITUDE) is run
+once (as 1×), and one that the kind cannot take (a fraction over 1: feed_pump 1 and
+flame_failure 1 at 2×) is left out; both are printed. Where a magnitude changes what the
+right diagnosis is, the variant names it (``RENAMED``).
 
 Per case × magnitude, over its runs (seeds × onsets):
 
@@ -43,7 +44,7 @@ chattering: an alarm of one boiler activating CHATTER_COUNT times or more within
 CHATTER_WINDOW_S (twin_core.twin.alarms.performance), in the nominal voyages and in the
 fault runs.
 
-    .venv/bin/python bench/fault_table.py            # the full table (about 30 minutes)
+    .venv/bin/python bench/fault_table.py            # the full table (75 min, loaded machine)
     .venv/bin/python bench/fault_table.py --quick    # a smoke run, under a minute
     .venv/bin/python bench/fault_table.py --seeds 11 12 --nominal-hours 1 --boilers 4
 """

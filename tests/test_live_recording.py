@@ -18,6 +18,7 @@ from dashboards.blueprints import twin_blueprint
 from dashboards.live import ALARM_CODE, CURVE_S, TwinRecorder, compact
 from dashboards.twin_series import SERIES
 from services.journal.store import Journal
+from services.store import VoyageStore
 from tests.processes import BoilerTwin
 
 
@@ -184,5 +185,8 @@ def test_a_demo_recording_holds_every_entity_its_blueprint_names(tmp_path: Path)
         assert sorted(recorded[:-1]) == sorted(codes), (b, tag)  # the last: carried to the end
     props = properties(store)
     assert props["run:model"] == "seed" and props["run:vessel"] == "aurora"
-    assert props["run:boilers"] == "aurora/b1, aurora/b2" and len(props["run:run_id"]) == 32
+    assert props["run:boilers"] == "aurora/b1, aurora/b2"
+    runs = VoyageStore(rrd.parent / "store").query("select distinct run from runs")
+    run_ids = {r["run"] for r in runs.to_pylist()}
+    assert run_ids == {props["run:run_id"]}  # the store's and the recording's run are one
     assert props["run:wall_clock_start_utc"].endswith("+00:00") and props["run:software_version"]

@@ -62,8 +62,10 @@ def _start_api(port: int, endpoint: str, journal: Path) -> tuple[Any, threading.
     return server, thread
 
 
-CATCH_UP_S = 120.0
-"""How long the demo waits, after the sensors' last sample, for the twin to take in the rest."""
+CATCH_UP_S = 10.0
+"""How long the demo waits, after the sensors' last sample, for the twin to take in the rest
+(a twin a few seconds of wall time behind catches up; samples that never reached it, the
+tail a closing gateway drops, are not waited for)."""
 
 
 def main(settings: DemoSettings) -> TwinSummary:
@@ -158,8 +160,9 @@ def main(settings: DemoSettings) -> TwinSummary:
         threads[0].join(30.0)
         if behind:
             _say(
-                f"the twin had not caught up with the sensors {CATCH_UP_S:g} s after they "
-                "ended: stopped behind them (its summary says how far it got)"
+                f"the twin had not reached the sensors' end {CATCH_UP_S:g} s after they ended "
+                "(behind them, or their last samples never reached it): stopped where it "
+                "was (its summary says how far it got)"
             )
         if server is not None:
             server.should_exit = True

@@ -147,6 +147,10 @@ def main(settings: DemoSettings) -> TwinSummary:
             + (f" for {settings.duration_s:g} s of sensor time (~{wall:.0f} s)" if wall else "")
             + "; Ctrl-C stops"
         )
+        _say(
+            f"zenoh on {endpoint}: other programs join it as clients, e.g. "
+            f"boiler-twin inject SPEC --connect {endpoint} --mode client"
+        )
         while threads[1].is_alive() and not stop.is_set():
             threads[1].join(0.2)
         # the twin ends by itself at its duration, once it has taken in what the sensors

@@ -68,14 +68,9 @@ CATCH_UP_S = 10.0
 tail a closing gateway drops, are not waited for)."""
 
 
-def main(settings: DemoSettings) -> TwinSummary:
-    """Run the demo; the twin's summary when it ends. OSError, before anything starts,
-    if the API's port is taken."""
-    if settings.api:
-        check_port("127.0.0.1", settings.port)
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    stop = threading.Event()
-    caught: list[str] = []
+def _services(settings: DemoSettings) -> tuple[SensorSettings, TwinSettings, Path]:
+    """The simulator's and the twin's settings (one run, one store, the leak half-way) and
+    the alarm journal's path."""
     faults: tuple[Any, ...] = ()
     if settings.fault and settings.duration_s:
         start = 0.5 * settings.duration_s
@@ -109,6 +104,41 @@ def main(settings: DemoSettings) -> TwinSummary:
         status_every_s=10.0,
         duration_s=max(settings.duration_s - 1.0, 0.5) if settings.duration_s else None,
     )
+    return sensors, twin, journal
+
+
+def _end_after_sensors(
+    twin: threading.Thread, sensors: threading.Thread, stop: threading.Event
+) -> None:
+    """Once the sensors end, let the twin end by itself at its duration, once it has taken
+    in what they sent (on a loaded machine it is behind them, and stopping it with them
+    dropped the rest of the run: a leak injected half-way never alarmed), then stop it;
+    wait CATCH_UP_S, not forever."""
+    while sensors.is_alive() and not stop.is_set():
+        sensors.join(0.2)
+    deadline = time.monotonic() + CATCH_UP_S
+    while twin.is_alive() and not stop.is_set() and time.monotonic() < deadline:
+        twin.join(0.2)
+    behind = twin.is_alive() and not stop.is_set()
+    stop.set()
+    twin.join(30.0)
+    if behind:
+        _say(
+            f"the twin had not reached the sensors' end {CATCH_UP_S:g} s after they ended "
+            "(behind them, or their last samples never reached it): stopped where it "
+            "was (its summary says how far it got)"
+        )
+
+
+def main(settings: DemoSettings) -> TwinSummary:
+    """Run the demo; the twin's summary when it ends. OSError, before anything starts,
+    if the API's port is taken."""
+    if settings.api:
+        check_port("127.0.0.1", settings.port)
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    stop = threading.Event()
+    caught: list[str] = []
+    sensors, twin, journal = _services(settings)
     result: list[TwinSummary] = []
     twin_ready = threading.Event()
 
@@ -151,27 +181,11 @@ def main(settings: DemoSettings) -> TwinSummary:
             f"zenoh on {endpoint}: other programs join it as clients, e.g. "
             f"boiler-twin inject SPEC --connect {endpoint} --mode client"
         )
-        while threads[1].is_alive() and not stop.is_set():
-            threads[1].join(0.2)
-        # the twin ends by itself at its duration, once it has taken in what the sensors
-        # sent: on a loaded machine it is behind them, and stopping it with them dropped
-        # the rest of the run (a leak injected half-way never alarmed); wait, not forever
-        deadline = time.monotonic() + CATCH_UP_S
-        while threads[0].is_alive() and not stop.is_set() and time.monotonic() < deadline:
-            threads[0].join(0.2)
-        behind = threads[0].is_alive() and not stop.is_set()
-        stop.set()
-        threads[0].join(30.0)
-        if behind:
-            _say(
-                f"the twin had not reached the sensors' end {CATCH_UP_S:g} s after they ended "
-                "(behind them, or their last samples never reached it): stopped where it "
-                "was (its summary says how far it got)"
-            )
+        _end_after_sensors(threads[0], threads[1], stop)
         if server is not None:
             server.should_exit = True
     summary = result[0] if result else TwinSummary(settings.boilers, stopped_by="error")
     _say(f"recording: {settings.rrd}  (open it with: .venv/bin/rerun {settings.rrd})")
     _say(f"alarm journal: {journal}")
-    _say(f"voyage store: {store} (run {run_id}; docs/store.md)")
+    _say(f"voyage store: {sensors.store} (run {twin.run_id}; docs/store.md)")
     return summary

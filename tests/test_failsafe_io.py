@@ -4,7 +4,6 @@ that survives a full, read-only or damaged disk, and API workers that die with t
 from __future__ import annotations
 
 import contextlib
-import errno
 import json
 import math
 import os
@@ -14,7 +13,6 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +27,7 @@ from services.journal.store import JournalHealth
 from services.twin.publishing import to_event
 from tests import test_journal as tj
 from tests.conftest import scenario_doc
+from tests.disks import fill, small_disk
 from tests.test_api_support import AUTH, KEY, ApiServer
 from tests.test_twin_core import feed
 from twin_core.twin import alarms as al
@@ -177,39 +176,6 @@ def _reference(tmp_path: Path, k1: int) -> list[tuple[str, str, str, float]]:
     with Journal(tmp_path / "reference.sqlite", to_event=to_event) as j:
         _, published = tj.drive(j, tab, al.initial_bank(tab), 0, k1)
     return [tuple(p) for p in published]  # type: ignore[misc]
-
-
-@contextlib.contextmanager
-def small_disk(where: Path, size: str = "8m") -> Iterator[Path]:
-    """A tmpfs of ``size`` mounted at ``where`` (root only; the test is skipped if the
-    sandbox refuses the mount)."""
-    where.mkdir()
-    done = subprocess.run(
-        ["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(where)],
-        capture_output=True,
-        text=True,
-        check=False,
-    )
-    if done.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here: {done.stderr.strip()}")
-    try:
-        yield where
-    finally:
-        subprocess.run(["umount", "-l", str(where)], check=False)
-
-
-def fill(disk: Path) -> Path:
-    """Fill the disk to the last byte; the filler file, to delete to make room."""
-    filler = disk / "filler"
-    fd = os.open(filler, os.O_WRONLY | os.O_CREAT)
-    try:
-        while True:
-            os.write(fd, b"\0" * 512)
-    except OSError as exc:
-        assert exc.errno == errno.ENOSPC
-    finally:
-        os.close(fd)
-    return filler
 
 
 def test_a_full_disk_holds_the_transitions_and_writes_them_when_there_is_room(

@@ -8,12 +8,7 @@ full disk loses nothing it later takes and counts the rest; malformed rows are c
 
 from __future__ import annotations
 
-import contextlib
-import errno
-import os
-import subprocess
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -34,6 +29,7 @@ from services.twin.publishing import (
     forecast_documents,
     state_documents,
 )
+from tests.disks import fill, small_disk
 from tests.processes import BoilerTwin, free_port
 from tests.test_manifest import GOOD
 from twin_core.model.rating import SIGNALS
@@ -294,39 +290,8 @@ def test_malformed_rows_and_documents_are_counted_not_written(tmp_path: Path) ->
     assert bus.close() == ["store: 2 documents without their kind's fields"]
 
 
-@contextlib.contextmanager
-def small_disk(where: Path, size: str = "2m") -> Iterator[Path]:
-    """A tmpfs of ``size`` at ``where`` (root only; skipped where the mount is refused)."""
-    where.mkdir()
-    done = subprocess.run(
-        ["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(where)],
-        capture_output=True,
-        text=True,
-        check=False,
-    )
-    if done.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here: {done.stderr.strip()}")
-    try:
-        yield where
-    finally:
-        subprocess.run(["umount", "-l", str(where)], check=False)
-
-
-def fill(disk: Path) -> Path:
-    filler = disk / "filler"
-    fd = os.open(filler, os.O_WRONLY | os.O_CREAT)
-    try:
-        while True:
-            os.write(fd, b"\0" * 4096)
-    except OSError as exc:
-        assert exc.errno == errno.ENOSPC
-    finally:
-        os.close(fd)
-    return filler
-
-
 def test_a_full_disk_holds_the_rows_and_writes_them_when_there_is_room(tmp_path: Path) -> None:
-    with small_disk(tmp_path / "disk") as disk:
+    with small_disk(tmp_path / "disk", "2m") as disk:
         w = _writer(disk / "store")
         store = TwinStore(w, BOILERS)
         _samples(store, 100)
@@ -346,7 +311,7 @@ def test_a_full_disk_holds_the_rows_and_writes_them_when_there_is_room(tmp_path:
 
 
 def test_rows_beyond_the_bound_are_dropped_oldest_first_and_counted(tmp_path: Path) -> None:
-    with small_disk(tmp_path / "disk") as disk:
+    with small_disk(tmp_path / "disk", "2m") as disk:
         w = _writer(disk / "store", max_rows=250, compact=False)
         store = TwinStore(w, BOILERS)
         filler = fill(disk)

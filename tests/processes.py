@@ -27,6 +27,19 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
+def run_cli(
+    *args: str, cwd: Path | None = None, timeout_s: float = 120.0
+) -> subprocess.CompletedProcess[str]:
+    """``python -m boiler_twin ARGS`` run to its end, its output captured."""
+    return subprocess.run(
+        [sys.executable, "-m", "boiler_twin", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout_s,
+        cwd=cwd,
+    )
+
+
 class BoilerTwin:
     """``python -m boiler_twin COMMAND ARGS`` with stdout and stderr read on threads."""
 

@@ -16,17 +16,8 @@ from pathlib import Path
 import pytest
 import rerun as rr
 
+from tests.processes import run_cli
 from twin_core.model.scenario import builtin_names
-
-
-def run_cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "boiler_twin", *args],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        cwd=cwd,
-    )
 
 
 def rrd_rows(path: Path) -> dict[str, int]:

@@ -32,6 +32,7 @@ class VoyageStore:
     def __init__(self, root: Path, connection: duckdb.DuckDBPyConnection | None = None) -> None:
         self.root = Path(root)
         self.db = connection if connection is not None else duckdb.connect()
+        self.db.execute("SET enable_progress_bar = false")  # no bar on a replay's terminal
         self.refresh()
 
     def refresh(self) -> None:

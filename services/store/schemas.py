@@ -38,11 +38,11 @@ SAMPLES: Final = pa.schema(
         ("run", _STR),
         ("arrival", pa.int64()),  # the sample's place in the order the twin took samples in
         ("batch", pa.int64()),  # the offer (one drain's usable samples) it came in
-        ("round", pa.int64()),  # the round of the filter (advance) it was offered before
+        ("round", pa.int64()),  # the loop's step (advance, diagnosis) it was offered before
         ("wall_s", pa.float64()),  # wall clock when offered [Unix s]
         ("t_s", pa.float64()),  # the sample's own time [sensor s]
         ("signal", _STR),
-        ("value", pa.float64()),  # as offered: NaN where its quality was bad/out_of_range
+        ("value", pa.float64()),  # as offered; null where its quality was bad (NaN)
         ("seq", pa.int64()),
         ("source", _STR),
         ("epoch", pa.int64()),

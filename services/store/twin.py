@@ -50,7 +50,9 @@ def lists(values: np.ndarray) -> pa.ListArray:
 class TwinStore:
     """A twin loop's rows for the store (see the module); ``boilers``: the loop's, in its
     fleet's order. The counters give each sample its place: ``arrival`` (in the loop's
-    order), ``batch`` (each offer) and ``round`` (each advance of the filter)."""
+    order), ``batch`` (each offer) and ``round`` (each step of the loop that can diagnose
+    a waiting round: an advance of the filter, and the diagnosis the loop asks for when
+    nothing more waits; services/twin/replay.py reads the gaps)."""
 
     def __init__(
         self, writer: StoreWriter, boilers: Sequence[BoilerId], forecast_every_s: float = 0.0
@@ -87,7 +89,7 @@ class TwinStore:
                 "round": np.full(n, self.round, dtype=np.int64),
                 "t_s": t,
                 "signal": coded(j, _SIGNAL_NAMES),
-                "value": v,
+                "value": pa.array(v, pa.float64(), from_pandas=True),  # NaN: null
                 "seq": q,
                 "source": coded(src, names),
                 "epoch": ep,
@@ -99,7 +101,8 @@ class TwinStore:
         self.batch += 1
 
     def advanced(self) -> None:
-        """A round of the filter is done: samples offered from now on are the next's."""
+        """A step of the loop is done (an advance of the filter, or a diagnosis of what
+        waited): samples offered from now on are the next round's."""
         self.round += 1
 
     def states(

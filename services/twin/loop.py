@@ -59,6 +59,19 @@ FIFO_CAPACITY = 1_000
 """Messages zenoh holds per boiler and key for the twin before it holds the sender back."""
 
 
+def twin_config(settings: TwinSettings, group: Group | None) -> TwinConfig:
+    """The core's config of a twin of ``group`` (None: the settings' model, nominal)."""
+    return TwinConfig(
+        model=settings.model if group is None else group.model,
+        lateness_s=settings.lateness_s,
+        stale_after_s=settings.stale_after_s,
+        max_future_s=settings.max_future_s,
+        horizon_s=settings.horizon_s,
+        forecast_step_s=settings.forecast_step_s,
+        **({} if group is None else group_config(group)),
+    )
+
+
 class TwinLoop:
     """The twin of a fleet over one zenoh session: built from its settings (the core, the
     intake, the journal and the recording), then ``run``.
@@ -95,18 +108,7 @@ class TwinLoop:
         names = settings.boiler_names() if group is None else list(group.boilers)
         self.boilers = [BoilerId(settings.vessel, n) for n in names]
         self.names = [str(b) for b in self.boilers]
-        self.twin = FleetTwin(
-            len(self.boilers),
-            TwinConfig(
-                model=settings.model,
-                lateness_s=settings.lateness_s,
-                stale_after_s=settings.stale_after_s,
-                max_future_s=settings.max_future_s,
-                horizon_s=settings.horizon_s,
-                forecast_step_s=settings.forecast_step_s,
-                **({} if group is None else group_config(group)),
-            ),
-        )
+        self.twin = FleetTwin(len(self.boilers), twin_config(settings, group))
         # the forecast's compiled loop is built (or loaded from numba's cache) now, not on
         # the forecaster thread while samples come in: a first build holds the GIL for seconds
         self.twin.forecast(np.arange(1))
@@ -285,6 +287,8 @@ class TwinLoop:
             if not carry:
                 with self.lock:
                     self.alarms(self.twin.diagnose_pending())
+                if self.store is not None:  # a replay diagnoses here too (the round's end)
+                    self.store.advanced()
             stopped_by = self._between_rounds(now)
             if stopped_by:
                 self.summary.stopped_by = stopped_by

@@ -286,7 +286,7 @@ class Publisher:
 
 def publish_states(
     twin: FleetTwin,
-    pub: Publisher,
+    pub: Publisher | None,
     touched: np.ndarray,
     every_s: float,
     last_state: np.ndarray,
@@ -295,7 +295,8 @@ def publish_states(
     store: TwinStore | None = None,
 ) -> None:
     """The states of the ``touched`` boilers whose last was ``every_s`` of sensor time ago
-    or more (``last_state``, updated here), published, stored and recorded."""
+    or more (``last_state``, updated here), published (``pub`` None: a replay, no bus),
+    stored and recorded."""
     t = twin.state.t_s
     due = touched[t[touched] - last_state[touched] >= every_s]
     due = due[twin.initialized[due]]
@@ -307,8 +308,9 @@ def publish_states(
     status, ages = twin.quality()
     rows = np.arange(len(due))
     due_status = [status[i] for i in due]
-    docs = state_documents(t[due], twin.model, rows, e, eng, due_status, ages[due])
-    pub.states_out(due, docs)
+    if pub is not None:
+        docs = state_documents(t[due], twin.model, rows, e, eng, due_status, ages[due])
+        pub.states_out(due, docs)
     if store is not None:
         store.states(t[due], due, twin.model.name, e, eng, due_status)
     if recorder is not None:
@@ -317,22 +319,23 @@ def publish_states(
 
 def publish_forecasts(
     twin: FleetTwin,
-    pub: Publisher,
+    pub: Publisher | None,
     recorder: TwinRecorder | None,
     recorded: list[BoilerId],
     pause: Callable[[], object] | None = None,
     store: TwinStore | None = None,
 ) -> None:
     """A forecast of every boiler started with its valves heard, its crossings handed
-    to the alarms, published, stored and recorded."""
+    to the alarms, published (``pub`` None: a replay, no bus), stored and recorded."""
     idx = np.flatnonzero(twin.forecastable)
     if not len(idx):
         return
     fc = twin.forecast(idx)
     twin.set_crossings(fc, idx)
     bands = engineering_bands(fc, twin.model, twin.rating)
-    docs = forecast_documents(fc, twin.model, twin.rating, twin.limits, idx, bands)
-    pub.forecasts_out(idx, docs, pause)
+    if pub is not None:
+        docs = forecast_documents(fc, twin.model, twin.rating, twin.limits, idx, bands)
+        pub.forecasts_out(idx, docs, pause)
     if store is not None:
         store.forecasts(fc, bands, FORECAST_SIGNALS, idx, Crossings(fc, twin.limits, idx))
     if recorder is None:
@@ -356,11 +359,11 @@ start; a larger one declares each at its first event."""
 
 class AlarmPublisher:
     """Alarm transitions out: journaled (committed) first, then published on their keys
-    and recorded."""
+    (``session`` None: a replay, no bus), stored and recorded."""
 
     def __init__(
         self,
-        session: zenoh.Session,
+        session: zenoh.Session | None,
         keys: KeySpace,
         boilers: list[BoilerId],
         journal: Journal | None,
@@ -378,7 +381,7 @@ class AlarmPublisher:
         # one publisher per alarm key, declared at its first event (a fleet's boilers have
         # some forty alarms each, most of which never change)
         self._pubs: dict[str, Any] = {}
-        if history > 0 and len(boilers) <= EAGER_ALARM_BOILERS:
+        if session is not None and history > 0 and len(boilers) <= EAGER_ALARM_BOILERS:
             # a vessel's twin declares every alarm key's publisher now: a subscriber ashore
             # knows them all before any cut, and their heartbeat after one tells it what it
             # missed (a publisher first declared during a cut is found only by zenoh's
@@ -399,7 +402,8 @@ class AlarmPublisher:
         outgoing = []
         for (name, ev), tr in zip(pairs, trs, strict=True):
             key = self._keys.alarm(self._boilers[tr.boiler], ev.alarm)
-            self._publisher(key).put(encode(ev), encoding=JSON)
+            if self._session is not None:
+                self._publisher(key).put(encode(ev), encoding=JSON)
             outgoing.append((key, ev))
             if self._recorder is not None and tr.boiler < len(self._recorded):
                 self._recorder.alarm(
@@ -413,6 +417,8 @@ class AlarmPublisher:
     def _publisher(self, key: str) -> Any:
         pub = self._pubs.get(key)
         if pub is None:
+            if self._session is None:
+                raise RuntimeError("alarm publisher without a bus: no publishers")
             if self._history > 0:  # rare events: a heartbeat every period, not sporadic
                 pub = declare_cached_publisher(
                     self._session, key, history=self._history, sporadic=False

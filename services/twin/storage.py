@@ -51,15 +51,19 @@ def open_twin_store(
     boilers: list[BoilerId],
     group: Group | None,
     out: TextIO = sys.stderr,
+    *,
+    role: str = "twin",
+    source: dict[str, Any] | None = None,
 ) -> TwinStore | None:
-    """The store of ``settings.store`` for a twin loop's ``boilers`` (None: not kept)."""
+    """The store of ``settings.store`` for a twin loop's ``boilers`` (None: not kept);
+    ``role`` "replay" for a replay, with its ``source`` (the run replayed) in its settings."""
     if settings.store is None:
         return None
     run = RunInfo(
         run=settings.run_id or new_run_id(),
-        role="twin",
+        role=role,
         model=settings.model,
-        settings=settings.model_dump(mode="json"),
+        settings={**settings.model_dump(mode="json"), **({"replay_of": source} if source else {})},
         manifest=manifest_of(settings),
         params=params_of(twin, group),
     )

@@ -33,6 +33,7 @@ from pydantic_settings import (
 from boiler_twin.errors import BAD_INPUT, INTERRUPTED, ExitStatus, UsageError, one_line
 from boiler_twin.manifest_cmd import ManifestCommand
 from boiler_twin.offline import ScenarioCommand, StructureCommand
+from boiler_twin.report_cmd import ReportCommand
 from boiler_twin.secure import SecureCommand
 from boiler_twin.serve import (
     ApiCommand,
@@ -98,6 +99,9 @@ class BoilerTwin(BaseSettings):
     )
     recorder: CliSubCommand[RecorderCommand] = Field(
         description="keep the twins' states, forecasts and alarms, recovered across link cuts"
+    )
+    report: CliSubCommand[ReportCommand] = Field(
+        description="a voyage's diagnosis report: one self-contained HTML file"
     )
     secure: CliSubCommand[SecureCommand] = Field(
         description="a secured zenoh bus: router and client configs, certificates"

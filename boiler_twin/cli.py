@@ -34,6 +34,7 @@ from boiler_twin.errors import BAD_INPUT, INTERRUPTED, ExitStatus, UsageError, o
 from boiler_twin.manifest_cmd import ManifestCommand
 from boiler_twin.offline import ScenarioCommand, StructureCommand
 from boiler_twin.replay_cmd import ReplayCommand
+from boiler_twin.report_cmd import ReportCommand
 from boiler_twin.secure import SecureCommand
 from boiler_twin.serve import (
     ApiCommand,
@@ -102,6 +103,9 @@ class BoilerTwin(BaseSettings):
     )
     replay: CliSubCommand[ReplayCommand] = Field(
         description="the twin again over a recorded voyage (a store or a CSV export)"
+    )
+    report: CliSubCommand[ReportCommand] = Field(
+        description="a voyage's diagnosis report: one self-contained HTML file"
     )
     secure: CliSubCommand[SecureCommand] = Field(
         description="a secured zenoh bus: router and client configs, certificates"

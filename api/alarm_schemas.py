@@ -123,6 +123,26 @@ class OperatorNote(BaseModel):
     comment: str | None = Field(default=None, max_length=2000)
 
 
+REASON = r"\S"
+"""A reason must say something: at least one character that is not white space (the
+twin refuses a blank one)."""
+
+
+class ReasonedNote(OperatorNote):
+    """Who acts, and why, where the reason is required (taking an alarm out of service)."""
+
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "example": {"user": "c.engineer", "comment": "transmitter A replaced today"}
+        },
+    )
+
+    comment: str = Field(
+        min_length=1, max_length=2000, pattern=REASON, description="why (not blank)"
+    )
+
+
 class ShelveRequest(OperatorNote):
     """Shelve an alarm for ``shelve_s`` seconds of sensor time; the reason is required."""
 
@@ -137,5 +157,7 @@ class ShelveRequest(OperatorNote):
         },
     )
 
-    comment: str = Field(min_length=1, max_length=2000, description="why it is shelved")
+    comment: str = Field(
+        min_length=1, max_length=2000, pattern=REASON, description="why it is shelved (not blank)"
+    )
     shelve_s: float = Field(gt=0, le=7 * 86400, description="how long [s], at most 7 days")

@@ -4,7 +4,9 @@ The lifespan opens the shared resources and closes them in reverse: the zenoh se
 (config from ``services.bus.zenoh_config``: endpoints or a config file from the
 settings), the live bus on it (liveliness and queries), the run manager (its worker
 processes and their directory). Middleware, outermost first: CORS (only when origins
-are configured), metrics, the body-size limit.
+are configured), metrics, the body-size limit. Every router is mounted under ``/v1``
+and at its old unversioned path (deprecated); api/contract.py names the operations and
+finishes the document; api/docs_ui.py serves the interactive docs offline.
 """
 
 from __future__ import annotations
@@ -21,7 +23,9 @@ from fastapi.middleware.cors import CORSMiddleware
 
 from api.body_limit import BodyLimitMiddleware
 from api.bus import LiveBus
+from api.contract import V1, install_document, operation_id, servers
 from api.deps import ReadAccess
+from api.docs_ui import install_docs
 from api.errors import install_error_handlers
 from api.fleet import fleet_of
 from api.metrics import ApiMetrics, MetricsMiddleware
@@ -48,9 +52,21 @@ zenoh, alarms, health and metrics.
 unless the server closes them (`BOILER_TWIN_API_READS_OPEN=false`); then they need the
 key too. `/health`, `/metrics` and this document are always open.
 
-**Errors.** Every 4xx and 5xx has the same body (`ErrorBody`): a stable `error` code,
-a `message`, the `field` at fault (`body.duration_s`, `query.horizon_s`, `path.vessel`)
-and, for a request that asks too much, the `limit` it broke with its `allowed` value.
+**Versions.** Every operation is under `/v1`, its operation id the name a generated
+client gets (`getBoilerState`, `listAlarms`). The paths from before `/v1` still answer
+the same and are marked deprecated (operation ids ending in `Unversioned`); `/health`
+and `/metrics` stay at the root as well, for probes and Prometheus.
+
+**Errors.** Every 4xx and 5xx is an RFC 9457 problem (`application/problem+json`,
+`ErrorBody`): `type` (`tag:boiler-twin,2026:problem/` and the error code), `title`,
+`status`, `detail`, `instance` (the path asked), and as extensions a stable `error`
+code, a `message` (as `detail`), the `field` at fault (`body.duration_s`,
+`query.horizon_s`, `path.vessel`) and, for a request that asks too much, the `limit` it
+broke with its `allowed` value. Rules an operation checks beyond its schema (since_s ≤
+until_s, a forecast's points, a scenario's rules, the server's limits) are listed in
+its description and its 422, and in its `x-rules` extension.
+
+**Docs.** `/docs` (Swagger UI) and `/redoc` load nothing from the internet.
 """
 
 TAGS = [
@@ -124,6 +140,10 @@ def create_app(settings: ApiSettings | None = None) -> FastAPI:
         version=VERSION,
         description=DESCRIPTION,
         openapi_tags=TAGS,
+        servers=servers(cfg),
+        generate_unique_id_function=operation_id,
+        docs_url=None,
+        redoc_url=None,
         lifespan=lifespan,
     )
     app.state.settings = cfg
@@ -134,9 +154,15 @@ def create_app(settings: ApiSettings | None = None) -> FastAPI:
     # Reads carry the key check only where they are closed, so that the document says
     # exactly which operations need the key.
     reads = [] if cfg.reads_open else [ReadAccess]
-    for router in (models.router, scenarios.router, boilers.router, vessels.router, alarms.router):
-        app.include_router(router, dependencies=reads)
+    resources = (models.router, scenarios.router, boilers.router, vessels.router, alarms.router)
+    for router in resources:
+        app.include_router(router, prefix=V1, dependencies=reads)
+    app.include_router(health.router, prefix=V1)
+    for router in resources:  # the paths from before /v1, for the clients that use them
+        app.include_router(router, dependencies=reads, deprecated=True)
     app.include_router(health.router)
+    install_docs(app)
+    install_document(app, cfg)
     app.add_middleware(BodyLimitMiddleware, max_bytes=cfg.max_body_bytes)
     app.add_middleware(MetricsMiddleware, metrics=lambda: metrics)
     if cfg.cors_origins:

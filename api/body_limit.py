@@ -24,7 +24,8 @@ class BodyLimitMiddleware:
             limit="max_body_bytes",
             allowed=self.max_bytes,
         )
-        await error_response(413, body, {"Connection": "close"})(scope, receive, send)
+        response = error_response(413, body, {"Connection": "close"}, scope.get("path"))
+        await response(scope, receive, send)
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http" or scope["method"] in ("GET", "HEAD", "OPTIONS"):

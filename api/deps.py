@@ -16,6 +16,7 @@ from fastapi import Depends, Path, Request, Security
 from fastapi.security import APIKeyHeader
 
 from api.bus import LiveBus
+from api.contract import V1
 from api.errors import ApiError
 from api.metrics import ApiMetrics
 from api.runs import RunManager
@@ -71,7 +72,15 @@ async def _metrics(request: Request) -> ApiMetrics:
     return metrics
 
 
+async def _base(request: Request) -> str:
+    """The version prefix the request came in on: ``/v1``, or ``""`` on an old path;
+    the links an answer gives keep to it."""
+    path = request.url.path.removeprefix(request.scope.get("root_path", ""))
+    return V1 if path.startswith(V1 + "/") else ""
+
+
 SettingsDep = Annotated[ApiSettings, Depends(_settings)]
+BaseDep = Annotated[str, Depends(_base)]
 BusDep = Annotated[LiveBus, Depends(_bus)]
 RunsDep = Annotated[RunManager, Depends(_runs)]
 MetricsDep = Annotated[ApiMetrics, Depends(_metrics)]
@@ -121,7 +130,15 @@ async def require_read(settings: SettingsDep, key: KeyHeader) -> None:
 WriteAccess = Depends(require_write)
 ReadAccess = Depends(require_read)
 
-_CHUNK = r"^[^/*$#?@\s][^/*$#?\s]*$"
+_NAME_FIRST = r"""[-\w!"%&'()+,.:;<=>\[\\\]^`{|}~]"""
+_NAME_REST = _NAME_FIRST[:-1] + "@]"
+NAME = _NAME_FIRST + _NAME_REST + "*"
+r"""A vessel's, boiler's or alarm's name as a path may give it: letters and digits of any
+script, ``_`` and the printable ASCII marks but ``/ * $ # ?`` (which zenoh keys forbid),
+``@`` not first; no white space or control characters. The bus allows any printable
+character but those; this pattern is the part of that a regular expression states the
+same in every engine (``\w``: letters and digits)."""
+_CHUNK = f"^{NAME}$"
 VesselPath = Annotated[
     str, Path(description="the vessel's name", pattern=_CHUNK, max_length=200, examples=["aurora"])
 ]

@@ -1,11 +1,15 @@
 """Error answers: one body for every 4xx and 5xx, naming the field or the limit at fault.
 
-Every error the API sends is an ``ErrorBody``: a stable ``error`` code, a message a person
-can read, the ``field`` at fault (``body.duration_s``, ``query.horizon_s``,
-``path.vessel``, ``header.X-API-Key``) and, for a request that asks too much, the
-``limit`` it broke (a setting of api/settings.py) with its ``allowed`` value. Handlers
-raise ``ApiError``; request validation, unknown routes and anything unexpected are
-turned into the same body here, so a client parses one shape.
+Every error the API sends is an RFC 9457 problem (``application/problem+json``), the
+``ErrorBody``: ``type`` (a tag URI per error code), ``title`` (the same for every problem
+of that type), ``status``, ``detail`` (what went wrong) and ``instance`` (the request's
+path), and as extension members the fields the API always had: a stable ``error`` code,
+a ``message`` a person can read (the same text as ``detail``), the ``field`` at fault
+(``body.duration_s``, ``query.horizon_s``, ``path.vessel``, ``header.X-API-Key``) and,
+for a request that asks too much, the ``limit`` it broke (a setting of api/settings.py)
+with its ``allowed`` value. Handlers raise ``ApiError``; request validation, unparseable
+bodies, unknown routes and methods (405 with the path's real ``Allow``) and anything
+unexpected are turned into the same body here, so a client parses one shape.
 """
 
 from __future__ import annotations
@@ -23,6 +27,11 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 log = logging.getLogger("boiler_twin.api")
 
+PROBLEM_JSON = "application/problem+json"
+PROBLEM_TYPE = "tag:boiler-twin,2026:problem/"
+"""The ``type`` of a problem is this prefix and its ``error`` code (RFC 9457 §3.1.1:
+a tag URI names the type without promising a page to fetch)."""
+
 
 class FieldError(BaseModel):
     """One problem with one field of the request."""
@@ -38,6 +47,11 @@ class ErrorBody(BaseModel):
     model_config = ConfigDict(
         json_schema_extra={
             "example": {
+                "type": PROBLEM_TYPE + "limit_exceeded",
+                "title": "Limit exceeded",
+                "status": 422,
+                "detail": "duration_s = 864000 exceeds the limit max_duration_s = 86400",
+                "instance": "/v1/scenarios/runs",
                 "error": "limit_exceeded",
                 "message": "duration_s = 864000 exceeds the limit max_duration_s = 86400",
                 "field": "body.duration_s",
@@ -48,6 +62,14 @@ class ErrorBody(BaseModel):
         }
     )
 
+    type: str = Field(
+        default="about:blank",
+        description=f"the problem type: `{PROBLEM_TYPE}` and the `error` code",
+    )
+    title: str = Field(default="", description="the type's short summary, e.g. `Limit exceeded`")
+    status: int = Field(default=500, ge=400, le=599, description="the HTTP status code")
+    detail: str = Field(default="", description="this occurrence, as `message`")
+    instance: str | None = Field(default=None, description="the path the request was sent to")
     error: str = Field(description="a stable code: validation_error, limit_exceeded, …")
     message: str = Field(description="what went wrong, naming the field or limit")
     field: str | None = Field(default=None, description="the field at fault, if one is")
@@ -98,14 +120,32 @@ def limit_exceeded(
     )
 
 
+def title_of(error: str) -> str:
+    """A problem type's title, from its code: ``limit_exceeded`` → ``Limit exceeded``."""
+    return error.replace("_", " ").capitalize()
+
+
 def error_response(
-    status: int, body: ErrorBody, headers: Mapping[str, str] | None = None
+    status: int,
+    body: ErrorBody,
+    headers: Mapping[str, str] | None = None,
+    instance: str | None = None,
 ) -> Response:
+    """The problem+json answer: ``body`` with its RFC 9457 members filled in."""
+    problem = body.model_copy(
+        update={
+            "type": PROBLEM_TYPE + body.error,
+            "title": title_of(body.error),
+            "status": status,
+            "detail": body.message,
+            "instance": instance,
+        }
+    )
     return Response(
-        body.model_dump_json(),
+        problem.model_dump_json(),
         status_code=status,
         headers=dict(headers or {}),
-        media_type="application/json",
+        media_type=PROBLEM_JSON,
     )
 
 
@@ -200,12 +240,31 @@ def validation_body(errors: Sequence[Mapping[str, Any]]) -> ErrorBody:
 
 async def _on_api_error(request: Request, exc: Exception) -> Response:
     assert isinstance(exc, ApiError)
-    return error_response(exc.status, exc.body, exc.headers)
+    return error_response(exc.status, exc.body, exc.headers, request.url.path)
 
 
 async def _on_validation(request: Request, exc: Exception) -> Response:
     assert isinstance(exc, RequestValidationError)
-    return error_response(422, validation_body(exc.errors()))
+    return error_response(422, validation_body(exc.errors()), None, request.url.path)
+
+
+def allowed_methods(request: Request) -> list[str]:
+    """Every method the document gives the request's path (Starlette's own 405 names only
+    the first route that matched the path, not the others on it)."""
+    templates: list[tuple[re.Pattern[str], set[str]]] | None = getattr(
+        request.app.state, "path_methods", None
+    )
+    if templates is None:
+        templates = []
+        for path, item in request.app.openapi()["paths"].items():
+            template = re.sub(r"\\\{[^/]+?\\\}", "[^/]+", re.escape(path))
+            templates.append((re.compile(template), {m.upper() for m in item}))
+        request.app.state.path_methods = templates
+    methods: set[str] = set()
+    for compiled, served in templates:
+        if compiled.fullmatch(request.url.path):
+            methods |= served
+    return sorted(methods)
 
 
 async def _on_http(request: Request, exc: Exception) -> Response:
@@ -214,16 +273,27 @@ async def _on_http(request: Request, exc: Exception) -> Response:
     detail = exc.detail if isinstance(exc.detail, str) else str(exc.detail)
     if status == 404 and detail == "Not Found":
         detail = f"no such resource: {request.url.path}"
-    elif status == 405:
-        detail = f"method {request.method} is not allowed on {request.url.path}"
-    body = ErrorBody(error=_CODES.get(status, "error"), message=detail)
-    return error_response(status, body, getattr(exc, "headers", None))
+    headers = dict(getattr(exc, "headers", None) or {})
+    if status == 405:
+        allowed = allowed_methods(request) or sorted(
+            m.strip() for m in headers.get("Allow", "").split(",") if m.strip()
+        )
+        detail = (
+            f"method {request.method} is not allowed on {request.url.path}; "
+            f"allowed: {', '.join(allowed)}"
+        )
+        headers["Allow"] = ", ".join(allowed)
+    elif status == 400 and detail == "There was an error parsing the body":
+        detail = "the body cannot be parsed (not UTF-8 text, or not the declared form)"
+    field = "body" if status == 400 else None
+    body = ErrorBody(error=_CODES.get(status, "error"), message=detail, field=field)
+    return error_response(status, body, headers, request.url.path)
 
 
 async def _on_anything(request: Request, exc: Exception) -> Response:
     log.exception("unexpected error on %s %s", request.method, request.url.path)
     body = ErrorBody(error="internal_error", message="an unexpected error; see the server log")
-    return error_response(500, body)
+    return error_response(500, body, None, request.url.path)
 
 
 def install_error_handlers(app: FastAPI) -> None:
@@ -236,6 +306,7 @@ def install_error_handlers(app: FastAPI) -> None:
 # -- OpenAPI: the error answers of each route ------------------------------------------
 
 _DESCRIPTIONS = {
+    400: "The body cannot be parsed: not UTF-8 text, or not in its declared form",
     401: "No or wrong API key (X-API-Key) on a write, or on a read where reads are closed",
     403: "Writes (or closed reads) are disabled: the server has no API key configured",
     404: "No such resource",
@@ -250,6 +321,11 @@ _DESCRIPTIONS = {
 }
 
 _EXAMPLES: dict[int, dict[str, Any]] = {
+    400: {
+        "error": "bad_request",
+        "message": "the body cannot be parsed (not UTF-8 text, or not the declared form)",
+        "field": "body",
+    },
     401: {
         "error": "unauthorized",
         "message": "this request needs the X-API-Key header",
@@ -291,15 +367,44 @@ _EXAMPLES: dict[int, dict[str, Any]] = {
 }
 
 
+def problem_example(status: int, instance: str = "/v1/boilers/aurora/aux1/state") -> Any:
+    """The documented example of a status's problem, with its RFC 9457 members."""
+    example = {"errors": [], **_EXAMPLES[status]}
+    body = ErrorBody.model_validate(example)
+    return {
+        **example,
+        "type": PROBLEM_TYPE + body.error,
+        "title": title_of(body.error),
+        "status": status,
+        "detail": body.message,
+        "instance": instance,
+    }
+
+
 def responses(*statuses: int) -> dict[int | str, dict[str, Any]]:
     """The OpenAPI ``responses`` entries for these error statuses; 401 and 403 (where a
-    key is needed), 413 and 422 (any request can be too large or malformed) always."""
+    key is needed), 413 and 422 (any request can be too large or malformed) always; 400
+    is added by api/contract.py to every operation that takes a body. FastAPI writes the
+    model under ``application/json``; api/contract.py moves it to problem+json."""
     wanted = sorted({*statuses, 401, 403, 413, 422})
     return {
         s: {
             "model": ErrorBody,
             "description": _DESCRIPTIONS[s],
-            "content": {"application/json": {"example": _EXAMPLES[s]}},
+            "content": {"application/json": {"example": problem_example(s)}},
         }
         for s in wanted
+    }
+
+
+def error_answer(status: int) -> dict[str, Any]:
+    """One documented error answer, as it stands in the finished document."""
+    return {
+        "description": _DESCRIPTIONS[status],
+        "content": {
+            PROBLEM_JSON: {
+                "schema": {"$ref": "#/components/schemas/ErrorBody"},
+                "example": problem_example(status),
+            }
+        },
     }

@@ -68,6 +68,12 @@ class ApiSettings(BaseSettings):
         default=False,
         description="development only: accept writes without a key when none is configured",
     )
+    public_url: str | None = Field(
+        default=None,
+        pattern=r"^https?://[^\s/?#]+(/[^\s?#]*)?$",
+        description="the address clients reach the API at (a reverse proxy's), for the "
+        "document's servers entry; unset: relative to where the document was fetched",
+    )
     reads_open: bool = Field(default=True, description="reads need no key (False: they do)")
     cors_origins: tuple[str, ...] = Field(
         default=(), description="origins allowed by CORS; empty: no CORS headers"

@@ -254,3 +254,34 @@ def test_a_damaged_file_or_row_is_a_clear_error(tmp_path: Path) -> None:
         Journal(path, readonly=True)
     with pytest.raises(JournalError, match="no such file"):
         Journal(tmp_path / "missing.sqlite", readonly=True)
+
+
+def test_the_sqlite_file_copied_alone_after_close_holds_every_row(tmp_path: Path) -> None:
+    """close() checkpoints the WAL into the .sqlite file, even with a reader still open
+    (the API's, in another process; here another connection and a reading thread), so a
+    copy of that one file, without its -wal, has every table and row."""
+    tab = table()
+    path = tmp_path / "j.sqlite"
+    writer = Journal(path, to_event=to_event)
+    reader = Journal(path, readonly=True)
+    _, published = drive(writer, tab, al.initial_bank(tab), 0, 40)
+    thread = threading.Thread(target=lambda: writer.history(limit=5))
+    thread.start()
+    thread.join()
+    assert reader.count() == len(published) > 20
+    writer.close()
+    copy = tmp_path / "copy" / "j.sqlite"
+    copy.parent.mkdir()
+    copy.write_bytes(path.read_bytes())  # the .sqlite only: no -wal, no -shm
+    reader.close()
+    assert sorted(p.name for p in copy.parent.iterdir()) == ["j.sqlite"]
+    con = sqlite3.connect(copy)
+    try:
+        tables = {r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+        assert {"meta", "transitions"} <= tables, tables
+        assert con.execute("SELECT COUNT(*) FROM transitions").fetchone()[0] == len(published)
+    finally:
+        con.close()
+    with Journal(copy, readonly=True) as ro:
+        newest = ro.history(limit=1)[0]
+        assert (newest.boiler, newest.event.alarm, newest.event.state) == published[-1][:3]

@@ -21,9 +21,11 @@ from api.alarm_schemas import (
     AlarmHistory,
     JournalEntry,
     OperatorNote,
+    ReasonedNote,
     ShelveRequest,
 )
-from api.deps import BoilerDep, BusDep, JournalDep, SettingsDep, WriteAccess
+from api.contract import rules
+from api.deps import NAME, BoilerDep, BusDep, JournalDep, SettingsDep, WriteAccess
 from api.errors import ApiError, responses
 from services.bus.codec import DecodeError, decode, encode
 from services.bus.keys import BoilerId, KeyExprError, validate_chunk
@@ -37,13 +39,19 @@ from services.bus.schemas import (
     AlarmState,
 )
 from services.journal.store import MAX_LIMIT, JournalError
+from twin_core.twin.alarms.definitions import DEFAULT_MAX_SHELVE_S
 
 router = APIRouter(prefix="/alarms", tags=["alarms"])
 F = TypeVar("F", bound=Callable[..., Any])
 
 BoilerFilter = Annotated[
     str | None,
-    Query(description="one boiler, vessel/boiler", examples=["aurora/b1"], max_length=401),
+    Query(
+        description="one boiler, vessel/boiler",
+        examples=["aurora/b1"],
+        max_length=401,
+        pattern=f"^{NAME}/{NAME}$",
+    ),
 ]
 SinceS = Annotated[
     float | None, Query(description="from this sensor time [s]", allow_inf_nan=False)
@@ -52,7 +60,8 @@ UntilS = Annotated[
     float | None, Query(description="up to this sensor time [s]", allow_inf_nan=False)
 ]
 AlarmTag = Annotated[
-    str, Path(description="the alarm's tag", examples=["LAH-drum"], max_length=200)
+    str,
+    Path(description="the alarm's tag", examples=["LAH-drum"], max_length=200, pattern=f"^{NAME}$"),
 ]
 
 
@@ -67,6 +76,19 @@ def _boiler_filter(text: str | None) -> BoilerId | None:
         ) from None
 
 
+_WINDOW = rules("since_s at most until_s")
+
+
+def _check_window(since_s: float | None, until_s: float | None) -> None:
+    if since_s is not None and until_s is not None and until_s < since_s:
+        raise ApiError(
+            422,
+            "validation_error",
+            "query.until_s: must not be before since_s",
+            field="query.until_s",
+        )
+
+
 def _journal_failed(exc: JournalError) -> ApiError:
     return ApiError(503, "journal_unavailable", str(exc))
 
@@ -79,8 +101,9 @@ def _journal_failed(exc: JournalError) -> ApiError:
     "highest priority first per boiler, filtered by priority, state and the time of "
     "their last change.",
     responses=responses(404, 502, 503, 504),
+    openapi_extra=_WINDOW,
 )
-async def active_alarms(
+async def list_alarms(
     bus: BusDep,
     settings: SettingsDep,
     boiler: BoilerFilter = None,
@@ -93,6 +116,7 @@ async def active_alarms(
     ] = False,
 ) -> ActiveAlarms:
     one = _boiler_filter(boiler)
+    _check_window(since_s, until_s)
     if one is not None:
         bus.require_alive(one)
         selector = bus.keys.alarm_lists(one)
@@ -144,8 +168,9 @@ async def active_alarms(
     "/history",
     summary="Journaled alarm transitions, newest first",
     responses=responses(503),
+    openapi_extra=_WINDOW,
 )
-async def alarm_history(
+async def list_alarm_history(
     journal: JournalDep,
     boiler: BoilerFilter = None,
     alarm: Annotated[str | None, Query(description="one alarm tag", max_length=200)] = None,
@@ -157,6 +182,7 @@ async def alarm_history(
     offset: Annotated[int, Query(ge=0, le=10**9, description="rows skipped")] = 0,
 ) -> AlarmHistory:
     one = _boiler_filter(boiler)
+    _check_window(since_s, until_s)
     try:
         entries = await asyncio.to_thread(
             journal.history,
@@ -183,8 +209,9 @@ async def alarm_history(
     "(default: all the journal holds), of one boiler or the fleet.",
     response_model=AlarmPerformance,
     responses={**responses(503), **examples.ok(examples.PERFORMANCE, "the figures")},
+    openapi_extra=_WINDOW,
 )
-async def alarm_performance(
+async def get_alarm_performance(
     journal: JournalDep,
     boiler: BoilerFilter = None,
     since_s: SinceS = None,
@@ -195,13 +222,7 @@ async def alarm_performance(
     ] = None,
 ) -> Response:
     one = _boiler_filter(boiler)
-    if since_s is not None and until_s is not None and until_s < since_s:
-        raise ApiError(
-            422,
-            "validation_error",
-            "query.until_s: must not be before since_s",
-            field="query.until_s",
-        )
+    _check_window(since_s, until_s)
     try:
         perf = await asyncio.to_thread(
             journal.performance,
@@ -294,45 +315,64 @@ async def _command(
     return Response(raw, media_type="application/json")
 
 
-def _action(path: str, summary: str) -> Callable[[F], F]:
-    """The POST route of one operator action on ``/{vessel}/{boiler}/{alarm}/{path}``."""
+def _action(path: str, summary: str, *beyond: str) -> Callable[[F], F]:
+    """The POST route of one operator action on ``/{vessel}/{boiler}/{alarm}/{path}``;
+    ``beyond``: the rules it checks beyond its schema."""
     return router.post(
         f"/{{vessel}}/{{boiler}}/{{alarm}}/{path}",
         summary=summary,
         response_model=AlarmEvent,
         responses=_COMMAND,
         dependencies=[WriteAccess],
+        openapi_extra=rules(*beyond) if beyond else None,
     )
 
 
-def _noted(action: AlarmAction) -> Callable[..., Awaitable[Response]]:
-    """The handler of an action that takes an operator's note only."""
+def _noted(action: AlarmAction, name: str) -> Callable[..., Awaitable[Response]]:
+    """The handler of an action that takes an operator's note only; ``name`` gives its
+    operation id (api/contract.py)."""
 
     async def handler(
         bus: BusDep, settings: SettingsDep, boiler: BoilerDep, alarm: AlarmTag, note: OperatorNote
     ) -> Response:
         return await _command(bus, settings, boiler, alarm, action, note)
 
-    handler.__name__ = action
+    handler.__name__ = name
     return handler
 
 
-_NOTED: tuple[tuple[str, AlarmAction, str], ...] = (
-    ("acknowledge", "ack", "Acknowledge an alarm"),
-    ("unshelve", "unshelve", "Unshelve an alarm"),
+_NOTED: tuple[tuple[str, AlarmAction, str, str], ...] = (
+    ("acknowledge", "ack", "Acknowledge an alarm", "acknowledge_alarm"),
+    ("unshelve", "unshelve", "Unshelve an alarm", "unshelve_alarm"),
     (
-        "remove-from-service",
-        "remove_from_service",
-        "Take an alarm out of service (needs a comment)",
+        "return-to-service",
+        "return_to_service",
+        "Return an alarm to service",
+        "return_alarm_to_service",
     ),
-    ("return-to-service", "return_to_service", "Return an alarm to service"),
 )
-for _path, _act, _summary in _NOTED:
-    _action(_path, _summary)(_noted(_act))
+for _path, _act, _summary, _name in _NOTED:
+    _action(_path, _summary)(_noted(_act, _name))
 
 
-@_action("shelve", "Shelve an alarm for a while (needs a comment and shelve_s)")
-async def shelve(
+@_action("remove-from-service", "Take an alarm out of service (needs a comment)")
+async def remove_alarm_from_service(
+    bus: BusDep,
+    settings: SettingsDep,
+    boiler: BoilerDep,
+    alarm: AlarmTag,
+    note: Annotated[ReasonedNote, Body()],
+) -> Response:
+    return await _command(bus, settings, boiler, alarm, "remove_from_service", note)
+
+
+@_action(
+    "shelve",
+    "Shelve an alarm for a while (needs a comment and shelve_s)",
+    "shelve_s at most the alarm's own max_shelve_s (its definition in the twin; "
+    f"{DEFAULT_MAX_SHELVE_S:g} s unless it says otherwise)",
+)
+async def shelve_alarm(
     bus: BusDep,
     settings: SettingsDep,
     boiler: BoilerDep,

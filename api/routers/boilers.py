@@ -11,6 +11,7 @@ from fastapi import APIRouter, Body, Query, Request
 from fastapi.responses import Response
 
 from api import examples
+from api.contract import rules
 from api.deps import BoilerDep, BusDep, SettingsDep
 from api.errors import ApiError, limit_exceeded, responses
 from api.schemas import BoilerInfo, BoilerList, WhatIfPlan
@@ -91,7 +92,7 @@ async def get_boiler(bus: BusDep, boiler: BoilerDep) -> BoilerInfo:
     response_model=TwinState,
     responses=_STATE,
 )
-async def get_state(bus: BusDep, settings: SettingsDep, boiler: BoilerDep) -> Response:
+async def get_boiler_state(bus: BusDep, settings: SettingsDep, boiler: BoilerDep) -> Response:
     bus.require_alive(boiler)
     raw = await bus.latest(
         bus.keys.state(boiler),
@@ -110,8 +111,12 @@ async def get_state(bus: BusDep, settings: SettingsDep, boiler: BoilerDep) -> Re
     "`horizon_s` or `step_s`: a fresh forecast the twin computes for them.",
     response_model=Forecast,
     responses=_FORECAST,
+    openapi_extra=rules(
+        f"horizon_s / step_s at most {MAX_FORECAST_POINTS} points (without horizon_s: over "
+        f"the twin's horizon, up to {MAX_FORECAST_HORIZON_S:g} s)"
+    ),
 )
-async def get_forecast(
+async def get_boiler_forecast(
     bus: BusDep,
     settings: SettingsDep,
     boiler: BoilerDep,
@@ -181,8 +186,13 @@ async def get_forecast(
     "only where reads are closed.",
     response_model=Forecast,
     responses=_FORECAST,
+    openapi_extra=rules(
+        f"horizon_s / step_s at most {MAX_FORECAST_POINTS} points",
+        "each plan's times_s start at 0, increase, and lie before horizon_s; as many "
+        "values as times",
+    ),
 )
-async def what_if(
+async def forecast_what_if(
     bus: BusDep,
     settings: SettingsDep,
     boiler: BoilerDep,

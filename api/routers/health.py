@@ -21,7 +21,7 @@ except PackageNotFoundError:  # running from a source tree that is not installed
 
 
 @router.get("/health", summary="Whether the API is up and connected to the bus")
-async def health(request: Request, bus: BusDep, runs: RunsDep) -> Health:
+async def get_health(request: Request, bus: BusDep, runs: RunsDep) -> Health:
     info = bus.session.info
     deaf = request.app.state.deaf
     peers, routers = len(info.peers_zid()), len(info.routers_zid())
@@ -48,7 +48,7 @@ async def health(request: Request, bus: BusDep, runs: RunsDep) -> Health:
     response_class=Response,
     responses={200: {"content": {"text/plain": {"schema": {"type": "string"}}}}},
 )
-async def metrics(metrics: MetricsDep, bus: BusDep, runs: RunsDep) -> Response:
+async def get_metrics(metrics: MetricsDep, bus: BusDep, runs: RunsDep) -> Response:
     alive, _ = bus.counts()
     body = metrics.render(alive, runs.active())
     return Response(body, media_type=CONTENT_TYPE_LATEST)

@@ -107,7 +107,7 @@ async def get_model(name: ModelName) -> ModelDetail:
     summary="A model's parameters with units, ranges and values",
     responses=responses(404),
 )
-async def get_parameters(
+async def get_model_parameters(
     name: ModelName,
     param_set: Annotated[str, Query(description="a named set", max_length=100)] = "nominal",
 ) -> ParameterList:
@@ -133,7 +133,7 @@ async def get_parameters(
     description="As `boiler-twin structure --model NAME [--governors] --json` prints it.",
     responses=responses(404),
 )
-async def get_structure(
+async def get_model_structure(
     name: ModelName,
     governors: Annotated[bool, Query(description="close the loops through the governors")] = False,
 ) -> StructureDoc:

@@ -11,7 +11,8 @@ from fastapi import APIRouter, Body, Path, Response
 from fastapi.responses import FileResponse
 
 from api import examples
-from api.deps import MetricsDep, RunsDep, WriteAccess
+from api.contract import RULES, rules
+from api.deps import BaseDep, MetricsDep, RunsDep, WriteAccess
 from api.errors import ApiError, responses
 from api.runs import Run
 from api.schemas import RunLinks, RunList, RunResult, RunStatus, ScenarioSummary
@@ -41,9 +42,10 @@ def _time(unix_s: float | None) -> datetime | None:
     return None if unix_s is None else datetime.fromtimestamp(unix_s, UTC)
 
 
-def status_of(run: Run) -> RunStatus:
+def status_of(run: Run, prefix: str = "") -> RunStatus:
+    """A run's status; its links under ``prefix`` (``/v1`` or the old paths')."""
     s = run.scenario
-    base = f"/scenarios/runs/{run.run_id}"
+    base = f"{prefix}/scenarios/runs/{run.run_id}"
     return RunStatus(
         run_id=run.run_id,
         scenario=s.name,
@@ -83,14 +85,48 @@ async def list_scenarios() -> list[ScenarioSummary]:
     return out
 
 
-_RUN_ERRORS = responses(401, 403, 429)
+_RUN_LINKS = {
+    name: {
+        "operationId": op,
+        "parameters": {"run_id": "$response.body#/run_id"},
+        "description": f"the run's {what}",
+    }
+    for name, op, what in (
+        ("status", "getRun", "status"),
+        ("result", "getRunResult", "result"),
+        ("csv", "getRunCsv", "result as CSV"),
+        ("recording", "getRunRecording", "recording"),
+        ("delete", "deleteRun", "cancellation or deletion"),
+    )
+}
+_RUN_ERRORS = {
+    **responses(401, 403, 429),
+    202: {"description": "the run is queued: its status, at Location", "links": _RUN_LINKS},
+}
+_LIMIT_RULES = rules(
+    "duration_s at most max_duration_s, duration_s / dt_s at most max_steps, the output "
+    "samples (duration_s / output_dt_s) at most max_output_samples (the server's limits)",
+)
+_SCENARIO_RULES = rules(
+    "the model's names: param_set, params, initial (within each state's range) and an "
+    "input spec for every input of the model and none other",
+    "dt_s at most duration_s and dividing it into whole steps; output_dt_s a whole "
+    "number of dt_s, at most duration_s",
+    "each input: end_s after start_s, times_s increasing, values within the input's "
+    "range, starting within duration_s; a governor's limits lower below upper and within "
+    "the input's range, measuring a state or output of the model",
+    "faults: end_s after start_s, fault_id not repeated, boilers not repeated",
+    *_LIMIT_RULES[RULES],
+)
 
 
-def _start(runs: RunsDep, metrics: MetricsDep, scenario: Scenario, response: Response) -> RunStatus:
+def _start(
+    runs: RunsDep, metrics: MetricsDep, scenario: Scenario, response: Response, prefix: str
+) -> RunStatus:
     run = runs.submit(scenario)
     metrics.runs_started.inc()
-    response.headers["Location"] = f"/scenarios/runs/{run.run_id}"
-    return status_of(run)
+    response.headers["Location"] = f"{prefix}/scenarios/runs/{run.run_id}"
+    return status_of(run, prefix)
 
 
 @router.post(
@@ -102,24 +138,26 @@ def _start(runs: RunsDep, metrics: MetricsDep, scenario: Scenario, response: Res
     "Location header) until `state` is `succeeded`, then fetch the result.",
     responses=_RUN_ERRORS,
     dependencies=[WriteAccess],
+    openapi_extra=_SCENARIO_RULES,
 )
 async def start_run(
     runs: RunsDep,
     metrics: MetricsDep,
     scenario: Annotated[Scenario, Body(openapi_examples=EXAMPLES)],
     response: Response,
+    prefix: BaseDep,
 ) -> RunStatus:
-    return _start(runs, metrics, scenario, response)
+    return _start(runs, metrics, scenario, response, prefix)
 
 
 @router.get("/runs", summary="Every run the server keeps", responses=responses())
-async def list_runs(runs: RunsDep) -> RunList:
-    return RunList(runs=[status_of(r) for r in runs.runs()])
+async def list_runs(runs: RunsDep, prefix: BaseDep) -> RunList:
+    return RunList(runs=[status_of(r, prefix) for r in runs.runs()])
 
 
 @router.get("/runs/{run_id}", summary="A run's status and progress", responses=responses(404))
-async def get_run(runs: RunsDep, run_id: RunId) -> RunStatus:
-    return status_of(runs.get(run_id))
+async def get_run(runs: RunsDep, run_id: RunId, prefix: BaseDep) -> RunStatus:
+    return status_of(runs.get(run_id), prefix)
 
 
 @router.delete(
@@ -130,8 +168,8 @@ async def get_run(runs: RunsDep, run_id: RunId) -> RunStatus:
     responses=responses(401, 403, 404),
     dependencies=[WriteAccess],
 )
-async def delete_run(runs: RunsDep, run_id: RunId) -> RunStatus:
-    return status_of(runs.cancel_or_delete(run_id))
+async def delete_run(runs: RunsDep, run_id: RunId, prefix: BaseDep) -> RunStatus:
+    return status_of(runs.cancel_or_delete(run_id), prefix)
 
 
 @router.get(
@@ -140,7 +178,7 @@ async def delete_run(runs: RunsDep, run_id: RunId) -> RunStatus:
     response_model=RunResult,
     responses=responses(404, 409),
 )
-async def get_result(runs: RunsDep, run_id: RunId) -> FileResponse:
+async def get_run_result(runs: RunsDep, run_id: RunId) -> FileResponse:
     return FileResponse(runs.file(run_id, "result"), media_type="application/json")
 
 
@@ -159,7 +197,7 @@ def _download(media: str, schema: dict[str, str], what: str) -> dict[int | str, 
     response_class=FileResponse,
     responses=_download("text/csv", {"type": "string"}, "the CSV"),
 )
-async def get_csv(runs: RunsDep, run_id: RunId) -> FileResponse:
+async def get_run_csv(runs: RunsDep, run_id: RunId) -> FileResponse:
     path = runs.file(run_id, "csv")
     return FileResponse(path, media_type="text/csv", filename=f"{run_id}.csv")
 
@@ -173,7 +211,7 @@ async def get_csv(runs: RunsDep, run_id: RunId) -> FileResponse:
         "application/octet-stream", {"type": "string", "format": "binary"}, "the .rrd file"
     ),
 )
-async def get_recording(runs: RunsDep, run_id: RunId) -> FileResponse:
+async def get_run_recording(runs: RunsDep, run_id: RunId) -> FileResponse:
     path = runs.file(run_id, "recording")
     return FileResponse(path, media_type="application/octet-stream", filename=f"{run_id}.rrd")
 
@@ -194,11 +232,12 @@ async def get_scenario(name: ScenarioName) -> Scenario:
     summary="Start a run of a built-in scenario",
     responses={**_RUN_ERRORS, **responses(404)},
     dependencies=[WriteAccess],
+    openapi_extra=_LIMIT_RULES,
 )
 async def start_builtin_run(
-    runs: RunsDep, metrics: MetricsDep, name: ScenarioName, response: Response
+    runs: RunsDep, metrics: MetricsDep, name: ScenarioName, response: Response, prefix: BaseDep
 ) -> RunStatus:
-    return _start(runs, metrics, _builtin(name), response)
+    return _start(runs, metrics, _builtin(name), response, prefix)
 
 
 def _builtin(name: str) -> Scenario:

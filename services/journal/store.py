@@ -503,22 +503,41 @@ class Journal:
         return Snapshot(str(fp), float(t_s), float(wall_s), bytes(body))
 
     def close(self) -> None:
-        """A last try at what waits in the buffer (``flush``), then close."""
+        """A last try at what waits in the buffer (``flush``), then a checkpoint of the
+        WAL into the ``.sqlite`` file itself (so that the file copied alone holds every
+        table and row), then close. SQLite checkpoints on its own only when the last
+        connection to the file closes, which a reader still open (here in another
+        thread, or the API in another process) prevents."""
         with self._lock:
             if self._pending and not self._closed:
                 self._write_pending()
             self._closed = True
-            if self._writer is not None:
-                self._writer.close()
-                self._writer = None
         with self._snap_lock:
             if self._snap_con is not None:
                 self._snap_con.close()
                 self._snap_con = None
+        with self._lock:
+            if self._writer is not None:
+                self._checkpoint(self._writer)
+                self._writer.close()
+                self._writer = None
         con = getattr(self._local, "con", None)
         if con is not None:
             con.close()
             self._local.con = None
+
+    def _checkpoint(self, con: sqlite3.Connection) -> None:
+        """Every WAL frame into the database file, the WAL truncated; a reader holding an
+        old snapshot may keep it busy (retried for up to a second), a failing disk fail
+        it: either way the rows are safe in the WAL, which SQLite replays at the next open."""
+        for _ in range(20):
+            try:
+                busy = con.execute("PRAGMA wal_checkpoint(TRUNCATE)").fetchone()[0]
+            except sqlite3.Error:
+                return
+            if not busy:
+                return
+            time.sleep(0.05)
 
     def __enter__(self) -> Journal:
         return self

@@ -51,6 +51,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/api.py
 	$(BIN)/python bench/chaos.py
 	$(BIN)/python bench/store.py
+	$(BIN)/python bench/replay.py
 
 bench-quick: $(STAMP)
 	$(BIN)/python bench/simulate.py --quick
@@ -62,6 +63,7 @@ bench-quick: $(STAMP)
 	$(BIN)/python bench/api.py --rounds 1 --seconds 2
 	$(BIN)/python bench/chaos.py --quick
 	$(BIN)/python bench/store.py --quick
+	$(BIN)/python bench/replay.py --quick
 
 clean:
 	rm -rf out .pytest_cache .mypy_cache .ruff_cache

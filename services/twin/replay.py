@@ -210,12 +210,14 @@ class RecordedRun:
 
 
 def recorded_run(store: VoyageStore, run: str | None) -> RecordedRun:
-    """The twin run ``run`` of the store (default: its latest); ReplayError if none."""
+    """The twin run ``run`` of the store (default: its latest), a live twin's or a
+    replay's; ReplayError if none."""
     rows = store.query(
-        "SELECT run, settings, manifest FROM runs WHERE role = 'twin' ORDER BY started_unix_s"
+        "SELECT run, settings, manifest FROM runs WHERE role IN ('twin', 'replay') "
+        "ORDER BY started_unix_s"
     ).to_pylist()
     if not rows:
-        raise ReplayError(f"{store.root}: no twin run in this store (its runs table is empty)")
+        raise ReplayError(f"{store.root}: no twin run in this store (nor a replay's)")
     if run is None:
         chosen = rows[-1]
     else:

@@ -44,6 +44,7 @@ from boiler_twin.serve import (
     SensorsCommand,
     TwinCommand,
 )
+from boiler_twin.tune_cmd import TuneCommand
 
 PROG = "boiler-twin"
 
@@ -106,6 +107,9 @@ class BoilerTwin(BaseSettings):
     )
     report: CliSubCommand[ReportCommand] = Field(
         description="a voyage's diagnosis report: one self-contained HTML file"
+    )
+    tune: CliSubCommand[TuneCommand] = Field(
+        description="PI gains for the governors from the model over scenarios"
     )
     secure: CliSubCommand[SecureCommand] = Field(
         description="a secured zenoh bus: router and client configs, certificates"

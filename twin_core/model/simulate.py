@@ -155,13 +155,8 @@ def simulate(
 ) -> Trajectory:
     """Run a scenario over ``batch`` boilers and return its trajectory."""
     p = plan(scenario, batch, params)
-    if engine not in ("numba", "numpy"):
-        raise ValueError(f"unknown engine {engine!r}; known: numba, numpy")
     with np.errstate(all="ignore"):  # a diverging run is reported below, by name
-        if p.model.linear and engine == "numba":
-            values = _run_linear_compiled(p, progress)
-        else:
-            values = _run_stepwise(p, progress)
+        values = run_plan(p, engine=engine, progress=progress)
     stride = scenario.output_stride
     n_out = values.shape[0]
     time_s: FloatArray = np.arange(n_out, dtype=np.float64) * (stride * scenario.dt_s)
@@ -174,6 +169,16 @@ def simulate(
             f"{f' (boiler {b})' if p.batch > 1 else ''}; check params, initial and inputs"
         )
     return Trajectory(p.model.name, scenario.name, time_s, names, values)
+
+
+def run_plan(p: Plan, *, engine: str = "numba", progress: Progress | None = None) -> FloatArray:
+    """The values (T, b, states + inputs + outputs) of a compiled plan, every output
+    sample; not checked for divergence (``simulate`` does)."""
+    if engine not in ("numba", "numpy"):
+        raise ValueError(f"unknown engine {engine!r}; known: numba, numpy")
+    if p.model.linear and engine == "numba":
+        return _run_linear_compiled(p, progress)
+    return _run_stepwise(p, progress)
 
 
 class SimulationError(ValueError):

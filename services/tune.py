@@ -1,0 +1,199 @@
+"""``boiler-twin tune``: PI gains for a boiler's governors from its (calibrated) model over
+scenarios (twin_core.model.tuning), with the current gains and the SIMC rule as baselines
+in the same run; the tuned scenario files, a table and a before/after plot (docs/tune.md).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dashboards.tuning_plots import write_before_after
+from twin_core.model import scenario as scenarios
+from twin_core.model import tuning
+from twin_core.model.instruments import default_rating
+from twin_core.model.models import get_model
+from twin_core.model.scenario import Scenario
+from twin_core.model.simulate import simulate
+from twin_core.plant.voyage import generate_voyage, steam_schedule
+from twin_core.twin.alarms import builtin_alarm_set
+
+IDENTIFY = {"seed": "load_step_up", "bell_astrom": "steam_valve_step"}
+"""The built-in scenario at steady state each model's SIMC step tests start from."""
+STEAM_INPUT = {"seed": "mu_p", "bell_astrom": "u2"}
+
+
+def voyage_scenario(base: Scenario, seed: int, duration_s: float) -> Scenario:
+    """``base`` (its governors, initial state) with a voyage's steam demand
+    (twin_core.plant.voyage, seed ``seed``, legs shortened to fit) for ``duration_s``."""
+    profile = generate_voyage(np.random.default_rng(seed), duration_s, scale=0.25, start="sea")
+    inputs = {**base.inputs, STEAM_INPUT[base.model]: steam_schedule(profile, base.model)}
+    return base.model_copy(
+        update={
+            "name": f"voyage-{seed}",
+            "description": f"voyage demand (seed {seed}) under {base.name}'s governors",
+            "duration_s": duration_s,
+            "inputs": inputs,
+        }
+    )
+
+
+def resolve(spec: str, model: str | None) -> Scenario:
+    """A scenario by name, file, or ``voyage[:SEED[:SECONDS]]`` (a voyage's demand on the
+    model's steady-state scenario)."""
+    if spec.startswith("voyage"):
+        parts = spec.split(":")
+        try:
+            seed = int(parts[1]) if len(parts) > 1 else 1
+            seconds = float(parts[2]) if len(parts) > 2 else 1800.0
+        except ValueError:
+            raise ValueError(f"--scenario {spec}: expected voyage:SEED:SECONDS") from None
+        base = scenarios.builtin(IDENTIFY[model or "seed"])
+        return voyage_scenario(base, seed, seconds)
+    return scenarios.resolve(spec)
+
+
+def level_limits(model: str) -> tuple[float, float]:
+    """The drum level's low and high alarm set points [mm] of the model's builtin set."""
+    lows: list[float] = []
+    highs: list[float] = []
+    for d in builtin_alarm_set(model).defs:
+        if d.signal in ("level_a", "level_est") and d.kind == "process":
+            (lows if d.comparison in ("<", "<=") else highs).append(d.setpoint)
+    if not lows or not highs:
+        raise ValueError(f"the {model} alarm set has no low and high level alarms")
+    return float(max(lows)), float(min(highs))  # the first alarms either side
+
+
+def params_file(path: Path | None, boiler: str | None) -> dict[str, float]:
+    """Coefficients: ``{"k": 0.9}``, ``{"params": {...}}``, or a calibration's result
+    (``{"boilers": {"aurora/b1": {"params": {...}}}}``: ``boiler`` picks one)."""
+    if path is None:
+        return {}
+    try:
+        doc: Any = json.loads(path.read_text())
+    except OSError as err:
+        raise ValueError(f"--params {path}: {err.strerror or err}") from None
+    except ValueError as err:
+        raise ValueError(f"--params {path}: not JSON: {err}") from None
+    if isinstance(doc, dict) and isinstance(doc.get("boilers"), dict):
+        boilers = doc["boilers"]
+        if boiler is None:
+            if len(boilers) != 1:
+                raise ValueError(
+                    f"--params {path}: holds {len(boilers)} boilers; --boiler picks one"
+                )
+            boiler = next(iter(boilers))
+        if boiler not in boilers:
+            raise ValueError(
+                f"--params {path}: no boiler {boiler!r}; boilers: {', '.join(boilers)}"
+            )
+        doc = boilers[boiler]
+    doc = doc.get("params", doc) if isinstance(doc, dict) else doc
+    if not isinstance(doc, dict) or not all(
+        isinstance(v, int | float) and not isinstance(v, bool) for v in doc.values()
+    ):
+        raise ValueError(f'--params {path}: expected an object of numbers, e.g. {{"k": 0.9}}')
+    return {str(k): float(v) for k, v in doc.items()}
+
+
+@dataclass(frozen=True)
+class TuneOutputs:
+    result: tuning.TuningResult
+    table: list[dict[str, Any]]
+    files: list[Path]
+    sensitivity: dict[str, dict[str, float]]
+
+
+def run(
+    specs: list[str],
+    out_dir: Path,
+    *,
+    params: dict[str, float],
+    spread: float = 0.05,
+    draws: int = 20,
+    maxiter: int = 40,
+    seed: int = 0,
+) -> TuneOutputs:
+    """Tune over the scenarios ``specs``; write DIR/tuned-*.json, DIR/tuning.json and
+    DIR/before_after.png."""
+    first = resolve(specs[0], None)
+    chosen = [first] + [resolve(s, first.model) for s in specs[1:]]
+    model = get_model(first.model)
+    model.param_set().with_overrides(params, model.param_specs)  # names a wrong coefficient
+    rating = default_rating(first.model)
+    spec = tuning.TuningSpec(
+        scenarios=tuple(chosen),
+        params=params,
+        rating=rating,
+        level_limits_mm=level_limits(first.model),
+    )
+    identify = scenarios.builtin(IDENTIFY[first.model])
+    result = tuning.tune(spec, identify=identify, seed=seed, maxiter=maxiter)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    gains = {"current": result.current, "tuned": result.tuned}
+    if result.simc is not None:
+        gains["simc"] = result.simc
+    table = []
+    for name, g in gains.items():
+        sc = result.scores[name]
+        for k, s in enumerate(chosen):
+            table.append(
+                {
+                    "gains": name,
+                    "scenario": s.name,
+                    **{f"{i}_kp": float(g.kp[j]) for j, i in enumerate(g.inputs)},
+                    **{f"{i}_ki": float(g.ki[j]) for j, i in enumerate(g.inputs)},
+                    **{f"{i}_iae": float(sc.iae[0, k, j]) for j, i in enumerate(g.inputs)},
+                    **{f"{i}_travel": float(sc.travel[0, k, j]) for j, i in enumerate(g.inputs)},
+                    **{
+                        f"{i}_overshoot": float(sc.overshoot[0, k, j])
+                        for j, i in enumerate(g.inputs)
+                    },
+                    "level_min_mm": float(sc.level_min_mm[0, k]),
+                    "level_max_mm": float(sc.level_max_mm[0, k]),
+                    "cost": result.costs[name],
+                }
+            )
+    rng = np.random.default_rng(seed + 1)
+    nominal = model.param_set().with_overrides(params, model.param_specs).values
+    drawn = {n: float(v) * np.exp(rng.normal(0.0, spread, draws)) for n, v in nominal.items()}
+    sens = {}
+    for name in ("current", "tuned"):
+        fig = tuning.sensitivity(spec, gains[name], drawn)
+        sens[name] = {
+            "relative_iae_median": float(np.median(fig["relative_iae"])),
+            "relative_iae_p90": float(np.quantile(fig["relative_iae"], 0.9)),
+            "level_margin_min_mm": float(fig["level_margin_mm"].min()),
+            "violated": int(fig["violated"].sum()),
+            "draws": draws,
+        }
+    files = []
+    for s in chosen:
+        path = out_dir / f"tuned-{s.name}.json"
+        tuned = tuning.with_gains(s, result.tuned)
+        path.write_text(tuned.model_dump_json(by_alias=True, exclude_none=True, indent=1))
+        files.append(path)
+    runs = [
+        {name: simulate(tuning.with_gains(s, g), params={k: np.array(v) for k, v in params.items()})
+         for name, g in gains.items()}
+        for s in chosen
+    ]  # fmt: skip
+    files.append(write_before_after(runs, rating, out_dir / "before_after.png", first.model))
+    doc = {
+        "model": first.model,
+        "params": params,
+        "gains": {k: v.as_dict() for k, v in gains.items()},
+        "simc_fits": result.simc_fits,
+        "costs": result.costs,
+        "evaluations": result.evaluations,
+        "table": table,
+        "sensitivity": {"spread": spread, **sens},
+    }
+    (out_dir / "tuning.json").write_text(json.dumps(doc, indent=1))
+    files.append(out_dir / "tuning.json")
+    return TuneOutputs(result, table, files, sens)

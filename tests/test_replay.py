@@ -41,7 +41,8 @@ def replayed(demo: Path, tmp_path_factory: pytest.TempPathFactory) -> ReplaySumm
     return replay(demo, tmp_path_factory.mktemp("replay"))
 
 
-STATE_COLUMNS = ("drum_pressure", "drum_level", "d_leak", "d_leak_std", "phi_k", "g_fuel_std")
+STATE_COLUMNS = ("drum_pressure", "drum_level", "d_leak", "d_leak_std", "phi_k", "g_fuel_std",
+                 "process_leak_pct", "process_leak_fit_pct")  # fmt: skip
 
 
 def _states(root: Path, role: str) -> dict[str, np.ndarray]:

@@ -90,6 +90,10 @@ def test_a_demo_run_keeps_its_samples_states_forecasts_alarms_and_faults(tmp_pat
     for col in ("d_leak", "d_leak_std", "drum_pressure", "drum_pressure_std", "drum_level"):
         assert col in st.column_names
     assert (st.column("drum_pressure_std").to_numpy() > 0).all()
+    # with the diagnoses' condition values: the leak isolated on b2 (null before judged)
+    leak = st.column("process_leak_pct").to_numpy(zero_copy_only=False)
+    assert np.nanmax(leak) >= 4.0 and np.isnan(leak[0])
+    assert "process_unexplained_pct" in st.column_names and "feed_valve_error" in st.column_names
 
     # forecasts as issued: six signals per issue, curves over the lead time
     fc = store.query("SELECT * FROM forecasts")

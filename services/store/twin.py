@@ -23,12 +23,33 @@ from services.store.writer import StoreWriter
 from twin_core.model.rating import SIGNALS
 from twin_core.model.rating import UNITS as SIGNAL_UNITS
 from twin_core.model.terms import FloatArray
+from twin_core.twin.diagnostics.common import COLUMN
 from twin_core.twin.estimation import Estimate
 from twin_core.twin.stream import CODES
 
 if TYPE_CHECKING:
     from services.bus.schemas import AlarmEvent
     from twin_core.twin.forecast import Forecast
+
+DIAGNOSES: tuple[str, ...] = (
+    "process.leak_pct",
+    "process.feed_loss_pct",
+    "process.fuel_loss_pct",
+    "process.fouling_pct_h",
+    "process.leak_fit_pct",
+    "process.feed_loss_fit_pct",
+    "process.fuel_loss_fit_pct",
+    "process.unexplained_pct",
+    "fuel_valve.error",
+    "feed_valve.error",
+)
+"""The diagnostics' condition values a state row carries (docs/alarms.md names each)."""
+
+
+def diagnosis_column(condition: str) -> str:
+    """A condition's column in ``states``: ``process.leak_pct`` → ``process_leak_pct``."""
+    return condition.replace(".", "_")
+
 
 _I32 = pa.int32()
 _SIGNAL_NAMES = pa.array(list(SIGNALS))
@@ -113,9 +134,12 @@ class TwinStore:
         e: Estimate,
         engineering: Mapping[str, tuple[FloatArray, FloatArray]],
         status: Sequence[str],
+        held: FloatArray | None = None,
     ) -> None:
         """The states of the boilers ``due`` (row r of ``e`` and ``engineering`` is
-        boiler ``due[r]``), every variable's mean and std in a column of its own."""
+        boiler ``due[r]``), every variable's mean and std in a column of its own;
+        ``held`` (len(due), conditions): the diagnostics' last condition values
+        (``TwinState.held``), of which the ``DIAGNOSES`` are kept."""
         n = len(due)
         cols: dict[str, Any] = {"t_s": t_s, "model": [model] * n, "status": list(status)}
         std = e.std
@@ -123,6 +147,10 @@ class TwinStore:
             cols[name], cols[f"{name}_std"] = e.mean[:, k], std[:, k]
         for name, (m, s) in engineering.items():
             cols[name], cols[f"{name}_std"] = m, s
+        if held is not None:
+            for cond in DIAGNOSES:
+                values = held[:, COLUMN[cond]]
+                cols[diagnosis_column(cond)] = pa.array(values, pa.float64(), from_pandas=True)
         self.writer.append("states", self.parts[due], cols)
 
     def forecasts(

@@ -40,6 +40,7 @@ from services.twin.pacing import (
 from services.twin.publishing import (
     AlarmPublisher,
     Publisher,
+    publish_feed_changes,
     publish_forecasts,
     publish_states,
     to_event,
@@ -52,7 +53,6 @@ from services.twin.storage import open_twin_store
 from services.twin.watchdog import FeedWatch
 from twin_core.model.rating import SIGNALS
 from twin_core.twin.fleet import FleetTwin, TwinConfig
-from twin_core.twin.step import COMM_LOSS
 from twin_core.twin.stream import EVENTS
 
 FIFO_CAPACITY = 1_000
@@ -402,13 +402,7 @@ class TwinLoop:
         with self.lock:
             trs = self.twin.watch(silent, journal_fault, clock if np.isfinite(clock) else 0.0)
             self.alarms(trs)
-        changed = sorted({tr.boiler for tr in trs if tr.alarm == COMM_LOSS})
-        if changed:
-            idx = np.array(changed, dtype=np.int64)
-            forced = np.full(len(self.boilers), -np.inf)  # published whatever their time
-            publish_states(
-                self.twin, self.pub, idx, 0.0, forced, self.recorder, self.recorded, self.store
-            )
+        publish_feed_changes(self.twin, self.pub, trs, self.recorder, self.recorded, self.store)
 
     def _close(self) -> None:
         self.quiet.set()  # a forecast under way goes on without waiting for the loop

@@ -32,6 +32,7 @@ from twin_core.twin.estimation import Estimate
 from twin_core.twin.fleet import FleetTwin, LimitSpec
 from twin_core.twin.forecast import Forecast as CoreForecast
 from twin_core.twin.forecast import engineering_bands
+from twin_core.twin.step import COMM_LOSS
 
 if TYPE_CHECKING:  # types only: the recording (rerun) and the journal are the caller's
     from dashboards.live import TwinRecorder
@@ -312,9 +313,27 @@ def publish_states(
         docs = state_documents(t[due], twin.model, rows, e, eng, due_status, ages[due])
         pub.states_out(due, docs)
     if store is not None:
-        store.states(t[due], due, twin.model.name, e, eng, due_status)
+        store.states(t[due], due, twin.model.name, e, eng, due_status, twin.value.held[due])
     if recorder is not None:
         recorder.states(recorded, twin, due, e, eng, due_status)
+
+
+def publish_feed_changes(
+    twin: FleetTwin,
+    pub: Publisher | None,
+    trs: Sequence[Transition],
+    recorder: TwinRecorder | None,
+    recorded: list[BoilerId],
+    store: TwinStore | None = None,
+) -> None:
+    """The states of the boilers whose COMM_LOSS changed in ``trs``, whatever their time:
+    their new status (no round would publish them while their gateway is silent)."""
+    changed = sorted({tr.boiler for tr in trs if tr.alarm == COMM_LOSS})
+    if not changed:
+        return
+    idx = np.array(changed, dtype=np.int64)
+    forced = np.full(twin.n, -np.inf)
+    publish_states(twin, pub, idx, 0.0, forced, recorder, recorded, store)
 
 
 def publish_forecasts(

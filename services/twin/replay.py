@@ -57,7 +57,12 @@ from services.twin import replay_csv
 from services.twin.groups import groups_of
 from services.twin.intake import Intake, Item, record_samples
 from services.twin.loop import twin_config
-from services.twin.publishing import AlarmPublisher, publish_forecasts, publish_states
+from services.twin.publishing import (
+    AlarmPublisher,
+    publish_feed_changes,
+    publish_forecasts,
+    publish_states,
+)
 from services.twin.report import fleet_clock
 from services.twin.settings import TwinSettings
 from services.twin.storage import open_twin_store
@@ -207,13 +212,15 @@ class RecordedRun:
     run: str
     settings: dict[str, Any]
     manifest: dict[str, Any] | None
+    ended_unix_s: float | None = None
 
 
 def recorded_run(store: VoyageStore, run: str | None) -> RecordedRun:
     """The twin run ``run`` of the store (default: its latest), a live twin's or a
     replay's; ReplayError if none."""
     rows = store.query(
-        "SELECT run, settings, manifest FROM runs WHERE role IN ('twin', 'replay') "
+        "SELECT run, settings, manifest, ended_unix_s FROM runs "
+        "WHERE role IN ('twin', 'replay') "
         "ORDER BY started_unix_s"
     ).to_pylist()
     if not rows:
@@ -227,7 +234,8 @@ def recorded_run(store: VoyageStore, run: str | None) -> RecordedRun:
             raise ReplayError(f"{store.root}: no twin run {run!r}; runs: {known}")
         chosen = matching[0]
     manifest = orjson.loads(chosen["manifest"]) if chosen["manifest"] else None
-    return RecordedRun(chosen["run"], orjson.loads(chosen["settings"]), manifest)
+    ended = chosen["ended_unix_s"]
+    return RecordedRun(chosen["run"], orjson.loads(chosen["settings"]), manifest, ended)
 
 
 def replay_settings(rec: RecordedRun, out_dir: Path, o: Overrides, run_id: str) -> TwinSettings:
@@ -444,7 +452,8 @@ class GroupReplay:
             self.next_forecast = clock + s.forecast_every_s
 
     def watch(self, wall_s: float) -> None:
-        """The feed watch at recorded wall time ``wall_s``, every ``watch_every_s``."""
+        """The feed watch at recorded wall time ``wall_s``, every ``watch_every_s``, and
+        the states of boilers whose feed was lost or is back, as live."""
         if self.feed is None or wall_s < self.next_watch:
             return
         self.next_watch = wall_s + self.settings.watch_every_s
@@ -454,10 +463,15 @@ class GroupReplay:
         )
         self.alarms(trs)
         self.result.transitions += len(trs)
+        publish_feed_changes(self.twin, None, trs, self.recorder, self.recorded, self.store)
 
-    def finish(self) -> list[str]:
-        """The last round out and diagnosed, as a live loop stops; the store closed."""
+    def finish(self, ended_wall_s: float | None = None) -> list[str]:
+        """The last round out and diagnosed, as a live loop stops (``ended_wall_s``: when
+        the live run ended, its feed watch's last look); the store closed."""
         self.step(skipped=True)
+        if ended_wall_s is not None and np.isfinite(ended_wall_s):
+            self.next_watch = -np.inf
+            self.watch(ended_wall_s)
         self.result.sensor_time_s = max(0.0, fleet_clock(self.twin))
         self.alarms.close()
         return self.store.close() if self.store is not None else []
@@ -635,7 +649,7 @@ def _replay_store(
             for g in groups:
                 gs = settings.model_copy(update={"vessel": g.vessel, "model": g.model})
                 loop = GroupReplay(gs, g, recorder, names[: settings.record_boilers], src, out)
-                summary.warnings += _replay_group(store, rec.run, loop)
+                summary.warnings += _replay_group(store, rec.run, loop, rec.ended_unix_s)
                 summary.groups.append(loop.result)
         finally:
             if recorder is not None:
@@ -647,7 +661,9 @@ def _replay_store(
         store.close()
 
 
-def _replay_group(store: VoyageStore, run: str, loop: GroupReplay) -> list[str]:
+def _replay_group(
+    store: VoyageStore, run: str, loop: GroupReplay, ended_wall_s: float | None
+) -> list[str]:
     names = list(loop.group.boilers)
     previous: int | None = None
     for rnd, wall, batch, sources in batches(
@@ -659,7 +675,7 @@ def _replay_group(store: VoyageStore, run: str, loop: GroupReplay) -> list[str]:
         loop.source_names = sources
         loop.watch(wall)
         loop.offer(batch, wall)
-    return loop.finish()
+    return loop.finish(ended_wall_s)
 
 
 def transitions_of(store: VoyageStore, run: str) -> list[dict[str, Any]]:

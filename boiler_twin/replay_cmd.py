@@ -36,8 +36,8 @@ class ReplayCommand(BaseModel):
     )
     alarms: Path | None = Field(default=None, description="an alarm set file for every boiler")
     manifest: Path | None = Field(default=None, description="another fleet manifest")
-    set_: list[str] = Field(
-        default_factory=list,
+    set_: tuple[str, ...] = Field(
+        default=(),
         alias="set",
         description="twin settings changed, FIELD=VALUE (e.g. lateness_s=0.5); repeatable",
     )

@@ -7,6 +7,8 @@ from pathlib import Path
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from boiler_twin.errors import CliError
+
 
 class TuneCommand(BaseModel):
     """Chooses PI gains for a boiler's governors on its model (nominal, or calibrated
@@ -18,8 +20,8 @@ class TuneCommand(BaseModel):
 
     model_config = ConfigDict(extra="forbid", validate_by_name=True)
 
-    scenario: list[str] = Field(
-        default_factory=lambda: ["paper", "voyage:1:1800"],
+    scenario: tuple[str, ...] = Field(
+        default=("paper", "voyage:1:1800"),
         description="scenarios: built-in names, files, or voyage:SEED:SECONDS; repeatable",
     )
     out: Path = Field(description="output directory (created)")
@@ -37,6 +39,8 @@ class TuneCommand(BaseModel):
     def cli_cmd(self) -> None:
         from services.tune import params_file, run
 
+        if self.boiler is not None and self.params is None:
+            raise CliError("--boiler picks a boiler of a calibration's --params; give --params")
         params = params_file(self.params, self.boiler)
         o = run(
             self.scenario,
@@ -47,21 +51,19 @@ class TuneCommand(BaseModel):
             maxiter=self.maxiter,
             seed=self.seed,
         )
-        print(f"tuned {', '.join(o.result.current.inputs)} in {o.result.evaluations} runs")
-        inputs = o.result.current.inputs
-        head = ["gains", "scenario", *(f"{i}_iae" for i in inputs), "level_min_mm",
-                "level_max_mm", *(f"{i}_travel" for i in inputs), "cost"]  # fmt: skip
-        print("  " + "  ".join(f"{h:>14}" for h in head))
+        r = o.result
+        print(f"tuned {', '.join(r.current.inputs)} in {r.evaluations} runs")
+        head = [k for k in o.table[0] if not k.endswith(")")]
+        print("  " + " | ".join(head))
         for row in o.table:
-            cells = [f"{row[h]:>14.3f}" if isinstance(row[h], float) else f"{row[h]:>14}"
-                     for h in head]  # fmt: skip
-            print("  " + "  ".join(cells))
-        gains = {"current": o.result.current, "simc": o.result.simc, "tuned": o.result.tuned}
-        for name, g in gains.items():
+            print("  " + " | ".join(_cell(row[h]) for h in head))
+        for name, g in (("current", r.current), ("simc", r.simc), ("tuned", r.tuned)):
             if g is not None:
                 text = ", ".join(f"{i} kp {p:.4g} ki {k:.4g}" for i, p, k in
                                  zip(g.inputs, g.kp, g.ki, strict=True))  # fmt: skip
-                print(f"  {name}: {text}")
+                print(f"  {name}: {text} (score {r.costs[name]:.3f}; current 1)")
+        for line in r.edges:
+            print(f"  warning: {line}")
         for name, s in o.sensitivity.items():
             print(
                 f"  sensitivity ({s['draws']} draws, σ {self.spread:g}): {name} IAE "
@@ -71,3 +73,7 @@ class TuneCommand(BaseModel):
             )
         for f in o.files:
             print(f"  {f}")
+
+
+def _cell(v: object) -> str:
+    return f"{v:.3g}" if isinstance(v, float) else str(v)

@@ -6,6 +6,7 @@ in the same run; the tuned scenario files, a table and a before/after plot (docs
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -15,9 +16,10 @@ import numpy as np
 from dashboards.tuning_plots import write_before_after
 from twin_core.model import scenario as scenarios
 from twin_core.model import tuning
-from twin_core.model.instruments import default_rating
+from twin_core.model.instruments import default_rating, default_specs
 from twin_core.model.models import get_model
-from twin_core.model.scenario import Scenario
+from twin_core.model.rating import to_model
+from twin_core.model.scenario import Pid, Scenario, evaluate_schedule, measured_of
 from twin_core.model.simulate import simulate
 from twin_core.plant.voyage import generate_voyage, steam_schedule
 from twin_core.twin.alarms import builtin_alarm_set
@@ -27,11 +29,31 @@ IDENTIFY = {"seed": "load_step_up", "bell_astrom": "steam_valve_step"}
 STEAM_INPUT = {"seed": "mu_p", "bell_astrom": "u2"}
 
 
+HOLD_S = 60.0
+"""A voyage scenario holds its base's steady demand this long, then ramps to the voyage
+over as long again: it starts at steady state, not with a load its valves are not at."""
+
+
 def voyage_scenario(base: Scenario, seed: int, duration_s: float) -> Scenario:
-    """``base`` (its governors, initial state) with a voyage's steam demand
-    (twin_core.plant.voyage, seed ``seed``, legs shortened to fit) for ``duration_s``."""
-    profile = generate_voyage(np.random.default_rng(seed), duration_s, scale=0.25, start="sea")
-    inputs = {**base.inputs, STEAM_INPUT[base.model]: steam_schedule(profile, base.model)}
+    """``base`` (its governors, its steady initial state and demand) with a voyage's steam
+    demand (twin_core.plant.voyage, seed ``seed``, legs shortened ×0.25, from sea) after
+    ``HOLD_S`` of the base's demand and a ramp of as long, ``duration_s`` in all."""
+    steam = STEAM_INPUT[base.model]
+    spec = base.inputs[steam]
+    assert not isinstance(spec, Pid)
+    start = float(evaluate_schedule(spec, np.zeros(1), base.dt_s)[0])
+    lead = 2 * HOLD_S
+    profile = generate_voyage(
+        np.random.default_rng(seed), duration_s - lead, scale=0.25, start="sea"
+    )
+    table = steam_schedule(profile, base.model)
+    table = table.model_copy(
+        update={
+            "times_s": [0.0, HOLD_S, *(t + lead for t in table.times_s)],
+            "values": [start, start, *table.values],
+        }
+    )
+    inputs = {**base.inputs, steam: table}
     return base.model_copy(
         update={
             "name": f"voyage-{seed}",
@@ -69,6 +91,26 @@ def level_limits(model: str) -> tuple[float, float]:
     return float(max(lows)), float(min(highs))  # the first alarms either side
 
 
+MEASURED_BY = {"phi_k": "drum_pressure", "x1": "drum_pressure", "phi_y": "level_a", "y3": "level_a"}
+"""The transmitter that measures each governed variable."""
+
+
+def sensor_noise(scenario: Scenario) -> dict[str, float]:
+    """Each governor's transmitter noise (1σ) in the model's units of its variable."""
+    model = get_model(scenario.model)
+    rating = default_rating(scenario.model)
+    specs = {sp.signal: sp for sp in default_specs(rating)}
+    out = {}
+    for name in tuning.governed(scenario):
+        signal = MEASURED_BY.get(measured_of(scenario, name))
+        if signal is None:
+            continue
+        sigma = np.array([0.0, specs[signal].noise_std])
+        a, b = to_model(model, rating, signal, sigma)
+        out[name] = abs(float(b - a))
+    return out
+
+
 def params_file(path: Path | None, boiler: str | None) -> dict[str, float]:
     """Coefficients: ``{"k": 0.9}``, ``{"params": {...}}``, or a calibration's result
     (``{"boilers": {"aurora/b1": {"params": {...}}}}``: ``boiler`` picks one)."""
@@ -101,6 +143,37 @@ def params_file(path: Path | None, boiler: str | None) -> dict[str, float]:
     return {str(k): float(v) for k, v in doc.items()}
 
 
+UNITS = {"drum_pressure": ("pressure", "bar·s"), "level_a": ("level", "mm·s")}
+
+
+def _row(
+    name: str,
+    g: tuning.Gains,
+    sc: tuning.Scores,
+    k: int,
+    scenario: Scenario,
+    first: Scenario,
+    spec: tuning.TuningSpec,
+    cost: float,
+) -> dict[str, Any]:
+    """One row of the table: a set of gains on one scenario, each governor's figures
+    named after the variable it governs (pressure, level) with their units."""
+    row: dict[str, Any] = {"gains": name, "scenario": scenario.name, "cost": cost}
+    noise = tuning.valve_noise(spec, g.kp[None], g.inputs)[0]
+    for j, inp in enumerate(g.inputs):
+        var, _ = UNITS.get(MEASURED_BY.get(measured_of(first, inp), ""), (inp, ""))
+        row[f"{var}_kp ({inp})"] = float(g.kp[j])
+        row[f"{var}_ki ({inp})"] = float(g.ki[j])
+        row[f"{var}_iae"] = float(sc.iae[0, k, j])
+        row[f"{var}_overshoot_pct"] = 100 * float(sc.overshoot[0, k, j])
+        row[f"{var}_valve_travel"] = float(sc.travel[0, k, j])
+        row[f"{var}_valve_max_rate_pct_s"] = 100 * float(sc.max_rate[0, k, j])
+        row[f"{var}_valve_noise_pct"] = 100 * float(noise[j])
+    row["level_min_mm"] = float(sc.level_min_mm[0, k])
+    row["level_max_mm"] = float(sc.level_max_mm[0, k])
+    return row
+
+
 @dataclass(frozen=True)
 class TuneOutputs:
     result: tuning.TuningResult
@@ -110,7 +183,7 @@ class TuneOutputs:
 
 
 def run(
-    specs: list[str],
+    specs: Sequence[str],
     out_dir: Path,
     *,
     params: dict[str, float],
@@ -131,6 +204,7 @@ def run(
         params=params,
         rating=rating,
         level_limits_mm=level_limits(first.model),
+        sensor_std=sensor_noise(first),
     )
     identify = scenarios.builtin(IDENTIFY[first.model])
     result = tuning.tune(spec, identify=identify, seed=seed, maxiter=maxiter)
@@ -138,27 +212,11 @@ def run(
     gains = {"current": result.current, "tuned": result.tuned}
     if result.simc is not None:
         gains["simc"] = result.simc
-    table = []
-    for name, g in gains.items():
-        sc = result.scores[name]
-        for k, s in enumerate(chosen):
-            table.append(
-                {
-                    "gains": name,
-                    "scenario": s.name,
-                    **{f"{i}_kp": float(g.kp[j]) for j, i in enumerate(g.inputs)},
-                    **{f"{i}_ki": float(g.ki[j]) for j, i in enumerate(g.inputs)},
-                    **{f"{i}_iae": float(sc.iae[0, k, j]) for j, i in enumerate(g.inputs)},
-                    **{f"{i}_travel": float(sc.travel[0, k, j]) for j, i in enumerate(g.inputs)},
-                    **{
-                        f"{i}_overshoot": float(sc.overshoot[0, k, j])
-                        for j, i in enumerate(g.inputs)
-                    },
-                    "level_min_mm": float(sc.level_min_mm[0, k]),
-                    "level_max_mm": float(sc.level_max_mm[0, k]),
-                    "cost": result.costs[name],
-                }
-            )
+    table = [
+        _row(name, g, result.scores[name], k, sc_, first, spec, result.costs[name])
+        for name, g in gains.items()
+        for k, sc_ in enumerate(chosen)
+    ]
     rng = np.random.default_rng(seed + 1)
     nominal = model.param_set().with_overrides(params, model.param_specs).values
     drawn = {n: float(v) * np.exp(rng.normal(0.0, spread, draws)) for n, v in nominal.items()}
@@ -189,6 +247,8 @@ def run(
         "params": params,
         "gains": {k: v.as_dict() for k, v in gains.items()},
         "simc_fits": result.simc_fits,
+        "units": {"pressure_iae": "bar·s", "level_iae": "mm·s", "valve_travel": "travel"},
+        "edges": result.edges,
         "costs": result.costs,
         "evaluations": result.evaluations,
         "table": table,

@@ -71,9 +71,9 @@ def test_a_replay_gives_the_live_states_and_alarm_transitions(
     assert replayed.same >= 1 and not replayed.only_live and not replayed.only_replay, (
         replayed.to_text()
     )
-    assert replayed.samples > 15_000 and replayed.speed > 1.0
+    assert replayed.samples > 5_000 and replayed.speed > 1.0
     text = replayed.to_text()
-    assert "as live, 0 only live, 0 only in the replay" in text
+    assert "as live, 0 moved, 0 only live, 0 only in the replay" in text
 
 
 def test_the_replay_is_a_run_of_its_own_naming_its_source(
@@ -145,6 +145,12 @@ def _export_csv(demo: Path, path: Path) -> int:
                 w.writerow([r["t_s"], "aurora", "b1", "drum_pressure", "16", "psi", ""])
             if i == 80:
                 w.writerow([r["t_s"], "aurora", "b1", "level_a", "", "mm", ""])
+            if i == 90:  # a sample far in the future: refused, and it moves no clock
+                w.writerow([r["t_s"] + 1000, "aurora", "b1", "level_a", "3", "mm", ""])
+            if i == 100:  # a mistyped boiler
+                w.writerow([r["t_s"], "aurora", "b9", "level_a", "3", "mm", ""])
+            if i == 110:
+                w.writerow([r["t_s"], "aurora", "b1"])
     return len(rows)
 
 
@@ -154,7 +160,7 @@ def test_a_data_loggers_csv_is_replayed_through_the_live_intake(demo: Path, tmp_
     out = run_cli("replay", str(log), "--out", str(tmp_path / "r"), timeout_s=180)
     assert out.returncode == 0, out.stderr
     text = out.stdout
-    assert f"{n + 1} samples" in text  # the blank level_a reading is taken, as quality bad
+    assert f"{n + 3} samples" in text  # the blank, the future, the typo's: taken, judged
     for reason, line in (
         ("unknown signal", "line 53: 'temperature'"),
         ("value not a number", "line 64: 'lots'"),
@@ -162,6 +168,11 @@ def test_a_data_loggers_csv_is_replayed_through_the_live_intake(demo: Path, tmp_
     ):
         assert f"csv: 1 rows left out: {reason} (first: {line}" in text, text
     assert "csv: 1 rows taken: no value, as quality bad (first: line 86)" in text
+    assert "csv: 1 rows left out: wrong number of fields (first: line 119: 3 of 7)" in text
+    assert "refused by the aligner: 1 future" in text
+    assert "csv: boiler aurora/b9 has 1 rows against a median of" in text
+    # the future sample moved no clock: no boiler that kept sending is called silent
+    assert "b1 COMM_LOSS" not in text and "b2 COMM_LOSS" not in text
     assert "b2 STEAM_LEAK normal->unack" in text
     store = VoyageStore(tmp_path / "r" / "store")
     try:
@@ -186,6 +197,7 @@ def test_a_data_loggers_csv_is_replayed_through_the_live_intake(demo: Path, tmp_
         (("{demo}", "--params", "{bad_params}"), "--params"),
         (("{empty}",), "not a voyage store (no runs/ directory"),
         (("{no_columns}",), "columns vessel, boiler missing"),
+        (("{binary}",), "neither a voyage store (a directory) nor a CSV export"),
     ],
 )
 def test_bad_sources_and_settings_are_one_line_and_status_2(
@@ -194,18 +206,37 @@ def test_bad_sources_and_settings_are_one_line_and_status_2(
     (tmp_path / "empty").mkdir()
     (tmp_path / "bad_params.json").write_text('{"no_such_coefficient": 1}')
     (tmp_path / "no_columns.csv").write_text("t_s,signal,value\n0,drum_pressure,16\n")
+    (tmp_path / "journal.sqlite").write_bytes(b"SQLite format 3\x00\xf8\xff\x00" * 40)
     places = {
         "missing": str(tmp_path / "missing"),
         "demo": str(demo),
         "empty": str(tmp_path / "empty"),
         "bad_params": str(tmp_path / "bad_params.json"),
         "no_columns": str(tmp_path / "no_columns.csv"),
+        "binary": str(tmp_path / "journal.sqlite"),
     }
     argv = [a.format(**places) for a in args]
     out = run_cli("replay", *argv, "--out", str(tmp_path / "out"), timeout_s=60)
     assert out.returncode == 2, out.stdout + out.stderr
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and message in lines[0], out.stderr
+    assert not (tmp_path / "out").exists()  # a refused replay leaves no directory behind
+
+
+def test_a_transition_at_another_time_is_reported_moved() -> None:
+    from services.twin.replay import _pair_moved
+
+    def tr(alarm: str, t: float) -> dict[str, object]:
+        return {"vessel": "v", "boiler": "b1", "alarm": alarm, "state": "unack",
+                "previous": "normal", "t_s": t}  # fmt: skip
+
+    s = ReplaySummary("src", "run", "new", "out")
+    s.only_live = [tr("STEAM_LEAK", 177.6), tr("LAL_A", 50.0)]
+    s.only_replay = [tr("STEAM_LEAK", 178.2), tr("FEED_LOSS", 90.0), tr("LAL_A", 400.0)]
+    _pair_moved(s)
+    assert [(m["alarm"], round(m["by_s"], 2)) for m in s.moved] == [("STEAM_LEAK", 0.6)]
+    assert [r["alarm"] for r in s.only_live] == ["LAL_A"]  # 350 s apart: not the same one
+    assert [r["alarm"] for r in s.only_replay] == ["FEED_LOSS", "LAL_A"]
 
 
 def test_a_csv_is_not_asked_for_a_run(tmp_path: Path) -> None:

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from services.tune import level_limits, resolve
+from services.tune import level_limits, resolve, sensor_noise
 from tests.processes import run_cli
 from twin_core.model import scenario as sc
 from twin_core.model import tuning
@@ -32,7 +32,7 @@ def test_a_first_order_step_response_is_fitted(k: float, tau: float, theta: floa
     t = np.linspace(0, 200, 2001)
     y = k * 0.05 * np.where(t > theta, 1 - np.exp(-(t - theta) / tau), 0.0)
     f = tuning._fit(t, y, 0.05)
-    assert f["kind"] == 0.0
+    assert f["kind"] == "foptd"
     assert f["k"] == pytest.approx(k, rel=1e-3) and f["tau_s"] == pytest.approx(tau, rel=1e-2)
     assert f["theta_s"] == pytest.approx(theta, abs=0.05)
 
@@ -41,24 +41,32 @@ def test_an_integrating_step_response_is_fitted() -> None:
     t = np.linspace(0, 100, 1001)
     y = 0.03 * 0.05 * np.maximum(t - 2.0, 0.0)
     f = tuning._fit(t, y, 0.05)
-    assert f["kind"] == 1.0 and f["k"] == pytest.approx(0.03, rel=1e-3)
+    assert f["kind"] == "integrating" and f["k"] == pytest.approx(0.03, rel=1e-3)
     assert f["theta_s"] == pytest.approx(2.0, abs=0.05)
 
 
 def test_the_search_beats_the_current_gains_within_its_constraints() -> None:
     scenario = sc.builtin("load_step_up")
-    spec = tuning.TuningSpec(scenarios=(scenario,), level_limits_mm=level_limits("seed"))
+    spec = tuning.TuningSpec(
+        scenarios=(scenario,),
+        level_limits_mm=level_limits("seed"),
+        sensor_std=sensor_noise(scenario),
+    )
     r = tuning.tune(spec, identify=scenario, maxiter=6, popsize=6)
     assert r.costs["tuned"] < 0.8 * r.costs["current"]
     cur, new = r.scores["current"], r.scores["tuned"]
-    assert (new.iae < cur.iae).all()
+    assert (new.iae / cur.iae).mean() < 0.8  # the mean relative IAE, as the score weighs it
     assert (new.travel <= spec.max_travel_ratio * cur.travel + 1e-9).all()
+    # the transmitters' noise through kp: at most 5 % of a valve's travel (1σ)
+    assert (tuning.valve_noise(spec, r.tuned.kp[None], r.tuned.inputs) <= 0.05 + 1e-9).all()
+    assert sensor_noise(scenario)["mu_v"] == pytest.approx(4.0 / 500.0)
     lo, hi = spec.level_limits_mm
     assert new.level_min_mm.min() >= lo + spec.level_margin_mm
     assert new.level_max_mm.max() <= hi - spec.level_margin_mm
     assert r.simc is not None and (r.simc.kp > 0).all() and (r.simc.ki > 0).all()
     # the feed loop integrates (level), the fuel loop settles (pressure)
-    assert r.simc_fits["mu_v"]["kind"] == 1.0 and r.simc_fits["mu_g"]["kind"] == 0.0
+    assert r.simc_fits["mu_v"]["kind"] == "integrating"
+    assert r.simc_fits["mu_g"]["kind"] == "foptd"
     # the tuned scenario runs as a scenario file with the gains found
     tuned = tuning.with_gains(scenario, r.tuned)
     again = tuning.evaluate(
@@ -80,7 +88,10 @@ def test_a_diverging_candidate_is_rejected_not_chosen() -> None:
 def test_a_voyage_scenario_carries_the_voyage_demand() -> None:
     v = resolve("voyage:3:600", "seed")
     assert v.name == "voyage-3" and v.duration_s == 600
-    assert v.inputs["mu_p"].kind == "table"
+    steam = v.inputs["mu_p"]
+    assert steam.kind == "table"
+    # it starts at its base's steady demand (0.3) and holds it, then ramps to the voyage
+    assert steam.times_s[:2] == [0.0, 60.0] and steam.values[:2] == [0.3, 0.3]
 
 
 def test_the_command_writes_scenarios_that_run_and_says_what_is_wrong(tmp_path: Path) -> None:

@@ -35,6 +35,7 @@ docs/replay.md), replayed through the live intake's decoding and checks.
 from __future__ import annotations
 
 import json
+import shutil
 import sys
 import time
 from collections.abc import Iterator, Sequence
@@ -71,6 +72,7 @@ from twin_core.model.models import get_model
 from twin_core.model.rating import SIGNALS
 from twin_core.twin.alarms import parse_alarm_set
 from twin_core.twin.fleet import FleetTwin
+from twin_core.twin.stream import REJECTED
 
 ROWS_PER_READ = 200_000
 """Samples read from the store at a time (a fleet's voyage need not fit in memory)."""
@@ -114,6 +116,9 @@ class GroupResult:
     forecasts: int = 0
     transitions: int = 0
     sensor_time_s: float = 0.0
+    refused: dict[str, int] = field(default_factory=dict)  # the aligner's rejections
+    gated: int = 0  # samples the filter's innovation gate left out
+    unusable: int = 0  # samples of no usable value (bad quality, range end)
 
 
 @dataclass
@@ -129,6 +134,7 @@ class ReplaySummary:
     same: int = 0
     only_live: list[dict[str, Any]] = field(default_factory=list)
     only_replay: list[dict[str, Any]] = field(default_factory=list)
+    moved: list[dict[str, Any]] = field(default_factory=list)  # a transition at another time
     warnings: list[str] = field(default_factory=list)
 
     @property
@@ -157,11 +163,22 @@ class ReplaySummary:
                 f"  {g.label}: {g.samples} samples in {g.batches} offers, {g.rounds} rounds, "
                 f"{g.forecasts} forecasts, {g.transitions} alarm transitions"
             )
+            refused = ", ".join(f"{n} {k}" for k, n in sorted(g.refused.items()))
+            lines.append(
+                f"    refused by the aligner: {refused or 'none'}; unusable values "
+                f"{g.unusable}; gated by the filter {g.gated} "
+                f"({100 * g.gated / max(g.samples, 1):.1f} %)"
+            )
         if self.source_run:
             lines.append(
-                f"  alarm transitions: {self.same} as live, {len(self.only_live)} only live, "
-                f"{len(self.only_replay)} only in the replay"
+                f"  alarm transitions: {self.same} as live, {len(self.moved)} moved, "
+                f"{len(self.only_live)} only live, {len(self.only_replay)} only in the replay"
             )
+            for m in self.moved[:shown]:
+                lines.append(
+                    f"    moved: {m['boiler']} {m['alarm']} {m['previous']}->{m['state']} "
+                    f"at {m['t_s']:.2f} s, live {m['live_t_s']:.2f} s ({m['by_s']:+.2f} s)"
+                )
             shown_rows: tuple[tuple[str, list[dict[str, Any]]], ...] = (
                 ("only live", self.only_live),
                 ("only replay", self.only_replay),
@@ -193,6 +210,7 @@ class ReplaySummary:
             "groups": [g.__dict__ for g in self.groups],
             "alarms": {
                 "same": self.same,
+                "moved": self.moved,
                 "only_live": self.only_live,
                 "only_replay": self.only_replay,
             },
@@ -387,6 +405,12 @@ class GroupReplay:
         self.result = GroupResult(group.label, len(self.boilers))
         self.source_names: dict[int, str] = {0: ""}  # the aligner's codes, as read
 
+    def clock(self) -> float:
+        """The twin's clock (the newest sample time it accepted; 0 before any): a CSV's
+        wall clock where it gives none."""
+        c = fleet_clock(self.twin)
+        return float(c) if np.isfinite(c) else 0.0
+
     def _feed(self, wall_s: float) -> FeedWatch:
         if self.feed is None:  # the watch starts with the first samples
             self.feed = FeedWatch(self.boilers, wall_s, self.settings.feed_grace_s)
@@ -472,6 +496,10 @@ class GroupReplay:
         if ended_wall_s is not None and np.isfinite(ended_wall_s):
             self.next_watch = -np.inf
             self.watch(ended_wall_s)
+        counts = self.twin.aligner.counts
+        self.result.refused = {v.value: counts[v.value] for v in REJECTED if counts.get(v.value)}
+        self.result.gated = self.twin.counters.gated
+        self.result.unusable = self.twin.counters.unusable
         self.result.sensor_time_s = max(0.0, fleet_clock(self.twin))
         self.alarms.close()
         return self.store.close() if self.store is not None else []
@@ -550,13 +578,20 @@ def replay(
     directory) or a CSV export (a file) into a new run of a store under ``out_dir``, and
     a recording (a store's run: where it had one)."""
     o = overrides or Overrides()
-    if source.is_dir():
-        return _replay_store(source, out_dir, run, o, out)
+    source = source.resolve()
     if not source.exists():
         raise ReplayError(f"{source}: no such file or directory")
-    if run is not None:
+    if not source.is_dir() and run is not None:
         raise ReplayError(f"--run {run}: a CSV export has no runs (--run is for a store)")
-    return _replay_log(source, out_dir, o, out)
+    existed = out_dir.exists()
+    try:
+        if source.is_dir():
+            return _replay_store(source, out_dir, run, o, out)
+        return _replay_log(source, out_dir, o, out)
+    except Exception:
+        if not existed:  # a replay refused leaves no directory behind
+            shutil.rmtree(out_dir, ignore_errors=True)
+        raise
 
 
 def _recorder(settings: TwinSettings, groups: list[Group], run_id: str) -> TwinRecorder | None:
@@ -599,6 +634,8 @@ def _replay_log(path: Path, out_dir: Path, o: Overrides, out: TextIO) -> ReplayS
         loops.append(GroupReplay(gs, g, recorder, names, src, out))
         intakes.append(Intake(gs, loops[-1].boilers))
     known = {key for intake in intakes for key in intake.index}
+    if o.manifest is None:
+        summary.warnings += replay_csv.sparse_boilers(path)
     rejects = replay_csv.Rejects()
     started = time.perf_counter()
     try:
@@ -609,8 +646,9 @@ def _replay_log(path: Path, out_dir: Path, o: Overrides, out: TextIO) -> ReplayS
             for loop, intake in zip(loops, intakes, strict=True):
                 items = replay_csv.offer_scan(intake, scan, settings.prefix)
                 if items:
-                    loop.watch(wall)
-                    loop.offer_items(intake, items, wall)
+                    at = wall if wall is not None else loop.clock()
+                    loop.watch(at)
+                    loop.offer_items(intake, items, at)
                     loop.step(skipped=True)
         for loop, intake in zip(loops, intakes, strict=True):
             summary.warnings += loop.finish()
@@ -725,3 +763,31 @@ def _compare(
         if counts.get(k, 0):
             counts[k] -= 1
             summary.only_live.append(r)
+    _pair_moved(summary)
+
+
+MOVED_WITHIN_S = 120.0
+"""A transition of one side and the same one of the other (boiler, alarm, states) at most
+this far apart in sensor time are one transition moved, not two."""
+
+
+def _pair_moved(summary: ReplaySummary) -> None:
+    """Pair each replay-only transition with the nearest live-only one of the same alarm
+    and states within ``MOVED_WITHIN_S``: ``moved``, with the shift."""
+
+    def what(r: dict[str, Any]) -> tuple[Any, ...]:
+        return (r["vessel"], r["boiler"], r["alarm"], r["state"], r["previous"])
+
+    left = list(summary.only_live)
+    mine = []
+    for r in summary.only_replay:
+        near = [
+            x for x in left if what(x) == what(r) and abs(x["t_s"] - r["t_s"]) <= MOVED_WITHIN_S
+        ]
+        if not near:
+            mine.append(r)
+            continue
+        best = min(near, key=lambda x: abs(x["t_s"] - r["t_s"]))
+        left.remove(best)
+        summary.moved.append({**r, "live_t_s": best["t_s"], "by_s": r["t_s"] - best["t_s"]})
+    summary.only_live, summary.only_replay = left, mine

@@ -9,8 +9,9 @@ One row per reading, in the order the logger took them::
 ``t_s``, ``vessel``, ``boiler``, ``signal`` and ``value`` are required; ``unit`` (checked
 against the signal's, docs/sensors.md), ``quality`` (flags separated by ``;``: ``bad``,
 ``out_of_range``, …), ``seq`` (per signal; default: the row's count of its signal),
-``source`` (default ``csv``) and ``wall_s`` (Unix s; default: ``t_s``, for the feed
-watch) are optional. The rows of one time (consecutive rows of the same ``t_s``) are one
+``source`` (default ``csv``) and ``wall_s`` (Unix s, for the feed watch; default: the
+twin's own clock, the newest sample time it accepted, so that a refused sample's time
+moves nothing) are optional. The rows of one time (consecutive rows of the same ``t_s``) are one
 scan: each boiler's readings of it go, as a sensor batch document, through the live
 intake (its decoding and checks), then a round of the filter and its diagnosis.
 
@@ -71,7 +72,7 @@ class Rejects:
 @dataclass(frozen=True)
 class Row:
     t_s: float
-    wall_s: float
+    wall_s: float | None
     vessel: str
     boiler: str
     reading: dict[str, object]
@@ -84,7 +85,14 @@ def _open(path: Path) -> tuple[TextIO, csv.DictReader[str]]:
     except OSError as err:
         raise CsvError(f"{path}: {err.strerror or err}") from None
     reader = csv.DictReader(f)
-    header = reader.fieldnames or []
+    try:
+        header = reader.fieldnames or []
+    except (UnicodeDecodeError, csv.Error):
+        f.close()
+        raise CsvError(
+            f"{path}: neither a voyage store (a directory) nor a CSV export (UTF-8 text); "
+            "docs/replay.md"
+        ) from None
     missing = [c for c in REQUIRED if c not in header]
     if missing:
         f.close()
@@ -95,27 +103,56 @@ def _open(path: Path) -> tuple[TextIO, csv.DictReader[str]]:
     return f, reader
 
 
-def boilers_of(path: Path) -> list[tuple[str, list[str]]]:
-    """The vessels and their boilers the CSV names, in the order they first appear."""
+def row_counts(path: Path) -> dict[tuple[str, str], int]:
+    """Rows per (vessel, boiler) the CSV names, in the order they first appear."""
     f, reader = _open(path)
-    seen: dict[str, list[str]] = {}
+    seen: dict[tuple[str, str], int] = {}
     with f:
-        for rec in reader:
-            v, b = (rec.get("vessel") or "").strip(), (rec.get("boiler") or "").strip()
-            if v and b and b not in seen.setdefault(v, []):
-                seen[v].append(b)
+        try:
+            for rec in reader:
+                v, b = (rec.get("vessel") or "").strip(), (rec.get("boiler") or "").strip()
+                if v and b:
+                    seen[(v, b)] = seen.get((v, b), 0) + 1
+        except UnicodeDecodeError as err:
+            where = f"line {reader.line_num + 1}"
+            raise CsvError(f"{path}: {where}: not UTF-8 text ({err.reason})") from None
     if not seen:
         raise CsvError(f"{path}: no row names a vessel and a boiler")
-    return list(seen.items())
+    return seen
+
+
+def boilers_of(path: Path) -> list[tuple[str, list[str]]]:
+    """The vessels and their boilers the CSV names, in the order they first appear."""
+    vessels: dict[str, list[str]] = {}
+    for v, b in row_counts(path):
+        vessels.setdefault(v, []).append(b)
+    return list(vessels.items())
+
+
+SPARSE = 0.01
+"""A boiler with fewer rows than this share of the median boiler's is likely a typo."""
+
+
+def sparse_boilers(path: Path) -> list[str]:
+    """Warnings for the boilers the CSV names in a few rows only (a mistyped name makes a
+    boiler of its own, which then alarms as silent)."""
+    counts = row_counts(path)
+    median = sorted(counts.values())[len(counts) // 2]
+    return [
+        f"csv: boiler {v}/{b} has {n} rows against a median of {median}: a mistyped name?"
+        for (v, b), n in counts.items()
+        if n < SPARSE * median
+    ]
 
 
 def manifest_for(path: Path, model: str) -> str:
     """A manifest of the CSV's boilers, all of ``model``, as TOML."""
+    vessels = boilers_of(path)
     try:
         doc = Manifest(
             vessels=[
                 VesselSpec(name=v, boilers=[BoilerSpec(name=b, model=model) for b in bs])
-                for v, bs in boilers_of(path)
+                for v, bs in vessels
             ]
         )
     except ValueError as err:  # a name that is no key chunk
@@ -127,12 +164,21 @@ def rows(path: Path, rejects: Rejects) -> Iterator[Row]:
     """The CSV's usable rows, in order; the others counted in ``rejects``."""
     f, reader = _open(path)
     seqs: dict[tuple[str, str, str], int] = {}
+    width = len(reader.fieldnames or [])
     with f:
-        for rec in reader:
-            where = f"line {reader.line_num}"
-            row = _row(rec, seqs, rejects, where)
-            if row is not None:
-                yield row
+        try:
+            for rec in reader:
+                where = f"line {reader.line_num}"
+                given = sum(v is not None for k, v in rec.items() if k is not None)
+                if given < width or None in rec:
+                    rejects.add("wrong number of fields", f"{where}: {given} of {width}")
+                    continue
+                row = _row(rec, seqs, rejects, where)
+                if row is not None:
+                    yield row
+        except UnicodeDecodeError as err:
+            where = f"line {reader.line_num + 1}"
+            raise CsvError(f"{path}: {where}: not UTF-8 text ({err.reason})") from None
 
 
 def _number(text: str | None) -> float | None:
@@ -192,7 +238,7 @@ def _row(
         reading["quality"] = flags
     return Row(
         t,
-        wall if wall is not None and math.isfinite(wall) else t,
+        wall if wall is not None and math.isfinite(wall) else None,
         vessel,
         boiler,
         reading,
@@ -200,8 +246,9 @@ def _row(
     )
 
 
-def scans(path: Path, rejects: Rejects) -> Iterator[tuple[float, list[Row]]]:
-    """The rows grouped into scans (consecutive rows of one time), with their wall time."""
+def scans(path: Path, rejects: Rejects) -> Iterator[tuple[float | None, list[Row]]]:
+    """The rows grouped into scans (consecutive rows of one time), with their wall time
+    (None: the CSV gives none)."""
     scan: list[Row] = []
     for row in rows(path, rejects):
         if scan and row.t_s != scan[-1].t_s:

@@ -13,7 +13,13 @@ summed with the governors' weights. Constraints, as penalties added to that scor
   ``max_travel_ratio`` times the current gains' on the same scenario;
 - each governor's overshoot above its set point after the variable first reaches it at
   most ``max_overshoot`` of its scale (bar, mm) more than the current gains';
+- each governor's valve noise, the proportional gain times its transmitter's noise
+  (kp · σ, σ in the model's units: ``TuningSpec.sensor_std``), at most
+  ``max_valve_noise`` of the valve's travel (1σ), since the runs themselves are
+  noise-free and would otherwise favour gains that shake a real valve;
 - a run that diverges (or leaves the model's range) is rejected.
+
+A gain the search puts within a tenth of the search's edge is flagged (``edges``).
 
 The search: scipy's differential evolution over log10 of each governor's kp and ki,
 ``decades`` either side of the current gains, the population evaluated as one batch.
@@ -71,6 +77,8 @@ class TuningSpec:
     level_margin_mm: float = 50.0
     max_travel_ratio: float = 1.5
     max_overshoot: float = 0.02  # of the variable's scale (bar, mm / level span) beyond current
+    sensor_std: Mapping[str, float] = field(default_factory=dict)  # input → σ of its measure
+    max_valve_noise: float = 0.05  # kp · σ at most this share of the valve's travel (1σ)
     decades: float = 1.5
     score_from_s: float = 0.0  # IAE counted from this time of each scenario
 
@@ -86,6 +94,8 @@ class Scores:
     level_min_mm: FloatArray
     level_max_mm: FloatArray
     diverged: np.ndarray
+    kp: FloatArray  # (S, g) the candidates' proportional gains
+    max_rate: FloatArray  # (S, scenarios, g) each valve's fastest move [travel/s]
 
 
 def governed(scenario: Scenario) -> tuple[str, ...]:
@@ -132,6 +142,7 @@ def evaluate(
     out = Scores(
         np.zeros(shape), np.zeros(shape), np.zeros(shape),
         np.zeros(shape[:2]), np.zeros(shape[:2]), np.zeros(shape[:2], dtype=bool),
+        np.asarray(kp, dtype=float), np.zeros(shape),
     )  # fmt: skip
     coeffs: dict[str, FloatArray] = {n: np.full(s_count, float(v)) for n, v in spec.params.items()}
     coeffs.update({n: np.asarray(v, dtype=float) for n, v in (params or {}).items()})
@@ -178,7 +189,10 @@ def _score_one(
         e = (sp - y)[scored]
         out.iae[:, k, j] = np.abs(e).sum(axis=0) * dt
         u = values[:, :, col_names.index(name)][scored]
-        out.travel[:, k, j] = np.abs(np.diff(u, axis=0)).sum(axis=0)
+        moves = np.abs(np.diff(u, axis=0))
+        out.travel[:, k, j] = moves.sum(axis=0)
+        # the governors' first move is their bumpless start, not a rate a valve must make
+        out.max_rate[:, k, j] = moves[1:].max(axis=0, initial=0.0) / dt
         out.overshoot[:, k, j] = overshoot(y[scored], sp) / _scale(var, spec.rating)
 
 
@@ -225,7 +239,15 @@ def cost(spec: TuningSpec, scores: Scores, baseline: Scores, inputs: Sequence[st
     total += PENALTY * np.maximum(travel, 0).sum(axis=(1, 2))
     over = scores.overshoot - baseline.overshoot[:1] - spec.max_overshoot
     total += PENALTY * np.maximum(over, 0).sum(axis=(1, 2))
+    noise = valve_noise(spec, scores.kp, inputs) - spec.max_valve_noise
+    total += PENALTY * np.maximum(noise, 0).sum(axis=1)
     return np.where(scores.diverged.any(axis=1), REJECTED, total)
+
+
+def valve_noise(spec: TuningSpec, kp: FloatArray, inputs: Sequence[str]) -> FloatArray:
+    """(S, g) each governor's valve noise, kp · σ of its transmitter (share of travel)."""
+    sigma = np.array([spec.sensor_std.get(n, 0.0) for n in inputs])
+    return np.abs(kp) * sigma
 
 
 @dataclass(frozen=True)
@@ -238,7 +260,8 @@ class TuningResult:
     scores: dict[str, Scores]  # "current", "simc", "tuned" → Scores of one candidate
     costs: dict[str, float]
     evaluations: int
-    simc_fits: dict[str, dict[str, float]] = field(default_factory=dict)
+    simc_fits: dict[str, dict[str, float | str]] = field(default_factory=dict)
+    edges: list[str] = field(default_factory=list)  # gains found near the search's edge
 
 
 def tune(
@@ -294,7 +317,7 @@ def tune(
     )
     tuned = Gains(cur.inputs, 10 ** res.x[:g], 10 ** res.x[g:])
     found: dict[str, Gains] = {"current": cur, "tuned": tuned}
-    fits: dict[str, dict[str, float]] = {}
+    fits: dict[str, dict[str, float | str]] = {}
     simc_gains = None
     if identify is not None:
         simc_gains, fits = simc(identify, spec.params, spec.rating)
@@ -307,7 +330,16 @@ def tune(
     if costs["tuned"] > costs["current"]:  # the search found nothing better: keep them
         tuned = cur
         scores["tuned"], costs["tuned"] = scores["current"], costs["current"]
-    return TuningResult(cur, simc_gains, tuned, scores, costs, count, fits)
+    edges = []
+    for label, found_g, start in (("kp", tuned.kp, cur.kp), ("ki", tuned.ki, cur.ki)):
+        for name, a, b in zip(cur.inputs, found_g, start, strict=True):
+            off = float(np.log10(a / b))
+            if abs(off) > 0.9 * spec.decades:
+                edges.append(
+                    f"{name} {label} {a:.4g} is {off:+.2f} decades from the current {b:.4g}, "
+                    f"near the search's edge ({spec.decades:g}): widen it or check the constraints"
+                )
+    return TuningResult(cur, simc_gains, tuned, scores, costs, count, fits, edges)
 
 
 def sensitivity(
@@ -360,9 +392,9 @@ def step_test(
     return traj.time_s[keep] - at, y[keep] - y[keep][0], after - u0
 
 
-def _fit(t: FloatArray, y: FloatArray, du: float) -> dict[str, float]:
-    """FOPTD (gain k, time constant tau_s, dead time theta_s; kind 0) or integrating
-    (k: slope per unit step, theta_s; kind 1) fit of a step response, whichever fits
+def _fit(t: FloatArray, y: FloatArray, du: float) -> dict[str, float | str]:
+    """FOPTD (kind "foptd": gain k, time constant tau_s, dead time theta_s) or integrating
+    (kind "integrating": k the slope per unit step, theta_s) fit of a step response, whichever fits
     better (the integrating one where its squared error is under half the other's)."""
 
     def fopdt(x: FloatArray) -> FloatArray:
@@ -382,13 +414,13 @@ def _fit(t: FloatArray, y: FloatArray, du: float) -> dict[str, float]:
     b = optimize.least_squares(integ, [slope, span / 100],
                                bounds=([-np.inf, 0], [np.inf, span / 2]))  # fmt: skip
     if float(np.sum(b.fun**2)) < 0.5 * float(np.sum(a.fun**2)):
-        return {"kind": 1.0, "k": float(b.x[0]), "theta_s": float(b.x[1])}
-    return {"kind": 0.0, "k": float(a.x[0]), "tau_s": float(a.x[1]), "theta_s": float(a.x[2])}
+        return {"kind": "integrating", "k": float(b.x[0]), "theta_s": float(b.x[1])}
+    return {"kind": "foptd", "k": float(a.x[0]), "tau_s": float(a.x[1]), "theta_s": float(a.x[2])}
 
 
 def simc(
     scenario: Scenario, params: Mapping[str, float], rating: Rating, tau_c_s: float | None = None
-) -> tuple[Gains, dict[str, dict[str, float]]]:
+) -> tuple[Gains, dict[str, dict[str, float | str]]]:
     """SIMC PI gains for every governor of ``scenario`` (at steady state) from step tests:
     FOPTD kp = tau / (k (tau_c + theta)), Ti = min(tau, 4 (tau_c + theta)); integrating
     kp = 1 / (k' (tau_c + theta)), Ti = 4 (tau_c + theta). ``tau_c_s`` (None): the current
@@ -397,26 +429,26 @@ def simc(
     del rating  # the gains act in the model's units, as the scenario's
     cur = current_gains(scenario)
     kp, ki = [], []
-    fits: dict[str, dict[str, float]] = {}
+    fits: dict[str, dict[str, float | str]] = {}
     for j, name in enumerate(cur.inputs):
         t, y, du = step_test(scenario, name, params)
         f = _fit(t, y, du)
-        k = f["k"]
+        k = float(f["k"])
         sign = 1.0 if k >= 0 else -1.0
         k = abs(k) if abs(k) > 1e-12 else 1e-12
-        theta = f["theta_s"]
-        if f["kind"] == 1.0:
+        theta = float(f["theta_s"])
+        if f["kind"] == "integrating":
             tc = tau_c_s if tau_c_s is not None else max(theta, 1.0 / (k * cur.kp[j]))
             p = 1.0 / (k * (tc + theta))
             ti = 4.0 * (tc + theta)
         else:
-            tau = f["tau_s"]
+            tau = float(f["tau_s"])
             tc = tau_c_s if tau_c_s is not None else max(theta, tau / (1.0 + k * cur.kp[j]))
             p = tau / (k * (tc + theta))
             ti = min(tau, 4.0 * (tc + theta))
         kp.append(sign * p)
         ki.append(sign * p / ti)
-        fits[name] = {**f, "tau_c_s": tc}
+        fits[name] = {**f, "tau_c_s": float(tc)}
     return Gains(cur.inputs, np.array(kp), np.array(ki)), fits
 
 

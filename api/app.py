@@ -29,10 +29,11 @@ from api.docs_ui import install_docs
 from api.errors import install_error_handlers
 from api.fleet import fleet_of
 from api.metrics import ApiMetrics, MetricsMiddleware
-from api.routers import alarms, boilers, health, models, scenarios, vessels
+from api.routers import alarms, boilers, health, history, models, scenarios, streams, vessels
 from api.routers.health import VERSION
 from api.runs import RunManager
 from api.settings import API_KEY_ENV, API_KEY_HEADER, ApiSettings
+from api.stream import StreamHub
 from services.bus.hearing import DeafWatch
 from services.bus.keys import KeySpace
 from services.bus.zenoh_config import (
@@ -74,6 +75,8 @@ TAGS = [
     {"name": "scenarios", "description": "Built-in scenarios and offline runs"},
     {"name": "boilers", "description": "Live boilers: state, forecast, what-if (from the twin)"},
     {"name": "alarms", "description": "Active and historical alarms, operator actions"},
+    {"name": "history", "description": "A boiler's history out of the voyage store"},
+    {"name": "streams", "description": "Live states, forecasts and alarm events (SSE)"},
     {"name": "health", "description": "Health and Prometheus metrics"},
 ]
 
@@ -124,14 +127,18 @@ def create_app(settings: ApiSettings | None = None) -> FastAPI:
             )
             watch = asyncio.create_task(_watch_hearing(deaf, bus))
             app.state.runs = RunManager(cfg, loop)
+            app.state.streams = StreamHub(session, keys, loop, cfg)
             try:
                 yield
             finally:
                 watch.cancel()
+                app.state.streams.close()
                 app.state.runs.close()
                 app.state.bus.close()
                 if getattr(app.state, "journal", None) is not None:
                     app.state.journal.close()
+                if getattr(app.state, "history", None) is not None:
+                    app.state.history.close()
         finally:
             session.close()  # type: ignore[no-untyped-call]  # untyped in zenoh 1.10
 
@@ -154,7 +161,15 @@ def create_app(settings: ApiSettings | None = None) -> FastAPI:
     # Reads carry the key check only where they are closed, so that the document says
     # exactly which operations need the key.
     reads = [] if cfg.reads_open else [ReadAccess]
-    resources = (models.router, scenarios.router, boilers.router, vessels.router, alarms.router)
+    resources = (
+        models.router,
+        scenarios.router,
+        boilers.router,
+        vessels.router,
+        alarms.router,
+        history.router,
+        streams.router,
+    )
     for router in resources:
         app.include_router(router, prefix=V1, dependencies=reads)
     app.include_router(health.router, prefix=V1)

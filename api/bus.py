@@ -172,6 +172,11 @@ class LiveBus:
             out.append(VesselContact(vessel, bool(alive), since, len(alive), len(items)))
         return out
 
+    def known(self) -> list[BoilerId]:
+        """Every boiler a twin has served since the API started, alive or not."""
+        with self._lock:
+            return sorted(self._boilers, key=str)
+
     def counts(self) -> tuple[int, int]:
         """(alive, ever seen) boilers."""
         with self._lock:

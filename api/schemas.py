@@ -10,7 +10,7 @@ schemas are in api/alarm_schemas.py.
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Literal
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -468,3 +468,21 @@ class Health(_Out):
     zenoh: ZenohHealth
     boilers_alive: int
     runs_active: int
+
+
+class HistoryPage(_Out):
+    """One page of a boiler's history: ``data[column][i]`` is row ``i``'s value; the
+    columns are the store's (docs/store.md), aggregated ones with ``rows``, the rows each
+    summarises. ``next_cursor`` (null on the last page) asks for the next page, ``next``
+    is its address."""
+
+    kind: str = Field(description="states, samples, forecasts or alarms")
+    vessel: str
+    boiler: str
+    resolution: str = Field(description="raw, or the interval, e.g. 60s")
+    agg: str | None = Field(description="per interval: mean, min, max or last; raw: null")
+    columns: list[str]
+    rows: int
+    data: dict[str, list[Any]]
+    next_cursor: str | None
+    next: str | None

@@ -30,6 +30,7 @@ LIMIT_NAMES = (
     "max_output_samples",
     "max_concurrent_runs",
     "max_horizon_s",
+    "max_history_rows",
 )
 """The request limits, by their setting names (as they appear in error bodies)."""
 
@@ -101,6 +102,29 @@ class ApiSettings(BaseSettings):
 
     journal: Path | None = Field(
         default=None, description="the twin's alarm journal (SQLite), read for history"
+    )
+    store: Path | None = Field(
+        default=None,
+        description="the voyage store (the twin's --store directory), read for history "
+        "and for streams resumed from before the API heard them (docs/store.md)",
+    )
+    max_history_rows: int = Field(
+        default=100_000, ge=1, description="rows in one page of history (its limit)"
+    )
+    stream_queue: int = Field(
+        default=1000,
+        ge=1,
+        description="events waiting for one stream client at most; beyond it the client is "
+        "dropped with a reason event",
+    )
+    stream_heartbeat_s: float = Field(
+        default=15.0, gt=0, le=300, description="a comment line on an idle stream every [s]"
+    )
+    stream_replay_s: float = Field(
+        default=300.0,
+        ge=0,
+        description="wall s of recent events kept for streams resumed with Last-Event-ID, "
+        "before the store has them",
     )
     manifest: Path | None = Field(
         default=None,

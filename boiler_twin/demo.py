@@ -38,13 +38,15 @@ def _say(text: str) -> None:
     print(f"demo: {text}", file=sys.stderr, flush=True)
 
 
-def _start_api(port: int, endpoint: str, journal: Path) -> tuple[Any, threading.Thread]:
+def _start_api(
+    port: int, endpoint: str, journal: Path, store: Path | None
+) -> tuple[Any, threading.Thread]:
     import uvicorn
 
     from api.app import create_app
     from api.settings import ApiSettings
 
-    settings = ApiSettings(port=port, zenoh_connect=(endpoint,), journal=journal)
+    settings = ApiSettings(port=port, zenoh_connect=(endpoint,), journal=journal, store=store)
     server = uvicorn.Server(
         uvicorn.Config(
             create_app(settings),
@@ -165,7 +167,7 @@ def main(settings: DemoSettings) -> TwinSummary:
         twin_ready.wait(30.0)
         server = None
         if settings.api:
-            server, _ = _start_api(settings.port, endpoint, journal)
+            server, _ = _start_api(settings.port, endpoint, journal, twin.store)
             if server.started:
                 _say(f"REST API on http://127.0.0.1:{settings.port} (docs at /docs)")
             else:

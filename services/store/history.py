@@ -1,0 +1,316 @@
+"""One boiler's history out of the voyage store: a time range, raw or per interval, a page
+at a time (keyset pagination), through DuckDB.
+
+``History(root).page(query)`` reads only the boiler's own partition directories
+(``{kind}/vessel=V/boiler=B/date=D/``, listed here rather than globbed, so that a name
+with glob characters is taken literally), and of those only the days the wall-clock
+range touches; within the files DuckDB skips the row groups whose sensor times lie
+outside the range (Parquet statistics). Rows come ordered by their sensor time, then
+their run and a tie-breaker per kind (``KINDS[kind].order``); a page's last row's key is
+where the next page starts (``Page.next_key``), so that a page asked again gives the
+same rows while the twin writes newer ones.
+
+Aggregated (``interval_s``): per run and interval of sensor time (``t_s`` is the
+interval's start; samples per signal too), each numeric column's mean, min, max or last
+value, with ``rows``, the rows it summarises; a state's ``model`` and ``status`` are the
+interval's last, ``wall_s`` its latest. Forecasts are thinned rather than averaged: the
+last forecast issued in each interval per signal (``agg`` = ``last`` only); alarm
+transitions are events, served raw only.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Sequence
+from dataclasses import dataclass
+from datetime import UTC, date, datetime
+from pathlib import Path
+from typing import Any, Final, Literal
+
+import duckdb
+import pyarrow as pa
+
+from services.store.schemas import KINDS
+
+HistoryKind = Literal["states", "samples", "forecasts", "alarms"]
+Agg = Literal["mean", "min", "max", "last"]
+HISTORY_KINDS: Final[tuple[HistoryKind, ...]] = ("states", "samples", "forecasts", "alarms")
+assert set(HISTORY_KINDS) <= set(KINDS)
+
+
+@dataclass(frozen=True)
+class KindSpec:
+    """How a kind is ordered and aggregated."""
+
+    time: str  # its sensor-time column
+    order: tuple[str, ...]  # the page order (the time first), unique per row
+    per: tuple[str, ...] = ()  # kept apart when aggregated (samples and forecasts: signal)
+    aggs: tuple[Agg, ...] = ("mean", "min", "max", "last")  # the aggregations it takes
+
+
+SPECS: Final[dict[str, KindSpec]] = {
+    "states": KindSpec("t_s", ("t_s", "run", "wall_s")),
+    "samples": KindSpec("t_s", ("t_s", "run", "arrival"), per=("signal",)),
+    "forecasts": KindSpec("issued_t_s", ("issued_t_s", "run", "signal"), ("signal",), ("last",)),
+    "alarms": KindSpec("t_s", ("t_s", "run", "wall_s", "alarm"), aggs=()),
+}
+NOT_AGGREGATED: Final = {"run", "t_s", "wall_s", "arrival", "batch", "round", "seq", "epoch"}
+"""Numeric columns of states and samples that are keys or counters, not measurements."""
+
+
+class HistoryError(ValueError):
+    """A query the store cannot answer as asked: ``field`` names the query parameter."""
+
+    def __init__(self, field: str, message: str) -> None:
+        super().__init__(message)
+        self.field = field
+
+
+@dataclass(frozen=True)
+class HistoryQuery:
+    """What one page asks: whose history, which range, at which resolution."""
+
+    kind: HistoryKind
+    vessel: str
+    boiler: str
+    since_s: float | None = None  # sensor time, from (inclusive)
+    until_s: float | None = None  # sensor time, before (exclusive)
+    since_wall_s: float | None = None  # wall clock [Unix s], from (inclusive)
+    until_wall_s: float | None = None  # wall clock, before (exclusive)
+    interval_s: float | None = None  # None: raw rows
+    agg: Agg = "mean"
+    signals: tuple[str, ...] = ()  # samples, forecasts: these signals only
+    columns: tuple[str, ...] = ()  # states: these columns only (and the keys)
+    run: str | None = None  # this run only
+    after: tuple[Any, ...] | None = None  # the key the page starts after
+    limit: int = 1000
+
+
+@dataclass(frozen=True)
+class Page:
+    table: pa.Table
+    next_key: tuple[Any, ...] | None  # None: the last page
+    key_names: tuple[str, ...]
+
+
+def _literal(text: str) -> str:
+    return "'" + text.replace("'", "''") + "'"
+
+
+def _quote(name: str) -> str:
+    return '"' + name.replace('"', '""') + '"'
+
+
+def _day(d: Path) -> date | None:
+    try:
+        return date.fromisoformat(d.name.removeprefix("date="))
+    except ValueError:
+        return None
+
+
+def _day_start(d: date) -> float:
+    return datetime(d.year, d.month, d.day, tzinfo=UTC).timestamp()
+
+
+class History:
+    """The store at ``root``, read for histories; one DuckDB database (its Parquet
+    metadata cached) and a cursor of it per query, so that threads query at once."""
+
+    def __init__(self, root: Path) -> None:
+        self.root = Path(root)
+        self._db = duckdb.connect()
+        self._db.execute("SET enable_progress_bar = false")
+        self._db.execute("SET parquet_metadata_cache = true")
+        self._lock = threading.Lock()
+
+    def boiler_dir(self, kind: str, vessel: str, boiler: str) -> Path:
+        return self.root / kind / f"vessel={vessel}" / f"boiler={boiler}"
+
+    def files(self, q: HistoryQuery) -> list[Path] | None:
+        """The boiler's files of the days the wall range touches; None where the store
+        holds no file of the boiler's kind at all."""
+        where = self.boiler_dir(q.kind, q.vessel, q.boiler)
+        if not where.is_dir():
+            return None
+        days = [d for d in where.iterdir() if d.is_dir() and _day(d) is not None]
+        every = [f for d in days for f in d.iterdir() if _is_data(f)]
+        if not every:
+            return None
+        picked = []
+        for d in sorted(days):
+            start = _day_start(_day(d))  # type: ignore[arg-type]  # filtered above
+            if q.since_wall_s is not None and start + 86_400 <= q.since_wall_s:
+                continue
+            if q.until_wall_s is not None and start >= q.until_wall_s:
+                continue
+            picked += sorted(f for f in d.iterdir() if _is_data(f))
+        return picked
+
+    def _cursor(self) -> duckdb.DuckDBPyConnection:
+        with self._lock:
+            return self._db.cursor()
+
+    def columns(self, db: duckdb.DuckDBPyConnection, source: str) -> dict[str, str]:
+        """The source's columns and their DuckDB types."""
+        rows = db.sql(f"DESCRIBE SELECT * FROM {source}").fetchall()
+        return {str(r[0]): str(r[1]) for r in rows}
+
+    def page(self, q: HistoryQuery) -> Page | None:
+        """One page of ``q``; None where the store holds nothing of this boiler's kind.
+        HistoryError naming the parameter for a query the kind cannot take."""
+        files = self.files(q)
+        if files is None:
+            return None
+        spec = SPECS[q.kind]
+        key_names = _keys(q, spec)
+        if q.after is not None and len(q.after) != len(key_names):
+            raise HistoryError("cursor", "the cursor is not one of this query's")
+        if not files:
+            return Page(pa.table({}), None, key_names)
+        source = (
+            "read_parquet(["
+            + ", ".join(_literal(str(f)) for f in files)
+            + "], union_by_name = true)"
+        )
+        db = self._cursor()
+        try:
+            cols = self.columns(db, source)
+            sql, params = _sql(q, spec, source, cols, key_names)
+            table = db.sql(sql, params=params).to_arrow_table()
+        finally:
+            db.close()
+        if table.num_rows > q.limit:
+            table = table.slice(0, q.limit)
+            last = {n: table.column(n)[q.limit - 1].as_py() for n in key_names}
+            return Page(table, tuple(last[n] for n in key_names), key_names)
+        return Page(table, None, key_names)
+
+    def latest_run(self, kind: str, vessel: str, boiler: str) -> str | None:
+        """The latest run (run ids start with their UTC start) with rows of the boiler."""
+        q = HistoryQuery(kind, vessel, boiler)  # type: ignore[arg-type]  # one of KINDS
+        files = self.files(q)
+        if not files:
+            return None
+        source = "read_parquet([" + ", ".join(_literal(str(f)) for f in files) + "])"
+        db = self._cursor()
+        try:
+            row = db.execute(f"SELECT max(run::VARCHAR) FROM {source}").fetchone()
+        finally:
+            db.close()
+        return None if row is None else row[0]
+
+    def close(self) -> None:
+        self._db.close()
+
+
+def _is_data(f: Path) -> bool:
+    return f.suffix == ".parquet" and not f.name.startswith(".")
+
+
+def _keys(q: HistoryQuery, spec: KindSpec) -> tuple[str, ...]:
+    if q.interval_s is None:
+        return spec.order
+    return (spec.time, "run", *spec.per)
+
+
+def _check(q: HistoryQuery, spec: KindSpec, cols: dict[str, str]) -> list[str]:
+    """The query's parameters against the kind; the state columns asked for."""
+    if q.interval_s is not None and q.agg not in spec.aggs:
+        if not spec.aggs:
+            raise HistoryError("interval_s", f"{q.kind} are served raw only (no interval_s)")
+        raise HistoryError("agg", f"{q.kind} per interval take agg = last only")
+    if q.signals and "signal" not in cols:
+        raise HistoryError("signal", f"{q.kind} have no signal column")
+    if not q.columns:
+        return []
+    if q.kind != "states":
+        raise HistoryError("columns", "columns selects the columns of states only")
+    unknown = [c for c in q.columns if c not in cols]
+    if unknown:
+        known = ", ".join(c for c in cols if c not in NOT_AGGREGATED)
+        raise HistoryError("columns", f"states have no column {unknown[0]!r} (they have {known})")
+    return list(q.columns)
+
+
+def _sql(
+    q: HistoryQuery,
+    spec: KindSpec,
+    source: str,
+    cols: dict[str, str],
+    key_names: Sequence[str],
+) -> tuple[str, list[Any]]:
+    """The page's SQL and its parameters."""
+    chosen = _check(q, spec, cols)
+    t = _quote(spec.time)
+    where: list[str] = []
+    params: list[Any] = []
+    for text, value in (
+        (f"{t} >= ?", q.since_s),
+        (f"{t} < ?", q.until_s),
+        ("wall_s >= ?", q.since_wall_s),
+        ("wall_s < ?", q.until_wall_s),
+        ("run = ?", q.run),
+    ):
+        if value is not None:
+            where.append(text)
+            params.append(value)
+    if q.signals:
+        where.append(f"signal IN ({', '.join('?' for _ in q.signals)})")
+        params += list(q.signals)
+    keys = ", ".join(_quote(k) for k in key_names)
+    after = ""
+    if q.after is not None:
+        after = f"WHERE ({keys}) > ({', '.join('?' for _ in key_names)})"
+        where.append(f"{t} >= ?")  # prunes row groups; the interval's start is below its rows
+        params.append(q.after[0])
+    cond = ("WHERE " + " AND ".join(where)) if where else ""
+    fixed = [c for c in cols if c in spec.order or c in spec.per or c == spec.time]
+    if q.interval_s is None:
+        picked = [c for c in cols if c not in ("vessel", "boiler", "date")]
+        if chosen:
+            picked = [c for c in picked if c in fixed or c in chosen or c in ("model", "status")]
+        body = f"SELECT {', '.join(_quote(c) for c in picked)} FROM {source} {cond}"
+    else:
+        body = _aggregated(q, spec, source, cols, chosen, cond)
+    limit = f"ORDER BY {keys} LIMIT {int(q.limit) + 1}"
+    return f"SELECT * FROM ({body}) {after} {limit}", params + list(q.after or ())
+
+
+def _aggregated(
+    q: HistoryQuery,
+    spec: KindSpec,
+    source: str,
+    cols: dict[str, str],
+    chosen: list[str],
+    cond: str,
+) -> str:
+    iv = repr(float(q.interval_s))  # type: ignore[arg-type]  # aggregated: set
+    t = _quote(spec.time)
+    bucket = f"floor({t} / {iv}) * {iv}"
+    per = ", ".join(["run", *spec.per])
+    if q.kind == "forecasts":  # thinned: the last issued per interval and signal
+        rest = [c for c in cols if c not in ("vessel", "boiler", "date")]
+        return (
+            f"SELECT {', '.join(_quote(c) for c in rest)} FROM {source} {cond} "
+            f"QUALIFY row_number() OVER (PARTITION BY {per}, {bucket} ORDER BY {t} DESC) = 1"
+        )
+    numeric = [
+        c
+        for c, kind in cols.items()
+        if kind in ("DOUBLE", "FLOAT", "BIGINT", "INTEGER") and c not in NOT_AGGREGATED
+    ]
+    if chosen:
+        numeric = [c for c in numeric if c in chosen]
+    fn = {"mean": "avg({c})", "min": "min({c})", "max": "max({c})", "last": "arg_max({c}, {t})"}
+    values = [f"{fn[q.agg].format(c=_quote(c), t=t)} AS {_quote(c)}" for c in numeric]
+    labels = [f"arg_max({c}, {t}) AS {c}" for c in ("model", "status") if c in cols]
+    wall = ["max(wall_s) AS wall_s"] if "wall_s" in cols else []
+    select = [f"{bucket} AS {t}", per, *wall, *labels, *values, "count(*) AS rows"]
+    return f"SELECT {', '.join(select)} FROM {source} {cond} GROUP BY ALL"
+
+
+def wall_of(moment: datetime) -> float:
+    """A wall-clock moment as Unix seconds (a naive one taken as UTC)."""
+    if moment.tzinfo is None:
+        moment = moment.replace(tzinfo=UTC)
+    return moment.timestamp()

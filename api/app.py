@@ -127,7 +127,14 @@ def create_app(settings: ApiSettings | None = None) -> FastAPI:
             )
             watch = asyncio.create_task(_watch_hearing(deaf, bus))
             app.state.runs = RunManager(cfg, loop)
-            app.state.streams = StreamHub(session, keys, loop, cfg)
+            app.state.streams = StreamHub(
+                session,
+                keys,
+                loop,
+                cfg,
+                on_event=metrics.stream_events.inc,
+                on_drop=metrics.stream_dropped.inc,
+            )
             try:
                 yield
             finally:

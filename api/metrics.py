@@ -59,12 +59,27 @@ class ApiMetrics:
             "boiler_twin_api_runs_started_total", "scenario runs started", registry=self.registry
         )
 
+        self.stream_clients = Gauge(
+            "boiler_twin_api_stream_clients", "SSE clients connected", registry=self.registry
+        )
+        self.stream_events = Counter(
+            "boiler_twin_api_stream_events_total",
+            "events the streams' subscribers took from the bus",
+            registry=self.registry,
+        )
+        self.stream_dropped = Counter(
+            "boiler_twin_api_stream_dropped_total",
+            "SSE clients dropped for falling stream_queue events behind",
+            registry=self.registry,
+        )
+
     def on_query(self, what: str, outcome: str, seconds: float) -> None:
         self.queries.labels(what, outcome).inc()
         self.query_latency.labels(what).observe(seconds)
 
-    def render(self, boilers_alive: int, runs_active: int) -> bytes:
+    def render(self, boilers_alive: int, runs_active: int, stream_clients: int = 0) -> bytes:
         self.boilers_alive.set(boilers_alive)
+        self.stream_clients.set(stream_clients)
         self.runs_active.set(runs_active)
         return generate_latest(self.registry)
 

@@ -86,7 +86,7 @@ class Event:
     at: float = 0.0  # time.monotonic() of arrival
 
 
-@dataclass
+@dataclass(eq=False)  # hashed by identity: a topic's set of clients
 class Client:
     """One SSE client: its queue, and why it was dropped."""
 
@@ -95,18 +95,19 @@ class Client:
     queue: asyncio.Queue[Event | None] = field(default_factory=asyncio.Queue)
     dropped: str | None = None
 
-    def offer(self, event: Event) -> None:
-        """Queue ``event``, or drop the client (once) if its queue is full."""
+    def offer(self, event: Event) -> bool:
+        """Queue ``event``, or drop the client (once: True) if its queue is full."""
         if self.dropped is not None or event.key[0] not in self.kinds:
-            return
+            return False
         if self.queue.qsize() >= self.limit:
             self.dropped = (
                 f"too slow: {self.limit} events waited for this client (stream_queue); "
                 "reconnect with Last-Event-ID to resume"
             )
             self.queue.put_nowait(None)  # wakes the stream, which ends with the reason
-            return
+            return True
         self.queue.put_nowait(event)
+        return False
 
 
 class Topic:
@@ -149,8 +150,10 @@ class Topic:
         horizon = now - self.hub.settings.stream_replay_s
         while self.ring and self.ring[0].at < horizon:
             self.ring.popleft()
+        self.hub.on_event()
         for client in self.clients:
-            client.offer(event)
+            if client.offer(event):
+                self.hub.on_drop()
 
     def close(self) -> None:
         for sub in self._subscribers:
@@ -166,10 +169,13 @@ class StreamHub:
         keys: KeySpace,
         loop: asyncio.AbstractEventLoop,
         settings: ApiSettings,
+        *,
+        on_event: Callable[[], None] = lambda: None,
+        on_drop: Callable[[], None] = lambda: None,
     ) -> None:
         self.session, self.keys, self.loop, self.settings = session, keys, loop, settings
+        self.on_event, self.on_drop = on_event, on_drop
         self.topics: dict[str, Topic] = {}
-        self.dropped = 0
 
     def topic(self, boiler: BoilerId | None, vessel: str) -> Topic:
         scope = str(boiler) if boiler is not None else f"{vessel}/*"
@@ -206,8 +212,6 @@ class StreamHub:
 
     def leave(self, topic: Topic, client: Client) -> None:
         topic.clients.discard(client)
-        if client.dropped is not None:
-            self.dropped += 1
         if not topic.clients:
             topic.idle_since = time.monotonic()
 
@@ -215,7 +219,6 @@ class StreamHub:
         return {
             "topics": len(self.topics),
             "clients": sum(len(t.clients) for t in self.topics.values()),
-            "dropped": self.dropped,
         }
 
     def close(self) -> None:

@@ -48,7 +48,11 @@ async def get_health(request: Request, bus: BusDep, runs: RunsDep) -> Health:
     response_class=Response,
     responses={200: {"content": {"text/plain": {"schema": {"type": "string"}}}}},
 )
-async def get_metrics(metrics: MetricsDep, bus: BusDep, runs: RunsDep) -> Response:
+async def get_metrics(
+    request: Request, metrics: MetricsDep, bus: BusDep, runs: RunsDep
+) -> Response:
     alive, _ = bus.counts()
-    body = metrics.render(alive, runs.active())
+    hub = getattr(request.app.state, "streams", None)
+    clients = 0 if hub is None else hub.counts()["clients"]
+    body = metrics.render(alive, runs.active(), clients)
     return Response(body, media_type=CONTENT_TYPE_LATEST)

@@ -3,6 +3,7 @@
     .venv/bin/python bench/api.py                  # 3 rounds x 4 s per endpoint, ~1 min
     .venv/bin/python bench/api.py --rounds 1 --seconds 2   # a quicker smoke run
     .venv/bin/python bench/api.py --load httpx     # without wrk (Python load generator)
+    .venv/bin/python bench/api.py --parts history,sse   # history and SSE fan-out only
 
 Starts the real chain on loopback: ``boiler-twin twin`` (listening), ``boiler-twin
 sensors`` (2 boilers, 10x speed) and the API (``create_app`` under uvicorn, as
@@ -25,12 +26,27 @@ with distinct plans (the twin's own time for one, without queueing). Every proce
 shares the same two cores, so the figures are a floor; the ratios are the point. Aims
 (issue 6): state and forecast at half of hello-world's rate or more; what-if p99 under
 50 ms.
+
+History (``--parts history``): a synthetic day of one boiler's states (10 Hz for 24 h,
+864,000 rows of the seed model's 8 variables with their std, smooth signals with noise)
+written by the store's own writer (``StoreWriter``, compacted to one file as a closed day
+is), served by the API (``store`` setting); ``GET .../history/states?interval_s=60`` (a
+day at 1-minute resolution, every column, and the engineering pair alone) asked
+``--history-asks`` times one after another: p50 and p99 over HTTP, and the same query
+through ``services.store.history`` in this process (DuckDB alone); then the whole day raw,
+page after page of 100,000 rows, as Parquet and as JSON: rows per second.
+
+SSE fan-out (``--parts sse``): the chain above; the twin's CPU (from /proc) over
+``--sse-seconds`` with no stream client, then with ``--sse-clients`` (100) clients in
+another process reading ``GET /v1/vessels/aurora/stream`` (states, forecasts and alarm
+events of both boilers), and the events they received, the API's CPU, clients dropped.
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import io
 import json
 import os
 import shutil
@@ -90,7 +106,8 @@ def free_port() -> int:
 
 
 def serve(port: int, connect: str) -> None:
-    """The API as ``boiler-twin api`` builds it, plus ``GET /hello``."""
+    """The API as ``boiler-twin api`` builds it, plus ``GET /hello``; the store from
+    ``BENCH_STORE`` where set."""
     import uvicorn
 
     from api.app import create_app
@@ -98,7 +115,14 @@ def serve(port: int, connect: str) -> None:
 
     if os.environ.get("SWITCH"):
         sys.setswitchinterval(float(os.environ["SWITCH"]))
-    settings = ApiSettings(port=port, zenoh_connect=(connect,), log_level="warning")
+    store = os.environ.get("BENCH_STORE")
+    settings = ApiSettings(
+        port=port,
+        zenoh_connect=(connect,),
+        log_level="warning",
+        store=Path(store) if store else None,
+        stream_queue=100_000,
+    )
     app = create_app(settings)
 
     async def hello() -> dict[str, str]:
@@ -221,6 +245,154 @@ def load_wrk(url: str, method: str, body: bytes | None, connections: int, second
     return figures
 
 
+# -- history and streams ------------------------------------------------------------------
+
+DAY_WALL_S = 1_798_761_600.0  # 2027-01-01T00:00:00Z
+SEED_COLUMNS = (
+    "phi_k",
+    "phi_y",
+    "d_leak",
+    "d_p",
+    "g_fuel",
+    "g_feed",
+    "drum_pressure",
+    "drum_level",
+)
+HISTORY = "/v1/vessels/aurora/boilers/b1/history/states"
+
+
+def write_day(root: Path, rate_hz: float = 10.0, hours: float = 24.0) -> int:
+    """A day of boiler aurora/b1's states written by StoreWriter; the rows written."""
+    import numpy as np
+
+    from services.store import RunInfo, StoreWriter, new_run_id
+
+    w = StoreWriter(root, RunInfo(new_run_id(DAY_WALL_S), "twin", model="seed"), background=False)
+    part = w.partition("aurora", "b1")
+    rng = np.random.default_rng(1)
+    n, chunk = round(hours * 3600 * rate_hz), 36_000
+    for start in range(0, n, chunk):
+        m = min(chunk, n - start)
+        t = np.arange(start, start + m) / rate_hz
+        cols: dict[str, Any] = {"wall_s": DAY_WALL_S + t, "t_s": t}
+        cols |= {"model": ["seed"] * m, "status": ["ok"] * m}
+        for k, name in enumerate(SEED_COLUMNS):
+            cols[name] = (k + 1) * np.sin(t / (600.0 * (k + 1))) + 0.01 * rng.normal(size=m)
+            cols[f"{name}_std"] = 0.01 + 0.001 * np.abs(np.sin(t / 300.0))
+        w.append("states", part, cols)
+        w.flush()  # a flush per hour of rows, compacted at close into the day's one file
+    w.close()
+    return n
+
+
+def _percentiles(ms: list[float]) -> dict[str, float]:
+    ms = sorted(ms)
+    return {"p50_ms": ms[len(ms) // 2], "p99_ms": ms[min(len(ms) - 1, int(0.99 * len(ms)))]}
+
+
+def bench_history(base: str, store: Path, asks: int) -> dict[str, Any]:
+    """A day per minute over HTTP and in-process; the raw day page by page."""
+    import httpx
+
+    from services.store.history import History, HistoryQuery
+
+    out: dict[str, Any] = {}
+    variants = {
+        "every column": {},
+        "pressure and level": {"columns": ["drum_pressure", "drum_level"]},
+    }
+    with httpx.Client(base_url=base, timeout=60.0) as client:
+        for label, extra in variants.items():
+            params: dict[str, Any] = {"interval_s": 60, "limit": 2000, **extra}
+            times = []
+            for _ in range(asks + 1):
+                t0 = time.perf_counter()
+                r = client.get(HISTORY, params=params)
+                times.append(1e3 * (time.perf_counter() - t0))
+                assert r.status_code == 200 and r.json()["rows"] == 1440, r.text[:300]
+            out[f"http, {label}"] = {**_percentiles(times[1:]), "first_ms": times[0]}
+        for fmt in ("parquet", "json"):
+            rows, t0 = 0, time.perf_counter()
+            url: str | None = f"{HISTORY}?limit=100000&format={fmt}"
+            while url is not None:
+                r = client.get(url)
+                assert r.status_code == 200, r.text[:300]
+                if fmt == "json":
+                    rows += r.json()["rows"]
+                else:
+                    import pyarrow.parquet as pq
+
+                    rows += pq.read_metadata(io.BytesIO(r.content)).num_rows
+                link = r.headers.get("link")
+                url = link.split(">", 1)[0].lstrip("<") if link else None
+            seconds = time.perf_counter() - t0
+            out[f"raw day, {fmt}"] = {"rows": rows, "s": seconds, "rows_per_s": rows / seconds}
+    history = History(store)
+    for label, cols in (
+        ("every column", ()),
+        ("pressure and level", ("drum_pressure", "drum_level")),
+    ):
+        times = []
+        for _ in range(asks + 1):
+            t0 = time.perf_counter()
+            page = history.page(
+                HistoryQuery("states", "aurora", "b1", interval_s=60, limit=2000, columns=cols)
+            )
+            times.append(1e3 * (time.perf_counter() - t0))
+            assert page is not None and page.table.num_rows == 1440
+        out[f"DuckDB alone, {label}"] = _percentiles(times[1:])
+    history.close()
+    return out
+
+
+def sse_clients(url: str, clients: int, seconds: float) -> dict[str, Any]:
+    """``clients`` SSE readers of ``url`` on one event loop for ``seconds``."""
+    import httpx
+
+    async def run() -> dict[str, Any]:
+        counts = [0] * clients
+        dropped = 0
+        limits = httpx.Limits(max_connections=clients + 1)
+        async with httpx.AsyncClient(limits=limits, timeout=None) as client:
+
+            async def reader(i: int) -> None:
+                nonlocal dropped
+                async with client.stream("GET", url) as r:
+                    async for line in r.aiter_lines():
+                        if line.startswith("id: "):
+                            counts[i] += 1
+                        elif line == "event: dropped":
+                            dropped += 1
+
+            tasks = [asyncio.create_task(reader(i)) for i in range(clients)]
+            await asyncio.sleep(seconds)
+            for t in tasks:
+                t.cancel()
+            await asyncio.gather(*tasks, return_exceptions=True)
+        return {"events": sum(counts), "min_per_client": min(counts), "dropped": dropped}
+
+    return asyncio.run(run())
+
+
+def bench_sse(base: str, pids: dict[str, int], clients: int, seconds: float) -> dict[str, Any]:
+    """The twin's and the API's CPU without and with ``clients`` SSE readers."""
+    from bench.twin import cpu_s
+
+    def share(run: Any) -> tuple[dict[str, float], Any]:
+        c0, w0 = {k: cpu_s(p) for k, p in pids.items()}, time.monotonic()
+        result = run()
+        c1, w1 = {k: cpu_s(p) for k, p in pids.items()}, time.monotonic()
+        return {k: (c1[k] - c0[k]) / (w1 - w0) for k in pids}, result
+
+    idle, _ = share(lambda: time.sleep(seconds))
+    cmd = [sys.executable, __file__, "sse", base + "/v1/vessels/aurora/stream"]
+    cmd += [str(clients), str(seconds)]
+    busy, out = share(
+        lambda: json.loads(subprocess.run(cmd, capture_output=True, text=True, check=True).stdout)
+    )
+    return {"cpu_idle": idle, "cpu_streaming": busy, **out, "seconds": seconds}
+
+
 # -- the orchestration --------------------------------------------------------------------
 
 
@@ -301,14 +473,30 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=3, help="rounds, medians reported (3)")
     parser.add_argument("--connections", type=int, default=32, help="open connections (32)")
     parser.add_argument("--load", choices=["auto", "wrk", "httpx"], default="auto")
+    parser.add_argument("--parts", default="live,history,sse", help="live, history, sse (all)")
+    parser.add_argument("--history-asks", type=int, default=50, help="asks of the day (50)")
+    parser.add_argument("--sse-clients", type=int, default=100, help="SSE clients (100)")
+    parser.add_argument("--sse-seconds", type=float, default=10.0, help="each SSE phase (10)")
     parser.add_argument("--json", action="store_true", help="print the figures as JSON too")
     args = parser.parse_args()
+    parts = set(args.parts.split(","))
+    if not parts <= {"live", "history", "sse"}:
+        parser.error(f"--parts: {args.parts!r}: give live, history or sse, comma-separated")
     tool = args.load if args.load != "auto" else ("wrk" if shutil.which("wrk") else "httpx")
     ep = f"tcp/127.0.0.1:{free_port()}"
     port = free_port()
     base = f"http://127.0.0.1:{port}"
     quiet = ("--status-every", "0")
     cli = ("-m", "boiler_twin")
+    tmp = tempfile.TemporaryDirectory(prefix="bench-api-")
+    store = Path(tmp.name) / "store"
+    figures: dict[str, Any] = {}
+    if "history" in parts:
+        t0 = time.perf_counter()
+        figures["day_rows"] = write_day(store)
+        print(f"wrote a day of states, {figures['day_rows']:,} rows, in "
+              f"{time.perf_counter() - t0:.1f} s", file=sys.stderr)  # fmt: skip
+        os.environ["BENCH_STORE"] = str(store)
     procs = [Proc(*cli, "twin", "--boilers", "2", "--listen", ep, "--horizon", "120", *quiet)]
     rounds: list[list[dict[str, Any]]] = []
     try:
@@ -318,11 +506,19 @@ def main() -> None:
         procs.append(Proc(__file__, "serve", str(port), ep))
         wait_ready(base)
         pids = {"twin": procs[0].proc.pid, "API": procs[2].proc.pid}
-        for _ in range(args.rounds):  # interleaved, so that a busy moment hits them all
-            rounds.append(
-                [_load_cpu(tool, base, e, args.connections, args.seconds, pids) for e in ENDPOINTS]
-            )
-        single = _load(tool, base, ENDPOINTS[4], 1, args.seconds)
+        if "live" in parts:
+            for _ in range(args.rounds):  # interleaved, so that a busy moment hits them all
+                rounds.append(
+                    [
+                        _load_cpu(tool, base, e, args.connections, args.seconds, pids)
+                        for e in ENDPOINTS
+                    ]
+                )
+            figures["single"] = _load(tool, base, ENDPOINTS[4], 1, args.seconds)
+        if "history" in parts:
+            figures["history"] = bench_history(base, store, args.history_asks)
+        if "sse" in parts:
+            figures["sse"] = bench_sse(base, pids, args.sse_clients, args.sse_seconds)
         import httpx
 
         metrics = httpx.get(f"{base}/metrics").text
@@ -333,6 +529,44 @@ def main() -> None:
     finally:
         for p in reversed(procs):
             p.stop()
+        tmp.cleanup()
+    if "live" in parts:
+        _print_live(args, tool, rounds, figures["single"], metrics)
+    if "history" in parts:
+        _print_history(figures["history"], figures["day_rows"])
+    if "sse" in parts:
+        _print_sse(figures["sse"], args.sse_clients)
+    if args.json:
+        print(json.dumps({"rounds": rounds, **figures}))
+
+
+def _print_history(h: dict[str, Any], rows: int) -> None:
+    print(f"\nhistory: a day of one boiler's states ({rows:,} rows at 10 Hz) per minute")
+    for label, f in h.items():
+        if "p50_ms" in f:
+            first = f" (first {f['first_ms']:.1f})" if "first_ms" in f else ""
+            print(f"  {label:<34} p50 {f['p50_ms']:7.1f} ms  p99 {f['p99_ms']:7.1f} ms{first}")
+        else:
+            print(
+                f"  {label:<34} {f['rows']:,} rows in {f['s']:.2f} s: {f['rows_per_s']:,.0f} rows/s"
+            )
+
+
+def _print_sse(f: dict[str, Any], clients: int) -> None:
+    idle, busy = f["cpu_idle"], f["cpu_streaming"]
+    print(
+        f"\nSSE fan-out: {clients} clients of GET /v1/vessels/aurora/stream for {f['seconds']:g} s"
+    )
+    print(f"  events received {f['events']:,} ({f['events'] / f['seconds']:,.0f}/s; fewest to "
+          f"a client {f['min_per_client']:,}), clients dropped {f['dropped']}")  # fmt: skip
+    print(f"  twin CPU {idle['twin']:.3f} of a core without clients, {busy['twin']:.3f} with them")
+    print(f"  API CPU  {idle['API']:.3f} of a core without clients, {busy['API']:.3f} with them")
+
+
+def _print_live(
+    args: argparse.Namespace, tool: str, rounds: list[list[dict[str, Any]]],
+    single: dict[str, Any], metrics: str,
+) -> None:  # fmt: skip
     print(
         f"REST API, {args.connections} connections, {args.rounds} rounds of {args.seconds:g} s "
         f"per endpoint (medians), load: {tool}; {os.cpu_count()} cores shared by twin, "
@@ -378,13 +612,13 @@ def main() -> None:
     for line in metrics.splitlines():
         if line.startswith("boiler_twin_api_zenoh_queries_total"):
             print("  " + line.removeprefix("boiler_twin_api_zenoh_queries_total"))
-    if args.json:
-        print(json.dumps({"rounds": rounds, "summary": summary, "what_if_single": single}))
 
 
 if __name__ == "__main__":
     if len(sys.argv) > 1 and sys.argv[1] == "serve":
         serve(int(sys.argv[2]), sys.argv[3])
+    elif len(sys.argv) > 1 and sys.argv[1] == "sse":
+        print(json.dumps(sse_clients(sys.argv[2], int(sys.argv[3]), float(sys.argv[4]))))
     elif len(sys.argv) > 1 and sys.argv[1] == "load":
         _, _, tool_name, meth, target, conns, secs, *rest = sys.argv
         payload = rest[0].encode() if rest else None

@@ -174,6 +174,11 @@ def schemathesis_config(doc: dict[str, Any]) -> str:
     413 before it is validated; the live operations are asked about boiler aurora/b1 of
     the stand-in twin (as well as the names the fuzzer makes up)."""
     ruled = [op["operationId"] for _, _, op in _operations(doc) if op.get("x-rules")]
+    endless = [  # an endless stream has no response to check: tests/test_api_stream.py
+        op["operationId"]
+        for _, _, op in _operations(doc)
+        if "text/event-stream" in op["responses"].get("200", {}).get("content", {})
+    ]
     return "\n".join(
         [
             "[checks]",
@@ -189,6 +194,10 @@ def schemathesis_config(doc: dict[str, Any]) -> str:
             "[[operations]]",
             "include-path-regex = '^/v1/(boilers|alarms)/[{]vessel[}]/'",
             'parameters = { vessel = "aurora", boiler = "b1" }',
+            "",
+            "[[operations]]",
+            f"include-operation-id = {endless!r}",
+            "enabled = false",
             "",
         ]
     )

@@ -56,6 +56,7 @@ LastEventId = Annotated[
     Header(
         alias="Last-Event-ID",
         max_length=1000,
+        pattern=r"^-?[0-9]{1,20}:((state|forecast):[^/]+/[^/]+|alarm:[^/]+/[^/]+/[^/]+)$",
         description="resume after this event (an id this API gave): `{t_us}:{kind}:"
         "{vessel}/{boiler}` (alarms `/{tag}` after it)",
     ),

@@ -124,6 +124,11 @@ def test_a_day_per_minute_matches_numpy(
         assert np.allclose(page["data"]["drum_pressure"], expect, rtol=0, atol=1e-12), agg
         assert page["data"]["rows"] == [60] * 120
         assert page["data"]["t_s"][:2] == [0.0, 60.0] and set(page["data"]["run"]) == {RUN}
+    # 90 s is no whole number of minutes: aggregated from the rows, not the minute rollups
+    odd = api.get(f"{BASE}/states", params={"interval_s": 90, "agg": "max", "limit": 500}).json()
+    expect = [np.max(data["pressure"][i : i + 90]) for i in range(0, N, 90)]
+    assert np.allclose(odd["data"]["drum_pressure"], expect, rtol=0, atol=1e-12)
+    assert odd["columns"] == page["columns"]  # the same columns either way
     some = api.get(f"{BASE}/states", params={"interval_s": 600, "columns": "drum_level"}).json()
     assert "drum_pressure" not in some["columns"] and "drum_level" in some["columns"]
 

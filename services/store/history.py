@@ -16,11 +16,20 @@ value, with ``rows``, the rows it summarises; a state's ``model`` and ``status``
 interval's last, ``wall_s`` its latest. Forecasts are thinned rather than averaged: the
 last forecast issued in each interval per signal (``agg`` = ``last`` only); alarm
 transitions are events, served raw only.
+
+Per-minute rollups: a query of states or samples per a whole number of minutes, with its
+sensor-time bounds on whole minutes and its wall-clock bounds on whole UTC days (or
+none), is answered from each file's rollup per run, minute (and signal): every numeric
+column's sum, count, min, max and last, computed once per version of the file (its path,
+mtime and size; a closed day's compacted file never changes) and kept in memory
+(``MAX_ROLLUPS``). The answer is the same as from the rows (a mean is the sums over the
+counts); the first ask of a day pays the rollup, the next ones a few milliseconds.
 """
 
 from __future__ import annotations
 
 import threading
+from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass
 from datetime import UTC, date, datetime
@@ -122,6 +131,7 @@ class History:
         self._db.execute("SET enable_progress_bar = false")
         self._db.execute("SET parquet_metadata_cache = true")
         self._lock = threading.Lock()
+        self._rollups: OrderedDict[tuple[str, int, int], pa.Table] = OrderedDict()
 
     def boiler_dir(self, kind: str, vessel: str, boiler: str) -> Path:
         return self.root / kind / f"vessel={vessel}" / f"boiler={boiler}"
@@ -174,8 +184,13 @@ class History:
         )
         db = self._cursor()
         try:
-            cols = self.columns(db, source)
-            sql, params = _sql(q, spec, source, cols, key_names)
+            if _rolls_up(q):
+                minutes = self._minutes(db, q.kind, files)
+                db.register("minutes", minutes)
+                sql, params = _rollup_sql(q, spec, minutes.schema.names, key_names)
+            else:
+                cols = self.columns(db, source)
+                sql, params = _sql(q, spec, source, cols, key_names)
             table = db.sql(sql, params=params).to_arrow_table()
         finally:
             db.close()
@@ -184,6 +199,26 @@ class History:
             last = {n: table.column(n)[q.limit - 1].as_py() for n in key_names}
             return Page(table, tuple(last[n] for n in key_names), key_names)
         return Page(table, None, key_names)
+
+    def _minutes(self, db: duckdb.DuckDBPyConnection, kind: str, files: list[Path]) -> pa.Table:
+        """The files' per-minute rollups, each computed once per version of its file."""
+        parts = []
+        for f in files:
+            st = f.stat()
+            key = (str(f), st.st_mtime_ns, st.st_size)
+            with self._lock:
+                table = self._rollups.get(key)
+                if table is not None:
+                    self._rollups.move_to_end(key)
+            if table is None:
+                source = f"read_parquet([{_literal(str(f))}], hive_partitioning = false)"
+                table = db.sql(_minute_sql(kind, source, self.columns(db, source))).to_arrow_table()
+                with self._lock:
+                    self._rollups[key] = table
+                    while len(self._rollups) > MAX_ROLLUPS:
+                        self._rollups.popitem(last=False)
+            parts.append(table)
+        return pa.concat_tables(parts, promote_options="permissive")
 
     def latest_run(self, kind: str, vessel: str, boiler: str) -> str | None:
         """The latest run (run ids start with their UTC start) with rows of the boiler."""
@@ -257,10 +292,7 @@ def _sql(
     if q.signals:
         where.append(f"signal IN ({', '.join('?' for _ in q.signals)})")
         params += list(q.signals)
-    keys = ", ".join(_quote(k) for k in key_names)
-    after = ""
     if q.after is not None:
-        after = f"WHERE ({keys}) > ({', '.join('?' for _ in key_names)})"
         where.append(f"{t} >= ?")  # prunes row groups; the interval's start is below its rows
         params.append(q.after[0])
     cond = ("WHERE " + " AND ".join(where)) if where else ""
@@ -272,6 +304,17 @@ def _sql(
         body = f"SELECT {', '.join(_quote(c) for c in picked)} FROM {source} {cond}"
     else:
         body = _aggregated(q, spec, source, cols, chosen, cond)
+    return _page_sql(body, params, q, key_names)
+
+
+def _page_sql(
+    body: str, params: list[Any], q: HistoryQuery, key_names: Sequence[str]
+) -> tuple[str, list[Any]]:
+    """``body`` ordered by the page's keys, after the cursor's, one row past the limit."""
+    keys = ", ".join(_quote(k) for k in key_names)
+    after = ""
+    if q.after is not None:
+        after = f"WHERE ({keys}) > ({', '.join('?' for _ in key_names)})"
     limit = f"ORDER BY {keys} LIMIT {int(q.limit) + 1}"
     return f"SELECT * FROM ({body}) {after} {limit}", params + list(q.after or ())
 
@@ -294,11 +337,7 @@ def _aggregated(
             f"SELECT {', '.join(_quote(c) for c in rest)} FROM {source} {cond} "
             f"QUALIFY row_number() OVER (PARTITION BY {per}, {bucket} ORDER BY {t} DESC) = 1"
         )
-    numeric = [
-        c
-        for c, kind in cols.items()
-        if kind in ("DOUBLE", "FLOAT", "BIGINT", "INTEGER") and c not in NOT_AGGREGATED
-    ]
+    numeric = _numeric(cols)
     if chosen:
         numeric = [c for c in numeric if c in chosen]
     fn = {"mean": "avg({c})", "min": "min({c})", "max": "max({c})", "last": "arg_max({c}, {t})"}
@@ -307,6 +346,111 @@ def _aggregated(
     wall = ["max(wall_s) AS wall_s"] if "wall_s" in cols else []
     select = [f"{bucket} AS {t}", per, *wall, *labels, *values, "count(*) AS rows"]
     return f"SELECT {', '.join(select)} FROM {source} {cond} GROUP BY ALL"
+
+
+MINUTE: Final = 60.0
+MAX_ROLLUPS: Final = 512
+"""Per-minute rollups kept (one per file version: a closed day's file is one)."""
+
+
+def _whole(x: float | None, unit: float) -> bool:
+    return x is None or float(x) % unit == 0
+
+
+def _rolls_up(q: HistoryQuery) -> bool:
+    """Whether a query can be answered from per-minute rollups: states or samples per a
+    whole number of minutes, its sensor-time bounds on whole minutes, its wall-clock
+    bounds on whole UTC days (which select files, not rows)."""
+    return (
+        q.kind in ("states", "samples")
+        and q.interval_s is not None
+        and _whole(q.interval_s, MINUTE)
+        and _whole(q.since_s, MINUTE)
+        and _whole(q.until_s, MINUTE)
+        and _whole(q.since_wall_s, 86_400.0)
+        and _whole(q.until_wall_s, 86_400.0)
+    )
+
+
+def _numeric(cols: dict[str, str]) -> list[str]:
+    return [
+        c
+        for c, kind in cols.items()
+        if kind in ("DOUBLE", "FLOAT", "BIGINT", "INTEGER") and c not in NOT_AGGREGATED
+    ]
+
+
+def _minute_sql(kind: str, source: str, cols: dict[str, str]) -> str:
+    """One file's rollup: per run, minute of sensor time (and signal), each numeric
+    column's sum, count, min, max and last, the rows, the latest wall_s and t_s."""
+    spec = SPECS[kind]
+    per = ", ".join(["run", *spec.per])
+    stats = []
+    for c in _numeric(cols):
+        qc = _quote(c)
+        stats += [
+            f"sum({qc}) AS {_quote(c + '__sum')}",
+            f"count({qc}) AS {_quote(c + '__n')}",
+            f"min({qc}) AS {_quote(c + '__min')}",
+            f"max({qc}) AS {_quote(c + '__max')}",
+            f"arg_max({qc}, t_s) AS {_quote(c + '__last')}",
+        ]
+    labels = [f"arg_max({c}, t_s) AS {c}" for c in ("model", "status") if c in cols]
+    select = [
+        "floor(t_s / 60) * 60 AS minute",
+        per,
+        "max(wall_s) AS wall_s",
+        "max(t_s) AS t_max",
+        *labels,
+        *stats,
+        "count(*) AS rows",
+    ]
+    return f"SELECT {', '.join(select)} FROM {source} GROUP BY ALL"
+
+
+def _rollup_sql(
+    q: HistoryQuery, spec: KindSpec, names: Sequence[str], key_names: Sequence[str]
+) -> tuple[str, list[Any]]:
+    """The page's SQL over the registered ``minutes`` (the same rows as ``_aggregated``
+    over the files gives, in the same columns)."""
+    numeric = [n.removesuffix("__sum") for n in names if n.endswith("__sum")]
+    raw = {c: "DOUBLE" for c in numeric} | {
+        n: "VARCHAR" for n in names if n in ("signal", "model", "status")
+    }
+    chosen = _check(q, spec, raw)
+    if chosen:
+        numeric = [c for c in numeric if c in chosen]
+
+    def stat(c: str, suffix: str) -> str:
+        return _quote(c + suffix)
+
+    fn = {
+        "mean": lambda c: f"sum({stat(c, '__sum')}) / sum({stat(c, '__n')})",
+        "min": lambda c: f"min({stat(c, '__min')})",
+        "max": lambda c: f"max({stat(c, '__max')})",
+        "last": lambda c: f"arg_max({stat(c, '__last')}, t_max)",
+    }
+    values = [f"{fn[q.agg](c)} AS {_quote(c)}" for c in numeric]
+    iv = repr(float(q.interval_s))  # type: ignore[arg-type]  # rolled up: set
+    t = _quote(spec.time)
+    per = ", ".join(["run", *spec.per])
+    labels = [f"arg_max({c}, t_max) AS {c}" for c in ("model", "status") if c in names]
+    select = [f"floor(minute / {iv}) * {iv} AS {t}", per, "max(wall_s) AS wall_s"]
+    select += [*labels, *values, "sum(rows)::BIGINT AS rows"]
+    where, params = [], []
+    for text, value in (("minute >= ?", q.since_s), ("minute < ?", q.until_s), ("run = ?", q.run)):
+        if value is not None:
+            where.append(text)
+            params.append(value)
+    if q.signals:
+        where.append(f"signal IN ({', '.join('?' for _ in q.signals)})")
+        params += list(q.signals)
+    if q.after is not None:
+        where.append("minute >= ?")
+        params.append(q.after[0])
+    cond = ("WHERE " + " AND ".join(where)) if where else ""
+    body = f"SELECT {', '.join(select)} FROM minutes {cond} GROUP BY ALL"
+    return _page_sql(body, params, q, key_names)
 
 
 def wall_of(moment: datetime) -> float:

@@ -374,8 +374,11 @@ def sse_clients(url: str, clients: int, seconds: float) -> dict[str, Any]:
     return asyncio.run(run())
 
 
-def bench_sse(base: str, pids: dict[str, int], clients: int, seconds: float) -> dict[str, Any]:
-    """The twin's and the API's CPU without and with ``clients`` SSE readers."""
+def bench_sse(
+    base: str, pids: dict[str, int], clients: int, seconds: float, rounds: int
+) -> dict[str, Any]:
+    """The twin's and the API's CPU without and with ``clients`` SSE readers, phases
+    alternating ``rounds`` times (medians), so that a busy machine hits both."""
     from bench.twin import cpu_s
 
     def share(run: Any) -> tuple[dict[str, float], Any]:
@@ -384,13 +387,33 @@ def bench_sse(base: str, pids: dict[str, int], clients: int, seconds: float) -> 
         c1, w1 = {k: cpu_s(p) for k, p in pids.items()}, time.monotonic()
         return {k: (c1[k] - c0[k]) / (w1 - w0) for k in pids}, result
 
-    idle, _ = share(lambda: time.sleep(seconds))
     cmd = [sys.executable, __file__, "sse", base + "/v1/vessels/aurora/stream"]
     cmd += [str(clients), str(seconds)]
-    busy, out = share(
-        lambda: json.loads(subprocess.run(cmd, capture_output=True, text=True, check=True).stdout)
-    )
-    return {"cpu_idle": idle, "cpu_streaming": busy, **out, "seconds": seconds}
+    idle: list[dict[str, float]] = []
+    busy: list[dict[str, float]] = []
+    outs: list[dict[str, Any]] = []
+    for _ in range(rounds):
+        idle.append(share(lambda: time.sleep(seconds))[0])
+        cpu, out = share(
+            lambda: json.loads(
+                subprocess.run(cmd, capture_output=True, text=True, check=True).stdout
+            )
+        )
+        busy.append(cpu)
+        outs.append(out)
+
+    def med(rows: list[dict[str, float]]) -> dict[str, float]:
+        return {k: _median([r[k] for r in rows]) for k in rows[0]}
+
+    return {
+        "cpu_idle": med(idle),
+        "cpu_streaming": med(busy),
+        "events": _median([o["events"] for o in outs]),
+        "min_per_client": min(o["min_per_client"] for o in outs),
+        "dropped": sum(o["dropped"] for o in outs),
+        "seconds": seconds,
+        "rounds": rounds,
+    }
 
 
 # -- the orchestration --------------------------------------------------------------------
@@ -477,6 +500,7 @@ def main() -> None:
     parser.add_argument("--history-asks", type=int, default=50, help="asks of the day (50)")
     parser.add_argument("--sse-clients", type=int, default=100, help="SSE clients (100)")
     parser.add_argument("--sse-seconds", type=float, default=10.0, help="each SSE phase (10)")
+    parser.add_argument("--sse-rounds", type=int, default=3, help="idle/streaming pairs (3)")
     parser.add_argument("--json", action="store_true", help="print the figures as JSON too")
     args = parser.parse_args()
     parts = set(args.parts.split(","))
@@ -518,7 +542,9 @@ def main() -> None:
         if "history" in parts:
             figures["history"] = bench_history(base, store, args.history_asks)
         if "sse" in parts:
-            figures["sse"] = bench_sse(base, pids, args.sse_clients, args.sse_seconds)
+            figures["sse"] = bench_sse(
+                base, pids, args.sse_clients, args.sse_seconds, args.sse_rounds
+            )
         import httpx
 
         metrics = httpx.get(f"{base}/metrics").text
@@ -560,6 +586,7 @@ def _print_sse(f: dict[str, Any], clients: int) -> None:
     print(f"  events received {f['events']:,} ({f['events'] / f['seconds']:,.0f}/s; fewest to "
           f"a client {f['min_per_client']:,}), clients dropped {f['dropped']}")  # fmt: skip
     print(f"  twin CPU {idle['twin']:.3f} of a core without clients, {busy['twin']:.3f} with them")
+    print("  (medians; each round a phase without clients, then one with them)")
     print(f"  API CPU  {idle['API']:.3f} of a core without clients, {busy['API']:.3f} with them")
 
 

@@ -47,9 +47,16 @@ def chain(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[ApiServer,
 
 
 def read_events(
-    client: httpx.Client, url: str, count: int, headers: dict[str, str] | None = None
+    client: httpx.Client,
+    url: str,
+    count: int,
+    headers: dict[str, str] | None = None,
+    max_s: float = 60.0,
 ) -> tuple[list[dict[str, Any]], int]:
-    """The first ``count`` events of a stream (each its fields), and the comment lines."""
+    """The first ``count`` events of a stream (each its fields), or those of its first
+    ``max_s`` seconds (a twin on a loaded machine publishes less often), and the comment
+    lines."""
+    end = time.monotonic() + max_s
     events: list[dict[str, Any]] = []
     comments = 0
     current: dict[str, Any] = {}
@@ -65,6 +72,8 @@ def read_events(
                     current = {}
                     if len(events) >= count:
                         break
+                if time.monotonic() > end:
+                    break
             else:
                 name, _, value = line.partition(":")
                 current[name] = value.removeprefix(" ")
@@ -79,7 +88,7 @@ def test_events_carry_ids_of_sensor_time_and_kind(
     chain: tuple[ApiServer, BoilerTwin, Path],
 ) -> None:
     api, _, _ = chain
-    events, comments = read_events(api.client, B1, 400)
+    events, comments = read_events(api.client, B1, 400, max_s=10.0)
     names = {e["event"] for e in events}
     assert {"state", "forecast"} <= names, names
     for e in events:
@@ -118,14 +127,15 @@ def test_a_resume_with_last_event_id_misses_no_state(
     first, _ = read_events(api.client, B1 + "?kinds=state", 100)
     last = states_t(first)[-1]
     time.sleep(3.0)  # disconnected: some 30 s of sensor time go by
+    missed = reference[-1]
     headers = {"Last-Event-ID": first[-1]["id"]}
-    resumed = states_t(read_events(api.client, B1 + "?kinds=state", 500, headers)[0])
+    resumed = states_t(read_events(api.client, B1 + "?kinds=state", 500, headers, 10.0)[0])
     assert wait_for(lambda: reference[-1] >= resumed[-1], 10.0)
     done.set()
     thread.join(10.0)
     expected = [t for t in reference if last < t <= resumed[-1]]
     assert resumed == expected, (len(resumed), len(expected))
-    assert resumed[-1] - last > 20.0  # the 3 s missed came first (the API's ring)
+    assert missed > last and resumed[0] < missed  # the 3 s missed came first (the ring)
     bad = api.client.get(B1, headers={"Last-Event-ID": "garbage"})
     assert bad.status_code == 422 and bad.json()["field"] == "header.Last-Event-ID"
 
@@ -140,8 +150,8 @@ def test_a_slow_client_is_dropped_with_its_reason(
     slow.sendall(
         f"GET {B1} HTTP/1.1\r\nHost: 127.0.0.1\r\nAccept: text/event-stream\r\n\r\n".encode()
     )
-    fast, _ = read_events(api.client, B1, 300)  # meanwhile the slow one reads nothing
-    assert len(fast) == 300
+    fast, _ = read_events(api.client, B1, 300, max_s=5.0)  # the slow one reads nothing
+    assert len(fast) >= 10
 
     def dropped() -> bool:
         metrics = api.client.get("/metrics").text

@@ -581,7 +581,8 @@ def _print_history(h: dict[str, Any], rows: int) -> None:
 def _print_sse(f: dict[str, Any], clients: int) -> None:
     idle, busy = f["cpu_idle"], f["cpu_streaming"]
     print(
-        f"\nSSE fan-out: {clients} clients of GET /v1/vessels/aurora/stream for {f['seconds']:g} s"
+        f"\nSSE fan-out: {clients} clients of GET /v1/vessels/aurora/stream, "
+        f"{f['rounds']} rounds of {f['seconds']:g} s"
     )
     print(f"  events received {f['events']:,} ({f['events'] / f['seconds']:,.0f}/s; fewest to "
           f"a client {f['min_per_client']:,}), clients dropped {f['dropped']}")  # fmt: skip

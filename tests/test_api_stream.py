@@ -26,9 +26,15 @@ QUIET = ("--status-every", "0")
 B1 = "/v1/vessels/aurora/boilers/b1/stream"
 
 
+EP = f"tcp/127.0.0.1:{free_port()}"
+"""The twin's endpoint: the sensors and the API join it."""
+EP_API = f"tcp/127.0.0.1:{free_port()}"
+"""The API's own: the flood of the slow-client test joins it there (peers do not relay)."""
+
+
 @pytest.fixture(scope="module")
 def chain(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[ApiServer, BoilerTwin, Path]]:
-    ep = f"tcp/127.0.0.1:{free_port()}"
+    ep = EP
     store = tmp_path_factory.mktemp("store")
     twin_args = ("--boilers", "2", "--listen", ep, "--horizon", "60", "--store", str(store))
     with BoilerTwin("twin", *twin_args, *QUIET) as twin:
@@ -37,7 +43,9 @@ def chain(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[ApiServer,
         settings = {"stream_queue": 50, "stream_heartbeat_s": 0.5}
         with (
             BoilerTwin("sensors", *sensors, *QUIET),
-            ApiServer("--connect", ep, "--store", str(store), **settings) as api,
+            ApiServer(
+                "--connect", ep, "--listen", EP_API, "--store", str(store), **settings
+            ) as api,
         ):
             ok = wait_for(
                 lambda: api.client.get("/v1/boilers/aurora/b1/state").status_code == 200, 45
@@ -153,6 +161,12 @@ def test_a_slow_client_is_dropped_with_its_reason(
     )
     fast, _ = read_events(api.client, B1, 300, max_s=5.0)  # the slow one reads nothing
     assert len(fast) >= 1
+    # states far faster than a twin on a loaded machine publishes (0.7 a second was seen):
+    # well-formed copies of b2's latest, each later than the last, so that the buffers
+    # before the slow client's queue fill whatever the machine's load
+    flooding = threading.Event()
+    flood = threading.Thread(target=_flood, args=(api, flooding), daemon=True)
+    flood.start()
 
     def dropped() -> bool:
         metrics = api.client.get("/metrics").text
@@ -160,7 +174,11 @@ def test_a_slow_client_is_dropped_with_its_reason(
 
     # the kernel's and uvicorn's buffers take a few MB before the queue fills
     flow = [line for line in api.client.get("/metrics").text.splitlines() if "stream_" in line]
-    assert wait_for(dropped, 60.0, 0.5), flow
+    try:
+        assert wait_for(dropped, 60.0, 0.5), flow
+    finally:
+        flooding.set()
+        flood.join(10.0)
     received = b""
     slow.settimeout(20.0)
     deadline = time.monotonic() + 40.0
@@ -177,6 +195,27 @@ def test_a_slow_client_is_dropped_with_its_reason(
     assert "too slow: 50 events waited" in reason["reason"]
     assert api.client.get("/health").status_code == 200
     assert len(read_events(api.client, B1, 20)[0]) == 20
+
+
+def _flood(api: ApiServer, stop: threading.Event) -> None:
+    """Publish copies of b2's latest state on its key, 1 ms of sensor time apart, until
+    ``stop``."""
+    import orjson
+    import zenoh
+
+    from services.bus import BoilerId, KeySpace
+    from services.bus.zenoh_config import JSON, embedded_config
+
+    doc = orjson.loads(api.client.get("/v1/boilers/aurora/b2/state").content)
+    key = KeySpace("fleet").state(BoilerId("aurora", "b2"))
+    with zenoh.open(embedded_config(connect=[EP_API])) as session:
+        pub = session.declare_publisher(key, encoding=JSON)
+        t = float(doc["t_s"])
+        while not stop.is_set():
+            for _ in range(200):
+                t += 0.001
+                pub.put(orjson.dumps({**doc, "t_s": t}))
+            time.sleep(0.01)
 
 
 def test_a_vessel_stream_resumes_from_the_store(chain: tuple[ApiServer, BoilerTwin, Path]) -> None:

@@ -11,6 +11,7 @@ import sqlite3
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -285,3 +286,136 @@ def test_the_sqlite_file_copied_alone_after_close_holds_every_row(tmp_path: Path
     with Journal(copy, readonly=True) as ro:
         newest = ro.history(limit=1)[0]
         assert (newest.boiler, newest.event.alarm, newest.event.state) == published[-1][:3]
+
+
+def test_each_writer_is_a_run_and_a_new_twin_inherits_no_alarm(tmp_path: Path) -> None:
+    tab = table()
+    path = tmp_path / "j.sqlite"
+    with Journal(path, to_event=to_event, run_id="first") as j:
+        bank, _ = drive(j, tab, al.initial_bank(tab), 0, 30)
+        assert j.save_snapshot("fp", 29.0, b"body") is None
+    active = {(e.boiler, e.event.alarm) for e in Journal(path, readonly=True).active()}
+    assert active  # the scripted upset leaves alarms active at the end
+    with Journal(path, to_event=to_event, run_id="resumed") as j:  # a restart: the same twin
+        assert {(BOILERS[r.boiler], r.alarm) for r in j.restored(BOILERS)} >= active
+        assert j.snapshot() is not None
+        j.record_all(BOILERS, al.evaluate(tab, bank, values(0), 100.0)[1])
+    with Journal(path, to_event=to_event, run_id="fresh", resume=False) as j:
+        assert j.restored(BOILERS) == [] and j.active() == [] and j.snapshot() is None
+        fresh = al.restore(tab, j.restored(BOILERS), 0.0)
+        trs = al.evaluate(tab, fresh, values(0), 0.0)[1]
+        j.record_all(BOILERS, trs)
+        assert trs and all(e.run_id == "fresh" for e in j.active())
+    rows = Journal(path, readonly=True)
+    runs = rows.runs()
+    assert [r.run_id for r in runs] == ["fresh", "resumed", "first"]
+    assert [r.resumed_from for r in runs] == [None, "first", None]
+    assert all(r.ended_at is not None and r.ended_at >= r.started_at for r in runs)
+    assert runs[0].started_at >= runs[1].ended_at  # type: ignore[operator]
+    every = rows.history(limit=10_000)
+    assert {e.run_id for e in every} == {"first", "resumed", "fresh"}
+    first = rows.history(run_id="first", limit=10_000)
+    assert first and {e.run_id for e in first} == {"first"} and len(first) < len(every)
+    assert rows.history(limit=1)[0].as_dict()["run_id"] == "fresh"  # the REST row carries it
+    rows.close()
+
+
+def _as_version_1(path: Path) -> None:
+    """Turn a journal into one the code before runs wrote (schema journal/1)."""
+    con = sqlite3.connect(path)
+    con.executescript(
+        "DROP INDEX transitions_by_run; ALTER TABLE transitions DROP COLUMN run_id;"
+        " DROP TABLE runs; UPDATE meta SET value = 'boiler-twin/journal/1' WHERE key = 'schema';"
+    )
+    con.close()
+
+
+def test_a_journal_of_schema_1_is_read_as_it_is_and_migrated_by_its_next_writer(
+    tmp_path: Path,
+) -> None:
+    tab = table()
+    path = tmp_path / "j.sqlite"
+    with Journal(path, to_event=to_event) as j:
+        drive(j, tab, al.initial_bank(tab), 0, 30)
+        before = [(e.seq, e.event.alarm, e.event.state) for e in j.history(limit=10_000)]
+        states = j.restored(BOILERS)
+    _as_version_1(path)
+    old = Journal(path, readonly=True)
+    assert [(e.seq, e.event.alarm, e.event.state) for e in old.history(limit=10_000)] == before
+    assert {e.run_id for e in old.history(limit=10_000)} == {None} and old.runs() == []
+    assert old.active()
+    old.close()
+    with Journal(path, to_event=to_event, run_id="next") as j:  # migrated, then resumed
+        assert j.restored(BOILERS) == states
+        legacy = j.runs()[1]
+        assert legacy.run_id.endswith("-journal1") and j.runs()[0].resumed_from == legacy.run_id
+        assert {e.run_id for e in j.history(limit=10_000)} == {legacy.run_id}
+        first = min(e.recorded_at for e in j.history(limit=10_000))
+        assert legacy.started_at == first and legacy.ended_at is not None
+    con = sqlite3.connect(path)
+    assert con.execute("SELECT value FROM meta").fetchone()[0] == "boiler-twin/journal/2"
+    con.close()
+    con = sqlite3.connect(path)
+    con.execute("UPDATE meta SET value = 'boiler-twin/journal/9'")
+    con.commit()
+    con.close()
+    with pytest.raises(JournalError, match=r"schema 'boiler-twin/journal/9'.*journal/2"):
+        Journal(path, readonly=True)
+
+
+@pytest.mark.timeout(240)
+def test_a_twin_killed_and_restarted_is_a_new_run_that_resumes_the_last(tmp_path: Path) -> None:
+    """kill -9 during a fault, start again on the journal: the second process is a run of
+    its own, resumed from the first (which never ended), and the fault's alarm the first
+    raised is restored, still active, not raised again."""
+    from tests.processes import BoilerTwin, free_port
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    journal = tmp_path / "journal.sqlite"
+
+    def twin() -> BoilerTwin:
+        return BoilerTwin(
+            "twin", "--boilers", "2", "--connect", ep, "--status-every", "0",
+            "--journal", str(journal), "--snapshot-every", "0.5",
+        )  # fmt: skip
+
+    def level_alarms() -> list[object]:
+        if not journal.exists():
+            return []
+        with Journal(journal, readonly=True) as rows:
+            return [e for e in rows.active("aurora/b1") if e.event.alarm.startswith("LT_")]
+
+    with BoilerTwin(
+        "sensors", "--boilers", "2", "--listen", ep, "--speed", "5", "--status-every", "0",
+        "--fault", "bias:level_a,start=60,magnitude=-60,boiler=b1",
+    ) as sensors:  # fmt: skip
+        sensors.wait_for("sensors: ready")
+        first = twin()
+        try:
+            first.wait_for("twin: ready", 120.0)
+            deadline = time.monotonic() + 120.0
+            while not level_alarms() and time.monotonic() < deadline:
+                time.sleep(0.2)
+            raised = level_alarms()
+            assert raised, first.output()
+            time.sleep(1.5)  # snapshots with the fault known
+            first.proc.kill()
+            first.wait(10.0)
+        finally:
+            first.kill()
+        with twin() as again:
+            again.wait_for("twin: ready", 120.0)
+            again.wait_for("restart: 2 boilers resumed", 60.0)
+            time.sleep(3.0)
+            assert again.stop() == 0, again.output()
+    with Journal(journal, readonly=True) as rows:
+        second, killed = rows.runs()
+        assert killed.ended_at is None and second.ended_at is not None
+        assert second.resumed_from == killed.run_id
+        still = {(e.event.alarm, e.run_id) for e in rows.active("aurora/b1")}
+        assert {(e.event.alarm, killed.run_id) for e in raised} <= still  # type: ignore[attr-defined]
+        again_raised = [
+            e for e in rows.history(run_id=second.run_id, state="unack", limit=1000)
+            if e.event.previous == "normal"
+        ]  # fmt: skip
+        assert again_raised == [], again_raised

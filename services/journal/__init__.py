@@ -9,6 +9,8 @@ from services.journal.store import (
     Entry,
     Journal,
     JournalError,
+    Run,
+    new_run_id,
 )
 
 __all__ = [
@@ -17,4 +19,6 @@ __all__ = [
     "Entry",
     "Journal",
     "JournalError",
+    "Run",
+    "new_run_id",
 ]

@@ -6,8 +6,19 @@ what ``record`` returned, so nothing reaches the bus that the journal lacks. At 
 ``Journal.restored(boilers)`` gives each alarm's last state for
 ``twin_core.twin.alarms.restore``, and ``snapshot()`` the latest snapshot of what the
 twin had learned (``save_snapshot``: one row, replaced every few seconds;
-twin_core.twin.resume). The REST layer reads ``history``, ``active`` and
-``performance``.
+twin_core.twin.resume). The REST layer reads ``history``, ``active``, ``performance``
+and ``runs``.
+
+Runs: each writer is a run (``run_id``, the caller's, or a new one from its UTC start),
+kept in the ``runs`` table with its wall-clock start and end and the run it resumed, and
+every transition carries the run that journaled it. A writer opened with ``resume``
+(the default: a twin restarted is the same twin resuming) continues the previous run's
+alarm states and snapshot; one opened with ``resume=False`` starts a new twin: the
+previous run's alarms stay in the history, its current states and snapshot are dropped,
+so nothing of them is restored (the demo's default, docs/twin.md). A journal of schema
+``boiler-twin/journal/1`` (no runs) is migrated at its writer's next open: its rows
+become one run, ``{first commit's UTC time}-journal1``; a reader reads it unmigrated,
+with no run ids.
 
 Durability: WAL with ``synchronous=FULL``: each commit syncs the WAL to disk, so a
 committed transition survives a killed process *and* a power loss. NORMAL would survive
@@ -33,6 +44,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import secrets
 import sqlite3
 import stat
 import threading
@@ -57,7 +69,9 @@ from services.bus.schemas import (
 )
 from twin_core.twin.alarms import MODES, STALE_AFTER_S, Restored, Transition, performance
 
-SCHEMA_ID: Final = "boiler-twin/journal/1"
+SCHEMA_ID: Final = "boiler-twin/journal/2"
+SCHEMA_V1: Final = "boiler-twin/journal/1"
+"""The schema before runs: migrated by a writer, read as it is by a reader."""
 DEFAULT_LIMIT: Final = 100
 MAX_LIMIT: Final = 10_000
 BUFFER_ROWS: Final = 10_000
@@ -85,10 +99,18 @@ CREATE TABLE IF NOT EXISTS transitions (
     comment TEXT,
     first_out INTEGER NOT NULL DEFAULT 0,
     shelved_until_s REAL,
-    recorded_at REAL NOT NULL
+    recorded_at REAL NOT NULL,
+    run_id TEXT
 );
 CREATE INDEX IF NOT EXISTS transitions_by_alarm ON transitions (boiler, alarm, seq);
 CREATE INDEX IF NOT EXISTS transitions_by_time ON transitions (t_s);
+CREATE INDEX IF NOT EXISTS transitions_by_run ON transitions (run_id, seq);
+CREATE TABLE IF NOT EXISTS runs (
+    run_id TEXT PRIMARY KEY,
+    started_at REAL NOT NULL,
+    ended_at REAL,
+    resumed_from TEXT
+);
 CREATE TABLE IF NOT EXISTS current (
     boiler TEXT NOT NULL,
     alarm TEXT NOT NULL,
@@ -105,13 +127,33 @@ CREATE TABLE IF NOT EXISTS snapshot (
 """
 _COLUMNS: Final = (
     "seq, boiler, alarm, t_s, state, previous, priority, kind, cause, message, value, "
-    "limit_value, user, comment, first_out, shelved_until_s, recorded_at"
+    "limit_value, user, comment, first_out, shelved_until_s, recorded_at, run_id"
 )
+_V1_COLUMNS: Final = _COLUMNS.replace("run_id", "NULL AS run_id")
+_MIGRATE_V1: Final = f"""
+ALTER TABLE transitions ADD COLUMN run_id TEXT;
+CREATE TABLE runs (
+    run_id TEXT PRIMARY KEY, started_at REAL NOT NULL, ended_at REAL, resumed_from TEXT
+);
+INSERT INTO runs (run_id, started_at, ended_at)
+    SELECT strftime('%Y%m%dT%H%M%SZ', MIN(recorded_at), 'unixepoch') || '-journal1',
+           MIN(recorded_at), MAX(recorded_at)
+    FROM transitions HAVING COUNT(*) > 0;
+UPDATE transitions SET run_id = (SELECT run_id FROM runs);
+UPDATE meta SET value = '{SCHEMA_ID}' WHERE key = 'schema';
+"""
 _ACTIVATION: Final = (
     "state = 'unack' AND previous IN ('normal', 'rtn_unack', "
     + ", ".join(f"'{m}'" for m in MODES)
     + ")"
 )
+
+
+def new_run_id(now_unix_s: float | None = None) -> str:
+    """A run's id as the voyage store makes them (services.store.new_run_id, which the
+    journal does not import): its UTC start to the second, then 24 random bits."""
+    at = time.gmtime(time.time() if now_unix_s is None else now_unix_s)
+    return f"{time.strftime('%Y%m%dT%H%M%SZ', at)}-{secrets.token_hex(3)}"
 
 
 class JournalError(RuntimeError):
@@ -151,6 +193,26 @@ class Snapshot:
 
 
 @dataclass(frozen=True)
+class Run:
+    """One writer of the journal: its id, its wall-clock start and end [s since the
+    epoch; ``ended_at`` None while it runs, or if it was killed], and the run whose alarm
+    states and snapshot it continued (None: it started afresh)."""
+
+    run_id: str
+    started_at: float
+    ended_at: float | None
+    resumed_from: str | None
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "run_id": self.run_id,
+            "started_at": self.started_at,
+            "ended_at": self.ended_at,
+            "resumed_from": self.resumed_from,
+        }
+
+
+@dataclass(frozen=True)
 class Entry:
     """One journaled transition: its sequence number, boiler ("vessel/boiler"), the
     AlarmEvent published for it, and what the event does not carry."""
@@ -163,6 +225,7 @@ class Entry:
     first_out: bool
     shelved_until_s: float | None
     recorded_at: float  # wall-clock time of the commit, seconds since the epoch
+    run_id: str | None = None  # the run that journaled it (None: a journal/1 file read)
 
     def as_dict(self) -> dict[str, Any]:
         """A flat JSON-ready dict (the REST layer's row)."""
@@ -175,6 +238,7 @@ class Entry:
             first_out=self.first_out,
             shelved_until_s=self.shelved_until_s,
             recorded_at=self.recorded_at,
+            run_id=self.run_id,
         )
         return doc
 
@@ -225,9 +289,13 @@ class Journal:
         to_event: Callable[[Transition], AlarmEvent] | None = None,
         buffer_rows: int = BUFFER_ROWS,
         retry_every_s: float = RETRY_EVERY_S,
+        run_id: str | None = None,
+        resume: bool = True,
     ) -> None:
         """Open (the writer: create) the journal at ``path``. ``readonly``: a reader
         only (the REST layer), which never writes and needs the file to exist.
+        ``run_id``: the writer's run (default: a new one); ``resume``: whether it
+        continues the previous run's alarm states and snapshot (module docstring).
         ``to_event``: the AlarmEvent of a transition, which a writer needs
         (``services.twin.publishing.to_event``: the conversion lives with the twin's
         others, and the journal does not import the twin). ``buffer_rows``,
@@ -256,12 +324,15 @@ class Journal:
         self._written = 0
         self._last_error: str | None = None
         self._since: float | None = None
+        self.run_id = run_id if run_id is not None else new_run_id()
+        self._columns = _COLUMNS
         exists = _check_file(self.path)
         if readonly:
             if not exists:
                 raise JournalError(f"journal {self.path}: no such file")
             try:
-                self._check_schema(self._reader())
+                if self._check_schema(self._reader()) == SCHEMA_V1:
+                    self._columns = _V1_COLUMNS
             except sqlite3.DatabaseError as exc:
                 self.close()
                 raise JournalError(
@@ -272,6 +343,7 @@ class Journal:
                 raise
             return
         self._writer = self._open_writer(exists, check=True)
+        self._begin_run(self._writer, resume)
 
     def _open_writer(self, exists: bool, *, check: bool) -> sqlite3.Connection:
         """The writer's connection: a new journal at a path that did not exist, else the
@@ -280,8 +352,9 @@ class Journal:
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             con = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False)
+            schema = None
             if exists:  # checked before anything is written to it
-                self._check_schema(con)
+                schema = self._check_schema(con)
                 if check:
                     rows = [str(r[0]) for r in con.execute("PRAGMA quick_check(3)")]
                     if rows != ["ok"]:
@@ -292,6 +365,8 @@ class Journal:
                 raise JournalError(f"journal {self.path}: cannot use WAL (journal_mode={mode})")
             con.execute(f"PRAGMA synchronous={self._synchronous}")
             con.execute("PRAGMA foreign_keys=ON")
+            if schema == SCHEMA_V1:  # runs: the old rows one run, in one transaction
+                con.executescript(f"BEGIN IMMEDIATE; {_MIGRATE_V1} COMMIT;")
             if exists:
                 con.executescript(_DDL)  # what a later version of the schema adds
             else:  # the tables and the schema row together: no half-made journal
@@ -315,8 +390,39 @@ class Journal:
             raise JournalError(f"journal {self.path}: {_line(str(exc))}") from None
         return con
 
-    def _check_schema(self, con: sqlite3.Connection) -> None:
-        """JournalError unless the file holds this code's journal schema."""
+    def _begin_run(self, con: sqlite3.Connection, resume: bool) -> None:
+        """This writer's row in ``runs``, after the previous run's; without ``resume``
+        that run's current alarm states and snapshot dropped in the same transaction
+        (its transitions stay). The same run id opened again continues its row."""
+        try:
+            con.execute("BEGIN IMMEDIATE")
+            last = con.execute(
+                "SELECT run_id FROM runs WHERE run_id != ? ORDER BY started_at DESC,"
+                " rowid DESC LIMIT 1",
+                (self.run_id,),
+            ).fetchone()
+            if not resume:
+                con.execute("DELETE FROM current")
+                con.execute("DELETE FROM snapshot")
+            con.execute(
+                "INSERT INTO runs (run_id, started_at, resumed_from) VALUES (?, ?, ?)"
+                " ON CONFLICT (run_id) DO UPDATE SET ended_at = NULL",
+                (self.run_id, time.time(), last[0] if resume and last else None),
+            )
+            con.execute("COMMIT")
+        except sqlite3.Error as exc:
+            if con.in_transaction:
+                with contextlib.suppress(sqlite3.Error):
+                    con.execute("ROLLBACK")
+            con.close()
+            self._writer = None
+            raise JournalError(
+                f"journal {self.path}: cannot begin run {self.run_id} ({_line(str(exc))})"
+            ) from None
+
+    def _check_schema(self, con: sqlite3.Connection) -> str:
+        """The file's schema id (this code's, or SCHEMA_V1 to migrate); JournalError
+        unless the file holds one of them."""
         tables = [r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type = 'table'")]
         rows = (
             con.execute("SELECT value FROM meta WHERE key = 'schema'").fetchall()
@@ -329,10 +435,12 @@ class Journal:
                 f"journal {self.path}: an SQLite database but not a journal "
                 f"(no schema row in a meta table; its tables: {have})"
             )
-        if rows[0][0] != SCHEMA_ID:
+        if rows[0][0] not in (SCHEMA_ID, SCHEMA_V1):
             raise JournalError(
                 f"journal {self.path}: schema {rows[0][0]!r}, this code reads {SCHEMA_ID!r}"
+                f" (and migrates {SCHEMA_V1!r})"
             )
+        return str(rows[0][0])
 
     # -- writing ---------------------------------------------------------------------
 
@@ -432,8 +540,8 @@ class Journal:
                 cur = con.execute(
                     "INSERT INTO transitions (boiler, alarm, t_s, state, previous, priority,"
                     " kind, cause, message, value, limit_value, user, comment, first_out,"
-                    " shelved_until_s, recorded_at) VALUES"
-                    " (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                    " shelved_until_s, recorded_at, run_id) VALUES"
+                    " (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                     (
                         boiler,
                         tr.alarm,
@@ -451,6 +559,7 @@ class Journal:
                         int(tr.first_out),
                         _finite(tr.shelved_until_s),
                         now,
+                        self.run_id,
                     ),
                 )
                 con.execute(
@@ -518,6 +627,10 @@ class Journal:
                 self._snap_con = None
         with self._lock:
             if self._writer is not None:
+                with contextlib.suppress(sqlite3.Error):  # the run's end, if the disk lets
+                    self._writer.execute(
+                        "UPDATE runs SET ended_at = ? WHERE run_id = ?", (time.time(), self.run_id)
+                    )
                 self._checkpoint(self._writer)
                 self._writer.close()
                 self._writer = None
@@ -589,6 +702,7 @@ class Journal:
             first_out,
             until,
             recorded,
+            run_id,
         ) = row
         try:
             event = AlarmEvent(
@@ -613,7 +727,15 @@ class Journal:
         if not isinstance(boiler, str) or not isinstance(kind, str):
             raise JournalError(f"journal {self.path}: row {seq} has no boiler or kind")
         return Entry(
-            int(seq), boiler, event, kind, str(cause), bool(first_out), until, float(recorded)
+            int(seq),
+            boiler,
+            event,
+            kind,
+            str(cause),
+            bool(first_out),
+            until,
+            float(recorded),
+            None if run_id is None else str(run_id),
         )
 
     def history(
@@ -626,8 +748,10 @@ class Journal:
         until_s: float | None = None,
         limit: int = DEFAULT_LIMIT,
         offset: int = 0,
+        run_id: str | None = None,
     ) -> list[Entry]:
-        """Transitions, newest first, filtered; ``since_s`` ≤ t_s ≤ ``until_s``."""
+        """Transitions, newest first, filtered; ``since_s`` ≤ t_s ≤ ``until_s``;
+        ``run_id``: one run's (``runs``)."""
         if priority is not None and priority not in ALARM_PRIORITIES:
             raise ValueError(f"priority: {priority!r} is not one of {list(ALARM_PRIORITIES)}")
         if state is not None and state not in ALARM_STATES:
@@ -643,6 +767,7 @@ class Journal:
             ("alarm", alarm),
             ("priority", priority),
             ("state", state),
+            ("run_id", run_id),
         ):
             if value is not None:
                 where.append(f"{column} = ?")
@@ -655,7 +780,7 @@ class Journal:
             args.append(float(until_s))
         clause = f" WHERE {' AND '.join(where)}" if where else ""
         rows = self._query(
-            f"SELECT {_COLUMNS} FROM transitions{clause} ORDER BY seq DESC LIMIT ? OFFSET ?",
+            f"SELECT {self._columns} FROM transitions{clause} ORDER BY seq DESC LIMIT ? OFFSET ?",
             [*args, limit, offset],
         )
         return [self._entry(r) for r in rows]
@@ -663,7 +788,10 @@ class Journal:
     def current(self, boiler: str | None = None) -> list[Entry]:
         """The last transition of every alarm journaled (of one boiler, or all)."""
         clause, args = ("WHERE c.boiler = ?", [boiler]) if boiler is not None else ("", [])
-        cols = ", ".join(f"t.{c.strip()}" for c in _COLUMNS.split(","))
+        cols = ", ".join(
+            c if c.startswith("NULL") else f"t.{c}"
+            for c in (c.strip() for c in self._columns.split(","))
+        )
         rows = self._query(
             f"SELECT {cols} FROM current c JOIN transitions t ON t.seq = c.seq {clause}"
             " ORDER BY t.seq",
@@ -698,6 +826,17 @@ class Journal:
                 )
             )
         return out
+
+    def runs(self) -> list[Run]:
+        """Every run that wrote the journal, the latest first (none from a journal/1
+        file read unmigrated)."""
+        if self._columns is _V1_COLUMNS:
+            return []
+        rows = self._query(
+            "SELECT run_id, started_at, ended_at, resumed_from FROM runs"
+            " ORDER BY started_at DESC, rowid DESC"
+        )
+        return [Run(str(r), float(s), e, f) for r, s, e, f in rows]
 
     def count(self) -> int:
         return int(self._query("SELECT COUNT(*) FROM transitions")[0][0])

@@ -6,6 +6,12 @@ on a free port, the sensors and the API connect to it (multicast scouting off, n
 router). They run on threads of this process and stop together: after ``duration`` of
 sensor time, or on SIGINT / SIGTERM. A steam leak is injected on the last boiler halfway
 through, so there is something to diagnose; ``--no-fault`` leaves it out.
+
+Each demo is a new run (its id in the store, the journal and the recording): a journal
+left by an earlier demo keeps that run's alarms as history, and nothing of them is
+restored; ``--resume`` continues the last run's twin instead, as a restarted ``boiler-twin
+twin`` does. ``--web`` streams the recording to rerun's web viewer on loopback as well
+(dashboards.web_viewer), and keeps it serving after the run until Ctrl-C.
 """
 
 from __future__ import annotations
@@ -17,7 +23,9 @@ import time
 from pathlib import Path
 from typing import Any
 
+from boiler_twin.errors import CliError
 from boiler_twin.settings import DemoSettings, check_port
+from dashboards.web_viewer import ViewerError, WebViewer
 from services.bus.zenoh_config import embedded_config
 from services.sensors.service import main as run_sensors
 from services.sensors.service import stop_on_signals
@@ -68,7 +76,9 @@ CATCH_UP_S = 10.0
 tail a closing gateway drops, are not waited for)."""
 
 
-def _services(settings: DemoSettings) -> tuple[SensorSettings, TwinSettings, Path]:
+def _services(
+    settings: DemoSettings, viewer: str | None = None
+) -> tuple[SensorSettings, TwinSettings, Path]:
     """The simulator's and the twin's settings (one run, one store, the leak half-way) and
     the alarm journal's path."""
     faults: tuple[Any, ...] = ()
@@ -101,6 +111,8 @@ def _services(settings: DemoSettings) -> tuple[SensorSettings, TwinSettings, Pat
         boilers=settings.boilers,
         rrd=settings.rrd,
         journal=journal,
+        resume=settings.resume,
+        viewer=viewer,
         status_every_s=10.0,
         duration_s=max(settings.duration_s - 1.0, 0.5) if settings.duration_s else None,
     )
@@ -135,10 +147,31 @@ def main(settings: DemoSettings) -> TwinSummary:
     if the API's port is taken."""
     if settings.api:
         check_port("127.0.0.1", settings.port)
+    caught: list[str] = []  # the signal that stopped the run, if one did
+    if not settings.web:
+        return _run(settings, None, caught)
+    try:
+        viewer = WebViewer(port=settings.web_port, grpc_port=settings.web_grpc_port).start()
+    except ViewerError as err:
+        raise CliError(str(err)) from None
+    try:
+        _say(f"web viewer (offline), open: {viewer.url}")
+        summary = _run(settings, viewer.grpc_url, caught)
+        stop = threading.Event()
+        with stop_on_signals(stop, caught):
+            if not caught:
+                _say(f"the run ended; the web viewer serves it on {viewer.url} until Ctrl-C")
+                while not stop.wait(0.5) and viewer.alive():
+                    pass
+    finally:
+        viewer.stop()
+    return summary
+
+
+def _run(settings: DemoSettings, viewer: str | None, caught: list[str]) -> TwinSummary:
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
     stop = threading.Event()
-    caught: list[str] = []
-    sensors, twin, journal = _services(settings)
+    sensors, twin, journal = _services(settings, viewer)
     result: list[TwinSummary] = []
     twin_ready = threading.Event()
 
@@ -186,6 +219,7 @@ def main(settings: DemoSettings) -> TwinSummary:
             server.should_exit = True
     summary = result[0] if result else TwinSummary(settings.boilers, stopped_by="error")
     _say(f"recording: {settings.rrd}  (open it with: .venv/bin/rerun {settings.rrd})")
-    _say(f"alarm journal: {journal}")
+    how = "resumed the last twin" if settings.resume else "a new twin"
+    _say(f"alarm journal: {journal} (run {twin.run_id}, {how})")
     _say(f"voyage store: {sensors.store} (run {twin.run_id}; docs/store.md)")
     return summary

@@ -32,6 +32,20 @@ class DemoSettings(BaseModel):
         default=True, description="inject a steam leak on the last boiler halfway (or not)"
     )
     api: bool = Field(default=True, description="serve the REST API (or not)")
+    resume: bool = Field(
+        default=False,
+        description="continue the journal's last twin (its alarms, what it learned); "
+        "default: a new run, the journal's older runs kept as history",
+    )
+    web: bool = Field(
+        default=False,
+        description="stream the recording to rerun's web viewer on 127.0.0.1 too "
+        "(boiler-twin view), served until Ctrl-C",
+    )
+    web_port: int = Field(default=9090, ge=1, le=65535, description="the web viewer's port")
+    web_grpc_port: int = Field(
+        default=9876, ge=1, le=65535, description="the web viewer's data (gRPC) port"
+    )
 
 
 def check_port(host: str, port: int) -> None:

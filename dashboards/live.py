@@ -152,7 +152,10 @@ class RunInfo:
 
 
 class TwinRecorder:
-    """An explicit RecordingStream saving an .rrd, optionally streaming to a viewer too."""
+    """An explicit RecordingStream saving an .rrd, optionally streaming to a viewer too
+    (``viewer_url``: a rerun gRPC server, ``rerun+http://127.0.0.1:PORT/proxy``, which
+    ``boiler-twin view`` serves; it must be listening: an unreachable one blocks for
+    seconds)."""
 
     def __init__(
         self,
@@ -174,11 +177,14 @@ class TwinRecorder:
         self.compact = compact
         self.compaction: Compaction | None = None  # what ``close`` did to the file
         blueprint = twin_blueprint(prefix, boilers[:blueprint_boilers])
+        sinks: list[rr.FileSink | rr.GrpcSink] = []
         if path is not None:
             path.parent.mkdir(parents=True, exist_ok=True)
-            self.rec.save(str(path), default_blueprint=blueprint)
-        if viewer_url is not None:
-            self.rec.connect_grpc(viewer_url, default_blueprint=blueprint)
+            sinks.append(rr.FileSink(str(path)))
+        if viewer_url is not None:  # a gRPC server (boiler-twin view): live, beside the file
+            sinks.append(rr.GrpcSink(viewer_url))
+        if sinks:  # one call: each of save() and connect_grpc() replaces the other's sink
+            self.rec.set_sinks(*sinks, default_blueprint=blueprint)
         if run is not None:
             self._properties(run, boilers)
         self._series: dict[str, tuple[list[float], list[float]]] = defaultdict(lambda: ([], []))

@@ -67,9 +67,13 @@ def serve(
     )
     recorder = (
         TwinRecorder(
-            settings.rrd, names[: settings.record_boilers], prefix=settings.prefix, run=run
+            settings.rrd,
+            names[: settings.record_boilers],
+            prefix=settings.prefix,
+            run=run,
+            viewer_url=settings.viewer,
         )
-        if settings.rrd is not None
+        if settings.rrd is not None or settings.viewer is not None
         else None
     )
     loops = [TwinLoop(own(g), stop=stop, out=out, group=g, recorder=recorder) for g in groups]

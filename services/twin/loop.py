@@ -130,8 +130,9 @@ class TwinLoop:
                     tuple(self.names),
                     run_id=settings.run_id or new_run_id(),
                 ),
+                viewer_url=settings.viewer,
             )
-            if settings.rrd is not None
+            if settings.rrd is not None or settings.viewer is not None
             else None
         )
         self.snapshots: Snapshots | None = None
@@ -154,12 +155,12 @@ class TwinLoop:
         path = self.settings.journal
         if path is None:
             return None
-        journal = Journal(path, to_event=to_event)
+        s = self.settings
+        journal = Journal(path, to_event=to_event, run_id=s.run_id, resume=s.resume)
         restored = journal.restored(self.names)
         self.twin.restore(restored)
         if restored:
             log(f"restored {len(restored)} alarm states from {path}", self.out)
-        s = self.settings
         self.snapshots = Snapshots(self.twin, journal, self.names, s.snapshot_every_s, self.out)
         self.snapshots.arm(len(restored), s.resume_max_gap_s, s.restart_warmup_s)
         self.restarting = bool(self.twin.restart.waiting.any())

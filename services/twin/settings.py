@@ -74,6 +74,16 @@ class TwinSettings(BaseSettings):
         default=Path("out/twin/journal.sqlite"),
         description="the alarm journal (SQLite, WAL); None: alarms are not journaled",
     )
+    resume: bool = Field(
+        default=True,
+        description="continue the journal's last run: its alarm states and what it learned "
+        "(a restarted twin); --no-resume starts a new twin, the old alarms kept as history",
+    )
+    viewer: str | None = Field(
+        default=None,
+        description="also stream the recording to this rerun gRPC server "
+        "(rerun+http://127.0.0.1:PORT/proxy; boiler-twin view --live)",
+    )
     record_boilers: int = Field(default=16, ge=0, description="boilers logged to the recording")
     status_every_s: float = Field(default=30.0, ge=0, description="wall s between status lines")
     max_waiting_forecasts: int = Field(

@@ -44,6 +44,7 @@ from boiler_twin.serve import (
     SensorsCommand,
     TwinCommand,
 )
+from boiler_twin.view_cmd import ViewCommand
 
 PROG = "boiler-twin"
 
@@ -103,6 +104,9 @@ class BoilerTwin(BaseSettings):
     )
     replay: CliSubCommand[ReplayCommand] = Field(
         description="the twin again over a recorded voyage (a store or a CSV export)"
+    )
+    view: CliSubCommand[ViewCommand] = Field(
+        description="rerun's web viewer on 127.0.0.1, offline: a recording, or live"
     )
     report: CliSubCommand[ReportCommand] = Field(
         description="a voyage's diagnosis report: one self-contained HTML file"

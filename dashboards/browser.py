@@ -47,9 +47,9 @@ OFFLINE_FLAGS: Final = (
     "--proxy-server=127.0.0.1:9",
     "--host-resolver-rules=MAP * ~NOTFOUND, EXCLUDE 127.0.0.1, EXCLUDE localhost",
 )
-CLICK_SIZE: Final = (1000, 600)
+CLICK_SIZE: Final = (800, 450)
 """The page's size while it is clicked (CSS pixels): a frame drawn in software there takes
-about a third of one at 1600 × 1200 (``_click``)."""
+about a fifth of one at 1600 × 1200 (``_click``)."""
 LOOPBACK_HOSTS: Final = frozenset({"127.0.0.1", "localhost", "[::1]"})
 
 
@@ -174,7 +174,7 @@ def screenshot(
     after_click_s: float = 20.0,
     offline: bool = True,
     until: Callable[[bytes], bool] | None = None,
-    retry_s: float = 60.0,
+    retry_s: float = 150.0,
 ) -> Shot:
     """Load ``url`` in headless Chromium (offline: ``OFFLINE_FLAGS``), wait ``wait_s``,
     click each of ``clicks`` (x, y in CSS pixels, at CLICK_SIZE: put them where they are

@@ -14,8 +14,12 @@ request the page made off the machine (none, with rerun 0.41).
 from __future__ import annotations
 
 import argparse
+import io
 import sys
 from pathlib import Path
+
+import numpy as np
+from PIL import Image
 
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:  # run as a script from a checkout
@@ -24,12 +28,22 @@ if str(ROOT) not in sys.path:  # run as a script from a checkout
 from dashboards.browser import screenshot  # noqa: E402
 from dashboards.web_viewer import WebViewer  # noqa: E402
 
+ESTIMATE = np.array([31, 119, 180])
+"""dashboards/live.py's colour of an estimate's mean: on a boiler's tab, not the fleet's."""
+
+
+def shows_estimates(png: bytes) -> bool:
+    """Whether a boiler's estimates are drawn (a click on its tab was taken)."""
+    image = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
+    return int((np.abs(image - ESTIMATE) <= 12).all(axis=-1).sum()) > 150
+
 
 def shot(
     rrd: Path, png: Path, size: str, wait_s: float, clicks: tuple[tuple[int, int], ...]
 ) -> None:
     with WebViewer(rrd) as viewer:
-        taken = screenshot(viewer.url, size=size, wait_s=wait_s, clicks=clicks)
+        until = shows_estimates if clicks else None  # clicked again until a tab opened
+        taken = screenshot(viewer.url, size=size, wait_s=wait_s, clicks=clicks, until=until)
     png.parent.mkdir(parents=True, exist_ok=True)
     png.write_bytes(taken.png)
     print(png)
@@ -42,7 +56,10 @@ def main() -> None:
     parser.add_argument("rrd", type=Path)
     parser.add_argument("png", type=Path)
     parser.add_argument(
-        "--click", action="append", default=[], help="X,Y: a click there (a tab) first; repeat"
+        "--click",
+        action="append",
+        default=[],
+        help="X,Y: a click there (a boiler's tab) first; repeat",
     )
     parser.add_argument("--size", default="1600,1200")
     parser.add_argument("--wait", type=float, default=30.0, help="seconds the page renders")

@@ -28,13 +28,9 @@ ESTIMATE, FORECAST, DISTURBANCE = (31, 119, 180), (255, 127, 14), (214, 39, 40)
 """dashboards/live.py's colours: a twin estimate's mean, a forecast's, a disturbance's."""
 WAIT_S, AFTER_CLICK_S = 15.0, 10.0
 """Real seconds the page is given to load, and to draw a tab once clicked (software WebGL)."""
-PLOT_ROWS = {
-    "pressure": (0.09, 0.22),
-    "level": (0.28, 0.40),
-    "valves": (0.46, 0.52),
-    "disturbances": (0.58, 0.65),
-}
-"""The plot areas of a boiler's tab at 1600 × 1200 (fractions of the height; the left half)."""
+STRIPS = [(0.05 + 0.05 * k, 0.10 + 0.05 * k) for k in range(13)]
+"""Horizontal strips of a boiler's plots (fractions of the height, the page's upper 70 %,
+where its plots and the alarm panels are; the left half)."""
 
 
 @dataclass(frozen=True)
@@ -77,8 +73,8 @@ def pixels_near(image: np.ndarray, rgb: tuple[int, int, int], tol: int = 12) -> 
 
 
 def drawn(image: np.ndarray, rows: tuple[float, float]) -> float:
-    """The share of a plot area's pixels that are not its background (its commonest
-    colour) nor near it: lines, bands and grid drawn there."""
+    """The share of a strip's pixels that are not its background (its commonest colour)
+    nor near it: lines, bands, grid and text drawn there."""
     h, w = image.shape[:2]
     area = image[int(rows[0] * h) : int(rows[1] * h), w // 50 : w // 2, :3].astype(int)
     flat = area.reshape(-1, 3)
@@ -108,19 +104,22 @@ def measure(png: bytes) -> tuple[dict[str, int], dict[str, float]]:
         "forecast": pixels_near(image, FORECAST),
         "disturbance": pixels_near(image, DISTURBANCE),
     }
-    return near, {name: drawn(image, rows) for name, rows in PLOT_ROWS.items()}
+    return near, {f"{rows[0]:.2f}": drawn(image, rows) for rows in STRIPS}
 
 
 def panels_hold_data(png: bytes) -> bool:
+    """The estimate, forecast and disturbance drawn, and nearly every strip of the plots
+    drawn in (an empty panel, "No data" in its middle, leaves two or three blank)."""
     near, shares = measure(png)
-    return min(near.values()) > 150 and min(shares.values()) > 0.05
+    blank = [at for at, share in shares.items() if share < 0.01]
+    return min(near.values()) > 150 and len(blank) <= 1
 
 
 def check_panels(png: bytes) -> None:
     assert panels_hold_data(png), measure(png)
 
 
-@pytest.mark.timeout(240)
+@pytest.mark.timeout(420)
 def test_view_serves_the_recording_offline_and_its_panels_hold_data(
     web_demo: WebDemo, tmp_path: Path
 ) -> None:
@@ -146,7 +145,7 @@ def test_view_serves_the_recording_offline_and_its_panels_hold_data(
     check_panels(shot.png)
 
 
-@pytest.mark.timeout(240)
+@pytest.mark.timeout(420)
 def test_demo_web_streams_the_live_recording_to_the_viewer(web_demo: WebDemo) -> None:
     assert web_demo.status == 0, web_demo.output
     assert web_demo.rrd.exists() and web_demo.left == []

@@ -325,6 +325,9 @@ class Journal:
         self._last_error: str | None = None
         self._since: float | None = None
         self.run_id = run_id if run_id is not None else new_run_id()
+        self._resume = resume
+        self._run_begun = False  # its row in ``runs`` written (``_begin_run``)
+        self._opened_at = time.time()
         self._columns = _COLUMNS
         exists = _check_file(self.path)
         if readonly:
@@ -343,7 +346,7 @@ class Journal:
                 raise
             return
         self._writer = self._open_writer(exists, check=True)
-        self._begin_run(self._writer, resume)
+        self._begin_run(self._writer)
 
     def _open_writer(self, exists: bool, *, check: bool) -> sqlite3.Connection:
         """The writer's connection: a new journal at a path that did not exist, else the
@@ -390,35 +393,40 @@ class Journal:
             raise JournalError(f"journal {self.path}: {_line(str(exc))}") from None
         return con
 
-    def _begin_run(self, con: sqlite3.Connection, resume: bool) -> None:
+    def _begin_run(self, con: sqlite3.Connection) -> None:
         """This writer's row in ``runs``, after the previous run's; without ``resume``
         that run's current alarm states and snapshot dropped in the same transaction
-        (its transitions stay). The same run id opened again continues its row."""
+        (its transitions stay). The same run id opened again continues its row. A
+        journal that cannot be written now (read-only, a full disk) is not refused: the
+        run begins in the transaction of the first write that succeeds (``_insert``),
+        and until then a new twin restores nothing all the same (``restored``)."""
         try:
             con.execute("BEGIN IMMEDIATE")
-            last = con.execute(
-                "SELECT run_id FROM runs WHERE run_id != ? ORDER BY started_at DESC,"
-                " rowid DESC LIMIT 1",
-                (self.run_id,),
-            ).fetchone()
-            if not resume:
-                con.execute("DELETE FROM current")
-                con.execute("DELETE FROM snapshot")
-            con.execute(
-                "INSERT INTO runs (run_id, started_at, resumed_from) VALUES (?, ?, ?)"
-                " ON CONFLICT (run_id) DO UPDATE SET ended_at = NULL",
-                (self.run_id, time.time(), last[0] if resume and last else None),
-            )
+            self._run_statements(con)
             con.execute("COMMIT")
+            self._run_begun = True
         except sqlite3.Error as exc:
             if con.in_transaction:
                 with contextlib.suppress(sqlite3.Error):
                     con.execute("ROLLBACK")
-            con.close()
-            self._writer = None
-            raise JournalError(
-                f"journal {self.path}: cannot begin run {self.run_id} ({_line(str(exc))})"
-            ) from None
+            self._last_error = (
+                f"journal {self.path}: run {self.run_id} not begun yet ({_line(str(exc))})"
+            )
+
+    def _run_statements(self, con: sqlite3.Connection) -> None:
+        last = con.execute(
+            "SELECT run_id FROM runs WHERE run_id != ? ORDER BY started_at DESC, rowid DESC"
+            " LIMIT 1",
+            (self.run_id,),
+        ).fetchone()
+        if not self._resume:
+            con.execute("DELETE FROM current")
+            con.execute("DELETE FROM snapshot")
+        con.execute(
+            "INSERT INTO runs (run_id, started_at, resumed_from) VALUES (?, ?, ?)"
+            " ON CONFLICT (run_id) DO UPDATE SET ended_at = NULL",
+            (self.run_id, self._opened_at, last[0] if self._resume and last else None),
+        )
 
     def _check_schema(self, con: sqlite3.Connection) -> str:
         """The file's schema id (this code's, or SCHEMA_V1 to migrate); JournalError
@@ -536,6 +544,8 @@ class Journal:
         now = time.time()
         try:
             con.execute("BEGIN IMMEDIATE")
+            if not self._run_begun:  # the open could not write it: now, with these rows
+                self._run_statements(con)
             for boiler, tr in items:
                 cur = con.execute(
                     "INSERT INTO transitions (boiler, alarm, t_s, state, previous, priority,"
@@ -567,6 +577,7 @@ class Journal:
                     (boiler, tr.alarm, cur.lastrowid),
                 )
             con.execute("COMMIT")
+            self._run_begun = True
         except sqlite3.Error:
             if con.in_transaction:
                 with contextlib.suppress(sqlite3.Error):  # dropped and opened again
@@ -605,6 +616,8 @@ class Journal:
 
     def snapshot(self) -> Snapshot | None:
         """The latest snapshot, or None if none was written."""
+        if not self.readonly and not self._resume and not self._run_begun:
+            return None  # a new twin, its predecessor's not yet dropped (``_begin_run``)
         rows = self._query("SELECT fingerprint, t_s, wall_s, body FROM snapshot WHERE id = 1")
         if not rows:
             return None
@@ -806,6 +819,8 @@ class Journal:
     def restored(self, boilers: Sequence[str]) -> list[Restored]:
         """Each alarm's last state for ``twin_core.twin.alarms.restore``; ``Restored.boiler``
         indexes ``boilers`` (alarms of other boilers are left out)."""
+        if not self.readonly and not self._resume and not self._run_begun:
+            return []  # a new twin, its predecessor's not yet dropped (``_begin_run``)
         index = {b: i for i, b in enumerate(boilers)}
         out = []
         for e in self.current():

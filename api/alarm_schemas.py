@@ -73,6 +73,11 @@ class JournalEntry(_Out):
     first_out: bool
     shelved_until_s: float | None
     recorded_at: float = Field(description="wall-clock time of the journal commit (Unix s)")
+    run_id: str | None = Field(
+        default=None,
+        description="the twin's run that journaled it (docs/alarms.md, runs); null for rows "
+        "of a journal written before runs were kept",
+    )
 
 
 class AlarmHistory(_Out):

@@ -30,6 +30,7 @@ from pydantic_settings import (
     get_subcommand,
 )
 
+from boiler_twin.calibrate_cmd import CalibrateCommand
 from boiler_twin.errors import BAD_INPUT, INTERRUPTED, ExitStatus, UsageError, one_line
 from boiler_twin.manifest_cmd import ManifestCommand
 from boiler_twin.offline import ScenarioCommand, StructureCommand
@@ -106,6 +107,9 @@ class BoilerTwin(BaseSettings):
     )
     report: CliSubCommand[ReportCommand] = Field(
         description="a voyage's diagnosis report: one self-contained HTML file"
+    )
+    calibrate: CliSubCommand[CalibrateCommand] = Field(
+        description="each boiler's model coefficients fitted to a recorded voyage"
     )
     secure: CliSubCommand[SecureCommand] = Field(
         description="a secured zenoh bus: router and client configs, certificates"

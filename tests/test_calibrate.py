@@ -1,0 +1,165 @@
+"""Calibration (twin_core/model/calibrate.py, services/calibrate.py, docs/calibrate.md):
+simulated boilers with known coefficients, fitted from their recorded voyage.
+
+Seeds 9401-9404 are used nowhere else. The fit recovers the coefficients it calls
+determined within its 95 % intervals; a voyage at constant load says which it cannot
+determine and what would; the command reads a real CSV and the real store a replay of
+that CSV writes, and its result goes back into ``replay --params``.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bench.calibrate import voyage_samples, write_csv
+from services.calibrate import CalibrateError, calibrate
+from tests.processes import run_cli
+from twin_core.model import calibrate as cal
+from twin_core.model.instruments import default_rating
+from twin_core.model.models import get_model
+
+SEED = get_model("seed")
+STEADY = {"k", "a2", "b1", "b3"}
+
+
+def _fit(seed: int, seconds: float, **kw: object) -> tuple[cal.Calibration, dict[str, np.ndarray]]:
+    rec = voyage_samples(2, seconds, seed, voyage_scale=0.5, **kw)  # type: ignore[arg-type]
+    v = cal.grid(SEED, rec.rating, rec.names, rec.boiler, rec.signal, rec.t_s, rec.value)
+    return cal.calibrate(v, SEED, rec.rating), rec.truth
+
+
+def test_the_fit_recovers_most_of_each_boiler_s_departure_from_nominal() -> None:
+    """The steady balances (k, a2, b1, b3) are determined, and for them the fit removes
+    at least three quarters of each boiler's departure from the nominal value (its
+    truth is drawn ±5 % off nominal). The others it determines are not held to it: the
+    steam valve's rate terms (a3) come out a few % off (the valve's reading lags its
+    move by a plant step). Its 95 % intervals are narrower than its errors (the model
+    is not quite the plant: docs/calibrate.md, their coverage measured by
+    bench/calibrate.py), so they are not the bound here."""
+    result, truth = _fit(9401, 2400.0, valve_hz=10.0)
+    for i, fit in enumerate(result.fits):
+        determined = {e.name: e for e in fit.estimates if e.determined and e.name in truth}
+        assert set(determined) >= STEADY, fit.undetermined
+        assert set(fit.params) == set(determined)
+        for name, e in determined.items():
+            error = abs(e.value - truth[name][i])
+            departure = abs(e.nominal - truth[name][i])
+            if name in STEADY:
+                assert error <= 0.25 * departure + 0.005 * abs(e.nominal), (fit.boiler, name)
+            assert e.half_width <= 0.05 * abs(e.nominal)
+
+
+def test_a_voyage_at_constant_load_names_what_it_cannot_determine() -> None:
+    result, _ = _fit(9402, 900.0, demand="scenario")
+    for fit in result.fits:
+        # the steam valve never moves: its rate's terms are not seen
+        for name in ("a3", "b4"):
+            e = fit.estimate(name)
+            assert not e.determined and e.value == e.nominal
+            assert "steam-valve" in e.excitation
+        assert set(fit.params).isdisjoint({"a3", "b4"})
+
+
+def test_grid_takes_bin_means_and_names_bad_input() -> None:
+    rating = default_rating("seed")
+    t = np.array([0.0, 0.5, 0.0, 0.1, 1.0])
+    signal = np.array([5, 5, 0, 0, 0])  # steam_valve, drum_pressure
+    value = np.array([10.0, 20.0, 16.0, 17.6, np.nan])
+    v = cal.grid(SEED, rating, ["b1"], np.zeros(5, np.int64), signal, t, value)
+    assert v.y[0, 0, 0] == pytest.approx((16.0 + 17.6) / 2 / 16.0)
+    assert v.bins == 1  # the NaN sample at 1.0 s is no sample
+    with pytest.raises(cal.CalibrationError, match="no usable samples"):
+        cal.grid(SEED, rating, ["b1"], np.zeros(1, np.int64), signal[:1], t[:1], value[4:])
+    with pytest.raises(cal.CalibrationError, match="not supported"):
+        cal.grid(get_model("bell_astrom"), rating, ["b1"], np.zeros(1, np.int64), signal[:1],
+                 t[:1], value[:1])  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def logged(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A real data logger's CSV of two simulated boilers, 20 min of a short voyage."""
+    path = tmp_path_factory.mktemp("csv") / "voyage.csv"
+    write_csv(voyage_samples(2, 1200.0, 9403, voyage_scale=0.5, valve_hz=10.0), path)
+    return path
+
+
+@pytest.mark.timeout(400)  # three processes: calibrate, replay (a twin over 20 min), calibrate
+def test_the_command_calibrates_a_csv_and_replay_takes_a_boiler_s_set(
+    logged: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "params.json"
+    done = run_cli("calibrate", str(logged), "--out", str(out), timeout_s=300)
+    assert done.returncode == 0, done.stderr
+    doc = json.loads(out.read_text())
+    assert doc["schema"] == "boiler-twin/calibration/1" and doc["vessel"] == "aurora"
+    assert sorted(doc["boilers"]) == ["b1", "b2"]
+    b1 = doc["boilers"]["b1"]
+    assert b1["params"] and set(b1["params"]) <= {s.name for s in SEED.param_specs}
+    for name, value in b1["params"].items():
+        e = b1["estimates"][name]
+        assert e["determined"] and e["value"] == value and e["half_width_95"] > 0
+    assert "b1:" in done.stdout and f"wrote {out}" in done.stdout
+    one = tmp_path / "b1.json"
+    one.write_text(json.dumps(b1))  # one boiler's entry: replay reads its "params"
+    replayed = run_cli(
+        "replay", str(logged), "--out", str(tmp_path / "replay"), "--params", str(one),
+        "--no-recording", timeout_s=300,
+    )  # fmt: skip
+    assert replayed.returncode == 0, replayed.stderr
+    # the store that replay wrote is a source too: the same samples, the same fit
+    again = tmp_path / "again.json"
+    store = tmp_path / "replay" / "store"
+    done = run_cli("calibrate", str(store), "--out", str(again), "--boiler", "b1", timeout_s=300)
+    assert done.returncode == 0, done.stderr
+    doc2 = json.loads(again.read_text())
+    assert sorted(doc2["boilers"]) == ["b1"] and doc2["run"]
+    p1, p2 = b1["params"], doc2["boilers"]["b1"]["params"]
+    assert set(p1) == set(p2)
+    for name in p1:
+        assert p2[name] == pytest.approx(p1[name], rel=1e-3, abs=1e-6)
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (("/nonexistent/voyage.csv",), "no such file or directory"),
+        (("{csv}", "--boiler", "b9"), "no samples for boiler 'b9'"),
+        (("{bad}",), "columns"),
+    ],
+)
+def test_bad_input_is_one_line_and_status_2(
+    logged: Path, tmp_path: Path, args: tuple[str, ...], message: str
+) -> None:
+    bad = tmp_path / "bad.csv"
+    bad.write_text("time,value\n0,1\n")
+    argv = [a.format(csv=logged, bad=bad) for a in args]
+    done = run_cli("calibrate", *argv, "--out", str(tmp_path / "p.json"), timeout_s=300)
+    assert done.returncode == 2, done.stdout + done.stderr
+    assert message in done.stderr and len(done.stderr.strip().splitlines()) == 1, done.stderr
+    assert not (tmp_path / "p.json").exists()
+
+
+@pytest.mark.parametrize(
+    ("kw", "message"),
+    [
+        ({"vessel": "nordic"}, "no vessel 'nordic'"),
+        ({"run": "r1"}, "--run is for a voyage store"),
+        ({"options": cal.Options(hold=("zz",))}, "'zz' is no coefficient"),
+        ({"model": "nope"}, "unknown model 'nope'"),
+    ],
+)
+def test_bad_requests_name_what_is_wrong(
+    logged: Path, tmp_path: Path, kw: dict[str, object], message: str
+) -> None:
+    with pytest.raises(CalibrateError, match=message):
+        calibrate(logged, tmp_path / "p.json", **kw)  # type: ignore[arg-type]
+    assert not (tmp_path / "p.json").exists()
+
+
+def test_a_store_dir_that_is_no_store_is_named(tmp_path: Path) -> None:
+    with pytest.raises(CalibrateError, match="not a voyage store"):
+        calibrate(tmp_path, tmp_path / "p.json")

@@ -26,7 +26,7 @@ import csv
 import os
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -124,6 +124,24 @@ def to_voyage(rec: Recorded) -> cal.Voyage:
     )
 
 
+def cached(path: Path | None, make: Callable[[], Recorded]) -> Recorded:
+    """The voyage from ``path`` if it holds one, else made (and kept there)."""
+    if path is not None and path.exists():
+        z = np.load(path)
+        truth = {k[6:]: z[k] for k in z.files if k.startswith("truth_")}
+        return Recorded(
+            tuple(str(n) for n in z["names"]), z["boiler"], z["signal"], z["t_s"], z["value"],
+            truth, Rating(),
+        )  # fmt: skip
+    rec = make()
+    if path is not None:
+        np.savez(
+            path, names=np.array(rec.names), boiler=rec.boiler, signal=rec.signal, t_s=rec.t_s,
+            value=rec.value, **{f"truth_{k}": v for k, v in rec.truth.items()},
+        )  # fmt: skip
+    return rec
+
+
 @contextmanager
 def timed(out: dict[str, float]) -> Iterator[None]:
     wall, cpu = time.perf_counter(), time.process_time()
@@ -138,13 +156,16 @@ def main() -> int:
     parser.add_argument("--boilers", type=int)
     parser.add_argument("--hours", type=float)
     parser.add_argument("--valve-hz", type=float, default=0.0, help="valves logged at this rate")
+    parser.add_argument("--cache", type=Path, help="keep the simulated voyage in this .npz")
     args = parser.parse_args()
     boilers = args.boilers or (20 if args.quick else 100)
     hours = args.hours or (0.5 if args.quick else 2.0)
     half = hours * 3600.0
     model = get_model("seed")
     started = time.perf_counter()
-    rec = voyage_samples(boilers, 2 * half, SEED, valve_hz=args.valve_hz)
+    rec = cached(
+        args.cache, lambda: voyage_samples(boilers, 2 * half, SEED, valve_hz=args.valve_hz)
+    )
     logged = f"valves at {args.valve_hz:g} Hz" if args.valve_hz else "valves at 2 Hz"
     print(
         f"# Calibration: {boilers} boilers, {logged}, {hours:g} h voyage "

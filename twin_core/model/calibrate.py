@@ -1,30 +1,36 @@
 """Calibration: a boiler's model coefficients fitted to a recorded voyage (docs/calibrate.md).
 
 The voyage comes in as raw samples (``grid``): they are put on a grid of ``dt_s`` bins,
-the valve positions held over each bin as the model's inputs (their mean), pressure and
-the two level transmitters as the measured outputs (their means), all in model units.
+the valve positions as the model's inputs (each valve's readings joined by straight
+lines and averaged over the bin; the governed valves then smoothed, ``smoothed``),
+pressure and the two level transmitters as the measured outputs (their bin means), all
+in model units. The scatter of the samples within their bins gives each output's
+measurement noise.
 
-The fit is a short-horizon prediction-error fit (multiple shooting). The voyage is cut
-into windows of ``horizon_s``; in each window the model runs from a state of its own,
-driven by the recorded valves, and predicts the bin means of pressure and level:
+The fit minimises the prediction errors of a steady-state Kalman predictor of the
+model (its innovations, whitened, plus the log-determinant of their covariance: the
+Gaussian likelihood), with the process noise of each state and its correlation with
+the measurement noise as parameters of their own:
 
-    z[k+1] = Ad·z[k] + Bd·u[k]                     exact step of eqs. (1)-(2), z = x − J·u
-    x̄[k]   = (z[k] + z[k+1])/2 + J·u[k]            the state's mean over bin k
-    e[k]   = w ⊙ (y[k] − o − x̄[k])                 o: the pressure transmitter's offset
+    z[k+1] = Ad·z[k] + Bd·u[k] + w[k]           exact step of eqs. (1)-(2), z = x − J·u
+    y[k]   = (I + Ad)/2·z[k] + (Bd/2 + J)·u[k] + o + v'[k]     the state's bin mean
+    e[k]   = y[k] − ŷ[k|k−1]                      o: the pressure transmitter's offset
 
-Each window's initial state enters linearly and is solved for in closed form for the
-coefficients at hand (variable projection), so a drifting open-loop run never spans more
-than one window and the nuisance states cost nothing in the outer fit. The outer fit is
-``scipy.optimize.least_squares`` over every boiler's coefficients at once: one residual
-vector over the batch, a block-diagonal Jacobian by finite differences, every perturbed
-coefficient set of every boiler simulated together along the batch axis.
+so a model that drifts from the boiler is pulled back by each reading and never
+dominates the fit (what an open-loop run over a voyage does), and the disturbances a
+voyage has (a governor's moves between two logged readings) are a noise the fit knows.
+Every boiler is fitted at once: one Levenberg–Marquardt iteration takes one Jacobian of
+the whole batch by forward differences, every perturbed coefficient set of every boiler
+a lane of one compiled predictor run (``innovations``), then solves each boiler's own
+damped Gauss–Newton step.
 
-Weights ``w`` are 1/σ per output, σ re-estimated from the residuals of a first fit. The
-95 % intervals are ``1.96·sqrt(diag((JᵀJ)⁻¹·s²))`` with ``s²`` the residual variance.
-A coefficient whose interval is wider than ``tolerance`` of its nominal value is
-*undetermined*: it is held at its nominal value and the others are fitted again; the
-report names it, the coefficient it is most correlated with, and what excitation would
-determine it. Seed model only (its states are its measured outputs).
+The 95 % intervals are ``1.96·sqrt(diag(cov))`` with cov the sandwich
+``(JᵀJ)⁻¹·(Σ_w J_wᵀ·r_w·r_wᵀ·J_w)·(JᵀJ)⁻¹`` over blocks of 60 s (``(JᵀJ)⁻¹·s²`` when the
+innovations are white). A coefficient whose interval is wider than ``tolerance`` of its
+nominal value is *undetermined*: it is held at its nominal value and the others are
+fitted again; the report names it, the coefficient its Jacobian column is most like,
+and what excitation would determine it. Seed model only. ``prediction_error`` measures
+a parameter set's forecast error ``horizon_s`` ahead, from each window's measured start.
 """
 
 from __future__ import annotations

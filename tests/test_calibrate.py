@@ -32,6 +32,7 @@ def _fit(seed: int, seconds: float, **kw: object) -> tuple[cal.Calibration, dict
     return cal.calibrate(v, SEED, rec.rating), rec.truth
 
 
+@pytest.mark.timeout(300)  # 40 min of two boilers simulated at 0.1 s, then fitted
 def test_the_fit_recovers_most_of_each_boiler_s_departure_from_nominal() -> None:
     """The steady balances (k, a2, b1, b3) are determined, and for them the fit removes
     at least three quarters of each boiler's departure from the nominal value (its

@@ -376,7 +376,7 @@ def predictor(
     return Filter(d.Ad, d.Bd, H, D, K, S, R)
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, parallel=True)
 def riccati(
     A: FloatArray,  # (L, 2, 2)
     H: FloatArray,  # (L, 2, 2)
@@ -391,13 +391,13 @@ def riccati(
     two states and two outputs, written out:
     S = H·P·Hᵀ + R, K = (A·P·Hᵀ + N)·S⁻¹, P ← A·P·Aᵀ + Q − K·S·Kᵀ."""
     L = A.shape[0]
-    P = np.empty((2, 2))
-    HP = np.empty((2, 2))  # H·P
-    AP = np.empty((2, 2))  # A·P
-    s = np.empty((2, 2))
-    g = np.empty((2, 2))  # A·P·Hᵀ + N
-    k = np.empty((2, 2))
-    for i in range(L):
+    for i in numba.prange(L):
+        P = np.empty((2, 2))
+        HP = np.empty((2, 2))  # H·P
+        AP = np.empty((2, 2))  # A·P
+        s = np.empty((2, 2))
+        g = np.empty((2, 2))  # A·P·Hᵀ + N
+        k = np.empty((2, 2))
         a, h = A[i], H[i]
         for r in range(2):
             for c in range(2):
@@ -426,7 +426,7 @@ def riccati(
         S[i] = s
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, parallel=True)
 def innovations(
     Ad: FloatArray,  # (L, n, n)
     Bd: FloatArray,  # (L, n, m)
@@ -445,9 +445,12 @@ def innovations(
     m = Bd.shape[2]
     p = H.shape[1]
     T = u.shape[1]
-    for i in range(L):
+    for i in numba.prange(L):
         bi = lane_boiler[i]
         z = np.zeros(n)
+        znew = np.zeros(n)
+        ek = np.zeros(p)
+        rhs = np.zeros(p)
         started = False
         for k in range(T):
             ok = True
@@ -459,23 +462,21 @@ def innovations(
                     for o in range(p):
                         e[i, k, o] = 0.0
                     continue
-                rhs = np.empty(p)
                 for o in range(p):
                     rhs[o] = y[bi, k, o] - offset[i, o]
                     for j in range(m):
                         rhs[o] -= D[i, o, j] * u[bi, k, j]
-                z = np.linalg.solve(np.ascontiguousarray(H[i]), rhs)
+                z[:] = np.linalg.solve(np.ascontiguousarray(H[i]), rhs)
                 started = True
-            ek = np.zeros(p)
-            if ok:
-                for o in range(p):
+            for o in range(p):
+                ek[o] = 0.0
+                if ok:
                     pred = offset[i, o]
                     for c in range(n):
                         pred += H[i, o, c] * z[c]
                     for j in range(m):
                         pred += D[i, o, j] * u[bi, k, j]
                     ek[o] = y[bi, k, o] - pred
-            znew = np.zeros(n)
             for r in range(n):
                 acc = 0.0
                 for c in range(n):
@@ -485,7 +486,8 @@ def innovations(
                 for o in range(p):
                     acc += K[i, r, o] * ek[o]
                 znew[r] = acc
-            z = znew
+            for r in range(n):
+                z[r] = znew[r]
             for o in range(p):
                 e[i, k, o] = ek[o]
 
@@ -671,8 +673,8 @@ def _solve(prob: _Problem, theta0: FloatArray, free: np.ndarray, max_iter: int) 
         with np.errstate(all="ignore"):
             cost_new = 0.5 * (r_new**2).sum(axis=1)
         better = (cost_new < cost) & ~done
-        # converged: a step that gains under 1e-3 of a χ² unit (an innovation's share)
-        small = (cost - cost_new) <= np.maximum(1e-3, 1e-9 * cost)
+        # converged: a step that gains under 0.01 of a χ² unit
+        small = (cost - cost_new) <= np.maximum(1e-2, 1e-9 * cost)
         theta[better] = trial[better]
         r[better] = r_new[better]
         done |= better & small
@@ -768,8 +770,8 @@ def calibrate(
     r: FloatArray = np.zeros(0)
     determined = free
     for attempt in range(4):
-        if free.any():
-            theta = _solve(prob, theta, free, options.max_iter)
+        if free.any():  # a later round starts at the last one's optimum
+            theta = _solve(prob, theta, free, options.max_iter if attempt == 0 else 10)
         r, j_all = prob.residuals(theta, jacobian=True)
         assert j_all is not None
         j = j_all * free[:, None, :]

@@ -37,7 +37,7 @@ class CalibrateCommand(BaseModel):
         default_factory=list, description="a coefficient held at its nominal value (repeat)"
     )
     tolerance: float = Field(
-        default=0.05, gt=0, description="determined: 95 %% interval within ± this share of nominal"
+        default=0.05, gt=0, description="determined: a 95 % interval within ± this share of nominal"
     )
     json_: bool = Field(default=False, alias="json", description="print the result file too")
 

@@ -30,6 +30,7 @@ from pydantic_settings import (
     get_subcommand,
 )
 
+from boiler_twin.calibrate_cmd import CalibrateCommand
 from boiler_twin.errors import BAD_INPUT, INTERRUPTED, ExitStatus, UsageError, one_line
 from boiler_twin.manifest_cmd import ManifestCommand
 from boiler_twin.offline import ScenarioCommand, StructureCommand
@@ -114,6 +115,9 @@ class BoilerTwin(BaseSettings):
     )
     tune: CliSubCommand[TuneCommand] = Field(
         description="PI gains for the governors from the model over scenarios"
+    )
+    calibrate: CliSubCommand[CalibrateCommand] = Field(
+        description="each boiler's model coefficients fitted to a recorded voyage"
     )
     secure: CliSubCommand[SecureCommand] = Field(
         description="a secured zenoh bus: router and client configs, certificates"

@@ -381,6 +381,37 @@ def resolve(
     return chosen, manifest.parent
 
 
+ALL_BOILERS = "*"
+"""The key of ``coefficient_sets`` for one set that every boiler takes."""
+
+
+def coefficient_sets(path: Path, flag: str = "--params") -> dict[str, dict[str, float]]:
+    """Coefficient overrides from a file: ``{"k": 0.9}`` or ``{"params": {...}}`` (one set
+    for every boiler: key ``ALL_BOILERS``), or a calibration's result (``{"boilers":
+    {"b1": {"params": {...}}, ...}}``: a set per boiler, keyed by its name or
+    ``vessel/boiler``; docs/calibrate.md). ManifestError naming ``flag`` and the file."""
+    try:
+        doc: Any = json.loads(path.read_text())
+    except OSError as err:
+        raise ManifestError(f"{flag} {path}: {err.strerror or err}") from None
+    except ValueError as err:
+        raise ManifestError(f"{flag} {path}: not JSON: {err}") from None
+
+    def numbers(d: Any, where: str) -> dict[str, float]:
+        d = d.get("params", d) if isinstance(d, dict) else d
+        if not isinstance(d, dict) or not all(
+            isinstance(v, int | float) and not isinstance(v, bool) for v in d.values()
+        ):
+            raise ManifestError(
+                f'{flag} {path}{where}: expected an object of numbers, e.g. {{"k": 0.9}}'
+            )
+        return {str(k): float(v) for k, v in d.items()}
+
+    if isinstance(doc, dict) and isinstance(doc.get("boilers"), dict):
+        return {str(b): numbers(d, f": boilers.{b}") for b, d in doc["boilers"].items()}
+    return {ALL_BOILERS: numbers(doc, "")}
+
+
 def group_config(group: Group) -> dict[str, Any]:
     """What a group adds to the twin's core config (twin_core.twin.step.TwinConfig)."""
     return {"rating": group.rating, "coeffs": group.params, "alarm_set": group.alarm_set}

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from dashboards.tuning_plots import write_before_after
+from services.manifest import ALL_BOILERS, coefficient_sets
 from twin_core.model import scenario as scenarios
 from twin_core.model import tuning
 from twin_core.model.instruments import default_rating, default_specs
@@ -113,34 +114,19 @@ def sensor_noise(scenario: Scenario) -> dict[str, float]:
 
 def params_file(path: Path | None, boiler: str | None) -> dict[str, float]:
     """Coefficients: ``{"k": 0.9}``, ``{"params": {...}}``, or a calibration's result
-    (``{"boilers": {"aurora/b1": {"params": {...}}}}``: ``boiler`` picks one)."""
+    (``boiler`` picks one of its boilers; services.manifest.coefficient_sets)."""
     if path is None:
         return {}
-    try:
-        doc: Any = json.loads(path.read_text())
-    except OSError as err:
-        raise ValueError(f"--params {path}: {err.strerror or err}") from None
-    except ValueError as err:
-        raise ValueError(f"--params {path}: not JSON: {err}") from None
-    if isinstance(doc, dict) and isinstance(doc.get("boilers"), dict):
-        boilers = doc["boilers"]
-        if boiler is None:
-            if len(boilers) != 1:
-                raise ValueError(
-                    f"--params {path}: holds {len(boilers)} boilers; --boiler picks one"
-                )
-            boiler = next(iter(boilers))
-        if boiler not in boilers:
-            raise ValueError(
-                f"--params {path}: no boiler {boiler!r}; boilers: {', '.join(boilers)}"
-            )
-        doc = boilers[boiler]
-    doc = doc.get("params", doc) if isinstance(doc, dict) else doc
-    if not isinstance(doc, dict) or not all(
-        isinstance(v, int | float) and not isinstance(v, bool) for v in doc.values()
-    ):
-        raise ValueError(f'--params {path}: expected an object of numbers, e.g. {{"k": 0.9}}')
-    return {str(k): float(v) for k, v in doc.items()}
+    sets = coefficient_sets(path)
+    if ALL_BOILERS in sets:
+        return sets[ALL_BOILERS]
+    if boiler is None:
+        if len(sets) != 1:
+            raise ValueError(f"--params {path}: holds {len(sets)} boilers; --boiler picks one")
+        return next(iter(sets.values()))
+    if boiler not in sets:
+        raise ValueError(f"--params {path}: no boiler {boiler!r}; boilers: {', '.join(sets)}")
+    return sets[boiler]
 
 
 UNITS = {"drum_pressure": ("pressure", "bar·s"), "level_a": ("level", "mm·s")}

@@ -121,6 +121,25 @@ def test_other_coefficients_change_the_states(demo: Path, tmp_path: Path) -> Non
     assert summary.samples == sum(g.samples for g in summary.groups)
 
 
+def test_a_calibrations_sets_apply_per_boiler(demo: Path, tmp_path: Path) -> None:
+    calibration = tmp_path / "calibration.json"
+    doc = {"schema": "boiler-twin/calibration/1", "boilers": {"b2": {"params": {"k": 0.6}}}}
+    calibration.write_text(json.dumps(doc))
+    summary = replay(demo, tmp_path / "r", overrides=Overrides(params=calibration))
+    assert [g.label for g in summary.groups] == ["aurora:seed[b1]", "aurora:seed[b2]"]
+    live = _states(demo, "twin")
+    again = _states(tmp_path / "r" / "store", "replay")
+    b1, b2 = live["boiler"] == "b1", live["boiler"] == "b2"
+    assert (again["boiler"] == live["boiler"]).all()
+    # b1 keeps its nominal coefficients, b2 takes its own
+    assert np.abs(again["drum_pressure"][b1] - live["drum_pressure"][b1]).max() < 1e-9
+    assert np.abs(again["drum_pressure"][b2] - live["drum_pressure"][b2]).max() > 1e-3
+    doc["boilers"]["b7"] = {"params": {"k": 0.6}}
+    calibration.write_text(json.dumps(doc))
+    with pytest.raises(ReplayError, match="no boiler b7 in the replay"):
+        replay(demo, tmp_path / "r2", overrides=Overrides(params=calibration))
+
+
 def _export_csv(demo: Path, path: Path) -> int:
     """The demo's samples as a data logger exports them: in time order, one per row,
     with a few rows the twin cannot use among them."""

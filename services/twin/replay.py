@@ -51,7 +51,7 @@ from pydantic import ValidationError
 
 from dashboards.live import RunInfo, TwinRecorder
 from services.bus import BoilerId, KeySpace
-from services.manifest import Group, ManifestError
+from services.manifest import ALL_BOILERS, Group, ManifestError, coefficient_sets
 from services.store import VoyageStore, new_run_id
 from services.store.twin import TwinStore
 from services.twin import replay_csv
@@ -319,16 +319,7 @@ def replay_groups(settings: TwinSettings, o: Overrides) -> list[Group]:
     if o.model is not None:
         groups = [replace(g, model=o.model, params=()) for g in groups]
     if o.params is not None:
-        params = _params_file(o.params)
-        for g in groups:
-            model = get_model(g.model)
-            try:
-                model.param_set().with_overrides(params, model.param_specs)
-            except (KeyError, ValueError) as err:
-                raise ReplayError(f"--params {o.params}: {err}") from None
-        groups = [
-            replace(g, params=tuple(sorted({**dict(g.params), **params}.items()))) for g in groups
-        ]
+        groups = _with_params(groups, o.params)
     if o.alarms is not None:
         try:
             aset = parse_alarm_set(json.loads(o.alarms.read_text()), str(o.alarms))
@@ -343,19 +334,37 @@ def replay_groups(settings: TwinSettings, o: Overrides) -> list[Group]:
     return groups
 
 
-def _params_file(path: Path) -> dict[str, float]:
+def _with_params(groups: list[Group], path: Path) -> list[Group]:
+    """The groups with ``path``'s coefficients (services.manifest.coefficient_sets): one
+    set for all, or a calibration's set per boiler, which splits a group into boilers of
+    the same set (a boiler the file does not name keeps its group's)."""
     try:
-        doc = json.loads(path.read_text())
-    except OSError as err:
-        raise ReplayError(f"--params {path}: {err.strerror or err}") from None
-    except ValueError as err:
-        raise ReplayError(f"--params {path}: not JSON: {err}") from None
-    doc = doc.get("params", doc) if isinstance(doc, dict) else doc
-    if not isinstance(doc, dict) or not all(
-        isinstance(v, int | float) and not isinstance(v, bool) for v in doc.values()
-    ):
-        raise ReplayError(f'--params {path}: expected an object of numbers, e.g. {{"k": 0.9}}')
-    return {str(k): float(v) for k, v in doc.items()}
+        sets = coefficient_sets(path)
+    except ManifestError as err:
+        raise ReplayError(str(err)) from None
+    out: list[Group] = []
+    for g in groups:
+        model = get_model(g.model)
+        by: dict[tuple[tuple[str, float], ...], list[str]] = {}
+        for b in g.boilers:
+            given = sets.get(ALL_BOILERS, sets.get(f"{g.vessel}/{b}", sets.get(b, {})))
+            try:
+                model.param_set().with_overrides(given, model.param_specs)
+            except (KeyError, ValueError) as err:
+                raise ReplayError(f"--params {path}: boiler {b}: {err}") from None
+            key = tuple(sorted({**dict(g.params), **given}.items()))
+            by.setdefault(key, []).append(b)
+        out += [replace(g, params=key, boilers=tuple(bs)) for key, bs in by.items()]
+    known = {b for g in groups for b in g.boilers} | {
+        f"{g.vessel}/{b}" for g in groups for b in g.boilers
+    }
+    unknown = sorted(set(sets) - known - {ALL_BOILERS})
+    if unknown:
+        raise ReplayError(
+            f"--params {path}: no boiler {unknown[0]} in the replay; boilers: "
+            f"{', '.join(b for g in groups for b in g.boilers)}"
+        )
+    return out
 
 
 # -- one group's loop -------------------------------------------------------------------

@@ -32,7 +32,9 @@ class ReplayCommand(BaseModel):
     run: str | None = Field(default=None, description="the store's twin run (default: latest)")
     model: str | None = Field(default=None, description=f"another model: {', '.join(MODELS)}")
     params: Path | None = Field(
-        default=None, description='a JSON file of coefficient overrides, {"k": 0.9, …}'
+        default=None,
+        description='coefficient overrides: {"k": 0.9, …} for every boiler, or a '
+        "calibration's result (boiler-twin calibrate: a set per boiler)",
     )
     alarms: Path | None = Field(default=None, description="an alarm set file for every boiler")
     manifest: Path | None = Field(default=None, description="another fleet manifest")

@@ -76,8 +76,8 @@ def _header(v: Voyage) -> str:
         where = (
             f'<p>The recording: <a href="file://{escape(rrd)}" data-recording="{escape(rrd)}">'
             f"<code>{escape(rrd)}</code></a>. Open it with <code>rerun {escape(q)}</code>, or on a "
-            "server without a display with <code>rerun --serve-web --bind 127.0.0.1 "
-            f"--web-viewer-port 9090 --port 9876 {escape(q)}</code> (docs/recording.md).</p>"
+            "server without a display, offline, with <code>boiler-twin view "
+            f"{escape(q)}</code> (rerun's web viewer on 127.0.0.1; docs/recording.md).</p>"
         )
     title = f"Diagnosis report: {', '.join(vessels)}, run {v.run}"
     store = f'<p class="note">From the voyage store <code>{escape(str(v.root))}</code>.</p>'

@@ -116,6 +116,7 @@ class GroupResult:
     forecasts: int = 0
     transitions: int = 0
     sensor_time_s: float = 0.0
+    coefficients: dict[str, float] = field(default_factory=dict)  # the group's overrides
     refused: dict[str, int] = field(default_factory=dict)  # the aligner's rejections
     gated: int = 0  # samples the filter's innovation gate left out
     unusable: int = 0  # samples of no usable value (bad quality, range end)
@@ -163,6 +164,9 @@ class ReplaySummary:
                 f"  {g.label}: {g.samples} samples in {g.batches} offers, {g.rounds} rounds, "
                 f"{g.forecasts} forecasts, {g.transitions} alarm transitions"
             )
+            if g.coefficients:
+                text = ", ".join(f"{k} {v:.4g}" for k, v in g.coefficients.items())
+                lines.append(f"    coefficients (overrides of nominal): {text}")
             refused = ", ".join(f"{n} {k}" for k, n in sorted(g.refused.items()))
             lines.append(
                 f"    refused by the aligner: {refused or 'none'}; unusable values "
@@ -411,7 +415,7 @@ class GroupReplay:
         self.next_forecast = -np.inf
         self.feed: FeedWatch | None = None
         self.next_watch = -np.inf
-        self.result = GroupResult(group.label, len(self.boilers))
+        self.result = GroupResult(group.label, len(self.boilers), coefficients=dict(group.params))
         self.source_names: dict[int, str] = {0: ""}  # the aligner's codes, as read
 
     def clock(self) -> float:

@@ -411,12 +411,21 @@ def _recover_states(session: zenoh.Session, allowed: bool) -> bool:
         KEYS.states(B1),
         lambda s: got.append(decode(s.payload.to_bytes(), TwinState).t_s),
     )
+    # polled, up to 10 s where allowed: the cache's replay may come late on a loaded
+    # machine (it failed once in a full run at 3 s and passed alone); the span it must
+    # exceed grows with the wait, so a live stream alone still cannot pass
+    deadline = 10.0 if allowed else REFUSED_WAIT_S
+    recovered = False
     try:
-        time.sleep(3.0 if allowed else REFUSED_WAIT_S)
+        while not recovered:
+            time.sleep(0.25)
+            elapsed = time.monotonic() - started
+            recovered = bool(got) and max(got) - min(got) > 2.0 * elapsed + 5.0
+            if elapsed >= deadline:
+                break
     finally:
         sub.undeclare()
-    live_span = 2.0 * (time.monotonic() - started)
-    return bool(got) and max(got) - min(got) > live_span + 5.0
+    return recovered
 
 
 def _alarm_command(session: zenoh.Session, who: str, action: str, allowed: bool) -> bool:

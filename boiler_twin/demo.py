@@ -16,6 +16,7 @@ twin`` does. ``--web`` streams the recording to rerun's web viewer on loopback a
 
 from __future__ import annotations
 
+import shlex
 import socket
 import sys
 import threading
@@ -220,7 +221,11 @@ def _run(settings: DemoSettings, viewer: str | None, caught: list[str]) -> TwinS
         if server is not None:
             server.should_exit = True
     summary = result[0] if result else TwinSummary(settings.boilers, stopped_by="error")
-    _say(f"recording: {settings.rrd}  (open it with: .venv/bin/rerun {settings.rrd})")
+    shown = shlex.quote(str(settings.rrd))
+    _say(
+        f"recording: {settings.rrd}  (open it with: rerun {shown}, or offline in a browser: "
+        f"boiler-twin view {shown})"
+    )
     how = "resumed the last twin" if settings.resume else "a new twin"
     _say(f"alarm journal: {journal} (run {twin.run_id}, {how})")
     _say(f"voyage store: {sensors.store} (run {twin.run_id}; docs/store.md)")

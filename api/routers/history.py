@@ -25,6 +25,7 @@ from api.contract import rules
 from api.deps import BoilerDep, SettingsDep
 from api.errors import ApiError, limit_exceeded, responses
 from api.schemas import HistoryPage
+from services.bus import BoilerId
 from services.store.history import (
     Agg,
     History,
@@ -245,7 +246,6 @@ def get_boiler_history(
             "max_history_rows", settings.max_history_rows, f"limit = {limit}", field="query.limit"
         )
     fmt = _format(request, format)
-    history = history_of(request)
     q = HistoryQuery(
         kind=kind,
         vessel=boiler.vessel,
@@ -262,6 +262,12 @@ def get_boiler_history(
         after=None if cursor is None else decode_cursor(cursor),
         limit=limit,
     )
+    page = _read(history_of(request), q, boiler)
+    return _answer(request, page, q, fmt)
+
+
+def _read(history: History, q: HistoryQuery, boiler: BoilerId) -> Page:
+    """The page of ``q``, the store's failures as the API's problems."""
     try:
         page = history.page(q)
     except HistoryError as exc:
@@ -269,7 +275,7 @@ def get_boiler_history(
             422, "validation_error", f"query.{exc.field}: {exc}", field=f"query.{exc.field}"
         ) from None
     except (duckdb.ConversionException, duckdb.BinderException) as exc:
-        if cursor is not None:
+        if q.after is not None:
             raise ApiError(
                 422,
                 "validation_error",
@@ -283,9 +289,14 @@ def get_boiler_history(
         raise ApiError(
             404,
             "no_history",
-            f"the voyage store holds no {kind} of {boiler}",
+            f"the voyage store holds no {q.kind} of {boiler}",
             field="path.boiler",
         )
+    return page
+
+
+def _answer(request: Request, page: Page, q: HistoryQuery, fmt: Format) -> Response:
+    """The page as JSON, CSV or Parquet, with the next page's link."""
     headers = {}
     nxt = None
     next_cursor = None if page.next_key is None else encode_cursor(page.next_key)
@@ -293,18 +304,17 @@ def get_boiler_history(
         nxt = str(request.url.include_query_params(cursor=next_cursor))
         nxt = nxt[len(str(request.base_url)) - 1 :]  # the path and query, as the request's
         headers["Link"] = f'<{nxt}>; rel="next"'
+    raw = q.interval_s is None
     meta = {
-        "kind": kind,
-        "vessel": boiler.vessel,
-        "boiler": boiler.boiler,
-        "resolution": "raw" if interval_s is None else f"{interval_s:g}s",
-        "agg": None if interval_s is None else (agg or "mean"),
+        "kind": q.kind,
+        "vessel": q.vessel,
+        "boiler": q.boiler,
+        "resolution": "raw" if raw else f"{q.interval_s:g}s",
+        "agg": None if raw else q.agg,
         "next_cursor": next_cursor,
         "next": nxt,
     }
     if fmt != "json":
-        name = re.sub(
-            r"[^\w.-]", "_", f"{boiler.vessel}-{boiler.boiler}-{kind}.{fmt}", flags=re.ASCII
-        )
+        name = re.sub(r"[^\w.-]", "_", f"{q.vessel}-{q.boiler}-{q.kind}.{fmt}", flags=re.ASCII)
         headers["Content-Disposition"] = f'attachment; filename="{name}"'
     return Response(_body(page, fmt, meta), media_type=MEDIA[fmt], headers=headers)

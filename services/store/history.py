@@ -267,6 +267,32 @@ def _check(q: HistoryQuery, spec: KindSpec, cols: dict[str, str]) -> list[str]:
     return list(q.columns)
 
 
+def _where(
+    q: HistoryQuery, t: str, extra: Sequence[tuple[str, float | None]]
+) -> tuple[str, list[Any]]:
+    """The query's WHERE clause over time column ``t`` (with the ``extra`` conditions
+    that apply), and its parameters: the sensor-time range, the run, the signals, and
+    the cursor's start (which prunes row groups; an interval's start is below its rows)."""
+    where: list[str] = []
+    params: list[Any] = []
+    for text, value in (
+        (f"{t} >= ?", q.since_s),
+        (f"{t} < ?", q.until_s),
+        *extra,
+        ("run = ?", q.run),
+    ):
+        if value is not None:
+            where.append(text)
+            params.append(value)
+    if q.signals:
+        where.append(f"signal IN ({', '.join('?' for _ in q.signals)})")
+        params += list(q.signals)
+    if q.after is not None:
+        where.append(f"{t} >= ?")
+        params.append(q.after[0])
+    return ("WHERE " + " AND ".join(where)) if where else "", params
+
+
 def _sql(
     q: HistoryQuery,
     spec: KindSpec,
@@ -277,25 +303,8 @@ def _sql(
     """The page's SQL and its parameters."""
     chosen = _check(q, spec, cols)
     t = _quote(spec.time)
-    where: list[str] = []
-    params: list[Any] = []
-    for text, value in (
-        (f"{t} >= ?", q.since_s),
-        (f"{t} < ?", q.until_s),
-        ("wall_s >= ?", q.since_wall_s),
-        ("wall_s < ?", q.until_wall_s),
-        ("run = ?", q.run),
-    ):
-        if value is not None:
-            where.append(text)
-            params.append(value)
-    if q.signals:
-        where.append(f"signal IN ({', '.join('?' for _ in q.signals)})")
-        params += list(q.signals)
-    if q.after is not None:
-        where.append(f"{t} >= ?")  # prunes row groups; the interval's start is below its rows
-        params.append(q.after[0])
-    cond = ("WHERE " + " AND ".join(where)) if where else ""
+    walls = (("wall_s >= ?", q.since_wall_s), ("wall_s < ?", q.until_wall_s))
+    cond, params = _where(q, t, walls)
     fixed = [c for c in cols if c in spec.order or c in spec.per or c == spec.time]
     if q.interval_s is None:
         picked = [c for c in cols if c not in ("vessel", "boiler", "date")]
@@ -437,18 +446,7 @@ def _rollup_sql(
     labels = [f"arg_max({c}, t_max) AS {c}" for c in ("model", "status") if c in names]
     select = [f"floor(minute / {iv}) * {iv} AS {t}", per, "max(wall_s) AS wall_s"]
     select += [*labels, *values, "sum(rows)::BIGINT AS rows"]
-    where, params = [], []
-    for text, value in (("minute >= ?", q.since_s), ("minute < ?", q.until_s), ("run = ?", q.run)):
-        if value is not None:
-            where.append(text)
-            params.append(value)
-    if q.signals:
-        where.append(f"signal IN ({', '.join('?' for _ in q.signals)})")
-        params += list(q.signals)
-    if q.after is not None:
-        where.append("minute >= ?")
-        params.append(q.after[0])
-    cond = ("WHERE " + " AND ".join(where)) if where else ""
+    cond, params = _where(q, "minute", ())
     body = f"SELECT {', '.join(select)} FROM minutes {cond} GROUP BY ALL"
     return _page_sql(body, params, q, key_names)
 

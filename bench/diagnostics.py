@@ -19,7 +19,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -89,9 +89,10 @@ CASES: tuple[Case, ...] = (
     _case("drift", "level_a", 0.5, "LT_A_DRIFT", *LEVEL_CONSEQUENCES),
     _case("gain", "drum_pressure", 1.05, "PT_BIAS", "PAL", "PRED_PAL"),
     _case("bias", "drum_pressure", 0.5, "PT_BIAS"),
-    # a pressure transmitter drifting holds the true pressure off the reading: no alarm
-    # names it yet (docs/alarms.md, "unexplained"); listed so the table shows the gap
-    _case("drift", "drum_pressure", 0.005, "PT_DRIFT"),
+    # a pressure transmitter drifting holds the true pressure off the reading: only the
+    # balances witness it, and only a calibrated twin judges them (BALANCE_DEPARTURE,
+    # docs/alarms.md); on the nominal twin of these benches no alarm names it
+    _case("drift", "drum_pressure", 0.005, "PT_DRIFT|BALANCE_DEPARTURE"),
     _case("noise", "level_b", 15.0, "LT_B_NOISY"),
     _case("stuck", "level_a", 0.0, "LT_A_STUCK", *LEVEL_CONSEQUENCES, "FEED_GOV_SAT", "LT_B_RANGE"),
     _case("spike", "drum_pressure", 1.0, "PT_SPIKE"),
@@ -201,21 +202,29 @@ def run_batch(
     forecast_every_s: float = 5.0,
     horizon_s: float = 300.0,
     on_tick: Callable[[float, dg.Output], None] | None = None,
+    voyage_seed: int | None = None,
+    coeffs: Mapping[str, np.ndarray] | None = None,
+    calibrated: bool = False,
 ) -> Run:
     """Run the pipeline on ``batch`` boilers for ``duration_s``; activations per boiler.
-    ``on_tick(t, output)`` sees the diagnostics of every tick."""
+    ``on_tick(t, output)`` sees the diagnostics of every tick. ``seed`` draws the boilers
+    and the noise, ``voyage_seed`` (default ``seed``) the voyage; ``coeffs`` (b,) are the
+    twin's coefficients (default nominal), ``calibrated`` says they were fitted."""
     rng = np.random.default_rng(seed)
     sc = builtin(scenario)
     steam = None
     if voyage:
-        steam = steam_schedule(voyage_profile(seed, duration_s, voyage_scale), sc.model)
+        vs = seed if voyage_seed is None else voyage_seed
+        steam = steam_schedule(voyage_profile(vs, duration_s, voyage_scale), sc.model)
     fleet = build_fleet(sc, batch, rng, steam=steam)
     fs0 = initial_fleet_state(fleet)
-    fp = est.filter_params(fleet.model, batch=batch, dt_s=fleet.dt_s, ratings=fleet.rating)
+    fp = est.filter_params(
+        fleet.model, batch=batch, coeffs=coeffs, dt_s=fleet.dt_s, ratings=fleet.rating
+    )
     fs = est.initial_state(fp, fleet.t0_s, fleet.x0, fs0.valve)
     table = al.alarm_table(al.builtin_alarm_set(fleet.model.name), batch, ts.CONDITIONS)
     bank = al.initial_bank(table, fleet.t0_s)
-    dp = dg.diagnostic_params(fp, fleet.bank.specs, fleet.rating)
+    dp = dg.diagnostic_params(fp, fleet.bank.specs, fleet.rating, calibrated=calibrated)
     ds = dg.initial_state(dp, fleet.t0_s)
     limits = dg.forecast_limits(table, fleet.model, fleet.rating)
     noise = np.random.default_rng(seed + 1)

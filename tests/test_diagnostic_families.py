@@ -326,6 +326,43 @@ def test_the_balances_are_not_judged_on_faulty_sensors(p: dg.DiagnosticParams) -
     assert np.isnan(found[-1].leak_pct[1])
 
 
+def _calibrated(p: dg.DiagnosticParams, *which: bool) -> dg.DiagnosticParams:
+    return dataclasses.replace(p, calibrated=np.array(which))
+
+
+def test_a_leak_from_the_start_is_the_offset_of_a_nominal_twin_and_a_calibrated_ones_finding(
+    p: dg.DiagnosticParams,
+) -> None:
+    """A 10 % leak present from the boilers' first samples: the nominal model's twin takes
+    it for boiler 0's healthy offset (nothing named); boiler 1's model is calibrated to it,
+    its healthy balances are 0, and the leak is named once isolated."""
+    pc = _calibrated(p, False, True)
+    xs = _balance_inputs(pc, np.full((600, B), 0.1))
+    _, found = _run(bal.balance_step, bal.initial_balance_state(B), xs, pc)
+    last = found[-1]
+    assert last.trusted.all()
+    assert abs(last.leak_pct[0]) < 0.1 and np.isnan(last.departure_pct[0])
+    assert last.leak_pct[1] == pytest.approx(10.0, abs=0.5) and last.departure_pct[1] == 0.0
+
+
+def test_a_departure_of_a_calibrated_boiler_is_its_departure_pct(p: dg.DiagnosticParams) -> None:
+    """A fuel surplus no loss explains (a pressure transmitter drifting high), on boiler 0
+    (nominal: unexplained only) and boiler 1 (calibrated: also its departure)."""
+    pc = _calibrated(p, False, True)
+    s = np.tile([0.0, 0.0, 0.0, 0.0, 1.0, 1.0], (B, 1))
+    _, dirs = balances(pc, s, np.tile([0.6, 0.3, 0.4], (B, 1)))
+    xs = _balance_inputs(pc, np.zeros((900, B)))
+    for k in range(400, 900):
+        xs[k] = dataclasses.replace(xs[k], raw=xs[k].raw - 0.1 * dirs[:, 2])
+    _, found = _run(bal.balance_step, bal.initial_balance_state(B), xs, pc)
+    last = found[-1]
+    size = 100 * 0.1 * np.linalg.norm(dirs[1, 2]) / np.sqrt(2.0)
+    assert last.unexplained_pct == pytest.approx([size, size], rel=0.05)
+    assert np.isnan(last.departure_pct[0])
+    assert last.departure_pct[1] == pytest.approx(size, rel=0.05)
+    assert all(f.departure_pct[1] == 0.0 for f in found[200:400])  # healthy before
+
+
 # -- fouling ----------------------------------------------------------------------------
 
 
@@ -352,6 +389,22 @@ def test_fouling_is_a_trend_of_the_fuel_deficit_not_an_offset(p: dg.DiagnosticPa
     assert np.isnan(f[: warm - 1]).all()
     assert f[-1, 0] > 15.0  # 30 %/h
     assert np.nanmax(f[:, 1]) < 1.0
+
+
+def test_a_calibrated_boilers_fouling_trend_has_no_load_regressor(p: dg.DiagnosticParams) -> None:
+    """Fouling of 15 %/h with a load change half-way: the nominal twin regresses the load
+    out (its model's mismatch follows the load); a calibrated boiler's model has no such
+    mismatch, its regression no load column, and both trends are the fouling's."""
+    t = np.arange(1800.0)
+    deficit = 0.15 * t / 3600.0
+    xs = _fouling_inputs(np.stack([deficit, deficit], axis=1))
+    load = np.where(t < 900.0, 0.15, 0.45)
+    xs = [dataclasses.replace(x, steam=np.full(B, load[k])) for k, x in enumerate(xs)]
+    state, found = _run(
+        fo.fouling_step, fo.initial_fouling_state(B), xs, _calibrated(p, False, True)
+    )
+    assert np.array(found)[-1] == pytest.approx([15.0, 15.0], rel=0.05)
+    assert state.ew_xx[0, 2, 2] > 0.01 and (state.ew_xx[1, 2] == 0.0).all()  # no load column
 
 
 # -- governors --------------------------------------------------------------------------

@@ -40,6 +40,7 @@ DIAGNOSES: tuple[str, ...] = (
     "process.feed_loss_fit_pct",
     "process.fuel_loss_fit_pct",
     "process.unexplained_pct",
+    "process.departure_pct",
     "fuel_valve.error",
     "feed_valve.error",
 )

@@ -138,7 +138,11 @@ class TwinConfig:
     limits: tuple[LimitSpec, ...] | None = None  # None: the alarm set's, else defaults
     alarms: bool = True  # diagnostics and alarms (twin_core.twin.diagnostics, .alarms)
     rating: Rating | None = None  # None: the model's default rating
-    coeffs: tuple[tuple[str, float], ...] = ()  # overrides of the model's nominal set
+    # overrides of the model's nominal set: a value for every boiler, or one per boiler
+    coeffs: tuple[tuple[str, float | tuple[float, ...]], ...] = ()
+    # the coefficients were fitted to the boilers (twin_core.model.calibrate): the
+    # diagnostics start from them (twin_core.twin.diagnostics.params); one or per boiler
+    calibrated: bool | tuple[bool, ...] = False
     alarm_set: al.AlarmSet | None = None  # None: the model's builtin alarm set
     # the forecast's bands carry the steam demand's movement, learned per boiler
     # (twin_core.twin.demand); False: the demand holds over the horizon
@@ -285,6 +289,9 @@ def twin_params(n_boilers: int, config: TwinConfig | None = None) -> TwinParams:
     rating = cfg.rating or default_rating(model.name)
     specs = {s.signal: s for s in default_specs(rating)}
     sensor_std = est.sensor_std(rating)
+    for name, v in (*cfg.coeffs, ("calibrated", cfg.calibrated)):
+        if isinstance(v, tuple) and len(v) != n_boilers:
+            raise ValueError(f"{name}: {len(v)} values for {n_boilers} boilers")
     fp = est.filter_params(
         model,
         batch=n_boilers,
@@ -312,7 +319,7 @@ def twin_params(n_boilers: int, config: TwinConfig | None = None) -> TwinParams:
         fp_forecast=replace(fp, am=with_step(fp.am, GOVERNOR_STEP_S)),
         policy=StreamPolicy(cfg.lateness_s, cfg.stale_after_s, cfg.max_future_s),
         table=table,
-        dp=dg.diagnostic_params(fp, tuple(specs.values()), rating),
+        dp=dg.diagnostic_params(fp, tuple(specs.values()), rating, calibrated=cfg.calibrated),
         limits=limits,
         model_limits=tuple(_model_limit(model, rating, n_boilers, lim) for lim in limits),
         alarm_cols=np.array([CONDITIONS.index(c) for c in table.signals], dtype=np.int64),

@@ -8,8 +8,9 @@ a feed deficit (level row), then a fuel deficit (pressure row): leak_pct = 100·
 steam input's range), feed_loss_pct and fuel_loss_pct in % of what the valve passes. Each
 is smoothed, less the boiler's own healthy offset (model mismatch: taken
 ``baseline_init_s`` after the boiler's first samples, once the estimate has settled, then
-learned while the value stays within ``baseline_band`` of it); until it is taken the
-balances are not judged.
+learned while the value stays within ``baseline_band`` of it; 0 for a boiler whose model
+was calibrated to it, ``DiagnosticParams.calibrated``); until it is taken the balances
+are not judged.
 
 A leak or a feed loss is *isolated* before it is named: each single-fault hypothesis is
 scored by the share of the balances it leaves unexplained (``rates.hypotheses``), and the
@@ -78,6 +79,7 @@ class BalanceFindings:
     share: FloatArray  # (b, 2) the unexplained share of the best and the runner-up
     fit_pct: FloatArray  # (b, 3) leak, feed, fuel: % of the departure each explains (NaN: none)
     unexplained_pct: FloatArray  # (b,) a departure none explains by half, % (0: none; NaN)
+    departure_pct: FloatArray  # (b,) the same of a calibrated boiler only (NaN elsewhere)
     leak_pct: FloatArray
     feed_pct: FloatArray
     fuel_pct: FloatArray
@@ -104,7 +106,10 @@ def balance_step(
     # boiler's own offset), from healthy sensors, then learnt slowly while the balances
     # stay near it
     ready = heard & ok & x.sensors_ok & settled & (t - x.first_heard_s >= p.baseline_init_s)
-    base0 = np.where(np.isnan(state.baseline) & ready[:, None], residual, state.baseline)
+    # a calibrated boiler's healthy offset is its fitted model's, 0: what it reads once
+    # settled is already a departure (a leak present at the twin's start among them)
+    taken = np.where(p.calibrated[:, None], 0.0, residual)
+    base0 = np.where(np.isnan(state.baseline) & ready[:, None], taken, state.baseline)
     dev = residual - base0
     near = np.linalg.norm(dev, axis=1) < p.baseline_band
     baseline = ew(base0, residual, dt2, p.baseline_tau_s, (near & ok & heard)[:, None])
@@ -127,6 +132,12 @@ def balance_step(
         share=ranked,
         fit_pct=np.where(scored[:, None], 100.0 * (1.0 - share), np.nan),
         unexplained_pct=np.where(trusted, np.where(unexplained, size, 0.0), np.nan),
+        # from a model fitted to this boiler, such a departure is evidence (a drifting
+        # pressure transmitter, or the boiler no longer as calibrated); from the nominal
+        # model it is as often the boiler's own load-dependent mismatch, so not judged
+        departure_pct=np.where(
+            trusted & p.calibrated, np.where(unexplained, size, 0.0), np.nan
+        ),
         leak_pct=np.where(trusted, 100.0 * shown[:, 0], np.nan),
         feed_pct=np.where(trusted & valve_open[:, 0], 100.0 * shown[:, 1], np.nan),
         # a fuel deficit at once, isolated or not: FLAME_FAILURE (critical) reads it, and the

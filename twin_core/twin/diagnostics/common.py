@@ -42,7 +42,7 @@ def _names() -> tuple[str, ...]:
     out += ["process.leak_pct", "process.feed_loss_pct", "process.fuel_loss_pct"]
     out += ["process.fouling_pct_h"]
     out += [f"process.{h}_fit_pct" for h in HYPOTHESES]
-    out += ["process.unexplained_pct"]
+    out += ["process.unexplained_pct", "process.departure_pct"]
     out += [f"{v}.{m}" for v in GOVERNED for m in ("saturated_s", "motion", "error")]
     return tuple(out)
 

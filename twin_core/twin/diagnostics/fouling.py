@@ -2,7 +2,9 @@
 
 fouling_pct_h is the EW regression slope of the fuel deficit over fouling_tau_s, with the
 steam demand as the balances follow it (through a lag of fouling_load_lag_s) as a second
-regressor: a boiler's load-dependent mismatch is no trend, also while it settles.
+regressor: a boiler's load-dependent mismatch is no trend, also while it settles. A
+boiler whose model was calibrated to it (``DiagnosticParams.calibrated``) has no such
+mismatch, and no load regressor.
 """
 
 from __future__ import annotations
@@ -68,7 +70,10 @@ def fouling_step(
     fin = np.isfinite(y)
     th = (t - x.started_s) / 3600.0
     load_lag = ew(state.load_lag, x.steam, dt, p.fouling_load_lag_s, x.heard)
-    xr = np.stack([np.ones(b), np.full(b, th), load_lag], axis=1)
+    # a calibrated boiler's model is its own at every load: no load-dependent mismatch to
+    # regress out (the column is 0 and its ridge holds its coefficient at 0)
+    load = np.where(p.calibrated, 0.0, load_lag)
+    xr = np.stack([np.ones(b), np.full(b, th), load], axis=1)
     xx = np.where(
         fin[:, None, None],
         state.ew_xx + wf[:, None, None] * (xr[:, :, None] * xr[:, None, :] - state.ew_xx),

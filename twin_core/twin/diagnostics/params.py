@@ -12,7 +12,7 @@ from twin_core.model.models import Model
 from twin_core.model.rating import SIGNALS, Rating
 from twin_core.model.terms import FloatArray
 from twin_core.twin import augmented as aug
-from twin_core.twin.diagnostics.common import SIG
+from twin_core.twin.diagnostics.common import SIG, BoolArray
 from twin_core.twin.estimation import FilterParams
 
 
@@ -34,6 +34,11 @@ class DiagnosticParams:
     pressure_setpoint: FloatArray
     level_setpoint: FloatArray
     pressure_band: FloatArray  # (b,) bar: off set point for saturation
+    # (b,) the model's coefficients were fitted to this boiler (twin_core.model.calibrate):
+    # its healthy balances are the model's own, 0, from its first judged tick (a fault
+    # present when the twin starts is a departure, not the boiler's offset), and its fuel
+    # deficit does not follow the load (the fouling trend has no load regressor)
+    calibrated: BoolArray = field(default_factory=lambda: np.zeros(1, dtype=bool))
     level_band_mm: float = 30.0
     rated_steam_t_h: FloatArray = field(default_factory=lambda: np.array([20.0]))
     level_gain: FloatArray = field(default_factory=lambda: np.array([0.002]))
@@ -100,11 +105,14 @@ def diagnostic_params(
     *,
     pressure_setpoint_bar: float | FloatArray | None = None,
     level_setpoint_mm: float | FloatArray = 0.0,
+    calibrated: bool | Sequence[bool] | BoolArray = False,
     **overrides: float,
 ) -> DiagnosticParams:
     """Detectors for the fleet the filter ``fp`` estimates, with sensors ``specs``.
 
-    The pressure set point defaults to each boiler's nominal working pressure.
+    The pressure set point defaults to each boiler's nominal working pressure;
+    ``calibrated``: the filter's coefficients were fitted to each boiler (one for all, or
+    one per boiler).
     """
     b = fp.batch
     by = {s.signal: s for s in specs}
@@ -125,6 +133,7 @@ def diagnostic_params(
         pressure_setpoint=np.asarray(p_sp, dtype=np.float64).copy(),
         level_setpoint=np.broadcast_to(np.asarray(level_setpoint_mm, float), (b,)).copy(),
         pressure_band=0.03 * p_nom,
+        calibrated=np.broadcast_to(np.asarray(calibrated, dtype=bool), (b,)).copy(),
         rated_steam_t_h=np.array([r.rated_steam_t_h for r in per]),
         level_gain=fp.gain[:, SIG["level_a"]].copy(),
         **overrides,  # type: ignore[arg-type]

@@ -322,6 +322,7 @@ def _values(
     v[:, _COLS["error"]] = gf.error
     v[:, _COLS["fit"]] = bf.fit_pct
     v[:, COLUMN["process.unexplained_pct"]] = bf.unexplained_pct
+    v[:, COLUMN["process.departure_pct"]] = bf.departure_pct
     return v
 
 

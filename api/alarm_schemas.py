@@ -123,7 +123,8 @@ class OperatorNote(BaseModel):
         min_length=1,
         max_length=200,
         description="the operator; recorded as `USER via OWNER` where the API key has an "
-        "owner (key_owner), as the owner alone if left out; required where it has none",
+        "owner (a named key's, with `(key ID)` after it, or key_owner), as the owner "
+        "alone if left out; required where it has none",
     )
     comment: str | None = Field(default=None, max_length=2000)
 

@@ -21,6 +21,7 @@ import zenoh
 from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
 
+from api.auth_limit import FailureLimiter
 from api.body_limit import BodyLimitMiddleware
 from api.bus import LiveBus
 from api.contract import V1, install_document, operation_id, servers
@@ -28,6 +29,7 @@ from api.deps import ReadAccess
 from api.docs_ui import install_docs
 from api.errors import install_error_handlers
 from api.fleet import fleet_of
+from api.identities import KeyRing
 from api.metrics import ApiMetrics, MetricsMiddleware
 from api.routers import alarms, boilers, health, history, models, scenarios, streams, vessels
 from api.routers.health import VERSION
@@ -48,10 +50,15 @@ The Boiler Twin's REST API for ship-management software: the model catalogue, of
 scenario runs, the live boilers (state, forecast, what-if) as the twin knows them over
 zenoh, alarms, health and metrics.
 
-**Auth.** Writes (starting and deleting runs, alarm commands) need the API key in the
-`{API_KEY_HEADER}` header (the server reads it from `{API_KEY_ENV}`). Reads need nothing
-unless the server closes them (`BOILER_TWIN_API_READS_OPEN=false`); then they need the
-key too. `/health`, `/metrics` and this document are always open.
+**Auth.** Writes need a key in the `{API_KEY_HEADER}` header whose role is the one the
+operation names (`x-role`): alarm commands `operator`, starting and deleting runs
+`engineer`; roles are cumulative (viewer < operator < engineer < admin). Keys are named
+(`boiler-twin api-key new`, the server keeps their hashes), or the single key of
+`{API_KEY_ENV}` (role admin). Reads need nothing unless the server closes them
+(`BOILER_TWIN_API_READS_OPEN=false`); then they need a key (viewer). No or a wrong key:
+401; a key without the role: 403 `role_required`, naming it and the key's id; too many
+failed authentications from an address: 429 with `Retry-After`. `/health`, `/metrics`
+and this document are always open.
 
 **Versions.** Every operation is under `/v1`, its operation id the name a generated
 client gets (`getBoilerState`, `listAlarms`). The paths from before `/v1` still answer
@@ -163,6 +170,10 @@ def create_app(settings: ApiSettings | None = None) -> FastAPI:
     app.state.settings = cfg
     app.state.fleet = fleet_of(cfg)  # the manifest's boilers, or None
     app.state.metrics = metrics
+    app.state.keyring = KeyRing(cfg.named_keys, cfg.api_key, cfg.key_owner)
+    app.state.auth_limiter = FailureLimiter(
+        cfg.auth_max_failures, cfg.auth_window_s, cfg.auth_max_clients
+    )
     app.state.started = time.monotonic()
     install_error_handlers(app)
     # Reads carry the key check only where they are closed, so that the document says

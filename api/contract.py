@@ -11,7 +11,8 @@ Operation ids are the handlers' names in camel case (``get_boiler_state`` →
 FastAPI's, finished by ``finish``: error answers as ``application/problem+json``, a 400
 on every operation that reads a body, the cross-field rules an operation checks beyond
 its schema (``x-rules``) written into its description and its 422, a
-``servers`` entry, and, where the API key has no owner, ``user`` required in the
+``servers`` entry, the role each operation needs (``x-role``, from its dependencies),
+and, where a write may come with no owner to act for, ``user`` required in the
 operator's notes (the server asks it then).
 """
 
@@ -21,9 +22,10 @@ from typing import Any
 
 from fastapi import FastAPI
 from fastapi.openapi.utils import get_openapi
-from fastapi.routing import APIRoute
+from fastapi.routing import APIRoute, iter_route_contexts
 
 from api.errors import PROBLEM_JSON, error_answer
+from api.identities import Role, rank
 from api.settings import ApiSettings
 from twin_core.twin.bounds import MAX_FORECAST_HORIZON_S
 
@@ -32,6 +34,9 @@ RULES = "x-rules"
 """The operation extension listing the rules it checks beyond its schema, across fields
 (since_s ≤ until_s) or against the server's limits, that a JSON Schema cannot state;
 each broken one is a 422 naming its field."""
+
+ROLE = "x-role"
+"""The operation extension naming the role a key needs for it (api/identities.py)."""
 
 ROOT_PATHS = ("/health", "/metrics")
 """Unversioned paths that are not deprecated."""
@@ -46,6 +51,30 @@ def operation_id(route: APIRoute) -> str:
     first, *rest = route.name.split("_")
     name = first + "".join(part.capitalize() for part in rest)
     return name if route.path.startswith(V1 + "/") else name + "Unversioned"
+
+
+def role_of(route: Any) -> Role | None:
+    """The highest role a route's dependencies need (api.deps.NEEDS; None: none);
+    ``route``: an APIRoute, or FastAPI's RouteContext of one as mounted."""
+    found: list[Role] = []
+    stack = [route.dependant]
+    while stack:
+        dep = stack.pop()
+        needed: Role | None = getattr(dep.call, "role", None)
+        if needed is not None:
+            found.append(needed)
+        stack.extend(dep.dependencies)
+    if not found:
+        return None
+    top: Role = max(found, key=rank)
+    return top
+
+
+def _role(op: dict[str, Any], role: Role) -> None:
+    op[ROLE] = role
+    above = "" if role == "admin" else " or above"
+    text = f"**Role:** `{role}`{above} (a key in X-API-Key)."
+    op["description"] = f"{op.get('description', '')}\n\n{text}".lstrip()
 
 
 def rules(*texts: str) -> dict[str, Any]:
@@ -98,10 +127,16 @@ def servers(settings: ApiSettings) -> list[dict[str, str]]:
     return [{"url": "/", "description": "this server (where the document was fetched)"}]
 
 
-def finish(doc: dict[str, Any], settings: ApiSettings) -> dict[str, Any]:
-    """FastAPI's document as the contract states it (see the module's docstring)."""
+def finish(
+    doc: dict[str, Any], settings: ApiSettings, roles: dict[str, Role] | None = None
+) -> dict[str, Any]:
+    """FastAPI's document as the contract states it (see the module's docstring);
+    ``roles``: the role each operation (by id) needs."""
     for path, item in doc["paths"].items():
         for op in item.values():
+            role = (roles or {}).get(op["operationId"])
+            if role is not None:
+                _role(op, role)
             if not path.startswith(V1 + "/") and path not in ROOT_PATHS:
                 op["deprecated"] = True
             answers = op["responses"]
@@ -125,7 +160,7 @@ def finish(doc: dict[str, Any], settings: ApiSettings) -> dict[str, Any]:
                     + "."
                 )
     doc["paths"] = dict(sorted(doc["paths"].items(), key=lambda kv: not kv[0].startswith(V1)))
-    if settings.key_owner is None:
+    if settings.ownerless_writes:
         _user_required(doc["components"]["schemas"])
     _horizon_limit(doc, settings)
     return doc
@@ -145,7 +180,13 @@ def install_document(app: FastAPI, settings: ApiSettings) -> None:
                 tags=app.openapi_tags,
                 servers=app.servers,
             )
-            app.openapi_schema = finish(doc, settings)
+            roles = {  # each route as mounted, with the routers' dependencies
+                route.unique_id: role
+                for route in iter_route_contexts(app.routes)
+                if isinstance(route.original_route, APIRoute)
+                and (role := role_of(route)) is not None
+            }
+            app.openapi_schema = finish(doc, settings, roles)
         return app.openapi_schema
 
     app.openapi = openapi  # type: ignore[method-assign]  # FastAPI's documented override

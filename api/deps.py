@@ -3,32 +3,42 @@
 Shared resources live on ``app.state`` (opened and closed by the lifespan in
 api/app.py): the settings, the live bus, the run manager, the metrics, and the alarm
 journal (opened at its first use, once the twin has created the file). Access rules:
-``WriteAccess`` on every route that changes something; ``ReadAccess`` is added to
-the read routers by the app only where ``reads_open`` is off.
+each route that changes something declares the role it needs (``OperatorDep``,
+``EngineerAccess``: one dependency per role, ``NEEDS``); ``ReadAccess`` (viewer) is added
+to the read routers by the app only where ``reads_open`` is off. Roles are cumulative
+(api/identities.py); a key that has too low a role is a 403 naming the role and the key.
 """
 
 from __future__ import annotations
 
-import secrets
+import asyncio
+import logging
+import time
+from collections.abc import Awaitable, Callable
 from typing import Annotated
 
 from fastapi import Depends, Path, Request, Security
 from fastapi.security import APIKeyHeader
 
+from api.auth_limit import FailureLimiter
 from api.bus import LiveBus
 from api.contract import V1
 from api.errors import ApiError
+from api.identities import ROLES, Identity, KeyRing, Role
 from api.metrics import ApiMetrics
 from api.runs import RunManager
 from api.settings import API_KEY_ENV, API_KEY_HEADER, ApiSettings
 from services.bus.keys import BoilerId, KeyExprError
 from services.journal.store import Journal, JournalError
 
+log = logging.getLogger("boiler_twin.api")
+
 api_key_header = APIKeyHeader(
     name=API_KEY_HEADER,
     auto_error=False,
-    description=f"The API key (environment {API_KEY_ENV}); needed for writes, and for "
-    "reads where the server closes them (reads_open = false).",
+    description="A key of the server (boiler-twin api-key new, or the single "
+    f"{API_KEY_ENV}): each operation needs the role its description names, reads only "
+    "where the server closes them (reads_open = false).",
 )
 
 
@@ -88,47 +98,103 @@ JournalDep = Annotated[Journal, Depends(_journal)]
 KeyHeader = Annotated[str | None, Security(api_key_header)]
 
 
-def _check_key(settings: ApiSettings, given: str | None, what: str) -> None:
-    expected = settings.api_key
-    if expected is None:
+def _client(request: Request) -> str:
+    return request.client.host if request.client is not None else "unknown"
+
+
+def _unauthorized(message: str) -> ApiError:
+    return ApiError(
+        401,
+        "unauthorized",
+        message,
+        field=f"header.{API_KEY_HEADER}",
+        headers={"WWW-Authenticate": API_KEY_HEADER},
+    )
+
+
+async def _authenticate(request: Request, given: str | None, what: str) -> Identity:
+    """The identity the request's key proves (remembered for the request), or the
+    ApiError: 403 where the server has no key, 429 where its address failed too often,
+    401 for no or a wrong key (counted against its address)."""
+    known: Identity | None = getattr(request.state, "identity", None)
+    if known is not None:
+        return known
+    app = request.app.state
+    settings: ApiSettings = app.settings
+    ring: KeyRing = app.keyring
+    if not ring:
         if settings.allow_open_writes:
-            return
+            return Identity(None, None, "admin")
         raise ApiError(
             403,
             "writes_disabled" if what == "writes" else "reads_closed",
-            f"{what} are disabled: the server has no API key configured ({API_KEY_ENV})",
+            f"{what} are disabled: the server has no API key configured ({API_KEY_ENV}, keys_file)",
         )
-    if given is None or given == "":
+    limiter: FailureLimiter = app.auth_limiter
+    metrics: ApiMetrics = app.metrics
+    client = _client(request)
+    wait_s = limiter.retry_after_s(client, time.monotonic())
+    if wait_s is not None:
+        metrics.auth_refused.inc()
         raise ApiError(
-            401,
-            "unauthorized",
-            f"{what} need the {API_KEY_HEADER} header",
+            429,
+            "auth_rate_limited",
+            f"{limiter.max_failures} failed authentications from this address within "
+            f"{limiter.window_s:g} s; try again in {wait_s} s",
             field=f"header.{API_KEY_HEADER}",
-            headers={"WWW-Authenticate": API_KEY_HEADER},
+            limit="auth_max_failures",
+            allowed=limiter.max_failures,
+            headers={"Retry-After": str(wait_s)},
         )
-    if not secrets.compare_digest(given.encode(), expected.get_secret_value().encode()):
-        raise ApiError(
-            401,
-            "unauthorized",
-            f"the {API_KEY_HEADER} header does not hold the right key",
-            field=f"header.{API_KEY_HEADER}",
-            headers={"WWW-Authenticate": API_KEY_HEADER},
-        )
+    if not given:
+        metrics.auth_failures.labels("missing").inc()
+        raise _unauthorized(f"{what} need the {API_KEY_HEADER} header")
+    identity = ring.known(given)
+    if identity is None:
+        found = await asyncio.to_thread(ring.authenticate, given)  # a scrypt: ~70 ms
+        if isinstance(found, str):
+            metrics.auth_failures.labels(found).inc()
+            limiter.failed(client, time.monotonic())
+            log.warning("authentication failed from %s: %s", client, found)
+            raise _unauthorized(f"the {API_KEY_HEADER} header does not hold a key of this server")
+        identity = found
+    request.state.identity = identity
+    return identity
 
 
-async def require_write(settings: SettingsDep, key: KeyHeader) -> None:
-    """Writes need the API key."""
-    _check_key(settings, key, "writes")
+def _require(role: Role) -> Callable[..., Awaitable[Identity]]:
+    """The dependency of a route that needs ``role`` (or one above it): the identity, or
+    401/429 as ``_authenticate`` says, 403 ``role_required`` naming the role and the key."""
+    what = "reads" if role == "viewer" else "writes"
+
+    async def needs(request: Request, key: KeyHeader) -> Identity:
+        identity = await _authenticate(request, key, what)
+        if not identity.may(role):
+            request.app.state.metrics.auth_forbidden.labels(role).inc()
+            raise ApiError(
+                403,
+                "role_required",
+                f"this needs the {role} role; key {identity.key_id!r} has {identity.role}",
+                field=f"header.{API_KEY_HEADER}",
+                role=role,
+                key_id=identity.key_id,
+            )
+        return identity
+
+    needs.__name__ = f"require_{role}"
+    needs.role = role  # type: ignore[attr-defined]  # read by api.contract.role_of
+    return needs
 
 
-async def require_read(settings: SettingsDep, key: KeyHeader) -> None:
-    """Reads need the key only where ``reads_open`` is off."""
-    if not settings.reads_open:
-        _check_key(settings, key, "reads")
+NEEDS = {role: _require(role) for role in ROLES}
+"""The one dependency per role; a route declares the role it needs with one of them."""
+ReadAccess = Depends(NEEDS["viewer"])
+"""Added to the read routers by the app only where ``reads_open`` is off."""
+OperatorDep = Annotated[Identity, Depends(NEEDS["operator"])]
+"""Alarm actions: the identity, whose owner the command acts for."""
+EngineerAccess = Depends(NEEDS["engineer"])
+"""Runs: starting and deleting them."""
 
-
-WriteAccess = Depends(require_write)
-ReadAccess = Depends(require_read)
 
 _NAME_FIRST = r"""[-\w!"%&'()+,.:;<=>\[\\\]^`{|}~]"""
 _NAME_REST = _NAME_FIRST[:-1] + "@]"

@@ -75,6 +75,8 @@ class ErrorBody(BaseModel):
     field: str | None = Field(default=None, description="the field at fault, if one is")
     limit: str | None = Field(default=None, description="the limit broken, if one was")
     allowed: float | None = Field(default=None, description="the limit's value")
+    role: str | None = Field(default=None, description="the role needed, on a 403 for one")
+    key_id: str | None = Field(default=None, description="the key's id, on a 403 for a role")
     errors: list[FieldError] = Field(
         default_factory=list, description="every field problem (validation errors)"
     )
@@ -92,12 +94,20 @@ class ApiError(Exception):
         field: str | None = None,
         limit: str | None = None,
         allowed: float | None = None,
+        role: str | None = None,
+        key_id: str | None = None,
         headers: Mapping[str, str] | None = None,
     ) -> None:
         super().__init__(message)
         self.status = status
         self.body = ErrorBody(
-            error=error, message=message, field=field, limit=limit, allowed=allowed
+            error=error,
+            message=message,
+            field=field,
+            limit=limit,
+            allowed=allowed,
+            role=role,
+            key_id=key_id,
         )
         self.headers = dict(headers or {})
 
@@ -308,13 +318,15 @@ def install_error_handlers(app: FastAPI) -> None:
 _DESCRIPTIONS = {
     400: "The body cannot be parsed: not UTF-8 text, or not in its declared form",
     401: "No or wrong API key (X-API-Key) on a write, or on a read where reads are closed",
-    403: "Writes (or closed reads) are disabled: the server has no API key configured",
+    403: "The key lacks the role the operation needs (role_required, naming both), or "
+    "writes (or closed reads) are disabled: the server has no API key configured",
     404: "No such resource",
     409: "Not possible in the resource's present state (a run not finished, an alarm "
     "command the twin refuses)",
     413: "The request body exceeds max_body_bytes",
     422: "A field is invalid or a request asks more than a limit allows (named in the body)",
-    429: "Too many at once: runs beyond max_concurrent_runs, or forecasts beyond the twin's queue",
+    429: "Too many at once: runs beyond max_concurrent_runs, forecasts beyond the twin's "
+    "queue, or failed authentications from this address (auth_max_failures; Retry-After)",
     502: "The twin answered with something that is not a valid message",
     503: "No twin serves this boiler now, or the zenoh session is down",
     504: "The twin did not answer in time",
@@ -332,8 +344,11 @@ _EXAMPLES: dict[int, dict[str, Any]] = {
         "field": "header.X-API-Key",
     },
     403: {
-        "error": "writes_disabled",
-        "message": "writes are disabled: the server has no API key configured",
+        "error": "role_required",
+        "message": "this needs the operator role; key 'bridge-ro' has viewer",
+        "field": "header.X-API-Key",
+        "role": "operator",
+        "key_id": "bridge-ro",
     },
     404: {"error": "not_found", "message": "no boiler aurora/aux9 is known"},
     409: {"error": "run_not_finished", "message": "run 5f0c… is running (42 %)"},
@@ -382,11 +397,11 @@ def problem_example(status: int, instance: str = "/v1/boilers/aurora/aux1/state"
 
 
 def responses(*statuses: int) -> dict[int | str, dict[str, Any]]:
-    """The OpenAPI ``responses`` entries for these error statuses; 401 and 403 (where a
-    key is needed), 413 and 422 (any request can be too large or malformed) always; 400
+    """The OpenAPI ``responses`` entries for these error statuses; 401, 403 and 429 (where
+    a key is needed), 413 and 422 (any request can be too large or malformed) always; 400
     is added by api/contract.py to every operation that takes a body. FastAPI writes the
     model under ``application/json``; api/contract.py moves it to problem+json."""
-    wanted = sorted({*statuses, 401, 403, 413, 422})
+    wanted = sorted({*statuses, 401, 403, 413, 422, 429})
     return {
         s: {
             "model": ErrorBody,

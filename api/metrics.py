@@ -1,8 +1,10 @@
 """Prometheus metrics of the API (``GET /metrics``), one registry per app.
 
 Requests are counted by method, route template and status, and timed by route; zenoh
-queries by what was asked and how it ended; gauges tell the boilers alive and the
-runs active when scraped.
+queries by what was asked and how it ended; failed authentications by reason, the
+requests refused for them (429) and for a role the key lacks (403); gauges tell the
+boilers alive, the runs active and the client addresses whose failures are remembered
+when scraped.
 """
 
 from __future__ import annotations
@@ -73,12 +75,42 @@ class ApiMetrics:
             registry=self.registry,
         )
 
+        self.auth_failures = Counter(
+            "boiler_twin_api_auth_failures_total",
+            "failed authentications: missing (no key), unknown_key, wrong_secret",
+            ["reason"],
+            registry=self.registry,
+        )
+        self.auth_refused = Counter(
+            "boiler_twin_api_auth_rate_limited_total",
+            "requests refused (429) for their address's failed authentications",
+            registry=self.registry,
+        )
+        self.auth_forbidden = Counter(
+            "boiler_twin_api_auth_forbidden_total",
+            "requests refused (403) with a key that lacks the role needed",
+            ["role"],
+            registry=self.registry,
+        )
+        self.auth_clients = Gauge(
+            "boiler_twin_api_auth_clients_tracked",
+            "client addresses whose failed authentications are remembered (auth_max_clients)",
+            registry=self.registry,
+        )
+
     def on_query(self, what: str, outcome: str, seconds: float) -> None:
         self.queries.labels(what, outcome).inc()
         self.query_latency.labels(what).observe(seconds)
 
-    def render(self, boilers_alive: int, runs_active: int, stream_clients: int = 0) -> bytes:
+    def render(
+        self,
+        boilers_alive: int,
+        runs_active: int,
+        stream_clients: int = 0,
+        auth_clients: int = 0,
+    ) -> bytes:
         self.boilers_alive.set(boilers_alive)
+        self.auth_clients.set(auth_clients)
         self.stream_clients.set(stream_clients)
         self.runs_active.set(runs_active)
         return generate_latest(self.registry)

@@ -5,6 +5,10 @@ A pydantic-settings object: every field may come from the environment with the p
 ``BOILER_TWIN_API_CORS_ORIGINS='["https://fleet.example"]'``), except the key, which is
 ``BOILER_TWIN_API_KEY`` as contract.md says. Keyword arguments win over the environment.
 
+Who may do what: named keys (``keys_file``, ``BOILER_TWIN_API_KEYS``; api/identities.py),
+each with an owner and a role, and the single key of before (``BOILER_TWIN_API_KEY`` or
+``key_file``, owned by ``key_owner``), which is one more key with the admin role.
+
 Limits are declared data: each is named in the 4xx answer of a request that breaks it
 (``"limit": "max_duration_s"``), so a client knows which setting it ran into.
 """
@@ -13,9 +17,17 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from pydantic import AliasChoices, Field, SecretStr, field_validator, model_validator
+from pydantic import (
+    AliasChoices,
+    Field,
+    PrivateAttr,
+    SecretStr,
+    field_validator,
+    model_validator,
+)
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from api.identities import KeyEntry, load_keys_file, unique
 from services.bus.hearing import DEAF_AFTER_S
 from services.bus.keys import KeySpace
 from services.bus.zenoh_config import Mode, validate_endpoint
@@ -31,6 +43,7 @@ LIMIT_NAMES = (
     "max_concurrent_runs",
     "max_horizon_s",
     "max_history_rows",
+    "auth_max_failures",
 )
 """The request limits, by their setting names (as they appear in error bodies)."""
 
@@ -46,6 +59,8 @@ class ApiSettings(BaseSettings):
         validate_by_name=True,
         validate_by_alias=True,
     )
+
+    _file_keys: tuple[KeyEntry, ...] = PrivateAttr(default=())
 
     host: str = Field(default="127.0.0.1", description="interface to listen on")
     port: int = Field(default=8000, ge=0, le=65535, description="TCP port; 0: any free one")
@@ -64,6 +79,31 @@ class ApiSettings(BaseSettings):
         pattern=r"^[A-Za-z0-9._-]{1,64}$",
         description="who holds the key (letters, digits, . _ -); set: an operator action is "
         "recorded under this name (docs/api.md#who-acts)",
+    )
+    keys_file: Path | None = Field(
+        default=None,
+        description="named API keys, hashed (TOML, or JSON by its .json name; "
+        "boiler-twin api-key new writes it), read at start",
+    )
+    keys: tuple[KeyEntry, ...] = Field(
+        default=(),
+        description="named API keys as a JSON list of {id, owner, role, hash} "
+        "(BOILER_TWIN_API_KEYS), beside those of keys_file",
+    )
+    auth_max_failures: int = Field(
+        default=10,
+        ge=1,
+        description="failed authentications from one address within auth_window_s before "
+        "it is refused (429) until the oldest is that old",
+    )
+    auth_window_s: float = Field(
+        default=60.0, gt=0, le=86_400, description="the window of auth_max_failures [s]"
+    )
+    auth_max_clients: int = Field(
+        default=10_000,
+        ge=1,
+        description="client addresses whose failures are remembered at most (the least "
+        "recently failing forgotten first)",
     )
     allow_open_writes: bool = Field(
         default=False,
@@ -199,7 +239,32 @@ class ApiSettings(BaseSettings):
         object.__setattr__(self, "api_key", SecretStr(text))  # frozen: set once, here
         return self
 
+    @model_validator(mode="after")
+    def _named_keys(self) -> ApiSettings:
+        """The entries of ``keys_file`` read, beside ``keys``: a file that cannot be read
+        or parsed, an entry that is not valid, an id given twice are errors naming them."""
+        extra = load_keys_file(self.keys_file) if self.keys_file is not None else ()
+        unique([*self.keys, *extra], "keys_file and BOILER_TWIN_API_KEYS")
+        self._file_keys = extra
+        return self
+
+    @property
+    def named_keys(self) -> tuple[KeyEntry, ...]:
+        """Every named key: ``keys`` and those of ``keys_file``."""
+        return (*self.keys, *self._file_keys)
+
+    @property
+    def keyed(self) -> bool:
+        """Whether any key is configured (named, or the single api_key)."""
+        return self.api_key is not None or bool(self.named_keys)
+
+    @property
+    def ownerless_writes(self) -> bool:
+        """Whether a write may come with no owner to act for (the single key without
+        ``key_owner``, or no key at all): then an alarm command's body names its user."""
+        return (self.api_key is not None and self.key_owner is None) or not self.keyed
+
     @property
     def writes_enabled(self) -> bool:
         """Whether any write can succeed: a key is configured, or open writes are allowed."""
-        return self.api_key is not None or self.allow_open_writes
+        return self.keyed or self.allow_open_writes

@@ -30,6 +30,7 @@ from pydantic_settings import (
     get_subcommand,
 )
 
+from boiler_twin.api_key_cmd import ApiKeyCommand
 from boiler_twin.calibrate_cmd import CalibrateCommand
 from boiler_twin.errors import BAD_INPUT, INTERRUPTED, ExitStatus, UsageError, one_line
 from boiler_twin.manifest_cmd import ManifestCommand
@@ -100,6 +101,9 @@ class BoilerTwin(BaseSettings):
     )
     api: CliSubCommand[ApiCommand] = Field(
         description="the REST API (FastAPI under uvicorn) over the twin and runs"
+    )
+    api_key: CliSubCommand[ApiKeyCommand] = Field(
+        description="named keys of the REST API: make one (its hash for the server)"
     )
     recorder: CliSubCommand[RecorderCommand] = Field(
         description="keep the twins' states, forecasts and alarms, recovered across link cuts"

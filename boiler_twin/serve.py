@@ -16,6 +16,7 @@ import zenoh
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, SecretStr
 from pydantic_settings import BaseSettings, CliPositionalArg, CliSuppress
 
+from api.identities import KeyEntry
 from api.settings import ApiSettings
 from boiler_twin.errors import ExitStatus
 from boiler_twin.settings import DemoSettings, check_port
@@ -152,6 +153,7 @@ class ApiCommand(ApiSettings):
     BOILER_TWIN_API_KEY (never a flag: a command line is visible to every user)."""
 
     api_key: CliSuppress[SecretStr | None] = None
+    keys: CliSuppress[tuple[KeyEntry, ...]] = ()
 
     def cli_cmd(self) -> None:
         from api.main import run

@@ -427,6 +427,8 @@ def api_with_fake_twin(**settings: object) -> Iterator[tuple[ApiServer, FakeTwin
         }
         base.update(settings)
         with ApiServer("--connect", twin.endpoint, **base) as server:
-            ok = wait_for(lambda: server.client.get("/boilers").json()["count"] >= 6)
+            ok = wait_for(  # with the key: where reads are closed, they need it
+                lambda: server.client.get("/boilers", headers=AUTH).json()["count"] >= 6
+            )
             assert ok, f"the API never saw the fake twin's boilers:\n{server.output()}"
             yield server, twin

@@ -601,13 +601,20 @@ def test_boiler_twin_inject_is_answered_for_the_engineer_only(bus: Bus, who: str
 
 def test_who_an_alarm_command_acts_for() -> None:
     from api.errors import ApiError
+    from api.identities import Identity
     from api.routers.alarms import acting_user
 
-    assert acting_user(None, "c.engineer") == "c.engineer"  # no owner: as before
-    assert acting_user("bridge", None) == "bridge"
-    assert acting_user("bridge", "bridge") == "bridge"
-    assert acting_user("bridge", "c.engineer") == "c.engineer via bridge"
-    for owner, user in [(None, None), ("bridge", "x" * 200)]:
+    nobody = Identity(None, None, "admin")  # open writes
+    single = Identity("api_key", "bridge", "admin")  # the single key with key_owner
+    named = Identity("bridge-1", "bridge", "operator")
+    assert acting_user(nobody, "c.engineer") == "c.engineer"  # no owner: as before
+    assert acting_user(Identity("api_key", None, "admin"), "c.engineer") == "c.engineer"
+    assert acting_user(single, None) == "bridge"
+    assert acting_user(single, "bridge") == "bridge"
+    assert acting_user(single, "c.engineer") == "c.engineer via bridge"
+    assert acting_user(named, None) == "bridge (key bridge-1)"
+    assert acting_user(named, "c.engineer") == "c.engineer via bridge (key bridge-1)"
+    for who, user in [(nobody, None), (single, "x" * 200), (named, "x" * 180)]:
         with pytest.raises(ApiError) as refused:
-            acting_user(owner, user)
+            acting_user(who, user)
         assert refused.value.status == 422 and refused.value.body.field == "body.user"

@@ -7,6 +7,7 @@ from and return to service), each a get on the twin's ``.../twin/alarms`` with a
 from __future__ import annotations
 
 import asyncio
+import logging
 from collections.abc import Awaitable, Callable
 from typing import Annotated, Any, TypeVar
 
@@ -25,8 +26,9 @@ from api.alarm_schemas import (
     ShelveRequest,
 )
 from api.contract import rules
-from api.deps import NAME, BoilerDep, BusDep, JournalDep, SettingsDep, WriteAccess
+from api.deps import NAME, BoilerDep, BusDep, JournalDep, OperatorDep, SettingsDep
 from api.errors import ApiError, responses
+from api.identities import LEGACY_ID, Identity
 from services.bus.codec import DecodeError, decode, encode
 from services.bus.keys import BoilerId, KeyExprError, validate_chunk
 from services.bus.schemas import (
@@ -42,6 +44,7 @@ from services.journal.store import MAX_LIMIT, JournalError
 from twin_core.twin.alarms.definitions import DEFAULT_MAX_SHELVE_S
 
 router = APIRouter(prefix="/alarms", tags=["alarms"])
+log = logging.getLogger("boiler_twin.api")
 F = TypeVar("F", bound=Callable[..., Any])
 
 BoilerFilter = Annotated[
@@ -246,11 +249,13 @@ _COMMAND = {
 }
 
 
-def acting_user(owner: str | None, user: str | None) -> str:
-    """Who an alarm command acts for: the key's owner (``key_owner``), naming the body's
-    user where it gives another (``c.engineer via bridge``); the body's user where the
-    key has no owner. ApiError 422 naming ``body.user`` if that leaves no one or is too
-    long for the command (200 characters)."""
+def acting_user(who: Identity, user: str | None) -> str:
+    """Who an alarm command acts for: the key's owner, naming the body's user where it
+    gives another (``c.engineer via bridge``), and a named key's id (``bridge (key
+    bridge-1)``); the body's user where the key has no owner (the single ``api_key``
+    without ``key_owner``, or open writes). ApiError 422 naming ``body.user`` if that
+    leaves no one or is too long for the command (200 characters)."""
+    owner = who.owner
     if owner is None:
         if user is None:
             raise ApiError(
@@ -261,11 +266,13 @@ def acting_user(owner: str | None, user: str | None) -> str:
             )
         return user
     acting = owner if user is None or user == owner else f"{user} via {owner}"
+    if who.key_id is not None and who.key_id != LEGACY_ID:
+        acting += f" (key {who.key_id})"
     if len(acting) > 200:
         raise ApiError(
             422,
             "validation_error",
-            f"body.user: {user!r} via {owner!r} is longer than 200 characters",
+            f"body.user: {acting!r} is longer than 200 characters",
             field="body.user",
         )
     return acting
@@ -274,6 +281,7 @@ def acting_user(owner: str | None, user: str | None) -> str:
 async def _command(
     bus: BusDep,
     settings: SettingsDep,
+    who: Identity,
     boiler: BoilerId,
     alarm: str,
     action: AlarmAction,
@@ -284,7 +292,7 @@ async def _command(
         validate_chunk(alarm, "alarm")
     except KeyExprError as exc:
         raise ApiError(422, "validation_error", f"path.alarm: {exc}", field="path.alarm") from None
-    user = acting_user(settings.key_owner, note.user)
+    user = acting_user(who, note.user)
     try:
         command = AlarmCommand(
             action=action, alarm=alarm, user=user, comment=note.comment, shelve_s=shelve_s
@@ -304,6 +312,7 @@ async def _command(
             return ApiError(422, "validation_error", f"body.{text}", field=f"body.{field}")
         return ApiError(409, "command_refused", f"the twin refused to {action}: {text}")
 
+    log.info("alarm %s of %s/%s for %r (key %s)", action, boiler, alarm, user, who.key_id)
     _, raw = await bus.ask(
         bus.keys.alarm_list(boiler),
         AlarmEvent,
@@ -323,7 +332,6 @@ def _action(path: str, summary: str, *beyond: str) -> Callable[[F], F]:
         summary=summary,
         response_model=AlarmEvent,
         responses=_COMMAND,
-        dependencies=[WriteAccess],
         openapi_extra=rules(*beyond) if beyond else None,
     )
 
@@ -333,9 +341,14 @@ def _noted(action: AlarmAction, name: str) -> Callable[..., Awaitable[Response]]
     operation id (api/contract.py)."""
 
     async def handler(
-        bus: BusDep, settings: SettingsDep, boiler: BoilerDep, alarm: AlarmTag, note: OperatorNote
+        bus: BusDep,
+        settings: SettingsDep,
+        who: OperatorDep,
+        boiler: BoilerDep,
+        alarm: AlarmTag,
+        note: OperatorNote,
     ) -> Response:
-        return await _command(bus, settings, boiler, alarm, action, note)
+        return await _command(bus, settings, who, boiler, alarm, action, note)
 
     handler.__name__ = name
     return handler
@@ -359,11 +372,12 @@ for _path, _act, _summary, _name in _NOTED:
 async def remove_alarm_from_service(
     bus: BusDep,
     settings: SettingsDep,
+    who: OperatorDep,
     boiler: BoilerDep,
     alarm: AlarmTag,
     note: Annotated[ReasonedNote, Body()],
 ) -> Response:
-    return await _command(bus, settings, boiler, alarm, "remove_from_service", note)
+    return await _command(bus, settings, who, boiler, alarm, "remove_from_service", note)
 
 
 @_action(
@@ -375,8 +389,9 @@ async def remove_alarm_from_service(
 async def shelve_alarm(
     bus: BusDep,
     settings: SettingsDep,
+    who: OperatorDep,
     boiler: BoilerDep,
     alarm: AlarmTag,
     body: Annotated[ShelveRequest, Body()],
 ) -> Response:
-    return await _command(bus, settings, boiler, alarm, "shelve", body, body.shelve_s)
+    return await _command(bus, settings, who, boiler, alarm, "shelve", body, body.shelve_s)

@@ -54,5 +54,6 @@ async def get_metrics(
     alive, _ = bus.counts()
     hub = getattr(request.app.state, "streams", None)
     clients = 0 if hub is None else hub.counts()["clients"]
-    body = metrics.render(alive, runs.active(), clients)
+    tracked = len(request.app.state.auth_limiter)
+    body = metrics.render(alive, runs.active(), clients, tracked)
     return Response(body, media_type=CONTENT_TYPE_LATEST)

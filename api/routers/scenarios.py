@@ -12,7 +12,7 @@ from fastapi.responses import FileResponse
 
 from api import examples
 from api.contract import RULES, rules
-from api.deps import BaseDep, MetricsDep, RunsDep, WriteAccess
+from api.deps import BaseDep, EngineerAccess, MetricsDep, RunsDep
 from api.errors import ApiError, responses
 from api.runs import Run
 from api.schemas import RunLinks, RunList, RunResult, RunStatus, ScenarioSummary
@@ -137,7 +137,7 @@ def _start(
     "(docs/scenarios.md). The run goes to a worker process; poll its status (the "
     "Location header) until `state` is `succeeded`, then fetch the result.",
     responses=_RUN_ERRORS,
-    dependencies=[WriteAccess],
+    dependencies=[EngineerAccess],
     openapi_extra=_SCENARIO_RULES,
 )
 async def start_run(
@@ -166,7 +166,7 @@ async def get_run(runs: RunsDep, run_id: RunId, prefix: BaseDep) -> RunStatus:
     description="An active run is asked to stop (it does at its next progress report) and "
     "ends `cancelled`; a finished run and its files are deleted.",
     responses=responses(401, 403, 404),
-    dependencies=[WriteAccess],
+    dependencies=[EngineerAccess],
 )
 async def delete_run(runs: RunsDep, run_id: RunId, prefix: BaseDep) -> RunStatus:
     return status_of(runs.cancel_or_delete(run_id), prefix)
@@ -231,7 +231,7 @@ async def get_scenario(name: ScenarioName) -> Scenario:
     status_code=202,
     summary="Start a run of a built-in scenario",
     responses={**_RUN_ERRORS, **responses(404)},
-    dependencies=[WriteAccess],
+    dependencies=[EngineerAccess],
     openapi_extra=_LIMIT_RULES,
 )
 async def start_builtin_run(

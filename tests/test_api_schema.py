@@ -46,8 +46,15 @@ as documented; a 500 (or 501) is a bug."""
 
 
 def live_settings() -> dict[str, object]:
-    """Small limits keep the runs that generated scenarios may start cheap."""
-    return {"max_duration_s": 50, "max_steps": 5000, "max_output_samples": 5001}
+    """Small limits keep the runs that generated scenarios may start cheap; schemathesis
+    sends wrong keys on purpose (its ignored_auth check), all from 127.0.0.1, which the
+    failure limit would soon answer with 429s (tests/test_api_identities.py checks it)."""
+    return {
+        "max_duration_s": 50,
+        "max_steps": 5000,
+        "max_output_samples": 5001,
+        "auth_max_failures": 1_000_000,
+    }
 
 
 @pytest.fixture(scope="module")

@@ -1,8 +1,8 @@
 """The API over the real thing: ``boiler-twin sensors`` → zenoh → ``boiler-twin twin``
 (with its alarm journal) → zenoh → ``boiler-twin api``, three processes on loopback. The
 boilers the twin serves, their latest state with its uncertainty, forecasts and a
-what-if, an alarm raised by a transmitter fault acknowledged and found in the journal,
-and what happens when the twin goes away."""
+what-if, an alarm raised by a transmitter fault acknowledged and found in the journal
+(also under a named key's owner and id), and what happens when the twin goes away."""
 
 from __future__ import annotations
 
@@ -12,10 +12,14 @@ import httpx
 import numpy as np
 import pytest
 
+from api.identities import KeyEntry, hash_secret, new_secret
 from tests.processes import START_S, BoilerTwin, free_port
 from tests.test_api_support import AUTH, KEY, ApiServer, wait_for
 
 QUIET = ("--status-every", "0")
+OPS_SECRET = new_secret("ops-1")
+OPS = KeyEntry(id="ops-1", owner="bridge", role="operator", hash=hash_secret(OPS_SECRET))
+"""A named key, beside the single one (KEY)."""
 LEVEL_B_LOW_ON_B2 = "bias:level_b,start=5,magnitude=-300,boiler=b2"
 """Boiler 2's second level transmitter reads 300 mm low from 5 s on: its low-low alarm
 stands (the feed governor acts on transmitter A, so the water does not follow B; a bias
@@ -32,7 +36,15 @@ def fleet(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[httpx.Clie
         sensors = ("--boilers", "2", "--connect", ep, "--speed", "10", "--duration", "900")
         with (
             BoilerTwin("sensors", *sensors, "--fault", LEVEL_B_LOW_ON_B2, *QUIET),
-            ApiServer("--connect", ep, "--journal", journal, key=KEY, query_timeout_s=2.0) as api,
+            ApiServer(
+                "--connect",
+                ep,
+                "--journal",
+                journal,
+                key=KEY,
+                keys=[OPS.model_dump()],
+                query_timeout_s=2.0,
+            ) as api,
         ):
             client = api.client
             ready = wait_for(
@@ -121,6 +133,24 @@ def test_alarms_acknowledged_journaled_and_counted(fleet: tuple[httpx.Client, Bo
     assert perf["activations"] >= 1 and "LALL_B" in [m["alarm"] for m in perf["most_frequent"]]
     everything = client.get("/alarms", params={**b2, "include_normal": True}).json()
     assert everything["count"] > len(standing)
+
+
+def test_a_named_keys_owner_and_id_are_journaled(fleet: tuple[httpx.Client, BoilerTwin]) -> None:
+    """After the acknowledgement above: shelved and unshelved with the operator's key."""
+    client, _ = fleet
+    ops = {"X-API-Key": OPS_SECRET}
+    shelve = {"user": "c.engineer", "comment": "B being recalibrated", "shelve_s": 600}
+    r = client.post("/v1/alarms/aurora/b2/LALL_B/shelve", json=shelve, headers=ops)
+    assert r.status_code == 200, r.text
+    assert r.json()["user"] == "c.engineer via bridge (key ops-1)"
+    r = client.post("/v1/alarms/aurora/b2/LALL_B/unshelve", json={}, headers=ops)
+    assert r.status_code == 200 and r.json()["user"] == "bridge (key ops-1)", r.text
+    history = client.get("/alarms/history", params={"boiler": "aurora/b2", "alarm": "LALL_B"})
+    journaled = {(e["cause"], e["user"]) for e in history.json()["entries"]}
+    assert ("shelve", "c.engineer via bridge (key ops-1)") in journaled, journaled
+    assert ("unshelve", "bridge (key ops-1)") in journaled, journaled
+    r = client.post("/v1/scenarios/paper/runs", headers=ops)  # an operator starts no run
+    assert r.status_code == 403 and r.json()["role"] == "engineer", r.text
 
 
 def test_when_the_twin_stops_its_boilers_are_unavailable(

@@ -15,7 +15,10 @@ from pathlib import Path
 
 import httpx
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
+from api.auth_limit import FailureLimiter
 from api.identities import ROLES, load_keys_file, verify
 from tests.test_api_support import AUTH, REPO, ApiServer, FakeTwin, api_with_fake_twin, child_env
 
@@ -224,3 +227,39 @@ def test_a_bad_keys_file_stops_the_start_in_one_line(tmp_path: Path, text: str, 
     assert done.returncode == 2, done.stderr
     assert done.stderr.count("\n") == 1 and str(path) in done.stderr and says in done.stderr
     assert "Traceback" not in done.stderr
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    events=st.lists(
+        st.tuples(st.integers(0, 30), st.floats(0.0, 5.0, allow_nan=False)), max_size=200
+    ),
+    max_failures=st.integers(1, 5),
+    max_clients=st.integers(1, 8),
+)
+def test_the_limiter_agrees_with_counting_and_stays_bounded(
+    events: list[tuple[int, float]], max_failures: int, max_clients: int
+) -> None:
+    """Against the plain rule (an address is held while it has max_failures failures
+    less than window_s old): a held address breaks it, with a Retry-After that covers
+    the wait; while no more addresses failed than max_clients, one not held keeps it;
+    never more than max_clients addresses kept (beyond, it forgets, never grows)."""
+    window_s = 10.0
+    limiter = FailureLimiter(max_failures, window_s, max_clients)
+    now = 0.0
+    failures: dict[str, list[float]] = {}
+    for who, step in events:
+        now += step
+        client = f"10.0.0.{who}"
+        limiter.failed(client, now)
+        failures.setdefault(client, []).append(now)
+        assert len(limiter) <= max_clients
+        for other, times in failures.items():
+            recent = [t for t in times if now - t < window_s]
+            wait = limiter.retry_after_s(other, now)
+            if wait is not None:  # held: by the rule, and until the oldest is old enough
+                assert len(recent) >= max_failures
+                oldest = sorted(recent)[-max_failures]
+                assert oldest + window_s - now <= wait < oldest + window_s - now + 1
+            elif len(failures) <= max_clients:  # nothing forgotten: exactly the rule
+                assert len(recent) < max_failures

@@ -158,8 +158,8 @@ def load_keys_file(path: Path) -> tuple[KeyEntry, ...]:
     try:
         data = json.loads(text) if path.suffix == ".json" else tomllib.loads(text)
     except (ValueError, tomllib.TOMLDecodeError) as exc:
-        raise ValueError(f"{where}: not valid {(path.suffix == '.json' and 'JSON') or 'TOML'}: "
-                         f"{exc}") from None  # fmt: skip
+        form = "JSON" if path.suffix == ".json" else "TOML"
+        raise ValueError(f"{where}: not valid {form}: {exc}") from None
     return entries_of(data, where)
 
 
@@ -205,9 +205,9 @@ class Identity:
 
 class KeyRing:
     """Every key the server accepts. ``authenticate`` is slow (a scrypt) for a secret
-    not seen before (the plain ``api_key`` is compared as it is); the secrets that
-    matched are remembered as an HMAC under a key of
-    this process (one per key at most), so a known key costs a hash, not a scrypt."""
+    not seen before; the secrets that matched are remembered as an HMAC under a key of
+    this process (one per key at most), so that ``known``, fast, finds them again and a
+    key in use costs a hash, not a scrypt. The plain ``api_key`` is compared as it is."""
 
     def __init__(
         self, entries: tuple[KeyEntry, ...], legacy: SecretStr | None, legacy_owner: str | None
@@ -225,7 +225,12 @@ class KeyRing:
         return hmac.new(self._pepper, secret.encode(), hashlib.sha256).digest()
 
     def known(self, secret: str) -> Identity | None:
-        """The identity of a secret that matched before (fast; no scrypt)."""
+        """The identity of the single key, or of a secret that matched before (fast: a
+        constant-time compare, or an HMAC; no scrypt)."""
+        if self.legacy is not None and hmac.compare_digest(
+            secret.encode(), self.legacy.get_secret_value().encode()
+        ):
+            return self._identity(LEGACY_ID)
         key_id = secret.partition(".")[0]
         mac = self._known.get(key_id)
         if mac is None or not hmac.compare_digest(mac, self._mac(secret)):
@@ -241,10 +246,9 @@ class KeyRing:
     def authenticate(self, secret: str) -> Identity | str:
         """The identity ``secret`` proves, or why it proves none: ``unknown_key`` (no
         key has that id) or ``wrong_secret``."""
-        if self.legacy is not None and hmac.compare_digest(
-            secret.encode(), self.legacy.get_secret_value().encode()
-        ):
-            return self._identity(LEGACY_ID)
+        known = self.known(secret)
+        if known is not None:
+            return known
         key_id, dot, _ = secret.partition(".")
         entry = self.entries.get(key_id) if dot else None
         if entry is None:

@@ -135,9 +135,7 @@ def balance_step(
         # from a model fitted to this boiler, such a departure is evidence (a drifting
         # pressure transmitter, or the boiler no longer as calibrated); from the nominal
         # model it is as often the boiler's own load-dependent mismatch, so not judged
-        departure_pct=np.where(
-            trusted & p.calibrated, np.where(unexplained, size, 0.0), np.nan
-        ),
+        departure_pct=np.where(trusted & p.calibrated, np.where(unexplained, size, 0.0), np.nan),
         leak_pct=np.where(trusted, 100.0 * shown[:, 0], np.nan),
         feed_pct=np.where(trusted & valve_open[:, 0], 100.0 * shown[:, 1], np.nan),
         # a fuel deficit at once, isolated or not: FLAME_FAILURE (critical) reads it, and the

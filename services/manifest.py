@@ -115,6 +115,11 @@ class BoilerSpec(_Strict):
         default_factory=dict,
         description="overrides of the model's nominal coefficients (ta1, k, a1, …)",
     )
+    calibrated: bool = Field(
+        default=False,
+        description="the params were fitted to this boiler (boiler-twin calibrate): its "
+        "diagnostics start from them (docs/calibrate.md#calibrated-diagnostics)",
+    )
     alarms: str = Field(
         default="builtin",
         min_length=1,
@@ -130,6 +135,8 @@ class BoilerSpec(_Strict):
             )
         model = get_model(self.model)
         model.param_set().with_overrides(self.params, model.param_specs)  # names the field
+        if self.calibrated and not self.params:
+            raise ValueError("calibrated: no params (a calibration's boilers.NAME.params)")
         return self
 
     def full_rating(self) -> Rating:
@@ -324,6 +331,7 @@ class Group:
     scenario: str | None = None
     spread: float | None = None
     alarm_set: AlarmSet | None = field(default=None, compare=False)  # None: builtin
+    calibrated: bool = False  # the params were fitted to these boilers
 
     @property
     def label(self) -> str:
@@ -336,7 +344,8 @@ def _groups(vessels: Iterable[VesselSpec], base: Path, with_sim: bool) -> list[G
     for v in vessels:
         for b in v.boilers:
             sim = (b.sim.scenario, b.sim.spread) if with_sim else (None, None)
-            key = (v.name, b.model, b.full_rating(), tuple(sorted(b.params.items())), b.alarms, sim)
+            params = tuple(sorted(b.params.items()))
+            key = (v.name, b.model, b.full_rating(), params, b.alarms, sim, b.calibrated)
             out.setdefault(key, []).append(b.name)
             heads.setdefault(key, (v.name, b))
     return [
@@ -350,6 +359,7 @@ def _groups(vessels: Iterable[VesselSpec], base: Path, with_sim: bool) -> list[G
             scenario=key[5][0],
             spread=key[5][1],
             alarm_set=None if key[4] == "builtin" else alarm_set(heads[key][1], base),
+            calibrated=key[6],
         )
         for key, names in out.items()
     ]
@@ -414,4 +424,9 @@ def coefficient_sets(path: Path, flag: str = "--params") -> dict[str, dict[str, 
 
 def group_config(group: Group) -> dict[str, Any]:
     """What a group adds to the twin's core config (twin_core.twin.step.TwinConfig)."""
-    return {"rating": group.rating, "coeffs": group.params, "alarm_set": group.alarm_set}
+    return {
+        "rating": group.rating,
+        "coeffs": group.params,
+        "alarm_set": group.alarm_set,
+        "calibrated": group.calibrated,
+    }

@@ -13,6 +13,7 @@ import pytest
 from boiler_twin.cli import main as cli
 from services.manifest import (
     ManifestError,
+    group_config,
     load,
     sensor_groups,
     shorthand,
@@ -73,6 +74,29 @@ def test_a_group_builds_the_core_it_describes(tmp_path: Path) -> None:
     nominal = twin_params(1, TwinConfig(model="seed"))
     assert p2.fp.am.coeffs["ta1"][0] == 45.0 != nominal.fp.am.coeffs["ta1"][0]
     assert not np.allclose(p2.fp.am.cz.A, nominal.fp.am.cz.A)  # the filter's own dynamics
+
+
+def test_a_calibrated_boiler_is_its_own_group_and_its_diagnostics_start_from_its_model(
+    tmp_path: Path,
+) -> None:
+    text = GOOD.replace("params = {ta1 = 45.0}", "params = {ta1 = 45.0}\ncalibrated = true")
+    text += '[[vessels.boilers]]\nname = "aux3"\nparams = {ta1 = 45.0}\n'
+    groups = twin_groups(load(write(tmp_path, text)).vessels, tmp_path)
+    fitted, other = (next(g for g in groups if b in g.boilers) for b in ("aux2", "aux3"))
+    assert fitted is not other and fitted.calibrated and not other.calibrated
+    cfg = TwinConfig(model="seed", **group_config(fitted))
+    assert twin_params(1, cfg).dp.calibrated.tolist() == [True]
+    assert twin_params(1, TwinConfig(model="seed", **group_config(other))).dp.calibrated == [False]
+    with pytest.raises(ManifestError, match="calibrated: no params"):
+        load(write(tmp_path, GOOD.replace('name = "aux1"', 'name = "aux1"\ncalibrated = true')))
+
+
+def test_coefficients_and_calibrated_per_boiler_in_one_core() -> None:
+    p = twin_params(2, TwinConfig(coeffs=(("ta1", (45.0, 50.0)),), calibrated=(False, True)))
+    assert p.fp.am.coeffs["ta1"].tolist() == [45.0, 50.0]
+    assert p.dp.calibrated.tolist() == [False, True]
+    with pytest.raises(ValueError, match="ta1: 3 values for 2 boilers"):
+        twin_params(2, TwinConfig(coeffs=(("ta1", (1.0, 2.0, 3.0)),)))
 
 
 def test_the_example_file_is_valid() -> None:

@@ -127,6 +127,7 @@ def test_a_calibrations_sets_apply_per_boiler(demo: Path, tmp_path: Path) -> Non
     calibration.write_text(json.dumps(doc))
     summary = replay(demo, tmp_path / "r", overrides=Overrides(params=calibration))
     assert [g.label for g in summary.groups] == ["aurora:seed[b1]", "aurora:seed[b2]"]
+    assert [g.calibrated for g in summary.groups] == [False, True]  # b2's were fitted
     live = _states(demo, "twin")
     again = _states(tmp_path / "r" / "store", "replay")
     b1, b2 = live["boiler"] == "b1", live["boiler"] == "b2"

@@ -117,6 +117,7 @@ class GroupResult:
     transitions: int = 0
     sensor_time_s: float = 0.0
     coefficients: dict[str, float] = field(default_factory=dict)  # the group's overrides
+    calibrated: bool = False  # fitted to its boilers: the diagnostics start from them
     refused: dict[str, int] = field(default_factory=dict)  # the aligner's rejections
     gated: int = 0  # samples the filter's innovation gate left out
     unusable: int = 0  # samples of no usable value (bad quality, range end)
@@ -166,7 +167,8 @@ class ReplaySummary:
             )
             if g.coefficients:
                 text = ", ".join(f"{k} {v:.4g}" for k, v in g.coefficients.items())
-                lines.append(f"    coefficients (overrides of nominal): {text}")
+                how = "calibrated" if g.calibrated else "overrides of nominal"
+                lines.append(f"    coefficients ({how}): {text}")
             refused = ", ".join(f"{n} {k}" for k, n in sorted(g.refused.items()))
             lines.append(
                 f"    refused by the aligner: {refused or 'none'}; unusable values "
@@ -341,7 +343,7 @@ def replay_groups(settings: TwinSettings, o: Overrides) -> list[Group]:
 def _with_params(groups: list[Group], path: Path) -> list[Group]:
     """The groups with ``path``'s coefficients (services.manifest.coefficient_sets): one
     set for all, or a calibration's set per boiler, which splits a group into boilers of
-    the same set (a boiler the file does not name keeps its group's)."""
+    the same set, calibrated (a boiler the file does not name keeps its group's)."""
     try:
         sets = coefficient_sets(path)
     except ManifestError as err:
@@ -349,16 +351,20 @@ def _with_params(groups: list[Group], path: Path) -> list[Group]:
     out: list[Group] = []
     for g in groups:
         model = get_model(g.model)
-        by: dict[tuple[tuple[str, float], ...], list[str]] = {}
+        by: dict[tuple[tuple[tuple[str, float], ...], bool], list[str]] = {}
         for b in g.boilers:
-            given = sets.get(ALL_BOILERS, sets.get(f"{g.vessel}/{b}", sets.get(b, {})))
+            name = next((n for n in (f"{g.vessel}/{b}", b) if n in sets), None)
+            given = sets.get(ALL_BOILERS, sets.get(name or "", {}))
             try:
                 model.param_set().with_overrides(given, model.param_specs)
             except (KeyError, ValueError) as err:
                 raise ReplayError(f"--params {path}: boiler {b}: {err}") from None
             key = tuple(sorted({**dict(g.params), **given}.items()))
-            by.setdefault(key, []).append(b)
-        out += [replace(g, params=key, boilers=tuple(bs)) for key, bs in by.items()]
+            by.setdefault((key, g.calibrated or name is not None), []).append(b)
+        out += [
+            replace(g, params=key, calibrated=fitted, boilers=tuple(bs))
+            for (key, fitted), bs in by.items()
+        ]
     known = {b for g in groups for b in g.boilers} | {
         f"{g.vessel}/{b}" for g in groups for b in g.boilers
     }
@@ -415,7 +421,12 @@ class GroupReplay:
         self.next_forecast = -np.inf
         self.feed: FeedWatch | None = None
         self.next_watch = -np.inf
-        self.result = GroupResult(group.label, len(self.boilers), coefficients=dict(group.params))
+        self.result = GroupResult(
+            group.label,
+            len(self.boilers),
+            coefficients=dict(group.params),
+            calibrated=group.calibrated,
+        )
         self.source_names: dict[int, str] = {0: ""}  # the aligner's codes, as read
 
     def clock(self) -> float:

@@ -39,6 +39,7 @@ def params_of(twin: FleetTwin, group: Group | None) -> dict[str, Any]:
     }
     if group is not None:
         out["coefficients"] = dict(group.params)
+        out["calibrated"] = group.calibrated
         out["rating"] = asdict(group.rating) if is_dataclass(group.rating) else str(group.rating)
         out["alarms"] = group.alarms
         out["boilers"] = list(group.boilers)

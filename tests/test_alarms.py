@@ -264,6 +264,43 @@ def test_suppression_by_design_while_secured() -> None:
     ]
 
 
+def _predicted_and_limit() -> al.AlarmSet:
+    body = {"kind": "process", "comparison": "<", "priority": "high", "message": "m"}
+    return al.parse_alarm_set(
+        {
+            "model": "test",
+            "alarms": [
+                {**body, "tag": "PAL", "signal": "pressure", "setpoint": 10},
+                {**body, "tag": "PRED_PAL", "signal": "pal_s", "comparison": "<=",
+                 "setpoint": 120, "suppressed_by": ["PAL"]},
+            ],
+        }
+    )  # fmt: skip
+
+
+def test_a_prediction_is_suppressed_while_its_limit_alarm_is_active() -> None:
+    """PRED_PAL ("PAL expected in 0 s") says nothing once PAL itself is active: suppressed
+    by design while it is (two boilers: only boiler 0's pressure is below the limit)."""
+    table = al.alarm_table(_predicted_and_limit(), 2)
+    bank, _ = step(table, al.initial_bank(table), [[12.0, 60.0], [12.0, 60.0]], 1.0)
+    assert states(bank) == [["normal", "unack"], ["normal", "unack"]]
+    bank, trs = step(table, bank, [[9.0, 0.0], [12.0, 30.0]], 2.0)
+    assert states(bank) == [["unack", "suppressed"], ["normal", "unack"]]
+    assert ("PRED_PAL", "suppressed", "suppress") in {(t.alarm, t.state, t.cause) for t in trs}
+    bank, trs = step(table, bank, [[12.0, 200.0], [12.0, 200.0]], 3.0)  # recovered
+    assert states(bank)[0] == ["rtn_unack", "normal"]
+    assert [(t.alarm, t.cause) for t in trs if t.boiler == 0 and t.alarm == "PRED_PAL"] == [
+        ("PRED_PAL", "unsuppress")
+    ]
+
+
+def test_suppressed_by_names_another_alarm_of_the_set() -> None:
+    doc = {"tag": "PRED_PAL", "signal": "s", "comparison": "<", "setpoint": 1.0}
+    doc |= {"priority": "high", "kind": "process", "message": "m", "suppressed_by": ["PAL"]}
+    with pytest.raises(al.AlarmError, match=r"PRED_PAL\.suppressed_by.*'PAL'"):
+        al.parse_alarm_set({"model": "test", "alarms": [doc]})
+
+
 def test_out_of_service_and_back() -> None:
     table = al.alarm_table(one_alarm(), 1)
     bank = al.initial_bank(table)

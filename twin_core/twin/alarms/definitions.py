@@ -84,6 +84,11 @@ class AlarmDef(BaseModel):
         description="placeholder of the message → the condition value it shows",
     )
     suppress_when_secured: bool = False
+    suppressed_by: tuple[str, ...] = Field(
+        default=(),
+        description="tags of alarms whose active condition suppresses this one by design "
+        "(a predicted crossing of a limit says nothing while that limit's alarm is active)",
+    )
     max_shelve_s: float = Field(default=DEFAULT_MAX_SHELVE_S, gt=0.0)
 
     @model_validator(mode="after")
@@ -145,6 +150,10 @@ class AlarmSet:
             raise AlarmError("tag", f"defined twice: {dup[0]!r}")
         if not self.defs:
             raise AlarmError("alarms", "an alarm set needs at least one alarm")
+        for d in self.defs:
+            for by in d.suppressed_by:
+                if by not in tags or by == d.tag:
+                    raise AlarmError(f"{d.tag}.suppressed_by", f"no other alarm {by!r} in the set")
 
     @property
     def tags(self) -> tuple[str, ...]:
@@ -230,6 +239,9 @@ class AlarmTable:
     strict: BoolArray  # (a,) > or <
     priority: NDArray[np.int8]  # (a,) index in PRIORITIES
     suppressible: BoolArray  # (a,) suppressed by design while the boiler is secured
+    # (p,) pairs: alarm suppressed_of[k] is suppressed while alarm suppressor[k] is active
+    suppressed_of: NDArray[np.intp]
+    suppressor: NDArray[np.intp]
     setpoint: FloatArray  # (b, a)
     deadband: FloatArray
     on_delay_s: FloatArray
@@ -287,6 +299,12 @@ def alarm_table(
         strict=np.array([d.comparison in ("<", ">") for d in defs]),
         priority=np.array([PRIORITIES.index(d.priority) for d in defs], dtype=np.int8),
         suppressible=np.array([d.suppress_when_secured for d in defs]),
+        suppressed_of=np.array(
+            [i for i, d in enumerate(defs) for _ in d.suppressed_by], dtype=np.intp
+        ),
+        suppressor=np.array(
+            [alarms.index(by) for d in defs for by in d.suppressed_by], dtype=np.intp
+        ),
         setpoint=per["setpoint"],
         deadband=per["deadband"],
         on_delay_s=per["on_delay_s"],

@@ -1,7 +1,9 @@
 """The ISA-18.2 / IEC 62682 lifecycle of every alarm of every boiler: the bank of their
 states (``AlarmBank``), the per-tick evaluation of the condition values with hysteresis,
-delays, shelving expiry, suppression by design and first-out, and the ``Transition``s a
-change publishes. The per-tick path has no Python loop over boilers or alarms."""
+delays, shelving expiry, suppression by design (while the boiler is secured, and while
+an alarm named in ``suppressed_by`` is active: PRED_PAL while PAL is) and first-out, and
+the ``Transition``s a change publishes. The per-tick path has no Python loop over
+boilers or alarms."""
 
 from __future__ import annotations
 
@@ -242,6 +244,8 @@ def evaluate(
     shelved_until = np.where(expired, np.nan, bank.shelved_until_s)
     sec = np.zeros(b, dtype=bool) if secured is None else np.asarray(secured, dtype=bool)
     suppressed = sec[:, None] & table.suppressible[None, :]
+    # designed suppression by another alarm's condition (after its delays, this tick)
+    np.logical_or.at(suppressed.T, table.suppressed_of, active.T[table.suppressor])
     hidden_before = bank.shelved | bank.out_of_service | bank.suppressed
     hidden = ~np.isnan(shelved_until) | bank.out_of_service | suppressed
     revealed = hidden_before & ~hidden

@@ -29,9 +29,10 @@ class DemoSettings(BaseModel):
     port: int = Field(default=8000, ge=0, le=65535, description="TCP port of the REST API")
     seed: int = Field(default=0, ge=0, description="seeds coefficients, noise and voyage")
     fault: bool = Field(
-        default=True, description="inject a steam leak on the last boiler halfway (or not)"
+        default=True,
+        description="a steam leak is injected on the last boiler halfway (--no-fault: none)",
     )
-    api: bool = Field(default=True, description="serve the REST API (or not)")
+    api: bool = Field(default=True, description="the REST API is served (--no-api: not started)")
     resume: bool = Field(
         default=False,
         description="continue the journal's last twin (its alarms, what it learned); "

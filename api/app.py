@@ -31,7 +31,17 @@ from api.errors import install_error_handlers
 from api.fleet import fleet_of
 from api.identities import KeyRing
 from api.metrics import ApiMetrics, MetricsMiddleware
-from api.routers import alarms, boilers, health, history, models, scenarios, streams, vessels
+from api.routers import (
+    alarms,
+    boilers,
+    calibrations,
+    health,
+    history,
+    models,
+    scenarios,
+    streams,
+    vessels,
+)
 from api.routers.health import VERSION
 from api.runs import RunManager
 from api.settings import API_KEY_ENV, API_KEY_HEADER, ApiSettings
@@ -182,6 +192,7 @@ def create_app(settings: ApiSettings | None = None) -> FastAPI:
     resources = (
         models.router,
         scenarios.router,
+        calibrations.router,
         boilers.router,
         vessels.router,
         alarms.router,

@@ -22,9 +22,10 @@ import shutil
 import tempfile
 import time
 import uuid
+from collections.abc import Callable
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import IO, Any, Literal
 
@@ -35,15 +36,34 @@ from twin_core.model.scenario import Scenario
 
 RunState = Literal["queued", "running", "succeeded", "failed", "cancelled"]
 ACTIVE: tuple[RunState, ...] = ("queued", "running")
-FILES = {"result": "result.json", "csv": "trajectory.csv", "recording": "recording.rrd"}
+FILES = {
+    "result": "result.json",
+    "csv": "trajectory.csv",
+    "recording": "recording.rrd",
+    "calibration": "calibration.json",
+}
+
+
+@dataclass(frozen=True)
+class CalibrationJob:
+    """A calibration of the API's voyage store (services.calibrate): which run, vessel
+    and boilers, and the fit's options."""
+
+    store: Path
+    run: str | None = None
+    vessel: str | None = None
+    boilers: tuple[str, ...] = ()
+    tolerance: float = 0.05
+    hold: tuple[str, ...] = ()
 
 
 @dataclass
 class Run:
-    """One run as the server knows it."""
+    """One run as the server knows it: a scenario's, or a calibration's (``calibration``
+    set, ``scenario`` None)."""
 
     run_id: str
-    scenario: Scenario
+    scenario: Scenario | None
     created_unix_s: float
     state: RunState = "queued"
     progress: float = 0.0
@@ -54,6 +74,7 @@ class Run:
     error: str | None = None
     figures: dict[str, Any] = field(default_factory=dict)
     cancel_requested: bool = False
+    calibration: CalibrationJob | None = None
 
 
 class RunManager:
@@ -122,6 +143,15 @@ class RunManager:
     def submit(self, scenario: Scenario) -> Run:
         """Start a run, or ApiError naming the limit it breaks."""
         self.check_limits(scenario)
+        doc = scenario.model_dump(mode="json", by_alias=True, exclude_none=True)
+        return self._start(Run(uuid.uuid4().hex, scenario, time.time()), worker.execute, doc)
+
+    def submit_calibration(self, job: CalibrationJob) -> Run:
+        """Start a calibration of the store, or ApiError (429) if every slot is busy."""
+        run = Run(uuid.uuid4().hex, None, time.time(), calibration=job)
+        return self._start(run, worker.calibrate, asdict(job))
+
+    def _start(self, run: Run, fn: Callable[..., dict[str, Any]], doc: dict[str, Any]) -> Run:
         self._prune()
         active = sum(r.state in ACTIVE for r in self._runs.values())
         if active >= self.settings.max_concurrent_runs or not self._free:
@@ -132,22 +162,16 @@ class RunManager:
                 field=None,
                 status=429,
             ).with_headers({"Retry-After": "5"})
-        run = Run(uuid.uuid4().hex, scenario, time.time())
         slot = self._free.pop()
         self._shared[2 * slot] = worker.PROGRESS_QUEUED
         self._shared[2 * slot + 1] = 0.0
         run.slot = slot
-        doc = scenario.model_dump(mode="json", by_alias=True, exclude_none=True)
-        out_dir = str(self.root / run.run_id)
+        args = (run.run_id, doc, str(self.root / run.run_id), slot, self.settings.max_run_wall_s)
         try:
-            fut = self._pool().submit(
-                worker.execute, run.run_id, doc, out_dir, slot, self.settings.max_run_wall_s
-            )
+            fut = self._pool().submit(fn, *args)
         except (BrokenProcessPool, RuntimeError):
             self._executor = None
-            fut = self._pool().submit(
-                worker.execute, run.run_id, doc, out_dir, slot, self.settings.max_run_wall_s
-            )
+            fut = self._pool().submit(fn, *args)
         run.future = fut
         self._runs[run.run_id] = run
         fut.add_done_callback(lambda f: self.loop.call_soon_threadsafe(self._finish, run, f))
@@ -187,23 +211,27 @@ class RunManager:
                 run.progress = max(run.progress, min(p, 1.0))
         return run
 
-    def get(self, run_id: str) -> Run:
+    def get(self, run_id: str, calibration: bool = False) -> Run:
+        """A scenario's run (``calibration``: a calibration's), or ApiError 404."""
         run = self._runs.get(run_id)
-        if run is None:
-            raise ApiError(404, "unknown_run", f"no run {run_id!r}", field="path.run_id")
+        if run is None or (run.calibration is not None) != calibration:
+            what = "calibration" if calibration else "run"
+            raise ApiError(404, f"unknown_{what}", f"no {what} {run_id!r}", field="path.run_id")
         return self.refresh(run)
 
-    def runs(self) -> list[Run]:
+    def runs(self, calibration: bool = False) -> list[Run]:
+        """The scenarios' runs (``calibration``: the calibrations), oldest first."""
         self._prune()
-        return [self.refresh(r) for r in sorted(self._runs.values(), key=_created)]
+        mine = (r for r in self._runs.values() if (r.calibration is not None) == calibration)
+        return [self.refresh(r) for r in sorted(mine, key=_created)]
 
     def active(self) -> int:
         return sum(r.state in ACTIVE for r in self._runs.values())
 
-    def cancel_or_delete(self, run_id: str) -> Run:
+    def cancel_or_delete(self, run_id: str, calibration: bool = False) -> Run:
         """Cancel an active run (it stops at its next progress report), or forget a
         finished one and delete its files."""
-        run = self.get(run_id)
+        run = self.get(run_id, calibration)
         if run.state in ACTIVE:
             run.cancel_requested = True
             if run.future is not None and run.future.cancel():
@@ -217,7 +245,7 @@ class RunManager:
 
     def file(self, run_id: str, kind: str) -> Path:
         """A finished run's output file, or ApiError 409 if it has none (yet)."""
-        run = self.get(run_id)
+        run = self.get(run_id, kind == "calibration")
         if run.state in ACTIVE:
             raise ApiError(
                 409,

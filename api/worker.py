@@ -134,3 +134,36 @@ def execute(
         "simulate_s": t_sim,
         "total_s": time.perf_counter() - t0,
     }
+
+
+def calibrate(
+    run_id: str, job: dict[str, Any], out_dir: str, slot: int, max_wall_s: float
+) -> dict[str, Any]:
+    """Calibrate the store as ``api.runs.CalibrationJob`` ``job`` says, into
+    ``out_dir/calibration.json`` (docs/calibrate.md); figures of the run. Raises
+    ValueError (services.calibrate.CalibrateError: nothing to fit, no such run) or
+    RunStoppedError (cancelled before it began; the fit itself is not interruptible)."""
+    from services.calibrate import calibrate as fit
+    from twin_core.model.calibrate import Options
+
+    t0, started = time.perf_counter(), time.time()
+    shared = _shared
+    if shared is not None:
+        if shared[2 * slot + 1] >= STOP:
+            raise RunStoppedError("cancelled")
+        shared[2 * slot] = 0.0
+    out = Path(out_dir) / "calibration.json"
+    options = Options(tolerance=job["tolerance"], hold=tuple(job["hold"]))
+    outcome = fit(
+        Path(job["store"]), out, job["run"], job["vessel"], tuple(job["boilers"]), None, options
+    )
+    wall = time.perf_counter() - t0
+    if wall > max_wall_s:  # kept: the work is done, and the result is good
+        outcome.notes.append(f"ran {wall:.0f} s, longer than max_run_wall_s = {max_wall_s:g} s")
+    return {
+        "run_id": run_id,
+        "started_unix_s": started,
+        "total_s": wall,
+        "boilers": {f.boiler: sorted(f.params) for f in outcome.result.fits},
+        "notes": outcome.notes,
+    }

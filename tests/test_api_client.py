@@ -184,6 +184,27 @@ def test_every_operation_round_trips(generated: Generated) -> None:
     for run_id in others:
         assert g.operations["delete_run"].sync_detailed(run_id, client=g.client).status_code == 200
 
+    # calibrations of the store (its two signals determine nothing): followed to their
+    # failure, the result a 409, then deleted
+    cal = g.call("start_calibration", 202, body=g.model("CalibrationRequest", {}))
+    alias_cal = g.alias_parsed
+    g.call("list_calibrations", 200)
+    deadline = time.monotonic() + 120.0
+    for run_id in (cal.run_id, alias_cal.run_id):
+        while g.call("get_calibration", 200, run_id).state in ("queued", "running"):
+            assert time.monotonic() < deadline, "the calibrations did not end in 120 s"
+            time.sleep(0.2)
+    assert g.call("get_calibration", 200, cal.run_id).state == "failed"
+    g.call("get_calibration_result", 409, cal.run_id)
+    for op, run_id in [
+        ("delete_calibration", cal.run_id),
+        ("delete_calibration_unversioned", alias_cal.run_id),
+    ]:
+        r = g.operations[op].sync_detailed(run_id, client=g.client)
+        assert r.status_code == 200, r.content
+        check_round_trip(op, r)
+        g.called[op] = r.status_code
+
     # the live boilers, from the stand-in twin
     g.call("list_boilers", 200)
     g.call("get_boiler", 200, "aurora", "b1")

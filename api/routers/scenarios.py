@@ -45,6 +45,8 @@ def _time(unix_s: float | None) -> datetime | None:
 def status_of(run: Run, prefix: str = "") -> RunStatus:
     """A run's status; its links under ``prefix`` (``/v1`` or the old paths')."""
     s = run.scenario
+    if s is None:  # the manager's get() gives scenario runs only
+        raise ApiError(404, "unknown_run", f"no run {run.run_id!r}")
     base = f"{prefix}/scenarios/runs/{run.run_id}"
     return RunStatus(
         run_id=run.run_id,

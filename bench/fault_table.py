@@ -47,6 +47,13 @@ fault runs.
     .venv/bin/python bench/fault_table.py            # the full table (75 min, loaded machine)
     .venv/bin/python bench/fault_table.py --quick    # a smoke run, under a minute
     .venv/bin/python bench/fault_table.py --seeds 11 12 --nominal-hours 1 --boilers 4
+
+``--population CASE`` (a case's name, e.g. "drift level_a 0.5") runs that case alone on
+``--per`` boilers per factor in one batch per seed and onset (other boilers than the
+table's, whose batch size draws them): how often it is named right over many boilers,
+for judging a change to one detector in minutes rather than the whole table.
+
+    .venv/bin/python bench/fault_table.py --population "drift level_a 0.5" --seeds 14 15
 """
 
 from __future__ import annotations
@@ -260,6 +267,21 @@ def _onsets(
     return [Onset("port", t) for t in port_s], max(port_s) + after_s
 
 
+def _batch(
+    cases: Sequence[Case], onsets: Sequence[Onset], duration_s: float, seed: int, kind: str
+) -> Run:
+    """One run_batch: case i at onset k on boiler k·len(cases) + i."""
+    return run_batch(
+        "in_port",
+        len(cases) * len(onsets),
+        duration_s,
+        suite_faults(list(cases) * len(onsets), [o.t_s for o in onsets for _ in cases]),
+        seed=seed,
+        voyage=kind == "ramp",
+        voyage_scale=VOYAGE_SCALE,
+    )
+
+
 def fault_runs(
     vs: Sequence[Variant],
     seeds: Sequence[int],
@@ -276,15 +298,7 @@ def fault_runs(
     for seed in seeds:
         for kind in kinds:
             onsets, duration = _onsets(kind, seed, port_s, after_s)
-            run = run_batch(
-                "in_port",
-                len(cases) * len(onsets),
-                duration,
-                suite_faults(cases * len(onsets), [o.t_s for o in onsets for _ in cases]),
-                seed=seed,
-                voyage=kind == "ramp",
-                voyage_scale=VOYAGE_SCALE,
-            )
+            run = _batch(cases, onsets, duration, seed, kind)
             wall += run.wall_s
             print(f"  seed {seed}, {kind}: {run.wall_s:.0f} s wall", file=sys.stderr)
             for k, onset in enumerate(onsets):
@@ -433,18 +447,71 @@ def print_faults(
     print("\n".join(details(vs, outcomes)) or "none")
 
 
+def population(
+    name: str, factors: Sequence[float], seeds: Sequence[int], per: int, after_s: float
+) -> None:
+    """Case ``name`` on ``per`` boilers per factor, one batch per seed and onset (port
+    120 and 400 s, the seed's ramp where it has one): named right per cell, the wrong
+    first names and the median delay."""
+    base = next(c for c in CASES if c.name == name)
+    fs = [1.0] if base.kind in NO_MAGNITUDE else list(factors)
+    cases = [(f, scaled(base, f)) for f in fs]
+    cases_ok = [(f, c) for f, c in cases if c is not None]
+    right = Counter[float]()
+    runs = Counter[float]()
+    print(f"population: {name}, {per} boilers per factor, seeds {', '.join(map(str, seeds))}\n")
+    print("| seed | onset | × | named right | delay median [s] | first naming alarm where not |")
+    print("|---|---|---|---|---|---|")
+    for seed in seeds:
+        for kind in ("port", "ramp"):
+            try:
+                onsets, duration = _onsets(kind, seed, PORT_ONSETS_S, after_s)
+            except SystemExit as e:
+                print(f"| {seed} | ramp | | {e} | | |")
+                continue
+            batch = [c for _, c in cases_ok for _ in range(per)]
+            run = _batch(batch, onsets, duration, seed, kind)
+            for k, onset in enumerate(onsets):
+                for j, (f, c) in enumerate(cases_ok):
+                    first = k * len(batch) + j * per
+                    os = [outcome(run, i, c, seed, onset) for i in range(first, first + per)]
+                    right[f] += sum(o.right for o in os)
+                    runs[f] += per
+                    v = Variant(base, f, c)
+                    wrong = [_first_naming(v, o).split(": ", 1)[1] for o in os if not o.right]
+                    d = [o.delay_s for o in os if o.detected]
+                    med = f"{statistics.median(d):.1f}" if d else "-"
+                    print(
+                        f"| {seed} | {onset.label} | {f:g} | {sum(o.right for o in os)}/{per} "
+                        f"| {med} | {', '.join(wrong)} |"
+                    )
+    print("\n" + "; ".join(f"{f:g}×: {right[f]}/{runs[f]} named right" for f, _ in cases_ok))
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     ap.add_argument("--seeds", type=int, nargs="+", default=[11, 12, 13], help="fault runs")
     ap.add_argument("--after", type=float, default=900.0, help="seconds run after the onset")
+    ap.add_argument("--factors", type=float, nargs="+", help="for --population (default 1 2)")
     ap.add_argument("--nominal-seeds", type=int, nargs="+", default=[211])
     ap.add_argument("--nominal-hours", type=float, default=1.0, help="per nominal voyage")
     ap.add_argument("--boilers", type=int, default=100, help="boilers per nominal voyage")
     ap.add_argument("--only", choices=("faults", "nominal"), help="run one part only")
     ap.add_argument("--quick", action="store_true", help="a smoke run of under a minute")
+    ap.add_argument("--population", metavar="CASE", help="one case on many boilers (above)")
+    ap.add_argument("--per", type=int, default=8, help="boilers per factor for --population")
     args = ap.parse_args(argv)
+    if args.population is not None:
+        if args.per < 1:
+            ap.error(f"--per: need at least one boiler, got {args.per}")
+        if args.population not in {c.name for c in CASES}:
+            names = ", ".join(c.name for c in CASES)
+            ap.error(f"--population: no case {args.population!r} (one of: {names})")
+        factors = (1.0, 2.0) if args.factors is None else args.factors
+        population(args.population, factors, args.seeds, args.per, args.after)
+        return 0
     port_s: Sequence[float] = PORT_ONSETS_S
     factors: Sequence[float] = FACTORS
     ramp = True

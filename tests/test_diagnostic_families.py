@@ -168,18 +168,30 @@ def test_outliers_find_a_spike_a_step_and_noise(p: dg.DiagnosticParams) -> None:
 # -- the level pair ---------------------------------------------------------------------
 
 
+def _pair_state() -> lp.LevelPairState:
+    return lp.initial_level_pair_state(B, 4)
+
+
 def _pair_inputs(
-    a: np.ndarray, b: np.ndarray, fault: np.ndarray | None = None, at_range: bool = False
+    a: np.ndarray,
+    b: np.ndarray,
+    fault: np.ndarray | None = None,
+    at_range: bool = False,
+    frozen_s: np.ndarray | None = None,
+    rate: np.ndarray | None = None,
 ) -> list[Any]:
     """Level-pair inputs; ``fault`` (ticks, b, 2) own faults, which are readings at a range
-    end if ``at_range``."""
+    end if ``at_range``; ``frozen_s`` (ticks, b, 2) how long each reading has not changed
+    (0: it changes every sample); ``rate`` (ticks, b) the model's level rate (0: steady)."""
     out = []
     for k in range(a.shape[0]):
         lv = np.stack([a[k], b[k]], axis=1)
         own = np.zeros((B, 2), bool) if fault is None else fault[k]
+        frozen = np.zeros((B, 2)) if frozen_s is None else frozen_s[k]
+        r = np.zeros(B) if rate is None else rate[k]
         x = lp.LevelPairInputs(
             k * DT, np.full(B, DT), np.ones(B, bool), lv, np.ones((B, 2), bool), own,
-            own & at_range, np.zeros(B),
+            own & at_range, frozen, r, np.full((B, 4), 1.0 + k),
         )  # fmt: skip
         out.append(x)
     return out
@@ -190,7 +202,7 @@ def test_the_level_pair_is_quiet_while_both_agree(p: dg.DiagnosticParams) -> Non
     common = 30.0 * np.sin(np.arange(1200) * DT / 20.0)[:, None]  # a real level change
     a = common + 4.0 * rng.standard_normal((1200, B))
     b = common + 4.0 * rng.standard_normal((1200, B))
-    _, found = _run(lp.level_pair_step, lp.initial_level_pair_state(B), _pair_inputs(a, b), p)
+    _, found = _run(lp.level_pair_step, _pair_state(), _pair_inputs(a, b), p)
     for f in found[100:]:
         assert not f.blamed.any() and not f.exclude.any() and (f.believed == -1).all()
         assert (f.bias_mm == 0).all() and (f.drift_mm == 0).all()
@@ -204,7 +216,7 @@ def test_the_level_pair_blames_the_biased_and_the_drifting_transmitter(
     b = 4.0 * rng.standard_normal((1800, B))
     a[600:, 0] += 40.0  # boiler 0: A jumps by 40 mm
     b[600:, 1] += 0.5 * (np.arange(1200) * DT)  # boiler 1: B drifts 0.5 mm/s
-    _, found = _run(lp.level_pair_step, lp.initial_level_pair_state(B), _pair_inputs(a, b), p)
+    _, found = _run(lp.level_pair_step, _pair_state(), _pair_inputs(a, b), p)
     last = found[-1]
     assert last.bias_mm[0, 0] > p.disagree_mm and last.drift_mm[0].max() == 0.0
     assert last.drift_mm[1, 1] > p.disagree_mm and last.bias_mm[1].max() == 0.0
@@ -220,9 +232,7 @@ def test_the_level_pair_blames_the_transmitter_with_a_fault_of_its_own(
     b[100:] += 40.0
     fault = np.zeros((300, B, 2), bool)
     fault[100:, :, 1] = True  # B is, say, stuck: its own checks found it
-    _, found = _run(
-        lp.level_pair_step, lp.initial_level_pair_state(B), _pair_inputs(a, b, fault), p
-    )
+    _, found = _run(lp.level_pair_step, _pair_state(), _pair_inputs(a, b, fault), p)
     last = found[-1]
     assert (last.believed == 0).all() and last.exclude[:, 1].all()
     # its own fault explains the disagreement: no bias or drift alarm on top
@@ -242,7 +252,7 @@ def test_a_transmitter_at_its_range_end_does_not_take_the_blame_over(
     for at_range, blamed in ((True, 0), (False, 1)):
         _, found = _run(
             lp.level_pair_step,
-            lp.initial_level_pair_state(B),
+            _pair_state(),
             _pair_inputs(a, b, fault, at_range=at_range),
             p,
         )
@@ -252,6 +262,40 @@ def test_a_transmitter_at_its_range_end_does_not_take_the_blame_over(
         # say) takes the blame over
         assert (last.blamed).all() and last.exclude[:, blamed].all(), at_range
         assert (last.bias_mm[:, 1] == 0).all() and (last.drift_mm[:, 1] == 0).all()
+
+
+def test_a_frozen_transmitter_is_the_stuck_tests_to_name_not_a_bias(
+    p: dg.DiagnosticParams,
+) -> None:
+    """A sticks at 0 mm; the feed governor on A winds and the true level (B, and the
+    model's level with it) falls 5 mm/s: A is left out at once, but neither its bias nor
+    its drift is named while its frozen test is undecided (frozen_s: its reading has not
+    changed since the two parted), and after it decides the fault is A's own (STUCK).
+    Before, LT_A_BIAS came 2 s before LT_A_STUCK (bench/fault_table.py, 2 of 9 runs).
+    Boiler 1's A jumps by 40 mm and stays live: its bias is named as before."""
+    n, k0 = 300, 50
+    rng = np.random.default_rng(8)
+    a = 4.0 * rng.standard_normal((n, B))
+    b = 4.0 * rng.standard_normal((n, B))
+    a[k0:, 0] = 0.0
+    b[k0:, 0] += -5.0 * np.arange(n - k0) * DT
+    a[k0:, 1] += 40.0
+    rate = np.zeros((n, B))
+    rate[k0:, 0] = -5.0
+    frozen = np.zeros((n, B, 2))
+    frozen[k0:, 0, 0] = np.arange(n - k0) * DT
+    fault = frozen >= p.frozen_s
+    _, found = _run(
+        lp.level_pair_step,
+        _pair_state(),
+        _pair_inputs(a, b, fault, frozen_s=frozen, rate=rate),
+        p,
+    )
+    assert all(f.bias_mm[0].max() == 0.0 and f.drift_mm[0].max() == 0.0 for f in found)
+    apart = next(k for k, f in enumerate(found) if f.blamed[0] or f.exclude[0, 0])
+    assert all(f.exclude[0, 0] and not f.exclude[0, 1] for f in found[apart:])
+    assert apart < k0 + round(p.frozen_s / DT), "A is left out before its frozen test decides"
+    assert found[-1].bias_mm[1, 0] > p.disagree_mm and found[-1].exclude[1].tolist() == [1, 0]
 
 
 # -- the balances -----------------------------------------------------------------------

@@ -221,6 +221,27 @@ def test_the_faulty_level_transmitter_is_not_believed_and_left_out(suite: Suite)
     assert suite.believed[-1] == -1 and not suite.exclude[-1].any()
 
 
+@pytest.mark.timeout(300)
+def test_a_drifting_transmitter_a_is_named_not_the_healthy_one() -> None:
+    """Level transmitter A drifts up (0.5 and 1 mm/s) on 16 boilers of seed 11 from 120 s:
+    the feed governor follows A, so the true level, which B reads, falls. Each is named
+    LT_A_DRIFT and B never blamed. Before the level pair's witness held the disturbances
+    from before the two parted, the estimate's feed gain ran away once the filter
+    re-acquired each transmitter in turn, the model's level rose, and two of the 16 were
+    named LT_B_DRIFT (31 and 61 s after the onset)."""
+    drift = next(c for c in CASES if c.name == "drift level_a 0.5")
+    cases = [dataclasses.replace(drift, magnitude=m) for m in (0.5, 1.0) for _ in range(8)]
+    faults = [
+        make_fault(f"f{i}", c.kind, c.target, i, 120.0, None, c.magnitude, signals=SIGNALS,
+                   batch=len(cases))
+        for i, c in enumerate(cases)
+    ]  # fmt: skip
+    run = run_batch("in_port", len(cases), 210.0, faults, seed=11, forecast_every_s=np.inf)
+    level = {"LT_A_DRIFT", "LT_B_DRIFT", "LT_A_BIAS", "LT_B_BIAS", "LT_DISAGREE"}
+    firsts = [next((tag for _, tag in acts if tag in level), None) for acts in run.activations]
+    assert firsts == ["LT_A_DRIFT"] * len(cases)
+
+
 def test_a_nominal_voyage_raises_no_alarm() -> None:
     """Port, manoeuvring and sea legs at 1/20 of their durations and hold times: the
     steam demand changes every few seconds."""

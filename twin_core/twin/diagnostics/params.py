@@ -49,7 +49,12 @@ class DiagnosticParams:
     noise_tau_s: float = 20.0
     disagree_tau_s: float = 1.0
     disagree_mm: float = 15.0
-    ref_tau_s: float = 120.0
+    # the level pair's witness, the model's level from the flows (diagnostics.level_pair):
+    # its change since the transmitters parted is the believed one's times 1 ± this …
+    witness_gain_spread: float = 0.5
+    pair_margin: float = 0.15  # … and the blamed one explains it worse by this share of A − B
+    pair_hold_s: float = 3.0  # (and a reading's noise) for this long, or at once by this more:
+    pair_margin_strong: float = 0.2
     step_onset_s: float = 5.0
     residual_tau_s: float = 5.0
     baseline_tau_s: float = 1800.0

@@ -59,6 +59,7 @@ from twin_core.twin.diagnostics.level_pair import (
     LevelPairState,
     initial_level_pair_state,
     level_pair_step,
+    witness_disturbances,
 )
 from twin_core.twin.diagnostics.outliers import (
     OutlierFindings,
@@ -129,7 +130,7 @@ def initial_state(params: DiagnosticParams, t_s: float = 0.0) -> DiagnosticState
         first_heard_s=np.full(b, np.nan),
         sensors=initial_sensor_state(b, t_s),
         outliers=initial_outlier_state(params, b),
-        level=initial_level_pair_state(b),
+        level=initial_level_pair_state(b, params.am.ns - params.am.n),
         balances=initial_balance_state(b),
         fouling=initial_fouling_state(b),
         governors=initial_governor_state(b),
@@ -209,6 +210,11 @@ def step(
     own_fault = (
         (sf.frozen_s >= p.frozen_s) | of.noisy | (sf.bad_s >= 1.0) | (sf.range_s >= 1.0) | sf.stale
     )
+    # the level pair's witness: the model's level rate with the disturbances it holds from
+    # before the transmitters parted (the estimate's own take sides once they do)
+    n = p.am.n
+    witness = x.s.copy()
+    witness[:, n:] = witness_disturbances(state.level, x.s[:, n:])
     level, lf = level_pair_step(
         state.level,
         LevelPairInputs(
@@ -219,7 +225,9 @@ def step(
             good=sf.good[:, _PAIR],
             own_fault=own_fault[:, _PAIR],
             at_range=sf.range_s[:, _PAIR] >= 1.0,
-            model_rate_mm_s=level_rate_mm(p, x.s, x.u),
+            frozen_s=np.where(sf.stale[:, _PAIR], 0.0, sf.frozen_s[:, _PAIR]),
+            model_rate_mm_s=level_rate_mm(p, witness, x.u),
+            disturbances=x.s[:, n:],
         ),
         p,
     )

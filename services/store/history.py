@@ -132,6 +132,10 @@ class History:
         self._db.execute("SET parquet_metadata_cache = true")
         self._lock = threading.Lock()
         self._rollups: OrderedDict[tuple[str, int, int], pa.Table] = OrderedDict()
+        # the rollups of a set of file versions as a table of the database (a query of a
+        # native table is cheaper than of a registered Arrow table, bound at every ask)
+        self._tables: OrderedDict[tuple[tuple[str, int, int], ...], str] = OrderedDict()
+        self._made = 0
 
     def boiler_dir(self, kind: str, vessel: str, boiler: str) -> Path:
         return self.root / kind / f"vessel={vessel}" / f"boiler={boiler}"
@@ -185,9 +189,8 @@ class History:
         db = self._cursor()
         try:
             if _rolls_up(q):
-                minutes = self._minutes(db, q.kind, files)
-                db.register("minutes", minutes)
-                sql, params = _rollup_sql(q, spec, minutes.schema.names, key_names)
+                name, names = self._minutes_table(db, q.kind, files)
+                sql, params = _rollup_sql(q, spec, names, key_names, name)
             else:
                 cols = self.columns(db, source)
                 sql, params = _sql(q, spec, source, cols, key_names)
@@ -200,12 +203,38 @@ class History:
             return Page(table, tuple(last[n] for n in key_names), key_names)
         return Page(table, None, key_names)
 
+    def _minutes_table(
+        self, db: duckdb.DuckDBPyConnection, kind: str, files: list[Path]
+    ) -> tuple[str, list[str]]:
+        """The name of a table of the files' per-minute rollups, and its columns: made
+        once per set of file versions (the last MAX_TABLES kept)."""
+        key = tuple(_version(f) for f in files)
+        with self._lock:
+            name = self._tables.get(key)
+            if name is not None:
+                self._tables.move_to_end(key)
+        if name is None:
+            minutes = self._minutes(db, kind, files)
+            with self._lock:
+                name = self._tables.get(key)
+                if name is None:
+                    self._made += 1
+                    name = f"minutes_{self._made}"
+                    db.register("_minutes_new", minutes)
+                    db.execute(f"CREATE TABLE {name} AS SELECT * FROM _minutes_new")
+                    db.unregister("_minutes_new")
+                    self._tables[key] = name
+                    while len(self._tables) > MAX_TABLES:
+                        _, old = self._tables.popitem(last=False)
+                        db.execute(f"DROP TABLE IF EXISTS {old}")
+        cols = db.execute(f"DESCRIBE {name}").fetchall()
+        return name, [str(r[0]) for r in cols]
+
     def _minutes(self, db: duckdb.DuckDBPyConnection, kind: str, files: list[Path]) -> pa.Table:
         """The files' per-minute rollups, each computed once per version of its file."""
         parts = []
         for f in files:
-            st = f.stat()
-            key = (str(f), st.st_mtime_ns, st.st_size)
+            key = _version(f)
             with self._lock:
                 table = self._rollups.get(key)
                 if table is not None:
@@ -236,6 +265,12 @@ class History:
 
     def close(self) -> None:
         self._db.close()
+
+
+def _version(f: Path) -> tuple[str, int, int]:
+    """A file's version: its path, modification time and size."""
+    st = f.stat()
+    return (str(f), st.st_mtime_ns, st.st_size)
 
 
 def _is_data(f: Path) -> bool:
@@ -360,6 +395,8 @@ def _aggregated(
 MINUTE: Final = 60.0
 MAX_ROLLUPS: Final = 512
 """Per-minute rollups kept (one per file version: a closed day's file is one)."""
+MAX_TABLES: Final = 64
+"""Tables of rollups kept in the database (one per set of file versions asked)."""
 
 
 def _whole(x: float | None, unit: float) -> bool:
@@ -418,9 +455,13 @@ def _minute_sql(kind: str, source: str, cols: dict[str, str]) -> str:
 
 
 def _rollup_sql(
-    q: HistoryQuery, spec: KindSpec, names: Sequence[str], key_names: Sequence[str]
+    q: HistoryQuery,
+    spec: KindSpec,
+    names: Sequence[str],
+    key_names: Sequence[str],
+    table: str = "minutes",
 ) -> tuple[str, list[Any]]:
-    """The page's SQL over the registered ``minutes`` (the same rows as ``_aggregated``
+    """The page's SQL over the rollups' ``table`` (the same rows as ``_aggregated``
     over the files gives, in the same columns)."""
     numeric = [n.removesuffix("__sum") for n in names if n.endswith("__sum")]
     raw = {c: "DOUBLE" for c in numeric} | {
@@ -447,7 +488,7 @@ def _rollup_sql(
     select = [f"floor(minute / {iv}) * {iv} AS {t}", per, "max(wall_s) AS wall_s"]
     select += [*labels, *values, "sum(rows)::BIGINT AS rows"]
     cond, params = _where(q, "minute", ())
-    body = f"SELECT {', '.join(select)} FROM minutes {cond} GROUP BY ALL"
+    body = f"SELECT {', '.join(select)} FROM {table} {cond} GROUP BY ALL"
     return _page_sql(body, params, q, key_names)
 
 

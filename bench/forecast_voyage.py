@@ -11,8 +11,11 @@ with the demand held (``forecast_demand=False``, the forecast before issue 15) a
 demand's movement learned per boiler (twin_core.twin.demand); and a third time with the
 steam valve's schedule over the horizon given as a plan (``plan``: the voyage plan a
 forecast takes when one is known; here the simulator's own schedule, a perfect plan, so
-the upper bound of what a plan gives). Against the truth 60 s later (noise-free pressure
-and level transmitter A, engineering units):
+the upper bound of what a plan gives); and a fourth time with an imperfect plan
+(``rough``: the same schedule with its times off by up to ±``ROUGH_S`` s and its levels by up
+to ±``ROUGH_PCT`` % of travel, one draw per boiler and voyage, uniform, seeded; clipped to
+0-100 %). Against the truth 60 s later (noise-free pressure and level transmitter A,
+engineering units):
 
 - skill: RMS error of the mean against persistence's (the published estimate held),
   over all issue times and where the demand changed within the horizon;
@@ -51,6 +54,10 @@ LEAD_S = 60.0
 SIGS = ("drum_pressure", "level_a")
 SCENARIO = {"seed": None, "bell_astrom": "steam_valve_step"}
 SEEDS = {"seed": (901, 902, 903), "bell_astrom": (911, 912)}
+ROUGH_S, ROUGH_PCT = 60, 5.0
+"""How far the imperfect plan is off: its times by up to ±ROUGH_S s, its levels by up to
+±ROUGH_PCT % of the valve's travel."""
+FORECASTS = ("held", "demand", "plan", "rough")
 
 
 def _voyage(model: str, seed: int, boilers: int, hours: float, every_s: float) -> dict[str, list]:
@@ -77,8 +84,16 @@ def _voyage(model: str, seed: int, boilers: int, hours: float, every_s: float) -
     cols = [fleet.bank.signals.index(s) for s in SIGS]
     steam_col = fleet.bank.signals.index("steam_valve")
     truth, valve = np.empty((steps, boilers, len(SIGS))), np.empty((steps, boilers))
-    issued: list[tuple[int, dict[str, tuple], dict[str, tuple], dict[str, tuple], np.ndarray]] = []
+    issued: list[tuple[int, list[dict[str, tuple]], np.ndarray]] = []
     plan_s = np.arange(0.0, LEAD_S + 0.5, 1.0)
+    # the imperfect plan: per boiler, its times late by `late` s (early where negative)
+    # and its levels off by `off` %, seeded by the voyage's seed
+    draw = np.random.default_rng([seed, 15])
+    late = draw.integers(-ROUGH_S, ROUGH_S + 1, boilers)
+    off = draw.uniform(-ROUGH_PCT, ROUGH_PCT, boilers)
+    grid_s = np.arange(-float(ROUGH_S), LEAD_S + ROUGH_S + 0.5, 1.0)  # covers every shift
+    at = (np.arange(len(plan_s))[:, None] + ROUGH_S - late[None, :]).astype(np.int64)
+    cols_b = np.arange(boilers)[None, :]
     for k in range(steps):
         fs, s = fleet_step(fleet, fs, rng, setup.faults)
         true = true_values(fleet, fs.plant, fs.valve)
@@ -87,17 +102,24 @@ def _voyage(model: str, seed: int, boilers: int, hours: float, every_s: float) -
         samples = ts.Samples(rows, c, np.full(len(rows), s.t_s), s.seq[rows, c], s.value[rows, c])
         state, _ = ts.step(state, samples, p)
         if k >= warm_k and k % every_k == 0 and k + lead_k < steps:
-            ahead = _schedule(fleet, fs, s.t_s + plan_s, steam_col)  # (len(plan_s), b)
-            plans = [
-                {"steam_valve": (plan_s.tolist(), ahead[:, i].tolist())} for i in range(boilers)
-            ]
+            around = _schedule(fleet, fs, s.t_s + grid_s, steam_col)  # (len(grid_s), b)
+            ahead = around[ROUGH_S : ROUGH_S + len(plan_s)]  # the schedule from now on
+            # planned at lead τ: the schedule at τ - late (a change at T planned at T + late)
+            rough = np.clip(around[at, cols_b] + off[None, :], 0.0, 100.0)
             out = []
-            for params, plan in ((p_held, None), (p, None), (p, plans)):
-                fc = ts.forecast(state, params, np.arange(boilers), plans=plan)
+            for params, plan in ((p_held, None), (p, None), (p, ahead), (p, rough)):
+                rows = None if plan is None else _plans(plan_s, plan)
+                fc = ts.forecast(state, params, np.arange(boilers), plans=rows)
                 eb = engineering_bands(fc, params.model, params.rating)
                 out.append({sg: tuple(a[-1] for a in eb[sg]) for sg in SIGS})
-            issued.append((k, out[0], out[1], out[2], _published(state, p)))
+            issued.append((k, out, _published(state, p)))
     return {"truth": truth, "valve": valve, "issued": issued, "lead_k": lead_k}
+
+
+def _plans(lead_s: np.ndarray, values: np.ndarray) -> list[ts.Plan]:
+    """One steam-valve plan per boiler from positions (len(lead_s), b) [%]."""
+    lead = lead_s.tolist()
+    return [{"steam_valve": (lead, values[:, i].tolist())} for i in range(values.shape[1])]
 
 
 def _schedule(fleet: Fleet, fs: FleetState, times_s: np.ndarray, col: int) -> np.ndarray:
@@ -118,11 +140,11 @@ def report(model: str, boilers: int, hours: float, every_s: float) -> None:
     t0 = time.perf_counter()
     for seed in SEEDS[model]:
         v = _voyage(model, seed, boilers, hours, every_s)
-        for k, held, moving, planned, now in v["issued"]:
+        for k, out, now in v["issued"]:
             later = v["truth"][k + v["lead_k"]]
             changed = np.abs(v["valve"][k + v["lead_k"]] - v["valve"][k]) > 0.01
             for j, sg in enumerate(SIGS):
-                for name, fc in (("held", held), ("demand", moving), ("plan", planned)):
+                for name, fc in zip(FORECASTS, out, strict=True):
                     mean, lo, hi = fc[sg]
                     rows.setdefault(f"{sg}:{name}:err", []).append(mean - later[:, j])
                     rows.setdefault(f"{sg}:{name}:in", []).append(
@@ -143,7 +165,7 @@ def report(model: str, boilers: int, hours: float, every_s: float) -> None:
     for sg in SIGS:
         ch = cat[f"{sg}:changed"]
         pers = cat[f"{sg}:persist"]
-        for name in ("held", "demand", "plan"):
+        for name in FORECASTS:
             err, inside = cat[f"{sg}:{name}:err"], cat[f"{sg}:{name}:in"]
             cells = [_skill(err, pers, np.ones_like(ch)), _skill(err, pers, ch)]
             cells += [float(np.mean(inside)), float(np.mean(inside[ch])) if ch.any() else np.nan]

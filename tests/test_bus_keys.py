@@ -39,6 +39,7 @@ def test_every_key_of_one_boiler() -> None:
     assert KEYS.alarm(B, "LAHH-drum") == "fleet/aurora/aux1/alarm/LAHH-drum"
     assert KEYS.fault(B) == "fleet/aurora/aux1/sim/fault"
     assert KEYS.truth(B) == "fleet/aurora/aux1/sim/truth"
+    assert KEYS.plan(B) == "fleet/aurora/aux1/plan/demand"
 
 
 def test_selectors() -> None:
@@ -54,6 +55,7 @@ def test_selectors() -> None:
     assert KEYS.alarms(B, alarm="LAHH") == "fleet/aurora/aux1/alarm/LAHH"
     assert KEYS.faults() == "fleet/*/*/sim/fault"
     assert KEYS.truths(vessel="aurora") == "fleet/aurora/*/sim/truth"
+    assert KEYS.plans(vessel="aurora") == "fleet/aurora/*/plan/demand"
     assert KEYS.of_boiler(B) == "fleet/aurora/aux1/**"
     assert KEYS.everything() == "fleet/**"
 
@@ -74,6 +76,7 @@ def all_keys(keys: KeySpace, boiler: BoilerId, name: str) -> dict[str, ParsedKey
         keys.alarm(boiler, name): ParsedKey(v, b, KeyKind.ALARM, name),
         keys.fault(boiler): ParsedKey(v, b, KeyKind.SIM, "fault"),
         keys.truth(boiler): ParsedKey(v, b, KeyKind.SIM, "truth"),
+        keys.plan(boiler): ParsedKey(v, b, KeyKind.PLAN, "demand"),
     }
 
 
@@ -97,6 +100,7 @@ def test_build_parse_round_trip_and_zenoh_agrees(
         KeyKind.SENSOR: keys.sensors(),
         KeyKind.BATCH: keys.sensor_batches(),
         KeyKind.ALARM: keys.alarms(),
+        KeyKind.PLAN: keys.plans(),
     }
     for key, expected in all_keys(keys, bid, name).items():
         assert keys.parse(key) == expected

@@ -16,6 +16,7 @@ name one boiler as ``{vessel}/{boiler}``. Every key has the same five-part shape
 | ``{prefix}/{v}/{b}/alarm/{alarm}``        | alarm    | the alarm tag |
 | ``{prefix}/{v}/{b}/sim/fault``            | sim      | ``fault``     |
 | ``{prefix}/{v}/{b}/sim/truth``            | sim      | ``truth``     |
+| ``{prefix}/{v}/{b}/plan/demand``          | plan     | ``demand``    |
 
 ``sensor/alive`` is a liveliness token, declared by each gateway (the sensors service,
 a real one) for every boiler it feeds; liveliness lives apart from publications, so a
@@ -71,6 +72,7 @@ class KeyKind(StrEnum):
     TWIN = "twin"
     ALARM = "alarm"
     SIM = "sim"
+    PLAN = "plan"
 
 
 # Families whose last part is a fixed word, and the words each allows.
@@ -78,6 +80,7 @@ _FIXED_NAMES: dict[KeyKind, frozenset[str]] = {
     KeyKind.BATCH: frozenset({"sensor"}),
     KeyKind.TWIN: frozenset({"state", "forecast", "alive", "alarms"}),
     KeyKind.SIM: frozenset({"fault", "truth"}),
+    KeyKind.PLAN: frozenset({"demand"}),
 }
 # Families whose last part is a free name, and what that name is called.
 _FREE_NAMES: dict[KeyKind, str] = {KeyKind.SENSOR: "signal", KeyKind.ALARM: "alarm"}
@@ -233,6 +236,11 @@ class KeySpace:
         """``{prefix}/{vessel}/{boiler}/sim/truth``: ground truth of injected faults."""
         return self._key(boiler, KeyKind.SIM, "truth")
 
+    def plan(self, boiler: BoilerId) -> str:
+        """``{prefix}/{vessel}/{boiler}/plan/demand``: the voyage plan of the boiler's steam
+        demand (put, deleted and queried; the twin keeps the latest)."""
+        return self._key(boiler, KeyKind.PLAN, "demand")
+
     # -- wildcard selectors -------------------------------------------------------
 
     def _selector(
@@ -298,6 +306,10 @@ class KeySpace:
     def truths(self, boiler: BoilerId | None = None, *, vessel: str | None = None) -> str:
         """Fault ground truth: ``fleet/*/*/sim/truth`` or narrower."""
         return self._selector(KeyKind.SIM, "truth", boiler, vessel)
+
+    def plans(self, boiler: BoilerId | None = None, *, vessel: str | None = None) -> str:
+        """Voyage plans: ``fleet/*/*/plan/demand`` or narrower."""
+        return self._selector(KeyKind.PLAN, "demand", boiler, vessel)
 
     def of_boiler(self, boiler: BoilerId) -> str:
         """Everything about one boiler: ``fleet/{vessel}/{boiler}/**``."""

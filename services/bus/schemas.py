@@ -47,6 +47,7 @@ __all__ = [
     "ALARM_PRIORITIES",
     "ALARM_STATES",
     "FAULT_KINDS",
+    "MAX_PLAN_POINTS",
     "PROCESS_FAULT_KINDS",
     "QUALITY_FLAGS",
     "SCHEMAS",
@@ -84,6 +85,7 @@ __all__ = [
     "TwinState",
     "TwinStatus",
     "Unit",
+    "VoyagePlan",
     "WhatIfRequest",
     "split_schema",
 ]
@@ -397,9 +399,16 @@ class Forecast(BusModel):
     horizon_s: float = Field(gt=0.0)
     t_s: list[float] = Field(min_length=1, max_length=100_000)
     coverage: float = Field(default=0.9, gt=0.0, lt=1.0)
-    assumption: Literal["governors", "plan", "plan+governors"] = Field(
+    assumption: Literal["governors", "plan", "plan+governors", "voyage_plan"] = Field(
         default="governors",
-        description="the future assumed: governors acting on the current demand, or a plan",
+        description=(
+            "the future assumed: governors acting on the current demand, a what-if's plan"
+            " (with the governors), or the boiler's voyage plan setting the steam demand"
+            " with the governors acting on it (voyage_plan, plan_source names it)"
+        ),
+    )
+    plan_source: Text | None = Field(
+        default=None, description="the voyage plan's source, where assumption is voyage_plan"
     )
     demand_std_1min_pct: float | None = Field(
         default=None,
@@ -644,6 +653,63 @@ class WhatIfRequest(BusModel):
         return step_s
 
 
+# -- voyage plans -----------------------------------------------------------------------
+
+MAX_PLAN_POINTS: Final = 10_000
+"""Points a voyage plan holds at most."""
+
+
+class VoyagePlan(BusModel):
+    """The expected steam demand of one boiler: a load programme or passage plan; key
+    ``.../plan/demand``, kept by the twin (the latest per boiler), its regular forecasts
+    following it.
+
+    The demand is the steam valve's position [%], piecewise constant: ``steam_valve[i]``
+    from ``t_s[i]`` (sensor time) until ``t_s[i + 1]``, the last from its time on. Before
+    ``t_s[0]`` the forecast holds the steam valve where it is; past the last point it
+    holds the last value. From ``valid_until_t_s`` on the plan no longer applies: a
+    forecast issued then is made as without one. No points (``t_s`` empty) clears the
+    boiler's plan, as does a delete of the key.
+    """
+
+    SCHEMA: ClassVar[str] = "boiler-twin/plan/1"
+    schema_id: Literal["boiler-twin/plan/1"] = Field(default="boiler-twin/plan/1", alias="schema")
+    source: Annotated[str, Field(min_length=1, max_length=200)] = Field(
+        description='who made the plan, e.g. "bridge: passage plan 2026-12-25"'
+    )
+    t_s: list[float] = Field(
+        default_factory=list,
+        max_length=MAX_PLAN_POINTS,
+        description="sensor times [s] from which each value holds, strictly increasing",
+    )
+    steam_valve: list[Annotated[float, Field(ge=0.0, le=100.0)]] = Field(
+        default_factory=list,
+        max_length=MAX_PLAN_POINTS,
+        description="the steam valve's expected position [%] from each time on",
+    )
+    valid_until_t_s: float | None = Field(
+        default=None, description="sensor time from which the plan no longer applies"
+    )
+
+    @model_validator(mode="after")
+    def _aligned(self) -> Self:
+        if len(self.t_s) != len(self.steam_valve):
+            raise ValueError(
+                f"t_s has {len(self.t_s)} times and steam_valve {len(self.steam_valve)} values"
+            )
+        if any(map(operator.le, self.t_s[1:], self.t_s)):
+            i = next(i for i in range(1, len(self.t_s)) if self.t_s[i] <= self.t_s[i - 1])
+            raise ValueError(f"t_s must be strictly increasing (at t_s[{i}])")
+        if self.t_s and self.valid_until_t_s is not None and self.valid_until_t_s <= self.t_s[0]:
+            raise ValueError("valid_until_t_s must be after t_s[0]")
+        return self
+
+    @property
+    def clears(self) -> bool:
+        """Whether this plan clears the boiler's (it has no points)."""
+        return not self.t_s
+
+
 # -- simulator faults ----------------------------------------------------------------
 
 
@@ -717,5 +783,6 @@ SCHEMAS: Final[dict[str, type[BusModel]]] = _registry(
     FaultCommand,
     FaultTruth,
     WhatIfRequest,
+    VoyagePlan,
 )
 """Every schema id this code reads and writes, and its model."""

@@ -37,6 +37,7 @@ from services.twin.pacing import (
     Forecaster,
     Yield,
 )
+from services.twin.plans import Plans
 from services.twin.publishing import (
     AlarmPublisher,
     Publisher,
@@ -113,6 +114,7 @@ class TwinLoop:
         # the forecaster thread while samples come in: a first build holds the GIL for seconds
         self.twin.forecast(np.arange(1))
         self.intake = Intake(settings, self.boilers)
+        self.plans = Plans(self.keys, self.boilers, out)
         self.drain_limit = drain_limit(len(self.boilers), len(SIGNALS))
         self.summary = Summary(len(self.boilers))
         self.recorded = self.boilers[: settings.record_boilers]
@@ -251,9 +253,18 @@ class TwinLoop:
         self.bell = Doorbell(session, keys.sensor_batch(boilers[-1]))
         self.entities.callback(self.bell.close)
         self.queries = Queries(
-            self.twin, keys, boilers, self.pub, self.whatifs, self.alarms, self.lock, self.out
+            self.twin,
+            keys,
+            boilers,
+            self.pub,
+            self.whatifs,
+            self.alarms,
+            self.lock,
+            self.out,
+            self.plans,
         )
         self.queries.declare(session, self.settings.vessel, self.entities)
+        self.plans.declare(session, self.settings.vessel, self.entities)
         for boiler in boilers:
             self.entities.enter_context(session.liveliness().declare_token(keys.alive(boiler)))
         self.feed.declare(session, keys, self.settings.vessel)
@@ -262,7 +273,9 @@ class TwinLoop:
     def _forecast(self) -> None:
         """The forecaster's work: the fleet's forecasts, giving way to the loop."""
         pause = Yield(self.quiet)
-        publish_forecasts(self.twin, self.pub, self.recorder, self.recorded, pause, self.store)
+        publish_forecasts(
+            self.twin, self.pub, self.recorder, self.recorded, pause, self.store, self.plans
+        )
 
     def _serve(self) -> None:
         """Rounds until stopped: drain, take in, advance and publish, diagnose."""
@@ -438,6 +451,8 @@ class TwinLoop:
         summary.alarm_events = self.alarms.published
         summary.excluded = twin.counters.excluded
         summary.queries = self.queries.count
+        summary.plans = {"accepted": self.plans.accepted, "cleared": self.plans.cleared}
+        summary.plans_rejected = self.plans.rejected()
         summary.recording = str(self.settings.rrd) if self.settings.rrd is not None else None
         if self.recorder is not None and self.recorder.compaction is not None:
             summary.compaction = str(self.recorder.compaction)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Iterable, Iterator, Sequence
+from dataclasses import replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -23,6 +24,7 @@ from services.bus import BoilerId, KeySpace, encode
 from services.bus.durable import declare_cached_publisher, declare_publisher
 from services.bus.schemas import UNITS, AlarmEvent, AlarmList, AlarmStatus, Forecast, TwinState
 from services.bus.zenoh_config import JSON
+from services.twin.plans import VOYAGE_PLAN, Plans, planned_parts
 from twin_core.model.models import Model
 from twin_core.model.rating import SIGNALS, Rating
 from twin_core.model.rating import UNITS as SIGNAL_UNITS
@@ -33,6 +35,7 @@ from twin_core.twin.fleet import FleetTwin, LimitSpec
 from twin_core.twin.forecast import Forecast as CoreForecast
 from twin_core.twin.forecast import engineering_bands
 from twin_core.twin.step import COMM_LOSS
+from twin_core.twin.step import forecast as core_forecast
 
 if TYPE_CHECKING:  # types only: the recording (rerun) and the journal are the caller's
     from dashboards.live import TwinRecorder
@@ -109,10 +112,12 @@ def forecast_documents(
     limits: Sequence[LimitSpec],
     boilers: np.ndarray,
     bands: dict[str, tuple[FloatArray, FloatArray, FloatArray]] | None = None,
+    plan_sources: Sequence[str] | None = None,
 ) -> Iterator[bytes]:
     """One Forecast JSON document per boiler of ``fc`` (in its batch order: ``boilers``
     of the fleet), each made when it is asked for; ``limits`` are the engineering-unit
-    limits of its crossings."""
+    limits of its crossings; ``plan_sources``: per boiler the source of the voyage plan
+    the forecast followed (its assumption ``voyage_plan``)."""
     crossings = Crossings(fc, limits, boilers)
     if bands is None:
         bands = engineering_bands(fc, model, rating)
@@ -136,21 +141,21 @@ def forecast_documents(
             name: {"unit": units[name], "mean": m[i], "lower": lo[i], "upper": hi[i]}
             for name, (m, lo, hi) in per_signal.items()
         }
-        yield orjson.dumps(
-            {
-                "schema": Forecast.SCHEMA,
-                "issued_t_s": t0[i],
-                "horizon_s": horizon,
-                "t_s": times[i],
-                "coverage": fc.band,
-                "assumption": fc.assumption,
-                "demand_std_1min_pct": walk[i],
-                "governor_step_s": fc.governor_step_s,
-                "signals": signals,
-                "crossings": crossings[i],
-            },
-            option=orjson.OPT_SERIALIZE_NUMPY,
-        )
+        doc = {
+            "schema": Forecast.SCHEMA,
+            "issued_t_s": t0[i],
+            "horizon_s": horizon,
+            "t_s": times[i],
+            "coverage": fc.band,
+            "assumption": fc.assumption,
+            "demand_std_1min_pct": walk[i],
+            "governor_step_s": fc.governor_step_s,
+            "signals": signals,
+            "crossings": crossings[i],
+        }
+        if plan_sources is not None:
+            doc["plan_source"] = plan_sources[i]
+        yield orjson.dumps(doc, option=orjson.OPT_SERIALIZE_NUMPY)
 
 
 class Crossings:
@@ -343,17 +348,49 @@ def publish_forecasts(
     recorded: list[BoilerId],
     pause: Callable[[], object] | None = None,
     store: TwinStore | None = None,
+    plans: Plans | None = None,
 ) -> None:
     """A forecast of every boiler started with its valves heard, its crossings handed
-    to the alarms, published (``pub`` None: a replay, no bus), stored and recorded."""
+    to the alarms, published (``pub`` None: a replay, no bus), stored and recorded.
+
+    ``plans``: the voyage plans the twin holds; a boiler with one that applies is
+    forecast with its steam valve following it (assumption ``voyage_plan``), in a second
+    core call after the boilers without one, from the same state."""
     idx = np.flatnonzero(twin.forecastable)
     if not len(idx):
         return
-    fc = twin.forecast(idx)
+    if plans is None:
+        _forecast_part(twin, twin.forecast(idx), idx, pub, recorder, recorded, pause, store)
+        return
+    state = twin.value  # one state for the plans' lead times and the forecasts
+    filt = state.filter
+    steam = twin.fp.am.roles.steam
+    rows, core_plans, sources = plans.rows(twin, idx, filt.t_s[idx], filt.u[idx, steam])
+    for part, part_plans, part_sources in planned_parts(idx, rows, core_plans, sources):
+        fc = core_forecast(state, twin.params, part, plans=part_plans)
+        if part_plans is not None:
+            fc = replace(fc, assumption=VOYAGE_PLAN)
+        _forecast_part(twin, fc, part, pub, recorder, recorded, pause, store, part_sources)
+
+
+def _forecast_part(
+    twin: FleetTwin,
+    fc: CoreForecast,
+    idx: np.ndarray,
+    pub: Publisher | None,
+    recorder: TwinRecorder | None,
+    recorded: list[BoilerId],
+    pause: Callable[[], object] | None,
+    store: TwinStore | None,
+    plan_sources: Sequence[str] | None = None,
+) -> None:
+    """One forecast of the boilers ``idx`` (sorted) out: crossings, bus, store, recording."""
     twin.set_crossings(fc, idx)
     bands = engineering_bands(fc, twin.model, twin.rating)
     if pub is not None:
-        docs = forecast_documents(fc, twin.model, twin.rating, twin.limits, idx, bands)
+        docs = forecast_documents(
+            fc, twin.model, twin.rating, twin.limits, idx, bands, plan_sources
+        )
         pub.forecasts_out(idx, docs, pause)
     if store is not None:
         store.forecasts(fc, bands, FORECAST_SIGNALS, idx, Crossings(fc, twin.limits, idx))

@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 import threading
 from collections import deque
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from contextlib import ExitStack
 from dataclasses import dataclass
 from typing import Any, TextIO
@@ -17,6 +17,7 @@ import zenoh
 from services.bus import BoilerId, DecodeError, KeySpace, decode, encode
 from services.bus.schemas import AlarmCommand, WhatIfRequest
 from services.bus.zenoh_config import JSON, check_encoding
+from services.twin.plans import Plans
 from services.twin.publishing import AlarmPublisher, Publisher, alarm_list, forecast_documents
 from services.twin.report import log
 from twin_core.twin.bounds import MAX_FORECAST_HORIZON_S, MAX_FORECAST_STEP_S, check_forecast_span
@@ -162,8 +163,11 @@ class Queries:
         alarms: AlarmPublisher,
         lock: threading.Lock,
         out: TextIO,
+        plans: Plans | None = None,
     ) -> None:
+        """``plans``: the voyage plans, whose keys' gets these answer too."""
         self._twin, self._keys, self._boilers = twin, keys, boilers
+        self._plans = plans
         self._pub, self._whatifs, self._alarms = pub, whatifs, alarms
         self._lock, self._out = lock, out
         self._states = {keys.state(b): i for i, b in enumerate(boilers)}
@@ -172,12 +176,13 @@ class Queries:
         self.count = 0
 
     def declare(self, session: zenoh.Session, vessel: str, entities: ExitStack) -> None:
-        """The three queryables of the vessel's boilers, undeclared when ``entities`` closes."""
+        """The queryables of the vessel's boilers, undeclared when ``entities`` closes."""
         keys = self._keys
         for selector, handler in (
             (keys.states(vessel=vessel), self.on_state),
             (keys.forecasts(vessel=vessel), self.on_forecast),
             (keys.alarm_lists(vessel=vessel), self.on_alarms),
+            (keys.plans(vessel=vessel), self.on_plan),
         ):
             entities.enter_context(session.declare_queryable(selector, handler))
 
@@ -236,12 +241,26 @@ class Queries:
         return True
 
     def on_alarms(self, query: zenoh.Query) -> None:
+        self._guarded(query, "alarms", self._answer_alarms)
+
+    def on_plan(self, query: zenoh.Query) -> None:
+        if self._plans is not None:
+            plans = self._plans
+            hits = matching(str(query.key_expr), plans.index)
+            if hits:  # none of ours: another group's (services.twin.groups), or nobody's
+                self._guarded(query, "plan", lambda q: plans.answer(q, hits))
+                return
+        query.drop()  # type: ignore[no-untyped-call]
+
+    def _guarded(self, query: zenoh.Query, what: str, work: Callable[[zenoh.Query], None]) -> None:
+        """``work(query)``, then the query finalized; an unexpected error logged and
+        answered as an internal error (a zenoh thread must not die; the asker hears why)."""
         self.count += 1
         with query:
             try:
-                self._answer_alarms(query)
-            except Exception as err:  # a zenoh thread must not die; the asker hears why
-                log(f"alarms query: internal error {err!r}", self._out)
+                work(query)
+            except Exception as err:
+                log(f"{what} query: internal error {err!r}", self._out)
                 query.reply_err(json.dumps({"error": "internal error"}).encode(), encoding=JSON)
 
     def _answer_alarms(self, query: zenoh.Query) -> None:

@@ -39,6 +39,8 @@ class Summary:
     alarm_events: int = 0
     excluded: int = 0
     queries: int = 0
+    plans: dict[str, int] = field(default_factory=dict)  # voyage plans accepted, cleared
+    plans_rejected: dict[str, int] = field(default_factory=dict)  # refused, per reason
     stopped_by: str = ""
     recording: str | None = None
     compaction: str | None = None  # what closing did to the recording's file
@@ -56,6 +58,12 @@ class Summary:
             f"forecasts, {self.alarm_events} alarm events; answered {self.queries} queries",
             f"  samples of sensors diagnosed faulty, left out of the estimate: {self.excluded}",
         ]
+        if self.plans or self.plans_rejected:
+            p = self.plans
+            lines.append(
+                f"  voyage plans: {p.get('accepted', 0)} accepted, {p.get('cleared', 0)} "
+                f"cleared, rejected {json.dumps(self.plans_rejected, sort_keys=True)}"
+            )
         if self.recording:
             lines.append(f"  recording: {self.recording}")
         if self.compaction:

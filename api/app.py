@@ -38,6 +38,7 @@ from api.routers import (
     health,
     history,
     models,
+    plans,
     scenarios,
     streams,
     vessels,
@@ -94,6 +95,7 @@ TAGS = [
     {"name": "alarms", "description": "Active and historical alarms, operator actions"},
     {"name": "history", "description": "A boiler's history out of the voyage store"},
     {"name": "streams", "description": "Live states, forecasts and alarm events (SSE)"},
+    {"name": "plans", "description": "Voyage plans: the steam demand a boiler's forecasts follow"},
     {"name": "health", "description": "Health and Prometheus metrics"},
 ]
 
@@ -198,6 +200,7 @@ def create_app(settings: ApiSettings | None = None) -> FastAPI:
         alarms.router,
         history.router,
         streams.router,
+        plans.router,
     )
     for router in resources:
         app.include_router(router, prefix=V1, dependencies=reads)

@@ -83,6 +83,15 @@ PERFORMANCE: dict[str, Any] = {
 }
 
 
+PLAN: dict[str, Any] = {
+    "schema": "boiler-twin/plan/1",
+    "source": "bridge: passage plan, manoeuvring 14:00, full away 14:30",
+    "t_s": [50_400.0, 52_200.0],
+    "steam_valve": [35.0, 80.0],
+    "valid_until_t_s": 57_600.0,
+}
+
+
 def ok(example: dict[str, Any], description: str) -> dict[int | str, dict[str, Any]]:
     """A 200 entry with its example, for a route's ``responses``."""
     return {

@@ -10,11 +10,17 @@ schemas are in api/alarm_schemas.py.
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from services.bus.schemas import PlannedSignal, PlanSeries, WhatIfRequest
+from services.bus.schemas import (
+    MAX_PLAN_POINTS,
+    PlannedSignal,
+    PlanSeries,
+    VoyagePlan,
+    WhatIfRequest,
+)
 from twin_core.twin.bounds import (
     MAX_FORECAST_POINTS,
     MAX_FORECAST_STEP_S,
@@ -422,6 +428,61 @@ class WhatIfPlan(BaseModel):
     def request(self) -> WhatIfRequest:
         """The bus message that asks the twin."""
         return WhatIfRequest(horizon_s=self.horizon_s, step_s=self.step_s, inputs=self.inputs)
+
+
+class PlanBody(BaseModel):
+    """A boiler's voyage plan: the steam valve's expected position [%] from each sensor time
+    on (piecewise constant; before the first time the valve holds where it is, after the
+    last it holds the last value), until ``valid_until_t_s`` if given."""
+
+    model_config = ConfigDict(
+        extra="forbid",
+        allow_inf_nan=False,
+        json_schema_extra={
+            "example": {
+                "source": "bridge: passage plan, manoeuvring 14:00, full away 14:30",
+                "t_s": [50_400, 52_200],
+                "steam_valve": [35, 80],
+                "valid_until_t_s": 57_600,
+            }
+        },
+    )
+
+    source: str = Field(min_length=1, max_length=200, description="who made the plan")
+    t_s: list[float] = Field(
+        min_length=1,
+        max_length=MAX_PLAN_POINTS,
+        description="sensor times [s] from which each value holds, strictly increasing",
+    )
+    steam_valve: list[Annotated[float, Field(ge=0.0, le=100.0)]] = Field(
+        min_length=1,
+        max_length=MAX_PLAN_POINTS,
+        description="the steam valve's expected position [%] from each time on",
+    )
+    valid_until_t_s: float | None = Field(
+        default=None, description="sensor time from which the plan no longer applies"
+    )
+
+    @model_validator(mode="after")
+    def _as_on_the_bus(self) -> PlanBody:
+        # the bus schema's own checks (services.bus.schemas.VoyagePlan), one set of rules
+        try:
+            self.request()
+        except ValidationError as exc:
+            err = exc.errors()[0]
+            where = ".".join(str(p) for p in err["loc"])
+            msg = str(err["msg"]).removeprefix("Value error, ")
+            raise ValueError(f"{where}: {msg}" if where else msg) from None
+        return self
+
+    def request(self) -> VoyagePlan:
+        """The bus message the twin takes."""
+        return VoyagePlan(
+            source=self.source,
+            t_s=self.t_s,
+            steam_valve=self.steam_valve,
+            valid_until_t_s=self.valid_until_t_s,
+        )
 
 
 # -- health ------------------------------------------------------------------------------

@@ -203,6 +203,10 @@ def schemathesis_config(doc: dict[str, Any]) -> str:
             'parameters = { vessel = "aurora", boiler = "b1" }',
             "",
             "[[operations]]",
+            "include-path-regex = '^/v1/vessels/[{]vessel[}]/boilers/[{]boiler[}]/plan$'",
+            'parameters = { vessel = "aurora", boiler = "b1" }',
+            "",
+            "[[operations]]",
             f"include-operation-id = {endless!r}",
             "enabled = false",
             "",
@@ -277,6 +281,7 @@ PLAN = {"horizon_s": 300, "inputs": {"fuel_valve": {"times_s": [0, 30], "values"
 B1 = {"vessel": "aurora", "boiler": "b1"}
 ALARM = "/v1/alarms/{vessel}/{boiler}/{alarm}"
 NOTE = {"user": "c.engineer", "comment": "checked"}
+VOYAGE_PLAN = "/v1/vessels/{vessel}/boilers/{boiler}/plan"
 
 
 @pytest.mark.parametrize(
@@ -295,6 +300,10 @@ NOTE = {"user": "c.engineer", "comment": "checked"}
         ("POST", f"{ALARM}/acknowledge", {**B1, "alarm": "LAH-drum"}, {"body": NOTE}, 200),
         ("POST", f"{ALARM}/unshelve", {**B1, "alarm": "LAH-drum"}, {"body": NOTE}, 409),
         ("POST", f"{ALARM}/acknowledge", {**B1, "alarm": "NOPE"}, {"body": NOTE}, 404),
+        ("PUT", VOYAGE_PLAN, B1, {"body": {"source": "s", "t_s": [1], "steam_valve": [5]}}, 200),
+        ("GET", VOYAGE_PLAN, B1, {}, 200),
+        ("DELETE", VOYAGE_PLAN, B1, {}, 200),
+        ("GET", VOYAGE_PLAN, B1, {}, 404),
     ],
 )
 def test_live_answers_keep_the_document(

@@ -19,6 +19,7 @@ free loopback port: it declares the liveliness tokens of its boilers and answers
 from __future__ import annotations
 
 import contextlib
+import io
 import json
 import os
 import signal
@@ -54,6 +55,7 @@ from services.bus.zenoh_config import (
     reply_json,
 )
 from services.journal.store import Journal
+from services.twin.plans import Plans
 from services.twin.publishing import to_event
 from twin_core.twin.alarms import Transition
 
@@ -264,7 +266,10 @@ class FakeTwin:
             self.session.declare_queryable(KEYS.states(vessel="aurora"), self._on_state),
             self.session.declare_queryable(KEYS.forecasts(vessel="aurora"), self._on_forecast),
             self.session.declare_queryable("fleet/aurora/*/twin/alarms", self._on_alarms),
+            self.session.declare_queryable(KEYS.plans(vessel="aurora"), self._on_plan),
         ]
+        # voyage plans: the twin's own holder of them (services/twin/plans.py)
+        self.plans = Plans(KEYS, [BoilerId("aurora", n) for n in GOOD], io.StringIO())
         self.commands: list[AlarmCommand] = []
 
     @staticmethod
@@ -316,6 +321,12 @@ class FakeTwin:
             key,
             forecast(float(horizon) if horizon else 600.0, float(step) if step else 5.0),
         )
+
+    def _on_plan(self, query: zenoh.Query) -> None:
+        with query:
+            hit = self.plans.index.get(str(query.key_expr))
+            if hit is not None:
+                self.plans.answer(query, [hit])
 
     def _on_alarms(self, query: zenoh.Query) -> None:
         name = self._boiler(query)

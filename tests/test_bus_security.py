@@ -31,6 +31,7 @@ from services.bus.schemas import (
     FaultCommand,
     FaultTruth,
     TwinState,
+    VoyagePlan,
     WhatIfRequest,
 )
 from services.bus.security import SecureFleet, Shore, access_control, generate, identities
@@ -246,6 +247,7 @@ ALLOWED: dict[str, set[str]] = {
     "ack": READ_AND_COMMAND,
     "shelve": READ_AND_COMMAND,
     "inject": {"engineer"},
+    "put plan": READ_AND_COMMAND,
     "put state": {"twin-aurora"},
     "serve twin queries": {"twin-aurora"},
 }
@@ -384,6 +386,21 @@ def _inject(bus: Bus, who: str, session: zenoh.Session, allowed: bool) -> bool:
         sub.undeclare()  # type: ignore[attr-defined]
 
 
+def _put_plan(bus: Bus, who: str, session: zenoh.Session, allowed: bool) -> bool:
+    """A voyage plan put on B1's plan key: does the twin hold it (asked by the api)? The
+    plan expired long ago in sensor time, so no forecast of the module follows it."""
+    plan = VoyagePlan(source=f"matrix-{who}", t_s=[0.0], steam_valve=[50.0], valid_until_t_s=1.0)
+    observer = _observing(bus)
+    deadline = time.monotonic() + (10.0 if allowed else REFUSED_WAIT_S)
+    while time.monotonic() < deadline:
+        session.put(KEYS.plan(B1), encode(plan), encoding=JSON)
+        time.sleep(0.2)
+        for kind, payload in _twin_answers(observer, KEYS.plan(B1), b"", 2.0):
+            if kind == "ok" and decode(payload, VoyagePlan).source == plan.source:
+                return True
+    return False
+
+
 def _get_state(session: zenoh.Session, allowed: bool) -> bool:
     replies = _twin_answers(session, KEYS.state(B1), b"", 10.0 if allowed else REFUSED_WAIT_S)
     states = [decode(p, TwinState) for kind, p in replies if kind == "ok"]
@@ -462,6 +479,8 @@ def _attempt(bus: Bus, who: str, op: str, allowed: bool) -> bool:
         return _inject(bus, who, session, allowed)
     if op == "put state":
         return _put_state(bus, who, session, allowed)
+    if op == "put plan":
+        return _put_plan(bus, who, session, allowed)
     if op == "serve twin queries":
         return _serve(bus, who, session, allowed)
     raise AssertionError(op)

@@ -20,10 +20,11 @@ Identities (docs/zenoh.md#security) and what the router lets each do, ``P`` the 
   its liveliness tokens ``.../sensor/alive``; as the simulator (``simulator=True``) also
   answer the vessel's ``sim/fault`` and ``sim/truth`` queries and put ``sim/truth``.
 * ``twin-<vessel>``: subscribe to its vessel's sensors and gateways' tokens; put its
-  states, forecasts and alarm events, declare its queryables (``.../twin/*``) and tokens.
+  states, forecasts and alarm events, declare its queryables (``.../twin/*``) and tokens;
+  take its vessel's voyage plans (subscribe and answer ``.../plan/demand``), never put one.
 * ``api``, ``operator``: subscribe to every state, forecast, alarm event and sensor of the
   fleet and its liveliness tokens; query the twins (latest, what-if, alarm lists and
-  alarm commands).
+  alarm commands); put, delete and query the boilers' voyage plans (``.../plan/demand``).
 * ``engineer``: what ``operator`` may, and inject faults (query or put ``sim/fault``).
 
 Everything else is refused by the router: a session without credentials, or with a wrong
@@ -174,6 +175,7 @@ def _rules_of(identity: Identity, prefix: str, simulator: bool) -> _Rules:
     twin_adv = [f"{k}/@adv/**" for k in twin_out + alarms]
     twin_tokens = [f"{prefix}/{v}/*/twin/alive"]
     fault, truth = [f"{prefix}/{v}/*/sim/fault"], [f"{prefix}/{v}/*/sim/truth"]
+    plans = [f"{prefix}/{v}/*/plan/demand"]
     r = _Rules()
     if identity.role == "gateway":
         r.write(sensors)
@@ -193,10 +195,12 @@ def _rules_of(identity: Identity, prefix: str, simulator: bool) -> _Rules:
         r.answer(twin_keys + alarms + twin_adv)
         r.token(twin_tokens + twin_adv)
         r.watch(twin_tokens)  # its healthcheck asks for its own tokens (services.bus.probe)
+        r.read(plans)  # the voyage plans put for its boilers
+        r.answer(plans)  # and asked of it (REST's PUT and GET: a get with or without one)
         # a fleet-wide query (the API's alarm list, fleet/*/*/twin/alarms; a recorder's
         # of every vessel's caches) is wider than its vessel's keys: let it reach the
         # twin, which answers for its own boilers only
-        r.allow("egress", ["query"], _fleet_wide(twin_keys + alarms + twin_adv, prefix, v))
+        r.allow("egress", ["query"], _fleet_wide(twin_keys + alarms + twin_adv + plans, prefix, v))
         # a fleet-wide subscription (a recorder of every vessel, the shore router's) too:
         # a zenoh publisher sends only where it knows of a subscriber, so a twin not told
         # of one wider than its keys would never send it a state
@@ -214,6 +218,8 @@ def _rules_of(identity: Identity, prefix: str, simulator: bool) -> _Rules:
         r.read(sensors + twin_out + alarms + twin_adv)
         r.ask(twin_keys + alarms + twin_adv)
         r.watch(gateway_tokens + twin_tokens + twin_adv)
+        r.write(plans)  # voyage plans: put, delete, or set and read through the twin
+        r.ask(plans)
         if identity.role == "engineer":
             r.ask(fault + truth)
             r.write(fault)

@@ -49,6 +49,7 @@ from services.bus.zenoh_config import (
 )
 from services.manifest import Group
 from services.sensors.commands import FaultIntake
+from services.sensors.plans import PlanPublisher, voyage_plans
 from services.sensors.publishing import SampleSink, Wire, ZenohBatchSink, ZenohSampleSink
 from services.sensors.settings import SensorSettings
 from services.store.truths import TruthStore
@@ -505,6 +506,23 @@ def _truth_store(settings: SensorSettings, setup: Setup) -> TruthStore | None:
     return TruthStore(settings.store, run, setup.boilers)
 
 
+def _plan_publisher(
+    session: zenoh.Session, settings: SensorSettings, keys: KeySpace, setup: Setup
+) -> PlanPublisher | None:
+    """With ``--publish-plan``: the voyage's own schedule as each boiler's plan, over the
+    run's duration (without one, the voyage's length), logged once."""
+    if not settings.publish_plan:
+        return None
+    fleet = setup.fleet
+    start = fleet.t0_s
+    end = start + (settings.duration_s or UNBOUNDED_VOYAGE_S * settings.voyage_scale)
+    source = f"simulator: its own steam schedule (seed {settings.seed})"
+    plans = voyage_plans(fleet, setup.state, start, end, source)
+    points = max(len(p.t_s) for p in plans)
+    _log(f"voyage plan of {len(plans)} boilers, up to {points} points to {end:g} s")
+    return PlanPublisher(session, keys, setup.boilers, plans)
+
+
 def _loop(
     settings: SensorSettings,
     setup: Setup,
@@ -514,8 +532,10 @@ def _loop(
     stop: threading.Event,
     per_signal: np.ndarray,
     hearing: _Hearing,
+    plans: Callable[[float], None] | None = None,
 ) -> None:
-    """Step the fleet and publish until ``stop`` or the duration; fills the summary."""
+    """Step the fleet and publish until ``stop`` or the duration; fills the summary.
+    ``plans``: the voyage plans' publisher (``--publish-plan``), told the wall time."""
     fleet, book, intake, summary = setup.fleet, h.book, h.intake, truths.summary
     state = setup.state
     wall0, cpu0 = time.monotonic(), time.process_time()
@@ -545,6 +565,8 @@ def _loop(
         else:
             summary.max_lag_s = max(summary.max_lag_s, now - due)
         hearing(now)
+        if plans is not None:
+            plans(now)
         if settings.status_every_s > 0 and now >= next_status:
             next_status = now + settings.status_every_s
             _log(
@@ -605,7 +627,8 @@ def main(
             if ready is not None:
                 ready(message)
             hearing = _Hearing(session, config, settings, keys, sinks, summary)
-            _loop(settings, setup, sinks, truths, handlers, stop, per_signal, hearing)
+            plans = _plan_publisher(session, settings, keys, setup)
+            _loop(settings, setup, sinks, truths, handlers, stop, per_signal, hearing, plans)
             if not stop.is_set():  # the run ended by itself: let the queues drain
                 time.sleep(CLOSE_LINGER_S)
         finally:

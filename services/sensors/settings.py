@@ -55,6 +55,11 @@ class SensorSettings(BaseSettings):
     faults: tuple[FaultSpec, ...] = Field(default=(), description="faults from the CLI")
     publish: Publish = "samples"
     history: int = Field(default=0, ge=0, le=10_000, description="samples cached per key")
+    publish_plan: bool = Field(
+        default=False,
+        description="put the voyage's steam-valve schedule as each boiler's voyage plan "
+        "(.../plan/demand), so that the twin's forecasts follow it",
+    )
     status_every_s: float = Field(default=30.0, ge=0, description="wall s between status")
     deaf_after_s: float = Field(
         default=DEAF_AFTER_S,

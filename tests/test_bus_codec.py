@@ -53,6 +53,7 @@ from services.bus.schemas import (
     SensorBatch,
     SensorSample,
     TwinState,
+    VoyagePlan,
     WhatIfRequest,
     split_schema,
 )
@@ -132,11 +133,14 @@ def forecasts(draw: st.DrawFn) -> Forecast:
                 probability=draw(st.none() | st.floats(0.0, 1.0)),
             )
         )
+    planned = draw(st.booleans())
     return Forecast(
         issued_t_s=issued,
         horizon_s=horizon,
         t_s=times,
         coverage=draw(st.floats(0.5, 0.99)),
+        assumption="voyage_plan" if planned else "governors",
+        plan_source=draw(st.text(min_size=1, max_size=20)) if planned else None,
         signals=signals,
         crossings=crossings,
     )
@@ -187,6 +191,16 @@ what_ifs = st.floats(1.0, 3600.0).flatmap(
         inputs=st.dictionaries(
             st.sampled_from(["fuel_valve", "feed_valve", "steam_valve"]), plan_series
         ),
+    )
+)
+
+voyage_plans = st.lists(st.floats(0.0, 100.0), max_size=5).flatmap(
+    lambda values: st.builds(
+        VoyagePlan,
+        source=st.text(min_size=1, max_size=20),
+        t_s=st.just([30.0 * i for i in range(len(values))]),
+        steam_valve=st.just(values),
+        valid_until_t_s=st.none() | st.floats(1.0, 1e6).map(lambda d: 30.0 * len(values) + d),
     )
 )
 
@@ -247,6 +261,7 @@ MESSAGES: dict[type[BusModel], st.SearchStrategy[Any]] = {
     FaultCommand: fault_commands,
     FaultTruth: fault_truths,
     WhatIfRequest: what_ifs,
+    VoyagePlan: voyage_plans,
     AlarmCommand: alarm_commands,
     AlarmList: alarm_lists,
     AlarmPerformance: alarm_performances,

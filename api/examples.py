@@ -89,6 +89,7 @@ PLAN: dict[str, Any] = {
     "t_s": [50_400.0, 52_200.0],
     "steam_valve": [35.0, 80.0],
     "valid_until_t_s": 57_600.0,
+    "timing_s": 60.0,
 }
 
 

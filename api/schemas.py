@@ -438,12 +438,14 @@ class PlanBody(BaseModel):
     model_config = ConfigDict(
         extra="forbid",
         allow_inf_nan=False,
+        strict=True,  # as on the bus: no false for 0, no "5" for 5
         json_schema_extra={
             "example": {
                 "source": "bridge: passage plan, manoeuvring 14:00, full away 14:30",
                 "t_s": [50_400, 52_200],
                 "steam_valve": [35, 80],
                 "valid_until_t_s": 57_600,
+                "timing_s": 60,
             }
         },
     )
@@ -461,6 +463,13 @@ class PlanBody(BaseModel):
     )
     valid_until_t_s: float | None = Field(
         default=None, description="sensor time from which the plan no longer applies"
+    )
+    timing_s: float = Field(
+        default=0.0,
+        ge=0.0,
+        le=3600.0,
+        description="how far the plan's times may be off [s]: each change is spread over ± "
+        "this and the bands keep the demand's learned movement; 0: the times are kept",
     )
 
     @model_validator(mode="after")
@@ -482,6 +491,7 @@ class PlanBody(BaseModel):
             t_s=self.t_s,
             steam_valve=self.steam_valve,
             valid_until_t_s=self.valid_until_t_s,
+            timing_s=self.timing_s,
         )
 
 

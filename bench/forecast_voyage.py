@@ -14,8 +14,11 @@ forecast takes when one is known; here the simulator's own schedule, a perfect p
 the upper bound of what a plan gives); and a fourth time with an imperfect plan
 (``rough``: the same schedule with its times off by up to ±``ROUGH_S`` s and its levels by up
 to ±``ROUGH_PCT`` % of travel, one draw per boiler and voyage, uniform, seeded; clipped to
-0-100 %). Against the truth 60 s later (noise-free pressure and level transmitter A,
-engineering units):
+0-100 %); and a fifth time with that rough plan as the live twin reads it when the plan
+says its times may be off by 60 s (``rough±60``: a ``VoyagePlan`` with ``timing_s`` 60,
+through services.twin.plans.core_plan, each change spread over ±60 s, the bands keeping
+the demand's learned movement). Against the truth 60 s later (noise-free pressure and
+level transmitter A, engineering units):
 
 - skill: RMS error of the mean against persistence's (the published estimate held),
   over all issue times and where the demand changed within the horizon;
@@ -38,8 +41,11 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from services.bus.schemas import VoyagePlan  # noqa: E402
 from services.sensors.service import build  # noqa: E402
 from services.sensors.settings import SensorSettings  # noqa: E402
+from services.twin.plans import core_plan  # noqa: E402
+from twin_core.model.rating import SIGNALS  # noqa: E402
 from twin_core.plant.onboard import (  # noqa: E402
     Fleet,
     FleetState,
@@ -57,7 +63,7 @@ SEEDS = {"seed": (901, 902, 903), "bell_astrom": (911, 912)}
 ROUGH_S, ROUGH_PCT = 60, 5.0
 """How far the imperfect plan is off: its times by up to ±ROUGH_S s, its levels by up to
 ±ROUGH_PCT % of the valve's travel."""
-FORECASTS = ("held", "demand", "plan", "rough")
+FORECASTS = ("held", "demand", "plan", "rough", "rough±60")
 
 
 def _voyage(model: str, seed: int, boilers: int, hours: float, every_s: float) -> dict[str, list]:
@@ -91,9 +97,14 @@ def _voyage(model: str, seed: int, boilers: int, hours: float, every_s: float) -
     draw = np.random.default_rng([seed, 15])
     late = draw.integers(-ROUGH_S, ROUGH_S + 1, boilers)
     off = draw.uniform(-ROUGH_PCT, ROUGH_PCT, boilers)
-    grid_s = np.arange(-float(ROUGH_S), LEAD_S + ROUGH_S + 0.5, 1.0)  # covers every shift
-    at = (np.arange(len(plan_s))[:, None] + ROUGH_S - late[None, :]).astype(np.int64)
+    # the schedule from 2·ROUGH_S before to 2·ROUGH_S after the horizon: every shift of
+    # the rough plan, and the rough plan over ± ROUGH_S around the horizon
+    grid_s = np.arange(-2.0 * ROUGH_S, LEAD_S + 2 * ROUGH_S + 0.5, 1.0)
+    ext = np.arange(-ROUGH_S, len(plan_s) + ROUGH_S)  # leads of the rough plan sent
+    at = (ext[:, None] + 2 * ROUGH_S - late[None, :]).astype(np.int64)
     cols_b = np.arange(boilers)[None, :]
+    col = SIGNALS.index("steam_valve")
+    gain, offset = p.fp.gain[:, col], p.fp.offset[:, col]
     for k in range(steps):
         fs, s = fleet_step(fleet, fs, rng, setup.faults)
         true = true_values(fleet, fs.plant, fs.valve)
@@ -103,13 +114,39 @@ def _voyage(model: str, seed: int, boilers: int, hours: float, every_s: float) -
         state, _ = ts.step(state, samples, p)
         if k >= warm_k and k % every_k == 0 and k + lead_k < steps:
             around = _schedule(fleet, fs, s.t_s + grid_s, steam_col)  # (len(grid_s), b)
-            ahead = around[ROUGH_S : ROUGH_S + len(plan_s)]  # the schedule from now on
+            ahead = around[2 * ROUGH_S : 2 * ROUGH_S + len(plan_s)]  # the schedule from now on
             # planned at lead τ: the schedule at τ - late (a change at T planned at T + late)
-            rough = np.clip(around[at, cols_b] + off[None, :], 0.0, 100.0)
+            sent = np.clip(around[at, cols_b] + off[None, :], 0.0, 100.0)  # (len(ext), b)
+            rough = sent[ROUGH_S : ROUGH_S + len(plan_s)]
+            # the rough plan as the live twin reads it when it says its times may be off
+            # by ROUGH_S (services.twin.plans.core_plan: each change spread over ± ROUGH_S)
+            t0, now = state.filter.t_s, (state.filter.u[:, p.fp.am.roles.steam] - offset) / gain
+            spread = [
+                core_plan(
+                    VoyagePlan(
+                        source="bench",
+                        t_s=(s.t_s + ext).tolist(),
+                        steam_valve=sent[:, i].tolist(),
+                        timing_s=float(ROUGH_S),
+                    ),
+                    float(t0[i]),
+                    float(now[i]),
+                    LEAD_S,
+                )
+                for i in range(boilers)
+            ]
             out = []
-            for params, plan in ((p_held, None), (p, None), (p, ahead), (p, rough)):
-                rows = None if plan is None else _plans(plan_s, plan)
-                fc = ts.forecast(state, params, np.arange(boilers), plans=rows)
+            cases = [
+                (p_held, None),
+                (p, None),
+                (p, _plans(plan_s, ahead)),
+                (p, _plans(plan_s, rough)),
+            ]
+            planned = [sp for sp in spread if sp is not None]  # every one applies here
+            for j, (params, given) in enumerate([*cases, (p, planned)]):
+                fc = ts.forecast(
+                    state, params, np.arange(boilers), plans=given, demand_with_plan=j == 4
+                )
                 eb = engineering_bands(fc, params.model, params.rating)
                 out.append({sg: tuple(a[-1] for a in eb[sg]) for sg in SIGS})
             issued.append((k, out, _published(state, p)))

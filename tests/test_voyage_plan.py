@@ -7,7 +7,7 @@ REST sets, reads and clears one."""
 from __future__ import annotations
 
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 import httpx
@@ -78,6 +78,22 @@ def test_the_plan_read_from_the_issue_time() -> None:
     assert core_plan(VoyagePlan(source="clear"), 0.0, 33.0, 120.0) is None
 
 
+def test_a_plan_that_may_be_off_in_time_spreads_each_change() -> None:
+    """timing_s = 20: a step from 40 to 80 % at 100 s is the expected position under a
+    uniform error of ±20 s, a ramp from 80 s to 120 s, sampled every governor step."""
+    plan = VoyagePlan(source="x", t_s=[0.0, 100.0], steam_valve=[40.0, 80.0], timing_s=20.0)
+    got = core_plan(plan, 70.0, 33.0, 60.0)
+    assert got is not None
+    leads, values = (np.array(a) for a in got["steam_valve"])
+    at = dict(zip(leads.tolist(), values.tolist(), strict=True))
+    assert at[0.0] == 40.0 and leads[1] == 11.0  # the ramp starts at 80 s (lead 10)
+    assert abs(at[30.0] - 60.0) < 1e-9 and at[50.0] == 80.0 and leads[-1] == 50.0
+    assert np.all(np.diff(values) > 0) and np.allclose(np.diff(values), 1.0)
+    # a change whose spread began before the issue time is partly done at lead 0
+    later = core_plan(plan, 110.0, 33.0, 60.0)
+    assert later is not None and abs(later["steam_valve"][1][0] - 70.0) < 1e-9
+
+
 # -- over the bus ------------------------------------------------------------------------
 
 
@@ -95,19 +111,18 @@ class Live:
             got = self.forecasts.get(KEYS.forecast(boiler))
             return got[-1] if got else None
 
-    def next_forecast(
-        self, boiler: BoilerId, after_t_s: float, timeout_s: float = 30.0
-    ) -> Forecast:
+    def until(self, boiler: BoilerId, ok: Callable[[Forecast], bool]) -> Forecast:
+        """The boiler's first latest forecast that is ``ok``, within 30 s."""
         found: list[Forecast] = []
 
-        def later() -> bool:
+        def check() -> bool:
             fc = self.latest(boiler)
-            if fc is not None and fc.issued_t_s > after_t_s:
+            if fc is not None and ok(fc):
                 found.append(fc)
                 return True
             return False
 
-        assert wait_for(later, timeout_s=timeout_s), self.twin.output()[-3000:]
+        assert wait_for(check, timeout_s=30.0), self.twin.output()[-3000:]
         return found[-1]
 
 
@@ -161,13 +176,7 @@ def test_a_plan_on_the_bus_sets_the_next_forecasts_demand_and_a_delete_clears_it
     plan = VoyagePlan(source="bridge: test passage", t_s=[now + 60.0], steam_valve=[planned])
     live.session.put(KEYS.plan(B1), encode(plan), encoding=JSON)
 
-    def planned_forecast() -> bool:
-        fc = live.latest(B1)
-        return fc is not None and fc.assumption == "voyage_plan"
-
-    assert wait_for(planned_forecast, timeout_s=30.0), live.twin.output()[-3000:]
-    fc = live.latest(B1)
-    assert fc is not None
+    fc = live.until(B1, lambda fc: fc.assumption == "voyage_plan")
     assert fc.plan_source == "bridge: test passage" and fc.demand_std_1min_pct is None
     lead, steam = _steam(fc)
     change = now + 60.0 - fc.issued_t_s  # the plan's change, as a lead from this issue
@@ -183,12 +192,16 @@ def test_a_plan_on_the_bus_sets_the_next_forecasts_demand_and_a_delete_clears_it
     # a delete on the bus clears it: forecasts as today again
     live.session.delete(KEYS.plan(B1))
 
-    def cleared() -> bool:
-        fc = live.latest(B1)
-        return fc is not None and fc.assumption == "governors"
-
-    assert wait_for(cleared, timeout_s=30.0), live.twin.output()[-3000:]
+    live.until(B1, lambda fc: fc.assumption == "governors")
     assert live.twin.wait_for("plan of aurora/b1 cleared (deleted on the bus)", 5.0)
+    # a plan that says its times may be off: followed, and the bands keep the demand's walk
+    loose = plan.model_copy(update={"source": "bridge: rough", "timing_s": 30.0})
+    live.session.put(KEYS.plan(B1), encode(loose), encoding=JSON)
+
+    fc = live.until(B1, lambda fc: fc.plan_source == "bridge: rough")
+    assert fc.assumption == "voyage_plan"
+    assert fc.demand_std_1min_pct is not None and fc.demand_std_1min_pct > 0
+    live.session.delete(KEYS.plan(B1))
 
 
 def test_a_malformed_plan_is_counted_and_the_twin_lives(live: Live) -> None:
@@ -199,7 +212,8 @@ def test_a_malformed_plan_is_counted_and_the_twin_lives(live: Live) -> None:
     live.twin.wait_for("strictly increasing", 10.0)
     after = live.latest(B2)
     assert after is not None
-    fc = live.next_forecast(B2, after.issued_t_s)  # still forecasting, as without a plan
+    # still forecasting, as without a plan
+    fc = live.until(B2, lambda fc: fc.issued_t_s > after.issued_t_s)
     assert fc.assumption == "governors"
     # asked of the twin: it holds none for b2
     (reply,) = list(live.session.get(KEYS.plan(B2), timeout=5.0))
@@ -216,7 +230,8 @@ def test_rest_puts_reads_and_clears_the_plan(live: Live) -> None:
     assert refused.status_code == 422 and "t_s" in refused.text
     put = client.put(path, json=body, headers=AUTH)
     assert put.status_code == 200, put.text
-    assert put.json() == {**body, "schema": "boiler-twin/plan/1", "valid_until_t_s": None}
+    expected = {**body, "schema": "boiler-twin/plan/1", "valid_until_t_s": None, "timing_s": 0.0}
+    assert put.json() == expected
     got = client.get(path)
     assert got.status_code == 200 and got.json() == put.json()
     # the bus sees the same plan in the twin

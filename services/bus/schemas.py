@@ -668,8 +668,10 @@ class VoyagePlan(BusModel):
     from ``t_s[i]`` (sensor time) until ``t_s[i + 1]``, the last from its time on. Before
     ``t_s[0]`` the forecast holds the steam valve where it is; past the last point it
     holds the last value. From ``valid_until_t_s`` on the plan no longer applies: a
-    forecast issued then is made as without one. No points (``t_s`` empty) clears the
-    boiler's plan, as does a delete of the key.
+    forecast issued then is made as without one. ``timing_s`` > 0 says the times may be
+    off by that much: each change is then spread over ± ``timing_s`` (a ramp, the expected
+    position under a uniform error), and the bands keep the demand's learned movement.
+    No points (``t_s`` empty) clears the boiler's plan, as does a delete of the key.
     """
 
     SCHEMA: ClassVar[str] = "boiler-twin/plan/1"
@@ -689,6 +691,14 @@ class VoyagePlan(BusModel):
     )
     valid_until_t_s: float | None = Field(
         default=None, description="sensor time from which the plan no longer applies"
+    )
+    timing_s: float = Field(
+        default=0.0,
+        ge=0.0,
+        le=3600.0,
+        description="how far the plan's times may be off [s]: the forecast spreads each change"
+        " over ± this (the expected demand under a uniform error) and its bands keep the"
+        " demand's learned movement; 0: the times are kept",
     )
 
     @model_validator(mode="after")

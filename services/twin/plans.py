@@ -15,6 +15,7 @@ import math
 import threading
 from collections.abc import Sequence
 from contextlib import ExitStack
+from dataclasses import dataclass
 from typing import TextIO
 
 import numpy as np
@@ -42,15 +43,20 @@ def core_plan(plan: VoyagePlan, t0_s: float, valve_now_pct: float, horizon_s: fl
     Before the plan's first time the valve holds ``valve_now_pct`` (where the twin holds it
     now); past its last the last value holds. A change takes effect at the forecast's first
     governor sample at or after it (twin_core.twin.forecast), so the lead times are rounded
-    up to that grid: a forecast of many boilers has at most one lead per governor step."""
+    up to that grid: a forecast of many boilers has at most one lead per governor step.
+    With ``timing_s`` > 0 each change is spread evenly over ± ``timing_s`` around its time
+    (the expected position when the time is off by a uniform error that large), evaluated
+    at every governor sample of the horizon."""
     if plan.clears or (plan.valid_until_t_s is not None and t0_s >= plan.valid_until_t_s):
         return None
     t = np.asarray(plan.t_s, dtype=np.float64)
     v = np.asarray(plan.steam_valve, dtype=np.float64)
+    h = GOVERNOR_STEP_S
+    if plan.timing_s > 0:
+        return {"steam_valve": _spread(t, v, plan.timing_s, t0_s, valve_now_pct, horizon_s)}
     k = int(np.searchsorted(t, t0_s, side="right")) - 1  # the point in effect at t0_s
     first = float(v[k]) if k >= 0 else valve_now_pct
     ahead = (t > t0_s) & (t - t0_s < horizon_s)
-    h = GOVERNOR_STEP_S
     leads = np.ceil((t[ahead] - t0_s) / h - 1e-9) * h
     values = v[ahead]
     # of equal leads, the last point counts
@@ -61,6 +67,24 @@ def core_plan(plan: VoyagePlan, t0_s: float, valve_now_pct: float, horizon_s: fl
             [first, *values[last].tolist()],
         )
     }
+
+
+def _spread(
+    t: FloatArray, v: FloatArray, spread_s: float, t0_s: float, now_pct: float, horizon_s: float
+) -> tuple[list[float], list[float]]:
+    """(leads, positions) of a plan whose changes each ramp over ± ``spread_s``, at every
+    governor sample of the horizon (a point only where the position moves)."""
+    h = GOVERNOR_STEP_S
+    leads = np.arange(0.0, horizon_s + h / 2, h)
+    times = t0_s + leads
+    levels = np.concatenate([[now_pct], v])  # the valve now, then the plan's positions
+    steps = np.diff(levels)  # the change at each t
+    a = int(np.searchsorted(t, t0_s - spread_s, side="right"))  # changes done by t0_s
+    b = int(np.searchsorted(t, t0_s + horizon_s + spread_s, side="left"))
+    frac = np.clip((times[:, None] - t[None, a:b] + spread_s) / (2.0 * spread_s), 0.0, 1.0)
+    mean = levels[a] + frac @ steps[a:b]
+    keep = np.concatenate([[True], np.abs(np.diff(mean)) > 1e-9])
+    return leads[keep].tolist(), mean[keep].tolist()
 
 
 class Plans:
@@ -179,20 +203,22 @@ class Plans:
 
     def rows(
         self, twin: FleetTwin, idx: np.ndarray, t0_s: FloatArray, u_now: FloatArray
-    ) -> tuple[np.ndarray, list[Plan], list[str]]:
+    ) -> tuple[np.ndarray, list[Plan], list[str], list[bool]]:
         """The positions in ``idx`` of the boilers whose plan applies to a forecast issued
-        at ``t0_s`` (per boiler), their core plans and their plans' sources; ``u_now`` the
-        steam valve each holds now, in the model's units."""
+        at ``t0_s`` (per boiler), their core plans, their plans' sources and whether each
+        may be off in time (``timing_s`` > 0: the bands keep the demand's movement);
+        ``u_now`` the steam valve each holds now, in the model's units."""
         col = SIGNALS.index("steam_valve")
         with self._lock:
             held = dict(self._held)
         if not held:
-            return np.zeros(0, dtype=np.int64), [], []
+            return np.zeros(0, dtype=np.int64), [], [], []
         horizon = float(twin.config.horizon_s)
         gain, offset = twin.fp.gain[:, col], twin.fp.offset[:, col]
         rows: list[int] = []
         plans: list[Plan] = []
         sources: list[str] = []
+        loose: list[bool] = []
         for r, i in enumerate(idx.tolist()):
             plan = held.get(i)
             if plan is None:
@@ -203,18 +229,44 @@ class Plans:
                 rows.append(r)
                 plans.append(got)
                 sources.append(plan.source)
-        return np.asarray(rows, dtype=np.int64), plans, sources
+                loose.append(plan.timing_s > 0)
+        return np.asarray(rows, dtype=np.int64), plans, sources, loose
+
+
+@dataclass(frozen=True)
+class Part:
+    """Boilers forecast in one core call: without a plan (``plans`` None), or with one
+    each, whose sources name them and whose bands keep the demand's movement or not."""
+
+    idx: np.ndarray
+    plans: Sequence[Plan] | None = None
+    sources: Sequence[str] | None = None
+    loose: bool = False
 
 
 def planned_parts(
-    idx: np.ndarray, rows: np.ndarray, plans: Sequence[Plan], sources: Sequence[str]
-) -> list[tuple[np.ndarray, Sequence[Plan] | None, Sequence[str] | None]]:
-    """The boilers ``idx`` in two forecasts: those without a plan, then those with one
-    (``rows`` their positions in ``idx``); an empty part left out."""
+    idx: np.ndarray,
+    rows: np.ndarray,
+    plans: Sequence[Plan],
+    sources: Sequence[str],
+    loose: Sequence[bool],
+) -> list[Part]:
+    """The boilers ``idx`` in up to three forecasts: those without a plan, those whose
+    plan's times hold, and those whose may be off (``rows`` the planned ones' positions
+    in ``idx``); an empty part left out."""
+    parts = []
     rest = np.delete(idx, rows)
-    parts: list[tuple[np.ndarray, Sequence[Plan] | None, Sequence[str] | None]] = []
     if len(rest):
-        parts.append((rest, None, None))
-    if len(rows):
-        parts.append((idx[rows], plans, sources))
+        parts.append(Part(rest))
+    for flag in (False, True):
+        pick = [k for k, lo in enumerate(loose) if lo == flag]
+        if pick:
+            parts.append(
+                Part(
+                    idx[rows[pick]],
+                    [plans[k] for k in pick],
+                    [sources[k] for k in pick],
+                    flag,
+                )
+            )
     return parts

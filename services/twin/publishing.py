@@ -354,8 +354,9 @@ def publish_forecasts(
     to the alarms, published (``pub`` None: a replay, no bus), stored and recorded.
 
     ``plans``: the voyage plans the twin holds; a boiler with one that applies is
-    forecast with its steam valve following it (assumption ``voyage_plan``), in a second
-    core call after the boilers without one, from the same state."""
+    forecast with its steam valve following it (assumption ``voyage_plan``), in a core
+    call of its own after the boilers without one (one for plans whose times hold, one
+    for plans that may be off in time), from the same state."""
     idx = np.flatnonzero(twin.forecastable)
     if not len(idx):
         return
@@ -365,12 +366,14 @@ def publish_forecasts(
     state = twin.value  # one state for the plans' lead times and the forecasts
     filt = state.filter
     steam = twin.fp.am.roles.steam
-    rows, core_plans, sources = plans.rows(twin, idx, filt.t_s[idx], filt.u[idx, steam])
-    for part, part_plans, part_sources in planned_parts(idx, rows, core_plans, sources):
-        fc = core_forecast(state, twin.params, part, plans=part_plans)
-        if part_plans is not None:
+    rows, core_plans, sources, loose = plans.rows(twin, idx, filt.t_s[idx], filt.u[idx, steam])
+    for part in planned_parts(idx, rows, core_plans, sources, loose):
+        fc = core_forecast(
+            state, twin.params, part.idx, plans=part.plans, demand_with_plan=part.loose
+        )
+        if part.plans is not None:
             fc = replace(fc, assumption=VOYAGE_PLAN)
-        _forecast_part(twin, fc, part, pub, recorder, recorded, pause, store, part_sources)
+        _forecast_part(twin, fc, part.idx, pub, recorder, recorded, pause, store, part.sources)
 
 
 def _forecast_part(

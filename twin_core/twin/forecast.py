@@ -307,6 +307,7 @@ def forecast(
     demand_psd: FloatArray | None = None,
     governor_step_s: float = GOVERNOR_STEP_S,
     engine: Literal["numba", "numpy"] = "numba",
+    walk_planned: bool = False,
 ) -> Forecast:
     """Forecast every boiler from its estimate; see the module docstring for the maths.
 
@@ -322,7 +323,9 @@ def forecast(
     demand_psd: (b,) PSD [valve fraction²/s] of the steam demand's movement over the
     horizon, a random walk on the effective steam valve (through d_leak, which adds to
     it) that widens the bands, not the mean (twin_core.twin.demand learns it from each
-    boiler's steam valve); not where a plan sets the steam valve. None: the demand holds.
+    boiler's steam valve); not where a plan sets the steam valve, unless ``walk_planned``
+    (the plan's own uncertainty: the demand moves about the plan as it would about a held
+    valve). None: the demand holds.
     engine: "numba" runs a linear model without outputs whose governors measure states
     (the seed model), reported on the governors' sampling grid, in the compiled loop
     twin_core.twin.kernels.linear_forecast, anything else in numpy; "numpy" always in
@@ -347,7 +350,7 @@ def forecast(
     if not disturbance_walk:
         q_s[:, am.n :] = 0.0  # the disturbances keep their estimated values (and uncertainty)
     walk = None
-    if demand_psd is not None and model.inputs[am.roles.steam] not in planned:
+    if demand_psd is not None and (walk_planned or model.inputs[am.roles.steam] not in planned):
         walk = np.broadcast_to(np.asarray(demand_psd, dtype=np.float64), fp.batch).copy()
         q_s[:, am.n + aug.LEAK] += walk
     loop = _Loop.setup(est, fp, am, gov, horizon_s, step_s, plan, q_s, fine)

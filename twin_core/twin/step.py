@@ -908,13 +908,16 @@ def forecast(
     step_s: float | None = None,
     plan: Plan | None = None,
     plans: Sequence[Plan] | None = None,
+    demand_with_plan: bool = False,
 ) -> Forecast:
     """Forecast the given boilers (default all) from their current estimates.
 
     plan: valve signal → (lead times [s], positions [%]), piecewise constant; the other
     governed valves stay under their governors. plans: one plan per row of
     ``boilers`` instead (a boiler may appear in several rows), all naming the same
-    valves: several what-ifs computed together.
+    valves: several what-ifs computed together. demand_with_plan: the bands keep the
+    demand's learned random walk where a plan sets the steam valve (a plan that may be
+    off: twin_core.twin.forecast ``walk_planned``).
     """
     cfg = params.config
     horizon = cfg.horizon_s if horizon_s is None else horizon_s
@@ -937,6 +940,7 @@ def forecast(
         limits=limits,
         band=cfg.band,
         demand_psd=demand_psd(state.demand.rows(idx), cfg.demand) if cfg.forecast_demand else None,
+        walk_planned=demand_with_plan,
     )
 
 

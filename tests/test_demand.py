@@ -75,7 +75,8 @@ def test_before_history_the_prior_and_a_gap_starts_afresh() -> None:
 def test_the_demand_widens_the_bands_and_leaves_the_mean(name: str) -> None:
     """A demand PSD widens the pressure and level bands (never narrows them; the governors
     hold the variables, so the widening need not grow with the lead); the mean is the
-    same; a plan that sets the steam valve knows the demand (no widening)."""
+    same; a plan that sets the steam valve knows the demand (no widening), unless it may be
+    off (``walk_planned``)."""
     s = tt.suite(name)
     st = s.filtered.states[round(90 / tt.DT_S)]
     gov = default_governors(st, s.fp)
@@ -92,6 +93,13 @@ def test_the_demand_widens_the_bands_and_leaves_the_mean(name: str) -> None:
     a = forecast(st, s.fp, gov, plan=plan, **kw)  # type: ignore[arg-type]
     c = forecast(st, s.fp, gov, plan=plan, demand_psd=np.full(b, 2e-5), **kw)  # type: ignore[arg-type]
     np.testing.assert_array_equal(a.std, c.std)
+    # unless the plan may be off (walk_planned): then its bands widen as a held valve's do
+    w = forecast(st, s.fp, gov, plan=plan, demand_psd=np.full(b, 2e-5), walk_planned=True, **kw)  # type: ignore[arg-type]
+    np.testing.assert_allclose(w.mean, a.mean, rtol=1e-12, atol=1e-12)
+    assert w.demand_psd is not None and c.demand_psd is None
+    for var in (tt.PRESSURE[name], tt.LEVEL[name]):
+        assert np.all(w[var][1][1:] >= a[var][1][1:] - 1e-12)
+        assert np.all((w[var][1][1:] / a[var][1][1:]).max(axis=0) > 1.05), var
 
 
 def test_the_compiled_forecast_carries_the_demand_as_numpy_does() -> None:

@@ -10,9 +10,9 @@ schemas are in api/alarm_schemas.py.
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Annotated, Any, Literal
+from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from services.bus.schemas import (
     MAX_PLAN_POINTS,
@@ -430,15 +430,13 @@ class WhatIfPlan(BaseModel):
         return WhatIfRequest(horizon_s=self.horizon_s, step_s=self.step_s, inputs=self.inputs)
 
 
-class PlanBody(BaseModel):
-    """A boiler's voyage plan: the steam valve's expected position [%] from each sensor time
-    on (piecewise constant; before the first time the valve holds where it is, after the
-    last it holds the last value), until ``valid_until_t_s`` if given."""
+class PlanBody(VoyagePlan):
+    """A boiler's voyage plan, as the bus carries it (``schema`` may be left out): the
+    steam valve's expected position [%] from each sensor time on (piecewise constant;
+    before the first time the valve holds where it is, after the last it holds the last
+    value), until ``valid_until_t_s`` if given; at least one point (DELETE clears)."""
 
     model_config = ConfigDict(
-        extra="forbid",
-        allow_inf_nan=False,
-        strict=True,  # as on the bus: no false for 0, no "5" for 5
         json_schema_extra={
             "example": {
                 "source": "bridge: passage plan, manoeuvring 14:00, full away 14:30",
@@ -450,49 +448,15 @@ class PlanBody(BaseModel):
         },
     )
 
-    source: str = Field(min_length=1, max_length=200, description="who made the plan")
     t_s: list[float] = Field(
         min_length=1,
         max_length=MAX_PLAN_POINTS,
         description="sensor times [s] from which each value holds, strictly increasing",
     )
-    steam_valve: list[Annotated[float, Field(ge=0.0, le=100.0)]] = Field(
-        min_length=1,
-        max_length=MAX_PLAN_POINTS,
-        description="the steam valve's expected position [%] from each time on",
-    )
-    valid_until_t_s: float | None = Field(
-        default=None, description="sensor time from which the plan no longer applies"
-    )
-    timing_s: float = Field(
-        default=0.0,
-        ge=0.0,
-        le=3600.0,
-        description="how far the plan's times may be off [s]: each change is spread over ± "
-        "this and the bands keep the demand's learned movement; 0: the times are kept",
-    )
-
-    @model_validator(mode="after")
-    def _as_on_the_bus(self) -> PlanBody:
-        # the bus schema's own checks (services.bus.schemas.VoyagePlan), one set of rules
-        try:
-            self.request()
-        except ValidationError as exc:
-            err = exc.errors()[0]
-            where = ".".join(str(p) for p in err["loc"])
-            msg = str(err["msg"]).removeprefix("Value error, ")
-            raise ValueError(f"{where}: {msg}" if where else msg) from None
-        return self
 
     def request(self) -> VoyagePlan:
         """The bus message the twin takes."""
-        return VoyagePlan(
-            source=self.source,
-            t_s=self.t_s,
-            steam_valve=self.steam_valve,
-            valid_until_t_s=self.valid_until_t_s,
-            timing_s=self.timing_s,
-        )
+        return VoyagePlan.model_validate(self.model_dump(by_alias=True))
 
 
 # -- health ------------------------------------------------------------------------------

@@ -14,7 +14,13 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from services.bus.schemas import PlannedSignal, PlanSeries, WhatIfRequest
+from services.bus.schemas import (
+    MAX_PLAN_POINTS,
+    PlannedSignal,
+    PlanSeries,
+    VoyagePlan,
+    WhatIfRequest,
+)
 from twin_core.twin.bounds import (
     MAX_FORECAST_POINTS,
     MAX_FORECAST_STEP_S,
@@ -422,6 +428,35 @@ class WhatIfPlan(BaseModel):
     def request(self) -> WhatIfRequest:
         """The bus message that asks the twin."""
         return WhatIfRequest(horizon_s=self.horizon_s, step_s=self.step_s, inputs=self.inputs)
+
+
+class PlanBody(VoyagePlan):
+    """A boiler's voyage plan, as the bus carries it (``schema`` may be left out): the
+    steam valve's expected position [%] from each sensor time on (piecewise constant;
+    before the first time the valve holds where it is, after the last it holds the last
+    value), until ``valid_until_t_s`` if given; at least one point (DELETE clears)."""
+
+    model_config = ConfigDict(
+        json_schema_extra={
+            "example": {
+                "source": "bridge: passage plan, manoeuvring 14:00, full away 14:30",
+                "t_s": [50_400, 52_200],
+                "steam_valve": [35, 80],
+                "valid_until_t_s": 57_600,
+                "timing_s": 60,
+            }
+        },
+    )
+
+    t_s: list[float] = Field(
+        min_length=1,
+        max_length=MAX_PLAN_POINTS,
+        description="sensor times [s] from which each value holds, strictly increasing",
+    )
+
+    def request(self) -> VoyagePlan:
+        """The bus message the twin takes."""
+        return VoyagePlan.model_validate(self.model_dump(by_alias=True))
 
 
 # -- health ------------------------------------------------------------------------------

@@ -214,6 +214,12 @@ def test_every_operation_round_trips(generated: Generated) -> None:
     plan = {"horizon_s": 60, "inputs": {"steam_valve": {"times_s": [0, 30], "values": [40, 80]}}}
     g.call("forecast_what_if", 200, "aurora", "b1", body=g.model("WhatIfPlan", plan))
 
+    # a voyage plan: put, read back, cleared (the stand-in twin holds it as the twin does)
+    voyage = {"source": "bridge: passage plan", "t_s": [0.0, 600.0], "steam_valve": [40.0, 70.0]}
+    g.call("put_boiler_plan", 200, "aurora", "b1", body=g.model("VoyagePlan", voyage))
+    g.call("get_boiler_plan", 200, "aurora", "b1")
+    g.call("delete_boiler_plan", 200, "aurora", "b1")
+
     # alarms: the twin's lists, the journal, and every action
     g.call("list_alarms", 200, boiler="aurora/b1")
     g.call("list_alarm_history", 200, boiler="aurora/b1", limit=5)

@@ -66,7 +66,11 @@ def read_store(
             ).column("v")
         ]
         if not vessels:
-            raise CalibrateError(f"{root}: no samples of run {run!r}")
+            runs = store.query("SELECT DISTINCT run::VARCHAR AS r FROM samples ORDER BY r").column(
+                "r"
+            )
+            known = ", ".join(r.as_py() for r in runs) or "none"
+            raise CalibrateError(f"{root}: no samples of run {run!r}; runs: {known}")
         vessel = _one_vessel(vessel, vessels, f"{root} run {run}")
         table = store.query(
             "SELECT boiler::VARCHAR AS boiler, signal, t_s, value FROM samples "

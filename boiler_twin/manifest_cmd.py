@@ -58,7 +58,7 @@ class ManifestCheck(BaseModel):
                 print(
                     f"{v.name}/{b.name}\t{b.model}\t{r.nominal_pressure_bar_g:g} bar(g), "
                     f"±{r.level_span_mm:g} mm, {r.rated_steam_t_h:g} t/h\talarms {b.alarms}"
-                    + (f"\tparams {params}" if params else "")
+                    + (f"\t{'calibrated' if b.calibrated else 'params'} {params}" if params else "")
                 )
         n = sum(len(v.boilers) for v in manifest.vessels)
         print(f"{self.file}: {len(manifest.vessels)} vessels, {n} boilers: valid")

@@ -39,6 +39,11 @@ class CalibrateCommand(BaseModel):
     tolerance: float = Field(
         default=0.05, gt=0, description="determined: a 95 % interval within ± this share of nominal"
     )
+    prior: float = Field(
+        default=0.05,
+        ge=0,
+        description="how far a coefficient held at nominal may be off it (std, share of nominal)",
+    )
     json_: bool = Field(default=False, alias="json", description="print the result file too")
 
     def cli_cmd(self) -> None:
@@ -53,7 +58,7 @@ class CalibrateCommand(BaseModel):
                 vessel=self.vessel,
                 boilers=self.boiler,
                 model=self.model,
-                options=Options(tolerance=self.tolerance, hold=tuple(self.hold)),
+                options=Options(tolerance=self.tolerance, hold=tuple(self.hold), prior=self.prior),
             )
         except CalibrateError as err:
             raise CliError(str(err)) from None

@@ -260,6 +260,7 @@ def document(rec: Recorded, result: core.Calibration, voyage: core.Voyage) -> di
                     "determined": e.determined,
                     "correlated_with": e.correlated_with,
                     "correlation": e.correlation,
+                    "halves": list(e.halves) if e.halves is not None else None,
                     **({"excitation": e.excitation} if e.excitation else {}),
                 }
                 for e in fit.estimates
@@ -281,6 +282,7 @@ def document(rec: Recorded, result: core.Calibration, voyage: core.Voyage) -> di
             "dt_s": result.dt_s,
             "tolerance": o.tolerance,
             "offset_tolerance": o.offset_tolerance,
+            "prior": o.prior,
             "smooth_s": o.smooth_s,
             "burn_s": o.burn_s,
             "hold": list(o.hold),

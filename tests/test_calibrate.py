@@ -52,6 +52,67 @@ def test_the_fit_recovers_most_of_each_boiler_s_departure_from_nominal() -> None
             if name in STEADY:
                 assert error <= 0.25 * departure + 0.005 * abs(e.nominal), (fit.boiler, name)
             assert e.half_width <= 0.05 * abs(e.nominal)
+            # the interval holds the truth: it counts the coefficients held at nominal,
+            # which the free ones take up (before: k and a2 0.1-0.7 % off with
+            # half-widths of 0.01 %)
+            assert error <= e.half_width, (fit.boiler, name, error, e.half_width)
+
+
+def test_a_held_coefficient_s_uncertainty_widens_those_that_take_up_its_error() -> None:
+    """a1 held at nominal is off by its prior; a free a2 whose column is like a1's takes
+    up (a2's share of) that error, so its variance gains exactly (c·prior)², c the
+    regression of a1's column on a2's."""
+    rng = np.random.default_rng(7)
+    x2 = rng.normal(size=2000)
+    x1 = 0.8 * x2 + 0.6 * rng.normal(size=2000)
+    j = np.stack([x2, x1], axis=1)  # rows, [free a2, held a1]
+    out = cal._held_spread(j.T @ j, np.array([True, False]), np.array([0.0, 0.05]))
+    c = (x2 @ x1) / (x2 @ x2)
+    assert out[0, 0] == pytest.approx((c * 0.05) ** 2, rel=1e-9)
+    assert out[1, 1] == 0.0 and out[0, 1] == 0.0
+    # nothing held, nothing added
+    assert not cal._held_spread(j.T @ j, np.array([True, True]), np.array([0.0, 0.05])).any()
+
+
+def test_holding_the_widest_first_keeps_what_the_voyage_determines() -> None:
+    """k and a2 are nearly one direction (only their ratio is well seen), b3 its own:
+    with all free, k and a2 are both wide. Holding the wider (k) makes a2's interval
+    take up k's prior spread: a2 is then judged with it, and b3 stays free throughout."""
+    rng = np.random.default_rng(3)
+    base = rng.normal(size=3000)
+    j = np.stack([base, base + 0.01 * rng.normal(size=3000), rng.normal(size=3000)], axis=1)
+    r = 0.04 * rng.normal(size=3000)  # all free: k and a2 ±14 % (95 %), b3 ±0.15 %
+    A, G = cal._scores(np.concatenate([j, np.zeros((1, 3))])[None], np.append(r, 0.0)[None], 1)
+    free = np.ones((1, 3), dtype=bool)
+    judged = np.ones(3, dtype=bool)
+    kept, cov = cal._narrowed(A, G, free, judged, np.full(3, 0.05), np.full(3, 0.04))
+    assert kept[0].tolist() == [False, False, True]  # a2 takes up k's 4 %: ±8 %, too wide
+    assert np.sqrt(cov[0, 2, 2]) < 0.001
+    kept, cov = cal._narrowed(A, G, free, judged, np.full(3, 0.1), np.full(3, 0.04))
+    assert kept[0].sum() == 2 and kept[0, 2]  # one of the pair held, the other within 10 %
+    i = int(np.flatnonzero(kept[0])[0])
+    assert 0.04 * 0.9 < np.sqrt(cov[0, i, i]) < 0.04 * 1.1  # its error: the held one's spread
+
+
+@pytest.mark.parametrize(("second_slope", "agree"), [(1.0, True), (1.1, False)])
+def test_the_halves_of_a_voyage_disagree_where_the_model_misses_something(
+    second_slope: float, agree: bool
+) -> None:
+    """One coefficient (a slope) fitted to the whole voyage; where the second half's true
+    slope differs from the first's by 10 % (what no constant coefficient explains) the
+    halves' estimates differ beyond their intervals, where it does not they agree."""
+    rng = np.random.default_rng(11)
+    n = 4000  # rows: two per bin
+    x = rng.normal(size=n)
+    slope = np.where(np.arange(n) < n // 2, 1.0, second_slope)
+    y = slope * x + 0.1 * rng.normal(size=n)
+    fit = (x @ y) / (x @ x)
+    r = np.concatenate([y - fit * x, [0.0]])[None]  # the last row: the log-det's
+    j = np.concatenate([-x, [0.0]])[None, :, None]
+    first, second, var = cal._halves(j, r, block=30)
+    assert fit + first[0, 0] == pytest.approx(1.0, abs=0.02)
+    assert fit + second[0, 0] == pytest.approx(second_slope, abs=0.02)
+    assert (abs(first - second)[0, 0] <= cal.Z99 * np.sqrt(var[0, 0])) == agree
 
 
 def test_a_voyage_at_constant_load_names_what_it_cannot_determine() -> None:

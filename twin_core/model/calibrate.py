@@ -54,6 +54,9 @@ OFFSET: Final = "drum_pressure_offset"
 _OFFSET_SCALE: Final = 0.01  # the offset's unit in the fit, in φK (16 bar → 0.16 bar)
 _FD_STEP: Final = 1e-6  # finite-difference step, in the fit's scaled units
 Z95: Final = 1.959963984540054
+Z99: Final = 2.5758293035489004
+FAST_VALVE_HZ: Final = 5.0
+"""A governed valve logged at least this often is not smoothed (``smoothed``)."""
 
 EXCITATION: Final[Mapping[str, str]] = {
     # what moves each term of eqs. (1)-(2) independently of the others (model.md)
@@ -134,17 +137,21 @@ def grid(
             out: FloatArray = pooled / np.maximum(per_bin, 1.0)
         return np.where(np.isfinite(out) & (out > 0), out, np.nan)
 
-    measures = VARIABLE[model.name]
     u = np.stack(
-        [_interpolated_means(
-            next(SIGNALS.index(s) for s in SIGNALS if s.endswith("_valve") and measures[s] == name),
-            signal, boiler, k, t_s, model_value, b, bins, t0, dt_s)
+        [_interpolated_means(_valve_signal(model, name), signal, boiler, k, t_s, model_value,
+                             b, bins, t0, dt_s)
          for name in model.inputs],
         axis=-1,
     )  # fmt: skip
     y = np.stack([mean_of(["drum_pressure"]), mean_of(["level_a", "level_b"])], axis=-1)
     noise = np.stack([noise_of(["drum_pressure"]), noise_of(["level_a", "level_b"])], axis=-1)
     return Voyage(tuple(boilers), t0, dt_s, u, y, counts, noise)
+
+
+def _valve_signal(model: Model, name: str) -> int:
+    """The index in SIGNALS of the valve that measures the model's input ``name``."""
+    measures = VARIABLE[model.name]
+    return next(i for i, s in enumerate(SIGNALS) if s.endswith("_valve") and measures[s] == name)
 
 
 def _interpolated_means(
@@ -220,16 +227,23 @@ def smoothed(voyage: Voyage, model: Model, width_s: float) -> Voyage:
     towards no effect of the valve at all (errors in variables). The model integrates
     its inputs (the level is an integrator, the pressure a lag of Ta1/k), so a centred
     mean over a few seconds leaves its prediction all but unchanged and cuts that error
-    by the square root of the samples averaged.
+    by the square root of the samples averaged. A valve logged at ``FAST_VALVE_HZ`` or
+    faster (its governor's rate) is left as it is: there the mean costs more than it
+    gains (10 Hz valves, 10 boilers of seed 9501: a3 off by 6.3 % smoothed, 1.1 % not;
+    Ta1 2.7 % and 0.9 %), since the fuel governor's answer to a steam-valve move is
+    smeared to before the move.
     """
     half = round(width_s / voyage.dt_s / 2)
     if half < 1:
         return voyage
     u = voyage.u.copy()
     kernel = np.ones(2 * half + 1)
+    rate = voyage.samples / max(voyage.bins * voyage.dt_s, voyage.dt_s)  # (b, signals) Hz
     for j, name in enumerate(model.inputs):
         if name not in model.default_measured:
             continue
+        if np.median(rate[:, _valve_signal(model, name)]) >= FAST_VALVE_HZ:
+            continue  # logged at the governor's rate: nothing to smooth away
         col = voyage.u[:, :, j]
         ok = np.isfinite(col)
         total = np.apply_along_axis(np.convolve, 1, np.where(ok, col, 0.0), kernel, "same")
@@ -355,9 +369,7 @@ def predictor(
     recursion run to its steady state (a fixed number of steps, so that it is a smooth
     function of the coefficients)."""
     lanes = next(iter(params.values())).shape[0]
-    d = discretize.discretize(
-        discretize.to_z_form(descriptor(model.definition, params, lanes)), dt_s
-    )
+    d = _discretized(discretize.to_z_form(descriptor(model.definition, params, lanes)), dt_s)
     n = d.Ad.shape[-1]
     if n != 2:
         raise CalibrationError(f"the predictor is written for two states, not {n}")
@@ -374,6 +386,47 @@ def predictor(
     S = np.empty((lanes, n, n))
     riccati(d.Ad, H, Q, Rm, N, RICCATI_STEPS, K, S)
     return Filter(d.Ad, d.Bd, H, D, K, S, R)
+
+
+def _discretized(c: discretize.ContinuousZ, dt_s: float) -> discretize.DiscreteZ:
+    """``discretize.discretize`` (the zero-order hold's augmented exponential) for every
+    lane by ``expm_taylor``: scipy's expm over thousands of 5 × 5 lanes took 74 of 130 s
+    of a fit (cProfile, 4 boilers of 1 h)."""
+    b, n, m = c.B.shape
+    M = np.zeros((b, n + m, n + m))
+    M[:, :n, :n] = c.A * dt_s
+    M[:, :n, n:] = c.B * dt_s
+    Phi = np.empty_like(M)
+    expm_taylor(M, Phi)
+    return discretize.DiscreteZ(Phi[:, :n, :n].copy(), Phi[:, :n, n:].copy(), c.J, dt_s)
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def expm_taylor(M: FloatArray, out: FloatArray) -> None:
+    """``out[i] = expm(M[i])`` for small matrices: scaled by 2^s to a norm under 1/2, the
+    Taylor series to 18 terms (a remainder under 1e-18 of the norm's 19th power / 19!),
+    squared back s times."""
+    L, k, _ = M.shape
+    for i in numba.prange(L):
+        norm = 0.0
+        for r in range(k):
+            row = 0.0
+            for c in range(k):
+                row += abs(M[i, r, c])
+            norm = max(norm, row)
+        s = 0
+        while norm > 0.5:
+            norm *= 0.5
+            s += 1
+        a = M[i] / (2.0**s)
+        term = np.eye(k)
+        total = np.eye(k)
+        for j in range(1, 19):
+            term = term @ a / j
+            total += term
+        for _ in range(s):
+            total = total @ total
+        out[i] = total
 
 
 @numba.njit(cache=True, nogil=True, parallel=True)
@@ -508,6 +561,8 @@ class Estimate:
     correlated_with: str = ""  # the other estimate it is most correlated with
     correlation: float = 0.0
     excitation: str = ""  # what would determine it (where undetermined)
+    halves: tuple[float, float] | None = None  # fitted on each half of the voyage
+    # (linearised about the whole voyage's fit; None in a flat direction)
 
 
 @dataclass(frozen=True)
@@ -552,6 +607,9 @@ class Options:
     """Blocks of the innovations taken as independent of each other in the intervals."""
     hold: tuple[str, ...] = ()
     """Coefficients held at their nominal values (not fitted, reported undetermined)."""
+    prior: float = 0.05
+    """How far a held coefficient may be off its nominal value (std, as a fraction of
+    it): its share in the free ones' intervals (``_held_spread``)."""
 
 
 @dataclass(frozen=True)
@@ -666,7 +724,7 @@ def _solve(prob: _Problem, theta0: FloatArray, free: np.ndarray, max_iter: int) 
         M[fixed] = 0.0
         M += np.einsum("bp,pq->bpq", fixed.astype(float), np.eye(p))
         g[fixed] = 0.0
-        step = -np.linalg.solve(M, g[..., None])[..., 0]
+        step = -_solve_each(M, g)
         step[done] = 0.0
         trial = theta + step
         r_new, _ = prob.residuals(trial, jacobian=False)
@@ -689,18 +747,103 @@ def _solve(prob: _Problem, theta0: FloatArray, free: np.ndarray, max_iter: int) 
     return theta
 
 
-def _covariance(j: FloatArray, r: FloatArray, block: int) -> FloatArray:
-    """The parameters' covariance per boiler (b, P, P): the sandwich
-    ``(JᵀJ)⁻¹·(Σ_w J_wᵀ·r_w·r_wᵀ·J_w)·(JᵀJ)⁻¹`` over blocks w of ``block`` bins, which
-    holds where the innovations are not white within a block (a model that is not
-    quite the boiler's, valves logged slower than they move), and is ``(JᵀJ)⁻¹·s²``
-    where they are. A parameter with a share in a flat direction of J gets an infinite
-    variance."""
+def _solve_each(M: FloatArray, g: FloatArray) -> FloatArray:
+    """``M⁻¹·g`` per boiler (b, P); a boiler whose M is singular or not finite (a trial
+    set that gave no valid filter) gets no step."""
+    ok = np.isfinite(M).all(axis=(1, 2)) & np.isfinite(g).all(axis=1)
+    out = np.zeros_like(g)
+    for i in np.flatnonzero(ok):
+        try:
+            out[i] = np.linalg.solve(M[i], g[i])
+        except np.linalg.LinAlgError:
+            out[i] = np.linalg.lstsq(M[i], g[i], rcond=None)[0]
+    return out
+
+
+def _held_spread(A: FloatArray, free: np.ndarray, prior: FloatArray) -> FloatArray:
+    """What the held quantities' own uncertainty adds to the free ones' covariance (P, P),
+    one boiler, ``A = JᵀJ``.
+
+    A coefficient held at its nominal value is not the boiler's: it is off by about
+    ``prior`` (as a fraction of nominal; the boilers' spread about the model), and the
+    free ones whose columns of J are like its own take up its error (a1 held, a2 and k
+    absorb a1's share of the pressure's balance). Linearised: the free ones move by
+    ``−(J_fᵀJ_f)⁻¹·J_fᵀ·J_h·δ_h``, so their covariance gains ``M·diag(prior²)·Mᵀ``,
+    ``M = (J_fᵀJ_f)⁻¹·J_fᵀ·J_h``."""
+    p = A.shape[0]
+    out = np.zeros((p, p))
+    h = ~free & (prior > 0)
+    if not free.any() or not h.any():
+        return out
+    m = np.linalg.pinv(A[np.ix_(free, free)], rcond=1e-12, hermitian=True) @ A[np.ix_(free, h)]
+    out[np.ix_(free, free)] = (m * prior[h] ** 2) @ m.T
+    return out
+
+
+def _narrowed(
+    A: FloatArray,
+    G: FloatArray,
+    free: np.ndarray,
+    judged: np.ndarray,
+    limit: FloatArray,
+    prior: FloatArray,
+) -> tuple[np.ndarray, FloatArray]:
+    """Per boiler, the free quantities the voyage determines and their covariance (b, P, P):
+    the widest (its 95 % half-width over its limit) is held, and the others' intervals,
+    with its uncertainty now in them (``_held_spread``), judged again, until every one
+    left is within its limit. One at a time, since holding one widens those like it (k
+    held, a2 takes up its error): holding every wide one at once held k and a2 together
+    where a2 alone was determined. Linearised about the fit with every one free (``A``,
+    ``G``: ``_scores``); no run of the predictor."""
+    b, p, _ = A.shape
+    out = free.copy()
+    cov = np.zeros((b, p, p))
+    for i in range(b):
+        f = out[i]
+        while True:
+            cov[i] = _cov_of(A[i], G[i], f) + _held_spread(A[i], f, prior)
+            with np.errstate(invalid="ignore"):
+                ratio = np.where(f & judged, Z95 * np.sqrt(np.diag(cov[i])) / limit, 0.0)
+            if not (ratio > 1.0).any():
+                break
+            f[int(np.argmax(np.nan_to_num(ratio, nan=np.inf)))] = False
+    return out, cov
+
+
+def _halves(j: FloatArray, r: FloatArray, block: int) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The fit on each half of the voyage, linearised about the whole voyage's optimum:
+    per boiler (b, P) the first half's estimate and the second's (in the fit's units, as
+    steps from the optimum) and the variance of their difference (the two halves'
+    sandwich covariances added; inf in a flat direction of either half).
+
+    One Gauss–Newton step on each half's rows (its innovations and half of the log-det
+    row), from the innovations of the whole voyage's filter: no run of its own. Where
+    the model is the boiler's, the two differ by their noise; a coefficient that takes
+    up something the model misses (a valve's lag, moves of a governor the log does not
+    see) takes up what each half has of it, and they differ by more."""
     b, rows, p = j.shape
-    _, sv, vt = np.linalg.svd(j, full_matrices=False)
-    tiny = sv <= sv[:, :1] * 1e-9
-    inv = np.where(tiny, 0.0, 1.0 / np.where(tiny, 1.0, sv) ** 2)
-    bread = np.einsum("bki,bk,bkj->bij", vt, inv, vt)
+    n = rows - 1
+    mid = (n // 4) * 2  # a whole number of bins (two rows each)
+    steps, var = [], np.zeros((b, p))
+    for lo, hi in ((0, mid), (mid, n)):
+        jh = np.concatenate([j[:, lo:hi], j[:, n:] / np.sqrt(2.0)], axis=1)
+        rh = np.concatenate([r[:, lo:hi], r[:, n:] / np.sqrt(2.0)], axis=1)
+        A, G = _scores(jh, rh, block)
+        step = np.zeros((b, p))
+        for i in range(b):
+            f = np.diag(A[i]) > 0
+            if f.any():
+                inv = np.linalg.pinv(A[i][np.ix_(f, f)], rcond=1e-12, hermitian=True)
+                step[i, f] = -inv @ G[i][:, f].sum(axis=0)
+            var[i] += np.diag(_cov_of(A[i], G[i], f))
+        steps.append(step)
+    return steps[0], steps[1], var
+
+
+def _scores(j: FloatArray, r: FloatArray, block: int) -> tuple[FloatArray, FloatArray]:
+    """``A = JᵀJ`` (b, P, P) and the scores ``G`` (b, W, P): ``J_wᵀ·r_w`` of each block w
+    of ``block`` bins, and the log-det row's own (the sandwich's meat is ``GᵀG``)."""
+    b, rows, p = j.shape
     n = rows - 1  # the innovations, two per bin; the last row is the log-det's
     per = 2 * block
     pad = (-n) % per
@@ -708,11 +851,33 @@ def _covariance(j: FloatArray, r: FloatArray, block: int) -> FloatArray:
     rb = np.concatenate([r[:, :n], np.zeros((b, pad))], axis=1).reshape(b, -1, per)
     g = np.einsum("bwrp,bwr->bwp", jb, rb)
     g = np.concatenate([g, (j[:, n:] * r[:, n:, None])], axis=1)
-    meat = np.einsum("bwp,bwq->bpq", g, g)
-    cov: FloatArray = bread @ meat @ bread
-    flat = np.einsum("bki,bk->bi", vt**2, tiny.astype(float)) > 1e-6
-    diag = np.einsum("bii->bi", cov)
-    diag[flat] = np.inf
+    A: FloatArray = np.swapaxes(j, 1, 2) @ j
+    return A, g
+
+
+def _cov_of(A: FloatArray, G: FloatArray, free: np.ndarray) -> FloatArray:
+    """One boiler's covariance of its free quantities (P, P): the sandwich
+    ``(JᵀJ)⁻¹·(Σ_w J_wᵀ·r_w·r_wᵀ·J_w)·(JᵀJ)⁻¹`` over blocks w (``_scores``), which holds
+    where the innovations are not white within a block (a model that is not quite the
+    boiler's, valves logged slower than they move), and is ``(JᵀJ)⁻¹·s²`` where they
+    are. A free one with a share in a flat direction of J (an eigenvalue of the
+    column-normalised JᵀJ under 1e-18 of the largest: a singular value under 1e-9) gets
+    an infinite variance; a held one's is infinite too."""
+    p = A.shape[0]
+    cov = np.zeros((p, p))
+    np.fill_diagonal(cov, np.inf)
+    f = free & (np.diag(A) > 0)
+    if not f.any():
+        return cov
+    d = np.sqrt(np.diag(A)[f])
+    w, V = np.linalg.eigh(A[np.ix_(f, f)] / np.outer(d, d))
+    tiny = w <= w.max() * 1e-18
+    bread = (V * np.where(tiny, 0.0, 1.0 / np.where(tiny, 1.0, w))) @ V.T / np.outer(d, d)
+    gf = G[:, f]
+    sub = bread @ (gf.T @ gf) @ bread
+    flat = (V**2 @ tiny.astype(float)) > 1e-6
+    sub[flat, flat] = np.inf
+    cov[np.ix_(f, f)] = sub
     return cov
 
 
@@ -765,6 +930,13 @@ def calibrate(
          *([np.inf] * len(NOISE))]
     )  # fmt: skip
     judged = np.arange(len(names)) < len(coefs) + 1
+    prior = np.array(
+        [*([options.prior] * len(coefs)), options.offset_tolerance / _OFFSET_SCALE,
+         *([0.0] * len(NOISE))]
+    )  # fmt: skip
+    block = max(1, round(options.block_s / v.dt_s))
+    halves: tuple[FloatArray, FloatArray, FloatArray] = (np.zeros(0),) * 3
+    split = np.zeros((b, len(names)), dtype=bool)  # held: the halves disagreed
     cov: FloatArray = np.zeros(0)
     j_all: FloatArray | None = None
     r: FloatArray = np.zeros(0)
@@ -774,10 +946,18 @@ def calibrate(
             theta = _solve(prob, theta, free, options.max_iter if attempt == 0 else 10)
         r, j_all = prob.residuals(theta, jacobian=True)
         assert j_all is not None
+        j_all, r = np.nan_to_num(j_all), np.nan_to_num(r)
         j = j_all * free[:, None, :]
-        cov = _covariance(j, np.nan_to_num(r), max(1, round(options.block_s / v.dt_s)))
-        sd = np.sqrt(np.einsum("bii->bi", cov))
-        determined = free & ((Z95 * sd <= limit) | ~judged)
+        A, G = _scores(j_all, r, block)  # held columns too: their spread (_held_spread)
+        narrow, cov = _narrowed(A, G, free, judged, limit, prior)
+        # the halves are judged once every free one is narrow (a half's fit with a
+        # coefficient in a flat direction free is no fit); a boiler with a wide one
+        # first holds it and fits again
+        halves = _halves(j * judged, r, block)
+        agree = np.abs(halves[0] - halves[1]) <= Z99 * np.sqrt(halves[2])
+        settled = (narrow == free).all(axis=1)
+        determined = np.where(settled[:, None], narrow & (agree | ~judged), narrow)
+        split |= free & ~determined & narrow
         if (determined == free).all() or attempt == 3:
             break
         # hold the undetermined at nominal (offset 0) and fit the others again
@@ -791,7 +971,8 @@ def calibrate(
         options,
         tuple(
             _boiler_fit(v.boilers[i], model, rating, names, scale, theta[i], cov[i], j_all[i],
-                        determined[i], r[i], prob.r[i], int(used[i]), options.hold)
+                        determined[i], r[i], prob.r[i], int(used[i]), options.hold,
+                        (theta[i] + halves[0][i], theta[i] + halves[1][i]), split[i])
             for i in range(b)
         ),
     )  # fmt: skip
@@ -829,6 +1010,8 @@ def _boiler_fit(
     noise: FloatArray,
     used: int,
     hold: tuple[str, ...],
+    halves: tuple[FloatArray, FloatArray],
+    split: np.ndarray,
 ) -> BoilerFit:
     nc = len(model.param_specs)
     units = {s.name: s.unit for s in model.param_specs} | {OFFSET: "bar"}
@@ -847,6 +1030,18 @@ def _boiler_fit(
         cands = [(abs(float(like[k])), k) for k in range(nc + 1) if k != i]
         c, k = max(cands)
         nominal = float(to_real[i]) if name != OFFSET else 0.0
+        half = (float(halves[0][i] * to_real[i]), float(halves[1][i] * to_real[i]))
+        if det:
+            why = ""
+        elif name in hold:
+            why = "held at nominal (hold)"
+        elif split[i]:
+            why = (
+                "the voyage's two halves disagree on it beyond their intervals: the model "
+                f"misses something it takes up; {EXCITATION.get(name, '')}"
+            )
+        else:
+            why = EXCITATION.get(name, "")
         out.append(
             Estimate(
                 name=name,
@@ -857,9 +1052,8 @@ def _boiler_fit(
                 determined=det,
                 correlated_with=names[k],
                 correlation=round(c, 3),
-                excitation=""
-                if det
-                else ("held at nominal (hold)" if name in hold else EXCITATION.get(name, "")),
+                excitation=why,
+                halves=half if all(np.isfinite(half)) else None,
             )
         )
     w = r[:-1].reshape(-1, 2)

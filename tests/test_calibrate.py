@@ -1,10 +1,12 @@
 """Calibration (twin_core/model/calibrate.py, services/calibrate.py, docs/calibrate.md):
 simulated boilers with known coefficients, fitted from their recorded voyage.
 
-Seeds 9401-9404 are used nowhere else. The fit recovers the coefficients it calls
-determined within its 95 % intervals; a voyage at constant load says which it cannot
-determine and what would; the command reads a real CSV and the real store a replay of
-that CSV writes, and its result goes back into ``replay --params``.
+Seeds 9401-9404 are used nowhere else (the intervals' method was tuned on 9501, judged
+on 9701 and 9101). The fit recovers the coefficients it calls determined within their
+95 % intervals; a held coefficient's spread widens the intervals of those like it, and
+two halves of a voyage that disagree undetermine a coefficient; a voyage at constant
+load says which it cannot determine and what would; the command reads a real CSV and
+the real store a replay of that CSV writes, and its result goes back into ``replay --params``.
 """
 
 from __future__ import annotations
@@ -36,11 +38,9 @@ def _fit(seed: int, seconds: float, **kw: object) -> tuple[cal.Calibration, dict
 def test_the_fit_recovers_most_of_each_boiler_s_departure_from_nominal() -> None:
     """The steady balances (k, a2, b1, b3) are determined, and for them the fit removes
     at least three quarters of each boiler's departure from the nominal value (its
-    truth is drawn ±5 % off nominal). The others it determines are not held to it: the
-    steam valve's rate terms (a3) come out a few % off (the valve's reading lags its
-    move by a plant step). Its 95 % intervals are narrower than its errors (the model
-    is not quite the plant: docs/calibrate.md, their coverage measured by
-    bench/calibrate.py), so they are not the bound here."""
+    truth is drawn ±5 % off nominal). Every coefficient it calls determined has its
+    truth inside its 95 % interval (their coverage over 50 boilers: docs/calibrate.md,
+    bench/calibrate.py)."""
     result, truth = _fit(9401, 2400.0, valve_hz=10.0)
     for i, fit in enumerate(result.fits):
         determined = {e.name: e for e in fit.estimates if e.determined and e.name in truth}

@@ -668,6 +668,11 @@ class _Problem:
             offset = np.zeros((cb * q, 2))
             offset[:, 0] = lanes[:, nc] * _OFFSET_SCALE
             e = np.empty((cb * q, self.u.shape[1], 2))
+            # a trial set too far gives no filter: run it on a harmless one, rejected below
+            bad = ~(np.isfinite(f.H).all(axis=(1, 2)) & np.isfinite(f.K).all(axis=(1, 2)))
+            if bad.any():
+                f = replace(f, H=np.where(bad[:, None, None], np.eye(2), f.H),
+                            K=np.where(bad[:, None, None], 0.0, f.K))  # fmt: skip
             lane_boiler = np.repeat(np.arange(cb), q)
             innovations(
                 f.Ad, f.Bd, f.H, f.D, f.K, offset, lane_boiler,
@@ -676,7 +681,7 @@ class _Problem:
             # whitened by S = L·Lᵀ: r = L⁻¹·e; a set that gives no valid filter (a trial
             # step too far) gives NaN, which the solver rejects
             det = np.linalg.det(f.S)
-            valid = np.isfinite(f.S).all(axis=(1, 2)) & (f.S[:, 0, 0] > 0) & (det > 0)
+            valid = ~bad & np.isfinite(f.S).all(axis=(1, 2)) & (f.S[:, 0, 0] > 0) & (det > 0)
             S = np.where(valid[:, None, None], f.S, np.eye(2))
             Lc = np.linalg.cholesky(S)
             w = np.empty_like(e)  # L⁻¹·e by forward substitution, L lower 2 × 2

@@ -76,8 +76,9 @@ def test_a_held_coefficient_s_uncertainty_widens_those_that_take_up_its_error() 
 
 def test_holding_the_widest_first_keeps_what_the_voyage_determines() -> None:
     """k and a2 are nearly one direction (only their ratio is well seen), b3 its own:
-    with all free, k and a2 are both wide. Holding the wider (k) makes a2's interval
-    take up k's prior spread: a2 is then judged with it, and b3 stays free throughout."""
+    with all free, k and a2 are both wide. Holding the wider of the pair makes the
+    other's interval take up its prior spread, and the other is judged with it (kept
+    within a 10 % tolerance, held within 5 %); b3 stays free throughout."""
     rng = np.random.default_rng(3)
     base = rng.normal(size=3000)
     j = np.stack([base, base + 0.01 * rng.normal(size=3000), rng.normal(size=3000)], axis=1)

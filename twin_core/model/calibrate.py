@@ -669,7 +669,9 @@ class _Problem:
             offset[:, 0] = lanes[:, nc] * _OFFSET_SCALE
             e = np.empty((cb * q, self.u.shape[1], 2))
             # a trial set too far gives no filter: run it on a harmless one, rejected below
-            bad = ~(np.isfinite(f.H).all(axis=(1, 2)) & np.isfinite(f.K).all(axis=(1, 2)))
+            bad: np.ndarray = ~np.asarray(
+                np.isfinite(f.H).all(axis=(1, 2)) & np.isfinite(f.K).all(axis=(1, 2))
+            )
             if bad.any():
                 f = replace(f, H=np.where(bad[:, None, None], np.eye(2), f.H),
                             K=np.where(bad[:, None, None], 0.0, f.K))  # fmt: skip

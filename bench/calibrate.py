@@ -2,6 +2,7 @@
 
     .venv/bin/python bench/calibrate.py            # 100 boilers, 2 h + 2 h; about 3 minutes
     .venv/bin/python bench/calibrate.py --quick    # 20 boilers, 30 min + 30 min
+    .venv/bin/python bench/calibrate.py --boilers 50 --hours 1 --seed 9701 --voyage-scale 0.25
 
 The simulator (services/sensors/service.py ``build``: every boiler's true coefficients
 ±5 % off nominal, the ``spread`` setting; a voyage's steam demand; 10 Hz pressure and
@@ -157,6 +158,8 @@ def main() -> int:
     parser.add_argument("--hours", type=float)
     parser.add_argument("--valve-hz", type=float, default=0.0, help="valves logged at this rate")
     parser.add_argument("--cache", type=Path, help="keep the simulated voyage in this .npz")
+    parser.add_argument("--seed", type=int, default=SEED, help=f"the fleet's seed ({SEED})")
+    parser.add_argument("--voyage-scale", type=float, default=1.0, help="the legs' durations ×")
     args = parser.parse_args()
     boilers = args.boilers or (20 if args.quick else 100)
     hours = args.hours or (0.5 if args.quick else 2.0)
@@ -164,12 +167,16 @@ def main() -> int:
     model = get_model("seed")
     started = time.perf_counter()
     rec = cached(
-        args.cache, lambda: voyage_samples(boilers, 2 * half, SEED, valve_hz=args.valve_hz)
+        args.cache,
+        lambda: voyage_samples(
+            boilers, 2 * half, args.seed, voyage_scale=args.voyage_scale, valve_hz=args.valve_hz
+        ),
     )
     logged = f"valves at {args.valve_hz:g} Hz" if args.valve_hz else "valves at 2 Hz"
     print(
         f"# Calibration: {boilers} boilers, {logged}, {hours:g} h voyage "
-        f"(+ {hours:g} h later), seed {SEED}; simulated in {time.perf_counter() - started:.0f} s; "
+        f"(+ {hours:g} h later), seed {args.seed}, voyage scale {args.voyage_scale:g}; "
+        f"simulated in {time.perf_counter() - started:.0f} s; "
         f"{os.cpu_count()} cores\n"
     )
     fit_voyage = to_voyage(rec.between(0.0, half))

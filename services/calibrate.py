@@ -66,11 +66,9 @@ def read_store(
             ).column("v")
         ]
         if not vessels:
-            runs = store.query("SELECT DISTINCT run::VARCHAR AS r FROM samples ORDER BY r").column(
-                "r"
-            )
-            known = ", ".join(r.as_py() for r in runs) or "none"
-            raise CalibrateError(f"{root}: no samples of run {run!r}; runs: {known}")
+            sql = "SELECT DISTINCT run::VARCHAR AS r FROM samples ORDER BY r"
+            runs = ", ".join(r.as_py() for r in store.query(sql).column("r")) or "none"
+            raise CalibrateError(f"{root}: no samples of run {run!r}; runs: {runs}")
         vessel = _one_vessel(vessel, vessels, f"{root} run {run}")
         table = store.query(
             "SELECT boiler::VARCHAR AS boiler, signal, t_s, value FROM samples "
@@ -264,6 +262,7 @@ def document(rec: Recorded, result: core.Calibration, voyage: core.Voyage) -> di
                     "determined": e.determined,
                     "correlated_with": e.correlated_with,
                     "correlation": e.correlation,
+                    "halves": list(e.halves) if e.halves is not None else None,
                     **({"excitation": e.excitation} if e.excitation else {}),
                 }
                 for e in fit.estimates
@@ -285,6 +284,7 @@ def document(rec: Recorded, result: core.Calibration, voyage: core.Voyage) -> di
             "dt_s": result.dt_s,
             "tolerance": o.tolerance,
             "offset_tolerance": o.offset_tolerance,
+            "prior": o.prior,
             "smooth_s": o.smooth_s,
             "burn_s": o.burn_s,
             "hold": list(o.hold),

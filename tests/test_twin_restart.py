@@ -54,7 +54,8 @@ FAULT_ALARMS = frozenset({"LT_A_BIAS", "STEAM_LEAK", "FEED_LOSS", "FUEL_LOSS"})
 @pytest.mark.timeout(300)
 def test_a_restarted_gateway_is_a_fresh_start_whose_warm_up_keeps_the_alarms() -> None:
     """The gateway restarted with the twin (a new epoch): no boiler resumes; during the
-    warm-up no alarm is raised or cleared but by a transmitter's own reading, and every
+    warm-up no alarm is raised or cleared but by a transmitter's own reading (or
+    suppressed by design while such an alarm is active: PRED_PAL while PAL is), and every
     fault's alarm is still active at its end."""
     at, gap = 90.0, 4.0
     _, (r,) = run(5, 40.0, ((at, gap),), WARMUP_S + 1.0, resume=False, new_epoch=True)
@@ -62,7 +63,9 @@ def test_a_restarted_gateway_is_a_fresh_start_whose_warm_up_keeps_the_alarms() -
     start = at + gap
     warm = [tr for t, tr in r.transitions if t < start + WARMUP_S]
     direct = {"LAL_A", "LALL_A", "LAL_B", "LALL_B", "PAH", "PAL"}
-    assert [tr for tr in warm if tr.alarm not in direct] == []
+    suppressed = {"PRED_PAH", "PRED_PAL"}  # by PAH and PAL (suppressed_by)
+    by_direct = [tr for tr in warm if tr.alarm in suppressed and tr.cause.endswith("suppress")]
+    assert [tr for tr in warm if tr.alarm not in direct and tr not in by_direct] == []
     assert {(b, a) for b, a in r.active_at_restart if a in FAULT_ALARMS} <= active(r.twin)
 
 

@@ -27,7 +27,7 @@ import csv
 import os
 import sys
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -44,7 +44,8 @@ from twin_core.model import calibrate as cal  # noqa: E402
 from twin_core.model.instruments import with_overrides  # noqa: E402
 from twin_core.model.models import get_model  # noqa: E402
 from twin_core.model.rating import SIGNALS, UNITS, Rating  # noqa: E402
-from twin_core.plant.onboard import fleet_step  # noqa: E402
+from twin_core.plant.faults import Fault  # noqa: E402
+from twin_core.plant.onboard import Fleet, FleetState, fleet_step  # noqa: E402
 from twin_core.plant.sensors import initial_sensor_state, make_bank  # noqa: E402
 
 SEED = 9101
@@ -89,23 +90,37 @@ def voyage_samples(
         bank = make_bank(with_overrides(fleet.bank.specs, rates))
         fleet = replace(fleet, bank=bank)
         plant = replace(plant, sensors=initial_sensor_state(bank, boilers, fleet.t0_s))
-    cols: dict[str, list[np.ndarray]] = {k: [] for k in ("t", "b", "j", "v")}
+    cols = logged(fleet, plant, noise, setup.faults, seconds)
+    return Recorded(
+        tuple(f"b{i + 1}" for i in range(boilers)),
+        cols["b"],
+        cols["j"],
+        np.round(cols["t"], 6),
+        np.round(cols["v"], 4),
+        {k: np.asarray(v).copy() for k, v in fleet.plant.params.items()},
+        fleet.rating,
+    )
+
+
+def logged(
+    fleet: Fleet,
+    plant: FleetState,
+    noise: np.random.Generator,
+    faults: Sequence[Fault],
+    seconds: float,
+) -> dict[str, np.ndarray]:
+    """``seconds`` of the fleet's samples as a logger keeps them: columns ``t`` [s],
+    ``b`` (boiler), ``j`` (signal index in SIGNALS), ``v`` (value), ``seq``."""
+    cols: dict[str, list[np.ndarray]] = {k: [] for k in ("t", "b", "j", "v", "seq")}
     for _ in range(round(seconds / fleet.dt_s)):
-        plant, s = fleet_step(fleet, plant, noise, setup.faults)
+        plant, s = fleet_step(fleet, plant, noise, faults)
         b, j = np.nonzero(s.emitted)
         cols["t"].append(np.full(len(b), s.t_s))
         cols["b"].append(b)
         cols["j"].append(j)
-        cols["v"].append(np.round(s.value[b, j], 4))
-    return Recorded(
-        tuple(f"b{i + 1}" for i in range(boilers)),
-        np.concatenate(cols["b"]),
-        np.concatenate(cols["j"]),
-        np.round(np.concatenate(cols["t"]), 6),
-        np.concatenate(cols["v"]),
-        {k: np.asarray(v).copy() for k, v in fleet.plant.params.items()},
-        fleet.rating,
-    )
+        cols["v"].append(s.value[b, j])
+        cols["seq"].append(s.seq[b, j])
+    return {k: np.concatenate(v) for k, v in cols.items()}
 
 
 def write_csv(rec: Recorded, path: Path, vessel: str = "aurora") -> int:

@@ -37,6 +37,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from bench.calibrate import logged  # noqa: E402
 from bench.diagnostics import (  # noqa: E402
     CASES,
     Case,
@@ -50,7 +51,7 @@ from twin_core.model import calibrate as cal  # noqa: E402
 from twin_core.model.instruments import default_rating  # noqa: E402
 from twin_core.model.models import get_model  # noqa: E402
 from twin_core.model.scenario import builtin  # noqa: E402
-from twin_core.plant.onboard import build_fleet, fleet_step, initial_fleet_state  # noqa: E402
+from twin_core.plant.onboard import build_fleet, initial_fleet_state  # noqa: E402
 from twin_core.plant.voyage import steam_schedule  # noqa: E402
 from twin_core.twin import diagnostics as dg  # noqa: E402
 from twin_core.twin.diagnostics.common import COLUMN  # noqa: E402
@@ -71,17 +72,9 @@ def record(boilers: int, seconds: float, seed: int, voyage_seed: int, scale: flo
     sc = builtin(SCENARIO)
     steam = steam_schedule(voyage_profile(voyage_seed, seconds, scale), sc.model)
     fleet = build_fleet(sc, boilers, np.random.default_rng(seed), steam=steam)
-    state, noise = initial_fleet_state(fleet), np.random.default_rng(voyage_seed + 1)
-    cols: dict[str, list[np.ndarray]] = {k: [] for k in "tbjv"}
-    for _ in range(round(seconds / fleet.dt_s)):
-        state, s = fleet_step(fleet, state, noise, ())
-        b, j = np.nonzero(s.emitted)
-        cols["t"].append(np.full(len(b), s.t_s))
-        cols["b"].append(b)
-        cols["j"].append(j)
-        cols["v"].append(s.value[b, j])
+    noise = np.random.default_rng(voyage_seed + 1)
+    cat = logged(fleet, initial_fleet_state(fleet), noise, (), seconds)
     names = tuple(f"b{i + 1}" for i in range(boilers))
-    cat = {k: np.concatenate(v) for k, v in cols.items()}
     return cal.grid(fleet.model, fleet.rating, names, cat["b"], cat["j"], cat["t"], cat["v"])
 
 

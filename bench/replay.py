@@ -36,40 +36,30 @@ import pyarrow.csv as pacsv
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from bench.calibrate import logged  # noqa: E402
 from services.sensors.service import build  # noqa: E402
 from services.sensors.settings import SensorSettings  # noqa: E402
 from services.twin.replay import Overrides, replay  # noqa: E402
 from twin_core.model.rating import SIGNALS, UNITS  # noqa: E402
-from twin_core.plant.onboard import fleet_step  # noqa: E402
 from twin_core.twin.fleet import FleetTwin, TwinConfig  # noqa: E402
 
 
 def voyage_csv(path: Path, boilers: int, seconds: float, seed: int = 5) -> int:
     """A simulated fleet's voyage as a data logger's CSV; the number of rows."""
     setup = build(SensorSettings(boilers=boilers, seed=seed))
-    fleet, plant, noise = setup.fleet, setup.state, setup.noise_rng
+    cols = logged(setup.fleet, setup.state, setup.noise_rng, setup.faults, seconds)
     names = [f"b{i + 1}" for i in range(boilers)]
-    cols: dict[str, list[np.ndarray]] = {k: [] for k in ("t_s", "b", "j", "value", "seq")}
-    for _ in range(int(seconds / fleet.dt_s)):
-        plant, s = fleet_step(fleet, plant, noise, setup.faults)
-        b, j = np.nonzero(s.emitted)
-        cols["t_s"].append(np.full(len(b), s.t_s))
-        cols["b"].append(b)
-        cols["j"].append(j)
-        cols["value"].append(np.round(s.value[b, j], 4))
-        cols["seq"].append(s.seq[b, j])
-    b = np.concatenate(cols["b"])
-    j = np.concatenate(cols["j"])
+    b, j = cols["b"], cols["j"]
     signals = [SIGNALS[k] for k in range(len(SIGNALS))]
     table = pa.table(
         {
-            "t_s": np.round(np.concatenate(cols["t_s"]), 6),
+            "t_s": np.round(cols["t"], 6),
             "vessel": pa.DictionaryArray.from_arrays(np.zeros(len(b), np.int32), ["aurora"]),
             "boiler": pa.DictionaryArray.from_arrays(b.astype(np.int32), names),
             "signal": pa.DictionaryArray.from_arrays(j.astype(np.int32), signals),
-            "value": np.concatenate(cols["value"]),
+            "value": np.round(cols["v"], 4),
             "unit": pa.DictionaryArray.from_arrays(j.astype(np.int32), [UNITS[s] for s in signals]),
-            "seq": np.concatenate(cols["seq"]),
+            "seq": cols["seq"],
         }
     )
     text = pa.string()

@@ -46,6 +46,13 @@ class WebDemo:
     left: list[int]
 
 
+def viewer_shot(url: str) -> Shot:
+    """The viewer at ``url`` in headless Chromium, b2's tab opened, its panels drawn."""
+    return screenshot(
+        url, wait_s=WAIT_S, clicks=(B2_TAB,), after_click_s=AFTER_CLICK_S, until=panels_hold_data
+    )
+
+
 @pytest.fixture(scope="module")
 def web_demo(tmp_path_factory: pytest.TempPathFactory) -> WebDemo:
     out = tmp_path_factory.mktemp("view")
@@ -56,13 +63,7 @@ def web_demo(tmp_path_factory: pytest.TempPathFactory) -> WebDemo:
         line = demo.wait_for("web viewer (offline), open: ", 60.0)
         url = line.split("open: ", 1)[1].strip()
         demo.wait_for("the run ended; the web viewer serves it", 150.0)
-        shot = screenshot(
-            url,
-            wait_s=WAIT_S,
-            clicks=(B2_TAB,),
-            after_click_s=AFTER_CLICK_S,
-            until=panels_hold_data,
-        )
+        shot = viewer_shot(url)
         (out / "demo-web.png").write_bytes(shot.png)
         status = demo.stop(signal.SIGINT)
     return WebDemo(rrd, shot, demo.output(), status, rerun_processes(grpc))
@@ -129,13 +130,7 @@ def test_view_serves_the_recording_offline_and_its_panels_hold_data(
     ) as view:
         url = view.wait_for(f"http://127.0.0.1:{port}/?url=", 60.0).strip()
         assert rerun_processes(grpc)
-        shot = screenshot(
-            url,
-            wait_s=WAIT_S,
-            clicks=(B2_TAB,),
-            after_click_s=AFTER_CLICK_S,
-            until=panels_hold_data,
-        )
+        shot = viewer_shot(url)
         (tmp_path / "view.png").write_bytes(shot.png)
         assert view.stop(signal.SIGTERM) == 0, view.output()
     assert "view: stopped (SIGTERM)" in view.output()

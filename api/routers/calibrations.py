@@ -14,6 +14,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from api.deps import BaseDep, EngineerAccess, MetricsDep, RunsDep, SettingsDep
 from api.errors import ApiError, responses
+from api.routers.scenarios import utc_time
 from api.runs import CalibrationJob, Run, RunState
 from twin_core.model.calibrate import Options
 
@@ -105,10 +106,6 @@ class CalibrationList(BaseModel):
     calibrations: list[CalibrationStatus]
 
 
-def _time(unix_s: float | None) -> datetime | None:
-    return None if unix_s is None else datetime.fromtimestamp(unix_s, UTC)
-
-
 def status_of(run: Run, prefix: str = "") -> CalibrationStatus:
     job = run.calibration
     if job is None:  # the manager's get() gives calibrations only
@@ -126,8 +123,8 @@ def status_of(run: Run, prefix: str = "") -> CalibrationStatus:
             hold=list(job.hold),
         ),
         created_at=datetime.fromtimestamp(run.created_unix_s, UTC),
-        started_at=_time(run.started_unix_s),
-        finished_at=_time(run.finished_unix_s),
+        started_at=utc_time(run.started_unix_s),
+        finished_at=utc_time(run.finished_unix_s),
         error=run.error,
         determined=figures.get("boilers"),
         notes=figures.get("notes", []),

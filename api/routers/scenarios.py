@@ -38,7 +38,8 @@ EXAMPLES = {
 }
 
 
-def _time(unix_s: float | None) -> datetime | None:
+def utc_time(unix_s: float | None) -> datetime | None:
+    """A Unix time as a UTC datetime (None stays None)."""
     return None if unix_s is None else datetime.fromtimestamp(unix_s, UTC)
 
 
@@ -55,8 +56,8 @@ def status_of(run: Run, prefix: str = "") -> RunStatus:
         state=run.state,
         progress=run.progress,
         created_at=datetime.fromtimestamp(run.created_unix_s, UTC),
-        started_at=_time(run.started_unix_s),
-        finished_at=_time(run.finished_unix_s),
+        started_at=utc_time(run.started_unix_s),
+        finished_at=utc_time(run.finished_unix_s),
         error=run.error,
         steps=s.n_steps,
         output_samples=s.n_steps // s.output_stride + 1,

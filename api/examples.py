@@ -21,18 +21,20 @@ STATE: dict[str, Any] = {
 }
 
 FORECAST: dict[str, Any] = {
-    "schema": "boiler-twin/forecast/1",
+    # the what-if of docs/api.md (steam valve 40 -> 80 % at 30 s), as the twin answers it
+    "schema": "boiler-twin/forecast/2",
     "issued_t_s": 47.4,
     "horizon_s": 60.0,
     "t_s": [47.4, 67.4, 87.4, 107.4],
     "coverage": 0.9,
     "assumption": "plan+governors",
+    "governor_step_s": 1.0,
     "signals": {
         "drum_level": {
             "unit": "mm",
-            "mean": [2.1, -82.7, 102.6, -165.4],
-            "lower": [1.5, -85.3, 95.5, -181.2],
-            "upper": [2.7, -80.1, 109.8, -149.5],
+            "mean": [2.67, -16.3, -33.5, -14.4],
+            "lower": [2.1, -19.0, -38.6, -21.9],
+            "upper": [3.2, -13.6, -28.4, -6.9],
         },
         "steam_valve": {
             "unit": "%",
@@ -41,16 +43,7 @@ FORECAST: dict[str, Any] = {
             "upper": [40.0, 40.0, 80.0, 80.0],
         },
     },
-    "crossings": [
-        {
-            "signal": "drum_level",
-            "limit": "level_low",
-            "threshold": -100.0,
-            "direction": "falling",
-            "t_s": 98.0,
-            "probability": 0.93,
-        }
-    ],
+    "crossings": [],
 }
 
 ALARM_EVENT: dict[str, Any] = {

@@ -282,7 +282,7 @@ def test_latest_state_comes_from_the_twins_publications_while_fresh(
 
 def test_latest_forecast_with_and_without_horizon(api: httpx.Client) -> None:
     default = api.get("/boilers/aurora/b1/forecast").json()
-    assert default["horizon_s"] == 600.0 and default["schema"] == "boiler-twin/forecast/1"
+    assert default["horizon_s"] == 600.0 and default["schema"] == "boiler-twin/forecast/2"
     short = api.get("/boilers/aurora/b2/forecast", params={"horizon_s": 300}).json()
     assert short["horizon_s"] == 300.0 and len(short["t_s"]) == 60
     both = api.get("/boilers/aurora/b2/forecast", params={"horizon_s": 300, "step_s": 60}).json()

@@ -229,7 +229,7 @@ def forecast(horizon_s: float = 600.0, step_s: float = 5.0, plan: bool = False) 
     mean = [1.0 + 0.001 * i for i in range(len(times))]
     return Forecast.model_validate(
         {
-            "schema": "boiler-twin/forecast/1",
+            "schema": "boiler-twin/forecast/2",
             "issued_t_s": issued,
             "horizon_s": horizon_s,
             "t_s": times,

@@ -8,7 +8,7 @@ import re
 import threading
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, ClassVar, Literal
+from typing import Any, ClassVar, Final, Literal
 
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -280,12 +280,58 @@ REASONS_FROM_PAYLOAD = set(Reason) - {Reason.INTERNAL, Reason.WRONG_ENCODING}
 
 
 def test_every_model_is_registered() -> None:
-    assert set(SCHEMAS.values()) == set(MESSAGES)
+    older = {old for model in SCHEMAS.values() for old in model.OLDER}
+    assert set(SCHEMAS.values()) == set(MESSAGES) | older
     for schema, model in SCHEMAS.items():
         name, version = split_schema(schema)
         assert name.startswith("boiler-twin/")
-        assert version == 1
+        assert version >= 1
         assert schema == model.SCHEMA
+        for old in model.OLDER:  # an earlier version of the same name, registered
+            assert old.schema_name() == name and old.schema_version() < version
+            assert SCHEMAS[old.SCHEMA] is old
+
+
+V1_FORECAST: Final = {
+    "schema": "boiler-twin/forecast/1",
+    "issued_t_s": 10.0,
+    "horizon_s": 5.0,
+    "t_s": [11.0, 12.0],
+    "assumption": "plan+governors",
+    "signals": {
+        "drum_level": {"unit": "mm", "mean": [1.0, 2.0], "lower": [0.0, 1.0], "upper": [2.0, 3.0]}
+    },
+}
+
+
+def test_a_forecast_of_version_1_is_read_as_version_2() -> None:
+    payload = json.dumps(V1_FORECAST).encode()
+    for got in (decode(payload, Forecast), decode_any(payload)):
+        assert type(got) is Forecast and got.schema_id == "boiler-twin/forecast/2"
+        assert got.assumption == "plan+governors" and got.signals["drum_level"].mean == [1.0, 2.0]
+        # what version 1 did not say is null, not a default that claims it
+        assert got.governor_step_s is None and got.demand_std_1min_pct is None
+        assert got.plan_source is None
+    assert json.loads(encode(decode(payload, Forecast)))["schema"] == "boiler-twin/forecast/2"
+
+
+@pytest.mark.parametrize(
+    ("changes", "reason", "field"),
+    [
+        ({"governor_step_s": 1.0}, Reason.UNKNOWN_FIELD, "governor_step_s"),  # a version 2 field
+        ({"assumption": "voyage_plan"}, Reason.INVALID_VALUE, "assumption"),
+        ({"t_s": [12.0, 11.0]}, Reason.INVALID_VALUE, None),
+        ({"horizon_s": -1.0}, Reason.OUT_OF_RANGE, "horizon_s"),
+    ],
+)
+def test_a_bad_forecast_of_version_1_is_rejected_by_name(
+    changes: dict[str, Any], reason: Reason, field: str | None
+) -> None:
+    payload = json.dumps({**V1_FORECAST, **changes}).encode()
+    for read in (lambda: decode(payload, Forecast), lambda: decode_any(payload)):
+        with pytest.raises(DecodeError) as info:
+            read()
+        assert info.value.reason is reason and info.value.field == field, str(info.value)
 
 
 # -- round trips ----------------------------------------------------------------------
@@ -571,7 +617,9 @@ def non_finite(d: dict[str, Any], m: type[BusModel], data: st.DataObject) -> tup
 
 
 def bump_version(d: dict[str, Any], m: type[BusModel], data: st.DataObject) -> tuple[bytes, Reason]:
-    d["schema"] = f"{m.schema_name()}/{data.draw(st.integers(2, 10**6))}"
+    known = {m.schema_version(), *(old.schema_version() for old in m.OLDER)}
+    version = data.draw(st.integers(1, 10**6).filter(lambda v: v not in known))
+    d["schema"] = f"{m.schema_name()}/{version}"
     return json.dumps(d).encode(), Reason.UNKNOWN_SCHEMA_VERSION
 
 
@@ -673,7 +721,8 @@ def test_the_examples_in_the_docs_decode() -> None:
         except ValueError:  # one document a line
             documents = [json.loads(line) for line in block.strip().splitlines()]
         decoded += [decode_any(json.dumps(d).encode()) for d in documents]
-    assert {type(m) for m in decoded} == set(SCHEMAS.values())
+    older = {old for model in SCHEMAS.values() for old in model.OLDER}
+    assert {type(m) for m in decoded} == set(SCHEMAS.values()) - older  # read as the newer
 
 
 # -- the gateway's identity (issue 13) ---------------------------------------------------

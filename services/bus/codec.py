@@ -105,6 +105,10 @@ def decode(
 ) -> T:
     """Decode ``payload`` as a message of ``expected_type``, or raise DecodeError."""
     doc = _load(payload, max_bytes)
+    schema = _schema_of(doc)
+    older = next((m for m in expected_type.OLDER if schema == m.SCHEMA), None)
+    if older is not None:  # an earlier version this reader still takes
+        return _upgraded(_validate(doc, older), expected_type)
     _check_schema(doc, expected_type)
     return _validate(doc, expected_type)
 
@@ -123,7 +127,25 @@ def decode_any(
                 Reason.UNKNOWN_SCHEMA_VERSION, f"unknown version of {name}: {schema!r}", "schema"
             )
         raise DecodeError(Reason.UNKNOWN_SCHEMA, f"unknown schema {schema!r}", "schema")
-    return _validate(doc, model)
+    newer = _NEWER.get(schema)
+    return _validate(doc, model) if newer is None else _upgraded(_validate(doc, model), newer)
+
+
+_NEWER: Final[dict[str, type[BusModel]]] = {
+    old.SCHEMA: new for new in SCHEMAS.values() for old in new.OLDER
+}
+"""Each earlier version's schema id and the model it is read as."""
+
+
+def _upgraded(old: BusModel, new: type[T]) -> T:
+    """An earlier version's message as ``new`` (its ``upgraded()``), or DecodeError."""
+    try:
+        out = old.upgraded()  # type: ignore[attr-defined]
+    except ValidationError as exc:
+        raise _from_validation(exc) from None
+    if not isinstance(out, new):
+        raise DecodeError(Reason.INTERNAL, f"{type(old).__name__} upgrades to {type(out).__name__}")
+    return out
 
 
 # -- stage 1: bytes to a JSON document ------------------------------------------------

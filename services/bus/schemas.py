@@ -177,6 +177,8 @@ class BusModel(_Part):
     """A top-level message; ``SCHEMA`` is the value of its ``schema`` field."""
 
     SCHEMA: ClassVar[str]
+    OLDER: ClassVar[tuple[type[BusModel], ...]] = ()
+    """Earlier versions this model reads, each with ``upgraded()`` to this model."""
     schema_id: str = Field(alias="schema", description="schema name and version")
 
     @classmethod
@@ -383,45 +385,13 @@ class LimitCrossing(_Part):
     )
 
 
-class Forecast(BusModel):
-    """The latest forecast; key ``.../twin/forecast``.
+class _ForecastBody(BusModel):
+    """What every version of the forecast has: times, bands, crossings."""
 
-    ``t_s`` are absolute sensor times in ``[issued_t_s, issued_t_s + horizon_s]``,
-    strictly increasing; every band has one value per time. ``coverage`` is the
-    probability the band is meant to hold the true value (e.g. 0.9).
-    """
-
-    SCHEMA: ClassVar[str] = "boiler-twin/forecast/1"
-    schema_id: Literal["boiler-twin/forecast/1"] = Field(
-        default="boiler-twin/forecast/1", alias="schema"
-    )
     issued_t_s: float
     horizon_s: float = Field(gt=0.0)
     t_s: list[float] = Field(min_length=1, max_length=100_000)
     coverage: float = Field(default=0.9, gt=0.0, lt=1.0)
-    assumption: Literal["governors", "plan", "plan+governors", "voyage_plan"] = Field(
-        default="governors",
-        description=(
-            "the future assumed: governors acting on the current demand, a what-if's plan"
-            " (with the governors), or the boiler's voyage plan setting the steam demand"
-            " with the governors acting on it (voyage_plan, plan_source names it)"
-        ),
-    )
-    plan_source: Text | None = Field(
-        default=None, description="the voyage plan's source, where assumption is voyage_plan"
-    )
-    demand_std_1min_pct: float | None = Field(
-        default=None,
-        ge=0.0,
-        description=(
-            "what the bands assume of the steam demand: the 1σ change of the steam valve over"
-            " one minute [% of travel], a random walk learned from the boiler; null: held"
-            " (or set by the plan)"
-        ),
-    )
-    governor_step_s: float = Field(
-        default=1.0, gt=0.0, description="the step the forecast's governors and plant run at [s]"
-    )
     signals: dict[Name, Band] = Field(min_length=1, max_length=64)
     crossings: list[LimitCrossing] = Field(default_factory=list, max_length=1000)
 
@@ -444,6 +414,70 @@ class Forecast(BusModel):
             if not self.issued_t_s - tol <= c.t_s <= end + tol:
                 raise ValueError(f"crossings[{i}].t_s lies outside the forecast horizon")
         return self
+
+
+class ForecastV1(_ForecastBody):
+    """The forecast as first published (``boiler-twin/forecast/1``), read from older twins
+    and recordings and upgraded to ``Forecast`` (``upgraded``); nothing here writes it."""
+
+    SCHEMA: ClassVar[str] = "boiler-twin/forecast/1"
+    schema_id: Literal["boiler-twin/forecast/1"] = Field(
+        default="boiler-twin/forecast/1", alias="schema"
+    )
+    assumption: Literal["governors", "plan", "plan+governors"] = "governors"
+
+    def upgraded(self) -> Forecast:
+        """The same forecast as a ``Forecast``: what version 1 did not say is null."""
+        doc = self.model_dump(by_alias=True)
+        return Forecast.model_validate(
+            {**doc, "schema": Forecast.SCHEMA, "governor_step_s": None}, strict=False
+        )
+
+
+class Forecast(_ForecastBody):
+    """The latest forecast; key ``.../twin/forecast``.
+
+    ``t_s`` are absolute sensor times in ``[issued_t_s, issued_t_s + horizon_s]``,
+    strictly increasing; every band has one value per time. ``coverage`` is the
+    probability the band is meant to hold the true value (e.g. 0.9). Version 2 adds
+    what the forecast assumes of the demand (``demand_std_1min_pct``, ``voyage_plan``
+    and ``plan_source``) and its own step (``governor_step_s``); a ``forecast/1`` is
+    read as a version 2 with those null (``ForecastV1.upgraded``).
+    """
+
+    SCHEMA: ClassVar[str] = "boiler-twin/forecast/2"
+    OLDER: ClassVar[tuple[type[BusModel], ...]] = (ForecastV1,)
+    schema_id: Literal["boiler-twin/forecast/2"] = Field(
+        default="boiler-twin/forecast/2", alias="schema"
+    )
+    assumption: Literal["governors", "plan", "plan+governors", "voyage_plan"] = Field(
+        default="governors",
+        description=(
+            "the future assumed: governors acting on the current demand, a what-if's plan"
+            " (with the governors), or the boiler's voyage plan setting the steam demand"
+            " with the governors acting on it (voyage_plan, plan_source names it)"
+        ),
+    )
+    plan_source: Text | None = Field(
+        default=None, description="the voyage plan's source, where assumption is voyage_plan"
+    )
+    demand_std_1min_pct: float | None = Field(
+        default=None,
+        ge=0.0,
+        description=(
+            "what the bands assume of the steam demand: the 1σ change of the steam valve over"
+            " one minute [% of travel], a random walk learned from the boiler; null: held"
+            " (or set by the plan)"
+        ),
+    )
+    governor_step_s: float | None = Field(
+        default=1.0,
+        gt=0.0,
+        description=(
+            "the step the forecast's governors and plant run at [s]; null: not stated (a"
+            " forecast/1, whose governors ran at its output step)"
+        ),
+    )
 
 
 # -- alarms --------------------------------------------------------------------------
@@ -785,6 +819,7 @@ SCHEMAS: Final[dict[str, type[BusModel]]] = _registry(
     SensorSample,
     SensorBatch,
     TwinState,
+    ForecastV1,
     Forecast,
     AlarmEvent,
     AlarmCommand,

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import json
 import tomllib
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, Literal
@@ -317,62 +317,112 @@ def to_toml(manifest: Manifest) -> str:
 # -- groups ---------------------------------------------------------------------------
 
 
+Coefficient = float | tuple[float, ...]
+"""A coefficient of a group: one value for every boiler, or one per boiler in order."""
+
+
 @dataclass(frozen=True)
 class Group:
-    """Boilers of one vessel that one core fleet serves: the same model, rating,
-    parameters, alarm set (and, for the simulator, the same scenario and spread)."""
+    """Boilers of one vessel that one core fleet serves: the same model, rating and
+    alarm set (and, for the simulator, the same scenario, spread and parameters). The
+    twin's groups take coefficients per boiler: ``params`` holds a tuple, one value per
+    boiler, for a coefficient the boilers differ in, and ``calibrated`` a tuple where
+    some of them are calibrated and some not."""
 
     vessel: str
     model: str
     rating: Rating
-    params: tuple[tuple[str, float], ...]
+    params: tuple[tuple[str, Coefficient], ...]
     alarms: str
     boilers: tuple[str, ...]
     scenario: str | None = None
     spread: float | None = None
     alarm_set: AlarmSet | None = field(default=None, compare=False)  # None: builtin
-    calibrated: bool = False  # the params were fitted to these boilers
+    calibrated: bool | tuple[bool, ...] = False  # the params were fitted to these boilers
 
     @property
     def label(self) -> str:
         return f"{self.vessel}:{self.model}[{','.join(self.boilers)}]"
 
+    def boiler_params(self, i: int) -> dict[str, float]:
+        """The coefficients the group gives its ``i``-th boiler."""
+        return {k: v[i] if isinstance(v, tuple) else v for k, v in self.params}
+
+    def boiler_overrides(self, i: int) -> dict[str, float]:
+        """The ``i``-th boiler's coefficients that differ from its model's nominal."""
+        nominal = get_model(self.model).param_set().values
+        return {k: v for k, v in self.boiler_params(i).items() if v != nominal.get(k)}
+
+    def boiler_calibrated(self, i: int) -> bool:
+        c = self.calibrated
+        return c[i] if isinstance(c, tuple) else c
+
+    def overrides_by_boiler(self) -> dict[str, dict[str, float]]:
+        """Each boiler's coefficients that differ from nominal; boilers with none left out."""
+        return {b: p for i, b in enumerate(self.boilers) if (p := self.boiler_overrides(i))}
+
+    def calibrated_boilers(self) -> list[str]:
+        return [b for i, b in enumerate(self.boilers) if self.boiler_calibrated(i)]
+
+
+def per_boiler(
+    model: str, sets: Sequence[Mapping[str, float]], calibrated: Sequence[bool]
+) -> tuple[tuple[tuple[str, Coefficient], ...], bool | tuple[bool, ...]]:
+    """One group's ``params`` and ``calibrated`` from each boiler's overrides of its
+    model's nominal coefficients and whether each is calibrated: a coefficient only
+    some boilers override takes the nominal value for the others."""
+    nominal = get_model(model).param_set().values
+    params: list[tuple[str, Coefficient]] = []
+    for name in sorted({k for s in sets for k in s}):
+        values = tuple(float(s.get(name, nominal[name])) for s in sets)
+        params.append((name, values[0] if len(set(values)) == 1 else values))
+    flags: bool | tuple[bool, ...] = (
+        calibrated[0] if len(set(calibrated)) == 1 else tuple(calibrated)
+    )
+    return tuple(params), flags
+
 
 def _groups(vessels: Iterable[VesselSpec], base: Path, with_sim: bool) -> list[Group]:
-    out: dict[tuple[Any, ...], list[str]] = {}
-    heads: dict[tuple[Any, ...], tuple[str, BoilerSpec]] = {}
+    """The simulator's groups split by parameters too (a scenario has one set); the
+    twin's take them per boiler (``per_boiler``)."""
+    out: dict[tuple[Any, ...], list[BoilerSpec]] = {}
     for v in vessels:
         for b in v.boilers:
-            sim = (b.sim.scenario, b.sim.spread) if with_sim else (None, None)
-            params = tuple(sorted(b.params.items()))
-            key = (v.name, b.model, b.full_rating(), params, b.alarms, sim, b.calibrated)
-            out.setdefault(key, []).append(b.name)
-            heads.setdefault(key, (v.name, b))
-    return [
-        Group(
-            vessel=key[0],
-            model=key[1],
-            rating=key[2],
-            params=key[3],
-            alarms=key[4],
-            boilers=tuple(names),
-            scenario=key[5][0],
-            spread=key[5][1],
-            alarm_set=None if key[4] == "builtin" else alarm_set(heads[key][1], base),
-            calibrated=key[6],
+            sim = (
+                (b.sim.scenario, b.sim.spread, tuple(sorted(b.params.items()))) if with_sim else ()
+            )
+            out.setdefault((v.name, b.model, b.full_rating(), b.alarms, sim), []).append(b)
+    groups = []
+    for (vessel, model, rating, alarms, sim), specs in out.items():
+        params, calibrated = per_boiler(
+            model, [b.params for b in specs], [b.calibrated for b in specs]
         )
-        for key, names in out.items()
-    ]
+        groups.append(
+            Group(
+                vessel=vessel,
+                model=model,
+                rating=rating,
+                params=params,
+                alarms=alarms,
+                boilers=tuple(b.name for b in specs),
+                scenario=sim[0] if sim else None,
+                spread=sim[1] if sim else None,
+                alarm_set=None if alarms == "builtin" else alarm_set(specs[0], base),
+                calibrated=calibrated,
+            )
+        )
+    return groups
 
 
 def twin_groups(vessels: Iterable[VesselSpec], base: Path) -> list[Group]:
-    """The core fleets the twin (and the API) run: by vessel, model, rating, parameters
-    and alarm set, in the order of their first boiler."""
+    """The core fleets the twin (and the API) run: by vessel, model, rating and alarm
+    set, in the order of their first boiler; coefficients and ``calibrated`` per boiler."""
     return _groups(vessels, base, with_sim=False)
 
 
 def sensor_groups(vessels: Iterable[VesselSpec], base: Path) -> list[Group]:
-    """The simulated fleets: the twin's groups, split further by scenario and spread."""
+    """The simulated fleets: the twin's groups, split further by scenario, spread and
+    parameters (each group's ``params`` one value for all its boilers)."""
     return _groups(vessels, base, with_sim=True)
 
 

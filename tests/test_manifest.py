@@ -21,6 +21,7 @@ from services.manifest import (
     twin_groups,
 )
 from twin_core.model.instruments import default_rating
+from twin_core.model.models import get_model
 from twin_core.twin.step import TwinConfig, twin_params
 
 REPO = Path(__file__).resolve().parents[1]
@@ -57,36 +58,47 @@ def test_a_good_manifest_and_its_groups(tmp_path: Path) -> None:
     assert rating.nominal_pressure_bar_g == default_rating("bell_astrom").nominal_pressure_bar_g
     groups = twin_groups(m.vessels, tmp_path)
     assert [(g.model, g.boilers) for g in groups] == [
-        ("seed", ("aux1",)),
-        ("seed", ("aux2",)),  # its own coefficients: a fleet of its own
+        ("seed", ("aux1", "aux2")),  # aux2's own coefficients, in the same core fleet
         ("bell_astrom", ("exhaust_gas",)),
     ]
-    assert groups[1].params == (("ta1", 45.0),)
-    assert len(sensor_groups(m.vessels, tmp_path)) == 3
+    nominal_ta1 = get_model("seed").param_set().values["ta1"]
+    assert groups[0].params == (("ta1", (nominal_ta1, 45.0)),)
+    assert groups[0].boiler_overrides(0) == {} and groups[0].boiler_overrides(1) == {"ta1": 45.0}
+    # the simulator's scenario has one coefficient set: its groups split by them
+    assert [g.boilers for g in sensor_groups(m.vessels, tmp_path)] == [
+        ("aux1",),
+        ("aux2",),
+        ("exhaust_gas",),
+    ]
 
 
 def test_a_group_builds_the_core_it_describes(tmp_path: Path) -> None:
     m = load(write(tmp_path, GOOD))
-    aux2, gas = twin_groups(m.vessels, tmp_path)[1:]
+    seed, gas = twin_groups(m.vessels, tmp_path)
     p = twin_params(1, TwinConfig(model=gas.model, rating=gas.rating))
     assert p.model.name == "bell_astrom" and p.rating.level_span_mm == 400.0
-    p2 = twin_params(1, TwinConfig(model="seed", coeffs=aux2.params))
-    nominal = twin_params(1, TwinConfig(model="seed"))
-    assert p2.fp.am.coeffs["ta1"][0] == 45.0 != nominal.fp.am.coeffs["ta1"][0]
-    assert not np.allclose(p2.fp.am.cz.A, nominal.fp.am.cz.A)  # the filter's own dynamics
+    p2 = twin_params(2, TwinConfig(model="seed", **group_config(seed)))
+    nominal = twin_params(2, TwinConfig(model="seed"))
+    ta1 = p2.fp.am.coeffs["ta1"]
+    assert (
+        ta1[1] == 45.0 != nominal.fp.am.coeffs["ta1"][1]
+        and ta1[0] == nominal.fp.am.coeffs["ta1"][0]
+    )
+    # aux1's filter dynamics are nominal, aux2's its own
+    assert np.allclose(p2.fp.am.cz.A[0], nominal.fp.am.cz.A[0])
+    assert not np.allclose(p2.fp.am.cz.A[1], nominal.fp.am.cz.A[1])
 
 
-def test_a_calibrated_boiler_is_its_own_group_and_its_diagnostics_start_from_its_model(
+def test_a_calibrated_boiler_shares_its_core_and_its_diagnostics_start_from_its_model(
     tmp_path: Path,
 ) -> None:
     text = GOOD.replace("params = {ta1 = 45.0}", "params = {ta1 = 45.0}\ncalibrated = true")
     text += '[[vessels.boilers]]\nname = "aux3"\nparams = {ta1 = 45.0}\n'
-    groups = twin_groups(load(write(tmp_path, text)).vessels, tmp_path)
-    fitted, other = (next(g for g in groups if b in g.boilers) for b in ("aux2", "aux3"))
-    assert fitted is not other and fitted.calibrated and not other.calibrated
-    cfg = TwinConfig(model="seed", **group_config(fitted))
-    assert twin_params(1, cfg).dp.calibrated.tolist() == [True]
-    assert twin_params(1, TwinConfig(model="seed", **group_config(other))).dp.calibrated == [False]
+    seed = twin_groups(load(write(tmp_path, text)).vessels, tmp_path)[0]
+    assert seed.boilers == ("aux1", "aux2", "aux3")
+    assert seed.calibrated == (False, True, False) and seed.calibrated_boilers() == ["aux2"]
+    cfg = TwinConfig(model="seed", **group_config(seed))
+    assert twin_params(3, cfg).dp.calibrated.tolist() == [False, True, False]
     with pytest.raises(ManifestError, match="calibrated: no params"):
         load(write(tmp_path, GOOD.replace('name = "aux1"', 'name = "aux1"\ncalibrated = true')))
 

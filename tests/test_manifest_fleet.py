@@ -41,7 +41,7 @@ def fleet(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Fleet]:
     of_aurora = ("--manifest", str(manifest), "--vessel", "aurora")
     journal = str(tmp / "journal.sqlite")
     with BoilerTwin("twin", *of_aurora, "--listen", ep, "--journal", journal, *QUIET) as twin:
-        twin.wait_for("twin: ready: serving 3 boilers in 3 groups", timeout_s=90.0)
+        twin.wait_for("twin: ready: serving 3 boilers in 2 groups", timeout_s=90.0)
         with (
             ApiServer(
                 "--connect", ep, "--manifest", str(manifest), "--vessel", "aurora", key=KEY

@@ -126,8 +126,11 @@ def test_a_calibrations_sets_apply_per_boiler(demo: Path, tmp_path: Path) -> Non
     doc = {"schema": "boiler-twin/calibration/1", "boilers": {"b2": {"params": {"k": 0.6}}}}
     calibration.write_text(json.dumps(doc))
     summary = replay(demo, tmp_path / "r", overrides=Overrides(params=calibration))
-    assert [g.label for g in summary.groups] == ["aurora:seed[b1]", "aurora:seed[b2]"]
-    assert [g.calibrated for g in summary.groups] == [False, True]  # b2's were fitted
+    # one core fleet still, b2's coefficients its own and fitted to it
+    assert [g.label for g in summary.groups] == ["aurora:seed[b1,b2]"]
+    assert summary.groups[0].calibrated == ["b2"]
+    assert summary.groups[0].coefficients == {"b2": {"k": 0.6}}
+    assert "b2 coefficients (calibrated): k 0.6" in summary.to_text()
     live = _states(demo, "twin")
     again = _states(tmp_path / "r" / "store", "replay")
     b1, b2 = live["boiler"] == "b1", live["boiler"] == "b2"

@@ -81,8 +81,11 @@ UNBOUNDED_VOYAGE_S = 7 * 24 * 3600.0
 """Voyage generated for a run without a duration (times voyage_scale); then it holds."""
 
 
-def _log(message: str) -> None:
-    print(f"sensors: {message}", file=sys.stderr, flush=True)
+def _log(message: str, out: TextIO | None = None) -> None:
+    """One line, written whole (the groups' threads log side by side)."""
+    stream = sys.stderr if out is None else out
+    stream.write(f"sensors: {message}\n")
+    stream.flush()
 
 
 # -- building the fleet from the settings --------------------------------------------
@@ -111,7 +114,8 @@ def build(settings: SensorSettings, group: Group | None = None) -> Setup:
                 f"{group.label}: scenario {scenario.name!r} runs {scenario.model}, "
                 f"not {group.model}"
             )
-        scenario = scenario.model_copy(update={"params": {**scenario.params, **dict(group.params)}})
+        params = group.boiler_params(0)  # a simulator's group has one set (sensor_groups)
+        scenario = scenario.model_copy(update={"params": {**scenario.params, **params}})
     params_seq, noise_seq, voyage_seq = np.random.SeedSequence(settings.seed).spawn(3)
     steam = None
     if settings.demand_source == "voyage":
@@ -623,7 +627,7 @@ def main(
                 f"publishing {settings.publish} on {keys.sensors(vessel=settings.vessel)} "
                 f"at speed {settings.speed:g} as {identity.source} epoch {identity.epoch}"
             )
-            print(f"sensors: {message}", flush=True)
+            _log(message, sys.stdout)
             if ready is not None:
                 ready(message)
             hearing = _Hearing(session, config, settings, keys, sinks, summary)

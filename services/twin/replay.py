@@ -51,7 +51,13 @@ from pydantic import ValidationError
 
 from dashboards.live import RunInfo, TwinRecorder
 from services.bus import BoilerId, KeySpace
-from services.manifest import ALL_BOILERS, Group, ManifestError, coefficient_sets
+from services.manifest import (
+    ALL_BOILERS,
+    Group,
+    ManifestError,
+    coefficient_sets,
+    per_boiler,
+)
 from services.store import VoyageStore, new_run_id
 from services.store.twin import TwinStore
 from services.twin import replay_csv
@@ -116,8 +122,10 @@ class GroupResult:
     forecasts: int = 0
     transitions: int = 0
     sensor_time_s: float = 0.0
-    coefficients: dict[str, float] = field(default_factory=dict)  # the group's overrides
-    calibrated: bool = False  # fitted to its boilers: the diagnostics start from them
+    # each boiler's overrides of nominal (boilers without any left out), and the boilers
+    # whose sets were fitted to them (calibrated: their diagnostics start from them)
+    coefficients: dict[str, dict[str, float]] = field(default_factory=dict)
+    calibrated: list[str] = field(default_factory=list)
     refused: dict[str, int] = field(default_factory=dict)  # the aligner's rejections
     gated: int = 0  # samples the filter's innovation gate left out
     unusable: int = 0  # samples of no usable value (bad quality, range end)
@@ -165,10 +173,10 @@ class ReplaySummary:
                 f"  {g.label}: {g.samples} samples in {g.batches} offers, {g.rounds} rounds, "
                 f"{g.forecasts} forecasts, {g.transitions} alarm transitions"
             )
-            if g.coefficients:
-                text = ", ".join(f"{k} {v:.4g}" for k, v in g.coefficients.items())
-                how = "calibrated" if g.calibrated else "overrides of nominal"
-                lines.append(f"    coefficients ({how}): {text}")
+            for b, coeffs in g.coefficients.items():
+                text = ", ".join(f"{k} {v:.4g}" for k, v in coeffs.items())
+                how = "calibrated" if b in g.calibrated else "overrides of nominal"
+                lines.append(f"    {b} coefficients ({how}): {text}")
             refused = ", ".join(f"{n} {k}" for k, n in sorted(g.refused.items()))
             lines.append(
                 f"    refused by the aligner: {refused or 'none'}; unusable values "
@@ -342,8 +350,8 @@ def replay_groups(settings: TwinSettings, o: Overrides) -> list[Group]:
 
 def _with_params(groups: list[Group], path: Path) -> list[Group]:
     """The groups with ``path``'s coefficients (services.manifest.coefficient_sets): one
-    set for all, or a calibration's set per boiler, which splits a group into boilers of
-    the same set, calibrated (a boiler the file does not name keeps its group's)."""
+    set for all, or a calibration's set per boiler, those boilers calibrated (a boiler
+    the file does not name keeps its own); each group stays one core fleet."""
     try:
         sets = coefficient_sets(path)
     except ManifestError as err:
@@ -351,20 +359,18 @@ def _with_params(groups: list[Group], path: Path) -> list[Group]:
     out: list[Group] = []
     for g in groups:
         model = get_model(g.model)
-        by: dict[tuple[tuple[tuple[str, float], ...], bool], list[str]] = {}
-        for b in g.boilers:
+        mine, fitted = [], []
+        for i, b in enumerate(g.boilers):
             name = next((n for n in (f"{g.vessel}/{b}", b) if n in sets), None)
             given = sets.get(ALL_BOILERS, sets.get(name or "", {}))
             try:
                 model.param_set().with_overrides(given, model.param_specs)
             except (KeyError, ValueError) as err:
                 raise ReplayError(f"--params {path}: boiler {b}: {err}") from None
-            key = tuple(sorted({**dict(g.params), **given}.items()))
-            by.setdefault((key, g.calibrated or name is not None), []).append(b)
-        out += [
-            replace(g, params=key, calibrated=fitted, boilers=tuple(bs))
-            for (key, fitted), bs in by.items()
-        ]
+            mine.append({**g.boiler_params(i), **given})
+            fitted.append(g.boiler_calibrated(i) or name is not None)
+        params, calibrated = per_boiler(g.model, mine, fitted)
+        out.append(replace(g, params=params, calibrated=calibrated))
     known = {b for g in groups for b in g.boilers} | {
         f"{g.vessel}/{b}" for g in groups for b in g.boilers
     }
@@ -424,8 +430,8 @@ class GroupReplay:
         self.result = GroupResult(
             group.label,
             len(self.boilers),
-            coefficients=dict(group.params),
-            calibrated=group.calibrated,
+            coefficients=group.overrides_by_boiler(),
+            calibrated=group.calibrated_boilers(),
         )
         self.source_names: dict[int, str] = {0: ""}  # the aligner's codes, as read
 

@@ -17,7 +17,10 @@ if TYPE_CHECKING:  # types only: pacing logs through this module and needs neith
 
 
 def log(message: str, out: TextIO = sys.stderr) -> None:
-    print(f"twin: {message}", file=out, flush=True)
+    """One line, written whole: the groups' threads log side by side (print writes the
+    text and its newline apart, so two threads' lines could run into one)."""
+    out.write(f"twin: {message}\n")
+    out.flush()
 
 
 @dataclass

@@ -38,8 +38,8 @@ def params_of(twin: FleetTwin, group: Group | None) -> dict[str, Any]:
         "units": {n: twin.model.units.get(n, "1") for n in e.names},
     }
     if group is not None:
-        out["coefficients"] = dict(group.params)
-        out["calibrated"] = group.calibrated
+        out["coefficients"] = group.overrides_by_boiler()
+        out["calibrated"] = group.calibrated_boilers()
         out["rating"] = asdict(group.rating) if is_dataclass(group.rating) else str(group.rating)
         out["alarms"] = group.alarms
         out["boilers"] = list(group.boilers)

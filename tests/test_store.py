@@ -360,7 +360,8 @@ def test_files_are_compacted_as_they_accumulate_and_a_day_over_into_one(tmp_path
 
 def test_a_fleets_store_ashore_holds_what_its_twin_kept_aboard(tmp_path: Path) -> None:
     """``twin``, ``sensors`` and ``recorder --store`` as processes over zenoh, on a
-    manifest of three groups (two models): the twin's groups write one run; the recorder
+    manifest of two models (the simulator's three groups, the twin's two: aux2's own
+    coefficients share aux1's core fleet): the twin's groups write one run; the recorder
     ashore keeps every state and alarm transition the twin kept, and its forecasts."""
     manifest = tmp_path / "fleet.toml"
     manifest.write_text(GOOD)
@@ -369,7 +370,7 @@ def test_a_fleets_store_ashore_holds_what_its_twin_kept_aboard(tmp_path: Path) -
     of_aurora = ("--manifest", str(manifest), "--vessel", "aurora", "--status-every", "0")
     twin_args = ("--listen", ep, "--journal", str(tmp_path / "j.sqlite"), "--store", str(aboard))
     with BoilerTwin("twin", *of_aurora, *twin_args) as twin:
-        twin.wait_for("twin: ready: serving 3 boilers in 3 groups", timeout_s=90.0)
+        twin.wait_for("twin: ready: serving 3 boilers in 2 groups", timeout_s=90.0)
         rec_args = ("--connect", ep, "--out", str(tmp_path / "rec"), "--store", str(ashore))
         with BoilerTwin("recorder", *rec_args, "--status-every", "0") as recorder:
             recorder.wait_for("recorder: ready", timeout_s=30.0)
@@ -382,7 +383,7 @@ def test_a_fleets_store_ashore_holds_what_its_twin_kept_aboard(tmp_path: Path) -
             assert recorder.stop() == 0, recorder.output()
     a, b = VoyageStore(aboard), VoyageStore(ashore)
     runs = a.query("SELECT run, role FROM runs ORDER BY role").to_pylist()
-    assert [r["role"] for r in runs] == ["sensors"] * 3 + ["twin"] * 3  # a writer per group
+    assert [r["role"] for r in runs] == ["sensors"] * 3 + ["twin"] * 2  # a writer per group
     for role in ("sensors", "twin"):  # the groups' one run
         assert len({r["run"] for r in runs if r["role"] == role}) == 1
     states = "SELECT boiler, t_s, model, drum_pressure, drum_pressure_std FROM states"

@@ -17,11 +17,12 @@ vectorized fleet per group; the groups are the shell's concern.
 from __future__ import annotations
 
 import json
+import math
 import tomllib
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal, TypeVar
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
 
@@ -119,6 +120,14 @@ class BoilerSpec(_Strict):
         default=False,
         description="the params were fitted to this boiler (boiler-twin calibrate): its "
         "diagnostics start from them (docs/calibrate.md#calibrated-diagnostics)",
+    )
+    pressure_offset_bar: float = Field(
+        default=0.0,
+        ge=-5.0,
+        le=5.0,
+        allow_inf_nan=False,
+        description="the drum-pressure transmitter's known offset, measured = true + offset "
+        "[bar] (a calibration's offsets.drum_pressure_bar): the twin takes it off every reading",
     )
     alarms: str = Field(
         default="builtin",
@@ -339,6 +348,7 @@ class Group:
     spread: float | None = None
     alarm_set: AlarmSet | None = field(default=None, compare=False)  # None: builtin
     calibrated: bool | tuple[bool, ...] = False  # the params were fitted to these boilers
+    pressure_offset_bar: float | tuple[float, ...] = 0.0  # known transmitter offsets
 
     @property
     def label(self) -> str:
@@ -353,6 +363,10 @@ class Group:
         nominal = get_model(self.model).param_set().values
         return {k: v for k, v in self.boiler_params(i).items() if v != nominal.get(k)}
 
+    def boiler_pressure_offset(self, i: int) -> float:
+        o = self.pressure_offset_bar
+        return o[i] if isinstance(o, tuple) else o
+
     def boiler_calibrated(self, i: int) -> bool:
         c = self.calibrated
         return c[i] if isinstance(c, tuple) else c
@@ -365,6 +379,14 @@ class Group:
         return [b for i, b in enumerate(self.boilers) if self.boiler_calibrated(i)]
 
 
+V = TypeVar("V", float, bool)
+
+
+def one_or_each(values: Sequence[V]) -> V | tuple[V, ...]:
+    """One value where every boiler has it, else the boilers' values in order."""
+    return values[0] if len(set(values)) == 1 else tuple(values)
+
+
 def per_boiler(
     model: str, sets: Sequence[Mapping[str, float]], calibrated: Sequence[bool]
 ) -> tuple[tuple[tuple[str, Coefficient], ...], bool | tuple[bool, ...]]:
@@ -372,14 +394,11 @@ def per_boiler(
     model's nominal coefficients and whether each is calibrated: a coefficient only
     some boilers override takes the nominal value for the others."""
     nominal = get_model(model).param_set().values
-    params: list[tuple[str, Coefficient]] = []
-    for name in sorted({k for s in sets for k in s}):
-        values = tuple(float(s.get(name, nominal[name])) for s in sets)
-        params.append((name, values[0] if len(set(values)) == 1 else values))
-    flags: bool | tuple[bool, ...] = (
-        calibrated[0] if len(set(calibrated)) == 1 else tuple(calibrated)
+    params = tuple(
+        (name, one_or_each([float(s.get(name, nominal[name])) for s in sets]))
+        for name in sorted({k for s in sets for k in s})
     )
-    return tuple(params), flags
+    return params, one_or_each(list(calibrated))
 
 
 def _groups(vessels: Iterable[VesselSpec], base: Path, with_sim: bool) -> list[Group]:
@@ -409,6 +428,7 @@ def _groups(vessels: Iterable[VesselSpec], base: Path, with_sim: bool) -> list[G
                 spread=sim[1] if sim else None,
                 alarm_set=None if alarms == "builtin" else alarm_set(specs[0], base),
                 calibrated=calibrated,
+                pressure_offset_bar=one_or_each([b.pressure_offset_bar for b in specs]),
             )
         )
     return groups
@@ -445,17 +465,21 @@ ALL_BOILERS = "*"
 """The key of ``coefficient_sets`` for one set that every boiler takes."""
 
 
+def _json_file(path: Path, flag: str) -> Any:
+    try:
+        return json.loads(path.read_text())
+    except OSError as err:
+        raise ManifestError(f"{flag} {path}: {err.strerror or err}") from None
+    except ValueError as err:
+        raise ManifestError(f"{flag} {path}: not JSON: {err}") from None
+
+
 def coefficient_sets(path: Path, flag: str = "--params") -> dict[str, dict[str, float]]:
     """Coefficient overrides from a file: ``{"k": 0.9}`` or ``{"params": {...}}`` (one set
     for every boiler: key ``ALL_BOILERS``), or a calibration's result (``{"boilers":
     {"b1": {"params": {...}}, ...}}``: a set per boiler, keyed by its name or
     ``vessel/boiler``; docs/calibrate.md). ManifestError naming ``flag`` and the file."""
-    try:
-        doc: Any = json.loads(path.read_text())
-    except OSError as err:
-        raise ManifestError(f"{flag} {path}: {err.strerror or err}") from None
-    except ValueError as err:
-        raise ManifestError(f"{flag} {path}: not JSON: {err}") from None
+    doc = _json_file(path, flag)
 
     def numbers(d: Any, where: str) -> dict[str, float]:
         d = d.get("params", d) if isinstance(d, dict) else d
@@ -472,6 +496,74 @@ def coefficient_sets(path: Path, flag: str = "--params") -> dict[str, dict[str, 
     return {ALL_BOILERS: numbers(doc, "")}
 
 
+def pressure_offsets(path: Path, flag: str = "--params") -> dict[str, float]:
+    """A calibration result's determined pressure offsets [bar] by boiler (its
+    ``boilers.NAME.offsets.drum_pressure_bar``); none for a file of coefficients only."""
+    doc = _json_file(path, flag)
+    boilers = doc.get("boilers") if isinstance(doc, dict) else None
+    out: dict[str, float] = {}
+    for b, d in (boilers or {}).items() if isinstance(boilers, dict) else ():
+        offsets = d.get("offsets", {}) if isinstance(d, dict) else {}
+        x = offsets.get("drum_pressure_bar") if isinstance(offsets, dict) else None
+        if x is None:
+            continue
+        if isinstance(x, bool) or not isinstance(x, int | float) or not math.isfinite(x):
+            raise ManifestError(
+                f"{flag} {path}: boilers.{b}.offsets.drum_pressure_bar: not a number: {x!r}"
+            )
+        out[str(b)] = float(x)
+    return out
+
+
+def with_calibration(manifest: Manifest, path: Path) -> tuple[Manifest, list[str]]:
+    """The manifest with a calibration result's boilers (``boilers.NAME``, keyed by name
+    or ``vessel/boiler``) given their fitted ``params``, ``calibrated = true`` and the
+    fitted pressure offset (0 where not determined); and a line per boiler changed."""
+    flag = "calibration"
+    doc = _json_file(path, flag)
+    if not isinstance(doc, dict) or doc.get("schema") != "boiler-twin/calibration/1":
+        raise ManifestError(
+            f"{flag} {path}: not a calibration result (schema boiler-twin/calibration/1)"
+        )
+    sets, offsets = coefficient_sets(path, flag), pressure_offsets(path, flag)
+    vessel, model = doc.get("vessel"), doc.get("model")
+    lines: list[str] = []
+    seen: set[str] = set()
+    vessels = []
+    for v in manifest.vessels:
+        boilers = []
+        for b in v.boilers:
+            key = next((k for k in (f"{v.name}/{b.name}", b.name) if k in sets), None)
+            if key is None or (key == b.name and vessel not in (None, v.name)):
+                boilers.append(b)
+                continue
+            if model is not None and model != b.model:
+                raise ManifestError(
+                    f"{flag} {path}: boiler {key} was calibrated on {model}, the manifest's "
+                    f"{v.name}/{b.name} runs {b.model}"
+                )
+            seen.add(key)
+            offset = offsets.get(key, 0.0)
+            update = {"params": sets[key], "calibrated": True, "pressure_offset_bar": offset}
+            try:
+                boilers.append(BoilerSpec.model_validate({**b.model_dump(), **update}))
+            except ValidationError as err:
+                first = err.errors(include_url=False)[0]
+                where = ".".join(map(str, first["loc"]))
+                raise ManifestError(
+                    f"{flag} {path}: boiler {key}: {where}: {first['msg']}"
+                ) from None
+            shown = ", ".join(f"{k} {x:.4g}" for k, x in sorted(sets[key].items()))
+            lines.append(
+                f"{v.name}/{b.name}: calibrated: {shown}; pressure offset {offset:+.3f} bar"
+            )
+        vessels.append(v.model_copy(update={"boilers": boilers}))
+    unknown = sorted(set(sets) - seen)
+    if unknown:
+        raise ManifestError(f"{flag} {path}: boiler {unknown[0]} is not in the manifest")
+    return manifest.model_copy(update={"vessels": vessels}), lines
+
+
 def group_config(group: Group) -> dict[str, Any]:
     """What a group adds to the twin's core config (twin_core.twin.step.TwinConfig)."""
     return {
@@ -479,4 +571,5 @@ def group_config(group: Group) -> dict[str, Any]:
         "coeffs": group.params,
         "alarm_set": group.alarm_set,
         "calibrated": group.calibrated,
+        "pressure_offset_bar": group.pressure_offset_bar,
     }

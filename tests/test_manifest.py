@@ -226,3 +226,75 @@ def test_every_service_names_a_bad_manifest_and_exits_2(
     bad = write(tmp_path, GOOD.replace('model = "bell_astrom"', 'model = "steam"'))
     assert cli([command, "--manifest", str(bad)]) == 2
     assert "vessel aurora, boiler exhaust_gas, model:" in capsys.readouterr().err
+
+
+def test_a_calibration_is_written_into_a_manifest(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    base = tmp_path / "m.toml"
+    assert cli(["manifest", "write", "--boilers", "3", "--out", str(base)]) == 0
+    result = tmp_path / "r.json"
+    fits = {
+        "b2": {"params": {"k": 0.52, "a2": 0.75}, "offsets": {"drum_pressure_bar": 0.12}},
+        "aurora/b3": {"params": {"k": 0.49}, "offsets": {}},
+    }
+    doc = {
+        "schema": "boiler-twin/calibration/1",
+        "model": "seed",
+        "vessel": "aurora",
+        "boilers": fits,
+    }
+    result.write_text(json.dumps(doc))
+    out = tmp_path / "fitted.toml"
+    code = cli(["manifest", "calibrate", str(base), "--result", str(result), "--out", str(out)])
+    assert code == 0
+    printed = capsys.readouterr().out
+    assert "aurora/b2: calibrated: a2 0.75, k 0.52; pressure offset +0.120 bar" in printed
+    m = load(out)
+    b1, b2, b3 = m.vessel("aurora").boilers
+    assert (b1.calibrated, b1.params, b1.pressure_offset_bar) == (False, {}, 0.0)
+    assert (b2.calibrated, b2.params, b2.pressure_offset_bar) == (
+        True,
+        {"k": 0.52, "a2": 0.75},
+        0.12,
+    )
+    assert (b3.calibrated, b3.params, b3.pressure_offset_bar) == (True, {"k": 0.49}, 0.0)
+    # one core fleet, each boiler its own coefficients, calibration and offset
+    (group,) = twin_groups(m.vessels, tmp_path)
+    p = twin_params(3, TwinConfig(model="seed", **group_config(group)))
+    assert p.pressure_offset.tolist() == [0.0, 0.12, 0.0]
+    assert p.dp.calibrated.tolist() == [False, True, True]
+    assert p.fp.am.coeffs["k"][1:].tolist() == [0.52, 0.49]
+
+
+@pytest.mark.parametrize(
+    ("change", "named"),
+    [
+        ({"boilers": {"b9": {"params": {"k": 0.5}}}}, "boiler b9 is not in the manifest"),
+        ({"model": "bell_astrom"}, "calibrated on bell_astrom, the manifest's aurora/b2 runs seed"),
+        ({"schema": "boiler-twin/other/1"}, "not a calibration result"),
+        ({"boilers": {"b2": {"params": {}}}}, "calibrated: no params"),
+        ({"boilers": {"b2": {"params": {"k": -1.0}}}}, "boiler b2"),
+        (
+            {"boilers": {"b2": {"params": {"k": 0.5}, "offsets": {"drum_pressure_bar": "x"}}}},
+            "offsets.drum_pressure_bar: not a number",
+        ),
+    ],
+)
+def test_a_bad_calibration_for_a_manifest_is_named(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], change: dict[str, object], named: str
+) -> None:
+    base = tmp_path / "m.toml"
+    cli(["manifest", "write", "--boilers", "2", "--out", str(base)])
+    doc = {
+        "schema": "boiler-twin/calibration/1",
+        "model": "seed",
+        "boilers": {"b2": {"params": {"k": 0.5}}},
+    }
+    result = tmp_path / "r.json"
+    result.write_text(json.dumps({**doc, **change}))
+    out = tmp_path / "fitted.toml"
+    code = cli(["manifest", "calibrate", str(base), "--result", str(result), "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 2 and named in err and len(err.strip().splitlines()) == 1, err
+    assert not out.exists()

@@ -123,7 +123,8 @@ def test_other_coefficients_change_the_states(demo: Path, tmp_path: Path) -> Non
 
 def test_a_calibrations_sets_apply_per_boiler(demo: Path, tmp_path: Path) -> None:
     calibration = tmp_path / "calibration.json"
-    doc = {"schema": "boiler-twin/calibration/1", "boilers": {"b2": {"params": {"k": 0.6}}}}
+    b2 = {"params": {"k": 0.6}, "offsets": {"drum_pressure_bar": 0.3}}
+    doc = {"schema": "boiler-twin/calibration/1", "boilers": {"b2": b2}}
     calibration.write_text(json.dumps(doc))
     summary = replay(demo, tmp_path / "r", overrides=Overrides(params=calibration))
     # one core fleet still, b2's coefficients its own and fitted to it
@@ -138,6 +139,9 @@ def test_a_calibrations_sets_apply_per_boiler(demo: Path, tmp_path: Path) -> Non
     # b1 keeps its nominal coefficients, b2 takes its own
     assert np.abs(again["drum_pressure"][b1] - live["drum_pressure"][b1]).max() < 1e-9
     assert np.abs(again["drum_pressure"][b2] - live["drum_pressure"][b2]).max() > 1e-3
+    # b2's transmitter taken to read 0.3 bar high: its estimate is that much lower
+    lower = np.median(live["drum_pressure"][b2] - again["drum_pressure"][b2])
+    assert abs(lower - 0.3) < 0.05, lower
     doc["boilers"]["b7"] = {"params": {"k": 0.6}}
     calibration.write_text(json.dumps(doc))
     with pytest.raises(ReplayError, match="no boiler b7 in the replay"):

@@ -252,3 +252,32 @@ def test_a_transmitter_at_its_range_end_is_named_by_range_and_left_out() -> None
     level_mean, _ = twin.engineering(twin.estimate())["drum_level"]
     assert abs(float(level_mean[0])) < 30.0
     assert twin.value.counters.unusable > 0
+
+
+def test_a_known_pressure_offset_is_taken_off_the_readings() -> None:
+    """A transmitter reading 0.5 bar high from the start: a twin told so
+    (``pressure_offset_bar``, a calibration's offset) estimates what a twin of a true
+    transmitter does and raises the same; one not told believes the reading (an offset
+    present from its start is not a fault it can see) and is 0.5 bar high."""
+    setup = build(SensorSettings(boilers=1, duration_s=40.0, seed=23))
+    fleet, state, rng = setup.fleet, setup.state, setup.noise_rng
+    true, told, untold = (
+        FleetTwin(1, CONFIG),
+        FleetTwin(1, dataclasses.replace(CONFIG, pressure_offset_bar=0.5)),
+        FleetTwin(1, CONFIG),
+    )
+    raised: dict[int, list[str]] = {id(t): [] for t in (true, told, untold)}
+    for _ in range(round(30.0 / fleet.dt_s)):
+        state, s = fleet_step(fleet, state, rng, setup.faults)
+        rows, cols = np.nonzero(s.emitted)
+        value = s.value[rows, cols]
+        high = value + 0.5 * (cols == 0)  # SIGNALS[0]: drum_pressure
+        for twin, v in ((true, value), (told, high), (untold, high)):
+            twin.offer_many(rows, cols, np.full(len(rows), s.t_s), s.seq[rows, cols], v)
+            raised[id(twin)] += [tr.alarm for tr in twin.advance().transitions if tr.is_activation]
+    a, b = true.estimate(), told.estimate()
+    assert np.allclose(a.mean, b.mean, rtol=0, atol=1e-9)
+    assert np.allclose(a.cov, b.cov, rtol=0, atol=1e-12)
+    assert raised[id(told)] == raised[id(true)]
+    pressure = [t.engineering(t.estimate())["drum_pressure"][0][0] for t in (true, untold)]
+    assert abs(pressure[1] - pressure[0] - 0.5) < 0.02, pressure

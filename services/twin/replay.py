@@ -56,7 +56,9 @@ from services.manifest import (
     Group,
     ManifestError,
     coefficient_sets,
+    one_or_each,
     per_boiler,
+    pressure_offsets,
 )
 from services.store import VoyageStore, new_run_id
 from services.store.twin import TwinStore
@@ -353,13 +355,13 @@ def _with_params(groups: list[Group], path: Path) -> list[Group]:
     set for all, or a calibration's set per boiler, those boilers calibrated (a boiler
     the file does not name keeps its own); each group stays one core fleet."""
     try:
-        sets = coefficient_sets(path)
+        sets, offsets = coefficient_sets(path), pressure_offsets(path)
     except ManifestError as err:
         raise ReplayError(str(err)) from None
     out: list[Group] = []
     for g in groups:
         model = get_model(g.model)
-        mine, fitted = [], []
+        mine, fitted, offset = [], [], []
         for i, b in enumerate(g.boilers):
             name = next((n for n in (f"{g.vessel}/{b}", b) if n in sets), None)
             given = sets.get(ALL_BOILERS, sets.get(name or "", {}))
@@ -369,8 +371,10 @@ def _with_params(groups: list[Group], path: Path) -> list[Group]:
                 raise ReplayError(f"--params {path}: boiler {b}: {err}") from None
             mine.append({**g.boiler_params(i), **given})
             fitted.append(g.boiler_calibrated(i) or name is not None)
+            offset.append(offsets.get(name or "", g.boiler_pressure_offset(i)))
         params, calibrated = per_boiler(g.model, mine, fitted)
-        out.append(replace(g, params=params, calibrated=calibrated))
+        pressure = one_or_each(offset)
+        out.append(replace(g, params=params, calibrated=calibrated, pressure_offset_bar=pressure))
     known = {b for g in groups for b in g.boilers} | {
         f"{g.vessel}/{b}" for g in groups for b in g.boilers
     }

@@ -252,7 +252,7 @@ def from_arrays(arrays: Mapping[str, np.ndarray], like: Learned) -> Learned:
 
 def fingerprint(params: TwinParams, names: Sequence[str]) -> str:
     """A digest of what a snapshot belongs to: the boilers' names, the model, its
-    parameters per boiler, the sensors' scaling and noise, the alarm set and the
+    parameters per boiler, the sensors' scaling, noise and known offsets, the alarm set and the
     snapshot's layout. Two twins with the same fingerprint can take each other's."""
     h = hashlib.sha256()
 
@@ -271,5 +271,7 @@ def fingerprint(params: TwinParams, names: Sequence[str]) -> str:
     for name in sorted(fp.am.coeffs):
         put(name, np.asarray(fp.am.coeffs[name]))
     put(fp.gain, fp.offset, fp.R, fp.input_var)
+    if params.pressure_offset.any():  # (left out when none, so older snapshots still fit)
+        put("pressure_offset", np.asarray(params.pressure_offset))
     put(params.table.defs, params.table.setpoint)
     return h.hexdigest()

@@ -46,6 +46,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields, replace
+from typing import Final
 
 import numpy as np
 
@@ -143,6 +144,9 @@ class TwinConfig:
     # the coefficients were fitted to the boilers (twin_core.model.calibrate): the
     # diagnostics start from them (twin_core.twin.diagnostics.params); one or per boiler
     calibrated: bool | tuple[bool, ...] = False
+    # the drum-pressure transmitter's known offset [bar], measured = true + offset (a
+    # calibration's offsets.drum_pressure_bar): taken off every reading; one or per boiler
+    pressure_offset_bar: float | tuple[float, ...] = 0.0
     alarm_set: al.AlarmSet | None = None  # None: the model's builtin alarm set
     # the forecast's bands carry the steam demand's movement, learned per boiler
     # (twin_core.twin.demand); False: the demand holds over the horizon
@@ -156,6 +160,9 @@ class TwinConfig:
                 raise ValueError(f"twin config {name} must be a positive number, got {v}")
         if not 0.0 < self.band < 1.0:
             raise ValueError(f"twin config band must be in (0, 1), got {self.band}")
+        offsets = np.atleast_1d(np.asarray(self.pressure_offset_bar, dtype=float))
+        if not np.isfinite(offsets).all():
+            raise ValueError(f"twin config pressure_offset_bar must be finite, got {offsets}")
         get_model(self.model)
 
 
@@ -262,6 +269,7 @@ class TwinParams:
     model_limits: tuple[Limit, ...]  # the same in model units, per boiler
     alarm_cols: np.ndarray  # column of each of table.signals in CONDITIONS
     measured_cols: np.ndarray  # column of each MEASURED signal in SIGNALS
+    pressure_offset: FloatArray  # (n,) bar, taken off each boiler's pressure readings
     direct: Mapping[int, int]  # state index → the signal that measures it directly
     inputs: Mapping[int, int]  # input index → its valve signal
     # the filter parameters of the boilers last asked for by ``rows_params`` (a round and
@@ -289,7 +297,8 @@ def twin_params(n_boilers: int, config: TwinConfig | None = None) -> TwinParams:
     rating = cfg.rating or default_rating(model.name)
     specs = {s.signal: s for s in default_specs(rating)}
     sensor_std = est.sensor_std(rating)
-    for name, v in (*cfg.coeffs, ("calibrated", cfg.calibrated)):
+    per_boiler = (("calibrated", cfg.calibrated), ("pressure_offset_bar", cfg.pressure_offset_bar))
+    for name, v in (*cfg.coeffs, *per_boiler):
         if isinstance(v, tuple) and len(v) != n_boilers:
             raise ValueError(f"{name}: {len(v)} values for {n_boilers} boilers")
     fp = est.filter_params(
@@ -324,6 +333,7 @@ def twin_params(n_boilers: int, config: TwinConfig | None = None) -> TwinParams:
         model_limits=tuple(_model_limit(model, rating, n_boilers, lim) for lim in limits),
         alarm_cols=np.array([CONDITIONS.index(c) for c in table.signals], dtype=np.int64),
         measured_cols=np.array([SIGNALS.index(s) for s in MEASURED], dtype=np.int64),
+        pressure_offset=np.broadcast_to(np.asarray(cfg.pressure_offset_bar, float), n_boilers),
         # states that one signal measures directly start from it
         direct={
             model.states.index(var[s]): SIGNALS.index(s)
@@ -470,6 +480,9 @@ def advance(
     return replace(state, counters=counters), update
 
 
+_PRESSURE: Final = SIGNALS.index("drum_pressure")
+
+
 def _round(
     state: TwinState,
     params: TwinParams,
@@ -484,6 +497,7 @@ def _round(
     n = params.n
     values = np.full((n, len(SIGNALS)), np.nan)
     values[b, j] = v
+    values[:, _PRESSURE] -= params.pressure_offset  # a known transmitter offset
     arrived = np.zeros((n, len(SIGNALS)), dtype=bool)
     arrived[b, j] = True
     times = state.filter.t_s.copy()

@@ -2,6 +2,16 @@
 
 from __future__ import annotations
 
+import io
+import threading
+import time
+
+import zenoh
+
+from services.bus.codec import encode
+from services.bus.keys import KeySpace
+from services.bus.zenoh_config import bound_endpoints, embedded_config
+from services.sensors.inject import commands, main
 from tests.processes import BoilerTwin, free_port
 
 
@@ -19,3 +29,32 @@ def test_a_fault_is_injected_into_running_sensors_and_answered_per_boiler() -> N
             assert bad.wait(30.0) == 2
         assert "magnitude" in bad.output() and "Traceback" not in bad.output()
         assert sensors.stop() == 0
+
+
+def test_a_simulator_answering_late_is_not_reported_as_a_rejection() -> None:
+    """A loaded simulator answers after inject's timeout: zenoh ends the query with its
+    own "Timeout" error reply, which is no rejection (the fault may have been applied)."""
+    sim = zenoh.open(embedded_config(listen=["tcp/127.0.0.1:0"], admin_space=True))
+    replied = threading.Event()
+
+    def answer_late(query: zenoh.Query) -> None:
+        def later() -> None:
+            time.sleep(1.5)
+            with query:  # dropped here: the query ends
+                query.reply(query.key_expr, encode(command))
+            replied.set()
+
+        threading.Thread(target=later, daemon=True).start()
+
+    ((key, command),) = commands("steam_leak,magnitude=0.05,boiler=b1", "aurora", KeySpace())
+    queryable = sim.declare_queryable(key, answer_late)
+    try:
+        out = io.StringIO()
+        config = embedded_config(connect=[bound_endpoints(sim)[0]])
+        assert main(config, [(key, command)], timeout_s=0.5, out=out) == 1
+        line = out.getvalue()
+        assert "no answer in time: it may still be applied" in line and "rejected" not in line
+        assert replied.wait(10.0)  # the simulator did answer, late
+    finally:
+        queryable.undeclare()
+        sim.close()

@@ -22,7 +22,7 @@ import argparse
 import json
 import sys
 from collections.abc import Sequence
-from typing import TextIO
+from typing import Final, TextIO
 
 import zenoh
 
@@ -93,7 +93,9 @@ def send(
     timeout_s: float,
 ) -> str:
     """The simulator's answer to one command: ``accepted`` or ``rejected: …``, or
-    ``no answer`` when no simulator serves that key."""
+    ``no answer`` when no simulator serves that key, or ``TIMED_OUT`` when one was asked
+    and did not answer within ``timeout_s`` (zenoh's own "Timeout" error reply: the
+    command may still have been applied, a loaded simulator answering late)."""
     answers: list[str] = []
     for reply in session.get(key, payload=encode(command), encoding=JSON, timeout=timeout_s):
         if reply.ok is not None:
@@ -109,8 +111,14 @@ def send(
                 where = f" ({body['field']})" if body.get("field") else ""
                 answers.append(f"rejected: {body['reason']}{where}: {body['message']}")
             except (ValueError, KeyError, TypeError):
-                answers.append(f"rejected: {text}")
+                answers.append(TIMED_OUT if text.strip() == "Timeout" else f"rejected: {text}")
     return "; ".join(answers) if answers else "no answer"
+
+
+TIMED_OUT: Final = (
+    "no answer in time: it may still be applied (its truth on .../sim/truth tells; "
+    "a larger --timeout waits longer)"
+)
 
 
 def main(

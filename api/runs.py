@@ -96,7 +96,7 @@ class RunManager:
         self.root.mkdir(parents=True, exist_ok=True)
         n = settings.max_concurrent_runs
         self._ctx = multiprocessing.get_context("spawn")
-        self._shared: Any = self._ctx.RawArray("d", 2 * n)
+        self._shared: Any = self._ctx.RawArray("d", worker.SLOT * n)
         self._free = list(range(n))
         self._executor: ProcessPoolExecutor | None = None
         self._runs: dict[str, Run] = {}
@@ -163,8 +163,10 @@ class RunManager:
                 status=429,
             ).with_headers({"Retry-After": "5"})
         slot = self._free.pop()
-        self._shared[2 * slot] = worker.PROGRESS_QUEUED
-        self._shared[2 * slot + 1] = 0.0
+        base = worker.SLOT * slot
+        self._shared[base + worker.PROGRESS] = worker.PROGRESS_QUEUED
+        self._shared[base + worker.STOP_FLAG] = 0.0
+        self._shared[base + worker.STARTED] = 0.0
         run.slot = slot
         args = (run.run_id, doc, str(self.root / run.run_id), slot, self.settings.max_run_wall_s)
         try:
@@ -177,8 +179,15 @@ class RunManager:
         fut.add_done_callback(lambda f: self.loop.call_soon_threadsafe(self._finish, run, f))
         return run
 
+    def _worker_start(self, slot: int) -> float | None:
+        """When the worker took the slot's run (Unix seconds), if it has."""
+        t = float(self._shared[worker.SLOT * slot + worker.STARTED])
+        return t if t > 0.0 else None
+
     def _finish(self, run: Run, fut: Future[dict[str, Any]]) -> None:
         run.finished_unix_s = time.time()
+        if run.slot is not None and run.started_unix_s is None:  # ended before seen running
+            run.started_unix_s = self._worker_start(run.slot)
         if fut.cancelled():
             run.state, run.error = "cancelled", "cancelled before it started"
         else:
@@ -204,10 +213,11 @@ class RunManager:
     def refresh(self, run: Run) -> Run:
         """Update a running run's progress from its worker."""
         if run.state in ACTIVE and run.slot is not None:
-            p = float(self._shared[2 * run.slot])
+            p = float(self._shared[worker.SLOT * run.slot + worker.PROGRESS])
             if p >= 0.0:
                 if run.state == "queued":
-                    run.state, run.started_unix_s = "running", time.time()
+                    run.state = "running"
+                    run.started_unix_s = self._worker_start(run.slot) or time.time()
                 run.progress = max(run.progress, min(p, 1.0))
         return run
 
@@ -237,7 +247,7 @@ class RunManager:
             if run.future is not None and run.future.cancel():
                 return run
             if run.slot is not None:
-                self._shared[2 * run.slot + 1] = worker.STOP
+                self._shared[worker.SLOT * run.slot + worker.STOP_FLAG] = worker.STOP
             return run
         self._runs.pop(run_id, None)
         shutil.rmtree(self.root / run_id, ignore_errors=True)
@@ -273,7 +283,7 @@ class RunManager:
 
     def close(self) -> None:
         for i in range(self.settings.max_concurrent_runs):
-            self._shared[2 * i + 1] = worker.STOP
+            self._shared[worker.SLOT * i + worker.STOP_FLAG] = worker.STOP
         if self._executor is not None:
             self._executor.shutdown(wait=True, cancel_futures=True)
         if self._own_dir:

@@ -30,6 +30,16 @@ import orjson
 
 PROGRESS_QUEUED = -1.0
 STOP = 1.0
+SLOT = 3
+"""Doubles per run slot in the shared array: progress, stop flag, the worker's start."""
+PROGRESS, STOP_FLAG, STARTED = range(SLOT)
+
+
+def _started(shared: Any, slot: int) -> None:
+    """The worker took the run: progress 0, its start time (Unix seconds) for the API."""
+    shared[SLOT * slot + PROGRESS] = 0.0
+    shared[SLOT * slot + STARTED] = time.time()
+
 
 _shared: Any = None
 
@@ -99,12 +109,14 @@ def execute(
 
     def progress(fraction: float) -> None:
         if shared is not None:
-            shared[2 * slot] = fraction
-            if shared[2 * slot + 1] >= STOP:
+            shared[SLOT * slot + PROGRESS] = fraction
+            if shared[SLOT * slot + STOP_FLAG] >= STOP:
                 raise RunStoppedError("cancelled")
         if time.perf_counter() - t0 > max_wall_s:
             raise RunStoppedError(f"ran longer than max_run_wall_s = {max_wall_s:g} s")
 
+    if shared is not None:
+        _started(shared, slot)
     progress(0.0)
     scenario = parse_scenario(doc)
     traj = simulate(scenario, progress=progress)
@@ -149,9 +161,9 @@ def calibrate(
     t0, started = time.perf_counter(), time.time()
     shared = _shared
     if shared is not None:
-        if shared[2 * slot + 1] >= STOP:
+        if shared[SLOT * slot + STOP_FLAG] >= STOP:
             raise RunStoppedError("cancelled")
-        shared[2 * slot] = 0.0
+        _started(shared, slot)
     out = Path(out_dir) / "calibration.json"
     options = Options(tolerance=job["tolerance"], hold=tuple(job["hold"]))
     outcome = fit(

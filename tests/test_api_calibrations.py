@@ -149,8 +149,11 @@ def test_a_voyage_that_determines_nothing_fails_with_the_reason(
         r = s.client.post(
             "/v1/calibrations", json={"vessel": "nowhere"}, headers={"X-API-Key": ENGINEER}
         )
+        time.sleep(10.0)  # not asked while it runs: it fails before anyone sees it running
         status = _finished(s.client, r.headers["Location"])
         assert status["state"] == "failed" and "nowhere" in status["error"]
+        # it failed at once, maybe before it was seen running: its start is still known
+        assert status["started_at"] is not None and status["finished_at"] >= status["started_at"]
 
 
 def test_without_a_store_a_calibration_is_unavailable(tmp_path: Path) -> None:

@@ -143,7 +143,9 @@ def test_a_resume_with_last_event_id_misses_no_state(
     thread.join(10.0)
     expected = [t for t in reference if last < t <= resumed[-1]]
     assert resumed == expected, (len(resumed), len(expected))
-    assert missed > last and resumed[0] < missed  # the 3 s missed came first (the ring)
+    # what went by while disconnected came first (out of the ring): at least one state
+    # (a loaded machine may publish only one in the 3 s, which is then resumed[0])
+    assert missed > last and resumed[0] <= missed
     bad = api.client.get(B1, headers={"Last-Event-ID": "garbage"})
     assert bad.status_code == 422 and bad.json()["field"] == "header.Last-Event-ID"
 

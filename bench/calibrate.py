@@ -3,12 +3,16 @@
     .venv/bin/python bench/calibrate.py            # 100 boilers, 2 h + 2 h; about 3 minutes
     .venv/bin/python bench/calibrate.py --quick    # 20 boilers, 30 min + 30 min
     .venv/bin/python bench/calibrate.py --boilers 50 --hours 1 --seed 9701 --voyage-scale 0.25
+    .venv/bin/python bench/calibrate.py --model bell_astrom --boilers 50 --hours 1 --seed 9801 \
+        --voyage-scale 0.25 [--tolerance 0.15]
 
 The simulator (services/sensors/service.py ``build``: every boiler's true coefficients
 ±5 % off nominal, the ``spread`` setting; a voyage's steam demand; 10 Hz pressure and
 levels, 2 Hz valves and steam flow, noise and quantization as the sensors have them)
 runs one voyage of ``2·hours`` (seed 9101, used nowhere else); the first half is
-calibrated, the second half is the later voyage the fit is judged on. Printed:
+calibrated, the second half is the later voyage the fit is judged on. ``--model
+bell_astrom``: a fleet of the ``steam_valve_step`` scenario's boiler-turbine (its
+governors) on a voyage's steam demand, fitted by twin_core.model.calibrate_bell. Printed:
 
 1. speed: wall and CPU seconds of ``calibrate`` over the first half, against the
    nominal model's prediction error computed in the same run (the baseline's cost);
@@ -41,7 +45,8 @@ sys.path.insert(0, str(ROOT))
 from services.sensors.service import build  # noqa: E402
 from services.sensors.settings import SensorSettings  # noqa: E402
 from twin_core.model import calibrate as cal  # noqa: E402
-from twin_core.model.instruments import with_overrides  # noqa: E402
+from twin_core.model import calibrate_bell as cal_bell  # noqa: E402
+from twin_core.model.instruments import default_rating, with_overrides  # noqa: E402
 from twin_core.model.models import get_model  # noqa: E402
 from twin_core.model.rating import SIGNALS, UNITS, Rating  # noqa: E402
 from twin_core.plant.faults import Fault  # noqa: E402
@@ -49,6 +54,12 @@ from twin_core.plant.onboard import Fleet, FleetState, fleet_step  # noqa: E402
 from twin_core.plant.sensors import initial_sensor_state, make_bank  # noqa: E402
 
 SEED = 9101
+BELL_SCENARIO = "steam_valve_step"
+"""The bell_astrom fleet's scenario: its governors and start (its demand: the voyage)."""
+FITS = {
+    "seed": (cal.grid, cal.calibrate, cal.prediction_error),
+    "bell_astrom": (cal_bell.grid, cal_bell.calibrate, cal_bell.prediction_error),
+}
 
 
 @dataclass(frozen=True)
@@ -78,11 +89,17 @@ def voyage_samples(
     voyage_scale: float = 1.0,
     valve_hz: float = 0.0,
     demand: Literal["scenario", "voyage"] | None = None,
+    model: str = "seed",
 ) -> Recorded:
     """A simulated fleet's voyage (as bench/replay.py's ``voyage_csv`` takes it: the
     readings ``boiler-twin sensors`` makes), values rounded as a logger writes them;
     ``valve_hz``: the valves logged at this rate instead of their 2 Hz."""
-    settings = SensorSettings(boilers=boilers, seed=seed, voyage_scale=voyage_scale, demand=demand)
+    scenario = {"seed": None, "bell_astrom": BELL_SCENARIO}[model]
+    if scenario is not None and demand is None:
+        demand = "voyage"
+    settings = SensorSettings(
+        boilers=boilers, seed=seed, voyage_scale=voyage_scale, demand=demand, scenario=scenario
+    )
     setup = build(settings)
     fleet, plant, noise = setup.fleet, setup.state, setup.noise_rng
     if valve_hz:
@@ -134,20 +151,19 @@ def write_csv(rec: Recorded, path: Path, vessel: str = "aurora") -> int:
     return int(rec.t_s.size)
 
 
-def to_voyage(rec: Recorded) -> cal.Voyage:
-    return cal.grid(
-        get_model("seed"), rec.rating, rec.names, rec.boiler, rec.signal, rec.t_s, rec.value
-    )
+def to_voyage(rec: Recorded, model: str = "seed") -> cal.Voyage:
+    grid = FITS[model][0]
+    return grid(get_model(model), rec.rating, rec.names, rec.boiler, rec.signal, rec.t_s, rec.value)
 
 
-def cached(path: Path | None, make: Callable[[], Recorded]) -> Recorded:
+def cached(path: Path | None, make: Callable[[], Recorded], model: str = "seed") -> Recorded:
     """The voyage from ``path`` if it holds one, else made (and kept there)."""
     if path is not None and path.exists():
         z = np.load(path)
         truth = {k[6:]: z[k] for k in z.files if k.startswith("truth_")}
         return Recorded(
             tuple(str(n) for n in z["names"]), z["boiler"], z["signal"], z["t_s"], z["value"],
-            truth, Rating(),
+            truth, default_rating(model),
         )  # fmt: skip
     rec = make()
     if path is not None:
@@ -175,33 +191,42 @@ def main() -> int:
     parser.add_argument("--cache", type=Path, help="keep the simulated voyage in this .npz")
     parser.add_argument("--seed", type=int, default=SEED, help=f"the fleet's seed ({SEED})")
     parser.add_argument("--voyage-scale", type=float, default=1.0, help="the legs' durations ×")
+    parser.add_argument("--model", choices=sorted(FITS), default="seed")
+    parser.add_argument(
+        "--tolerance", type=float, default=cal.Options().tolerance,
+        help="determined: a 95 %% half-width within this fraction of nominal",
+    )  # fmt: skip
     args = parser.parse_args()
     boilers = args.boilers or (20 if args.quick else 100)
     hours = args.hours or (0.5 if args.quick else 2.0)
     half = hours * 3600.0
-    model = get_model("seed")
+    model = get_model(args.model)
+    _, fit, predicted = FITS[model.name]
     started = time.perf_counter()
     rec = cached(
         args.cache,
         lambda: voyage_samples(
-            boilers, 2 * half, args.seed, voyage_scale=args.voyage_scale, valve_hz=args.valve_hz
+            boilers, 2 * half, args.seed, voyage_scale=args.voyage_scale,
+            valve_hz=args.valve_hz, model=model.name,
         ),
-    )
+        model.name,
+    )  # fmt: skip
     logged = f"valves at {args.valve_hz:g} Hz" if args.valve_hz else "valves at 2 Hz"
     print(
-        f"# Calibration: {boilers} boilers, {logged}, {hours:g} h voyage "
+        f"# Calibration of {model.name}: {boilers} boilers, {logged}, {hours:g} h voyage "
         f"(+ {hours:g} h later), seed {args.seed}, voyage scale {args.voyage_scale:g}; "
         f"simulated in {time.perf_counter() - started:.0f} s; "
-        f"{os.cpu_count()} cores\n"
+        f"{os.cpu_count()} cores; tolerance {args.tolerance:g}\n"
     )
-    fit_voyage = to_voyage(rec.between(0.0, half))
-    later = to_voyage(rec.between(half, 2 * half))
+    fit_voyage = to_voyage(rec.between(0.0, half), model.name)
+    later = to_voyage(rec.between(half, 2 * half), model.name)
     base: dict[str, float] = {}
     with timed(base):
-        nominal_err = cal.prediction_error(later, model, rec.rating, {}, 60.0)
+        nominal_err = predicted(later, model, rec.rating, {}, 60.0)
     cost: dict[str, float] = {}
+    options = cal.Options(tolerance=args.tolerance)
     with timed(cost):
-        result = cal.calibrate(fit_voyage, model, rec.rating)
+        result = fit(fit_voyage, model, rec.rating, options=options)
     print("## Speed\n")
     print("| step | wall s | CPU s |\n|---|---:|---:|")
     print(f"| nominal prediction error (baseline) | {base['wall_s']:.1f} | {base['cpu_s']:.1f} |")
@@ -210,7 +235,7 @@ def main() -> int:
     fitted = [f.params for f in result.fits]
     offsets = [f.estimate(cal.OFFSET).value if f.estimate(cal.OFFSET).determined else 0.0
                for f in result.fits]  # fmt: skip
-    cal_err = cal.prediction_error(later, model, rec.rating, fitted, 60.0, offsets)
+    cal_err = predicted(later, model, rec.rating, fitted, 60.0, offsets)
     print("\n## 60 s prediction error on the later voyage (RMS over windows and boilers)\n")
     print("| model | pressure bar | level mm |\n|---|---:|---:|")
     for name, e in (("nominal", nominal_err), ("calibrated", cal_err)):

@@ -19,11 +19,17 @@ import numpy as np
 from services.store import VoyageStore
 from services.twin import replay_csv
 from twin_core.model import calibrate as core
+from twin_core.model import calibrate_bell
 from twin_core.model.instruments import default_rating
 from twin_core.model.models import get_model
 from twin_core.model.rating import SIGNALS
 
 SCHEMA = "boiler-twin/calibration/1"
+FITS: dict[str, tuple[Any, Any]] = {
+    "seed": (core.grid, core.calibrate),
+    "bell_astrom": (calibrate_bell.grid, calibrate_bell.calibrate),
+}
+"""Each model's grid and fit (the seed's linear predictor, bell_astrom's extended one)."""
 
 
 class CalibrateError(ValueError):
@@ -217,17 +223,19 @@ def calibrate(
     try:
         mod = get_model(rec.model)
         rating = default_rating(mod.name)
-        voyage = core.grid(mod, rating, rec.boilers, rec.boiler, rec.signal, rec.t_s, rec.value)
-        result = core.calibrate(voyage, mod, rating, options=options or core.Options())
+        grid, fit = FITS[mod.name]
+        voyage = grid(mod, rating, rec.boilers, rec.boiler, rec.signal, rec.t_s, rec.value)
+        result = fit(voyage, mod, rating, options=options or core.Options())
     except core.CalibrationError as err:
         raise CalibrateError(f"{source}: {err}") from None
     nothing = [f.boiler for f in result.fits if not f.params]
     if len(nothing) == len(result.fits):
         first = result.fits[0]
+        never = calibrate_bell.HELD if mod.name == calibrate_bell.MODEL else ()
+        name = next((n for n in first.undetermined if n not in never), first.undetermined[0])
         raise CalibrateError(
             f"{source}: the voyage determines no coefficient of {', '.join(nothing)} "
-            f"(too little excitation; {first.undetermined[0]} would need: "
-            f"{first.estimate(first.undetermined[0]).excitation})"
+            f"(too little excitation; {name} would need: {first.estimate(name).excitation})"
         )
     doc = document(rec, result, voyage)
     try:

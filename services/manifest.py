@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import json
 import tomllib
-from collections.abc import Iterable, Mapping
+from collections.abc import Collection, Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, Literal
@@ -395,11 +395,14 @@ ALL_BOILERS = "*"
 """The key of ``coefficient_sets`` for one set that every boiler takes."""
 
 
-def coefficient_sets(path: Path, flag: str = "--params") -> dict[str, dict[str, float]]:
+def coefficient_sets(
+    path: Path, flag: str = "--params", models: Collection[str] | None = None
+) -> dict[str, dict[str, float]]:
     """Coefficient overrides from a file: ``{"k": 0.9}`` or ``{"params": {...}}`` (one set
     for every boiler: key ``ALL_BOILERS``), or a calibration's result (``{"boilers":
     {"b1": {"params": {...}}, ...}}``: a set per boiler, keyed by its name or
-    ``vessel/boiler``; docs/calibrate.md). ManifestError naming ``flag`` and the file."""
+    ``vessel/boiler``; docs/calibrate.md). ManifestError naming ``flag`` and the file;
+    ``models``: those of the boilers that take it (a calibration of another is refused)."""
     try:
         doc: Any = json.loads(path.read_text())
     except OSError as err:
@@ -418,6 +421,12 @@ def coefficient_sets(path: Path, flag: str = "--params") -> dict[str, dict[str, 
         return {str(k): float(v) for k, v in d.items()}
 
     if isinstance(doc, dict) and isinstance(doc.get("boilers"), dict):
+        fitted = doc.get("model")
+        if models is not None and isinstance(fitted, str) and fitted not in models:
+            raise ManifestError(
+                f"{flag} {path}: a calibration of model {fitted!r}; "
+                f"the boilers here run {', '.join(sorted(set(models)))}"
+            )
         return {str(b): numbers(d, f": boilers.{b}") for b, d in doc["boilers"].items()}
     return {ALL_BOILERS: numbers(doc, "")}
 

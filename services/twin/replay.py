@@ -345,7 +345,7 @@ def _with_params(groups: list[Group], path: Path) -> list[Group]:
     set for all, or a calibration's set per boiler, which splits a group into boilers of
     the same set, calibrated (a boiler the file does not name keeps its group's)."""
     try:
-        sets = coefficient_sets(path)
+        sets = coefficient_sets(path, models={g.model for g in groups})
     except ManifestError as err:
         raise ReplayError(str(err)) from None
     out: list[Group] = []

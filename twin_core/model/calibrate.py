@@ -37,7 +37,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
-from typing import Final
+from typing import Final, Protocol
 
 import numba
 import numpy as np
@@ -72,6 +72,9 @@ EXCITATION: Final[Mapping[str, str]] = {
     "b4": "fast steam-valve moves (steps within seconds)",
     OFFSET: "steady running at several loads (an offset then differs from k·φK)",
 }
+
+
+_GRIDDED: Final = ("drum_pressure", "level_a", "level_b", "fuel_valve", "feed_valve", "steam_valve")
 
 
 class CalibrationError(ValueError):
@@ -109,6 +112,21 @@ def grid(
     """Raw samples (``boiler`` index into ``boilers``, ``signal`` index into SIGNALS,
     time [sensor s], value in the signal's unit, NaN where bad) as bin means."""
     _check_model(model)
+    return bin_means(model, rating, boilers, boiler, signal, t_s, value, dt_s)
+
+
+def bin_means(
+    model: Model,
+    rating: Rating,
+    boilers: Sequence[str],
+    boiler: np.ndarray,
+    signal: np.ndarray,
+    t_s: FloatArray,
+    value: FloatArray,
+    dt_s: float = 1.0,
+) -> Voyage:
+    """``grid`` for any model of ``VARIABLE``: ``y`` is the pressure and the level in the
+    model's units (bell_astrom: x1 [kg/cm²] and y3 [m]; twin_core.model.calibrate_bell)."""
     if not (np.isfinite(dt_s) and dt_s > 0):
         raise CalibrationError(f"dt_s must be a positive number, got {dt_s}")
     ok = np.isfinite(value) & np.isfinite(t_s)
@@ -119,10 +137,11 @@ def grid(
     t0 = float(np.floor(t_s.min() / dt_s) * dt_s)
     bins = int((t_s.max() - t0) // dt_s) + 1
     k = ((t_s - t0) // dt_s).astype(np.int64)
-    model_value = np.empty_like(value)
+    model_value = np.full_like(value, np.nan)
     for j, name in enumerate(SIGNALS):
-        sel = signal == j
-        model_value[sel] = to_model(model, rating, name, value[sel])
+        if name in _GRIDDED:  # steam flow is no input or output of the fit
+            sel = signal == j
+            model_value[sel] = to_model(model, rating, name, value[sel])
     counts = np.zeros((b, len(SIGNALS)))
     np.add.at(counts, (boiler, signal), 1.0)
 
@@ -213,7 +232,8 @@ def _bin_stats(
 def _check_model(model: Model) -> None:
     if model.name != "seed":
         raise CalibrationError(
-            f"calibration of model {model.name!r} is not supported; supported: seed"
+            f"calibration of model {model.name!r} is not supported by the linear predictor; "
+            "supported: seed (bell_astrom: twin_core.model.calibrate_bell)"
         )
 
 
@@ -624,6 +644,17 @@ NOISE: Final = ("q_pressure", "q_level", "rho_pressure", "rho_level")
 """The process noise of each state (log of its std over that of the bin mean's noise)."""
 
 
+class Residuals(Protocol):
+    """What the solver fits: a model's whitened residuals (b, R) at theta (b, P), and their
+    Jacobian (b, R, P) if asked; the last row is the log-determinant's."""
+
+    log: list[str]
+
+    def residuals(
+        self, theta: FloatArray, jacobian: bool
+    ) -> tuple[FloatArray, FloatArray | None]: ...
+
+
 @dataclass
 class _Problem:
     model: Model
@@ -702,7 +733,7 @@ class _Problem:
         return np.concatenate(out_r), (np.concatenate(out_j) if jacobian else None)
 
 
-def _solve(prob: _Problem, theta0: FloatArray, free: np.ndarray, max_iter: int) -> FloatArray:
+def _solve(prob: Residuals, theta0: FloatArray, free: np.ndarray, max_iter: int) -> FloatArray:
     """Levenberg–Marquardt over every boiler at once: each iteration one Jacobian of the
     whole batch (every boiler's perturbed sets along one axis), then per boiler its own
     damped Gauss–Newton step, accepted where it lowers that boiler's cost, with that
@@ -901,16 +932,7 @@ def calibrate(
     base = model.param_set().with_overrides(dict(nominal or {}), model.param_specs).values
     v = smoothed(voyage, model, options.smooth_s)
     b = len(v.boilers)
-    reading = np.isfinite(v.y).all(axis=2)
-    burn = round(options.burn_s / v.dt_s)
-    first = np.argmax(reading, axis=1)
-    mask = (reading & (np.arange(v.bins)[None] >= (first + burn)[:, None])).astype(float)
-    heard: np.ndarray = np.asarray(np.isfinite(v.noise).all(axis=1))
-    used = np.where(heard, mask.sum(axis=1), 0.0)
-    if not (used > 0).any():
-        raise CalibrationError(
-            f"no boiler has pressure and level readings beyond its first {options.burn_s:g} s"
-        )
+    mask, heard, used = counted(v, options)
     coefs = tuple(s.name for s in model.param_specs)
     names = (*coefs, OFFSET, *NOISE)
     scale = np.array([*(base[n] for n in coefs), _OFFSET_SCALE, *([1.0] * len(NOISE))])
@@ -942,8 +964,40 @@ def calibrate(
          *([0.0] * len(NOISE))]
     )  # fmt: skip
     block = max(1, round(options.block_s / v.dt_s))
+    rounds = fit_rounds(prob, theta, free, judged, limit, prior, block, len(coefs), options)
+    theta, cov, j_all, r, determined, halves, split = rounds
+    return Calibration(
+        model.name,
+        v.dt_s,
+        options,
+        tuple(
+            _boiler_fit(v.boilers[i], model, rating, names, scale, theta[i], cov[i], j_all[i],
+                        determined[i], r[i], prob.r[i], int(used[i]), options.hold,
+                        (theta[i] + halves[0][i], theta[i] + halves[1][i]), split[i])
+            for i in range(b)
+        ),
+    )  # fmt: skip
+
+
+def fit_rounds(
+    prob: Residuals,
+    theta: FloatArray,
+    free: np.ndarray,
+    judged: np.ndarray,
+    limit: FloatArray,
+    prior: FloatArray,
+    block: int,
+    nc: int,
+    options: Options,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, np.ndarray,
+           tuple[FloatArray, FloatArray, FloatArray], np.ndarray]:  # fmt: skip
+    """The fit's rounds (docs/calibrate.md, Method 4-6), for any model's ``Residuals``:
+    LM over the free quantities, the intervals, the widest undetermined one held, the
+    two halves compared, up to 4 rounds. ``nc``: the coefficients (then the offset, then
+    the noise). Returns theta, cov, the Jacobian and residuals at theta, the determined
+    mask, the halves and the mask of those held because the halves disagreed."""
     halves: tuple[FloatArray, FloatArray, FloatArray] = (np.zeros(0),) * 3
-    split = np.zeros((b, len(names)), dtype=bool)  # held: the halves disagreed
+    split = np.zeros(theta.shape, dtype=bool)  # held: the halves disagreed
     cov: FloatArray = np.zeros(0)
     j_all: FloatArray | None = None
     r: FloatArray = np.zeros(0)
@@ -969,20 +1023,38 @@ def calibrate(
             break
         # hold the undetermined at nominal (offset 0) and fit the others again
         theta = np.where(free & ~determined & judged, np.where(judged, 1.0, 0.0), theta)
-        theta[:, len(coefs)] = np.where(determined[:, len(coefs)], theta[:, len(coefs)], 0.0)
+        theta[:, nc] = np.where(determined[:, nc], theta[:, nc], 0.0)
         free = determined
     assert j_all is not None
-    return Calibration(
-        model.name,
-        v.dt_s,
-        options,
-        tuple(
-            _boiler_fit(v.boilers[i], model, rating, names, scale, theta[i], cov[i], j_all[i],
-                        determined[i], r[i], prob.r[i], int(used[i]), options.hold,
-                        (theta[i] + halves[0][i], theta[i] + halves[1][i]), split[i])
-            for i in range(b)
-        ),
-    )  # fmt: skip
+    return theta, cov, j_all, r, determined, halves, split
+
+
+def counted(v: Voyage, options: Options) -> tuple[FloatArray, np.ndarray, FloatArray]:
+    """The bins whose innovations count (b, T: every reading, after the filter's start
+    of ``burn_s``), the boilers whose noise the scatter gave (b,), and their bins counted
+    (b,); CalibrationError where no boiler has one."""
+    reading = np.isfinite(v.y).all(axis=2)
+    burn = round(options.burn_s / v.dt_s)
+    first = np.argmax(reading, axis=1)
+    mask = (reading & (np.arange(v.bins)[None] >= (first + burn)[:, None])).astype(float)
+    heard: np.ndarray = np.asarray(np.isfinite(v.noise).all(axis=1))
+    used = np.where(heard, mask.sum(axis=1), 0.0)
+    if not (used > 0).any():
+        raise CalibrationError(
+            f"no boiler has pressure and level readings beyond its first {options.burn_s:g} s"
+        )
+    return mask, heard, used
+
+
+def param_sets(
+    model: Model, params: Mapping[str, float] | Sequence[Mapping[str, float]], b: int
+) -> list[dict[str, float]]:
+    """Each boiler's whole coefficient set: ``params`` overrides of the nominal set, one
+    for all boilers or one per boiler."""
+    per = [params] * b if isinstance(params, Mapping) else list(params)
+    if len(per) != b:
+        raise CalibrationError(f"params for {len(per)} boilers, the voyage has {b}")
+    return [dict(model.param_set().with_overrides(dict(p), model.param_specs).values) for p in per]
 
 
 def _filled(u: FloatArray) -> FloatArray:
@@ -1019,7 +1091,11 @@ def _boiler_fit(
     hold: tuple[str, ...],
     halves: tuple[FloatArray, FloatArray],
     split: np.ndarray,
+    excitation: Mapping[str, str] = EXCITATION,
+    states: tuple[str, str] = ("phi_k", "phi_y"),
 ) -> BoilerFit:
+    """One boiler's result; ``noise``: the variance each state's fitted process noise is
+    relative to, ``states`` their names, ``excitation`` the model's table."""
     nc = len(model.param_specs)
     units = {s.name: s.unit for s in model.param_specs} | {OFFSET: "bar"}
     to_real = np.array([*scale[:nc], _OFFSET_SCALE * rating.nominal_pressure_bar_g])
@@ -1045,10 +1121,10 @@ def _boiler_fit(
         elif split[i]:
             why = (
                 "the voyage's two halves disagree on it beyond their intervals: the model "
-                f"misses something it takes up; {EXCITATION.get(name, '')}"
+                f"misses something it takes up; {excitation.get(name, '')}"
             )
         else:
-            why = EXCITATION.get(name, "")
+            why = excitation.get(name, "")
         out.append(
             Estimate(
                 name=name,
@@ -1070,7 +1146,7 @@ def _boiler_fit(
         boiler,
         tuple(out),
         {"drum_pressure": float(rms[0]), "level": float(rms[1])},
-        {"phi_k": float(qstd[0]), "phi_y": float(qstd[1])},
+        {states[0]: float(qstd[0]), states[1]: float(qstd[1])},
         used,
         tuple(float(s) for s in sv),
     )
@@ -1091,10 +1167,7 @@ def prediction_error(
     or one per boiler; in bar and mm."""
     _check_model(model)
     b = len(voyage.boilers)
-    per = [params] * b if isinstance(params, Mapping) else list(params)
-    if len(per) != b:
-        raise CalibrationError(f"params for {len(per)} boilers, the voyage has {b}")
-    sets = [model.param_set().with_overrides(dict(p), model.param_specs).values for p in per]
+    sets = param_sets(model, params, b)
     coef = {s.name: np.array([[v[s.name]] for v in sets]) for s in model.param_specs}
     win = windows(voyage, horizon_s + voyage.dt_s)
     offset = np.zeros(b) if offsets_bar is None else np.asarray(offsets_bar, dtype=float)

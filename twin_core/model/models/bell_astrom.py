@@ -11,6 +11,9 @@ y3 [m] is a nonlinear output (shrink and swell).
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from typing import Any, Final
+
 import numpy as np
 
 from twin_core.model.params import ParamSpec
@@ -63,20 +66,72 @@ def steam_quality(x1: FloatArray, x3: FloatArray) -> FloatArray:
     return (1.0 - 0.001538 * x3) * (0.8 * x1 - 25.6) / (x3 * (1.0394 - 0.0012304 * x1))
 
 
+def evaporation_of(x1: Any, u1: Any, u2: Any, u3: Any) -> Any:
+    """qe = (0.854·u2 − 0.147)·x1 + 45.59·u1 − 2.514·u3 − 2.096 [kg/s], of arrays or
+    scalars (the calibration's compiled filter calls it on scalars)."""
+    return (0.854 * u2 - 0.147) * x1 + 45.59 * u1 - 2.514 * u3 - 2.096
+
+
 def evaporation(x1: FloatArray, u: FloatArray) -> FloatArray:
     """qe = (0.854·u2 − 0.147)·x1 + 45.59·u1 − 2.514·u3 − 2.096 [kg/s]."""
-    u1, u2, u3 = u[..., 0], u[..., 1], u[..., 2]
-    out: FloatArray = (0.854 * u2 - 0.147) * x1 + 45.59 * u1 - 2.514 * u3 - 2.096
+    out: FloatArray = evaporation_of(x1, u[..., 0], u[..., 1], u[..., 2])
     return out
+
+
+def level_of(x1: Any, x3: Any, u1: Any, u2: Any, u3: Any) -> Any:
+    """y3 = 0.05·(0.13073·x3 + 100·αcs + qe/9 − 67.975) [m], of arrays or scalars."""
+    return 0.05 * (
+        0.13073 * x3 + 100.0 * steam_quality(x1, x3) + evaporation_of(x1, u1, u2, u3) / 9.0
+        - 67.975
+    )  # fmt: skip
 
 
 def level(x: FloatArray, u: FloatArray) -> FloatArray:
     """Drum level deviation y3 = 0.05·(0.13073·x3 + 100·αcs + qe/9 − 67.975) [m]."""
-    x1, x3 = x[..., 0], x[..., 2]
-    y3: FloatArray = 0.05 * (
-        0.13073 * x3 + 100.0 * steam_quality(x1, x3) + evaporation(x1, u) / 9.0 - 67.975
-    )
+    y3: FloatArray = level_of(x[..., 0], x[..., 2], u[..., 0], u[..., 1], u[..., 2])
     return y3
+
+
+def pressure_rate(x1: Any, u1: Any, u2: Any, u3: Any, c_s: Any, c_f: Any, c_w: Any) -> Any:
+    """dx1/dt = −c_s·u2·x1^(9/8) + c_f·u1 − c_w·u3 [kg/cm²/s] (DEFINITION's first
+    equation, written out for the calibration's compiled filter)."""
+    return -c_s * u2 * x1**1.125 + c_f * u1 - c_w * u3
+
+
+def density_rate(x1: Any, u2: Any, u3: Any, c_r: Any, c_v: Any, r_0: Any, tau_r: Any) -> Any:
+    """dx3/dt = (c_r·u3 − (c_v·u2 − r_0)·x1) / tau_r [kg/m³/s] (the third equation)."""
+    return (c_r * u3 - (c_v * u2 - r_0) * x1) / tau_r
+
+
+MEASURED_STATES: Final = ("x1", "x3")
+"""The states a boiler's sensors see: drum pressure (x1) and, through the level y3, the
+fluid density (x3). The electric output x2 feeds back into neither and has no sensor in
+a ship's log (rating.SIGNALS), so c_e, e_0 and tau_e cannot be fitted from one."""
+
+GAUGE: Final = "tau_r"
+"""Held at nominal by the fit: c_r, c_v, r_0 and tau_r enter dx3/dt only as ratios to
+tau_r (scaling all four changes nothing a sensor sees), so one of them must be."""
+
+ELECTRIC: Final = ("c_e", "e_0", "tau_e")
+"""The turbine's coefficients: only an electric-output (x2) reading determines them."""
+
+EXCITATION: Final[Mapping[str, str]] = {
+    # what moves each term of the model's equations apart from the others (model.md §2)
+    "c_s": "load changes: steam-valve moves held for minutes, at several loads",
+    "c_f": "fuel moves apart from the load (a pressure set-point step)",
+    "c_w": "feed-water moves apart from the load (a level set-point step)",
+    "c_r": "feed-water moves apart from the load (a level set-point step); c_r, c_v, r_0 "
+    "and tau_r enter only as ratios to tau_r, so one of the four is always held",
+    "c_v": "load changes: steam-valve moves held for minutes, at several loads",
+    "r_0": "pressure changes at steady load (a pressure set-point step)",
+    "tau_r": "none: c_r, c_v, r_0 and tau_r enter only as ratios to tau_r, so it is held "
+    "(the density's scale; a known tau_r, e.g. from the drum's water volume, fixes the others)",
+    "c_e": "an electric-output reading (x2, MW): the voyage has none",
+    "e_0": "an electric-output reading (x2, MW): the voyage has none",
+    "tau_e": "an electric-output reading (x2, MW): the voyage has none",
+    "drum_pressure_offset": "steady running at several pressures (the level's steam "
+    "quality then tells the true pressure from the reading)",
+}
 
 
 def outputs(x: FloatArray, u: FloatArray) -> FloatArray:

@@ -120,10 +120,12 @@ EXCITATION: Final[Mapping[str, str]] = {
     "c_s": "load changes: steam-valve moves held for minutes, at several loads",
     "c_f": "fuel moves apart from the load (a pressure set-point step)",
     "c_w": "feed-water moves apart from the load (a level set-point step)",
-    "c_r": "feed-water moves apart from the load (a level set-point step); c_r, c_v, r_0 "
-    "and tau_r enter only as ratios to tau_r, so one of the four is always held",
-    "c_v": "load changes: steam-valve moves held for minutes, at several loads",
-    "r_0": "pressure changes at steady load (a pressure set-point step)",
+    "c_r": "feed-water moves apart from the load (a level set-point step); with tau_r "
+    "held, its spread (--prior) is in the interval: --tolerance 0.15 determines it",
+    "c_v": "load changes: steam-valve moves held for minutes, at several loads (with tau_r "
+    "held, its spread is in the interval: --tolerance 0.15 determines it)",
+    "r_0": "pressure changes at steady load (a pressure set-point step; with tau_r held, "
+    "its spread is in the interval: --tolerance 0.15 determines it)",
     "tau_r": "none: c_r, c_v, r_0 and tau_r enter only as ratios to tau_r, so it is held "
     "(the density's scale; a known tau_r, e.g. from the drum's water volume, fixes the others)",
     "c_e": "an electric-output reading (x2, MW): the voyage has none",

@@ -19,6 +19,7 @@ import pytest
 
 from bench.calibrate import voyage_samples, write_csv
 from services import manifest
+from services.calibrate import CalibrateError, calibrate
 from services.manifest import ManifestError, coefficient_sets
 from tests.processes import run_cli
 from twin_core.model import calibrate as cal
@@ -185,11 +186,11 @@ def test_the_command_writes_a_result_the_manifest_and_the_twin_take(
 def test_bad_input_is_one_line_and_status_2(logged: Path, tmp_path: Path) -> None:
     short = tmp_path / "short.csv"
     short.write_text("".join(logged.read_text().splitlines(keepends=True)[:400]))
-    cases = [
-        (["calibrate", str(short), "--model", "bell_astrom"], "beyond its first 30 s"),
-        (["calibrate", str(logged), "--model", "bell_astrom", "--hold", "k"],
-         "'k' is no coefficient of bell_astrom"),
-    ]  # fmt: skip
+    cases = [(["calibrate", str(short), "--model", "bell_astrom"], "beyond its first 30 s")]
+    with pytest.raises(CalibrateError, match="'k' is no coefficient of bell_astrom"):
+        calibrate(
+            logged, tmp_path / "p.json", model="bell_astrom", options=cal.Options(hold=("k",))
+        )
     seed_result = tmp_path / "seed.json"
     seed_result.write_text(json.dumps({"schema": "boiler-twin/calibration/1", "model": "seed",
                                        "boilers": {"b1": {"params": {"k": 0.51}}}}))  # fmt: skip

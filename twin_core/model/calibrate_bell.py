@@ -50,6 +50,8 @@ MODEL: Final = "bell_astrom"
 NOISE: Final = ("q_pressure", "q_density")
 """The process noise of x1 and x3 (log of its std over that of the bin mean's noise)."""
 _FD_STEP: Final = 1e-6
+Q_FLOOR: Final = 0.01
+"""The least process noise of each state, as a share of its reading's noise (std)."""
 
 # the model's own equations (bell_astrom.py), compiled for the filter's scalar loop
 _pressure_rate: Callable[..., float] = numba.njit(cache=True)(bell_astrom.pressure_rate)
@@ -276,7 +278,11 @@ class _Problem:
             lanes = th.reshape(cb * q, -1) * self.scale
             coef = np.ascontiguousarray(lanes[:, plant])
             r = np.repeat(self.r[sl], q, axis=0)
-            qv = self.noise * np.exp(2.0 * th.reshape(cb * q, -1)[:, nc + 1 : nc + 3])
+            # q = scale·(e^(2θ) + floor²): a model as exact as the plant (valves logged at
+            # the governors' rate) takes θ → −∞, its filter then open loop; the floor
+            # keeps it a filter (and the likelihood flat there, not a cliff)
+            theta_q = th.reshape(cb * q, -1)[:, nc + 1 : nc + 3]
+            qv = self.noise * (np.exp(2.0 * theta_q) + Q_FLOOR**2)
             T = self.u.shape[1]
             w = np.empty((cb * q, T, 2))
             ld = np.empty((cb * q, T))

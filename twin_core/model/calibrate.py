@@ -29,8 +29,10 @@ The 95 % intervals are ``1.96·sqrt(diag(cov))`` with cov the sandwich
 innovations are white). A coefficient whose interval is wider than ``tolerance`` of its
 nominal value is *undetermined*: it is held at its nominal value and the others are
 fitted again; the report names it, the coefficient its Jacobian column is most like,
-and what excitation would determine it. Seed model only. ``prediction_error`` measures
-a parameter set's forecast error ``horizon_s`` ahead, from each window's measured start.
+and what excitation would determine it. The seed model's predictor; bell_astrom's
+(twin_core.model.calibrate_bell) shares ``bin_means`` and ``fit_rounds``.
+``prediction_error`` measures a parameter set's forecast error ``horizon_s`` ahead, from
+each window's measured start.
 """
 
 from __future__ import annotations

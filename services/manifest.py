@@ -19,7 +19,7 @@ from __future__ import annotations
 import json
 import math
 import tomllib
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Collection, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, Literal, TypeVar
@@ -474,11 +474,14 @@ def _json_file(path: Path, flag: str) -> Any:
         raise ManifestError(f"{flag} {path}: not JSON: {err}") from None
 
 
-def coefficient_sets(path: Path, flag: str = "--params") -> dict[str, dict[str, float]]:
+def coefficient_sets(
+    path: Path, flag: str = "--params", models: Collection[str] | None = None
+) -> dict[str, dict[str, float]]:
     """Coefficient overrides from a file: ``{"k": 0.9}`` or ``{"params": {...}}`` (one set
     for every boiler: key ``ALL_BOILERS``), or a calibration's result (``{"boilers":
     {"b1": {"params": {...}}, ...}}``: a set per boiler, keyed by its name or
-    ``vessel/boiler``; docs/calibrate.md). ManifestError naming ``flag`` and the file."""
+    ``vessel/boiler``; docs/calibrate.md). ManifestError naming ``flag`` and the file;
+    ``models``: those of the boilers that take it (a calibration of another is refused)."""
     doc = _json_file(path, flag)
 
     def numbers(d: Any, where: str) -> dict[str, float]:
@@ -492,6 +495,12 @@ def coefficient_sets(path: Path, flag: str = "--params") -> dict[str, dict[str, 
         return {str(k): float(v) for k, v in d.items()}
 
     if isinstance(doc, dict) and isinstance(doc.get("boilers"), dict):
+        fitted = doc.get("model")
+        if models is not None and isinstance(fitted, str) and fitted not in models:
+            raise ManifestError(
+                f"{flag} {path}: a calibration of model {fitted!r}; "
+                f"the boilers here run {', '.join(sorted(set(models)))}"
+            )
         return {str(b): numbers(d, f": boilers.{b}") for b, d in doc["boilers"].items()}
     return {ALL_BOILERS: numbers(doc, "")}
 

@@ -355,7 +355,8 @@ def _with_params(groups: list[Group], path: Path) -> list[Group]:
     set for all, or a calibration's set per boiler, those boilers calibrated (a boiler
     the file does not name keeps its own); each group stays one core fleet."""
     try:
-        sets, offsets = coefficient_sets(path), pressure_offsets(path)
+        sets = coefficient_sets(path, models={g.model for g in groups})
+        offsets = pressure_offsets(path)
     except ManifestError as err:
         raise ReplayError(str(err)) from None
     out: list[Group] = []

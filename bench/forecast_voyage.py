@@ -26,6 +26,15 @@ level transmitter A, engineering units):
 
 Seeds 901-903 (seed) and 911-912 (bell_astrom) are used nowhere else: held out. Nothing
 here asserts; it prints a table.
+
+``--breakdown`` splits the same outcomes by the true demand's state at issue time
+(CLASSES, from the noise-free steam valve): holding (still over the 60 s before and over
+the horizon), ramping (moving at issue time), settled (a change ended within the 60 s
+before, still since and over the horizon: what the filter has to take up), and ahead
+(still at issue time, a change starts within the horizon: what no forecast without a
+plan can foresee); per class its share of issues, of persistence's and each forecast's
+squared error, and its RMS against persistence's. ``--forecasts`` runs some of FORECASTS
+only (the breakdown needs held, demand and plan).
 """
 
 from __future__ import annotations
@@ -66,7 +75,9 @@ ROUGH_S, ROUGH_PCT = 60, 5.0
 FORECASTS = ("held", "demand", "plan", "rough", "rough±60")
 
 
-def _voyage(model: str, seed: int, boilers: int, hours: float, every_s: float) -> dict[str, list]:
+def _voyage(
+    model: str, seed: int, boilers: int, hours: float, every_s: float, names: tuple[str, ...]
+) -> dict[str, list]:
     settings = SensorSettings(
         boilers=boilers,
         duration_s=hours * 3600.0,
@@ -118,39 +129,56 @@ def _voyage(model: str, seed: int, boilers: int, hours: float, every_s: float) -
             # planned at lead τ: the schedule at τ - late (a change at T planned at T + late)
             sent = np.clip(around[at, cols_b] + off[None, :], 0.0, 100.0)  # (len(ext), b)
             rough = sent[ROUGH_S : ROUGH_S + len(plan_s)]
-            # the rough plan as the live twin reads it when it says its times may be off
-            # by ROUGH_S (services.twin.plans.core_plan: each change spread over ± ROUGH_S)
-            t0, now = state.filter.t_s, (state.filter.u[:, p.fp.am.roles.steam] - offset) / gain
-            spread = [
-                core_plan(
-                    VoyagePlan(
-                        source="bench",
-                        t_s=(s.t_s + ext).tolist(),
-                        steam_valve=sent[:, i].tolist(),
-                        timing_s=float(ROUGH_S),
-                    ),
-                    float(t0[i]),
-                    float(now[i]),
-                    LEAD_S,
-                )
-                for i in range(boilers)
-            ]
+            given: dict[str, tuple[ts.TwinParams, list[ts.Plan] | None]] = {
+                "held": (p_held, None),
+                "demand": (p, None),
+                "plan": (p, _plans(plan_s, ahead)),
+                "rough": (p, _plans(plan_s, rough)),
+            }
+            if "rough±60" in names:
+                given["rough±60"] = (p, _spread(state, p, s.t_s + ext, sent, offset, gain))
             out = []
-            cases = [
-                (p_held, None),
-                (p, None),
-                (p, _plans(plan_s, ahead)),
-                (p, _plans(plan_s, rough)),
-            ]
-            planned = [sp for sp in spread if sp is not None]  # every one applies here
-            for j, (params, given) in enumerate([*cases, (p, planned)]):
+            for name in names:
+                params, plans = given[name]
                 fc = ts.forecast(
-                    state, params, np.arange(boilers), plans=given, demand_with_plan=j == 4
+                    state,
+                    params,
+                    np.arange(boilers),
+                    plans=plans,
+                    demand_with_plan=name == "rough±60",
                 )
                 eb = engineering_bands(fc, params.model, params.rating)
                 out.append({sg: tuple(a[-1] for a in eb[sg]) for sg in SIGS})
             issued.append((k, out, _published(state, p)))
     return {"truth": truth, "valve": valve, "issued": issued, "lead_k": lead_k}
+
+
+def _spread(
+    state: ts.TwinState,
+    p: ts.TwinParams,
+    t_s: np.ndarray,
+    sent: np.ndarray,
+    offset: np.ndarray,
+    gain: np.ndarray,
+) -> list[ts.Plan]:
+    """The rough plan (len(t_s), b) as the live twin reads it when it says its times may be
+    off by ROUGH_S (services.twin.plans.core_plan: each change spread over ± ROUGH_S)."""
+    t0, now = state.filter.t_s, (state.filter.u[:, p.fp.am.roles.steam] - offset) / gain
+    spread = [
+        core_plan(
+            VoyagePlan(
+                source="bench",
+                t_s=t_s.tolist(),
+                steam_valve=sent[:, i].tolist(),
+                timing_s=float(ROUGH_S),
+            ),
+            float(t0[i]),
+            float(now[i]),
+            LEAD_S,
+        )
+        for i in range(sent.shape[1])
+    ]
+    return [sp for sp in spread if sp is not None]  # every one applies here
 
 
 def _plans(lead_s: np.ndarray, values: np.ndarray) -> list[ts.Plan]:
@@ -172,16 +200,34 @@ def _published(state: ts.TwinState, p: ts.TwinParams) -> np.ndarray:
     return np.stack([eng["drum_level" if s == "level_a" else s][0] for s in SIGS], axis=1)
 
 
-def report(model: str, boilers: int, hours: float, every_s: float) -> None:
+CLASSES = ("holding", "ramping", "settled", "ahead")
+"""The true demand's state at issue time (see the module docstring)."""
+MOVING = 1e-3
+"""A steam valve [%] that moves more than this over a window is not holding."""
+
+
+def demand_class(valve: np.ndarray, k: int, lead_k: int, per_s: int) -> np.ndarray:
+    """Each boiler's CLASSES index at issue step k from the true valve (steps, b) [%]."""
+    ramping = np.abs(valve[k] - valve[k - per_s]) > MOVING  # over the second before
+    ahead = np.ptp(valve[k : k + lead_k + 1], axis=0) > MOVING
+    before = np.ptp(valve[max(k - lead_k, 0) : k + 1], axis=0) > MOVING
+    return np.select([ramping, ahead, before], [1, 3, 2], 0)
+
+
+def report(
+    model: str, boilers: int, hours: float, every_s: float, names: tuple[str, ...], split: bool
+) -> None:
     rows: dict[str, list[np.ndarray]] = {}
     t0 = time.perf_counter()
     for seed in SEEDS[model]:
-        v = _voyage(model, seed, boilers, hours, every_s)
+        v = _voyage(model, seed, boilers, hours, every_s, names)
+        per_s = round(v["valve"].shape[0] / (hours * 3600.0))
         for k, out, now in v["issued"]:
             later = v["truth"][k + v["lead_k"]]
             changed = np.abs(v["valve"][k + v["lead_k"]] - v["valve"][k]) > 0.01
+            rows.setdefault("class", []).append(demand_class(v["valve"], k, v["lead_k"], per_s))
             for j, sg in enumerate(SIGS):
-                for name, fc in zip(FORECASTS, out, strict=True):
+                for name, fc in zip(names, out, strict=True):
                     mean, lo, hi = fc[sg]
                     rows.setdefault(f"{sg}:{name}:err", []).append(mean - later[:, j])
                     rows.setdefault(f"{sg}:{name}:in", []).append(
@@ -196,21 +242,53 @@ def report(model: str, boilers: int, hours: float, every_s: float) -> None:
         f"every {every_s:g} s ({n} outcomes, {time.perf_counter() - t0:.0f} s)"
     )
     print(
-        f"{'signal':<14} {'demand':<7} {'RMS/persist all':>16} {'changed':>8} "
+        f"{'signal':<14} {'demand':<8} {'RMS/persist all':>16} {'changed':>8} "
         f"{'90% band holds all':>19} {'changed':>8}"
     )
     for sg in SIGS:
         ch = cat[f"{sg}:changed"]
         pers = cat[f"{sg}:persist"]
-        for name in FORECASTS:
+        for name in names:
             err, inside = cat[f"{sg}:{name}:err"], cat[f"{sg}:{name}:in"]
             cells = [_skill(err, pers, np.ones_like(ch)), _skill(err, pers, ch)]
             cells += [float(np.mean(inside)), float(np.mean(inside[ch])) if ch.any() else np.nan]
             print(
-                f"{sg:<14} {name:<7} {cells[0]:>16.2f} {cells[1]:>8.2f} "
+                f"{sg:<14} {name:<8} {cells[0]:>16.2f} {cells[1]:>8.2f} "
                 f"{cells[2]:>19.2f} {cells[3]:>8.2f}"
             )
         print(f"{'':<14} demand changed within the horizon in {float(np.mean(ch)):.2f} of issues")
+    if split:
+        breakdown(cat, names)
+
+
+def breakdown(cat: dict[str, np.ndarray], names: tuple[str, ...]) -> None:
+    """Per demand class: its share of issues, of persistence's and each forecast's squared
+    error over all issues, its RMS against persistence's and its 90 % band's coverage; and
+    the best a forecast without a plan can do if it did as the perfect plan does wherever
+    the change was not still to come (``ahead`` kept as the learned forecast has it)."""
+    cls = cat["class"]
+    head = "".join(f" {nm + ' SSE':>13} {'RMS/p':>6} {'band':>5}" for nm in names)
+    for sg in SIGS:
+        pers = cat[f"{sg}:persist"]
+        tot = {nm: float(np.sum(cat[f"{sg}:{nm}:err"] ** 2)) for nm in names}
+        print(f"\n{sg}: {'class':<8} {'issues':>6} {'persist SSE':>11}{head}")
+        for c, label in enumerate(CLASSES):
+            m = cls == c
+            cells = f"{'':<{len(sg) + 1}} {label:<8} {np.mean(m):>6.2f} "
+            cells += f"{np.sum(pers[m] ** 2) / np.sum(pers**2):>11.2f}"
+            for nm in names:
+                err = cat[f"{sg}:{nm}:err"]
+                cells += f" {np.sum(err[m] ** 2) / tot[nm]:>13.2f} {_skill(err, pers, m):>6.2f}"
+                cells += f" {np.mean(cat[f'{sg}:{nm}:in'][m]) if m.any() else np.nan:>5.2f}"
+            print(cells)
+        if "plan" in names and "demand" in names:
+            ahead = cls == CLASSES.index("ahead")
+            best = np.where(ahead, cat[f"{sg}:demand:err"], cat[f"{sg}:plan:err"])
+            at_best = _skill(best, pers, ahead | ~ahead)
+            print(
+                f"{'':<{len(sg) + 1}} without a plan at best (the perfect plan's error but "
+                f"where the change is ahead): {at_best:.2f} of persistence"
+            )
 
 
 def _skill(err: np.ndarray, pers: np.ndarray, m: np.ndarray) -> float:
@@ -225,10 +303,22 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="1-hour voyages, 4 boilers")
     ap.add_argument("--every", type=float, default=30.0, help="seconds between forecasts")
     ap.add_argument("--model", choices=("seed", "bell_astrom"), default=None)
+    ap.add_argument(
+        "--forecasts",
+        default=",".join(FORECASTS),
+        help=f"comma-separated, of {', '.join(FORECASTS)} (default: all)",
+    )
+    ap.add_argument(
+        "--breakdown", action="store_true", help="split the outcomes by the demand's state"
+    )
     args = ap.parse_args()
+    names = tuple(nm for nm in args.forecasts.split(",") if nm)
+    bad = [nm for nm in names if nm not in FORECASTS]
+    if bad or not names:
+        ap.error(f"--forecasts: unknown {bad[0]!r}" if bad else "--forecasts: none given")
     hours, boilers = (1.0, 4) if args.quick else (2.0, 8)
     for model in (args.model,) if args.model else ("seed", "bell_astrom"):
-        report(model, boilers, hours, args.every)
+        report(model, boilers, hours, args.every, names, args.breakdown)
 
 
 if __name__ == "__main__":

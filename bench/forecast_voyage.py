@@ -311,7 +311,19 @@ def main() -> None:
     ap.add_argument(
         "--breakdown", action="store_true", help="split the outcomes by the demand's state"
     )
+    ap.add_argument(
+        "--seeds", default=None, help="comma-separated voyage seeds instead of the held-out ones"
+    )
     args = ap.parse_args()
+    if args.seeds is not None:
+        try:
+            seeds = tuple(int(x) for x in args.seeds.split(",") if x)
+        except ValueError:
+            ap.error(f"--seeds: integers separated by commas, got {args.seeds!r}")
+        if not seeds:
+            ap.error("--seeds: none given")
+        for model in SEEDS:
+            SEEDS[model] = seeds
     names = tuple(nm for nm in args.forecasts.split(",") if nm)
     bad = [nm for nm in names if nm not in FORECASTS]
     if bad or not names:

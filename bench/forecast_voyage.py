@@ -8,8 +8,7 @@ voyage demand of twin_core.plant.voyage, sensor noise) run through the twin's pu
 (twin_core.twin.step) as the service runs it. Every ``--every`` seconds of sensor time,
 after a warm-up, the twin forecasts every boiler 60 s ahead, twice from the same state:
 with the demand held (``forecast_demand=False``, the forecast before issue 15) and with the
-demand's movement learned per boiler (twin_core.twin.demand), and with the steam valve's
-ramp in progress continued (``trend``: TwinConfig.forecast_trend); and a third time with the
+demand's movement learned per boiler (twin_core.twin.demand); and a third time with the
 steam valve's schedule over the horizon given as a plan (``plan``: the voyage plan a
 forecast takes when one is known; here the simulator's own schedule, a perfect plan, so
 the upper bound of what a plan gives); and a fourth time with an imperfect plan
@@ -73,7 +72,7 @@ SEEDS = {"seed": (901, 902, 903), "bell_astrom": (911, 912)}
 ROUGH_S, ROUGH_PCT = 60, 5.0
 """How far the imperfect plan is off: its times by up to ±ROUGH_S s, its levels by up to
 ±ROUGH_PCT % of the valve's travel."""
-FORECASTS = ("held", "demand", "trend", "plan", "rough", "rough±60")
+FORECASTS = ("held", "demand", "plan", "rough", "rough±60")
 
 
 def _voyage(
@@ -92,7 +91,6 @@ def _voyage(
     config = ts.TwinConfig(model=model, horizon_s=LEAD_S, forecast_step_s=LEAD_S, alarms=False)
     held_cfg = dataclasses.replace(config, forecast_demand=False)
     p, p_held = ts.twin_params(boilers, config), ts.twin_params(boilers, held_cfg)
-    p_trend = ts.twin_params(boilers, dataclasses.replace(config, forecast_trend=True))
     state = ts.initial_state(p)
     steps = round(hours * 3600.0 / fleet.dt_s)
     lead_k, every_k, warm_k = (
@@ -134,7 +132,6 @@ def _voyage(
             given: dict[str, tuple[ts.TwinParams, list[ts.Plan] | None]] = {
                 "held": (p_held, None),
                 "demand": (p, None),
-                "trend": (p_trend, None),
                 "plan": (p, _plans(plan_s, ahead)),
                 "rough": (p, _plans(plan_s, rough)),
             }

@@ -47,14 +47,13 @@ import numpy as np
 from twin_core.model.governors import PIDParams, PIDState, pid_step
 from twin_core.model.instruments import RULES
 from twin_core.model.models import Model, get_model
-from twin_core.model.rating import SIGNALS, VARIABLE, Rating, to_engineering
+from twin_core.model.rating import VARIABLE, Rating, to_engineering
 from twin_core.model.scenario import Pid, builtin, measured_of
 from twin_core.model.terms import FloatArray
 from twin_core.twin import augmented as aug
 from twin_core.twin import kernels
 from twin_core.twin.augmented import MEASURED
 from twin_core.twin.bounds import check_forecast_span
-from twin_core.twin.demand import trend_path
 from twin_core.twin.estimation import DEFAULT_GOVERNOR_SCENARIO, FilterParams, FilterState
 
 
@@ -245,10 +244,6 @@ class Forecast:
     # random walk (twin_core.twin.demand), None: held (or planned); and the closed loop's step
     demand_psd: FloatArray | None = None
     governor_step_s: float = GOVERNOR_STEP_S
-    # what the mean assumes of the steam demand: the steam valve's trend (b,) [valve
-    # fraction/s] continued, damped with the time constant (b,) [s] (assumption
-    # "governors+trend"; twin_core.twin.demand), None: held (or planned)
-    demand_trend: tuple[FloatArray, FloatArray] | None = None
 
     def __getitem__(self, name: str) -> tuple[FloatArray, FloatArray]:
         """(mean, std) of one variable, each (T+1, b)."""
@@ -313,7 +308,6 @@ def forecast(
     governor_step_s: float = GOVERNOR_STEP_S,
     engine: Literal["numba", "numpy"] = "numba",
     walk_planned: bool = False,
-    demand_trend: tuple[FloatArray, FloatArray] | None = None,
 ) -> Forecast:
     """Forecast every boiler from its estimate; see the module docstring for the maths.
 
@@ -336,13 +330,6 @@ def forecast(
     (the seed model), reported on the governors' sampling grid, in the compiled loop
     twin_core.twin.kernels.linear_forecast, anything else in numpy; "numpy" always in
     numpy (the reference the tests hold the kernel to).
-    demand_trend: (rate, tau_s), each (b,): the steam valve's ramp in progress [valve
-    fraction/s, in the model's units of the steam input] and its damping time constant
-    [s]; where no plan is given, the mean takes the steam valve along
-    u(τ) = u(0) + rate·tau·(1 − e^(−τ/tau)) within its travel (Holt's damped trend,
-    twin_core.twin.demand), at the governors' samples, as a plan of the steam valve would;
-    the bands keep the demand's walk. Ignored where a plan is given (a what-if holds the
-    valves it leaves out). None: the steam valve held.
     """
     check_forecast_span(horizon_s, step_s)  # bounded in points, before any allocation
     if not 0 < band < 1:
@@ -366,22 +353,12 @@ def forecast(
     if demand_psd is not None and (walk_planned or model.inputs[am.roles.steam] not in planned):
         walk = np.broadcast_to(np.asarray(demand_psd, dtype=np.float64), fp.batch).copy()
         q_s[:, am.n + aug.LEAK] += walk
-    trended = None
-    if demand_trend is not None and plan is None:
-        trended = tuple(
-            np.broadcast_to(np.asarray(a, dtype=np.float64), fp.batch).copy() for a in demand_trend
-        )
-        if not np.all(np.isfinite(trended[0])) or not np.all(trended[1] > 0):
-            raise ValueError("demand_trend: rates must be finite and time constants positive")
-        plan = _trend_plan(est, fp, am, trended[0], trended[1], horizon_s)
     loop = _Loop.setup(est, fp, am, gov, horizon_s, step_s, plan, q_s, fine)
     run = _run_compiled if engine == "numba" and loop.compilable() else _run_numpy
     mean, var = run(loop)
     assumption = "plan" if plan is not None else "governors"
     if plan is not None and gov is not None:
         assumption = "plan+governors"
-    if trended is not None:
-        assumption = "governors+trend" if gov is not None else "trend"
     every = Forecast(
         model.name,
         assumption,
@@ -394,33 +371,12 @@ def forecast(
         (),
         walk,
         float(governor_step_s),
-        None if trended is None else (trended[0], trended[1]),
     )
     crossings = tuple(crossing(every, lim) for lim in limits)
     rows = loop.out_rows
     return replace(
         every, lead_s=every.lead_s[rows], mean=mean[rows], std=every.std[rows], crossings=crossings
     )
-
-
-def _trend_plan(
-    est: FilterState,
-    fp: FilterParams,
-    am: aug.AugmentedModel,
-    rate: FloatArray,
-    tau_s: FloatArray,
-    horizon_s: float,
-) -> InputPlan:
-    """The damped trend of the steam valve as a plan at every governor sample of the
-    horizon, within the valve's travel (0-100 % of its signal)."""
-    steam = am.roles.steam
-    signal = next(s for s, v in VARIABLE[fp.model.name].items() if v == fp.model.inputs[steam])
-    k = SIGNALS.index(signal)
-    lo, hi = fp.offset[:, k], fp.gain[:, k] * 100.0 + fp.offset[:, k]
-    h = float(am.dt_s)
-    lead = np.arange(int(np.floor(horizon_s / h + 1e-9)) + 1, dtype=np.float64) * h
-    path = trend_path(est.u[:, steam], rate, tau_s, lead, lo, hi)
-    return InputPlan(lead, {fp.model.inputs[steam]: path})
 
 
 @dataclass(frozen=True)

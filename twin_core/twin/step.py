@@ -58,10 +58,9 @@ from twin_core.twin import alarms as al
 from twin_core.twin import diagnostics as dg
 from twin_core.twin import estimation as est
 from twin_core.twin.augmented import INPUT_SIGNALS, MEASURED, with_step
-from twin_core.twin.demand import DemandParams, DemandState, TrendParams, TrendState, observe_trend
+from twin_core.twin.demand import DemandParams, DemandState
 from twin_core.twin.demand import observe as observe_demand
 from twin_core.twin.demand import psd as demand_psd
-from twin_core.twin.demand import trend as demand_trend
 from twin_core.twin.estimation import FilterState, Innovations, Measurements
 from twin_core.twin.forecast import GOVERNOR_STEP_S, Forecast, InputPlan, Limit, default_governors
 from twin_core.twin.forecast import forecast as forecast_of
@@ -149,11 +148,6 @@ class TwinConfig:
     # (twin_core.twin.demand); False: the demand holds over the horizon
     forecast_demand: bool = True
     demand: DemandParams = field(default_factory=DemandParams)
-    # the mean forecast continues the steam valve's ramp in progress, damped, learned per
-    # boiler (twin_core.twin.demand's trend; assumption "governors+trend"); False: the
-    # mean holds the steam valve (assumption "governors")
-    forecast_trend: bool = False
-    trend: TrendParams = field(default_factory=TrendParams)
 
     def __post_init__(self) -> None:
         for name in ("dt_s", "horizon_s", "forecast_step_s", "settle_s"):
@@ -355,8 +349,7 @@ class TwinState:
     secured: the last judgement's condition values, which a ``watch`` judges again with
     the new system values; restart: what a restarted twin resumes from
     (twin_core.twin.resume); demand: how each boiler's steam demand has moved
-    (twin_core.twin.demand), for the forecast's bands; trend: the steam valve's ramp in
-    progress and the ramps seen (twin_core.twin.demand), for the forecast's mean.
+    (twin_core.twin.demand), for the forecast's bands.
     """
 
     aligner: StreamAligner
@@ -374,7 +367,6 @@ class TwinState:
     secured: np.ndarray  # (b,) whether each boiler was secured at the last judgement
     restart: Restart
     demand: DemandState
-    trend: TrendState
 
 
 FIELDS = tuple(f.name for f in fields(TwinState))
@@ -401,7 +393,6 @@ def initial_state(params: TwinParams) -> TwinState:
         secured=np.zeros(n, dtype=bool),
         restart=Restart.none(n, len(SIGNALS)),
         demand=DemandState.empty(n),
-        trend=TrendState.empty(n, p.config.trend),
     )
 
 
@@ -529,10 +520,15 @@ def _round(
     # first sample is the model's placeholder, and a jump from it is no demand
     steam = params.fp.am.roles.steam
     sampled = rows[present[rows, params.inputs[steam]]]
-    seen = (sampled, times[sampled], filt.u[sampled, steam], params.fp.input_var[sampled, steam])
-    demand = observe_demand(state.demand, params.config.demand, *seen)
-    trend = observe_trend(state.trend, params.config.trend, *seen)
-    state = replace(state, filter=filt, counters=counters, demand=demand, trend=trend)
+    demand = observe_demand(
+        state.demand,
+        params.config.demand,
+        sampled,
+        times[sampled],
+        filt.u[sampled, steam],
+        params.fp.input_var[sampled, steam],
+    )
+    state = replace(state, filter=filt, counters=counters, demand=demand)
     if not params.config.alarms:
         return state, inn, []
     at = float(t.max())
@@ -945,7 +941,6 @@ def forecast(
         band=cfg.band,
         demand_psd=demand_psd(state.demand.rows(idx), cfg.demand) if cfg.forecast_demand else None,
         walk_planned=demand_with_plan,
-        demand_trend=demand_trend(state.trend.rows(idx), cfg.trend) if cfg.forecast_trend else None,
     )
 
 

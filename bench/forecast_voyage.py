@@ -34,7 +34,8 @@ before, still since and over the horizon: what the filter has to take up), and a
 (still at issue time, a change starts within the horizon: what no forecast without a
 plan can foresee); per class its share of issues, of persistence's and each forecast's
 squared error, and its RMS against persistence's. ``--forecasts`` runs some of FORECASTS
-only (the breakdown needs held, demand and plan).
+only (the breakdown needs held, demand and plan); ``--seeds`` other voyages than the
+held-out ones (951-953 and 961-962 were first run for the breakdown, bench/README.md).
 """
 
 from __future__ import annotations

@@ -165,6 +165,27 @@ def test_outliers_find_a_spike_a_step_and_noise(p: dg.DiagnosticParams) -> None:
     assert last.noisy[0, ib] and not last.noisy[1, ib]
 
 
+def test_a_pressure_step_that_keeps_growing_is_the_process_not_a_transmitter(
+    p: dg.DiagnosticParams,
+) -> None:
+    """Boiler 0: the pressure's innovation jumps by 10 σ and stays (a calibration shift,
+    as pressure biases of 0.5 and 1 bar read on seed 13: 0.93-1.0 of the jump a second
+    on): a step. Boiler 1: it jumps by 10 σ, then grows 3 %/sample, as a 20 % steam leak's
+    does (the seed model's a3·dμP/dt steps the pressure at once, then the pressure goes
+    on falling: 1.07-1.49 of the jump a second on): no step."""
+    nu, diff = _quiet(np.random.default_rng(6), 400)
+    ip = S["drum_pressure"]
+    nu[200:, 0, ip] -= 12.0
+    nu[200:, 1, ip] -= 12.0 * (1.0 + 0.03 * np.arange(200))
+    diff[200, :, ip] = 12.0
+    _, found = _run(
+        ol.outlier_step, ol.initial_outlier_state(p, B), _outlier_inputs(p, nu, diff), p
+    )
+    later = found[200 + p.step_confirm + 5]
+    assert later.step[0, ip] == pytest.approx(12.0 * p.noise_std[ip], rel=0.2)
+    assert later.step[1, ip] == 0.0
+
+
 # -- the level pair ---------------------------------------------------------------------
 
 
@@ -301,16 +322,20 @@ def test_a_frozen_transmitter_is_the_stuck_tests_to_name_not_a_bias(
 # -- the balances -----------------------------------------------------------------------
 
 
-def _balance_inputs(p: dg.DiagnosticParams, leak: np.ndarray) -> list[Any]:
-    """The balances of a steam draw no meter sees, ``leak`` (ticks, b) of the steam input."""
+def _balance_inputs(
+    p: dg.DiagnosticParams, leak: np.ndarray, steam: np.ndarray | None = None
+) -> list[Any]:
+    """The balances of a steam draw no meter sees, ``leak`` (ticks, b) of the steam input;
+    ``steam`` (ticks, b): the steam demand (default 0.4 throughout)."""
     s = np.tile([0.0, 0.0, 0.0, 0.0, 1.0, 1.0], (B, 1))
     u = np.tile([0.6, 0.3, 0.4], (B, 1))
     _, dirs = balances(p, s, u)
+    demand = np.full(leak.shape, 0.4) if steam is None else steam
     out = []
     for k in range(leak.shape[0]):
         raw = leak[k][:, None] * dirs[:, 0]
         x = bal.BalanceInputs(
-            k * DT, np.full(B, DT), np.ones(B, bool), raw, dirs, u[:, [1, 0]],
+            k * DT, np.full(B, DT), np.ones(B, bool), raw, dirs, demand[k], u[:, [1, 0]],
             np.ones(B, bool), np.full(B, np.nan), np.zeros(B),
         )  # fmt: skip
         out.append(x)
@@ -544,18 +569,27 @@ def test_a_boiler_without_fire_and_steam_for_a_minute_is_secured(
 
 
 def _isolation_run(
-    p: dg.DiagnosticParams, shares: list[list[float]], dt_s: float = 1.0
+    p: dg.DiagnosticParams,
+    shares: list[list[float]],
+    dt_s: float = 1.0,
+    sizes: list[float] | None = None,
 ) -> list[float]:
     """The hypothesis isolated (NaN: none) each second for a sequence of unexplained
-    shares (leak, feed, fuel) of one boiler's balances."""
+    shares (leak, feed, fuel) of one boiler's balances, and their departure's sizes
+    (default 0.1 throughout)."""
     state = bal.initial_balance_state(1)
     out = []
     for k, sh in enumerate(shares):  # a boiler whose balances are scored
-        cand, since, least, isolated, _ = bal._isolate(
-            state, np.array([sh]), np.array([True]), k * dt_s, p
+        size = np.array([0.1 if sizes is None else sizes[k]])
+        cand, since, least, isolated, _, iso_size = bal._isolate(
+            state, np.array([sh]), np.array([True]), size, k * dt_s, p
         )
         state = dataclasses.replace(
-            state, candidate=cand, candidate_since_s=since, candidate_min=least
+            state,
+            candidate=cand,
+            candidate_since_s=since,
+            candidate_min=least,
+            isolated_size=iso_size,
         )
         out.append(float(isolated[0]))
     return out
@@ -581,3 +615,50 @@ def test_a_signature_turning_away_from_a_leak_is_never_named_one(p: dg.Diagnosti
     got = _isolation_run(p, [[a, 0.9, f] for a, f in zip(leak, fuel, strict=True)])
     assert 0.0 not in got
     assert got[-1] == 2.0
+
+
+def test_a_leak_on_a_small_feed_deficit_is_weighed_afresh_not_named_a_feed_loss(
+    p: dg.DiagnosticParams,
+) -> None:
+    """A feed deficit of 0.02 (below FEED_LOSS's set point) isolated as one, then a leak
+    on top (measured, seed 13 in port, onset 400 s: the level row moves first, so the feed
+    hypothesis still fits, 0.2 unexplained, while the departure grows fivefold; it was
+    named FEED_LOSS 6 s after the onset): the grown departure is weighed afresh, the
+    feed loss is no longer isolated, and the leak is once its own hold has passed."""
+    small = [[0.8, 0.2, 1.0]] * 40
+    onset = [[0.4, 0.2, 1.0]] * 5  # the level row first: still best explained by feed
+    leak = [[0.2, 0.4, 1.0]] * 40
+    sizes = [0.02] * 40 + [0.07] * 5 + [0.12] * 40
+    got = _isolation_run(p, small + onset + leak, sizes=sizes)
+    hold = round(p.isolation_hold_s)
+    assert all(v == 1.0 for v in got[hold:40])  # the small feed deficit, isolated
+    assert all(math.isnan(v) for v in got[40 : 45 + hold])  # weighed afresh: nothing named
+    assert all(v == 0.0 for v in got[45 + hold :])  # then the leak
+    # the same departure not growing keeps its name (a feed loss that is one)
+    same = _isolation_run(p, small + onset, sizes=[0.02] * 45)
+    assert same[40:] == [1.0] * 5
+
+
+def test_a_load_change_on_an_off_nominal_boiler_is_its_offset_not_a_leak(
+    p: dg.DiagnosticParams,
+) -> None:
+    """Both boilers' healthy offsets follow the load (0.1 leak-equivalent per unit load,
+    along the leak's signature: a steam coefficient off the model's, as on boilers of seed
+    211's nominal voyage); the load goes from port (0.12) to sea (0.55) at 300 s. Boiler 0
+    stays healthy: its departure (0.043) is within the slack of a slope not yet learnt,
+    and is learnt, not a leak. Boiler 1 gets a 10 % leak at 600 s, at sea: named."""
+    n = 1500
+    t = np.arange(n) * DT * 10  # 1 Hz
+    steam = np.where(t < 300.0, 0.12, np.minimum(0.12 + (t - 300.0) / 60.0 * 0.43, 0.55))
+    steam = np.stack([steam, steam], axis=1)
+    offset = 0.01 + 0.1 * steam
+    offset[:, 1] += np.where(t >= 600.0, 0.1, 0.0)
+    xs = [dataclasses.replace(x, t_s=float(t[k]), dt_s=np.ones(B)) for k, x in enumerate(
+        _balance_inputs(p, offset, steam)
+    )]  # fmt: skip
+    _, found = _run(bal.balance_step, bal.initial_balance_state(B), xs, p)
+    leak0 = np.array([f.leak_pct[0] for f in found])
+    assert np.nanmax(leak0) < 2.0  # the alarm's set point is 4 % (here, the demand's lag)
+    leak1 = np.array([f.leak_pct[1] for f in found])
+    assert np.nanmax(leak1[:600]) < 2.0
+    assert leak1[-1] > 6.0  # the leak, less what the load's slack still holds

@@ -14,7 +14,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from bench.diagnostics import CASES, Run, _is_false, run_batch
+from bench.diagnostics import CASES, Run, _is_false, run_batch, suite_faults
 from services.sensors.service import build
 from services.sensors.settings import SensorSettings, parse_fault_spec
 from tests.diagnostics_reference import PATH as REFERENCE
@@ -249,6 +249,33 @@ def test_a_nominal_voyage_raises_no_alarm() -> None:
         "in_port", 2, 300.0, (), seed=3, voyage=True, voyage_scale=0.05, forecast_every_s=np.inf
     )
     assert run.activations == [[], []]
+
+
+def test_a_load_change_on_off_nominal_boilers_is_no_steam_leak() -> None:
+    """30 boilers ±5 % off the model (seed 403, a seed the benches do not judge on) from
+    port to sea at 1/20 of the voyage's durations: each boiler's balances follow its load
+    (its healthy offset a line in the demand), so the change is no leak. With the offset
+    a constant taken in port, boilers 1 and 20 raised STEAM_LEAK at 199.5 and 250.8 s."""
+    run = run_batch(
+        "in_port", 30, 500.0, (), seed=403, voyage=True, voyage_scale=0.05, forecast_every_s=np.inf
+    )
+    assert [(i, t, tag) for i, a in enumerate(run.activations) for t, tag in a] == []
+
+
+def test_a_steam_leak_on_a_small_feed_deficit_is_not_named_a_feed_loss() -> None:
+    """A 10 % steam leak from 400 s in port on 24 boilers (seed 504, a seed the benches do
+    not judge on): STEAM_LEAK on every one within 40 s, no FEED_LOSS first. With a feed
+    deficit below FEED_LOSS's set point isolated before the onset keeping its name as the
+    leak grew the balances, boiler 10 raised FEED_LOSS 5.5 s after the onset."""
+    case = next(c for c in CASES if c.name == "steam_leak steam 0.1")
+    n, onset = 24, 400.0
+    run = run_batch(
+        "in_port", n, onset + 40.0, suite_faults([case] * n, [onset] * n), seed=504,
+        forecast_every_s=np.inf,
+    )  # fmt: skip
+    process = {"STEAM_LEAK", "FEED_LOSS", "FUEL_LOSS", "FOULING"}
+    firsts = [next((tag for _, tag in a if tag in process), None) for a in run.activations]
+    assert firsts == ["STEAM_LEAK"] * n
 
 
 # -- the balances -----------------------------------------------------------------------

@@ -6,7 +6,16 @@ noise):
     noise_ratio    mean |Δy| between samples (outliers left out, each |Δy| clipped at
                    6·√2·σ) over its expected 2σ/√π, EW over noise_tau_s   → noisy
     step           a jump of the innovation from normal (NIS < 9) to beyond step_sigma in
-                   one sample that persists: the size, held step_hold_s    → biased
+                   one sample that persists and does not grow: the size, held
+                   step_hold_s                                             → biased
+
+A transmitter's calibration shift leaves its innovation where it jumped (the estimate
+follows it a little: 0.93-1.0 of the jump a second on, pressure biases of 0.5 and 1 bar,
+seed 13); the process itself stepping goes on moving, and its innovation grows: a sudden
+steam draw no meter sees steps the pressure at once (the seed model's a3·dμP/dt) and
+then keeps it falling (a 20 % leak: 1.07-1.49 of the jump, 24 boilers of seed 13). A
+run whose innovation's mean over its last 5 samples before confirmation exceeds
+step_growth times its mean over the first 3 (in the jump's direction) is not a step.
 
 The same ratio of a valve (its mean |Δu|, EW over motion_tau_s, not clipped) is its
 motion, which the governor checks read. Spikes and noise are one family: the outliers of
@@ -33,6 +42,8 @@ class OutlierState:
     run: FloatArray  # length of the current outlier run
     run_nu: FloatArray  # innovation at its start, if it began abruptly
     run_jump: BoolArray  # the run began with a jump of the raw signal
+    run_early: FloatArray  # sum of the innovation over the run's first 3 samples …
+    run_late: FloatArray  # … and over its 5 samples up to step_confirm
     spikes: FloatArray  # spike count, decayed over a minute
     step: FloatArray  # latched step size
     step_at_s: FloatArray
@@ -74,6 +85,8 @@ def initial_outlier_state(p: DiagnosticParams, b: int) -> OutlierState:
         run=z,
         run_nu=nan.copy(),
         run_jump=np.zeros((b, s), dtype=bool),
+        run_early=z.copy(),
+        run_late=z.copy(),
         spikes=z.copy(),
         step=z.copy(),
         step_at_s=nan.copy(),
@@ -106,8 +119,16 @@ def outlier_step(
         starts, np.where(abrupt, x.nu, np.nan), np.where(normal, np.nan, state.run_nu)
     )
     # a step: the run began abruptly and, step_confirm samples on, still sits near the jump
+    # and has not grown (the process moving on, not a transmitter shifted)
+    nu0 = np.nan_to_num(x.nu)
+    fresh = np.where(starts, 0.0, 1.0)
+    early = state.run_early * fresh + np.where(going & (run <= 3), nu0, 0.0)
+    late_from = p.step_confirm - 4
+    late = state.run_late * fresh + np.where(going & (run >= late_from), nu0, 0.0)
+    sign = np.sign(np.nan_to_num(run_nu))
+    grown = sign * late / 5.0 > p.step_growth * sign * early / 3.0
     near_jump = np.abs(x.nu - run_nu) < 0.5 * np.abs(run_nu)
-    confirm = outlier & (run == p.step_confirm) & ~np.isnan(run_nu) & near_jump
+    confirm = outlier & (run == p.step_confirm) & ~np.isnan(run_nu) & near_jump & ~grown
     step_at = np.where(confirm, t, state.step_at_s)
     step_val = np.where(confirm, np.abs(run_nu), state.step)
     held = ~np.isnan(step_at) & (t - step_at <= p.step_hold_s)
@@ -128,5 +149,7 @@ def outlier_step(
     ratio = abs_diff / (2.0 * sigma / math.sqrt(math.pi))
     # outliers of a noisy signal are its noise, not spikes
     spikes = np.where(ratio >= p.spike_noise_ratio, 0.0, spikes)
-    new = OutlierState(prev_nis, run, run_nu, run_jump, spikes, step_val, step_at, abs_diff)
+    new = OutlierState(
+        prev_nis, run, run_nu, run_jump, early, late, spikes, step_val, step_at, abs_diff
+    )
     return new, OutlierFindings(spikes, step_val, ratio, ratio >= p.noisy_ratio)

@@ -49,6 +49,9 @@ class DiagnosticParams:
     step_sigma: float = 10.0
     step_confirm: int = 10  # samples
     step_hold_s: float = 120.0
+    # a step whose innovation grows beyond this share of its jump is the process moving on
+    # (diagnostics.outliers), not a transmitter shifted
+    step_growth: float = 1.05
     settle_s: float = 60.0
     fouling_max_loss_pct: float = 10.0
     noise_tau_s: float = 20.0
@@ -77,6 +80,16 @@ class DiagnosticParams:
     isolation_hold_s: float = 20.0
     isolation_drift: float = 0.08
     isolation_min: float = 0.01  # leak-equivalent: balances smaller than this are not scored
+    # an isolated hypothesis whose departure grows beyond this times its size when it was
+    # isolated is weighed afresh (a leak on a small feed deficit held as a feed loss)
+    isolation_growth: float = 2.0
+    # a nominal twin's healthy offset is a line in the (lagged) steam demand, learnt while
+    # the balances stay near it; until the load has moved enough (variance ≫ the ridge,
+    # load²) the slope is unknown, and up to load_slope_max (leak-equivalent per unit of
+    # load: the largest of 100 nominal boilers ±5 % off the model, seed 211, was 0.16)
+    # times the load's distance from the loads seen is the boiler's, not a fault's
+    load_ridge_offset: float = 0.01
+    load_slope_max: float = 0.15
     fouling_tau_s: float = 900.0
     fouling_min_span_s: float = 60.0
     # the balances follow a change of the steam demand as the operating point does: the

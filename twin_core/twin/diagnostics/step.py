@@ -241,7 +241,7 @@ def step(
     bal, bf = balance_step(
         state.balances,
         BalanceInputs(
-            t, dt, heard, raw, dirs, x.u[:, [ro.feed, ro.fuel]], sensors_ok,
+            t, dt, heard, raw, dirs, x.u[:, ro.steam], x.u[:, [ro.feed, ro.fuel]], sensors_ok,
             lf.reanchored_s, first_heard,
         ),
         p,
@@ -249,7 +249,7 @@ def step(
     fouling, fouling_pct_h = fouling_step(
         state.fouling,
         FoulingInputs(
-            t, state.started_s, dt, heard, first_heard, bf.amounts, bf.trusted,
+            t, state.started_s, dt, heard, first_heard, bf.trend_amounts, bf.trusted,
             bf.valve_open[:, 1], bf.fuel_pct, x.u[:, ro.steam],
         ),
         p,

@@ -68,7 +68,8 @@ class ManifestCheck(BaseModel):
                     )
                 )
         n = sum(len(v.boilers) for v in manifest.vessels)
-        print(f"{self.file}: {len(manifest.vessels)} vessels, {n} boilers: valid")
+        nv = len(manifest.vessels)
+        print(f"{self.file}: {nv} vessel{'s' * (nv != 1)}, {n} boiler{'s' * (n != 1)}: valid")
 
 
 class ManifestCalibrate(BaseModel):
@@ -91,7 +92,8 @@ class ManifestCalibrate(BaseModel):
         load(self.out)  # what was written reads back
         for line in lines:
             print(line)
-        print(f"manifest: {len(lines)} boilers calibrated in {self.out}")
+        n = len(lines)
+        print(f"manifest: {n} boiler{'s' * (n != 1)} calibrated in {self.out}")
 
 
 class ManifestCommand(BaseModel):

@@ -197,11 +197,13 @@ class Outcome:
             )  # fmt: skip
             out.append(f"{fit.boiler}: {len(det)} determined ({text or 'none'})")
             for e in fit.estimates:
-                if not e.determined:
-                    out.append(
-                        f"  {e.name} undetermined (most like {e.correlated_with}, "
-                        f"{e.correlation:.2f}); would need: {e.excitation}"
+                if not e.determined:  # (a likeness under 0.5 says nothing: not shown)
+                    like = (
+                        f" (most like {e.correlated_with}, {e.correlation:.2f})"
+                        if e.correlated_with and abs(e.correlation) >= 0.5
+                        else ""
                     )
+                    out.append(f"  {e.name} undetermined{like}; would need: {e.excitation}")
         return out
 
 
@@ -237,13 +239,25 @@ def calibrate(
             f"{source}: the voyage determines no coefficient of {', '.join(nothing)} "
             f"(too little excitation; {name} would need: {first.estimate(name).excitation})"
         )
+    holes = core.gaps(voyage)
+    notes = [*rec.notes] + [
+        f"{b}: no pressure or level reading for {sum(e - a for a, e in hs):.0f} s in "
+        f"{len(hs)} gap(s), the longest {max(e - a for a, e in hs):.1f} s "
+        f"({', '.join(f'{a:.1f}-{e:.1f} s' for a, e in hs[:3])}): the fit bridges them on "
+        "the model alone (a twin that fell behind, or a link that dropped)"
+        for b, hs in zip(voyage.boilers, holes, strict=True)
+        if hs
+    ]
     doc = document(rec, result, voyage)
+    for b, hs in zip(voyage.boilers, holes, strict=True):
+        if b in doc["boilers"]:
+            doc["boilers"][b]["gaps_s"] = [[a, e] for a, e in hs]
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n")
     except OSError as err:
         raise CalibrateError(f"--out {out}: {err.strerror or err}") from None
-    return Outcome(doc, result, rec.notes)
+    return Outcome(doc, result, notes)
 
 
 def _finite(x: float) -> float | None:

@@ -375,6 +375,10 @@ class Group:
         """Each boiler's coefficients that differ from nominal; boilers with none left out."""
         return {b: p for i, b in enumerate(self.boilers) if (p := self.boiler_overrides(i))}
 
+    def pressure_offsets(self) -> dict[str, float]:
+        """Each boiler's known pressure offset [bar], where it is not 0."""
+        return {b: x for i, b in enumerate(self.boilers) if (x := self.boiler_pressure_offset(i))}
+
     def calibrated_boilers(self) -> list[str]:
         return [b for i, b in enumerate(self.boilers) if self.boiler_calibrated(i)]
 
@@ -558,18 +562,25 @@ def with_calibration(manifest: Manifest, path: Path) -> tuple[Manifest, list[str
                 boilers.append(BoilerSpec.model_validate({**b.model_dump(), **update}))
             except ValidationError as err:
                 first = err.errors(include_url=False)[0]
-                where = ".".join(map(str, first["loc"]))
-                raise ManifestError(
-                    f"{flag} {path}: boiler {key}: {where}: {first['msg']}"
-                ) from None
+                where = "".join(f"{part}: " for part in first["loc"])
+                msg = str(first["msg"]).removeprefix("Value error, ")
+                raise ManifestError(f"{flag} {path}: boiler {key}: {where}{msg}") from None
             shown = ", ".join(f"{k} {x:.4g}" for k, x in sorted(sets[key].items()))
+            was = [
+                *([f"params {', '.join(f'{k} {x:.4g}' for k, x in sorted(b.params.items()))}"]
+                  if b.params and b.params != sets[key] else []),
+                *([f"pressure offset {b.pressure_offset_bar:+.3f} bar"]
+                  if b.pressure_offset_bar != offset else []),
+            ]  # fmt: skip
             lines.append(
                 f"{v.name}/{b.name}: calibrated: {shown}; pressure offset {offset:+.3f} bar"
+                + (f" (replaced: {'; '.join(was)})" if was else "")
             )
         vessels.append(v.model_copy(update={"boilers": boilers}))
     unknown = sorted(set(sets) - seen)
     if unknown:
-        raise ManifestError(f"{flag} {path}: boiler {unknown[0]} is not in the manifest")
+        of = f"vessel {vessel}'s " if vessel else ""
+        raise ManifestError(f"{flag} {path}: {of}boiler {unknown[0]} is not in the manifest")
     return manifest.model_copy(update={"vessels": vessels}), lines
 
 

@@ -142,6 +142,20 @@ def test_grid_takes_bin_means_and_names_bad_input() -> None:
                  t[:1], value[:1])  # fmt: skip
 
 
+def test_a_voyage_s_gaps_are_found() -> None:
+    """Pressure every second but for 30 s (a twin that fell behind, a dropped link) on b2,
+    and a 5 s one on b1 (under GAP_S): b2's gap named with its times, b1's none."""
+    rating = default_rating("seed")
+    t = np.arange(0.0, 100.0, 1.0)
+    keep = ~((t >= 40.0) & (t < 70.0))
+    boiler = np.concatenate([np.zeros(95, np.int64), np.ones(int(keep.sum()), np.int64)])
+    times = np.concatenate([t[(t < 20) | (t >= 25)], t[keep]])
+    v = cal.grid(SEED, rating, ["b1", "b2"], boiler, np.zeros(len(times), np.int64), times,
+                 np.full(len(times), 16.0))  # fmt: skip
+    assert cal.gaps(v) == [[], [(40.0, 70.0)]]
+    assert cal.gaps(v, min_s=5.0) == [[(20.0, 25.0)], [(40.0, 70.0)]]
+
+
 @pytest.fixture(scope="module")
 def logged(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A real data logger's CSV of two simulated boilers, 20 min of a short voyage."""

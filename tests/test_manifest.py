@@ -250,6 +250,30 @@ def test_a_calibration_is_written_into_a_manifest(
     assert code == 0
     printed = capsys.readouterr().out
     assert "aurora/b2: calibrated: a2 0.75, k 0.52; pressure offset +0.120 bar" in printed
+    # what a boiler had is replaced, and said so
+    text = base.read_text().replace(
+        'name = "b3"\nmodel = "seed"',
+        'name = "b3"\nmodel = "seed"\npressure_offset_bar = 0.5\n'
+        "[vessels.boilers.params]\na1 = 0.9",
+    )
+    (tmp_path / "had.toml").write_text(text)
+    again = tmp_path / "again.toml"
+    cli(
+        [
+            "manifest",
+            "calibrate",
+            str(tmp_path / "had.toml"),
+            "--result",
+            str(result),
+            "--out",
+            str(again),
+        ]
+    )
+    printed = capsys.readouterr().out
+    assert (
+        "aurora/b3: calibrated: k 0.49; pressure offset +0.000 bar "
+        "(replaced: params a1 0.9; pressure offset +0.500 bar)" in printed
+    ), printed
     m = load(out)
     b1, b2, b3 = m.vessel("aurora").boilers
     assert (b1.calibrated, b1.params, b1.pressure_offset_bar) == (False, {}, 0.0)

@@ -132,6 +132,8 @@ def test_a_calibrations_sets_apply_per_boiler(demo: Path, tmp_path: Path) -> Non
     assert summary.groups[0].calibrated == ["b2"]
     assert summary.groups[0].coefficients == {"b2": {"k": 0.6}}
     assert "b2 coefficients (calibrated): k 0.6" in summary.to_text()
+    assert summary.groups[0].pressure_offset_bar == {"b2": 0.3}
+    assert "b2 pressure offset +0.300 bar (taken off its readings)" in summary.to_text()
     live = _states(demo, "twin")
     again = _states(tmp_path / "r" / "store", "replay")
     b1, b2 = live["boiler"] == "b1", live["boiler"] == "b2"

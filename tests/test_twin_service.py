@@ -26,6 +26,7 @@ from services.bus.schemas import (
 )
 from services.bus.zenoh_config import JSON, embedded_config
 from services.journal.store import Journal
+from services.twin.watchdog import MissedWatch
 from tests.processes import START_S, BoilerTwin, free_port
 from tests.test_live_recording import read_back
 
@@ -220,6 +221,9 @@ def test_late_out_of_order_duplicated_missing_and_malformed_samples_are_counted(
     assert v["duplicate"] == 1 and v["too_late"] == 1 and v["future"] == 1
     assert v["out_of_order"] == 1
     assert summary["missed"] == 3
+    # the gap is said while it happens, not only at the end
+    line = "twin: warning: 3 samples missed (sequence gaps) since the last look, aurora/b1 3"
+    assert line in twin.output() and any(w.startswith(line) for w in summary["warnings"])
     rejected = summary["rejected"]
     assert rejected == {
         "invalid_json": 1,
@@ -305,3 +309,16 @@ def test_alarms_are_raised_journaled_published_acknowledged_and_survive_a_sigkil
         assert twin.stop() == 0
     finally:
         twin.__exit__(None, None, None)
+
+
+def test_missed_samples_are_warned_of_at_most_every_ten_seconds() -> None:
+    watch = MissedWatch(["v/b1", "v/b2"], started=100.0, every_s=10.0)
+    assert watch.check(np.array([0, 0]), 100.0) is None  # nothing missed
+    line = watch.check(np.array([5, 0]), 101.0)
+    assert line is not None and "5 samples missed" in line and "v/b1 5" in line
+    assert "v/b2" not in line
+    assert watch.check(np.array([9, 2]), 105.0) is None  # within 10 s of the last
+    line = watch.check(np.array([9, 2]), 111.5)  # the 4 + 2 since, not the 11 in all
+    assert line is not None and "6 samples missed" in line and "v/b1 4, v/b2 2" in line
+    assert watch.check(np.array([8, 2]), 130.0) is None  # a gap filled late: none new
+    assert len(watch.warnings) == 2

@@ -51,7 +51,7 @@ from services.twin.report import Summary, fleet_clock, log, status_line
 from services.twin.settings import TwinSettings
 from services.twin.snapshots import Snapshots
 from services.twin.storage import open_twin_store
-from services.twin.watchdog import FeedWatch
+from services.twin.watchdog import FeedWatch, MissedWatch
 from twin_core.model.rating import SIGNALS
 from twin_core.twin.fleet import FleetTwin, TwinConfig
 from twin_core.twin.stream import EVENTS
@@ -138,6 +138,7 @@ class TwinLoop:
             else None
         )
         self.snapshots: Snapshots | None = None
+        self.missed = MissedWatch(self.names, time.monotonic())
         self.restarting = False  # boilers wait to resume after a restart (``_restarted``)
         self.journal = self._open_journal()
         self.store = open_twin_store(settings, self.twin, self.boilers, group, self.out)
@@ -413,6 +414,9 @@ class TwinLoop:
         warning = self.deaf.check(self.session, heard, now)
         if warning:
             print(warning, file=self.out, flush=True)
+        lost = self.missed.check(self.twin.aligner.missed.sum(axis=1), now)
+        if lost:
+            print(lost, file=self.out, flush=True)
         with self.lock:
             trs = self.twin.watch(silent, journal_fault, clock if np.isfinite(clock) else 0.0)
             self.alarms(trs)
@@ -456,6 +460,6 @@ class TwinLoop:
         summary.recording = str(self.settings.rrd) if self.settings.rrd is not None else None
         if self.recorder is not None and self.recorder.compaction is not None:
             summary.compaction = str(self.recorder.compaction)
-        summary.warnings = [*self.deaf.warnings, *summary.warnings]  # the store's too
+        summary.warnings = [*self.deaf.warnings, *self.missed.warnings, *summary.warnings]
         log(f"stopped by {summary.stopped_by}", self.out)
         return summary

@@ -128,6 +128,7 @@ class GroupResult:
     # whose sets were fitted to them (calibrated: their diagnostics start from them)
     coefficients: dict[str, dict[str, float]] = field(default_factory=dict)
     calibrated: list[str] = field(default_factory=list)
+    pressure_offset_bar: dict[str, float] = field(default_factory=dict)  # taken off readings
     refused: dict[str, int] = field(default_factory=dict)  # the aligner's rejections
     gated: int = 0  # samples the filter's innovation gate left out
     unusable: int = 0  # samples of no usable value (bad quality, range end)
@@ -179,6 +180,8 @@ class ReplaySummary:
                 text = ", ".join(f"{k} {v:.4g}" for k, v in coeffs.items())
                 how = "calibrated" if b in g.calibrated else "overrides of nominal"
                 lines.append(f"    {b} coefficients ({how}): {text}")
+            for b, x in g.pressure_offset_bar.items():
+                lines.append(f"    {b} pressure offset {x:+.3f} bar (taken off its readings)")
             refused = ", ".join(f"{n} {k}" for k, n in sorted(g.refused.items()))
             lines.append(
                 f"    refused by the aligner: {refused or 'none'}; unusable values "
@@ -437,6 +440,7 @@ class GroupReplay:
             len(self.boilers),
             coefficients=group.overrides_by_boiler(),
             calibrated=group.calibrated_boilers(),
+            pressure_offset_bar=group.pressure_offsets(),
         )
         self.source_names: dict[int, str] = {0: ""}  # the aligner's codes, as read
 

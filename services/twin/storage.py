@@ -40,9 +40,7 @@ def params_of(twin: FleetTwin, group: Group | None) -> dict[str, Any]:
     if group is not None:
         out["coefficients"] = group.overrides_by_boiler()
         out["calibrated"] = group.calibrated_boilers()
-        out["pressure_offset_bar"] = {
-            b: x for i, b in enumerate(group.boilers) if (x := group.boiler_pressure_offset(i))
-        }
+        out["pressure_offset_bar"] = group.pressure_offsets()
         out["rating"] = asdict(group.rating) if is_dataclass(group.rating) else str(group.rating)
         out["alarms"] = group.alarms
         out["boilers"] = list(group.boilers)

@@ -79,3 +79,39 @@ class FeedWatch:
         if self._sub is not None:
             self._sub.undeclare()
             self._sub = None
+
+
+MISSED_EVERY_S = 10.0
+"""Wall seconds between two warnings of samples missed, at most."""
+
+
+class MissedWatch:
+    """Warns, at most every ``every_s`` wall seconds, when boilers' samples went missing
+    (sequence gaps the aligner counted since the last warning): what a link that drops
+    data, or a twin so far behind that its transport dropped them, leaves. The estimate
+    bridges a gap on the model alone; the store has a hole there."""
+
+    def __init__(self, names: list[str], started: float, every_s: float = MISSED_EVERY_S):
+        self.names, self.every_s = names, every_s
+        self.seen = np.zeros(len(names), dtype=np.int64)
+        self.last = started - every_s
+        self.warnings: list[str] = []
+
+    def check(self, missed: np.ndarray, now: float) -> str | None:
+        """``missed`` (b,): each boiler's samples missed so far; the warning when due."""
+        if now - self.last < self.every_s:
+            return None
+        new = np.asarray(missed, dtype=np.int64) - self.seen
+        if not (new > 0).any():
+            return None
+        self.seen, self.last = np.asarray(missed, dtype=np.int64).copy(), now
+        worst = np.argsort(-new)[:3]
+        named = ", ".join(f"{self.names[i]} {int(new[i]):,}" for i in worst if new[i] > 0)
+        line = (
+            f"twin: warning: {int(new.sum()):,} samples missed (sequence gaps) since the "
+            f"last look, {named}{' …' if (new > 0).sum() > 3 else ''}: a link that drops "
+            "data or a twin too far behind its feed; the estimate bridges them on the model "
+            "alone and the store has holes there"
+        )
+        self.warnings.append(line)
+        return line

@@ -231,6 +231,29 @@ def _bin_stats(
     )
 
 
+GAP_S: Final = 10.0
+"""A stretch this long or longer without a reading of pressure or level is a gap."""
+
+
+def gaps(voyage: Voyage, min_s: float = GAP_S) -> list[list[tuple[float, float]]]:
+    """Per boiler, the stretches of at least ``min_s`` with no reading of either output
+    (sensor seconds, start and end): the voyage the fit bridges on the model alone, which
+    a twin that fell behind or a link that dropped leaves (a hole in the store)."""
+    empty = np.logical_not(np.isfinite(voyage.y).any(axis=2))  # (b, T)
+    out: list[list[tuple[float, float]]] = []
+    for i in range(empty.shape[0]):
+        edges = np.diff(np.concatenate([[0], empty[i].astype(np.int8), [0]]))
+        starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+        out.append(
+            [
+                (voyage.t0_s + a * voyage.dt_s, voyage.t0_s + e * voyage.dt_s)
+                for a, e in zip(starts, ends, strict=True)
+                if (e - a) * voyage.dt_s >= min_s
+            ]
+        )
+    return out
+
+
 def _check_model(model: Model) -> None:
     if model.name != "seed":
         raise CalibrationError(

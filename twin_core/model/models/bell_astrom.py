@@ -121,11 +121,14 @@ EXCITATION: Final[Mapping[str, str]] = {
     "c_f": "fuel moves apart from the load (a pressure set-point step)",
     "c_w": "feed-water moves apart from the load (a level set-point step)",
     "c_r": "feed-water moves apart from the load (a level set-point step); with tau_r "
-    "held, its spread (--prior) is in the interval: --tolerance 0.15 determines it",
+    "held, its spread (--prior) is in the interval, which is seldom under 10 %: a "
+    "--tolerance of 0.15 or more may let it count as determined",
     "c_v": "load changes: steam-valve moves held for minutes, at several loads (with tau_r "
-    "held, its spread is in the interval: --tolerance 0.15 determines it)",
+    "held, its spread is in the interval, seldom under 10 %: a --tolerance of 0.15 or more "
+    "may let it count)",
     "r_0": "pressure changes at steady load (a pressure set-point step; with tau_r held, "
-    "its spread is in the interval: --tolerance 0.15 determines it)",
+    "its spread is in the interval, seldom under 10 %: a --tolerance of 0.15 or more may "
+    "let it count)",
     "tau_r": "none: c_r, c_v, r_0 and tau_r enter only as ratios to tau_r, so it is held "
     "(the density's scale; a known tau_r, e.g. from the drum's water volume, fixes the others)",
     "c_e": "an electric-output reading (x2, MW): the voyage has none",

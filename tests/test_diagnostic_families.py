@@ -582,7 +582,7 @@ def _isolation_run(
     for k, sh in enumerate(shares):  # a boiler whose balances are scored
         size = np.array([0.1 if sizes is None else sizes[k]])
         cand, since, least, isolated, _, iso_size = bal._isolate(
-            state, np.array([sh]), np.array([True]), size, k * dt_s, p
+            state, np.array([sh]), np.array([True]), size, np.array([True]), k * dt_s, p
         )
         state = dataclasses.replace(
             state,

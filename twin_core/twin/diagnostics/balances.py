@@ -161,7 +161,7 @@ def balance_step(
     scored = trusted & (np.linalg.norm(dev, axis=1) >= p.isolation_min) & np.isfinite(share).all(1)
     size = np.linalg.norm(dev, axis=1)
     cand, cand_since, cand_min, isolated, ranked, iso_size = _isolate(
-        state, share, scored, size, t, p
+        state, share, scored, size, heard, t, p
     )
     named = np.arange(3)[None, :] == isolated[:, None]  # NaN matches no column
     with np.errstate(invalid="ignore"):  # NaN: not scored
@@ -217,6 +217,7 @@ def _isolate(
     share: FloatArray,
     scored: BoolArray,
     size: FloatArray,
+    heard: BoolArray,
     t: float,
     p: DiagnosticParams,
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
@@ -232,7 +233,8 @@ def _isolate(
     isolation_growth times its size when it was isolated: a departure that grows so is a
     new event (a leak on top of a small feed deficit), weighed afresh over its own hold.
     ``scored``: the boilers whose balances are judged and depart enough from their
-    healthy offset to be scored; ``size`` (b,): |departure|."""
+    healthy offset to be scored; ``size`` (b,): |departure|; ``heard`` (b,): the boilers
+    whose own tick this is."""
     s = np.where(scored[:, None], share, np.inf)
     best = np.argmin(s, axis=1)
     sb = np.take_along_axis(s, best[:, None], axis=1)[:, 0]
@@ -251,9 +253,15 @@ def _isolate(
     cand_since = since(np.where(keep, state.candidate_since_s, np.nan), good, t)
     cand_min = np.where(good, np.where(keep, least, sb), np.nan)
     isolated = np.where(good & (t - cand_since >= p.isolation_hold_s), cand, np.nan)
+    # the size at isolation is taken from a boiler's own tick (heard): isolated in another
+    # boiler's tick at the same time, before its own samples are applied, it waits for them
     iso_size = np.where(
         np.isfinite(isolated),
-        np.where(was_isolated & np.isfinite(state.isolated_size), state.isolated_size, size),
+        np.where(
+            was_isolated & np.isfinite(state.isolated_size),
+            state.isolated_size,
+            np.where(heard, size, np.nan),
+        ),
         np.nan,
     )
     return cand, cand_since, cand_min, isolated, ranked, iso_size

@@ -81,12 +81,17 @@ def read_store(
             "WHERE run = ? AND vessel = ? AND verdict = 'accepted' ORDER BY boiler, t_s",
             [run, vessel],
         )
+        models = store.query(
+            "SELECT DISTINCT model FROM runs WHERE run = ? AND model IS NOT NULL", [run]
+        ).column("model")
+        known = sorted({m.as_py() for m in models})
         if model is None:
-            models = store.query(
-                "SELECT DISTINCT model FROM runs WHERE run = ? AND model IS NOT NULL", [run]
-            ).column("model")
-            known = sorted({m.as_py() for m in models})
             model = known[0] if len(known) == 1 else "seed"
+        elif known and model not in known:  # a run's own model is what its samples are of
+            raise CalibrateError(
+                f"--model {model}: run {run} of {root} ran {', '.join(known)}; calibrate it as "
+                f"that (leave out --model)"
+            )
     finally:
         store.close()
     names = [str(b) for b in table.column("boiler").to_pylist()]
@@ -230,6 +235,16 @@ def calibrate(
         result = fit(voyage, mod, rating, options=options or core.Options())
     except core.CalibrationError as err:
         raise CalibrateError(f"{source}: {err}") from None
+    holes = core.gaps(voyage)
+    gap_notes = [
+        f"{b}: no pressure or level reading for {sum(e - a for a, e in hs):.0f} s in "
+        f"{len(hs)} gap(s), the longest {max(e - a for a, e in hs):.1f} s "
+        f"({', '.join(f'{a:.1f}-{e:.1f} s' for a, e in hs[:3])}): the fit bridges them on "
+        "the model alone (a twin that fell behind, or a link that dropped)"
+        for b, hs in zip(voyage.boilers, holes, strict=True)
+        if hs
+    ]
+    notes = [*rec.notes, *gap_notes]
     nothing = [f.boiler for f in result.fits if not f.params]
     if len(nothing) == len(result.fits):
         first = result.fits[0]
@@ -238,16 +253,8 @@ def calibrate(
         raise CalibrateError(
             f"{source}: the voyage determines no coefficient of {', '.join(nothing)} "
             f"(too little excitation; {name} would need: {first.estimate(name).excitation})"
+            + (f"; and {gap_notes[0]}" if gap_notes else "")
         )
-    holes = core.gaps(voyage)
-    notes = [*rec.notes] + [
-        f"{b}: no pressure or level reading for {sum(e - a for a, e in hs):.0f} s in "
-        f"{len(hs)} gap(s), the longest {max(e - a for a, e in hs):.1f} s "
-        f"({', '.join(f'{a:.1f}-{e:.1f} s' for a, e in hs[:3])}): the fit bridges them on "
-        "the model alone (a twin that fell behind, or a link that dropped)"
-        for b, hs in zip(voyage.boilers, holes, strict=True)
-        if hs
-    ]
     doc = document(rec, result, voyage)
     for b, hs in zip(voyage.boilers, holes, strict=True):
         if b in doc["boilers"]:

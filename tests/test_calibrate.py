@@ -198,6 +198,9 @@ def test_the_command_calibrates_a_csv_and_replay_takes_a_boiler_s_set(
     assert set(p1) == set(p2)
     for name in p1:
         assert p2[name] == pytest.approx(p1[name], rel=1e-3, abs=1e-6)
+    # a run of one model is not calibrated as another's: named, not "too little excitation"
+    with pytest.raises(CalibrateError, match=r"--model bell_astrom: run .* ran seed"):
+        calibrate(store, tmp_path / "bell.json", model="bell_astrom")
 
 
 @pytest.mark.parametrize(

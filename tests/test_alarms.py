@@ -136,6 +136,20 @@ def test_duplicate_tags_and_unknown_family_set_points_are_refused() -> None:
         al.parse_alarm_set({"model": "m", "alarms": [], "families": [fam]})
 
 
+@pytest.mark.parametrize("model", ["seed", "bell_astrom"])
+def test_a_predictive_alarm_no_longer_forecast_says_so_not_a_question_mark(model: str) -> None:
+    defs = {d.tag: d for d in al.builtin_alarm_set(model).defs}
+    d = defs["PRED_PAL"]
+    assert d.text(42.0, 120.0) == (
+        "Low steam pressure expected in 42 s if nothing changes (forecast of the twin)"
+    )
+    for unknown in (None, float("inf"), float("nan")):
+        text = d.text(unknown, 120.0)
+        assert "?" not in text and text.startswith("Low steam pressure no longer expected")
+    # an alarm without one keeps the question mark where its value is unknown
+    assert "?" in defs["PAL"].text(None, 5.0) or "{value" not in defs["PAL"].message
+
+
 def test_a_message_shows_its_evidence_at_the_change_and_in_lists() -> None:
     """An alarm's message shows the other condition values its ``evidence`` names, as they
     were at the evaluation: in the transition, in a list of states, and "?" unknown."""

@@ -79,6 +79,12 @@ class AlarmDef(BaseModel):
     on_delay_s: float = Field(default=0.0, ge=0.0)
     off_delay_s: float = Field(default=0.0, ge=0.0)
     message: str = Field(min_length=1, max_length=500)
+    message_unknown: str | None = Field(
+        default=None,
+        max_length=500,
+        description="the message where the value is not known (a predictive alarm whose "
+        "crossing is no longer forecast: not 'expected in ? s'); plain text",
+    )
     evidence: dict[str, str] = Field(
         default_factory=dict,
         description="placeholder of the message → the condition value it shows",
@@ -110,6 +116,8 @@ class AlarmDef(BaseModel):
         self, value: float | None, limit: float | None, evidence: Mapping[str, float] = _NONE
     ) -> str:
         """The message with the value, limit and evidence filled in ("?" where unknown)."""
+        if self.message_unknown is not None and (value is None or not math.isfinite(value)):
+            return self.message_unknown
         shown = {n: _known(evidence.get(n)) for n in self.evidence}
         return self.message.format(value=_known(value), limit=_known(limit), **shown)
 

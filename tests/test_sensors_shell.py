@@ -22,6 +22,7 @@ from services.bus import (
 from services.bus.schemas import FaultCommand
 from services.sensors.commands import FaultIntake
 from services.sensors.publishing import MemorySink, Wire
+from services.sensors.service import build
 from services.sensors.settings import FaultSpecError, SensorSettings, parse_fault_spec
 from twin_core.model.instruments import default_specs
 from twin_core.model.rating import SIGNALS, UNITS, Rating
@@ -191,3 +192,12 @@ def test_bad_input_is_one_line_naming_it_and_status_2(
     )
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and message in err and "Traceback" not in err
+
+
+def test_model_alone_chooses_that_models_steady_scenario_on_a_voyage() -> None:
+    bell = SensorSettings(model="bell_astrom", boilers=1, duration_s=2.0)
+    assert (bell.scenario_name, bell.demand_source) == ("steam_valve_step", "voyage")
+    assert build(bell).scenario.model == "bell_astrom"
+    assert SensorSettings().scenario_name == "in_port"  # the seed's, as before
+    with pytest.raises(ValueError, match="--scenario paper runs seed, not --model bell_astrom"):
+        build(SensorSettings(model="bell_astrom", scenario="paper", boilers=1))

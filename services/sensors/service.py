@@ -108,6 +108,11 @@ def build(settings: SensorSettings, group: Group | None = None) -> Setup:
     """The fleet of the settings (``group``: those of a manifest's boilers, with their
     rating and coefficients); ValueError (naming the field or file) if it cannot be."""
     scenario = scenarios.resolve(settings.scenario_name)
+    if settings.model is not None and scenario.model != settings.model:
+        raise ValueError(
+            f"--scenario {settings.scenario_name} runs {scenario.model}, not --model "
+            f"{settings.model}"
+        )
     if group is not None:
         if scenario.model != group.model:
             raise ValueError(

@@ -17,6 +17,7 @@ from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from services.bus.hearing import DEAF_AFTER_S
 from services.bus.keys import Prefix, Vessel
+from services.manifest import DEFAULT_SCENARIO as MODEL_SCENARIO
 from twin_core.model.fault_kinds import FAULT_KINDS, NO_MAGNITUDE
 from twin_core.model.scenario import FaultSpec
 
@@ -44,6 +45,11 @@ class SensorSettings(BaseSettings):
     prefix: Prefix = Field(default="fleet", description="root of every key")
     speed: float = Field(default=1.0, gt=0, le=1e6, description="sensor time / wall time")
     seed: int = Field(default=0, ge=0, description="seeds coefficients, noise and voyage")
+    model: Literal["seed", "bell_astrom"] | None = Field(
+        default=None,
+        description="the model without --scenario: its steady scenario (seed in_port, "
+        "bell_astrom steam_valve_step) with the voyage's demand; default seed",
+    )
     scenario: str | None = Field(default=None, description="built-in name or file")
     demand: Literal["scenario", "voyage"] | None = Field(
         default=None, description="steam demand; default: voyage without --scenario"
@@ -83,7 +89,8 @@ class SensorSettings(BaseSettings):
 
     @property
     def scenario_name(self) -> str:
-        return self.scenario or DEFAULT_SCENARIO
+        # with --model alone, the model's as a manifest's boiler has it
+        return self.scenario or (MODEL_SCENARIO[self.model] if self.model else DEFAULT_SCENARIO)
 
     @property
     def demand_source(self) -> Literal["scenario", "voyage"]:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +22,7 @@ from twin_core.model import calibrate as core
 from twin_core.model import calibrate_bell
 from twin_core.model.instruments import default_rating
 from twin_core.model.models import get_model
-from twin_core.model.rating import SIGNALS
+from twin_core.model.rating import SIGNALS, Rating
 
 SCHEMA = "boiler-twin/calibration/1"
 FITS: dict[str, tuple[Any, Any]] = {
@@ -50,6 +50,7 @@ class Recorded:
     t_s: np.ndarray
     value: np.ndarray
     notes: list[str] = field(default_factory=list)
+    rating: Rating | None = None  # the boilers' rating, where the source says (a store)
 
 
 def read_store(
@@ -81,6 +82,7 @@ def read_store(
             "WHERE run = ? AND vessel = ? AND verdict = 'accepted' ORDER BY boiler, t_s",
             [run, vessel],
         )
+        ratings = _ratings(store, run)
         models = store.query(
             "SELECT DISTINCT model FROM runs WHERE run = ? AND model IS NOT NULL", [run]
         ).column("model")
@@ -97,10 +99,33 @@ def read_store(
     names = [str(b) for b in table.column("boiler").to_pylist()]
     signals = [str(s) for s in table.column("signal").to_pylist()]
     values = table.column("value").to_numpy(zero_copy_only=False)
-    return _columns(
+    rec = _columns(
         str(root), run, vessel, model, boilers, names, signals,
         table.column("t_s").to_numpy(), np.asarray(values, dtype=float), [],
     )  # fmt: skip
+    mine = {ratings[b] for b in rec.boilers if b in ratings}
+    if len(mine) > 1:
+        raise CalibrateError(
+            f"{root} run {run}: its boilers have {len(mine)} ratings "
+            f"({', '.join(f'{b}: {ratings[b]}' for b in rec.boilers if b in ratings)}): "
+            "calibrate those of one rating at a time (--boiler)"
+        )
+    return replace(rec, rating=mine.pop()) if mine else rec
+
+
+def _ratings(store: VoyageStore, run: str) -> dict[str, Rating]:
+    """Each boiler's rating as the run's twin kept it (its group's, services.twin.storage)."""
+    out: dict[str, Rating] = {}
+    rows = store.query("SELECT params FROM runs WHERE run = ? AND params IS NOT NULL", [run])
+    for text in rows.column("params").to_pylist():
+        try:
+            doc = json.loads(text)
+            rating = Rating(**doc["rating"]) if isinstance(doc.get("rating"), dict) else None
+        except (ValueError, TypeError, KeyError):
+            continue  # a writer that keeps no rating (the sensors')
+        if rating is not None:
+            out.update(dict.fromkeys(map(str, doc.get("boilers", [])), rating))
+    return out
 
 
 def read_csv(path: Path, vessel: str | None, boilers: Sequence[str], model: str | None) -> Recorded:
@@ -229,7 +254,7 @@ def calibrate(
     rec = read(source, run, vessel, boilers, m.name if m else None)
     try:
         mod = get_model(rec.model)
-        rating = default_rating(mod.name)
+        rating = rec.rating or default_rating(mod.name)
         grid, fit = FITS[mod.name]
         voyage = grid(mod, rating, rec.boilers, rec.boiler, rec.signal, rec.t_s, rec.value)
         result = fit(voyage, mod, rating, options=options or core.Options())
@@ -256,6 +281,7 @@ def calibrate(
             + (f"; and {gap_notes[0]}" if gap_notes else "")
         )
     doc = document(rec, result, voyage)
+    doc["rating"] = asdict(rating)  # what the fit converted the readings with
     for b, hs in zip(voyage.boilers, holes, strict=True):
         if b in doc["boilers"]:
             doc["boilers"][b]["gaps_s"] = [[a, e] for a, e in hs]

@@ -12,7 +12,6 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import httpx
-import numpy as np
 import pytest
 
 from api.identities import hash_secret
@@ -20,7 +19,7 @@ from bench.calibrate import voyage_samples
 from services.store import RunInfo, StoreWriter
 from tests.processes import run_cli
 from tests.test_api_support import ApiServer, free_port
-from twin_core.model.rating import SIGNALS
+from tests.test_calibrate import write_samples
 
 RUN = "20270102T000000Z-cal001"
 ENGINEER = "eng-1.abcdefghijklmnopqrstuvwxyz0123456789ABCDEF"
@@ -31,21 +30,7 @@ def write_store(root: Path, seconds: float) -> None:
     """``seconds`` of two simulated boilers' samples (a short voyage, valves at 10 Hz)."""
     rec = voyage_samples(2, seconds, 9403, voyage_scale=0.5, valve_hz=10.0)
     w = StoreWriter(root, RunInfo(RUN, "twin", model="seed"), background=False)
-    for i, name in enumerate(rec.names):
-        sel = rec.boiler == i
-        m = int(sel.sum())
-        t = rec.t_s[sel]
-        w.append(
-            "samples",
-            w.partition("aurora", name),
-            {
-                "arrival": np.arange(m), "batch": np.arange(m), "round": np.arange(m),
-                "wall_s": 1_798_848_000.0 + t, "t_s": t,
-                "signal": [SIGNALS[j] for j in rec.signal[sel]], "value": rec.value[sel],
-                "seq": np.arange(m), "source": ["gw"] * m, "epoch": np.ones(m, dtype=np.int64),
-                "verdict": ["accepted"] * m,
-            },
-        )  # fmt: skip
+    write_samples(w, rec, rec.names, 1_798_848_000.0)
     w.close()
 
 

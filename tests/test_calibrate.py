@@ -12,17 +12,21 @@ the real store a replay of that CSV writes, and its result goes back into ``repl
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+import bench.calibrate as bench_cal
 from bench.calibrate import voyage_samples, write_csv
-from services.calibrate import CalibrateError, calibrate
+from services.calibrate import CalibrateError, calibrate, read
+from services.store.writer import RunInfo, StoreWriter
 from tests.processes import run_cli
 from twin_core.model import calibrate as cal
 from twin_core.model.instruments import default_rating
 from twin_core.model.models import get_model
+from twin_core.model.rating import SIGNALS, Rating
 
 SEED = get_model("seed")
 STEADY = {"k", "a2", "b1", "b3"}
@@ -243,3 +247,45 @@ def test_bad_requests_name_what_is_wrong(
 def test_a_store_dir_that_is_no_store_is_named(tmp_path: Path) -> None:
     with pytest.raises(CalibrateError, match="not a voyage store"):
         calibrate(tmp_path, tmp_path / "p.json")
+
+
+def write_samples(
+    w: StoreWriter, rec: bench_cal.Recorded, names: Sequence[str], wall0_s: float
+) -> None:
+    """The boilers ``names`` of a voyage's samples (bench.calibrate's) as a twin's
+    accepted samples in a store."""
+    for i, name in enumerate(rec.names):
+        sel = rec.boiler == i
+        if name not in names:
+            continue
+        m, t = int(sel.sum()), rec.t_s[sel]
+        w.append("samples", w.partition("aurora", name), {
+            "arrival": np.arange(m), "batch": np.arange(m), "round": np.arange(m),
+            "wall_s": wall0_s + t, "t_s": t,
+            "signal": [SIGNALS[j] for j in rec.signal[sel]], "value": rec.value[sel],
+            "seq": np.arange(m), "source": ["gw"] * m, "epoch": np.ones(m, dtype=np.int64),
+            "verdict": ["accepted"] * m,
+        })  # fmt: skip
+
+
+def _store(root: Path, groups: list[tuple[list[str], dict[str, float]]]) -> Path:
+    """A short voyage of b1 and b2 in a store, written by one twin writer per group with
+    that group's boilers and rating in its params (as services.twin.storage keeps them)."""
+    rec = voyage_samples(2, 30.0, 9407)
+    for k, (names, rating) in enumerate(groups):
+        info = RunInfo("r1", "twin", model="seed", params={"rating": rating, "boilers": names})
+        w = StoreWriter(root, info, background=False)
+        write_samples(w, rec, names, 1_798_848_000.0 + k)
+        w.close()
+    return root
+
+
+def test_a_store_s_rating_is_the_one_its_twin_ran_with(tmp_path: Path) -> None:
+    wide = {"nominal_pressure_bar_g": 16.0, "level_span_mm": 400.0, "rated_steam_t_h": 20.0}
+    store = _store(tmp_path / "one", [(["b1", "b2"], wide)])
+    assert read(store, None, None, (), None).rating == Rating(**wide)
+    other = {**wide, "level_span_mm": 500.0}
+    two = _store(tmp_path / "two", [(["b1"], wide), (["b2"], other)])
+    with pytest.raises(CalibrateError, match="its boilers have 2 ratings"):
+        read(two, None, None, (), None)
+    assert read(two, None, None, ("b2",), None).rating == Rating(**other)  # one at a time

@@ -56,6 +56,9 @@ def fleet(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Fleet]:
             assert sensors.stop() == 0 and _no_errors(sensors.output()), sensors.output()
         assert twin.stop() == 0 and _no_errors(twin.output()), twin.output()
         assert "3 boilers" in twin.output() and "3 boilers" in sensors.output()
+        # one line says why the service stopped, with the signal (not one "stop" a group)
+        stops = [x for x in twin.output().splitlines() if x.startswith("twin: stopped by")]
+        assert stops == ["twin: stopped by SIGINT"], stops
 
 
 def _no_errors(text: str) -> bool:

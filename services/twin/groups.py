@@ -101,6 +101,7 @@ def serve(
     done = [s for s in summaries if s is not None]
     summary = merged(Summary(boilers=0), done, ("sensor_time_s", "wall_s"))
     summary.stopped_by = caught[0] if caught else summary.stopped_by
+    log(f"stopped by {summary.stopped_by}", out)
     if recorder is not None and recorder.compaction is not None:
         summary.compaction = str(recorder.compaction)
     return summary

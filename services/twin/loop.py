@@ -105,6 +105,7 @@ class TwinLoop:
         other groups' loops, which this one does not close."""
         self.settings, self.stop, self.out = settings, stop, out
         self.caught: list[str] = []  # the signal that stopped the run, if one did
+        self.alone = True  # its own session (run: a group sharing one is not)
         self.keys = KeySpace(settings.prefix)
         names = settings.boiler_names() if group is None else list(group.boilers)
         self.boilers = [BoilerId(settings.vessel, n) for n in names]
@@ -178,6 +179,7 @@ class TwinLoop:
         """Serve the fleet until stopped; return what was done. ``session``: one open
         already (shared by the loops of a manifest's groups), else one of ``config``."""
         sys.setswitchinterval(0.0005)  # the forecaster thread yields the GIL often
+        self.alone = session is None  # a group's loop: the service says why it stopped
         started = time.monotonic()
         self.last_status = self.last_sample = started
         opened = nullcontext(session) if session is not None else zenoh.open(config)
@@ -461,5 +463,6 @@ class TwinLoop:
         if self.recorder is not None and self.recorder.compaction is not None:
             summary.compaction = str(self.recorder.compaction)
         summary.warnings = [*self.deaf.warnings, *self.missed.warnings, *summary.warnings]
-        log(f"stopped by {summary.stopped_by}", self.out)
+        if self.alone:
+            log(f"stopped by {summary.stopped_by}", self.out)
         return summary

@@ -239,18 +239,13 @@ def gaps(voyage: Voyage, min_s: float = GAP_S) -> list[list[tuple[float, float]]
     """Per boiler, the stretches of at least ``min_s`` with no reading of either output
     (sensor seconds, start and end): the voyage the fit bridges on the model alone, which
     a twin that fell behind or a link that dropped leaves (a hole in the store)."""
-    empty = np.logical_not(np.isfinite(voyage.y).any(axis=2))  # (b, T)
-    out: list[list[tuple[float, float]]] = []
-    for i in range(empty.shape[0]):
-        edges = np.diff(np.concatenate([[0], empty[i].astype(np.int8), [0]]))
-        starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
-        out.append(
-            [
-                (voyage.t0_s + a * voyage.dt_s, voyage.t0_s + e * voyage.dt_s)
-                for a, e in zip(starts, ends, strict=True)
-                if (e - a) * voyage.dt_s >= min_s
-            ]
-        )
+    empty = np.logical_not(np.isfinite(voyage.y).any(axis=2)).astype(np.int8)  # (b, T)
+    edges = np.diff(np.pad(empty, ((0, 0), (1, 1))), axis=1)  # +1 a gap starts, −1 ends
+    (rows, starts), (_, ends) = np.nonzero(edges == 1), np.nonzero(edges == -1)
+    long = (ends - starts) * voyage.dt_s >= min_s  # the k-th start and end: one gap
+    out: list[list[tuple[float, float]]] = [[] for _ in range(empty.shape[0])]
+    for row, a, e in zip(rows[long], starts[long], ends[long], strict=True):
+        out[row].append((voyage.t0_s + a * voyage.dt_s, voyage.t0_s + e * voyage.dt_s))
     return out
 
 

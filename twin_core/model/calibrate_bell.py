@@ -121,8 +121,100 @@ def _density_of(y3: float, x1: float, u1: float, u2: float, u3: float) -> float:
     return x3
 
 
+@numba.njit(cache=True)
+def _first_state(
+    yp: float, yl: float, off: float, u1: float, u2: float, u3: float, q: FloatArray, r: FloatArray
+) -> tuple[float, float, float, float, float]:
+    """x1, x3 and P (p11, p12, p22) from a lane's first bin with a reading."""
+    x1 = yp - off
+    x3 = _density_of(yl, x1, u1, u2, u3)
+    g0 = (_level(x1, x3 + 0.01, u1, u2, u3) - _level(x1, x3 - 0.01, u1, u2, u3)) / 0.02
+    return x1, x3, r[0] + 10.0 * q[0], 0.0, r[1] / (g0 * g0) + 10.0 * q[1]
+
+
+@numba.njit(cache=True)
+def _linearised(
+    x1: float, x3: float, u1: float, u2: float, u3: float, c: FloatArray, dt: float
+) -> tuple[float, float, float, float, float, float, float, float]:
+    """The bin's step linearised at the estimate: F's f11, f31; the bin mean's pressure
+    m1 and its level; the level's slopes hx1, hx3; Hm's h11, h21 (h12 0, h22 hx3)."""
+    # A = ∂f/∂x: f1 depends on x1 alone, f3 on x1 alone (x3 is an integrator)
+    a11 = -1.125 * c[0] * u2 * x1**0.125
+    a31 = -(c[4] * u2 - c[5]) / c[6]
+    # F = I + A·dt + A²·dt²/2 (A² = [[a11², 0], [a31·a11, 0]])
+    f11 = 1.0 + a11 * dt + 0.5 * a11 * a11 * dt * dt
+    f31 = a31 * dt + 0.5 * a31 * a11 * dt * dt
+    # the bin mean's state, x + f·dt/2, and its Jacobian M = I + A·dt/2
+    m1 = x1 + 0.5 * dt * _pressure_rate(x1, u1, u2, u3, c[0], c[1], c[2])
+    m3 = x3 + 0.5 * dt * _density_rate(x1, u2, u3, c[3], c[4], c[5], c[6])
+    lev = _level(m1, m3, u1, u2, u3)
+    hx1 = (_level(m1 + 0.01, m3, u1, u2, u3) - _level(m1 - 0.01, m3, u1, u2, u3)) / 0.02
+    hx3 = (_level(m1, m3 + 0.01, u1, u2, u3) - _level(m1, m3 - 0.01, u1, u2, u3)) / 0.02
+    # Hm = Hx·M: rows (pressure, level), columns (x1, x3)
+    g11 = 1.0 + 0.5 * dt * a11
+    g31 = 0.5 * dt * a31
+    return f11, f31, m1, lev, hx1, hx3, g11, hx1 * g11 + hx3 * g31
+
+
+@numba.njit(cache=True)
+def _predicted(
+    f11: float, f31: float, p11: float, p12: float, p22: float, q: FloatArray
+) -> tuple[tuple[float, float, float, float], tuple[float, float, float]]:
+    """F·P (fp11, fp12, fp21, fp22) and P ← F·P·Fᵀ + Q (pp11, pp12, pp22), F = [[f11, 0],
+    [f31, 1]]."""
+    fp11, fp12 = f11 * p11, f11 * p12
+    fp21, fp22 = f31 * p11 + p12, f31 * p12 + p22
+    return (fp11, fp12, fp21, fp22), (
+        fp11 * f11 + q[0],
+        fp11 * f31 + fp12,
+        fp21 * f31 + fp22 + q[1],
+    )
+
+
+@numba.njit(cache=True)
+def _correction(  # the 2 × 2 algebra written out
+    e1: float, e2: float, h11: float, h21: float, hx1: float, hx3: float,
+    p11: float, p12: float, p22: float, fp: tuple[float, float, float, float],
+    pp: tuple[float, float, float], q: FloatArray, r: FloatArray,
+) -> tuple[float, float, float, float, float, float, float, float]:  # fmt: skip
+    """One reading's innovation (e1, e2) whitened (w0, w1), log(det S / det R), the gain's
+    correction of the predicted state (dx1, dx3) and P after the reading."""
+    q1, q3, r1, r3 = q[0], q[1], r[0], r[1]
+    fp11, fp12, fp21, fp22 = fp
+    h12, h22 = 0.0, hx3
+    # S = Hm·P·Hmᵀ + R + Hx·Q·Hxᵀ/4 (Hx: rows (1, 0) and (hx1, hx3))
+    hp11, hp12 = h11 * p11 + h12 * p12, h11 * p12 + h12 * p22
+    hp21, hp22 = h21 * p11 + h22 * p12, h21 * p12 + h22 * p22
+    s11 = hp11 * h11 + hp12 * h12 + r1 + 0.25 * q1
+    s12 = hp11 * h21 + hp12 * h22 + 0.25 * q1 * hx1
+    s22 = hp21 * h21 + hp22 * h22 + r3 + 0.25 * (hx1 * hx1 * q1 + hx3 * hx3 * q3)
+    # G = F·P·Hmᵀ + Q·Hxᵀ/2 (rows x1, x3; columns pressure, level)
+    gg11 = fp11 * h11 + fp12 * h12 + 0.5 * q1
+    gg12 = fp11 * h21 + fp12 * h22 + 0.5 * q1 * hx1
+    gg21 = fp21 * h11 + fp22 * h12
+    gg22 = fp21 * h21 + fp22 * h22 + 0.5 * q3 * hx3
+    det = s11 * s22 - s12 * s12
+    k11 = (gg11 * s22 - gg12 * s12) / det
+    k12 = (gg12 * s11 - gg11 * s12) / det
+    k21 = (gg21 * s22 - gg22 * s12) / det
+    k22 = (gg22 * s11 - gg21 * s12) / det
+    # whitened by S = L·Lᵀ
+    l11 = np.sqrt(s11)
+    l21 = s12 / l11
+    l22 = np.sqrt(s22 - l21 * l21)
+    w0 = e1 / l11
+    return (
+        w0, (e2 - l21 * w0) / l22, np.log(det / (r1 * r3)),
+        k11 * e1 + k12 * e2, k21 * e1 + k22 * e2,
+        # P ← F·P·Fᵀ + Q − K·Gᵀ
+        pp[0] - (k11 * gg11 + k12 * gg12),
+        pp[1] - (k11 * gg21 + k12 * gg22),
+        pp[2] - (k21 * gg21 + k22 * gg22),
+    )  # fmt: skip
+
+
 @numba.njit(cache=True, nogil=True, parallel=True)
-def innovations(  # noqa: PLR0915 (one bin's filter step, written out for 2 × 2)
+def innovations(
     coef: FloatArray,  # (L, 7) c_s, c_f, c_w, c_r, c_v, r_0, tau_r
     offset: FloatArray,  # (L,) of the pressure reading [kg/cm²]
     q: FloatArray,  # (L, 2) process noise variances of x1, x3 per bin
@@ -136,104 +228,36 @@ def innovations(  # noqa: PLR0915 (one bin's filter step, written out for 2 × 2
 ) -> None:
     """Each lane's extended Kalman predictor over its boiler's voyage (see the module),
     from the state its first bin with a reading gives."""
-    L = coef.shape[0]
-    T = u.shape[1]
-    for i in numba.prange(L):
-        bi = lane_boiler[i]
-        c = coef[i]
-        x1 = 0.0
-        x3 = 0.0
-        p11 = p12 = p22 = 0.0
-        q1, q3 = q[i, 0], q[i, 1]
-        r1, r3 = r[i, 0], r[i, 1]
+    w[:] = 0.0
+    logdet[:] = 0.0
+    for i in numba.prange(coef.shape[0]):
+        bi, c = lane_boiler[i], coef[i]
+        x1 = x3 = p11 = p12 = p22 = 0.0
         started = False
-        for k in range(T):
+        for k in range(u.shape[1]):
             u1, u2, u3 = u[bi, k, 0], u[bi, k, 1], u[bi, k, 2]
             ok = np.isfinite(y[bi, k, 0]) and np.isfinite(y[bi, k, 1])
             if not started:
-                w[i, k, 0] = 0.0
-                w[i, k, 1] = 0.0
-                logdet[i, k] = 0.0
                 if not ok:
                     continue
-                x1 = y[bi, k, 0] - offset[i]
-                x3 = _density_of(y[bi, k, 1], x1, u1, u2, u3)
-                g0 = (_level(x1, x3 + 0.01, u1, u2, u3) - _level(x1, x3 - 0.01, u1, u2, u3)) / 0.02
-                p11 = r1 + 10.0 * q1
-                p12 = 0.0
-                p22 = r3 / (g0 * g0) + 10.0 * q3
+                x1, x3, p11, p12, p22 = _first_state(
+                    y[bi, k, 0], y[bi, k, 1], offset[i], u1, u2, u3, q[i], r[i]
+                )
                 started = True
-            # A = ∂f/∂x: f1 depends on x1 alone, f3 on x1 alone (x3 is an integrator)
-            a11 = -1.125 * c[0] * u2 * x1**0.125
-            a31 = -(c[4] * u2 - c[5]) / c[6]
-            # F = I + A·dt + A²·dt²/2 (A² = [[a11², 0], [a31·a11, 0]])
-            f11 = 1.0 + a11 * dt + 0.5 * a11 * a11 * dt * dt
-            f31 = a31 * dt + 0.5 * a31 * a11 * dt * dt
-            # the bin mean's state, x + f·dt/2, and its Jacobian M = I + A·dt/2
-            d1 = _pressure_rate(x1, u1, u2, u3, c[0], c[1], c[2])
-            d3 = _density_rate(x1, u2, u3, c[3], c[4], c[5], c[6])
-            m1 = x1 + 0.5 * dt * d1
-            m3 = x3 + 0.5 * dt * d3
-            lev = _level(m1, m3, u1, u2, u3)
-            hx1 = (_level(m1 + 0.01, m3, u1, u2, u3) - _level(m1 - 0.01, m3, u1, u2, u3)) / 0.02
-            hx3 = (_level(m1, m3 + 0.01, u1, u2, u3) - _level(m1, m3 - 0.01, u1, u2, u3)) / 0.02
-            # Hm = Hx·M: rows (pressure, level), columns (x1, x3)
-            g11 = 1.0 + 0.5 * dt * a11
-            g31 = 0.5 * dt * a31
-            h11 = g11
-            h12 = 0.0
-            h21 = hx1 * g11 + hx3 * g31
-            h22 = hx3
+            f11, f31, m1, lev, hx1, hx3, h11, h21 = _linearised(x1, x3, u1, u2, u3, c, dt)
             nx1, nx3 = _step(x1, x3, u1, u2, u3, c, dt)
-            # P ← F·P·Fᵀ + Q first parts; F = [[f11, 0], [f31, 1]]
-            fp11 = f11 * p11
-            fp12 = f11 * p12
-            fp21 = f31 * p11 + p12
-            fp22 = f31 * p12 + p22
-            pp11 = fp11 * f11 + q1
-            pp12 = fp11 * f31 + fp12
-            pp22 = fp21 * f31 + fp22 + q3
-            if not ok:
-                w[i, k, 0] = 0.0
-                w[i, k, 1] = 0.0
-                logdet[i, k] = 0.0
+            fp, pp = _predicted(f11, f31, p11, p12, p22, q[i])
+            if not ok:  # no reading: the prediction alone
                 x1, x3 = nx1, nx3
-                p11, p12, p22 = pp11, pp12, pp22
+                p11, p12, p22 = pp
                 continue
             e1 = y[bi, k, 0] - m1 - offset[i]
             e2 = y[bi, k, 1] - lev
-            # S = Hm·P·Hmᵀ + R + Hx·Q·Hxᵀ/4 (Hx: rows (1, 0) and (hx1, hx3))
-            hp11 = h11 * p11 + h12 * p12
-            hp12 = h11 * p12 + h12 * p22
-            hp21 = h21 * p11 + h22 * p12
-            hp22 = h21 * p12 + h22 * p22
-            s11 = hp11 * h11 + hp12 * h12 + r1 + 0.25 * q1
-            s12 = hp11 * h21 + hp12 * h22 + 0.25 * q1 * hx1
-            s22 = hp21 * h21 + hp22 * h22 + r3 + 0.25 * (hx1 * hx1 * q1 + hx3 * hx3 * q3)
-            # G = F·P·Hmᵀ + Q·Hxᵀ/2 (rows x1, x3; columns pressure, level)
-            gg11 = fp11 * h11 + fp12 * h12 + 0.5 * q1
-            gg12 = fp11 * h21 + fp12 * h22 + 0.5 * q1 * hx1
-            gg21 = fp21 * h11 + fp22 * h12
-            gg22 = fp21 * h21 + fp22 * h22 + 0.5 * q3 * hx3
-            det = s11 * s22 - s12 * s12
-            k11 = (gg11 * s22 - gg12 * s12) / det
-            k12 = (gg12 * s11 - gg11 * s12) / det
-            k21 = (gg21 * s22 - gg22 * s12) / det
-            k22 = (gg22 * s11 - gg21 * s12) / det
-            # whitened by S = L·Lᵀ
-            l11 = np.sqrt(s11)
-            l21 = s12 / l11
-            l22 = np.sqrt(s22 - l21 * l21)
-            w0 = e1 / l11
-            w[i, k, 0] = w0
-            w[i, k, 1] = (e2 - l21 * w0) / l22
-            logdet[i, k] = np.log(det / (r1 * r3))
-            x1 = nx1 + k11 * e1 + k12 * e2
-            x3 = nx3 + k21 * e1 + k22 * e2
-            # P ← F·P·Fᵀ + Q − K·Gᵀ
-            p11 = pp11 - (k11 * gg11 + k12 * gg12)
-            p12 = pp12 - (k11 * gg21 + k12 * gg22)
-            p22 = pp22 - (k21 * gg21 + k22 * gg22)
+            w0, w1, ld, dx1, dx3, p11, p12, p22 = _correction(
+                e1, e2, h11, h21, hx1, hx3, p11, p12, p22, fp, pp, q[i], r[i]
+            )
+            w[i, k, 0], w[i, k, 1], logdet[i, k] = w0, w1, ld
+            x1, x3 = nx1 + dx1, nx3 + dx3
 
 
 COEFS: Final = tuple(s.name for s in bell_astrom.PARAM_SPECS)

@@ -422,23 +422,26 @@ def _recover_states(session: zenoh.Session, allowed: bool) -> bool:
     the twin's last states from its cached publisher: sensor time much older than live
     samples alone could span since it subscribed (the sensors run at speed 2)."""
     got: list[float] = []
+    first: list[float] = []  # the wall time of the first state received
+
+    def take(sample: zenoh.Sample) -> None:
+        first[:] = first or [time.monotonic()]
+        got.append(decode(sample.payload.to_bytes(), TwinState).t_s)
+
     started = time.monotonic()
-    sub = declare_recovering_subscriber(
-        session,
-        KEYS.states(B1),
-        lambda s: got.append(decode(s.payload.to_bytes(), TwinState).t_s),
-    )
+    sub = declare_recovering_subscriber(session, KEYS.states(B1), take)
     # polled, up to 10 s where allowed: the cache's replay may come late on a loaded
-    # machine (it failed once in a full run at 3 s and passed alone); the span it must
-    # exceed grows with the wait, so a live stream alone still cannot pass
+    # machine (it failed in full runs at 3 s and at 10 s, and passed alone); the span it
+    # must exceed grows with the time since the first state came, so a live stream alone
+    # (2 s of sensor time a second) still cannot pass, however late the replay comes
     deadline = 10.0 if allowed else REFUSED_WAIT_S
     recovered = False
     try:
         while not recovered:
             time.sleep(0.25)
-            elapsed = time.monotonic() - started
-            recovered = bool(got) and max(got) - min(got) > 2.0 * elapsed + 5.0
-            if elapsed >= deadline:
+            now = time.monotonic()
+            recovered = bool(got) and max(got) - min(got) > 2.0 * (now - first[0]) + 5.0
+            if now - started >= deadline:
                 break
     finally:
         sub.undeclare()
